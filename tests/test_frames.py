@@ -1,0 +1,83 @@
+"""Frame encoding: the vendor document's examples byte for byte, and the encoders' checks."""
+
+import pytest
+
+from xgo_gym.errors import ProtocolError
+from xgo_gym.protocol.frames import (
+    MAX_PAYLOAD_LENGTH,
+    Frame,
+    FrameType,
+    checksum,
+    encode_frame,
+    encode_read_reply,
+    encode_read_request,
+    encode_write,
+)
+
+
+def test_seed_write_example():
+    # "0x55 0x00 0x09 0x00 0x30 0xFF 0xC7 0x00 0xAA": forward speed at maximum.
+    assert encode_write(0x30, b"\xff") == bytes.fromhex("55 00 09 00 30 FF C7 00 AA")
+
+
+def test_seed_read_request_example():
+    # "0x55 0x00 0x09 0x02 0x50 0x0C 0x98 0x00 0xAA": read 12 servo positions from 0x50.
+    assert encode_read_request(0x50, 12) == bytes.fromhex("55 00 09 02 50 0C 98 00 AA")
+
+
+def test_seed_read_reply_example():
+    # The document prints eleven 0x80 bytes, a typo: LEN 0x14 and CHK 0x89 only fit twelve.
+    expected = bytes.fromhex("55 00 14 12 50") + b"\x80" * 12 + bytes.fromhex("89 00 AA")
+    assert encode_read_reply(0x50, b"\x80" * 12) == expected
+
+
+def test_seed_checksum_arithmetic():
+    # 0x09 + 0x00 + 0x30 + 0xFF = 0x138; low byte 0x38 inverted is 0xC7.
+    assert checksum(0x09, 0x00, 0x30, b"\xff") == 0xC7
+
+
+@pytest.mark.parametrize(
+    ("frame", "expected"),
+    [
+        (encode_write(0x30, b"\x7f", FrameType.WRITE_ALT), "55 00 09 01 30 7F 46 00 AA"),
+        (encode_write(0x30, b"\x80"), "55 00 09 00 30 80 46 00 AA"),
+        (encode_write(0x3E, b"\xff", FrameType.WRITE_ALT), "55 00 09 01 3E FF B8 00 AA"),
+        (encode_write(0x69, b"\xff\x00\x00", FrameType.WRITE_ALT), "55 00 0B 01 69 FF 00 00 8B 00 AA"),
+        (encode_write(0x08, b"\x01"), "55 00 09 00 08 01 ED 00 AA"),
+        (encode_write(0x08, b"\x01", FrameType.WRITE_ALT), "55 00 09 01 08 01 EC 00 AA"),
+        (encode_read_request(0x07, 10), "55 00 09 02 07 0A E3 00 AA"),
+        (encode_read_request(0x01, 1), "55 00 09 02 01 01 F2 00 AA"),
+        (encode_read_request(0x64, 4), "55 00 09 02 64 04 8C 00 AA"),
+        (encode_read_request(0x65, 24), "55 00 09 02 65 18 77 00 AA"),
+    ],
+)
+def test_vectors_computed_in_research_notes(frame, expected):
+    assert frame == bytes.fromhex(expected)
+
+
+def test_frame_value_encodes_itself():
+    frame = Frame(FrameType.READ_REPLY, 0x01, b"\x64")
+    assert frame.encode() == encode_read_reply(0x01, b"\x64")
+
+
+def test_write_refuses_a_read_type():
+    with pytest.raises(ProtocolError, match="TYPE 0x00 or 0x01"):
+        encode_write(0x30, b"\x80", FrameType.READ)
+
+
+@pytest.mark.parametrize("payload", [b"", b"\x00" * (MAX_PAYLOAD_LENGTH + 1)])
+def test_payload_length_is_bounded(payload):
+    with pytest.raises(ProtocolError, match="payload"):
+        encode_frame(FrameType.WRITE, 0x30, payload)
+
+
+@pytest.mark.parametrize(("frame_type", "addr"), [(256, 0x30), (0, -1), (0, 0x100), ("0", 1)])
+def test_type_and_addr_must_be_bytes(frame_type, addr):
+    with pytest.raises(ProtocolError):
+        encode_frame(frame_type, addr, b"\x00")
+
+
+@pytest.mark.parametrize("count", [0, MAX_PAYLOAD_LENGTH + 1, 1.5])
+def test_read_count_is_checked(count):
+    with pytest.raises(ProtocolError, match="read count"):
+        encode_read_request(0x01, count)

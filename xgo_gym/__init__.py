@@ -1,0 +1,33 @@
+"""xgo_gym: a Gymnasium environment for the XGO Rider over its serial protocol.
+
+Layers, from the wire up (each imports only those below it):
+
+* :mod:`xgo_gym.protocol` -- frames, parser, register map, codecs, feedback layout (no I/O).
+* :mod:`xgo_gym.link` -- byte links: a serial port, or the in-process virtual Rider.
+* :mod:`xgo_gym.rider` -- the client: set-points and reads in SI units, safe stop.
+"""
+
+from xgo_gym.errors import (
+    LinkDisconnectedError,
+    LinkError,
+    PortBusyError,
+    PortNotFoundError,
+    ProtocolError,
+    ReadTimeoutError,
+    RegisterError,
+    XgoError,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "LinkDisconnectedError",
+    "LinkError",
+    "PortBusyError",
+    "PortNotFoundError",
+    "ProtocolError",
+    "ReadTimeoutError",
+    "RegisterError",
+    "XgoError",
+    "__version__",
+]

@@ -1,0 +1,43 @@
+"""The project's exceptions.
+
+Every failure that a user can cause or meet on real hardware surfaces as a subclass of
+:class:`XgoError`, so that ``except XgoError`` catches the project's own problems and nothing else.
+"""
+
+from __future__ import annotations
+
+
+class XgoError(Exception):
+    """Base class of every error raised on purpose by xgo_gym."""
+
+
+class ProtocolError(XgoError, ValueError):
+    """A value cannot be encoded as, or decoded from, the XGO wire format."""
+
+
+class RegisterError(ProtocolError):
+    """A register is unknown, or is used against its access rights or its value range."""
+
+
+class LinkError(XgoError, OSError):
+    """The byte link to the robot failed."""
+
+
+class PortNotFoundError(LinkError):
+    """The serial port does not exist (wrong path, adapter unplugged)."""
+
+
+class PortBusyError(LinkError):
+    """The serial port is held by another process."""
+
+
+class LinkDisconnectedError(LinkError):
+    """The serial port vanished or stopped working while it was open."""
+
+
+class LinkClosedError(LinkError):
+    """An operation was attempted on a link that has been closed."""
+
+
+class ReadTimeoutError(XgoError, TimeoutError):
+    """The robot did not answer a read request in time, after every retry."""

@@ -1,0 +1,146 @@
+"""An incremental, resynchronizing parser for XGO frames.
+
+Bytes arrive from a serial port in arbitrary chunks, mixed with line noise. :class:`FrameParser`
+takes them as they come, returns every complete valid frame, keeps a partial frame for the next
+call, and never raises. On any defect (LEN out of range, bad tail, bad checksum) it drops exactly one
+byte and hunts again for ``55 00``: a corrupted frame never swallows the good frame behind it, which
+is the failure of the vendor's parser and of the older MAVLink parsers. A frame cut short is given
+up as soon as a complete valid frame is found inside its claimed length, so a truncated frame does
+not delay the reply behind it until LEN more bytes happen to arrive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from xgo_gym.protocol.frames import HEADER, MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, Frame, checksum
+
+
+@dataclass(slots=True)
+class ParserCounters:
+    """What a :class:`FrameParser` has seen since it was created (or reset)."""
+
+    frames_ok: int = 0
+    bad_checksum: int = 0
+    bad_tail: int = 0
+    bad_length: int = 0
+    truncated: int = 0
+    """Incomplete frames given up because a complete valid frame started inside them."""
+    bytes_discarded: int = 0
+    """Bytes dropped while hunting for a frame: noise plus the bytes of rejected frames."""
+    bytes_fed: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters as a plain dict (for ``info`` and logs)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class FrameParser:
+    """Turns a byte stream into :class:`Frame` values.
+
+    Args:
+        max_frame_length: the longest LEN accepted; longer LEN bytes are treated as corruption.
+            Memory held between calls is bounded by this number.
+
+    Example:
+        >>> parser = FrameParser()
+        >>> parser.feed(bytes.fromhex("ff55000900 30ff c700aa"))
+        [Frame(type=0, addr=48, payload=b'\\xff')]
+        >>> parser.counters.bytes_discarded
+        1
+    """
+
+    def __init__(self, max_frame_length: int = MAX_FRAME_LENGTH) -> None:
+        if not MIN_FRAME_LENGTH <= max_frame_length <= 255:
+            raise ValueError(f"max_frame_length must be in {MIN_FRAME_LENGTH}..255")
+        self.max_frame_length = max_frame_length
+        self.counters = ParserCounters()
+        self._buffer = bytearray()
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back, waiting for the rest of a frame."""
+        return len(self._buffer)
+
+    def reset(self) -> None:
+        """Forget any partial frame and zero the counters."""
+        self._buffer.clear()
+        self.counters = ParserCounters()
+
+    def feed(self, data: bytes) -> list[Frame]:
+        """Add received bytes; return the frames they complete, oldest first."""
+        counters = self.counters
+        counters.bytes_fed += len(data)
+        buf = self._buffer
+        buf += data
+        frames: list[Frame] = []
+        start = 0  # consumed prefix, deleted once at the end: one memmove per call
+        end = len(buf)
+        max_length = self.max_frame_length
+        while True:
+            found = buf.find(HEADER, start)
+            if found < 0:
+                # Keep a trailing 0x55: it may be the first half of a header.
+                keep_from = end - 1 if end > start and buf[end - 1] == 0x55 else end
+                counters.bytes_discarded += keep_from - start
+                start = keep_from
+                break
+            counters.bytes_discarded += found - start
+            start = found
+            if end - start < 3:
+                break
+            length = buf[start + 2]
+            if length < MIN_FRAME_LENGTH or length > max_length:
+                counters.bad_length += 1
+                counters.bytes_discarded += 1
+                start += 1
+                continue
+            if end - start < length:
+                # A frame cut short on the line would hold every frame behind it until LEN bytes
+                # have arrived. If a complete valid frame already starts inside it, the cut
+                # frame is the garbage: skip to that frame now.
+                later = self._next_valid_frame(start + 1, end)
+                if later < 0:
+                    break
+                counters.truncated += 1
+                counters.bytes_discarded += later - start
+                start = later
+                continue
+            stop = start + length
+            if buf[stop - 2] != 0x00 or buf[stop - 1] != 0xAA:
+                counters.bad_tail += 1
+                counters.bytes_discarded += 1
+                start += 1
+                continue
+            frame_type = buf[start + 3]
+            addr = buf[start + 4]
+            payload = bytes(buf[start + 5 : stop - 3])
+            if buf[stop - 3] != checksum(length, frame_type, addr, payload):
+                counters.bad_checksum += 1
+                counters.bytes_discarded += 1
+                start += 1
+                continue
+            frames.append(Frame(frame_type, addr, payload))
+            counters.frames_ok += 1
+            start = stop
+        del buf[:start]
+        return frames
+
+    def _next_valid_frame(self, start: int, end: int) -> int:
+        """Index of the first complete, valid frame in ``buffer[start:end]``, or -1."""
+        buf = self._buffer
+        while (start := buf.find(HEADER, start, end)) >= 0:
+            if end - start >= 3:
+                length = buf[start + 2]
+                stop = start + length
+                if (
+                    MIN_FRAME_LENGTH <= length <= self.max_frame_length
+                    and stop <= end
+                    and buf[stop - 2] == 0x00
+                    and buf[stop - 1] == 0xAA
+                    and buf[stop - 3]
+                    == checksum(length, buf[start + 3], buf[start + 4], buf[start + 5 : stop - 3])
+                ):
+                    return start
+            start += 1
+        return -1
