@@ -43,15 +43,16 @@ class Codec:
 
 @dataclass(frozen=True)
 class LinearU8(Codec):
-    """A set-point byte: ``lo..hi`` maps linearly onto ``0x00..0xFF``.
+    """A set-point byte: linear in the value, :data:`NEUTRAL_BYTE` (0x80) at the middle of ``lo..hi``.
 
-    Encoding rounds to the nearest step (half up), so zero on a symmetric range is exactly
-    :data:`NEUTRAL_BYTE` (0x80); the vendor library truncates and sends 0x7F. Values outside
-    ``lo..hi`` saturate only when ``clip`` is true, otherwise they are an error, so that a caller's
-    bug is not silently turned into full speed.
+    ``hi`` is byte 0xFF and ``lo`` byte 0x01, so that the middle of the range (zero, for a
+    symmetric range) sits exactly on 0x80 and one step is ``(hi - lo) / 254``. Byte 0x00 lies half
+    a step beyond ``lo`` and decodes as ``lo``. Encoding rounds to the nearest step; the vendor
+    library truncates instead and sends 0x7F for zero. Values outside ``lo..hi`` are an error
+    unless ``clip`` is set, so that a caller's bug does not silently become full speed.
 
     Args:
-        lo: physical value of byte 0x00 (SI).
+        lo: physical value of byte 0x01 (SI).
         hi: physical value of byte 0xFF (SI).
         unit: SI unit of the physical value.
         wire_scale: multiply the SI value by this to get the robot's unit (for messages only).
@@ -68,7 +69,12 @@ class LinearU8(Codec):
     @property
     def step(self) -> float:
         """Physical value of one least significant bit (negative if ``hi < lo``)."""
-        return (self.hi - self.lo) / 255.0
+        return (self.hi - self.lo) / 254.0
+
+    @property
+    def neutral(self) -> float:
+        """The physical value of :data:`NEUTRAL_BYTE`."""
+        return (self.hi + self.lo) / 2.0
 
     @property
     def minimum(self) -> float:
@@ -97,12 +103,12 @@ class LinearU8(Codec):
                 f"is outside {self.minimum:g}..{self.maximum:g} {self.unit} "
                 f"({lo:g}..{hi:g} {self.wire_unit})"
             )
-        byte = math.floor((value - self.lo) / self.step + 0.5)
-        return min(255, max(0, byte))
+        byte = NEUTRAL_BYTE + math.floor((value - self.neutral) / self.step + 0.5)
+        return min(255, max(1, byte))
 
     def from_byte(self, byte: int) -> float:
         """The physical value of ``byte`` (no deadband: that is the firmware's business)."""
-        return self.lo + byte * self.step
+        return self.neutral + (max(1, byte) - NEUTRAL_BYTE) * self.step
 
     def encode(self, value: float) -> bytes:
         return bytes((self.to_byte(value),))

@@ -1,0 +1,125 @@
+"""The declared feedback layout, captured layouts from JSON, and polled feedback."""
+
+import json
+import math
+import struct
+
+import pytest
+
+from xgo_gym.errors import ProtocolError
+from xgo_gym.protocol.feedback import (
+    DEFAULT_LAYOUT,
+    FEEDBACK_FIELDS,
+    Feedback,
+    FeedbackLayout,
+    LayoutField,
+    feedback_from_registers,
+)
+from xgo_gym.protocol.frames import FrameType, encode_frame
+from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.registers import DEG
+
+
+def sample_feedback() -> Feedback:
+    return Feedback(
+        battery=76, status=1, left_leg=10 * DEG, right_leg=-12 * DEG,
+        left_wheel_speed=360 * DEG, right_wheel_speed=350 * DEG,
+        roll=1.5 * DEG, pitch=-2.25 * DEG, yaw=45 * DEG,
+        accel_x=0.5, accel_y=-0.25, accel_z=9.81,
+        gyro_x=0.1, gyro_y=-0.2, gyro_z=0.3, odometer=1.234,
+    )
+
+
+def test_default_layout_covers_every_feedback_field():
+    assert [f.name for f in DEFAULT_LAYOUT.fields] == list(FEEDBACK_FIELDS)
+    assert DEFAULT_LAYOUT.payload_size == 58
+    assert DEFAULT_LAYOUT.frame_size == 66
+
+
+def test_default_layout_round_trips_through_a_frame():
+    fb = sample_feedback()
+    frame = encode_frame(DEFAULT_LAYOUT.frame_type, DEFAULT_LAYOUT.addr, DEFAULT_LAYOUT.encode(fb))
+    (parsed,) = FrameParser().feed(frame)
+    assert DEFAULT_LAYOUT.matches(parsed.type, parsed.addr, parsed.payload)
+    decoded = DEFAULT_LAYOUT.decode(parsed.payload)
+    for name in FEEDBACK_FIELDS:
+        assert getattr(decoded, name) == pytest.approx(getattr(fb, name), rel=1e-6), name
+    assert not decoded.fallen
+
+
+def test_feedback_frames_use_type_0x12_at_write_only_address_0x08():
+    # No read reply can ever carry ADDR 0x08: that register is write-only.
+    assert DEFAULT_LAYOUT.frame_type == FrameType.READ_REPLY
+    assert DEFAULT_LAYOUT.addr == 0x08
+    assert not DEFAULT_LAYOUT.matches(FrameType.READ_REPLY, 0x08, b"\x00" * 10)
+
+
+def test_angles_travel_in_degrees():
+    payload = DEFAULT_LAYOUT.encode(Feedback(battery=0, status=0, pitch=math.pi / 2))
+    pitch_offset = 2 + 4 * 5  # battery, status, then legs, wheels, roll
+    assert struct.unpack_from("<f", payload, pitch_offset)[0] == pytest.approx(90.0)
+
+
+def test_captured_layout_loads_from_json(tmp_path):
+    captured = {
+        "frame_type": 0x12,
+        "addr": 0x08,
+        "byte_order": "<",
+        "fields": [
+            {"name": "battery", "type": "B"},
+            {"name": "roll", "type": "f", "scale": DEG, "wire_unit": "deg"},
+            {"name": "odometer", "type": "h", "scale": 0.001, "wire_unit": "mm"},
+        ],
+    }
+    path = tmp_path / "layout.json"
+    path.write_text(json.dumps(captured))
+    layout = FeedbackLayout.from_json(path)
+    assert layout.payload_size == 1 + 4 + 2
+    fb = layout.decode(layout.encode(Feedback(battery=50, roll=0.1, odometer=-1.5)))
+    assert fb.battery == 50
+    assert fb.roll == pytest.approx(0.1)
+    assert fb.odometer == pytest.approx(-1.5)
+    assert math.isnan(fb.pitch)  # not in the captured layout
+    assert FeedbackLayout.from_dict(layout.to_dict()).to_dict() == layout.to_dict()
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        [{"name": "velocity", "type": "f"}],
+        [{"name": "roll", "type": "d"}],
+        [{"name": "roll", "type": "f"}, {"name": "roll", "type": "f"}],
+        [{"name": "roll"}],
+        [],
+    ],
+)
+def test_malformed_layouts_are_refused(fields):
+    with pytest.raises(ProtocolError):
+        FeedbackLayout.from_dict({"fields": fields})
+
+
+def test_missing_or_broken_layout_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ProtocolError, match="not found"):
+        FeedbackLayout.from_json(tmp_path / "nope.json")
+    broken = tmp_path / "broken.json"
+    broken.write_text("{")
+    with pytest.raises(ProtocolError, match="not valid JSON"):
+        FeedbackLayout.from_json(broken)
+
+
+def test_out_of_range_integer_field_is_a_protocol_error():
+    layout = FeedbackLayout([LayoutField("battery", "B")])
+    with pytest.raises(ProtocolError, match="out of range"):
+        layout.encode(Feedback(battery=300))
+
+
+def test_polled_feedback_uses_documented_registers_only():
+    fb = feedback_from_registers(
+        {
+            "battery": 90, "status": 1, "roll_angle": 0.01, "pitch_angle": -0.02,
+            "yaw_angle": 0.5, "imu": (0.0, 0.1, 9.8, 0.01, 0.02, 0.03),
+        }
+    )
+    assert fb.battery == 90 and fb.pitch == -0.02 and fb.gyro_z == 0.03
+    for name in ("left_leg", "right_leg", "left_wheel_speed", "right_wheel_speed", "odometer"):
+        assert math.isnan(getattr(fb, name))
