@@ -66,7 +66,11 @@ CASES = {
     "truncated frame then good": (B[:20] + C, [FRAME_C], {"frames_ok": 1}),
     "truncated frame then a short good one": (B[:20] + A, [FRAME_A], {"truncated": 1}),
     "good frame inside a long LEN": (b"\x55\x00\x40" + A + bytes(70), [FRAME_A], {"frames_ok": 1}),
-    "two bad then two good": (BAD_TAIL + BAD_CHECKSUM + A + C, [FRAME_A, FRAME_C], {"bad_tail": 1, "bad_checksum": 1}),
+    "two bad then two good": (
+        BAD_TAIL + BAD_CHECKSUM + A + C,
+        [FRAME_A, FRAME_C],
+        {"bad_tail": 1, "bad_checksum": 1},
+    ),
     "only noise": (bytes(range(256)), [], {"frames_ok": 0}),
 }
 

@@ -16,9 +16,10 @@ from __future__ import annotations
 import json
 import math
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.frames import MAX_PAYLOAD_LENGTH, FrameType
