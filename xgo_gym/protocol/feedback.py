@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.errors import ProtocolError
-from xgo_gym.protocol.frames import MAX_PAYLOAD_LENGTH, FrameType
+from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
 from xgo_gym.protocol.registers import DEG, IMU_ACCEL_SCALE, IMU_GYRO_SCALE
 
 NAN = float("nan")
@@ -129,10 +129,16 @@ class FeedbackLayout:
         if not 1 <= self._struct.size <= MAX_PAYLOAD_LENGTH:
             raise ProtocolError(f"a layout's payload must be 1..{MAX_PAYLOAD_LENGTH} bytes")
         self._scales = tuple(f.scale for f in self.fields)
-        self._integer = tuple(f.type != "f" for f in self.fields)
         # Positions of each layout field among Feedback's fields, for building the value fast.
         index = {name: i for i, name in enumerate(names)}
         self._order = tuple(index.get(name, -1) for name in FEEDBACK_FIELDS)
+        positions = [FEEDBACK_FIELDS.index(f.name) for f in self.fields]
+        self._select = lambda values: [values[i] for i in positions]
+        self._inverse_scales = tuple(1.0 / f.scale for f in self.fields)
+        self._integer_positions = tuple(i for i, f in enumerate(self.fields) if f.type != "f")
+        length = self._struct.size + OVERHEAD
+        self._frame_head = HEADER + bytes((length, self.frame_type, self.addr))
+        self._frame_sum = length + self.frame_type + self.addr
 
     @property
     def payload_size(self) -> int:
@@ -160,16 +166,24 @@ class FeedbackLayout:
 
     def encode(self, feedback: Feedback) -> bytes:
         """The payload for ``feedback`` (used by the virtual board)."""
-        wire = []
-        for field, integer in zip(self.fields, self._integer):
-            value = getattr(feedback, field.name) / field.scale
-            if integer:
-                value = 0 if not math.isfinite(value) else round(value)
-            wire.append(value)
+        return self.encode_values(tuple(getattr(feedback, name) for name in FEEDBACK_FIELDS))
+
+    def encode_values(self, values: tuple[float, ...]) -> bytes:
+        """The payload for values given in :data:`FEEDBACK_FIELDS` order (no Feedback object)."""
+        wire = [v * s for v, s in zip(self._select(values), self._inverse_scales)]
+        for i in self._integer_positions:
+            value = wire[i]
+            wire[i] = round(value) if math.isfinite(value) else 0
         try:
             return self._struct.pack(*wire)
         except struct.error as exc:
             raise ProtocolError(f"feedback value out of range for the layout: {exc}") from None
+
+    def encode_frame(self, values: tuple[float, ...]) -> bytes:
+        """A whole feedback frame for values in :data:`FEEDBACK_FIELDS` order."""
+        payload = self.encode_values(values)
+        checksum = 255 - ((self._frame_sum + sum(payload)) & 0xFF)
+        return b"".join((self._frame_head, payload, bytes((checksum,)), TAIL))
 
     def to_dict(self) -> dict[str, Any]:
         """The layout as plain data (the JSON format of :meth:`from_dict`)."""

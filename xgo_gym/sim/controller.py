@@ -1,0 +1,232 @@
+"""The virtual firmware's balance controller: LQR on a wheeled inverted pendulum.
+
+The real driver board balances the robot by itself; the host only sends set-points. The emulation
+does the same with a discrete LQR designed, at start-up, on the linearized sagittal model of the
+very MuJoCo model it drives (body mass and inertia, centre-of-mass height at the current leg
+extension, wheel mass and inertia). Gains are rescheduled when the body height changes.
+
+State, with ``x`` the distance rolled and ``theta`` the body pitch (positive leaning forward)::
+
+    s = [x - x_ref, theta, v - v_ref, theta_dot]
+    tau = -K s                (total wheel torque, both hub motors together)
+
+``x_ref`` integrates the (acceleration-limited) speed set-point, so a constant speed is tracked
+without steady error and the robot returns to where it was pushed from. Yaw is a separate loop on
+the wheel torque difference: heading hold (a PD on the heading, whose target integrates the yaw
+rate set-point) or, with heading hold off, a PI on the yaw rate.
+
+Everything per tick works on plain floats: this runs 250 times per simulated second.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+GRAVITY = 9.81
+
+
+@dataclass
+class ControllerGains:
+    """Named gains of the virtual firmware; the environment may randomize them.
+
+    Attributes:
+        q_position: LQR weight on the position error (1/m^2).
+        q_pitch: LQR weight on the pitch (1/rad^2).
+        q_velocity: LQR weight on the speed error ((s/m)^2).
+        q_pitch_rate: LQR weight on the pitch rate ((s/rad)^2).
+        r_torque: LQR weight on the wheel torque (1/(N m)^2).
+        max_position_error: the position error is clipped to this, m, so that a long push or a
+            stall does not turn into a sprint to catch up.
+        max_acceleration: the speed set-point is ramped at this rate, m/s^2.
+        heading_kp: heading-hold stiffness, N m / rad (torque difference per heading error).
+        heading_kd: yaw-rate damping, N m s / rad.
+        yaw_rate_ki: yaw-rate integral gain when heading hold is off, N m / rad.
+        roll_kp: how fast the legs level the body in roll-balance mode, 1/s.
+        max_yaw_acceleration: the yaw-rate set-point is ramped at this rate, rad/s^2.
+    """
+
+    q_position: float = 60.0
+    q_pitch: float = 400.0
+    q_velocity: float = 20.0
+    q_pitch_rate: float = 2.0
+    r_torque: float = 2000.0
+    max_position_error: float = 0.15
+    max_acceleration: float = 2.0
+    heading_kp: float = 0.20
+    heading_kd: float = 0.02
+    yaw_rate_ki: float = 0.20
+    roll_kp: float = 4.0
+    max_yaw_acceleration: float = 12.0
+
+
+@dataclass
+class PendulumParameters:
+    """The sagittal wheeled-inverted-pendulum model the LQR is designed on."""
+
+    wheel_radius: float
+    wheel_mass: float
+    """Both wheels, kg."""
+    wheel_inertia: float
+    """Both wheels about the axle, kg m^2."""
+    body_mass: float
+    """Everything above the axle, kg."""
+    body_com_height: float
+    """Body centre of mass above the axle, m."""
+    body_inertia: float
+    """Body pitch inertia about its centre of mass, kg m^2."""
+
+
+def pendulum_matrices(p: PendulumParameters) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-time ``A``, ``B`` of the linearized pendulum, state ``[x, theta, v, omega]``.
+
+    Lagrangian of wheel (rolling without slip, x = r psi) and body (pitch theta, torque tau acting
+    between them), linearized about upright::
+
+        (m_w + M + I_w / r^2) x'' + M h theta''                       = tau / r
+        M h x''                 + (M h^2 + I_b) theta'' - M g h theta = -tau
+
+    with ``h`` the height of the body's centre of mass above the axle.
+    """
+    r, m_w, i_w = p.wheel_radius, p.wheel_mass, p.wheel_inertia
+    m, h, i_b = p.body_mass, p.body_com_height, p.body_inertia
+    mass = np.array([[m_w + m + i_w / r**2, m * h], [m * h, m * h**2 + i_b]])
+    mass_inv = np.linalg.inv(mass)
+    stiffness = mass_inv @ np.array([[0.0, 0.0], [0.0, m * GRAVITY * h]])
+    forcing = mass_inv @ np.array([1.0 / r, -1.0])
+    a = np.zeros((4, 4))
+    a[0, 2] = a[1, 3] = 1.0
+    a[2:, :2] = stiffness
+    b = np.zeros((4, 1))
+    b[2:, 0] = forcing
+    return a, b
+
+
+def discretize(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization, by the exponential of the augmented matrix."""
+    n, m = b.shape
+    augmented = np.zeros((n + m, n + m))
+    augmented[:n, :n] = a * dt
+    augmented[:n, n:] = b * dt
+    exp = _expm(augmented)
+    return exp[:n, :n], exp[:n, n:]
+
+
+def _expm(matrix: np.ndarray) -> np.ndarray:
+    # Scaling and squaring with a Taylor series: exact enough for a 5x5 matrix with small norm.
+    norm = np.linalg.norm(matrix, ord=np.inf)
+    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
+    scaled = matrix / (2**squarings)
+    result = np.eye(len(matrix))
+    term = np.eye(len(matrix))
+    for k in range(1, 16):
+        term = term @ scaled / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+def dlqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Gain ``K`` of the discrete LQR (``u = -K x``), by iterating the Riccati equation."""
+    p = q.copy()
+    for _ in range(10_000):
+        bt_p = b.T @ p
+        gain = np.linalg.solve(r + bt_p @ b, bt_p @ a)
+        p_next = q + a.T @ p @ (a - b @ gain)
+        if np.max(np.abs(p_next - p)) <= 1e-10 * max(1.0, np.max(np.abs(p))):
+            p = p_next
+            break
+        p = p_next
+    bt_p = b.T @ p
+    return np.linalg.solve(r + bt_p @ b, bt_p @ a)
+
+
+def lqr_gains(params: PendulumParameters, gains: ControllerGains, dt: float) -> tuple[float, ...]:
+    """The four feedback gains for ``[x error, theta, v error, theta_dot]``."""
+    a, b = pendulum_matrices(params)
+    ad, bd = discretize(a, b, dt)
+    q = np.diag([gains.q_position, gains.q_pitch, gains.q_velocity, gains.q_pitch_rate])
+    k = dlqr(ad, bd, q, np.array([[gains.r_torque]]))
+    return tuple(float(v) for v in k[0])
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class BalanceController:
+    """Wheel torques from IMU and encoder readings and the speed and yaw-rate set-points.
+
+    Args:
+        gains: the named gains.
+        dt: control period, s.
+        k: the four LQR gains (see :func:`lqr_gains`).
+    """
+
+    def __init__(self, gains: ControllerGains, dt: float, k: tuple[float, ...]) -> None:
+        self.gains = gains
+        self.dt = dt
+        self.k = k
+        self.reset(0.0, 0.0)
+
+    def reset(self, position: float, heading: float) -> None:
+        """Hold the current position and heading; forget ramps and integrators."""
+        self.position_ref = position
+        self.speed_ref = 0.0
+        self.heading_ref = heading
+        self.yaw_rate_ref = 0.0
+        self.yaw_integral = 0.0
+
+    def step(
+        self,
+        position: float,
+        speed: float,
+        pitch: float,
+        pitch_rate: float,
+        heading: float,
+        yaw_rate: float,
+        speed_setpoint: float,
+        yaw_rate_setpoint: float,
+        heading_hold: bool,
+    ) -> tuple[float, float]:
+        """One control period: returns (total wheel torque, right-minus-left torque difference)."""
+        g = self.gains
+        dt = self.dt
+        # Ramp the set-points: the firmware accelerates smoothly rather than jerking the body.
+        dv = speed_setpoint - self.speed_ref
+        if dv:
+            max_dv = g.max_acceleration * dt
+            self.speed_ref += max_dv if dv > max_dv else -max_dv if dv < -max_dv else dv
+        dw = yaw_rate_setpoint - self.yaw_rate_ref
+        if dw:
+            max_dw = g.max_yaw_acceleration * dt
+            self.yaw_rate_ref += max_dw if dw > max_dw else -max_dw if dw < -max_dw else dw
+
+        self.position_ref += self.speed_ref * dt
+        error = position - self.position_ref
+        limit = g.max_position_error
+        if error > limit:
+            self.position_ref = position - limit
+            error = limit
+        elif error < -limit:
+            self.position_ref = position + limit
+            error = -limit
+        k = self.k
+        torque = -(
+            k[0] * error + k[1] * pitch + k[2] * (speed - self.speed_ref) + k[3] * pitch_rate
+        )
+
+        rate_error = self.yaw_rate_ref - yaw_rate
+        if heading_hold:
+            self.heading_ref = wrap_angle(self.heading_ref + self.yaw_rate_ref * dt)
+            difference = g.heading_kp * wrap_angle(self.heading_ref - heading) + g.heading_kd * rate_error
+        else:
+            self.heading_ref = heading
+            self.yaw_integral += g.yaw_rate_ki * rate_error * dt
+            self.yaw_integral = max(-0.05, min(0.05, self.yaw_integral))
+            difference = g.heading_kd * rate_error + self.yaw_integral
+        return torque, difference

@@ -1,0 +1,204 @@
+"""The MuJoCo side of the virtual Rider: state, sensors and actuators of the model, by name.
+
+:class:`RiderPhysics` owns one ``MjModel`` / ``MjData`` pair and gives the firmware emulation what
+the real driver board has: IMU readings, wheel encoders, leg servos and hub motors. Indices are
+resolved once; nothing here allocates per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from xgo_gym.errors import XgoError
+from xgo_gym.sim.controller import PendulumParameters
+from xgo_gym.sim.model import CHASSIS_ABOVE_AXLE, LEG_TRAVEL, WHEEL_RADIUS, load_model
+
+#: Physics steps per firmware tick: 2 ms steps, a 250 Hz control loop.
+SUBSTEPS = 2
+_GROUND_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+#: The model's sensors, in order, with their sizes: the board reads them as one block.
+SENSOR_ORDER = (
+    ("gyro", 3),
+    ("accelerometer", 3),
+    ("orientation", 4),
+    ("left_wheel_angle", 1),
+    ("right_wheel_angle", 1),
+    ("left_wheel_speed", 1),
+    ("right_wheel_speed", 1),
+    ("left_leg_extension", 1),
+    ("right_leg_extension", 1),
+)
+
+
+def quat_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (intrinsic z-y-x) of a unit quaternion."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    sin_pitch = 2.0 * (w * y - z * x)
+    pitch = math.asin(1.0 if sin_pitch > 1.0 else -1.0 if sin_pitch < -1.0 else sin_pitch)
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class RiderPhysics:
+    """One simulated Rider in one scene.
+
+    Args:
+        scene: ``"flat"``, ``"slope"`` or ``"rough"``.
+        seed: seed of the rough ground.
+    """
+
+    def __init__(self, scene: str = "flat", seed: int | None = 0) -> None:
+        self.scene = scene
+        self.model = load_model(scene, seed)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.timestep = float(m.opt.timestep)
+        self.tick_time = SUBSTEPS * self.timestep
+        joint = lambda name: m.joint(name)  # noqa: E731 - local shorthand
+        self._qpos_left_leg = int(joint("left_leg").qposadr[0])
+        self._qpos_right_leg = int(joint("right_leg").qposadr[0])
+        self._qpos_left_wheel = int(joint("left_wheel").qposadr[0])
+        self._qpos_right_wheel = int(joint("right_wheel").qposadr[0])
+        self._qvel_left_wheel = int(joint("left_wheel").dofadr[0])
+        self._qvel_right_wheel = int(joint("right_wheel").dofadr[0])
+        layout = [(m.sensor(i).name, int(m.sensor(i).dim[0])) for i in range(m.nsensor)]
+        if layout != list(SENSOR_ORDER):
+            raise XgoError(f"the model's sensors must be {SENSOR_ORDER}, got {layout}")
+        self._ctrl_left_leg = int(m.actuator("left_leg").id)
+        self._ctrl_right_leg = int(m.actuator("right_leg").id)
+        self._ctrl_left_wheel = int(m.actuator("left_wheel").id)
+        self._ctrl_right_wheel = int(m.actuator("right_wheel").id)
+        self.wheel_actuators = (self._ctrl_left_wheel, self._ctrl_right_wheel)
+        self.chassis_id = int(m.body("chassis").id)
+        self._body_ids = [int(m.body(n).id) for n in ("chassis", "left_leg", "right_leg")]
+        self._wheel_ids = [int(m.body(n).id) for n in ("left_wheel", "right_wheel")]
+        self.led_geom_ids = tuple(int(m.geom(f"led_{i}").id) for i in range(1, 5))
+        self.nominal_body_mass = np.array(m.body_mass)
+        self.nominal_body_ipos = np.array(m.body_ipos)
+        self.nominal_friction = np.array(m.geom_friction)
+        self.stand(LEG_TRAVEL / 2)
+
+    # ------------------------------------------------------------------ state
+
+    def stand(self, leg_extension: float, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> None:
+        """Put the robot upright on the ground at (x, y) facing ``yaw``, legs at ``leg_extension``."""
+        d = self.data
+        mujoco.mj_resetData(self.model, d)
+        d.qpos[0:7] = (x, y, 0.0, math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
+        d.qpos[self._qpos_left_leg] = leg_extension
+        d.qpos[self._qpos_right_leg] = leg_extension
+        d.ctrl[self._ctrl_left_leg] = leg_extension
+        d.ctrl[self._ctrl_right_leg] = leg_extension
+        mujoco.mj_kinematics(self.model, d)
+        # Lower the robot onto the ground below its wheels (the rough ground is not at z = 0).
+        lowest = min(d.xpos[w][2] for w in self._wheel_ids) - WHEEL_RADIUS
+        d.qpos[2] = self.ground_height(x, y) - lowest
+        mujoco.mj_forward(self.model, d)
+
+    def kick(self, velocity: float, pitch_rate: float) -> None:
+        """Add a forward velocity (m/s, rolling) and a pitch rate (rad/s) to the robot."""
+        d = self.data
+        w, _, _, z = d.qpos[3:7]
+        yaw = 2.0 * math.atan2(z, w)
+        d.qvel[0] += velocity * math.cos(yaw)
+        d.qvel[1] += velocity * math.sin(yaw)
+        d.qvel[self._qvel_left_wheel] += velocity / WHEEL_RADIUS - pitch_rate
+        d.qvel[self._qvel_right_wheel] += velocity / WHEEL_RADIUS - pitch_rate
+        d.qvel[4] += pitch_rate
+        mujoco.mj_forward(self.model, d)
+
+    def ground_height(self, x: float, y: float) -> float:
+        """Height of the ground under (x, y), by a ray cast from above."""
+        geom_id = np.zeros(1, dtype=np.int32)
+        # Geom group 0 holds the ground and the chassis box; the chassis is excluded by body.
+        distance = mujoco.mj_ray(
+            self.model, self.data, np.array([x, y, 2.0]), np.array([0.0, 0.0, -1.0]),
+            _GROUND_GROUPS, 1, self.chassis_id, geom_id,
+        )
+        return 2.0 - distance if distance >= 0 else 0.0
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return float(self.data.time)
+
+    def step(self) -> None:
+        """Advance one firmware tick."""
+        mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
+
+    # ------------------------------------------------------------------ sensors
+
+    def read_sensors(self) -> list[float]:
+        """What the board's sensors read, as plain floats, in :data:`SENSOR_ORDER`.
+
+        Gyroscope (rad/s) and accelerometer (m/s^2) in the IMU frame, IMU orientation, wheel
+        angles and speeds relative to the legs (rad, rad/s), leg extensions (m).
+        """
+        return self.data.sensordata.tolist()
+
+    # ------------------------------------------------------------------ actuators
+
+    def set_wheel_torques(self, left: float, right: float) -> None:
+        """Hub motor torques, N m, positive driving forward."""
+        ctrl = self.data.ctrl
+        ctrl[self._ctrl_left_wheel] = left
+        ctrl[self._ctrl_right_wheel] = right
+
+    def set_leg_targets(self, left: float, right: float) -> None:
+        """Leg servo position targets, m of extension."""
+        ctrl = self.data.ctrl
+        ctrl[self._ctrl_left_leg] = left
+        ctrl[self._ctrl_right_leg] = right
+
+    def push(self, impulse_x: float, impulse_y: float = 0.0) -> None:
+        """Apply a horizontal impulse (N s) to the chassis, as an instant change of its velocity."""
+        mass = float(self.model.body_subtreemass[self.chassis_id])
+        self.data.qvel[0] += impulse_x / mass
+        self.data.qvel[1] += impulse_y / mass
+
+    def set_external_wrench(
+        self, force: tuple[float, float, float], torque: tuple[float, float, float]
+    ) -> None:
+        """A force and torque on the chassis centre, world frame, until changed."""
+        self.data.xfrc_applied[self.chassis_id, :3] = force
+        self.data.xfrc_applied[self.chassis_id, 3:] = torque
+
+    def set_led_color(self, index: int, rgb: tuple[int, int, int]) -> None:
+        """Show LED ``index`` (0-3) in a colour; black looks like an unlit lens."""
+        r, g, b = (c / 255.0 for c in rgb)
+        lit = max(r, g, b) > 0
+        self.model.geom_rgba[self.led_geom_ids[index]] = (r, g, b, 1.0) if lit else (0.05, 0.05, 0.05, 1.0)
+
+    # ------------------------------------------------------------------ model facts
+
+    def pendulum_parameters(self) -> PendulumParameters:
+        """The sagittal pendulum at the current pose, for the firmware's LQR design."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        ids = self._body_ids
+        masses = m.body_mass[ids]
+        body_mass = float(masses.sum())
+        com = (masses[:, None] * d.xipos[ids]).sum(axis=0) / body_mass
+        axle_height = float(np.mean([d.xpos[w][2] for w in self._wheel_ids]))
+        inertia = sum(
+            m.body_inertia[i][1]
+            + m.body_mass[i] * ((d.xipos[i][0] - com[0]) ** 2 + (d.xipos[i][2] - com[2]) ** 2)
+            for i in ids
+        )
+        return PendulumParameters(
+            wheel_radius=WHEEL_RADIUS,
+            wheel_mass=float(m.body_mass[self._wheel_ids].sum()),
+            wheel_inertia=float(m.body_inertia[self._wheel_ids][:, 1].sum()),
+            body_mass=body_mass,
+            body_com_height=float(com[2] - axle_height),
+            body_inertia=float(inertia),
+        )
+
+    @staticmethod
+    def nominal_com_height(leg_extension: float) -> float:
+        """Chassis centre above the axle at a leg extension, m."""
+        return CHASSIS_ABOVE_AXLE + leg_extension

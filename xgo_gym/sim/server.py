@@ -1,0 +1,123 @@
+"""Serve the virtual Rider on a pseudo-terminal, in real time, for any serial client.
+
+``xgo-gym serve`` prints the pty's device path on the first line of standard output, then runs the
+emulation paced to the wall clock until SIGINT or SIGTERM. Anything that talks to a real Rider over
+a serial port can talk to it: this project's client, the vendor's ``xgolib``, a terminal program.
+"""
+
+from __future__ import annotations
+
+import os
+import pty
+import select
+import signal
+import sys
+import termios
+import time
+import tty
+from typing import TextIO
+
+from xgo_gym.link.base import BITS_PER_BYTE, DEFAULT_BAUDRATE
+from xgo_gym.sim.virtual_rider import VirtualRider
+
+
+class PtyServer:
+    """A virtual Rider behind the master side of a pty.
+
+    Args:
+        board: the emulation to serve.
+        baudrate: output is paced to this line speed (a pty itself has none).
+    """
+
+    def __init__(self, board: VirtualRider, baudrate: int = DEFAULT_BAUDRATE) -> None:
+        self.board = board
+        self.baudrate = baudrate
+        self.master, self.slave = pty.openpty()
+        # Raw mode on both sides: the line discipline must not rewrite 0x0D, 0x11 or 0x13.
+        tty.setraw(self.master)
+        tty.setraw(self.slave)
+        attributes = termios.tcgetattr(self.slave)
+        attributes[3] &= ~termios.ECHO
+        termios.tcsetattr(self.slave, termios.TCSANOW, attributes)
+        # The server keeps the slave open, so that clients may close and reopen it freely.
+        self.device = os.ttyname(self.slave)
+        self._pending = bytearray()
+        self._stopping = False
+
+    def stop(self, *_signal_args) -> None:
+        """Ask :meth:`run` to return after the current tick."""
+        self._stopping = True
+
+    def run(self, viewer=None, duration: float | None = None) -> None:
+        """Run in real time until :meth:`stop` (or for ``duration`` wall seconds)."""
+        board = self.board
+        tick = board.tick_time
+        bytes_per_tick = max(1, int(self.baudrate / BITS_PER_BYTE * tick))
+        started = time.monotonic()
+        sim_started = board.time
+        next_sync = 0
+        while not self._stopping:
+            now = time.monotonic()
+            if duration is not None and now - started >= duration:
+                break
+            due = started + (board.time - sim_started) + tick
+            wait = max(0.0, due - now)
+            ready, _, _ = select.select([self.master], [], [], wait)
+            if ready:
+                try:
+                    data = os.read(self.master, 4096)
+                except OSError:
+                    data = b""
+                if data:
+                    board.receive(data)
+                continue
+            board.tick()
+            self._pending += board.take_output()
+            if self._pending:
+                chunk = bytes(self._pending[:bytes_per_tick])
+                try:
+                    written = os.write(self.master, chunk)
+                except OSError:
+                    written = len(chunk)  # nobody is listening: the bytes are lost, as on a wire
+                del self._pending[:written]
+            if viewer is not None:
+                next_sync += 1
+                if next_sync % 5 == 0:
+                    if not viewer.is_running():
+                        break
+                    viewer.sync()
+
+    def close(self) -> None:
+        """Release the pty."""
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def serve(
+    scene: str = "flat",
+    seed: int = 0,
+    baudrate: int = DEFAULT_BAUDRATE,
+    viewer: bool = False,
+    out: TextIO = sys.stdout,
+) -> int:
+    """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM."""
+    board = VirtualRider(scene, seed)
+    server = PtyServer(board, baudrate)
+    signal.signal(signal.SIGINT, server.stop)
+    signal.signal(signal.SIGTERM, server.stop)
+    print(server.device, file=out, flush=True)
+    window = None
+    try:
+        if viewer:
+            import mujoco.viewer
+
+            window = mujoco.viewer.launch_passive(board.physics.model, board.physics.data)
+        server.run(viewer=window)
+    finally:
+        if window is not None:
+            window.close()
+        server.close()
+    return 0

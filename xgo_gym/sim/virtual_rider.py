@@ -1,0 +1,680 @@
+"""The virtual Rider: an emulation of the XGO Rider's driver board over a MuJoCo model.
+
+It takes the bytes a host would send to the real robot's ESP32 board and produces the bytes the
+board would send back, while the model moves. Register memory comes from the same table the client
+encodes with (:mod:`xgo_gym.protocol.registers`); frames go through the same parser.
+
+What the emulated firmware does, register by register:
+
+* 0x30 / 0x32 speed and yaw-rate set-points, tracked by the balance controller; 0x35 height and
+  0x36 roll through the legs; ±1 LSB around 0x80 counts as zero, so 0x7F stops the robot too.
+* 0x0A heading hold (on at power-up), 0x61 roll balance, 0x39 periodic roll, 0x82 periodic height.
+* 0x3E actions 1-6 as timed motion sequences (:mod:`.motions`); 255 restores the default posture
+  and stands a fallen robot up. 0x03 performance modes 1 and 2 cycle through the actions.
+* 0x06 zeroes heading and odometer; 0x02 status (0x00 fallen); 0x01 battery, draining with time and
+  motor effort; 0x07 firmware string; 0x69-0x6C LEDs (shown on the model); 0x13 Bluetooth name.
+* 0x04 calibration and 0x05 firmware update are acknowledged as documented (0x05 answers a frame
+  whose payload is 0x55) and otherwise change nothing: the emulation has no servos to zero and no
+  flash to write.
+* Reads of 0x62-0x68 come from the simulated IMU; 0x08 = 1 streams feedback every 20 ms of
+  simulated time in :data:`~xgo_gym.protocol.feedback.DEFAULT_LAYOUT`.
+* Writes with TYPE 0x00 and 0x01 both work; a write longer than its register continues at the
+  next address; malformed frames, unknown addresses and invalid values are counted and ignored.
+
+Stand-up: the real robot springs up with a leg kick that the simplified legs cannot perform. The
+emulation replaces it with an external righting wrench on the chassis for up to 3 s, after which
+the balance controller takes over. This is the one place where the emulation is not physical.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, fields
+from enum import Enum
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from xgo_gym.errors import ProtocolError
+from xgo_gym.protocol.codecs import NEUTRAL_BYTE
+from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, Feedback, FeedbackLayout
+from xgo_gym.protocol.frames import WRITE_TYPES, FrameType, encode_frame
+from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.registers import (
+    ATTITUDE_INT16_SCALE,
+    BY_ADDRESS,
+    BY_NAME,
+    DEFAULT_POSTURE,
+    DEG,
+    HEIGHT_RANGE,
+    LED_ADDRESSES,
+    Access,
+    RiderStatus,
+)
+from xgo_gym.sim.controller import BalanceController, ControllerGains, lqr_gains, wrap_angle
+from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
+from xgo_gym.sim.motions import (
+    ACTION_MOTIONS,
+    PERFORMANCE_CYCLES,
+    PERIODIC_HEIGHT_AMPLITUDE,
+    PERIODIC_ROLL_AMPLITUDE,
+    Overrides,
+    periodic_period,
+)
+from xgo_gym.sim.physics import SUBSTEPS, RiderPhysics, quat_to_euler
+
+#: Firmware string of the emulation (10 bytes on the wire, 'R' for Rider).
+FIRMWARE_VERSION = "R-SIM-1.0"
+#: Ticks per feedback packet: 250 Hz control, 50 Hz feedback.
+TICKS_PER_FEEDBACK = 5
+#: Servo horn length turning servo angle into leg extension, m (for the reported leg angles).
+LEG_LEVER_ARM = 0.040
+#: Leg servo speed, 10.5 rad/s at the horn, as leg extension speed, m/s.
+LEG_SPEED = 10.5 * LEG_LEVER_ARM
+#: Hub motor: peak torque (about twice the 0.10-0.13 N m rating, an estimate), N m.
+MOTOR_PEAK_TORQUE = 0.26
+#: Hub motor no-load speed, 400 rpm, rad/s.
+MOTOR_NO_LOAD_SPEED = 400.0 * 2.0 * math.pi / 60.0
+#: Hub motor torque constant: 0.13 N m at the rated 0.94 A, N m / A.
+MOTOR_TORQUE_CONSTANT = 0.13 / 0.94
+#: Battery: 2S 18500, 1400 mAh, C.
+BATTERY_CAPACITY = 1.4 * 3600.0
+#: Current drawn by the boards, screen and idling servos: about 2 h on a charge, A.
+IDLE_CURRENT = 0.6
+#: Tilt at which the firmware declares a fall, rad.
+FALL_ANGLE = 45.0 * DEG
+STAND_UP_TIMEOUT = 3.0
+#: Time given to a freshly placed robot to settle onto its wheels, s.
+SETTLE_TIME = 0.1
+
+
+class Mode(Enum):
+    """What the emulated firmware is doing with the motors."""
+
+    BALANCING = "balancing"
+    FALLEN = "fallen"
+    STANDING_UP = "standing up"
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations of the IMU noise the firmware sees and reports."""
+
+    gyro: float = 0.01
+    """rad/s."""
+    accel: float = 0.05
+    """m/s^2."""
+    attitude: float = 0.1 * DEG
+    """rad."""
+
+
+DEFAULT_SENSOR_NOISE = SensorNoise()
+
+
+@dataclass
+class BoardCounters:
+    """What the virtual board has received and done."""
+
+    frames_received: int = 0
+    writes_applied: int = 0
+    writes_rejected: int = 0
+    reads_answered: int = 0
+    reads_rejected: int = 0
+    frames_ignored: int = 0
+    feedback_sent: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters as a plain dict."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class Measurement(NamedTuple):
+    """One sample of the board's sensors, noise included, in SI units."""
+
+    roll: float
+    pitch: float
+    raw_yaw: float
+    """Yaw from the IMU, before the set-origin offset."""
+    imu: tuple[float, float, float, float, float, float]
+    """Accelerometer xyz, gyroscope xyz."""
+    wheels: tuple[float, float, float, float]
+    """Wheel angles and speeds (left, right, left, right), relative to the legs."""
+    legs: tuple[float, float]
+    position: float
+    """Distance rolled forward, from the encoders and the pitch."""
+
+
+_NO_NOISE = [0.0] * 7
+
+
+@dataclass
+class _ActiveMotion:
+    actions: tuple[int, ...]
+    index: int = 0
+    started: float = 0.0
+    repeat: bool = False
+
+
+def limit_motor_torque(torque: float, wheel_speed: float, peak: float) -> float:
+    """A hub motor's torque after its limits: ``peak`` at standstill, falling linearly to zero at
+    the no-load speed while motoring (braking keeps the full ``peak``)."""
+    if torque * wheel_speed > 0.0:
+        speed = wheel_speed if wheel_speed > 0.0 else -wheel_speed
+        peak *= 1.0 - speed / MOTOR_NO_LOAD_SPEED if speed < MOTOR_NO_LOAD_SPEED else 0.0
+    return peak if torque > peak else -peak if torque < -peak else torque
+
+
+def _deadband(byte: int) -> int:
+    """Set-point offset from neutral in LSB, with ±1 LSB around 0x80 treated as zero."""
+    offset = byte - NEUTRAL_BYTE
+    return 0 if -1 <= offset <= 1 else offset
+
+
+class VirtualRider:
+    """The driver board of an XGO Rider, emulated over a MuJoCo model.
+
+    Args:
+        scene: ``"flat"``, ``"slope"`` or ``"rough"``.
+        seed: seeds the rough ground and the sensor noise.
+        gains: the balance controller's gains.
+        servo_delay: leg servo command-to-motion delay, s (measured 40-100 ms on XGO servos).
+        sensor_noise: IMU noise; ``None`` for none.
+        motor_strength: scales the hub motors' torque limit.
+        battery: initial state of charge, 0..1.
+        layout: the feedback stream's layout.
+    """
+
+    def __init__(
+        self,
+        scene: str = "flat",
+        seed: int | None = 0,
+        *,
+        gains: ControllerGains | None = None,
+        servo_delay: float = 0.06,
+        sensor_noise: SensorNoise | None = DEFAULT_SENSOR_NOISE,
+        motor_strength: float = 1.0,
+        battery: float = 0.95,
+        layout: FeedbackLayout = DEFAULT_LAYOUT,
+    ) -> None:
+        self.physics = RiderPhysics(scene, seed)
+        self._model, self._data = self.physics.model, self.physics.data
+        self._ctrl = self._data.ctrl
+        self._left_motor, self._right_motor = self.physics.wheel_actuators
+        self.gains = gains or ControllerGains()
+        self.layout = layout
+        self.counters = BoardCounters()
+        self.parser = FrameParser()
+        self.output = bytearray()
+        """Bytes the board has sent and nobody has taken yet (see :meth:`take_output`)."""
+        self.tick_time = self.physics.tick_time
+        # The servo bus runs at the slow-loop rate: the delay is a whole number of its periods.
+        self._servo_delay_periods = max(0, round(servo_delay / (self.tick_time * TICKS_PER_FEEDBACK)))
+        self.motor_strength = float(motor_strength)
+        self.sensor_noise = sensor_noise
+        self._rng = np.random.default_rng(seed)
+        self._noise_block: list[list[float]] = []
+        self._noise_index = 0
+        self.controller = BalanceController(self.gains, self.tick_time, (0.0,) * 4)
+        self.design_controller()
+        self.reset(battery=battery)
+
+    # ------------------------------------------------------------------ set-up
+
+    def design_controller(self) -> None:
+        """(Re)compute the LQR gains at both ends of the leg travel from the current model."""
+        physics = self.physics
+        low, high = [], []
+        for extension, out in ((0.0, low), (LEG_TRAVEL, high)):
+            physics.stand(extension)
+            out.extend(lqr_gains(physics.pendulum_parameters(), self.gains, self.tick_time))
+        self._k_low = tuple(low)
+        self._k_slope = tuple((h - lo) / LEG_TRAVEL for h, lo in zip(high, low))
+
+    def reset(
+        self,
+        *,
+        x: float = 0.0,
+        y: float = 0.0,
+        yaw: float = 0.0,
+        velocity: float = 0.0,
+        pitch_rate: float = 0.0,
+        battery: float | None = None,
+    ) -> None:
+        """Power-on state: registers at their initial values, robot standing and balancing.
+
+        The robot is placed at (x, y) facing ``yaw`` and left to settle onto its wheels for
+        :data:`SETTLE_TIME` (the clock then restarts at 0); ``velocity`` (m/s, forward) and
+        ``pitch_rate`` (rad/s) are given to it after that, as a perturbed initial state.
+        """
+        self.physics.stand(LEG_TRAVEL / 2, x=x, y=y, yaw=yaw)
+        self.memory: dict[int, bytes] = {
+            r.address: r.initial for r in BY_ADDRESS.values() if r.initial is not None
+        }
+        self.firmware = FIRMWARE_VERSION
+        self.bluetooth_name = "XGORider"
+        self.calibrating = False
+        self.firmware_update_requested = False
+        self.speed_setpoint = 0.0
+        self.yaw_rate_setpoint = 0.0
+        self.height_setpoint = 0.5
+        self.roll_setpoint = 0.0
+        self.heading_hold = True
+        self.roll_balance = False
+        self.feedback_enabled = False
+        self.periodic_roll_level = 0
+        self.periodic_height_level = 0
+        self.motion: _ActiveMotion | None = None
+        self.mode = Mode.BALANCING
+        if battery is not None:
+            self.charge = float(battery)
+        self.leg_difference = 0.0
+        self._leg_queue = [(LEG_TRAVEL / 2, LEG_TRAVEL / 2)] * (self._servo_delay_periods + 1)
+        self._leg_queue_index = 0
+        self._leg_command = [LEG_TRAVEL / 2, LEG_TRAVEL / 2]
+        self._periodic_started = 0.0
+        self._stand_up_started = 0.0
+        self._ticks = 0
+        self._yaw_offset = 0.0
+        self._odometer_offset = 0.0
+        self.physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.output.clear()
+        self.parser.reset()
+        self._sample()
+        now = self._measure()
+        self.controller.reset(now.position, now.raw_yaw)
+        self._torque = 0.0
+        self._speed_command = self._yaw_rate_command = 0.0
+        # Soft contacts carry the weight only once pressed in: let the robot settle first.
+        self.run(SETTLE_TIME)
+        self.physics.kick(velocity, pitch_rate)
+        self.physics.data.time = 0.0
+        self._ticks = 0
+        self._sample()
+        self.output.clear()
+
+    # ------------------------------------------------------------------ bytes in, bytes out
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return self.physics.time
+
+    def receive(self, data: bytes) -> None:
+        """Bytes from the host: parse them and act on every complete frame."""
+        for frame in self.parser.feed(data):
+            self.counters.frames_received += 1
+            if frame.type in WRITE_TYPES:
+                self._write(frame.addr, frame.payload)
+            elif frame.type == FrameType.READ:
+                self._read(frame.addr)
+            else:
+                self.counters.frames_ignored += 1
+
+    def take_output(self) -> bytes:
+        """The bytes the board has sent since the last call."""
+        data = bytes(self.output)
+        self.output.clear()
+        return data
+
+    def _send(self, frame_type: int, addr: int, payload: bytes) -> None:
+        self.output += encode_frame(frame_type, addr, payload)
+
+    def _read(self, addr: int) -> None:
+        reg = BY_ADDRESS.get(addr)
+        if reg is None:
+            self.counters.reads_rejected += 1
+            return
+        if reg.access is Access.READ:
+            data = self._read_sensor(reg.name)
+        else:
+            data = self.memory.get(addr, bytes(reg.size))
+        # The board answers with the register's own size, whatever count was asked for.
+        self._send(FrameType.READ_REPLY, addr, data)
+        self.counters.reads_answered += 1
+
+    def _read_sensor(self, name: str) -> bytes:
+        roll, pitch, yaw = self._attitude()
+        if name == "battery":
+            return bytes((self.battery_percent,))
+        if name == "status":
+            return bytes((self.status,))
+        if name == "firmware":
+            return self.firmware.encode("ascii").ljust(10, b"\x00")[:10]
+        if name == "imu":
+            return BY_NAME["imu"].codec.encode(self._measure().imu)
+        angles = {"roll": roll, "pitch": pitch, "yaw": yaw}
+        axis, _, kind = name.partition("_angle")
+        if kind == "_int16":
+            counts = round(angles[axis] / ATTITUDE_INT16_SCALE)
+            return struct.pack(">h", max(-32768, min(32767, counts)))
+        return struct.pack("<f", angles[axis] / DEG)
+
+    def _write(self, addr: int, data: bytes) -> None:
+        # A write continues at the next address once its register is full.
+        position = 0
+        while position < len(data):
+            reg = BY_ADDRESS.get(addr)
+            if reg is None or reg.access is not Access.WRITE:
+                self.counters.writes_rejected += 1
+                position += 1
+                addr += 1
+                continue
+            size = len(data) - position if reg.name == "bluetooth_name" else reg.size
+            chunk = data[position : position + size]
+            position += size
+            addr += 1
+            try:
+                value = reg.decode(chunk)
+                self._apply(reg.name, reg.address, chunk, value)
+            except ProtocolError:
+                self.counters.writes_rejected += 1
+                continue
+            self.counters.writes_applied += 1
+
+    def _apply(self, name: str, addr: int, raw: bytes, value) -> None:
+        if name in ("action", "performance_mode", "set_origin", "firmware_update"):
+            # Validates the value before anything is stored.
+            BY_NAME[name].codec.encode(value)
+        self.memory[addr] = raw
+        if name == "speed":
+            self.speed_setpoint = _deadband(raw[0]) * BY_NAME["speed"].codec.step
+        elif name == "yaw_rate":
+            self.yaw_rate_setpoint = _deadband(raw[0]) * BY_NAME["yaw_rate"].codec.step
+        elif name == "height":
+            lo, hi = HEIGHT_RANGE
+            self.height_setpoint = (value - lo) / (hi - lo)
+        elif name == "roll":
+            self.roll_setpoint = _deadband(raw[0]) * BY_NAME["roll"].codec.step
+        elif name == "heading_hold":
+            self.heading_hold = value
+        elif name == "roll_balance":
+            self.roll_balance = value
+        elif name == "feedback":
+            self.feedback_enabled = value
+        elif name == "periodic_roll":
+            self.periodic_roll_level = value
+            self._periodic_started = self.time
+        elif name == "periodic_height":
+            self.periodic_height_level = value
+            self._periodic_started = self.time
+        elif name == "set_origin":
+            now = self._measure()
+            self._yaw_offset = now.raw_yaw
+            self._odometer_offset = now.position
+        elif name == "action":
+            self._start_action(value)
+        elif name == "performance_mode":
+            self.motion = (
+                _ActiveMotion(PERFORMANCE_CYCLES[value], started=self.time, repeat=True) if value else None
+            )
+        elif name.startswith("led_"):
+            self.physics.set_led_color(LED_ADDRESSES.index(addr), value)
+        elif name == "bluetooth_name":
+            self.bluetooth_name = value
+        elif name == "calibration":
+            self.calibrating = value
+        elif name == "firmware_update":
+            self.firmware_update_requested = True
+            self._send(FrameType.READ_REPLY, addr, b"\x55")
+
+    def _start_action(self, action_id: int) -> None:
+        if action_id == DEFAULT_POSTURE:
+            self.motion = None
+            self.height_setpoint = 0.5
+            self.roll_setpoint = 0.0
+            self.periodic_roll_level = self.periodic_height_level = 0
+            for name in ("height", "roll", "periodic_roll", "periodic_height"):
+                self.memory[BY_NAME[name].address] = BY_NAME[name].initial
+            if self.mode is Mode.FALLEN:
+                self.mode = Mode.STANDING_UP
+                self._stand_up_started = self.time
+        else:
+            self.motion = _ActiveMotion((action_id,), started=self.time)
+
+    # ------------------------------------------------------------------ the firmware loop
+
+    @property
+    def status(self) -> int:
+        """Register 0x02: 1 while balancing, 0 when fallen (and while standing up)."""
+        return RiderStatus.BALANCING if self.mode is Mode.BALANCING else RiderStatus.FALLEN
+
+    @property
+    def battery_percent(self) -> int:
+        """Register 0x01, 0-100."""
+        return max(0, min(100, round(self.charge * 100.0)))
+
+    def _next_noise(self) -> list[float]:
+        if self._noise_index >= len(self._noise_block):
+            noise = self.sensor_noise
+            scale = np.array([noise.gyro] * 3 + [noise.accel] * 3 + [noise.attitude])
+            self._noise_block = (self._rng.standard_normal((512, 7)) * scale).tolist()
+            self._noise_index = 0
+        row = self._noise_block[self._noise_index]
+        self._noise_index += 1
+        return row
+
+    def _sample(self) -> None:
+        """Take this tick's sensor sample (and its noise); derived values are computed on demand."""
+        self._sensors = self._data.sensordata.tolist()
+        self._noise = self._next_noise() if self.sensor_noise is not None else _NO_NOISE
+
+    def _measure(self) -> Measurement:
+        """Everything the board knows from this tick's sample."""
+        gx, gy, gz, ax, ay, az, qw, qx, qy, qz, wl, wr, vl, vr, legl, legr = self._sensors
+        n = self._noise
+        roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
+        pitch += n[6]
+        return Measurement(
+            roll=roll,
+            pitch=pitch,
+            raw_yaw=yaw,
+            imu=(ax + n[3], ay + n[4], az + n[5], gx + n[0], gy + n[1], gz + n[2]),
+            wheels=(wl, wr, vl, vr),
+            legs=(legl, legr),
+            position=WHEEL_RADIUS * (0.5 * (wl + wr) + pitch),
+        )
+
+    def _attitude(self) -> tuple[float, float, float]:
+        now = self._measure()
+        return now.roll, now.pitch, wrap_angle(now.raw_yaw - self._yaw_offset)
+
+    def _motion_overrides(self) -> Overrides | None:
+        motion = self.motion
+        if motion is None:
+            return None
+        elapsed = self.time - motion.started
+        action = motion.actions[motion.index]
+        duration, shape = ACTION_MOTIONS[action]
+        if elapsed >= duration:
+            motion.index += 1
+            motion.started = self.time
+            if motion.index >= len(motion.actions):
+                if not motion.repeat:
+                    self.motion = None
+                    self.memory[BY_NAME["action"].address] = b"\x00"
+                    return None
+                motion.index = 0
+            action = motion.actions[motion.index]
+            duration, shape = ACTION_MOTIONS[action]
+            elapsed = 0.0
+        return shape(elapsed)
+
+    def tick(self) -> None:
+        """One 4 ms period of the firmware loop, then the physics for that period.
+
+        The balance loop runs every tick (250 Hz). Everything slower on a real board (the servo
+        bus, fall detection, motion sequencing, battery and gain scheduling) runs every
+        :data:`TICKS_PER_FEEDBACK` ticks (50 Hz), in step with the feedback stream.
+        """
+        sensors = self._sensors = self._data.sensordata.tolist()
+        noise = self._noise = self._next_noise() if self.sensor_noise is not None else _NO_NOISE
+        if self._ticks % TICKS_PER_FEEDBACK == 0:
+            self._slow_loop()
+        mode = self.mode
+        if mode is Mode.BALANCING:
+            self._balance(sensors, noise)
+        elif mode is Mode.STANDING_UP:
+            self._stand_up()
+        mujoco.mj_step(self._model, self._data, SUBSTEPS)
+        self._ticks += 1
+        if self.feedback_enabled and self._ticks % TICKS_PER_FEEDBACK == 0:
+            self._send_feedback()
+
+    def _slow_loop(self) -> None:
+        period = self.tick_time * TICKS_PER_FEEDBACK
+        now = self._measure()
+        self._drain_battery(period)
+        if self.mode is Mode.BALANCING and (abs(now.pitch) > FALL_ANGLE or abs(now.roll) > FALL_ANGLE):
+            self.mode = Mode.FALLEN
+        if self.mode is Mode.FALLEN:
+            # Motors off, legs retracted: what the real robot does when it falls or is lifted.
+            self._torque = 0.0
+            self.physics.set_wheel_torques(0.0, 0.0)
+            self._command_legs(0.0, 0.0, period)
+            return
+        if self.mode is Mode.STANDING_UP:
+            self._command_legs(LEG_TRAVEL / 2, LEG_TRAVEL / 2, period)
+            return
+
+        speed, yaw_rate = self.speed_setpoint, self.yaw_rate_setpoint
+        height, roll = self.height_setpoint, self.roll_setpoint
+        overrides = self._motion_overrides()
+        if overrides is not None:
+            speed = speed if overrides.speed is None else overrides.speed
+            yaw_rate = yaw_rate if overrides.yaw_rate is None else overrides.yaw_rate
+            height = height if overrides.height is None else overrides.height
+            roll = roll if overrides.roll is None else overrides.roll
+        if self.periodic_roll_level or self.periodic_height_level:
+            elapsed = self.time - self._periodic_started
+            if self.periodic_roll_level:
+                phase = 2.0 * math.pi * elapsed / periodic_period(self.periodic_roll_level)
+                roll = PERIODIC_ROLL_AMPLITUDE * math.sin(phase)
+            if self.periodic_height_level:
+                phase = 2.0 * math.pi * elapsed / periodic_period(self.periodic_height_level)
+                height = 0.5 + PERIODIC_HEIGHT_AMPLITUDE * math.sin(phase)
+        self._speed_command, self._yaw_rate_command = speed, yaw_rate
+
+        # Gains scheduled on the current leg extension (linear between the two designs).
+        extension = 0.5 * (now.legs[0] + now.legs[1])
+        kl, ks = self._k_low, self._k_slope
+        self.controller.k = (
+            kl[0] + ks[0] * extension,
+            kl[1] + ks[1] * extension,
+            kl[2] + ks[2] * extension,
+            kl[3] + ks[3] * extension,
+        )
+
+        # Legs: height from the set-point, roll from the difference between the legs.
+        target = LEG_TRAVEL * min(1.0, max(0.0, height))
+        if self.roll_balance:
+            self.leg_difference += self.gains.roll_kp * (roll - now.roll) * TRACK_WIDTH * period
+        else:
+            self.leg_difference = TRACK_WIDTH * math.tan(roll)
+        self.leg_difference = max(-LEG_TRAVEL, min(LEG_TRAVEL, self.leg_difference))
+        half = 0.5 * self.leg_difference
+        self._command_legs(target + half, target - half, period)
+
+    def _balance(self, sensors: list[float], n: list[float]) -> None:
+        # The hot path, 250 times per simulated second: plain floats, no allocation beyond them.
+        gx, gy, gz, ax, ay, az, qw, qx, qy, qz, wl, wr, vl, vr, legl, legr = sensors
+        sin_pitch = 2.0 * (qw * qy - qz * qx)
+        pitch = math.asin(1.0 if sin_pitch > 1.0 else -1.0 if sin_pitch < -1.0 else sin_pitch) + n[6]
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        gy += n[1]
+        torque, difference = self.controller.step(
+            WHEEL_RADIUS * (0.5 * (wl + wr) + pitch),
+            WHEEL_RADIUS * (0.5 * (vl + vr) + gy),
+            pitch,
+            gy,
+            yaw,
+            gz + n[2],
+            self._speed_command,
+            self._yaw_rate_command,
+            self.heading_hold,
+        )
+        self._torque = torque
+        peak = MOTOR_PEAK_TORQUE * self.motor_strength
+        ctrl = self._ctrl
+        ctrl[self._left_motor] = limit_motor_torque(0.5 * (torque - difference), vl + gy, peak)
+        ctrl[self._right_motor] = limit_motor_torque(0.5 * (torque + difference), vr + gy, peak)
+
+    def _command_legs(self, left: float, right: float, period: float) -> None:
+        # The servo bus delays each command, then the servo slews at its top speed.
+        queue = self._leg_queue
+        index = self._leg_queue_index
+        delayed_left, delayed_right = queue[index]
+        queue[index] = (min(LEG_TRAVEL, max(0.0, left)), min(LEG_TRAVEL, max(0.0, right)))
+        self._leg_queue_index = (index + 1) % len(queue)
+        step = LEG_SPEED * period
+        command = self._leg_command
+        command[0] += max(-step, min(step, delayed_left - command[0]))
+        command[1] += max(-step, min(step, delayed_right - command[1]))
+        self.physics.set_leg_targets(command[0], command[1])
+
+    def _stand_up(self) -> None:
+        physics = self.physics
+        physics.set_wheel_torques(0.0, 0.0)
+        data = physics.data
+        orientation = data.xmat[physics.chassis_id].reshape(3, 3)
+        body_z = orientation[:, 2]
+        # Torque about the axis that turns the body's z axis back to vertical, proportional to
+        # the angle left to turn, damped. Upside down, that axis is the body's pitch axis.
+        axis = np.cross(body_z, (0.0, 0.0, 1.0))
+        norm = float(np.linalg.norm(axis))
+        axis = axis / norm if norm > 1e-6 else orientation[:, 1]
+        angle = math.acos(max(-1.0, min(1.0, float(body_z[2]))))
+        angular_velocity = data.cvel[physics.chassis_id][:3]
+        torque = 0.5 * angle * axis - 0.05 * angular_velocity
+        mass = float(physics.model.body_subtreemass[physics.chassis_id])
+        lift = 0.5 * mass * 9.81 if body_z[2] < 0.9 else 0.0
+        physics.set_external_wrench((0.0, 0.0, lift), tuple(torque))
+        upright = body_z[2] > math.cos(5.0 * DEG) and float(np.linalg.norm(angular_velocity)) < 1.0
+        if upright:
+            physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            self.mode = Mode.BALANCING
+            now = self._measure()
+            self.controller.reset(now.position, now.raw_yaw)
+        elif self.time - self._stand_up_started > STAND_UP_TIMEOUT:
+            physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            self.mode = Mode.FALLEN
+
+    def _drain_battery(self, period: float) -> None:
+        current = IDLE_CURRENT + abs(self._torque) / MOTOR_TORQUE_CONSTANT
+        self.charge = max(0.0, self.charge - current * period / BATTERY_CAPACITY)
+
+    # ------------------------------------------------------------------ feedback
+
+    def feedback_values(self) -> tuple[float, ...]:
+        """What the board would report now, in :data:`~xgo_gym.protocol.feedback.FEEDBACK_FIELDS` order."""
+        now = self._measure()
+        wl, wr, vl, vr = now.wheels
+        return (
+            self.battery_percent,
+            self.status,
+            now.legs[0] / LEG_LEVER_ARM,
+            now.legs[1] / LEG_LEVER_ARM,
+            vl,
+            vr,
+            now.roll,
+            now.pitch,
+            wrap_angle(now.raw_yaw - self._yaw_offset),
+            *now.imu,
+            now.position - self._odometer_offset,
+        )
+
+    def feedback(self) -> Feedback:
+        """What the board would report now."""
+        return Feedback(*self.feedback_values())
+
+    def _send_feedback(self) -> None:
+        self.output += self.layout.encode_frame(self.feedback_values())
+        self.counters.feedback_sent += 1
+
+    # ------------------------------------------------------------------ for tests and tasks
+
+    def run(self, seconds: float) -> None:
+        """Advance the emulation by ``seconds`` of simulated time."""
+        for _ in range(max(0, round(seconds / self.tick_time))):
+            self.tick()
