@@ -1,0 +1,88 @@
+"""``xgo-gym serve``: the virtual Rider on a pty, for any serial client, in real time."""
+
+import signal
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from xgo_gym.protocol.registers import DEG
+from xgo_gym.rider import Rider
+
+
+@contextmanager
+def served(*args: str):
+    """Run ``python -m xgo_gym serve``; yield the device path; stop it with SIGINT."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "xgo_gym", "serve", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        device = process.stdout.readline().strip()
+        assert device.startswith("/dev/"), process.stderr.read()
+        yield device, process
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=10) == 0
+        process.stdout.close()
+        process.stderr.close()
+
+
+def test_plain_client_writes_setpoints_and_reads_attitude():
+    with served("--seed", "4") as (device, _):
+        with Rider.open(device) as rider:
+            assert rider.read_firmware().startswith("R")
+            rider.set_feedback(True)
+            rider.set_speed(0.3)
+            time.sleep(1.0)
+            roll, pitch, yaw = rider.read_attitude()
+            assert abs(roll) < 5 * DEG and abs(pitch) < 15 * DEG
+            feedback = rider.next_feedback(timeout=0.5)
+            assert feedback is not None and feedback.status == 1
+            assert feedback.odometer > 0.1  # it drove off in real time
+        # The context manager's exit sent neutral: a new client finds it slowing to a stop.
+        with Rider.open(device) as rider:
+            rider.set_feedback(True)
+            time.sleep(1.5)
+            feedback = rider.next_feedback(timeout=0.5)
+            assert abs(feedback.left_wheel_speed) < 2.0
+
+
+def test_sigterm_stops_the_server_cleanly():
+    with served() as (device, process):
+        assert Path(device).exists()
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=10) == 0
+
+
+def test_console_script_is_installed():
+    script = Path(sys.executable).with_name("xgo-gym")
+    assert script.exists()
+    result = subprocess.run([str(script), "serve", "--help"], capture_output=True, text=True)
+    assert result.returncode == 0 and "pty" in result.stdout
+
+
+def test_the_vendors_xgolib_drives_the_simulator():
+    xgolib = pytest.importorskip("xgolib.xgolib_rider")
+    with served() as (device, _):
+        robot = xgolib.XGO_RIDER(device)  # reads firmware and yaw, sends action 255
+        try:
+            assert robot.read_firmware() == "R-SIM-1.0"
+            assert robot.rider_read_battery() == 95
+            robot.rider_move_x(0.5)  # TYPE 0x01 write, as the vendor library sends it
+            time.sleep(1.0)
+            assert robot.rider_read_pitch() != 0
+            robot.rider_move_x(0)  # encodes as 0x7F: the firmware's deadband stops the robot
+            robot.rider_turn(90)
+            time.sleep(1.0)
+            roll = robot.rider_read_roll()
+            assert abs(roll) < 5
+        finally:
+            robot.rider_turn(0)
+            robot.ser.close()
