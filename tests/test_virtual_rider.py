@@ -110,3 +110,25 @@ def test_big_push_falls_and_action_255_stands_up(board, rider):
     tail = run(rider, 2.0, lambda fb: (fb.status, fb.pitch))
     assert all(status == 1 for status, _ in tail)
     assert max(abs(pitch) for _, pitch in tail) < 3 * DEG
+
+
+@pytest.mark.parametrize("scene", ["flat", "slope", "rough"])
+def test_every_scene_loads_and_balances(scene):
+    board = VirtualRider(scene, seed=5)
+    rider = Rider(SimLink(board))
+    rider.set_feedback(True)
+    rider.set_speed(0.3)
+    statuses = run(rider, 4.0, lambda fb: fb.status)
+    assert all(s == 1 for s in statuses)
+    assert board.physics.data.qpos[0] > 0.8  # drove off (on the slope: up the ramp)
+
+
+def test_same_seed_same_run():
+    def trajectory():
+        board = VirtualRider("rough", seed=9)
+        rider = Rider(SimLink(board))
+        rider.set_feedback(True)
+        rider.set_speed(0.2)
+        return run(rider, 1.0, lambda fb: (fb.pitch, fb.odometer))
+
+    assert trajectory() == trajectory()
