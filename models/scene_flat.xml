@@ -13,7 +13,10 @@
   <include file="rider.xml"/>
   <worldbody>
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>
-    <geom name="floor" type="plane" size="10 10 0.1" material="floor" friction="1.0 0.005 0.0001"/>
+    <!-- The floor hangs on a mocap body so that an episode can tilt it (slope randomization). -->
+    <body name="ground" mocap="true">
+      <geom name="floor" type="plane" size="10 10 0.1" material="floor" friction="1.0 0.005 0.0001"/>
+    </body>
     <camera name="follow" mode="trackcom" pos="0.6 -0.6 0.35" xyaxes="0.707 0.707 0 -0.25 0.25 0.93"/>
   </worldbody>
 </mujoco>

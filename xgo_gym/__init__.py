@@ -20,7 +20,10 @@ from xgo_gym.errors import (
 
 __version__ = "0.1.0"
 
+from xgo_gym.envs import ENV_IDS  # noqa: E402 - registers the environments with Gymnasium
+
 __all__ = [
+    "ENV_IDS",
     "LinkDisconnectedError",
     "LinkError",
     "PortBusyError",

@@ -103,5 +103,10 @@ class SimLink(Link):
                 return b""
             board.tick()
 
+    def clear(self) -> None:
+        """Drop bytes still on their way in either direction (a fresh start of the line)."""
+        self._to_board.clear()
+        self._from_board.clear()
+
     def close(self) -> None:
         self._open = False

@@ -13,8 +13,8 @@ import mujoco
 import numpy as np
 
 from xgo_gym.errors import XgoError
+from xgo_gym.sim import SCENES
 
-SCENES = ("flat", "slope", "rough")
 
 #: Wheel radius, m (55 mm wheels: an estimate, the diameter is not published).
 WHEEL_RADIUS = 0.0275

@@ -77,6 +77,10 @@ class RiderPhysics:
         self._wheel_ids = [int(m.body(n).id) for n in ("left_wheel", "right_wheel")]
         self.led_geom_ids = tuple(int(m.geom(f"led_{i}").id) for i in range(1, 5))
         self.nominal_body_mass = np.array(m.body_mass)
+        self.nominal_body_inertia = np.array(m.body_inertia)
+        ground = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "ground"))
+        self._ground_mocap = int(m.body_mocapid[ground]) if ground >= 0 else -1
+        self._ground_quat = (1.0, 0.0, 0.0, 0.0)
         self.nominal_body_ipos = np.array(m.body_ipos)
         self.nominal_friction = np.array(m.geom_friction)
         self.stand(LEG_TRAVEL / 2)
@@ -87,6 +91,8 @@ class RiderPhysics:
         """Put the robot upright on the ground at (x, y) facing ``yaw``, legs at ``leg_extension``."""
         d = self.data
         mujoco.mj_resetData(self.model, d)
+        if self._ground_mocap >= 0:
+            d.mocap_quat[self._ground_mocap] = self._ground_quat
         d.qpos[0:7] = (x, y, 0.0, math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
         d.qpos[self._qpos_left_leg] = leg_extension
         d.qpos[self._qpos_right_leg] = leg_extension
@@ -155,7 +161,7 @@ class RiderPhysics:
 
     def push(self, impulse_x: float, impulse_y: float = 0.0) -> None:
         """Apply a horizontal impulse (N s) to the chassis, as an instant change of its velocity."""
-        mass = float(self.model.body_subtreemass[self.chassis_id])
+        mass = float(self.model.body_mass.sum())
         self.data.qvel[0] += impulse_x / mass
         self.data.qvel[1] += impulse_y / mass
 
@@ -171,6 +177,42 @@ class RiderPhysics:
         r, g, b = (c / 255.0 for c in rgb)
         lit = max(r, g, b) > 0
         self.model.geom_rgba[self.led_geom_ids[index]] = (r, g, b, 1.0) if lit else (0.05, 0.05, 0.05, 1.0)
+
+    # ------------------------------------------------------------------ randomization
+
+    def set_mass(self, scale: float = 1.0, payload: float = 0.0, com_offset_x: float = 0.0) -> None:
+        """Scale the chassis mass, add a payload on its top and shift its centre of mass forward.
+
+        Inertia scales with the mass; the payload (a point mass 3 cm above the chassis centre)
+        raises the centre of mass. Everything is relative to the model as loaded.
+        """
+        m, body = self.model, self.chassis_id
+        base = self.nominal_body_mass[body] * scale
+        total = base + payload
+        ipos = self.nominal_body_ipos[body].copy()
+        ipos[0] += com_offset_x
+        ipos[2] = (base * ipos[2] + payload * 0.03) / total
+        m.body_mass[body] = total
+        m.body_ipos[body] = ipos
+        m.body_inertia[body] = self.nominal_body_inertia[body] * (total / self.nominal_body_mass[body])
+
+    def set_friction(self, scale: float = 1.0) -> None:
+        """Scale the sliding friction of every geom relative to the model as loaded."""
+        self.model.geom_friction[:, 0] = self.nominal_friction[:, 0] * scale
+
+    def set_slope(self, angle: float, heading: float = 0.0) -> None:
+        """Tilt the floor by ``angle`` (rad), rising along ``heading``; takes effect at :meth:`stand`.
+
+        Only scenes whose floor hangs on a mocap body named ``ground`` (the flat scene) can tilt.
+        """
+        if self._ground_mocap < 0:
+            if angle:
+                raise XgoError(f"the {self.scene!r} scene's ground cannot be tilted")
+            return
+        # Rotation about the horizontal axis perpendicular to the heading: uphill ahead.
+        half = -angle / 2.0
+        axis = (-math.sin(heading), math.cos(heading), 0.0)
+        self._ground_quat = (math.cos(half), *(math.sin(half) * a for a in axis))
 
     # ------------------------------------------------------------------ model facts
 

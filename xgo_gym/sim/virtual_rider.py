@@ -212,6 +212,9 @@ class VirtualRider:
         # The servo bus runs at the slow-loop rate: the delay is a whole number of its periods.
         self._servo_delay_periods = max(0, round(servo_delay / (self.tick_time * TICKS_PER_FEEDBACK)))
         self.motor_strength = float(motor_strength)
+        """Scales the hub motors' torque limit (a weaker or stronger robot)."""
+        self.gain_scale = 1.0
+        """Scales the balance controller's gains (a differently tuned firmware)."""
         self.sensor_noise = sensor_noise
         self._rng = np.random.default_rng(seed)
         self._noise_block: list[list[float]] = []
@@ -445,6 +448,13 @@ class VirtualRider:
         """Register 0x01, 0-100."""
         return max(0, min(100, round(self.charge * 100.0)))
 
+    def seed_noise(self, seed: int | None, noise: SensorNoise | None = DEFAULT_SENSOR_NOISE) -> None:
+        """Restart the sensor noise from ``seed``, at the given level (``None``: no noise)."""
+        self._rng = np.random.default_rng(seed)
+        self.sensor_noise = noise
+        self._noise_block = []
+        self._noise_index = 0
+
     def _next_noise(self) -> list[float]:
         if self._noise_index >= len(self._noise_block):
             noise = self.sensor_noise
@@ -558,12 +568,12 @@ class VirtualRider:
 
         # Gains scheduled on the current leg extension (linear between the two designs).
         extension = 0.5 * (now.legs[0] + now.legs[1])
-        kl, ks = self._k_low, self._k_slope
+        kl, ks, scale = self._k_low, self._k_slope, self.gain_scale
         self.controller.k = (
-            kl[0] + ks[0] * extension,
-            kl[1] + ks[1] * extension,
-            kl[2] + ks[2] * extension,
-            kl[3] + ks[3] * extension,
+            scale * (kl[0] + ks[0] * extension),
+            scale * (kl[1] + ks[1] * extension),
+            scale * (kl[2] + ks[2] * extension),
+            scale * (kl[3] + ks[3] * extension),
         )
 
         # Legs: height from the set-point, roll from the difference between the legs.

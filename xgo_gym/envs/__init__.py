@@ -1,0 +1,47 @@
+"""Gymnasium environments of the XGO Rider, registered from the task files in ``envs/``.
+
+``import xgo_gym`` registers, for each task file, its id (``XGO/RiderBalance-v0``, ...) on the
+simulator by default, and a hardware twin (``XGO/RiderBalanceSerial-v0``, ...) registered as
+nondeterministic with Gymnasium's passive checker off, which needs ``port=...``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from xgo_gym.envs.tasks import load_task, task_files
+
+ENTRY_POINT = "xgo_gym.envs.rider_env:RiderEnv"
+
+
+def serial_id(task_id: str) -> str:
+    """The hardware twin of an id: ``XGO/RiderBalance-v0`` -> ``XGO/RiderBalanceSerial-v0``."""
+    name, _, version = task_id.rpartition("-")
+    return f"{name}Serial-{version}"
+
+
+def register_envs() -> list[str]:
+    """Register every task of the catalogue (idempotent); returns the simulation ids."""
+    ids = []
+    for path in task_files():
+        spec = load_task(path)
+        if spec.id not in gym.registry:
+            gym.register(
+                id=spec.id,
+                entry_point=ENTRY_POINT,
+                kwargs={"task": spec.name},
+                max_episode_steps=spec.max_episode_steps,
+            )
+            gym.register(
+                id=serial_id(spec.id),
+                entry_point=ENTRY_POINT,
+                kwargs={"task": spec.name, "backend": "serial"},
+                max_episode_steps=spec.max_episode_steps,
+                nondeterministic=True,
+                disable_env_checker=True,
+            )
+        ids.append(spec.id)
+    return ids
+
+
+ENV_IDS = register_envs()

@@ -1,0 +1,232 @@
+"""What stands behind an environment: the virtual Rider in-process, or a robot on a serial port.
+
+A backend opens a :class:`~xgo_gym.rider.Rider` client and does what only it can: put the robot
+into an initial state, disturb it, report simulator-only truth, render. The environment talks to
+the robot only through the client, so the same code runs on both backends.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from xgo_gym.errors import XgoError
+from xgo_gym.link.base import DEFAULT_BAUDRATE
+from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.registers import RiderStatus
+from xgo_gym.rider import Rider
+from xgo_gym.sim.virtual_rider import DEFAULT_SENSOR_NOISE, SensorNoise, VirtualRider
+
+DEG = math.pi / 180.0
+
+
+class RobotNotReadyError(XgoError):
+    """The real robot did not report the balancing state in time."""
+
+
+def _uniform(rng: np.random.Generator, span: tuple[float, float] | None, nominal: float) -> float:
+    if span is None:
+        return nominal
+    lo, hi = span
+    return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
+
+
+class SimBackend:
+    """The virtual Rider, in-process, stepped in simulated time.
+
+    Args:
+        scene: the MuJoCo scene.
+        wire_time: charge each byte its time on a 115200-baud line.
+        render_size: (width, height) of ``rgb_array`` frames.
+        camera: the camera ``rgb_array`` renders from.
+    """
+
+    deterministic = True
+
+    def __init__(
+        self,
+        scene: str = "flat",
+        *,
+        wire_time: bool = False,
+        render_size: tuple[int, int] = (480, 360),
+        camera: str = "follow",
+    ) -> None:
+        self.scene = scene
+        self.wire_time = wire_time
+        self.render_size = render_size
+        self.camera = camera
+        self.board: VirtualRider | None = None
+        self.link: SimLink | None = None
+        self.rider: Rider | None = None
+        self._renderer = None
+        self._viewer = None
+        self._push_probability = 0.0
+        self._push_impulse: tuple[float, float] | None = None
+
+    def open(self) -> Rider:
+        """Create the virtual Rider and a client over a SimLink."""
+        if self.rider is None:
+            self.board = VirtualRider(self.scene, seed=0)
+            self.link = SimLink(self.board, wire_time=self.wire_time)
+            self.rider = Rider(self.link)
+        return self.rider
+
+    def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
+        """Randomize the robot and the world as declared, and power the board on anew."""
+        board, physics, link = self.board, self.board.physics, self.link
+        r = randomization
+        physics.set_mass(
+            scale=_uniform(rng, r.get("body_mass_scale"), 1.0),
+            payload=_uniform(rng, r.get("payload_mass"), 0.0),
+            com_offset_x=_uniform(rng, r.get("com_offset_x"), 0.0),
+        )
+        physics.set_friction(_uniform(rng, r.get("friction_scale"), 1.0))
+        board.motor_strength = _uniform(rng, r.get("motor_strength_scale"), 1.0)
+        board.gain_scale = _uniform(rng, r.get("gain_scale"), 1.0)
+        link.latency = _uniform(rng, r.get("latency"), 0.0)
+        noise_scale = _uniform(rng, r.get("sensor_noise_scale"), 1.0)
+        nominal = DEFAULT_SENSOR_NOISE
+        board.seed_noise(
+            int(rng.integers(2**63)),
+            SensorNoise(nominal.gyro * noise_scale, nominal.accel * noise_scale, nominal.attitude * noise_scale),
+        )
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        slope = _uniform(rng, r.get("slope_deg"), 0.0) * DEG if self.scene == "flat" else 0.0
+        physics.set_slope(slope, heading=yaw)
+        link.clear()
+        board.reset(
+            yaw=yaw,
+            velocity=_uniform(rng, r.get("initial_speed"), 0.0),
+            pitch_rate=_uniform(rng, r.get("initial_pitch_rate"), 0.0),
+        )
+        self._push_probability = float(r.get("push_probability", 0.0))
+        self._push_impulse = r.get("push_impulse")
+        self.rider.parser.reset()
+        self.rider.set_feedback(True)
+
+    def disturb(self, rng: np.random.Generator) -> float:
+        """Maybe push the robot (as randomized); returns the impulse applied, N s."""
+        if self._push_probability <= 0.0 or self._push_impulse is None:
+            return 0.0
+        if rng.random() >= self._push_probability:
+            return 0.0
+        impulse = _uniform(rng, self._push_impulse, 0.0)
+        direction = float(rng.uniform(-math.pi, math.pi))
+        self.board.physics.push(impulse * math.cos(direction), impulse * math.sin(direction))
+        return impulse
+
+    def truth(self) -> dict[str, float]:
+        """Simulator-only state, for ``info``: never part of an observation."""
+        data = self.board.physics.data
+        w, _, _, z = data.qpos[3:7]
+        heading = 2.0 * math.atan2(z, w)
+        vx, vy = float(data.qvel[0]), float(data.qvel[1])
+        return {
+            "x_position": float(data.qpos[0]),
+            "y_position": float(data.qpos[1]),
+            "z_position": float(data.qpos[2]),
+            "forward_velocity": vx * math.cos(heading) + vy * math.sin(heading),
+            "yaw_rate": float(data.qvel[5]),
+            "sim_time": float(data.time),
+        }
+
+    def render(self, mode: str):
+        """An RGB frame (``rgb_array``) or a viewer window update (``human``)."""
+        physics = self.board.physics
+        if mode == "rgb_array":
+            if self._renderer is None:
+                import mujoco
+
+                width, height = self.render_size
+                self._renderer = mujoco.Renderer(physics.model, height=height, width=width)
+            self._renderer.update_scene(physics.data, camera=self.camera)
+            return self._renderer.render()
+        if mode == "human":
+            if self._viewer is None:
+                import mujoco.viewer
+
+                self._viewer = mujoco.viewer.launch_passive(physics.model, physics.data)
+            self._viewer.sync()
+            return None
+        raise XgoError(f"unknown render mode {mode!r}")
+
+    def close(self) -> None:
+        """Release the renderer, the viewer and the client."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        if self.rider is not None:
+            self.rider.close()
+            self.rider = None
+
+
+class SerialBackend:
+    """A real Rider (or anything that speaks its protocol) behind a serial port or URL.
+
+    Args:
+        port: device path or pyserial URL.
+        baudrate: line speed.
+        ready_timeout: how long :meth:`reset` waits for the robot to report balancing, s.
+    """
+
+    deterministic = False
+
+    def __init__(self, port: str, baudrate: int = DEFAULT_BAUDRATE, ready_timeout: float = 10.0) -> None:
+        if not port:
+            raise XgoError('backend="serial" needs a port, e.g. port="/dev/ttyAMA0"')
+        self.port = port
+        self.baudrate = baudrate
+        self.ready_timeout = ready_timeout
+        self.rider: Rider | None = None
+
+    def open(self) -> Rider:
+        """Open the port (exclusively) and create the client; sends nothing."""
+        if self.rider is None:
+            self.rider = Rider.open(self.port, self.baudrate)
+        return self.rider
+
+    def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
+        """No teleporting: stop, wait until the robot balances, zero heading and odometer."""
+        rider = self.rider
+        rider.stop()
+        deadline = time.monotonic() + self.ready_timeout
+        while True:
+            status = rider.read_status()
+            if status == RiderStatus.BALANCING:
+                break
+            if time.monotonic() > deadline:
+                raise RobotNotReadyError(
+                    f"the robot on {self.port} reports status 0x{status:02X}, not balancing, after "
+                    f"{self.ready_timeout:g} s: stand it up (by hand, or action 255) and reset again"
+                )
+            time.sleep(0.1)
+        rider.set_origin()
+        rider.set_feedback(True)
+
+    def disturb(self, rng: np.random.Generator) -> float:
+        """Nothing: the real world disturbs the robot by itself."""
+        return 0.0
+
+    def truth(self) -> dict[str, float]:
+        """Nothing: a real robot has no simulator truth."""
+        return {}
+
+    def render(self, mode: str):
+        """A real robot is not rendered."""
+        raise XgoError("rendering needs the simulator backend; a real robot is filmed, not rendered")
+
+    def close(self) -> None:
+        """Stop the robot and release the port."""
+        if self.rider is not None:
+            try:
+                if self.rider.link.is_open:
+                    self.rider.stop()
+            finally:
+                self.rider.close()
+                self.rider = None

@@ -1,0 +1,82 @@
+"""Reward terms: named functions of what the robot reports, weighted by the task files.
+
+Every term reads only :class:`RewardInputs`, which the environment builds from decoded feedback,
+the command and the actions, so that a reward means the same in simulation and on hardware.
+Tracking terms are multiplied by an uprightness gate, ``exp(-(tilt / upright_gate_sigma)^2)``, so
+that a policy earns nothing for tracking while falling over.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+
+@dataclass(slots=True)
+class RewardInputs:
+    """What one step's reward may depend on (SI units)."""
+
+    pitch: float
+    roll: float
+    speed: float
+    """Forward speed from the wheel encoders and the gyroscope, m/s."""
+    yaw_rate: float
+    odometer: float
+    """Distance travelled since the episode started, m."""
+    command_speed: float
+    command_yaw_rate: float
+    action: tuple[float, ...]
+    previous_action: tuple[float, ...]
+    upright_gate: float
+    """``exp(-(tilt / upright_gate_sigma)^2)``, with tilt the larger of |pitch| and |roll|."""
+
+
+@dataclass(frozen=True)
+class RewardFunction:
+    """A reward term and the names of the parameters its task-file entry must give."""
+
+    function: Callable[..., float]
+    params: tuple[str, ...]
+
+
+def alive(r: RewardInputs) -> float:
+    """1 for every step the robot has not fallen."""
+    return 1.0
+
+
+def upright(r: RewardInputs, sigma: float) -> float:
+    """``exp(-(pitch^2 + roll^2) / sigma^2)``: 1 standing straight, falls off with tilt."""
+    return math.exp(-(r.pitch * r.pitch + r.roll * r.roll) / (sigma * sigma))
+
+
+def hold_position(r: RewardInputs, sigma: float) -> float:
+    """Gated ``exp(-(odometer / sigma)^2)``: stay where the episode started."""
+    return r.upright_gate * math.exp(-(r.odometer * r.odometer) / (sigma * sigma))
+
+
+def track_speed(r: RewardInputs, sigma: float) -> float:
+    """Gated ``exp(-((speed - command) / sigma)^2)``."""
+    error = r.speed - r.command_speed
+    return r.upright_gate * math.exp(-(error * error) / (sigma * sigma))
+
+
+def track_yaw_rate(r: RewardInputs, sigma: float) -> float:
+    """Gated ``exp(-((yaw rate - command) / sigma)^2)``."""
+    error = r.yaw_rate - r.command_yaw_rate
+    return r.upright_gate * math.exp(-(error * error) / (sigma * sigma))
+
+
+def action_rate(r: RewardInputs) -> float:
+    """``-|action - previous action|^2``: a penalty on jerky set-points."""
+    return -sum((a - b) * (a - b) for a, b in zip(r.action, r.previous_action))
+
+
+REWARD_TERMS: dict[str, RewardFunction] = {
+    "alive": RewardFunction(alive, ()),
+    "upright": RewardFunction(upright, ("sigma",)),
+    "hold_position": RewardFunction(hold_position, ("sigma",)),
+    "track_speed": RewardFunction(track_speed, ("sigma",)),
+    "track_yaw_rate": RewardFunction(track_yaw_rate, ("sigma",)),
+    "action_rate": RewardFunction(action_rate, ()),
+}

@@ -1,0 +1,266 @@
+"""Task files: the declarative catalogue in the top-level ``envs/`` folder.
+
+One TOML file per environment id. Adding a task mostly means adding a file; reward terms are the
+named functions of :mod:`xgo_gym.envs.rewards`. The keys, all required unless a default is given:
+
+``id`` (str), ``description`` (str), ``max_episode_steps`` (int), ``scene`` (``flat``, ``slope`` or
+``rough``).
+
+``[action]``: ``max_speed`` (m/s at action[0] = +1), ``max_yaw_rate`` (rad/s at action[1] = +1),
+``height_range`` ([m, m], the height register's nominal scale at action[2] = -1 and +1),
+``max_change`` (largest change of any action component per step, in action units).
+
+``[command]``: ``speed_range`` and ``yaw_rate_range`` ([lo, hi] in m/s and rad/s, drawn
+uniformly), ``resample_seconds`` ([lo, hi]: how long each command holds).
+
+``[termination]``: ``max_tilt`` (rad of pitch or roll beyond which the episode ends).
+
+``[rewards]``: ``upright_gate_sigma`` (rad), then one table per term, ``name = { weight = w, ... }``
+with the term's parameters.
+
+``[randomization]``: ranges ``[lo, hi]`` drawn uniformly at every reset (``body_mass_scale``,
+``payload_mass``, ``com_offset_x``, ``friction_scale``, ``motor_strength_scale``, ``gain_scale``,
+``latency``, ``sensor_noise_scale``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
+``initial_pitch_rate``) and ``push_probability`` (per step). All optional; absent means nominal.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from xgo_gym.errors import XgoError
+from xgo_gym.protocol.registers import HEIGHT_RANGE, MAX_SPEED, MAX_YAW_RATE
+from xgo_gym.sim import SCENES
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+
+class TaskFileError(XgoError, ValueError):
+    """A task file is missing, is not valid TOML, or breaks the schema."""
+
+
+RANDOMIZATION_RANGES = (
+    "body_mass_scale",
+    "payload_mass",
+    "com_offset_x",
+    "friction_scale",
+    "motor_strength_scale",
+    "gain_scale",
+    "latency",
+    "sensor_noise_scale",
+    "slope_deg",
+    "push_impulse",
+    "initial_speed",
+    "initial_pitch_rate",
+)
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    """How an action in [-1, 1]^3 maps to set-points."""
+
+    max_speed: float
+    max_yaw_rate: float
+    height_range: tuple[float, float]
+    max_change: float
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    """The commands a task asks the policy to track."""
+
+    speed_range: tuple[float, float]
+    yaw_rate_range: tuple[float, float]
+    resample_seconds: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class RewardTerm:
+    """One weighted term: a function of :mod:`xgo_gym.envs.rewards` and its parameters."""
+
+    name: str
+    weight: float
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A parsed, validated task file."""
+
+    id: str
+    description: str
+    max_episode_steps: int
+    scene: str
+    action: ActionSpec
+    command: CommandSpec
+    max_tilt: float
+    upright_gate_sigma: float
+    rewards: tuple[RewardTerm, ...]
+    randomization: dict[str, Any]
+    path: str = ""
+
+    @property
+    def name(self) -> str:
+        """The file's stem, e.g. ``rider_balance_v0``."""
+        return Path(self.path).stem
+
+
+def task_dir():
+    """The installed task catalogue (the ``envs/`` folder of the checkout)."""
+    return resources.files("xgo_gym.tasks")
+
+
+def task_files() -> list[Path]:
+    """Every task file of the catalogue, sorted."""
+    return sorted(Path(str(p)) for p in task_dir().iterdir() if str(p).endswith(".toml"))
+
+
+def load_task(name_or_path: str | Path) -> TaskSpec:
+    """Load a task by catalogue name (``"rider_balance_v0"``) or by path to a TOML file."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = Path(str(task_dir() / f"{name_or_path}.toml"))
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        known = ", ".join(p.stem for p in task_files())
+        raise TaskFileError(f"task file not found: {path} (catalogue: {known})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise TaskFileError(f"{path} is not valid TOML: {exc}") from None
+    return parse_task(data, str(path))
+
+
+class _Reader:
+    """Typed access to one table of a task file, with errors that name the file and key."""
+
+    def __init__(self, table: Any, where: str, path: str) -> None:
+        if not isinstance(table, dict):
+            raise TaskFileError(f"{path}: [{where}] must be a table")
+        self.table, self.where, self.path = dict(table), where, path
+
+    def _fail(self, key: str, message: str) -> TaskFileError:
+        prefix = f"{self.where}." if self.where else ""
+        return TaskFileError(f"{self.path}: {prefix}{key} {message}")
+
+    def take(self, key: str, default: Any = ...) -> Any:
+        if key not in self.table:
+            if default is ...:
+                raise self._fail(key, "is missing")
+            return default
+        return self.table.pop(key)
+
+    def number(self, key: str, low: float = -math.inf, high: float = math.inf, default: Any = ...) -> float:
+        value = self.take(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise self._fail(key, f"must be a number, got {value!r}")
+        if not low <= value <= high:
+            raise self._fail(key, f"must be in [{low:g}, {high:g}], got {value!r}")
+        return float(value)
+
+    def span(self, key: str, low: float = -math.inf, high: float = math.inf, default: Any = ...) -> tuple:
+        value = self.take(key, default)
+        if (
+            not isinstance(value, (list, tuple))
+            or len(value) != 2
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        ):
+            raise self._fail(key, f"must be [low, high], got {value!r}")
+        lo, hi = float(value[0]), float(value[1])
+        if not (math.isfinite(lo) and math.isfinite(hi) and low <= lo <= hi <= high):
+            raise self._fail(key, f"must satisfy {low:g} <= low <= high <= {high:g}, got {value!r}")
+        return (lo, hi)
+
+    def done(self) -> None:
+        if self.table:
+            raise self._fail(", ".join(sorted(self.table)), "unknown key(s)")
+
+
+def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
+    """Validate a task file's content; every problem is a :class:`TaskFileError`."""
+    from xgo_gym.envs.rewards import REWARD_TERMS
+
+    top = _Reader(data, "", path)
+    task_id = top.take("id")
+    if not isinstance(task_id, str) or "/" not in task_id or not task_id.split("-")[-1].startswith("v"):
+        raise TaskFileError(f"{path}: id must look like 'XGO/Name-vN', got {task_id!r}")
+    description = str(top.take("description", ""))
+    steps = top.number("max_episode_steps", 1, 10**7)
+    if steps != int(steps):
+        raise TaskFileError(f"{path}: max_episode_steps must be an integer")
+    scene = top.take("scene", "flat")
+    if scene not in SCENES:
+        raise TaskFileError(f"{path}: scene must be one of {SCENES}, got {scene!r}")
+
+    action = _Reader(top.take("action"), "action", path)
+    action_spec = ActionSpec(
+        max_speed=action.number("max_speed", 0.0, MAX_SPEED),
+        max_yaw_rate=action.number("max_yaw_rate", 0.0, MAX_YAW_RATE),
+        height_range=action.span("height_range", *HEIGHT_RANGE),
+        max_change=action.number("max_change", 1e-6, 2.0),
+    )
+    action.done()
+
+    command = _Reader(top.take("command"), "command", path)
+    command_spec = CommandSpec(
+        speed_range=command.span("speed_range", -action_spec.max_speed, action_spec.max_speed),
+        yaw_rate_range=command.span("yaw_rate_range", -action_spec.max_yaw_rate, action_spec.max_yaw_rate),
+        resample_seconds=command.span("resample_seconds", 0.02, 1e6),
+    )
+    command.done()
+
+    termination = _Reader(top.take("termination"), "termination", path)
+    max_tilt = termination.number("max_tilt", 0.01, math.pi / 2)
+    termination.done()
+
+    rewards = _Reader(top.take("rewards"), "rewards", path)
+    gate = rewards.number("upright_gate_sigma", 1e-3, 10.0)
+    terms = []
+    for name in list(rewards.table):
+        if name not in REWARD_TERMS:
+            raise TaskFileError(
+                f"{path}: rewards.{name} is not a reward term; known: {', '.join(sorted(REWARD_TERMS))}"
+            )
+        term = _Reader(rewards.take(name), f"rewards.{name}", path)
+        weight = term.number("weight")
+        params = {key: term.number(key) for key in list(term.table)}
+        expected = REWARD_TERMS[name].params
+        if set(params) != set(expected):
+            raise TaskFileError(
+                f"{path}: rewards.{name} takes parameters {sorted(expected) or 'none'}, got {sorted(params)}"
+            )
+        terms.append(RewardTerm(name, weight, params))
+    if not terms:
+        raise TaskFileError(f"{path}: [rewards] declares no term")
+
+    randomization_table = _Reader(top.take("randomization", {}), "randomization", path)
+    randomization: dict[str, Any] = {}
+    for key in RANDOMIZATION_RANGES:
+        if key in randomization_table.table:
+            randomization[key] = randomization_table.span(key)
+    if "push_probability" in randomization_table.table:
+        randomization["push_probability"] = randomization_table.number("push_probability", 0.0, 1.0)
+    randomization_table.done()
+    top.done()
+    return TaskSpec(
+        id=task_id,
+        description=description,
+        max_episode_steps=int(steps),
+        scene=scene,
+        action=action_spec,
+        command=command_spec,
+        max_tilt=max_tilt,
+        upright_gate_sigma=gate,
+        rewards=tuple(terms),
+        randomization=randomization,
+        path=path,
+    )
