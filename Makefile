@@ -6,9 +6,14 @@ STAMP := $(VENV)/.installed
 
 .PHONY: test install clean
 
+# The CPU build of torch, pinned: a bare torch requirement would pull a CUDA build of several GB.
+TORCH := torch==2.13.0
+
 $(STAMP): pyproject.toml
+	@ldconfig -p | grep -q 'libEGL.so.1' || { apt-get update -qq && apt-get install -y -qq libegl1 libegl-mesa0; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet '$(TORCH)'
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
@@ -16,7 +21,7 @@ install: $(STAMP)
 
 ## test: create .venv if needed, install the project with its test extras, run the test suite
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	MUJOCO_GL=egl $(BIN)/python -m pytest
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

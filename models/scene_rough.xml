@@ -14,7 +14,7 @@
   </asset>
   <include file="rider.xml"/>
   <worldbody>
-    <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>
+    <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true" castshadow="false"/>
     <geom name="floor" type="hfield" hfield="terrain" material="terrain" friction="1.0 0.005 0.0001"/>
     <camera name="follow" mode="trackcom" pos="0.6 -0.6 0.35" xyaxes="0.707 0.707 0 -0.25 0.25 0.93"/>
   </worldbody>

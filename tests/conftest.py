@@ -1,7 +1,12 @@
 """Shared fixtures."""
 
-import pytest
-from fakes import FakeBoard, Script
+import os
+
+# Headless rendering: must be chosen before MuJoCo's GL context is first created.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+from fakes import FakeBoard, Script  # noqa: E402
 
 
 @pytest.fixture

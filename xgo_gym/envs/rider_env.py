@@ -192,7 +192,7 @@ class RiderEnv(gym.Env):
         high = np.concatenate([np.full(size, hi) for _, size, _, hi in OBSERVATION_FIELDS])
         self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-        self._obs_low, self._obs_high = low, high
+        self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
 
         action = self.task.action
         self._height_mid = 0.5 * (action.height_range[0] + action.height_range[1])
@@ -201,7 +201,6 @@ class RiderEnv(gym.Env):
             (term.name, term.weight, REWARD_TERMS[term.name].function, term.params) for term in self.task.rewards
         ]
         self.rider = None
-        self._observation = np.zeros(self.observation_space.shape, dtype=np.float64)
         self._previous_action = (0.0, 0.0, 0.0)
         self._command = (0.0, 0.0)
         self._command_steps_left = 0
@@ -360,8 +359,7 @@ class RiderEnv(gym.Env):
         )
 
     def _observe(self, fb: Feedback) -> np.ndarray:
-        obs = self._observation
-        obs[:] = (
+        values = (
             fb.pitch, fb.roll,
             fb.gyro_x, fb.gyro_y, fb.gyro_z,
             fb.accel_x, fb.accel_y, fb.accel_z,
@@ -371,6 +369,9 @@ class RiderEnv(gym.Env):
             self._command[0], self._command[1],
             *self._previous_action,
         )
-        np.nan_to_num(obs, copy=False, nan=0.0)
+        obs = np.array(values, dtype=np.float32)
+        total = sum(values)
+        if total != total:  # a NaN somewhere: a field the feedback source does not report
+            np.nan_to_num(obs, copy=False, nan=0.0)
         np.clip(obs, self._obs_low, self._obs_high, out=obs)
-        return obs.astype(np.float32)
+        return obs

@@ -90,16 +90,26 @@ class SimLink(Link):
     def read(self, timeout: float) -> bytes:
         self._check_open()
         board = self.board
+        if not (self.wire_time or self.latency or self._to_board or self._from_board):
+            # Nothing in flight and no delays to model: tick until the board says something.
+            deadline = board.time + max(0.0, timeout)
+            output = board.output
+            while not output:
+                if board.time >= deadline:
+                    return b""
+                board.tick()
+            return board.take_output()
         deadline = board.time + max(0.0, timeout)
         from_board = self._from_board
         while True:
             self._deliver()
-            if from_board and from_board[0][0] <= board.time:
+            now = board.time
+            if from_board and from_board[0][0] <= now:
                 chunks = []
-                while from_board and from_board[0][0] <= board.time:
+                while from_board and from_board[0][0] <= now:
                     chunks.append(from_board.popleft()[1])
                 return b"".join(chunks)
-            if board.time >= deadline:
+            if now >= deadline:
                 return b""
             board.tick()
 

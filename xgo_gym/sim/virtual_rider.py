@@ -302,7 +302,7 @@ class VirtualRider:
     @property
     def time(self) -> float:
         """Simulated time, s."""
-        return self.physics.time
+        return self._data.time
 
     def receive(self, data: bytes) -> None:
         """Bytes from the host: parse them and act on every complete frame."""
