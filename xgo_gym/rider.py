@@ -39,9 +39,14 @@ from xgo_gym.protocol.frames import (
     encode_write,
 )
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.codecs import LinearU8
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEFAULT_POSTURE,
+    HEIGHT_CODEC,
+    ROLL_CODEC,
+    SPEED_CODEC,
+    YAW_RATE_CODEC,
     LED_ADDRESSES,
     Access,
     Register,
@@ -100,6 +105,11 @@ class Rider:
         self.layout = layout
         self.parser = FrameParser()
         self.counters = RiderCounters()
+        # Every frame a one-byte set-point write can be, built once: writes are the hot path.
+        self._setpoint_frames = {
+            name: tuple(encode_write(BY_NAME[name].address, bytes((b,)), self.write_type) for b in range(256))
+            for name in ("speed", "yaw_rate", "height", "roll")
+        }
         self.latest_feedback: Feedback | None = None
         """The most recent feedback packet, or None before the first."""
         self.latest_feedback_time: float | None = None
@@ -135,21 +145,25 @@ class Rider:
         self.link.write(encode_write(addr, data, self.write_type))
         self.counters.writes += 1
 
+    def _set_point(self, name: str, codec: LinearU8, value: float) -> None:
+        self.link.write(self._setpoint_frames[name][codec.to_byte(value)])
+        self.counters.writes += 1
+
     def set_speed(self, speed: float) -> None:
         """Forward speed set-point in m/s (-1.5..1.5, forward positive)."""
-        self._write(BY_NAME["speed"], speed)
+        self._set_point("speed", SPEED_CODEC, speed)
 
     def set_yaw_rate(self, yaw_rate: float) -> None:
         """Yaw-rate set-point in rad/s (-2*pi..2*pi, left/counter-clockwise positive)."""
-        self._write(BY_NAME["yaw_rate"], yaw_rate)
+        self._set_point("yaw_rate", YAW_RATE_CODEC, yaw_rate)
 
     def set_height(self, height: float) -> None:
         """Body height set-point in m (0.060..0.120, the vendor's nominal scale)."""
-        self._write(BY_NAME["height"], height)
+        self._set_point("height", HEIGHT_CODEC, height)
 
     def set_roll(self, roll: float) -> None:
         """Body roll set-point in rad (-17..17 deg)."""
-        self._write(BY_NAME["roll"], roll)
+        self._set_point("roll", ROLL_CODEC, roll)
 
     def stop(self) -> None:
         """Neutral speed and yaw rate: the robot stands still, balancing."""

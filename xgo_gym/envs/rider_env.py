@@ -248,17 +248,19 @@ class RiderEnv(gym.Env):
         return observation, info
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (3,):
+        values = np.asarray(action, dtype=np.float64)
+        if values.shape != (3,):
             self._stop()
-            raise ValueError(f"action must have shape (3,), got {action.shape}")
-        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must have shape (3,), got {values.shape}")
+        values = values.tolist()
+        total = values[0] + values[1] + values[2]
+        if not math.isfinite(total) or total != total:
             self._stop()
-            raise ValueError(f"action must be finite, got {action.tolist()}: neutral set-points were sent")
+            raise ValueError(f"action must be finite, got {values}: neutral set-points were sent")
         limit = self.task.action.max_change
         previous = self._previous_action
         applied = tuple(
-            max(p - limit, min(p + limit, max(-1.0, min(1.0, a)))) for a, p in zip(action.tolist(), previous)
+            max(p - limit, min(p + limit, max(-1.0, min(1.0, a)))) for a, p in zip(values, previous)
         )
         self._send_action(applied)
         pushed = self.backend.disturb(self.np_random)

@@ -78,12 +78,13 @@ class SimLink(Link):
             self._to_board.append((self.board.time + delay, bytes(frame)))
 
     def _deliver(self) -> None:
-        now = self.board.time
+        board = self.board
+        now = board.time
         to_board = self._to_board
         while to_board and to_board[0][0] <= now:
-            self.board.receive(to_board.popleft()[1])
-        output = self.board.take_output()
-        if output:
+            board.receive(to_board.popleft()[1])
+        if board.output:
+            output = board.take_output()
             delay = len(output) * self.byte_time if self.wire_time else 0.0
             self._from_board.append((now + delay, output))
 

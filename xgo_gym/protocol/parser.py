@@ -72,6 +72,22 @@ class FrameParser:
         counters = self.counters
         counters.bytes_fed += len(data)
         buf = self._buffer
+        size = len(data)
+        if (
+            not buf
+            and size >= MIN_FRAME_LENGTH
+            and data[2] == size
+            and data[0] == 0x55
+            and data[1] == 0x00
+            and data[-2] == 0x00
+            and data[-1] == 0xAA
+            and size <= self.max_frame_length
+        ):
+            # The common case, one whole frame per read: the same checks, without the search.
+            payload = bytes(data[5:-3])
+            if data[-3] == checksum(size, data[3], data[4], payload):
+                counters.frames_ok += 1
+                return [Frame(data[3], data[4], payload)]
         buf += data
         frames: list[Frame] = []
         start = 0  # consumed prefix, deleted once at the end: one memmove per call
