@@ -32,7 +32,9 @@ def test_rgb_array_rendering_shows_the_robot_and_its_leds():
 def test_record_video_writes_a_file(tmp_path):
     pytest.importorskip("moviepy")
     env = gym.make("XGO/RiderBalance-v0", render_mode="rgb_array", width=160, height=120)
-    env = gym.wrappers.RecordVideo(env, str(tmp_path), episode_trigger=lambda episode: True, disable_logger=True)
+    env = gym.wrappers.RecordVideo(
+        env, str(tmp_path), episode_trigger=lambda episode: True, disable_logger=True
+    )
     env.reset(seed=0)
     for _ in range(20):
         env.step(np.zeros(3, dtype=np.float32))
@@ -65,17 +67,31 @@ def test_pip_install_then_gym_make_from_another_directory(tmp_path):
     python = venv / "bin" / "python"
     site = subprocess.run(
         [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-        check=True, capture_output=True, text=True,
+        check=True,
+        capture_output=True,
+        text=True,
     ).stdout.strip()
     # Dependencies come from the test environment; the project itself is installed for real.
     deps = subprocess.run(
         [sys.executable, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-        check=True, capture_output=True, text=True,
+        check=True,
+        capture_output=True,
+        text=True,
     ).stdout.strip()
     target = tmp_path / "installed"
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-         "--target", str(target), str(ROOT)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-build-isolation",
+            "--target",
+            str(target),
+            str(ROOT),
+        ],
         check=True,
     )
     Path(site, "deps.pth").write_text(f"{target}\n{deps}\n")
@@ -91,7 +107,9 @@ def test_pip_install_then_gym_make_from_another_directory(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    result = subprocess.run([str(python), "-c", script], cwd=elsewhere, capture_output=True, text=True, env=env)
+    result = subprocess.run(
+        [str(python), "-c", script], cwd=elsewhere, capture_output=True, text=True, env=env
+    )
     assert result.returncode == 0, result.stderr
     installed_from, shape = result.stdout.split()
     assert installed_from.startswith(str(target)) and shape == "(18,)"

@@ -114,9 +114,7 @@ def test_observation_elements_are_not_constant(env_id):
     observations, _, _ = rollout(env, seed=2, steps=400)  # longer than a command lasts
     spread = np.ptp(np.array(observations), axis=0)
     structure = env.unwrapped.observation_structure
-    constant = {
-        name for name, s in structure.items() if np.any(spread[s] == 0.0)
-    }
+    constant = {name for name, s in structure.items() if np.any(spread[s] == 0.0)}
     # The balance task commands standing still: its command is zero by design.
     allowed = {"command"} if env_id == "XGO/RiderBalance-v0" else set()
     assert constant <= allowed

@@ -22,11 +22,22 @@ from xgo_gym.protocol.registers import DEG
 
 def sample_feedback() -> Feedback:
     return Feedback(
-        battery=76, status=1, left_leg=10 * DEG, right_leg=-12 * DEG,
-        left_wheel_speed=360 * DEG, right_wheel_speed=350 * DEG,
-        roll=1.5 * DEG, pitch=-2.25 * DEG, yaw=45 * DEG,
-        accel_x=0.5, accel_y=-0.25, accel_z=9.81,
-        gyro_x=0.1, gyro_y=-0.2, gyro_z=0.3, odometer=1.234,
+        battery=76,
+        status=1,
+        left_leg=10 * DEG,
+        right_leg=-12 * DEG,
+        left_wheel_speed=360 * DEG,
+        right_wheel_speed=350 * DEG,
+        roll=1.5 * DEG,
+        pitch=-2.25 * DEG,
+        yaw=45 * DEG,
+        accel_x=0.5,
+        accel_y=-0.25,
+        accel_z=9.81,
+        gyro_x=0.1,
+        gyro_y=-0.2,
+        gyro_z=0.3,
+        odometer=1.234,
     )
 
 
@@ -116,8 +127,12 @@ def test_out_of_range_integer_field_is_a_protocol_error():
 def test_polled_feedback_uses_documented_registers_only():
     fb = feedback_from_registers(
         {
-            "battery": 90, "status": 1, "roll_angle": 0.01, "pitch_angle": -0.02,
-            "yaw_angle": 0.5, "imu": (0.0, 0.1, 9.8, 0.01, 0.02, 0.03),
+            "battery": 90,
+            "status": 1,
+            "roll_angle": 0.01,
+            "pitch_angle": -0.02,
+            "yaw_angle": 0.5,
+            "imu": (0.0, 0.1, 9.8, 0.01, 0.02, 0.03),
         }
     )
     assert fb.battery == 90 and fb.pitch == -0.02 and fb.gyro_z == 0.03

@@ -23,8 +23,34 @@ from xgo_gym.protocol.registers import (
 
 #: Every address of the vendor's "Double wheel foot memory table 2024-11", plus 0x36 (roll).
 VENDOR_TABLE = {
-    0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08, 0x0A, 0x13, 0x30, 0x32, 0x35, 0x39, 0x3E,
-    0x82, 0x61, 0x62, 0x63, 0x64, 0x65, 0x66, 0x67, 0x68, 0x69, 0x6A, 0x6B, 0x6C,
+    0x01,
+    0x02,
+    0x03,
+    0x04,
+    0x05,
+    0x06,
+    0x07,
+    0x08,
+    0x0A,
+    0x13,
+    0x30,
+    0x32,
+    0x35,
+    0x39,
+    0x3E,
+    0x82,
+    0x61,
+    0x62,
+    0x63,
+    0x64,
+    0x65,
+    0x66,
+    0x67,
+    0x68,
+    0x69,
+    0x6A,
+    0x6B,
+    0x6C,
 }
 
 
@@ -203,6 +229,14 @@ def test_decoding_checks_the_length():
 def test_access_of_every_register_is_read_or_write():
     readable = {r.name for r in REGISTERS if r.access is Access.READ}
     assert readable == {
-        "battery", "status", "firmware", "roll_angle", "pitch_angle", "yaw_angle", "imu",
-        "roll_angle_int16", "pitch_angle_int16", "yaw_angle_int16",
+        "battery",
+        "status",
+        "firmware",
+        "roll_angle",
+        "pitch_angle",
+        "yaw_angle",
+        "imu",
+        "roll_angle_int16",
+        "pitch_angle_int16",
+        "yaw_angle_int16",
     }

@@ -200,10 +200,24 @@ def test_explicit_calls_write_their_registers(board_factory):
 
 
 def test_feedback_stream_is_decoded_and_survives_reads(board_factory):
-    streamed = Feedback(battery=64, status=1, pitch=2.0 * DEG, odometer=0.5, left_leg=0.0,
-                        right_leg=0.0, left_wheel_speed=0.0, right_wheel_speed=0.0, roll=0.0,
-                        yaw=0.0, accel_x=0.0, accel_y=0.0, accel_z=9.8, gyro_x=0.0,
-                        gyro_y=0.0, gyro_z=0.0)
+    streamed = Feedback(
+        battery=64,
+        status=1,
+        pitch=2.0 * DEG,
+        odometer=0.5,
+        left_leg=0.0,
+        right_leg=0.0,
+        left_wheel_speed=0.0,
+        right_wheel_speed=0.0,
+        roll=0.0,
+        yaw=0.0,
+        accel_x=0.0,
+        accel_y=0.0,
+        accel_z=9.8,
+        gyro_x=0.0,
+        gyro_y=0.0,
+        gyro_z=0.0,
+    )
     board = board_factory(Script(registers=dict(REGISTERS), stream_feedback=streamed))
     with make_rider(board) as rider:
         feedback = rider.next_feedback(timeout=1.0)

@@ -73,14 +73,18 @@ def main() -> None:
     hopper_cost = statistics.median(time_env(hopper, hopper_action, args.steps) for _ in range(args.trials))
 
     print(f"{args.trials} trials of {args.steps} steps, medians (one env step = 20 ms simulated)")
-    print(f"{'env':24s} {'us/step':>8s} {'steps/s':>8s} {'physics us':>10s} {'of bound':>8s} {'vs Hopper':>9s}")
+    print(
+        f"{'env':24s} {'us/step':>8s} {'steps/s':>8s} {'physics us':>10s} {'of bound':>8s} {'vs Hopper':>9s}"
+    )
     for env_id, (cost, bound) in results.items():
         print(
             f"{env_id:24s} {cost * 1e6:8.1f} {1 / cost:8.0f} {bound * 1e6:10.1f} "
             f"{bound / cost:8.2f} {hopper_cost / cost:9.2f}"
         )
     print(f"{'Hopper-v5':24s} {hopper_cost * 1e6:8.1f} {1 / hopper_cost:8.0f}")
-    print("'of bound': physics-only cost / env cost (aim >= 0.7); 'vs Hopper': Hopper cost / env cost (aim > 1)")
+    print(
+        "'of bound': physics-only cost / env cost (aim >= 0.7); 'vs Hopper': Hopper cost / env cost (aim > 1)"
+    )
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from typing import Any
 
 from xgo_gym.errors import LinkError, ProtocolError, ReadTimeoutError, RegisterError
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
+from xgo_gym.protocol.codecs import LinearU8
 from xgo_gym.protocol.feedback import (
     DEFAULT_LAYOUT,
     POLLED_REGISTERS,
@@ -39,15 +40,14 @@ from xgo_gym.protocol.frames import (
     encode_write,
 )
 from xgo_gym.protocol.parser import FrameParser
-from xgo_gym.protocol.codecs import LinearU8
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEFAULT_POSTURE,
     HEIGHT_CODEC,
+    LED_ADDRESSES,
     ROLL_CODEC,
     SPEED_CODEC,
     YAW_RATE_CODEC,
-    LED_ADDRESSES,
     Access,
     Register,
     register,

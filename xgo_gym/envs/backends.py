@@ -91,7 +91,9 @@ class SimBackend:
         nominal = DEFAULT_SENSOR_NOISE
         board.seed_noise(
             int(rng.integers(2**63)),
-            SensorNoise(nominal.gyro * noise_scale, nominal.accel * noise_scale, nominal.attitude * noise_scale),
+            SensorNoise(
+                nominal.gyro * noise_scale, nominal.accel * noise_scale, nominal.attitude * noise_scale
+            ),
         )
         yaw = float(rng.uniform(-math.pi, math.pi))
         slope = _uniform(rng, r.get("slope_deg"), 0.0) * DEG if self.scene == "flat" else 0.0

@@ -9,8 +9,8 @@ that a policy earns nothing for tracking while falling over.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 
 @dataclass(slots=True)

@@ -198,7 +198,8 @@ class RiderEnv(gym.Env):
         self._height_mid = 0.5 * (action.height_range[0] + action.height_range[1])
         self._height_half = 0.5 * (action.height_range[1] - action.height_range[0])
         self._reward_terms = [
-            (term.name, term.weight, REWARD_TERMS[term.name].function, term.params) for term in self.task.rewards
+            (term.name, term.weight, REWARD_TERMS[term.name].function, term.params)
+            for term in self.task.rewards
         ]
         self.rider = None
         self._previous_action = (0.0, 0.0, 0.0)
@@ -357,18 +358,26 @@ class RiderEnv(gym.Env):
             command_yaw_rate=self._command[1],
             action=action,
             previous_action=previous,
-            upright_gate=math.exp(-(tilt / sigma) ** 2),
+            upright_gate=math.exp(-((tilt / sigma) ** 2)),
         )
 
     def _observe(self, fb: Feedback) -> np.ndarray:
         values = (
-            fb.pitch, fb.roll,
-            fb.gyro_x, fb.gyro_y, fb.gyro_z,
-            fb.accel_x, fb.accel_y, fb.accel_z,
-            fb.left_wheel_speed, fb.right_wheel_speed,
-            fb.left_leg, fb.right_leg,
+            fb.pitch,
+            fb.roll,
+            fb.gyro_x,
+            fb.gyro_y,
+            fb.gyro_z,
+            fb.accel_x,
+            fb.accel_y,
+            fb.accel_z,
+            fb.left_wheel_speed,
+            fb.right_wheel_speed,
+            fb.left_leg,
+            fb.right_leg,
             fb.odometer - self._odometer_origin,
-            self._command[0], self._command[1],
+            self._command[0],
+            self._command[1],
             *self._previous_action,
         )
         obs = np.array(values, dtype=np.float32)

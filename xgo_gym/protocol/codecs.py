@@ -36,9 +36,7 @@ class Codec:
 
     def _check_length(self, data: bytes) -> None:
         if len(data) != self.size:
-            raise ProtocolError(
-                f"{type(self).__name__} expects {self.size} bytes, got {len(data)}"
-            )
+            raise ProtocolError(f"{type(self).__name__} expects {self.size} bytes, got {len(data)}")
 
 
 @dataclass(frozen=True)

@@ -157,9 +157,7 @@ class FeedbackLayout:
     def decode(self, payload: bytes) -> Feedback:
         """The :class:`Feedback` held by one frame's payload."""
         if len(payload) != self._struct.size:
-            raise ProtocolError(
-                f"feedback payload must be {self._struct.size} bytes, got {len(payload)}"
-            )
+            raise ProtocolError(f"feedback payload must be {self._struct.size} bytes, got {len(payload)}")
         raw = self._struct.unpack(payload)
         values = [v * s for v, s in zip(raw, self._scales)]
         return Feedback(*[values[i] if i >= 0 else NAN for i in self._order])
@@ -249,7 +247,12 @@ DEFAULT_LAYOUT = FeedbackLayout(
 
 #: The documented read registers that polled mode uses, in the order it reads them.
 POLLED_REGISTERS: tuple[str, ...] = (
-    "battery", "status", "roll_angle", "pitch_angle", "yaw_angle", "imu",
+    "battery",
+    "status",
+    "roll_angle",
+    "pitch_angle",
+    "yaw_angle",
+    "imu",
 )
 
 
@@ -262,6 +265,10 @@ def feedback_from_registers(values: Mapping[str, Any]) -> Feedback:
         roll=values["roll_angle"],
         pitch=values["pitch_angle"],
         yaw=values["yaw_angle"],
-        accel_x=ax, accel_y=ay, accel_z=az,
-        gyro_x=gx, gyro_y=gy, gyro_z=gz,
+        accel_x=ax,
+        accel_y=ay,
+        accel_z=az,
+        gyro_x=gx,
+        gyro_y=gy,
+        gyro_z=gz,
     )

@@ -81,9 +81,7 @@ def encode_frame(frame_type: int, addr: int, payload: bytes) -> bytes:
     _check_byte("ADDR", addr)
     payload = bytes(payload)
     if not 1 <= len(payload) <= MAX_PAYLOAD_LENGTH:
-        raise ProtocolError(
-            f"payload must hold 1..{MAX_PAYLOAD_LENGTH} bytes, got {len(payload)}"
-        )
+        raise ProtocolError(f"payload must hold 1..{MAX_PAYLOAD_LENGTH} bytes, got {len(payload)}")
     length = OVERHEAD + len(payload)
     chk = checksum(length, frame_type, addr, payload)
     return b"".join((HEADER, bytes((length, frame_type, addr)), payload, bytes((chk,)), TAIL))

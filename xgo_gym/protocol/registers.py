@@ -144,26 +144,43 @@ _R, _W = Access.READ, Access.WRITE
 REGISTERS: tuple[Register, ...] = (
     Register(0x01, "battery", _R, UInt8(0, 100, "%"), "battery level, 0-100 %", b"\xff"),
     Register(0x02, "status", _R, UInt8(), "working status, 0x00 fallen", b"\x01"),
-    Register(0x03, "performance_mode", _W, Choice((0, 1, 2)), "0 normal, 1/2 cycle built-in motions", b"\x00"),
-    Register(0x04, "calibration", _W, OnOff(), "1 enter calibration, 0 exit and store", b"\x00", explicit_only=True),
-    Register(0x05, "firmware_update", _W, Choice((1,)), "1 enter firmware update mode", b"\x00", explicit_only=True),
+    Register(
+        0x03, "performance_mode", _W, Choice((0, 1, 2)), "0 normal, 1/2 cycle built-in motions", b"\x00"
+    ),
+    Register(
+        0x04, "calibration", _W, OnOff(), "1 enter calibration, 0 exit and store", b"\x00", explicit_only=True
+    ),
+    Register(
+        0x05, "firmware_update", _W, Choice((1,)), "1 enter firmware update mode", b"\x00", explicit_only=True
+    ),
     Register(0x06, "set_origin", _W, Choice((1,)), "1: current heading := 0, odometer := 0", b"\x00"),
     Register(0x07, "firmware", _R, FixedAscii(10), "firmware version, e.g. 'R-1.2.3'"),
     Register(0x08, "feedback", _W, OnOff(), "automatic data feedback at 50 Hz", b"\x00"),
     Register(0x0A, "heading_hold", _W, OnOff(), "static steering ring: keep the heading", b"\x01"),
-    Register(0x13, "bluetooth_name", _W, AlphanumericName(20), "Bluetooth name, letters and digits", explicit_only=True),
+    Register(
+        0x13,
+        "bluetooth_name",
+        _W,
+        AlphanumericName(20),
+        "Bluetooth name, letters and digits",
+        explicit_only=True,
+    ),
     Register(0x30, "speed", _W, SPEED_CODEC, "forward speed set-point", b"\x80"),
     Register(0x32, "yaw_rate", _W, YAW_RATE_CODEC, "yaw-rate set-point, left positive", b"\x80"),
     Register(0x35, "height", _W, HEIGHT_CODEC, "body height set-point", b"\x80"),
     Register(0x36, "roll", _W, ROLL_CODEC, "body roll set-point (not in the vendor table)", b"\x80"),
     Register(0x39, "periodic_roll", _W, UInt8(), "0 stop, 1-255 slowest to fastest roll rocking", b"\x00"),
-    Register(0x3E, "action", _W, Choice(tuple(ACTIONS)), "run built-in action 1-6, 255 default posture", b"\x00"),
+    Register(
+        0x3E, "action", _W, Choice(tuple(ACTIONS)), "run built-in action 1-6, 255 default posture", b"\x00"
+    ),
     Register(0x61, "roll_balance", _W, OnOff(), "self-stabilizing roll mode", b"\x00"),
     Register(0x62, "roll_angle", _R, Float32LE(scale=DEG, unit="rad"), "roll, float32 LE degrees"),
     Register(0x63, "pitch_angle", _R, Float32LE(scale=DEG, unit="rad"), "pitch, float32 LE degrees"),
     Register(0x64, "yaw_angle", _R, Float32LE(scale=DEG, unit="rad"), "yaw, float32 LE degrees"),
     Register(
-        0x65, "imu", _R,
+        0x65,
+        "imu",
+        _R,
         Float32LE(6, (IMU_ACCEL_SCALE,) * 3 + (IMU_GYRO_SCALE,) * 3, "m/s^2, rad/s"),
         "accelerometer xyz then gyroscope xyz, six float32 LE",
     ),
@@ -174,7 +191,9 @@ REGISTERS: tuple[Register, ...] = (
     Register(0x6A, "led_2", _W, Rgb(), "LED 2 (rear left) colour", b"\x00\x00\x00"),
     Register(0x6B, "led_3", _W, Rgb(), "LED 3 (rear right) colour", b"\x00\x00\x00"),
     Register(0x6C, "led_4", _W, Rgb(), "LED 4 (front right) colour", b"\x00\x00\x00"),
-    Register(0x82, "periodic_height", _W, UInt8(), "0 stop, 1-255 slowest to fastest height bobbing", b"\x00"),
+    Register(
+        0x82, "periodic_height", _W, UInt8(), "0 stop, 1-255 slowest to fastest height bobbing", b"\x00"
+    ),
 )
 
 BY_ADDRESS: dict[int, Register] = {r.address: r for r in REGISTERS}

@@ -216,9 +216,7 @@ class BalanceController:
             self.position_ref = position + limit
             error = -limit
         k = self.k
-        torque = -(
-            k[0] * error + k[1] * pitch + k[2] * (speed - self.speed_ref) + k[3] * pitch_rate
-        )
+        torque = -(k[0] * error + k[1] * pitch + k[2] * (speed - self.speed_ref) + k[3] * pitch_rate)
 
         rate_error = self.yaw_rate_ref - yaw_rate
         if heading_hold:

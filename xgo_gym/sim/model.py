@@ -15,7 +15,6 @@ import numpy as np
 from xgo_gym.errors import XgoError
 from xgo_gym.sim import SCENES
 
-
 #: Wheel radius, m (55 mm wheels: an estimate, the diameter is not published).
 WHEEL_RADIUS = 0.0275
 #: Lateral distance between the wheel centres, m.
@@ -66,7 +65,7 @@ def fill_rough_ground(model: mujoco.MjModel, seed: int | None) -> None:
             + noise[r0 + 1][:, c0 + 1] * fr * fc
         )
         # Flatten a patch around the origin so that the robot starts on level ground.
-        y, x = np.mgrid[-1:1:complex(nrow), -1:1:complex(ncol)]
+        y, x = np.mgrid[-1 : 1 : complex(nrow), -1 : 1 : complex(ncol)]
         grid *= np.clip((np.hypot(x, y) - 0.03) / 0.05, 0.0, 1.0)
         start = model.hfield_adr[h]
         model.hfield_data[start : start + nrow * ncol] = grid.ravel()

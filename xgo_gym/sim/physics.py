@@ -121,8 +121,14 @@ class RiderPhysics:
         geom_id = np.zeros(1, dtype=np.int32)
         # Geom group 0 holds the ground and the chassis box; the chassis is excluded by body.
         distance = mujoco.mj_ray(
-            self.model, self.data, np.array([x, y, 2.0]), np.array([0.0, 0.0, -1.0]),
-            _GROUND_GROUPS, 1, self.chassis_id, geom_id,
+            self.model,
+            self.data,
+            np.array([x, y, 2.0]),
+            np.array([0.0, 0.0, -1.0]),
+            _GROUND_GROUPS,
+            1,
+            self.chassis_id,
+            geom_id,
         )
         return 2.0 - distance if distance >= 0 else 0.0
 
