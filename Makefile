@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test install clean
+.PHONY: test train install clean
 
 # The CPU build of torch, pinned: a bare torch requirement would pull a CUDA build of several GB.
 TORCH := torch==2.13.0
@@ -22,6 +22,11 @@ install: $(STAMP)
 ## test: create .venv if needed, install the project with its test extras, run the test suite
 test: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest
+
+## train: the main job: train the default task (XGO/RiderBalance-v0) in simulation with PPO,
+## evaluate the policy against the scripted baseline on the scenario suite, print the table
+train: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python train/main_job.py $(TRAIN_ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

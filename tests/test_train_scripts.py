@@ -1,0 +1,194 @@
+"""Tiny-budget smoke runs of every training-script path (CleanRL style), and the statistics."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "train"))
+
+import evaluate  # noqa: E402
+
+
+def script(name: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train" / name), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    return result
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory) -> Path:
+    runs = tmp_path_factory.mktemp("runs")
+    script(
+        "train.py",
+        "--total-timesteps",
+        "2048",
+        "--runs-dir",
+        str(runs),
+        "--run-name",
+        "tiny",
+        "--eval-freq",
+        "2048",
+        "--eval-episodes",
+        "1",
+        "--checkpoint-freq",
+        "2048",
+        "--no-progress-bar",
+        cwd=runs,
+    )
+    return runs / "tiny"
+
+
+def test_train_writes_a_complete_run_folder(ppo_run):
+    for name in (
+        "config.json",
+        "final_model.zip",
+        "normalization.json",
+        "evaluations.npz",
+        "best/best_model.zip",
+    ):
+        assert (ppo_run / name).exists(), name
+    assert list((ppo_run / "checkpoints").glob("model_*_steps.zip"))
+    assert list((ppo_run / "tb").glob("events.out.tfevents.*"))
+    config = json.loads((ppo_run / "config.json").read_text())
+    assert config["args"]["env_id"] == "XGO/RiderBalance-v0" and config["hyperparams"]["n_envs"] == 8
+    normalization = json.loads((ppo_run / "normalization.json").read_text())
+    assert len(normalization["obs_mean"]) == 18 and normalization["count"] > 1000
+
+
+def test_resume_continues_from_the_last_checkpoint(ppo_run):
+    result = script(
+        "train.py", "--resume", str(ppo_run), "--total-timesteps", "4096", "--no-progress-bar", cwd=ppo_run
+    )
+    assert "resuming" in result.stdout and "model_2048_steps.zip" in result.stdout
+    steps = sorted(int(p.stem.split("_")[1]) for p in (ppo_run / "checkpoints").glob("model_*_steps.zip"))
+    assert steps[-1] >= 4096
+    config = json.loads((ppo_run / "config.json").read_text())
+    assert config["resumed"] and config["args"]["total_timesteps"] == 2048  # the original is kept
+
+
+def test_sac_path_trains(tmp_path):
+    hyperparams = tmp_path / "sac.yml"
+    hyperparams.write_text(
+        "XGO/RiderVelocity-v0:\n  n_timesteps: 300\n  n_envs: 1\n  normalize: true\n"
+        "  learning_starts: 100\n  batch_size: 32\n  buffer_size: 1000\n  policy_kwargs: {net_arch: [16, 16]}\n"
+    )
+    script(
+        "train.py",
+        "--algo",
+        "sac",
+        "--env-id",
+        "XGO/RiderVelocity-v0",
+        "--hyperparams",
+        str(hyperparams),
+        "--runs-dir",
+        str(tmp_path),
+        "--run-name",
+        "sac",
+        "--eval-freq",
+        "300",
+        "--eval-episodes",
+        "1",
+        "--no-progress-bar",
+        cwd=tmp_path,
+    )
+    assert (tmp_path / "sac" / "final_model.zip").exists()
+
+
+def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
+    out = tmp_path / "eval"
+    result = script(
+        "evaluate.py",
+        "--run",
+        str(ppo_run),
+        "--episodes",
+        "2",
+        "--steps",
+        "40",
+        "--families",
+        "nominal,pushes",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+    )
+    assert "| nominal | fell |" in result.stdout and "beats the baseline" in result.stdout
+    data = json.loads((out / "results.json").read_text())
+    assert set(data["summary"]["pushes"]) == {"baseline", "tiny"}
+    assert len(data["episodes"]["nominal"]["tiny"]) == 2
+    assert (out / "report.md").read_text().startswith("Suite v1")
+    for png in ("metrics.png", "trajectory_nominal.png"):
+        assert (out / png).stat().st_size > 5000
+
+
+def test_evaluate_the_baseline_alone_on_the_velocity_task(tmp_path):
+    result = script(
+        "evaluate.py",
+        "--env-id",
+        "XGO/RiderVelocity-v0",
+        "--episodes",
+        "1",
+        "--steps",
+        "30",
+        "--families",
+        "nominal",
+        "--out",
+        str(tmp_path),
+        cwd=tmp_path,
+    )
+    assert "speed_rmse" in result.stdout
+
+
+def test_evaluate_refuses_a_folder_that_is_not_a_run(tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train" / "evaluate.py"), "--run", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode != 0 and "not a run folder" in result.stderr
+
+
+def test_the_baseline_passes_the_command_straight_through():
+    import gymnasium as gym
+
+    env = gym.make("XGO/RiderVelocity-v0")
+    obs, info = env.reset(seed=0)
+    action = evaluate.baseline_policy(env)(obs)
+    spec = env.unwrapped.task.action
+    assert action[0] == pytest.approx(info["command"][0] / spec.max_speed, rel=1e-6)
+    assert action[1] == pytest.approx(info["command"][1] / spec.max_yaw_rate, rel=1e-6)
+    assert action[2] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("successes", "n", "low", "high"),
+    # Reference values of the Wilson score interval at z = 1.96.
+    [(0, 20, 0.0, 0.1611), (10, 20, 0.2993, 0.7007), (20, 20, 0.8389, 1.0), (1, 10, 0.0179, 0.4042)],
+)
+def test_wilson_interval(successes, n, low, high):
+    lo, hi = evaluate.wilson_interval(successes, n)
+    assert lo == pytest.approx(low, abs=1e-3) and hi == pytest.approx(high, abs=1e-3)
+
+
+def test_settle_time_counts_until_the_pitch_stays_calm():
+    pitch = np.array([0.0] * 5 + [0.2] * 10 + [0.0] * 30)
+    assert evaluate.settle_time(pitch, [5]) == pytest.approx(10 * 0.02)
+    assert math.isnan(evaluate.settle_time(pitch, []))
+    assert evaluate.settle_time(np.full(20, 0.2), [0]) == pytest.approx(20 * 0.02)
+
+
+def test_summary_intervals():
+    s = evaluate.summarize([1.0, 2.0, 3.0, float("nan")], "drift_m")
+    assert s["n"] == 3 and s["mean"] == 2.0 and s["low"] < 2.0 < s["high"]
+    fall = evaluate.summarize([0.0, 1.0, 0.0, 0.0], "fell")
+    assert fall["mean"] == 0.25 and 0.0 < fall["low"] < 0.25 < fall["high"] < 1.0

@@ -1,0 +1,368 @@
+# Evaluate policies on an XGO Rider task's scenario suite: physical metrics, not reward.
+"""Evaluate trained policies against scripted baselines on seeded, versioned scenario families.
+
+    python train/evaluate.py --run runs/RiderBalance-v0__ppo__1__...      # run vs the task's baseline
+    python train/evaluate.py --env-id XGO/RiderVelocity-v0                # the baseline alone
+
+Every policy meets the same episodes: episode ``i`` of a family uses seed ``seed + i`` for all of
+them, so the comparison is paired. Metrics, per episode:
+
+* ``fell``: the episode ended in a fall (fall rate with a Wilson 95 % interval);
+* ``tilt_rms_deg``: RMS of the body tilt, sqrt(mean(pitch^2 + roll^2)), degrees;
+* ``drift_m``: distance from the starting point at the end, by odometer, m;
+* ``speed_rmse``: forward-speed tracking error against the command, m/s;
+* ``yaw_rate_rmse``: yaw-rate tracking error, rad/s;
+* ``settle_time_s``: after each push, time until |pitch| < 2 deg for 0.25 s (pushes family).
+
+Outputs in ``--out`` (default ``<run>/eval`` or ``eval/``): ``report.md`` (a markdown table),
+``results.json`` (all episodes and summaries) and PNG plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+
+import xgo_gym  # noqa: F401 - registers the environments
+
+#: Scenario families, versioned: change a family, bump the version.
+SUITE_VERSION = "v1"
+FAMILIES: dict[str, dict] = {
+    "nominal": {},
+    "pushes": {"push_probability": 0.02, "push_impulse": [0.15, 0.35]},
+    "payload": {"payload_mass": [0.10, 0.15]},
+    "slopes": {"slope_deg": [-6.0, 6.0]},
+    "latency": {"latency": [0.03, 0.05]},
+}
+METRICS = ("fell", "tilt_rms_deg", "drift_m", "speed_rmse", "yaw_rate_rmse", "settle_time_s")
+LOWER_IS_BETTER = set(METRICS)
+PERIOD = 0.02
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+# ---------------------------------------------------------------- policies
+
+
+def baseline_policy(env: gym.Env) -> Policy:
+    """The scripted controller of a task: neutral set-points, or the command passed straight through."""
+    unwrapped = env.unwrapped
+    command = unwrapped.observation_structure["command"]
+    spec = unwrapped.task.action
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        speed, yaw_rate = obs[command]
+        return np.array([speed / spec.max_speed, yaw_rate / spec.max_yaw_rate, 0.0], dtype=np.float32)
+
+    return act
+
+
+def load_run_policy(run_dir: Path) -> Policy:
+    """A trained run's policy: its model and its plain-JSON observation normalization."""
+    from stable_baselines3 import PPO, SAC
+
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.json"
+    if not config_path.exists():
+        raise SystemExit(f"{run_dir} is not a run folder (no config.json)")
+    config = json.loads(config_path.read_text())
+    algorithm = {"ppo": PPO, "sac": SAC}[config["args"]["algo"]]
+    model_path = run_dir / "best" / "best_model.zip"
+    if not model_path.exists():
+        model_path = run_dir / "final_model.zip"
+    try:
+        model = algorithm.load(model_path, device="cpu")
+    except Exception as exc:  # a corrupt or foreign file: say which, not a pickle traceback
+        raise SystemExit(f"cannot load the model {model_path}: {exc}") from None
+    norm = json.loads((run_dir / "normalization.json").read_text())
+    mean, std = np.array(norm["obs_mean"]), np.sqrt(np.array(norm["obs_var"]) + norm["epsilon"])
+    clip = norm["clip_obs"]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        normalized = np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
+        action, _ = model.predict(normalized, deterministic=True)
+        return action
+
+    return act
+
+
+# ---------------------------------------------------------------- episodes
+
+
+@dataclass
+class Episode:
+    """One episode's time series and metrics."""
+
+    family: str
+    seed: int
+    metrics: dict[str, float]
+    series: dict[str, list[float]]
+
+
+def run_episode(env: gym.Env, policy: Policy, seed: int, family: str) -> Episode:
+    """Roll one episode; compute its physical metrics."""
+    structure = env.unwrapped.observation_structure
+    obs, _ = env.reset(seed=seed)
+    series = {
+        k: [] for k in ("pitch", "roll", "odometer", "speed", "command_speed", "yaw_rate", "command_yaw_rate")
+    }
+    pushes: list[int] = []
+    fell = False
+    step = 0
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        series["pitch"].append(float(obs[structure["pitch"]][0]))
+        series["roll"].append(float(obs[structure["roll"]][0]))
+        series["odometer"].append(float(obs[structure["odometer"]][0]))
+        series["speed"].append(float(info["speed"]))
+        series["command_speed"].append(float(info["command"][0]))
+        series["yaw_rate"].append(float(obs[structure["gyro"]][2]))
+        series["command_yaw_rate"].append(float(info["command"][1]))
+        if "push_impulse" in info:
+            pushes.append(step)
+        step += 1
+        if terminated or truncated:
+            fell = bool(terminated)
+            break
+    pitch, roll = np.array(series["pitch"]), np.array(series["roll"])
+    metrics = {
+        "fell": float(fell),
+        "tilt_rms_deg": math.degrees(math.sqrt(float(np.mean(pitch**2 + roll**2)))),
+        "drift_m": abs(series["odometer"][-1]),
+        "speed_rmse": float(np.sqrt(np.mean((np.array(series["speed"]) - series["command_speed"]) ** 2))),
+        "yaw_rate_rmse": float(
+            np.sqrt(np.mean((np.array(series["yaw_rate"]) - series["command_yaw_rate"]) ** 2))
+        ),
+        "settle_time_s": settle_time(pitch, pushes),
+    }
+    return Episode(family, seed, metrics, series)
+
+
+def settle_time(
+    pitch: np.ndarray, pushes: list[int], threshold: float = math.radians(2.0), hold: int = 12
+) -> float:
+    """Mean time from each push until |pitch| stays under ``threshold`` for ``hold`` steps; NaN without pushes."""
+    times = []
+    calm = np.abs(pitch) < threshold
+    for start in pushes:
+        for i in range(start, len(pitch) - hold + 1):
+            if calm[i : i + hold].all():
+                times.append((i - start) * PERIOD)
+                break
+        else:
+            times.append((len(pitch) - start) * PERIOD)  # never settled before the end
+    return float(np.mean(times)) if times else float("nan")
+
+
+# ---------------------------------------------------------------- statistics
+
+
+def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a proportion."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    denominator = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarize(values: list[float], metric: str) -> dict[str, float]:
+    """Mean and 95 % interval (Wilson for the fall rate, normal approximation otherwise)."""
+    finite = [v for v in values if not math.isnan(v)]
+    n = len(finite)
+    if n == 0:
+        return {"mean": float("nan"), "low": float("nan"), "high": float("nan"), "n": 0}
+    mean = float(np.mean(finite))
+    if metric == "fell":
+        low, high = wilson_interval(sum(finite), n)
+    else:
+        half = 1.96 * float(np.std(finite, ddof=1)) / math.sqrt(n) if n > 1 else float("nan")
+        low, high = mean - half, mean + half
+    return {"mean": mean, "low": low, "high": high, "n": n}
+
+
+def evaluate(
+    env_id: str, policies: dict[str, Policy | None], episodes: int, steps: int, seed: int, families
+) -> dict:
+    """Run every policy on every family; returns summaries and episodes."""
+    results: dict = {
+        "suite": SUITE_VERSION,
+        "env_id": env_id,
+        "episodes": episodes,
+        "steps": steps,
+        "seed": seed,
+    }
+    results["summary"] = {}
+    results["episodes_detail"] = {}
+    for family in families:
+        env = gym.make(env_id, randomize=False, randomization=FAMILIES[family], max_episode_steps=steps)
+        for name, policy in policies.items():
+            act = policy or baseline_policy(env)
+            runs = [run_episode(env, act, seed + i, family) for i in range(episodes)]
+            results["summary"].setdefault(family, {})[name] = {
+                metric: summarize([r.metrics[metric] for r in runs], metric) for metric in METRICS
+            }
+            results["episodes_detail"].setdefault(family, {})[name] = runs
+        env.close()
+    return results
+
+
+def wins(results: dict, candidate: str, reference: str) -> list[tuple[str, str]]:
+    """(family, metric) where ``candidate`` beats ``reference`` with non-overlapping 95 % intervals."""
+    found = []
+    for family, by_policy in results["summary"].items():
+        for metric in METRICS:
+            a, b = by_policy[candidate][metric], by_policy[reference][metric]
+            if a["n"] and b["n"] and a["high"] < b["low"]:
+                found.append((family, metric))
+    return found
+
+
+# ---------------------------------------------------------------- reports
+
+
+def markdown_table(results: dict) -> str:
+    """One row per family and metric, one column per policy: mean [95 % interval]."""
+    families = list(results["summary"])
+    names = list(results["summary"][families[0]])
+    lines = [
+        f"Suite {results['suite']} on {results['env_id']}: {results['episodes']} episodes of "
+        f"{results['steps']} steps (20 ms) per family, seeds {results['seed']}..{results['seed'] + results['episodes'] - 1}.",
+        "",
+        "| family | metric | " + " | ".join(names) + " |",
+        "|---|---|" + "---|" * len(names),
+    ]
+    for family in families:
+        for metric in METRICS:
+            cells = []
+            for name in names:
+                s = results["summary"][family][name][metric]
+                cells.append("-" if s["n"] == 0 else f"{s['mean']:.3f} [{s['low']:.3f}, {s['high']:.3f}]")
+            if all(c == "-" for c in cells):
+                continue
+            lines.append(f"| {family} | {metric} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(results: dict, out: Path) -> list[Path]:
+    """Bar charts of each metric with intervals, and one example trajectory; returns the files."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    families = list(results["summary"])
+    names = list(results["summary"][families[0]])
+    shown = [m for m in METRICS if any(results["summary"][f][n][m]["n"] for f in families for n in names)]
+    fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.4), squeeze=False)
+    width = 0.8 / len(names)
+    for ax, metric in zip(axes[0], shown):
+        for k, name in enumerate(names):
+            s = [results["summary"][f][name][metric] for f in families]
+            means = np.array([v["mean"] for v in s])
+            err = np.array([[v["mean"] - v["low"], v["high"] - v["mean"]] for v in s]).T
+            ax.bar(
+                np.arange(len(families)) + k * width,
+                means,
+                width,
+                yerr=np.nan_to_num(err),
+                capsize=2,
+                label=name,
+            )
+        ax.set_xticks(
+            np.arange(len(families)) + width * (len(names) - 1) / 2, families, rotation=45, ha="right"
+        )
+        ax.set_title(metric, fontsize=9)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"{results['env_id']} - suite {results['suite']} (95 % intervals)", fontsize=10)
+    fig.tight_layout()
+    bars = out / "metrics.png"
+    fig.savefig(bars, dpi=110)
+    plt.close(fig)
+
+    family = "slopes" if "slopes" in families else families[0]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
+    for name in names:
+        episode = results["episodes_detail"][family][name][0]
+        t = np.arange(len(episode.series["pitch"])) * PERIOD
+        top.plot(t, np.degrees(episode.series["pitch"]), label=name)
+        bottom.plot(t, episode.series["odometer"], label=name)
+    top.set_ylabel("pitch (deg)")
+    bottom.set_ylabel("odometer (m)")
+    bottom.set_xlabel("time (s)")
+    top.legend(fontsize=8)
+    top.set_title(f"{family}, episode seed {results['seed']}", fontsize=10)
+    fig.tight_layout()
+    trajectory = out / f"trajectory_{family}.png"
+    fig.savefig(trajectory, dpi=110)
+    plt.close(fig)
+    return [bars, trajectory]
+
+
+def write_outputs(results: dict, out: Path) -> str:
+    """report.md, results.json and the plots; returns the markdown."""
+    out.mkdir(parents=True, exist_ok=True)
+    table = markdown_table(results)
+    (out / "report.md").write_text(table + "\n")
+    serializable = {k: v for k, v in results.items() if k != "episodes_detail"}
+    serializable["episodes"] = {
+        family: {name: [{"seed": e.seed, **e.metrics} for e in runs] for name, runs in by_policy.items()}
+        for family, by_policy in results["episodes_detail"].items()
+    }
+    (out / "results.json").write_text(json.dumps(serializable, indent=1))
+    plot(results, out)
+    return table
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Evaluate; prints the table and where the outputs went."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", action="append", default=[], help="a run folder (repeatable)")
+    parser.add_argument("--env-id", default=None, help="the task (default: the run's)")
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per family and policy")
+    parser.add_argument("--steps", type=int, default=500, help="steps per episode (20 ms each)")
+    parser.add_argument("--seed", type=int, default=1000, help="seed of the first episode")
+    parser.add_argument("--families", default=",".join(FAMILIES), help="comma-separated scenario families")
+    parser.add_argument("--out", default=None, help="output folder")
+    args = parser.parse_args(argv)
+
+    families = [f for f in args.families.split(",") if f]
+    unknown = set(families) - set(FAMILIES)
+    if unknown:
+        raise SystemExit(f"unknown families {sorted(unknown)}; known: {', '.join(FAMILIES)}")
+    env_id = args.env_id
+    policies: dict[str, Policy | None] = {"baseline": None}
+    for run in args.run:
+        config = (
+            json.loads((Path(run) / "config.json").read_text())
+            if (Path(run) / "config.json").exists()
+            else None
+        )
+        if config is None:
+            raise SystemExit(f"{run} is not a run folder (no config.json)")
+        env_id = env_id or config["args"]["env_id"]
+        policies[Path(run).name] = load_run_policy(Path(run))
+    env_id = env_id or "XGO/RiderBalance-v0"
+    results = evaluate(env_id, policies, args.episodes, args.steps, args.seed, families)
+    out = Path(args.out) if args.out else (Path(args.run[0]) / "eval" if args.run else Path("eval"))
+    table = write_outputs(results, out)
+    print(table)
+    for name in list(policies)[1:]:
+        found = wins(results, name, "baseline")
+        verdict = ", ".join(f"{m} ({f})" for f, m in found) if found else "nothing"
+        print(f"\n{name} beats the baseline, with non-overlapping 95 % intervals, on: {verdict}")
+    print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,40 @@
+# PPO hyperparameters keyed by env id (rl-zoo3's layout). Values are plain data: nothing is eval'd.
+# Measured on this project's 2-core machine: DummyVecEnv with 4-8 envs in one process beats
+# SubprocVecEnv (the inter-process traffic costs more than the second core gives).
+XGO/RiderBalance-v0:
+  n_timesteps: 1000000
+  policy: MlpPolicy
+  n_envs: 8
+  vec_env: dummy
+  normalize: true
+  n_steps: 256              # per env: 2048 transitions per update
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs:
+    net_arch: [64, 64]
+    log_std_init: -1.5
+
+XGO/RiderVelocity-v0:
+  n_timesteps: 1500000
+  policy: MlpPolicy
+  n_envs: 8
+  vec_env: dummy
+  normalize: true
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs:
+    net_arch: [128, 128]
+    log_std_init: -1.0
