@@ -192,3 +192,29 @@ def test_summary_intervals():
     assert s["n"] == 3 and s["mean"] == 2.0 and s["low"] < 2.0 < s["high"]
     fall = evaluate.summarize([0.0, 1.0, 0.0, 0.0], "fell")
     assert fall["mean"] == 0.25 and 0.0 < fall["low"] < 0.25 < fall["high"] < 1.0
+
+
+def test_export_gives_the_same_actions_without_sb3(ppo_run, tmp_path):
+    out = tmp_path / "policy.json"
+    result = script("export.py", str(ppo_run), "--out", str(out), cwd=tmp_path)
+    assert "largest difference" in result.stdout
+    # The runner in a fresh interpreter with SB3 and torch made unimportable.
+    check = (
+        "import sys; sys.modules['stable_baselines3'] = None; sys.modules['torch'] = None\n"
+        "import numpy as np, gymnasium as gym, xgo_gym\n"
+        "from xgo_gym.deploy import ExportedPolicy\n"
+        f"policy = ExportedPolicy.load({str(out)!r})\n"
+        "env = gym.make('XGO/RiderBalance-v0'); obs, _ = env.reset(seed=0)\n"
+        "for _ in range(20): obs, *_ = env.step(policy(obs))\n"
+        "print(policy(obs).shape)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert run.returncode == 0 and run.stdout.strip() == "(3,)", run.stderr
+
+
+def test_export_matches_sb3_predict_in_process(ppo_run):
+    sys.path.insert(0, str(ROOT / "train"))
+    import export
+
+    policy, model, norm = export.export(ppo_run)
+    assert export.largest_difference(policy, model, norm, "XGO/RiderBalance-v0", steps=50) < 1e-5

@@ -9,7 +9,7 @@ XGO/RiderBalance-v0:
   normalize: true
   n_steps: 256              # per env: 2048 transitions per update
   batch_size: 256
-  n_epochs: 5
+  n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
   learning_rate: 3.0e-4

@@ -55,6 +55,11 @@ def hold_position(r: RewardInputs, sigma: float) -> float:
     return r.upright_gate * math.exp(-(r.odometer * r.odometer) / (sigma * sigma))
 
 
+def drift(r: RewardInputs) -> float:
+    """``-|odometer|``, m: a penalty that keeps its slope however far the robot has gone."""
+    return -abs(r.odometer)
+
+
 def track_speed(r: RewardInputs, sigma: float) -> float:
     """Gated ``exp(-((speed - command) / sigma)^2)``."""
     error = r.speed - r.command_speed
@@ -76,6 +81,7 @@ REWARD_TERMS: dict[str, RewardFunction] = {
     "alive": RewardFunction(alive, ()),
     "upright": RewardFunction(upright, ("sigma",)),
     "hold_position": RewardFunction(hold_position, ("sigma",)),
+    "drift": RewardFunction(drift, ()),
     "track_speed": RewardFunction(track_speed, ("sigma",)),
     "track_yaw_rate": RewardFunction(track_yaw_rate, ("sigma",)),
     "action_rate": RewardFunction(action_rate, ()),

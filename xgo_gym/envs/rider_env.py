@@ -64,8 +64,8 @@ class RiderEnv(gym.Env):
 
     | index | set-point | register | at -1 | at +1 |
     |---|---|---|---|---|
-    | 0 | forward speed | 0x30 | `-action.max_speed` (0.6 m/s balance, 1.0 m/s velocity) | `+max_speed` |
-    | 1 | yaw rate, left positive | 0x32 | `-action.max_yaw_rate` (1.5 / 3.0 rad/s) | `+max_yaw_rate` |
+    | 0 | forward speed | 0x30 | `-action.max_speed` (0.3 m/s balance, 1.0 m/s velocity) | `+max_speed` |
+    | 1 | yaw rate, left positive | 0x32 | `-action.max_yaw_rate` (1.0 / 3.0 rad/s) | `+max_yaw_rate` |
     | 2 | body height | 0x35 | `action.height_range[0]` (0.070 m, nominal scale) | `height_range[1]` (0.110 m) |
 
     Action 0 is neutral: standing still at middle height. A NaN or infinite action sends neutral
@@ -103,10 +103,11 @@ class RiderEnv(gym.Env):
     |---|---|---|---|
     | `alive` | 1 | 0.5 | 0.2 |
     | `upright` | exp(-(pitch² + roll²) / σ²) | 1.0 (σ 0.08) | 0.3 (σ 0.15) |
-    | `hold_position` | gate · exp(-(odometer / σ)²) | 1.0 (σ 0.1 m) | - |
+    | `hold_position` | gate · exp(-(odometer / σ)²) | 1.0 (σ 0.25 m) | - |
+    | `drift` | -\|odometer\| (m) | 4.0 | - |
     | `track_speed` | gate · exp(-((v - v_cmd) / σ)²) | - | 1.5 (σ 0.15 m/s) |
     | `track_yaw_rate` | gate · exp(-((ω - ω_cmd) / σ)²) | 0.3 (σ 0.5) | 0.8 (σ 0.4 rad/s) |
-    | `action_rate` | -‖a - a_prev‖² | 0.5 | 0.5 |
+    | `action_rate` | -‖a - a_prev‖² | 0.1 | 0.5 |
 
     ## Starting State
 

@@ -1,0 +1,70 @@
+"""The task catalogue: every file loads, and malformed task files are clear errors."""
+
+import pytest
+
+from xgo_gym.envs.tasks import TaskFileError, load_task, parse_task, task_files, tomllib
+
+GOOD = """
+id = "XGO/Test-v0"
+max_episode_steps = 100
+[action]
+max_speed = 0.5
+max_yaw_rate = 1.0
+height_range = [0.07, 0.11]
+max_change = 0.25
+[command]
+speed_range = [0.0, 0.0]
+yaw_rate_range = [0.0, 0.0]
+resample_seconds = [1.0, 2.0]
+[termination]
+max_tilt = 0.6
+[rewards]
+upright_gate_sigma = 0.3
+alive = { weight = 1.0 }
+upright = { weight = 1.0, sigma = 0.1 }
+[randomization]
+latency = [0.0, 0.02]
+"""
+
+
+def test_the_catalogue_loads():
+    names = [p.stem for p in task_files()]
+    assert names == ["rider_balance_v0", "rider_velocity_v0"]
+    for name in names:
+        spec = load_task(name)
+        assert spec.rewards and spec.max_episode_steps == 1000
+
+
+def test_a_good_file_parses():
+    spec = parse_task(tomllib.loads(GOOD))
+    assert spec.id == "XGO/Test-v0" and spec.randomization == {"latency": (0.0, 0.02)}
+    assert [t.name for t in spec.rewards] == ["alive", "upright"]
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (("max_episode_steps = 100", ""), "max_episode_steps is missing"),
+        (("max_speed = 0.5", "max_speed = 9.0"), r"action.max_speed must be in \[0, 1.5\]"),
+        (("max_speed = 0.5", 'max_speed = "fast"'), "must be a number"),
+        (("height_range = [0.07, 0.11]", "height_range = [0.11, 0.07]"), "low <= high"),
+        (("alive = { weight = 1.0 }", "jump = { weight = 1.0 }"), "rewards.jump is not a reward term"),
+        (("upright = { weight = 1.0, sigma = 0.1 }", "upright = { weight = 1.0 }"), "takes parameters"),
+        (("latency = [0.0, 0.02]", "gravity = [0.0, 0.02]"), "unknown key"),
+        (('id = "XGO/Test-v0"', 'id = "test"'), "id must look like"),
+        (("[termination]\nmax_tilt = 0.6", "[termination]\nmax_tilt = 0.6\nextra = 1"), "unknown key"),
+    ],
+)
+def test_malformed_task_files_are_clear_errors(change, message):
+    old, new = change
+    with pytest.raises(TaskFileError, match=message):
+        parse_task(tomllib.loads(GOOD.replace(old, new)))
+
+
+def test_missing_and_invalid_files(tmp_path):
+    with pytest.raises(TaskFileError, match="task file not found"):
+        load_task("no_such_task")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("id = [")
+    with pytest.raises(TaskFileError, match="not valid TOML"):
+        load_task(broken)
