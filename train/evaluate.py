@@ -104,10 +104,15 @@ class Episode:
     seed: int
     metrics: dict[str, float]
     series: dict[str, list[float]]
+    end_reason: str = "time limit"
 
 
-def run_episode(env: gym.Env, policy: Policy, seed: int, family: str) -> Episode:
-    """Roll one episode; compute its physical metrics."""
+def run_episode(env: gym.Env, policy: Policy, seed: int, family: str, before_step=None, on_step=None) -> Episode:
+    """Roll one episode; compute its physical metrics.
+
+    ``before_step()`` runs before each step and ``on_step(obs, action, reward, info)`` after it
+    (the hardware loop kicks its watchdog and records there).
+    """
     structure = env.unwrapped.observation_structure
     obs, _ = env.reset(seed=seed)
     series = {
@@ -117,7 +122,12 @@ def run_episode(env: gym.Env, policy: Policy, seed: int, family: str) -> Episode
     fell = False
     step = 0
     while True:
-        obs, _, terminated, truncated, info = env.step(policy(obs))
+        if before_step is not None:
+            before_step()
+        action = policy(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        if on_step is not None:
+            on_step(obs, info["applied_action"], reward, info)
         series["pitch"].append(float(obs[structure["pitch"]][0]))
         series["roll"].append(float(obs[structure["roll"]][0]))
         series["odometer"].append(float(obs[structure["odometer"]][0]))
@@ -133,7 +143,7 @@ def run_episode(env: gym.Env, policy: Policy, seed: int, family: str) -> Episode
             break
     pitch, roll = np.array(series["pitch"]), np.array(series["roll"])
     metrics = {
-        "fell": float(fell),
+        "fell": float(fell and info.get("end_reason") in ("fallen", "tilt limit")),
         "tilt_rms_deg": math.degrees(math.sqrt(float(np.mean(pitch**2 + roll**2)))),
         "drift_m": abs(series["odometer"][-1]),
         "speed_rmse": float(np.sqrt(np.mean((np.array(series["speed"]) - series["command_speed"]) ** 2))),
@@ -142,7 +152,7 @@ def run_episode(env: gym.Env, policy: Policy, seed: int, family: str) -> Episode
         ),
         "settle_time_s": settle_time(pitch, pushes),
     }
-    return Episode(family, seed, metrics, series)
+    return Episode(family, seed, metrics, series, info.get("end_reason", "time limit"))
 
 
 def settle_time(
@@ -323,6 +333,107 @@ def write_outputs(results: dict, out: Path) -> str:
     return table
 
 
+# ---------------------------------------------------------------- hardware
+
+
+def capped(policy: Policy, env: gym.Env, max_speed: float, max_yaw_rate: float) -> Policy:
+    """The policy with its speed and yaw-rate set-points capped (in SI units) for a real robot."""
+    spec = env.unwrapped.task.action
+    speed_cap = min(1.0, max_speed / spec.max_speed) if spec.max_speed else 0.0
+    yaw_cap = min(1.0, max_yaw_rate / spec.max_yaw_rate) if spec.max_yaw_rate else 0.0
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        action = np.array(policy(obs), dtype=np.float32)
+        action[0] = np.clip(action[0], -speed_cap, speed_cap)
+        action[1] = np.clip(action[1], -yaw_cap, yaw_cap)
+        return action
+
+    return act
+
+
+def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> int:
+    """Episodes on a robot behind a serial port: preflight, confirmation, watchdog, recordings."""
+    import signal
+
+    from xgo_gym.envs import serial_id
+    from xgo_gym.hardware import EpisodeRecorder, LoopTimer, Watchdog, preflight
+
+    env = gym.make(serial_id(env_id), port=args.port, max_episode_steps=args.steps)
+    unwrapped = env.unwrapped
+    rider = unwrapped.backend.open()
+    unwrapped.rider = rider
+    watchdog = recorder = None
+    # SIGTERM stops the robot the same way Ctrl-C does.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        state = preflight(rider, args.min_battery)
+        print(f"preflight: firmware {state['firmware']}, battery {state['battery']} %, balancing")
+        if not args.yes:
+            answer = input(f"run {args.episodes} episode(s) of {policy_name} on the robot at {args.port}? [yes/no] ")
+            if answer.strip().lower() not in ("y", "yes"):
+                print("not confirmed: nothing was sent")
+                return 1
+        out = Path(args.out or "recordings")
+        recorder = EpisodeRecorder(
+            out, {"env_id": env_id, "policy": policy_name, "port": args.port, "preflight": state, "suite": SUITE_VERSION}
+        )
+        act = capped(policy or baseline_policy(env), env, args.max_speed, args.max_yaw_rate)
+        watchdog = Watchdog(rider, deadline=args.watchdog)
+        episodes = []
+        for i in range(args.episodes):
+            timer = LoopTimer()
+            recorder.start()
+
+            def before_step() -> None:
+                timer.tick()
+                watchdog.kick()
+
+            def on_step(obs, action, reward, info) -> None:
+                frame = rider.latest_feedback_frame
+                recorder.step(obs, action, reward, frame.encode() if frame is not None and not info["stale"] else None)
+
+            try:
+                episode = run_episode(env, act, args.seed + i, "hardware", before_step, on_step)
+            finally:
+                watchdog.disarm()
+                rider.stop()
+            episodes.append(episode)
+            recorder.finish(
+                {
+                    "seed": args.seed + i,
+                    "end_reason": episode.end_reason,
+                    "metrics": episode.metrics,
+                    "timing": timer.report(),
+                    "link": rider.link_counters(),
+                    "watchdog_trips": watchdog.trips,
+                }
+            )
+            timing = timer.report()
+            print(
+                f"episode {i}: {episode.end_reason}, {timing['steps']} steps at {timing['rate_hz']:.1f} Hz, "
+                f"{timing['overruns']} overruns, jitter {timing['jitter_ms']:.1f} ms, watchdog trips {watchdog.trips}"
+            )
+        for metric in METRICS:
+            s = summarize([e.metrics[metric] for e in episodes], metric)
+            if s["n"]:
+                print(f"  {metric}: {s['mean']:.3f} [{s['low']:.3f}, {s['high']:.3f}]")
+        print(f"recordings: {out}")
+        return 0
+    except KeyboardInterrupt:
+        print("interrupted: neutral set-points sent, the episode so far is recorded")
+        return 130
+    finally:
+        try:
+            if rider.link.is_open:
+                rider.stop()
+        finally:
+            if watchdog is not None:
+                watchdog.close()
+            if recorder is not None and recorder.unsaved:
+                recorder.finish({"end_reason": "interrupted", "link": rider.link_counters()})
+            env.close()
+
+
 def main(argv: list[str] | None = None) -> dict:
     """Evaluate; prints the table and where the outputs went."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -332,7 +443,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=500, help="steps per episode (20 ms each)")
     parser.add_argument("--seed", type=int, default=1000, help="seed of the first episode")
     parser.add_argument("--families", default=",".join(FAMILIES), help="comma-separated scenario families")
-    parser.add_argument("--out", default=None, help="output folder")
+    parser.add_argument("--out", default=None, help="output folder (hardware: recordings folder)")
+    parser.add_argument("--policy", default=None, help="an exported policy file (train/export.py)")
+    parser.add_argument("--backend", default="sim", choices=("sim", "serial"), help="serial: a real robot")
+    parser.add_argument("--port", default=None, help="serial device or pyserial URL (--backend serial)")
+    parser.add_argument("--yes", action="store_true", help="do not ask the operator to confirm")
+    parser.add_argument("--max-speed", type=float, default=0.3, help="hardware speed cap, m/s")
+    parser.add_argument("--max-yaw-rate", type=float, default=1.0, help="hardware yaw-rate cap, rad/s")
+    parser.add_argument("--min-battery", type=int, default=30, help="preflight battery threshold, %%")
+    parser.add_argument("--watchdog", type=float, default=0.06, help="neutral set-points after this loop stall, s")
     args = parser.parse_args(argv)
 
     families = [f for f in args.families.split(",") if f]
@@ -351,7 +470,21 @@ def main(argv: list[str] | None = None) -> dict:
             raise SystemExit(f"{run} is not a run folder (no config.json)")
         env_id = env_id or config["args"]["env_id"]
         policies[Path(run).name] = load_run_policy(Path(run))
+    if args.policy:
+        from xgo_gym.deploy import ExportedPolicy, PolicyFileError
+
+        try:
+            exported = ExportedPolicy.load(args.policy)
+        except PolicyFileError as exc:
+            raise SystemExit(str(exc)) from None
+        env_id = env_id or exported.metadata.get("env_id")
+        policies[Path(args.policy).stem] = exported
     env_id = env_id or "XGO/RiderBalance-v0"
+    if args.backend == "serial":
+        if not args.port:
+            raise SystemExit("--backend serial needs --port (e.g. /dev/ttyAMA0)")
+        name, policy = list(policies.items())[-1]
+        raise SystemExit(run_hardware(args, env_id, name, policy))
     results = evaluate(env_id, policies, args.episodes, args.steps, args.seed, families)
     out = Path(args.out) if args.out else (Path(args.run[0]) / "eval" if args.run else Path("eval"))
     table = write_outputs(results, out)

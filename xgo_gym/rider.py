@@ -114,6 +114,8 @@ class Rider:
         """The most recent feedback packet, or None before the first."""
         self.latest_feedback_time: float | None = None
         """:meth:`Link.clock` time at which :attr:`latest_feedback` was received."""
+        self.latest_feedback_frame: Frame | None = None
+        """The frame :attr:`latest_feedback` was decoded from (``.encode()`` gives its bytes)."""
 
     @classmethod
     def open(cls, port: str, baudrate: int = DEFAULT_BAUDRATE, **kwargs: Any) -> Rider:
@@ -339,6 +341,7 @@ class Rider:
             if self.layout.matches(frame.type, frame.addr, frame.payload):
                 self.latest_feedback = self.layout.decode(frame.payload)
                 self.latest_feedback_time = self.link.clock()
+                self.latest_feedback_frame = frame
                 self.counters.feedback_frames += 1
             else:
                 others.append(frame)

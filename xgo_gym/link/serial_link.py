@@ -8,6 +8,7 @@ hex-dump the traffic of any of them.
 from __future__ import annotations
 
 import errno
+import threading
 import time
 
 import serial
@@ -61,6 +62,8 @@ class SerialLink(Link):
         self.response_margin = float(response_margin)
         self._next_write_at = 0.0
         self._timeout: float | None = None
+        # Frames are written whole even when a watchdog thread writes beside the control loop.
+        self._write_lock = threading.Lock()
         try:
             serial_port = serial.serial_for_url(
                 port,
@@ -91,6 +94,10 @@ class SerialLink(Link):
         return self._serial
 
     def write(self, frame: bytes) -> None:
+        with self._write_lock:
+            self._write(frame)
+
+    def _write(self, frame: bytes) -> None:
         port = self._port()
         now = time.monotonic()
         wait = self._next_write_at - now

@@ -1,0 +1,139 @@
+"""Hardware evaluation against the pty-served virtual Rider: preflight, watchdog, Ctrl-C, recordings."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fakes import Script
+from test_serve import served
+
+from xgo_gym.hardware import EpisodeRecorder, LoopTimer, PreflightError, Watchdog, load_recording, preflight
+from xgo_gym.link import SerialLink
+from xgo_gym.rider import Rider
+
+ROOT = Path(__file__).resolve().parents[1]
+EVALUATE = str(ROOT / "train" / "evaluate.py")
+
+
+def test_preflight_refuses_a_flat_battery_a_fallen_robot_and_foreign_firmware(board_factory):
+    registers = {0x07: b"R-1.2.3\x00\x00\x00", 0x01: bytes([80]), 0x02: bytes([1])}
+    cases = [
+        ({0x01: bytes([12])}, "battery at 12 %"),
+        ({0x02: bytes([0])}, "not balancing"),
+        ({0x07: b"M-1.0.0\x00\x00\x00"}, "not a Rider's"),
+    ]
+    for change, message in cases:
+        board = board_factory(Script(registers={**registers, **change}))
+        with Rider(SerialLink(board.device)) as rider:
+            with pytest.raises(PreflightError, match=message):
+                preflight(rider, min_battery=30)
+    board = board_factory(Script(registers=registers))
+    with Rider(SerialLink(board.device)) as rider:
+        assert preflight(rider)["battery"] == 80
+
+
+def test_watchdog_sends_neutral_when_the_loop_stalls(board_factory):
+    board = board_factory(Script())
+    with Rider(SerialLink(board.device)) as rider:
+        watchdog = Watchdog(rider, deadline=0.05)
+        time.sleep(0.15)
+        assert watchdog.trips == 0  # not armed before the first kick
+        watchdog.kick()
+        rider.set_speed(0.3)
+        time.sleep(0.2)  # the "policy" hangs
+        assert watchdog.trips == 1
+        board.wait_for_writes(3)
+        assert board.written(0x30)[-1] == b"\x80" and board.written(0x32)[-1] == b"\x80"
+        for _ in range(10):  # a healthy loop does not trip it
+            watchdog.kick()
+            time.sleep(0.01)
+        assert watchdog.trips == 1
+        watchdog.close()
+
+
+def test_loop_timer_reports_rate_overruns_and_jitter():
+    timer = LoopTimer(period=0.02)
+    timer.starts = [0.0, 0.02, 0.04, 0.10, 0.12]
+    report = timer.report()
+    assert report["steps"] == 5 and report["overruns"] == 1
+    assert report["rate_hz"] == pytest.approx(1 / 0.03)
+    assert report["max_period_ms"] == pytest.approx(60.0)
+
+
+def test_recordings_round_trip(tmp_path):
+    recorder = EpisodeRecorder(tmp_path, {"env_id": "x"})
+    recorder.start()
+    for i in range(3):
+        recorder.step(np.full(18, i), np.zeros(3), 1.0, bytes([0x55, 0x00, i]))
+    path = recorder.finish({"end_reason": "time limit"})
+    data = load_recording(path)
+    assert data["observation"].shape == (3, 18) and data["raw_frames"][2] == bytes([0x55, 0x00, 2])
+    assert data["metadata"]["end_reason"] == "time limit" and data["metadata"]["env_id"] == "x"
+
+
+def test_hardware_evaluation_records_every_episode(tmp_path):
+    with served("--seed", "3") as (device, _):
+        result = subprocess.run(
+            [sys.executable, EVALUATE, "--backend", "serial", "--port", device, "--yes", "--episodes", "2",
+             "--steps", "40", "--out", str(tmp_path)],
+            capture_output=True, text=True, timeout=120,
+        )
+    assert result.returncode == 0, result.stderr
+    assert "preflight: firmware R-SIM-1.0" in result.stdout and "Hz" in result.stdout
+    for episode in range(2):
+        data = load_recording(tmp_path / f"episode_{episode:03d}.npz")
+        assert data["observation"].shape == (40, 18)
+        frames = [f for f in data["raw_frames"] if f]  # a stale step has no frame of its own
+        assert len(frames) >= 30 and all(f[:2] == b"\x55\x00" and len(f) == 66 for f in frames)
+        meta = data["metadata"]
+        assert meta["timing"]["steps"] == 40 and "frames_ok" in meta["link"]
+
+
+def test_hardware_evaluation_asks_for_confirmation(tmp_path):
+    with served() as (device, _):
+        result = subprocess.run(
+            [sys.executable, EVALUATE, "--backend", "serial", "--port", device, "--out", str(tmp_path)],
+            input="no\n", capture_output=True, text=True, timeout=60,
+        )
+    assert result.returncode == 1 and "not confirmed" in result.stdout
+    assert not list(tmp_path.glob("*.npz"))
+
+
+def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
+    with served() as (device, _):
+        process = subprocess.Popen(
+            [sys.executable, EVALUATE, "--backend", "serial", "--port", device, "--yes", "--episodes", "1",
+             "--steps", "5000", "--max-speed", "0.3", "--policy", str(write_driving_policy(tmp_path)),
+             "--out", str(tmp_path / "rec")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        time.sleep(4.0)
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=30)
+        assert process.returncode == 130, err
+        assert "interrupted" in out
+        data = load_recording(tmp_path / "rec" / "episode_000.npz")
+        assert 20 < len(data["observation"]) < 5000
+        # The robot was left on neutral set-points (the virtual board answers reads of its
+        # set-point memory; a new client that sends nothing asks).
+        rider = Rider(SerialLink(device))
+        assert rider.read_raw(0x30, 1) == b"\x80" and rider.read_raw(0x32, 1) == b"\x80"
+        rider.close()
+
+
+def write_driving_policy(folder: Path) -> Path:
+    """An exported policy that always drives forward at full action."""
+    from xgo_gym.deploy import ExportedPolicy
+
+    policy = ExportedPolicy(
+        [(np.zeros((3, 18)), np.array([5.0, 0.0, 0.0]))], "tanh", False, np.zeros(18), np.ones(18), 0.0, 10.0,
+        -np.ones(3), np.ones(3), {"env_id": "XGO/RiderBalance-v0"},
+    )
+    path = folder / "drive.json"
+    policy.save(path)
+    return path

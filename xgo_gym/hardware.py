@@ -1,0 +1,198 @@
+"""Running policies on a real robot safely: preflight, a watchdog, loop timing, recordings.
+
+Nothing here knows whether the link is a real port: the same tools run against the pty-served
+virtual Rider, which is how they are tested.
+
+* :func:`preflight` checks firmware, battery and status before anything moves.
+* :class:`Watchdog` sends neutral set-points whenever the control loop misses its deadline.
+* :class:`LoopTimer` measures the achieved rate, overruns and jitter.
+* :class:`EpisodeRecorder` writes each episode (timestamps, raw feedback frames, observations,
+  actions, link counters) as ``episode_NNN.npz`` plus ``episode_NNN.json``, as soon as it ends,
+  so that a crash loses at most the episode in progress, and that one is written on the way out.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from xgo_gym.errors import XgoError
+from xgo_gym.protocol.registers import RiderStatus
+from xgo_gym.rider import FEEDBACK_PERIOD, Rider
+
+
+class PreflightError(XgoError):
+    """The robot is not in a state to run a policy on."""
+
+
+def preflight(rider: Rider, min_battery: int = 30) -> dict[str, Any]:
+    """Read firmware, battery and status; raise :class:`PreflightError` unless all are fine."""
+    firmware = rider.read_firmware()
+    if not firmware.startswith("R"):
+        raise PreflightError(f"firmware {firmware!r} is not a Rider's (it should start with 'R')")
+    battery = rider.read_battery()
+    if battery < min_battery:
+        raise PreflightError(f"battery at {battery} %, below the {min_battery} % this run requires: charge it")
+    status = rider.read_status()
+    if status != RiderStatus.BALANCING:
+        raise PreflightError(f"status 0x{status:02X}: the robot is not balancing; stand it up first")
+    return {"firmware": firmware, "battery": battery, "status": status}
+
+
+class Watchdog:
+    """Sends neutral set-points if :meth:`kick` is not called within ``deadline`` seconds.
+
+    A policy that hangs, a garbage collection pause or a stalled host must not leave the robot
+    driving on its last set-point: after a trip the watchdog keeps the robot neutral until the
+    loop kicks it again.
+
+    Args:
+        rider: the client whose link carries the neutral set-points (its writes are thread-safe).
+        deadline: seconds allowed between kicks.
+    """
+
+    def __init__(self, rider: Rider, deadline: float = 3 * FEEDBACK_PERIOD) -> None:
+        self.rider = rider
+        self.deadline = deadline
+        self.trips = 0
+        self._last_kick = time.monotonic()
+        self._tripped = False
+        self._armed = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="xgo-watchdog", daemon=True)
+        self._thread.start()
+
+    def kick(self) -> None:
+        """The loop is alive (and, from now on, watched)."""
+        self._last_kick = time.monotonic()
+        self._tripped = False
+        self._armed = True
+
+    def disarm(self) -> None:
+        """Stop watching until the next :meth:`kick` (between episodes, during resets)."""
+        self._armed = False
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.deadline / 4):
+            if self._armed and not self._tripped and time.monotonic() - self._last_kick > self.deadline:
+                self._tripped = True
+                self.trips += 1
+                try:
+                    self.rider.stop()
+                except XgoError:
+                    return  # the link is gone; the main loop will find out and report it
+
+    def close(self) -> None:
+        """Stop watching."""
+        self._stop.set()
+        self._thread.join()
+
+
+@dataclass
+class LoopTimer:
+    """Step start times of a control loop at a nominal ``period``."""
+
+    period: float = FEEDBACK_PERIOD
+    starts: list[float] = field(default_factory=list)
+
+    def tick(self) -> None:
+        """A step starts now."""
+        self.starts.append(time.monotonic())
+
+    def report(self) -> dict[str, float]:
+        """Achieved rate, overruns (periods longer than 1.5 nominal) and jitter."""
+        if len(self.starts) < 2:
+            return {"steps": len(self.starts), "rate_hz": float("nan"), "overruns": 0, "jitter_ms": float("nan")}
+        periods = np.diff(self.starts)
+        return {
+            "steps": len(self.starts),
+            "rate_hz": float(1.0 / periods.mean()),
+            "mean_period_ms": float(periods.mean() * 1e3),
+            "max_period_ms": float(periods.max() * 1e3),
+            "overruns": int(np.sum(periods > 1.5 * self.period)),
+            "jitter_ms": float(periods.std() * 1e3),
+        }
+
+
+class EpisodeRecorder:
+    """Records episodes into ``folder`` as ``episode_NNN.npz`` + ``episode_NNN.json``."""
+
+    def __init__(self, folder: str | Path, metadata: dict[str, Any] | None = None) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.metadata = metadata or {}
+        self.episode = 0
+        self._rows: dict[str, list] = {}
+        self._frames: list[bytes] = []
+
+    def start(self) -> None:
+        """Begin a new episode."""
+        self._rows = {"time": [], "observation": [], "action": [], "reward": []}
+        self._frames = []
+
+    def step(self, observation, action, reward: float, frame: bytes | None) -> None:
+        """Record one step; ``frame`` is the raw feedback frame it observed."""
+        rows = self._rows
+        rows["time"].append(time.time())
+        rows["observation"].append(np.asarray(observation, dtype=np.float32))
+        rows["action"].append(np.asarray(action, dtype=np.float32))
+        rows["reward"].append(float(reward))
+        self._frames.append(frame or b"")
+
+    def finish(self, info: dict[str, Any]) -> Path:
+        """Write the episode now (also for a partial one); returns the npz path."""
+        stem = self.folder / f"episode_{self.episode:03d}"
+        rows = self._rows
+        lengths = np.array([len(f) for f in self._frames], dtype=np.int32)
+        np.savez(
+            stem.with_suffix(".npz"),
+            time=np.array(rows["time"], dtype=np.float64),
+            observation=np.array(rows["observation"], dtype=np.float32).reshape(len(rows["time"]), -1),
+            action=np.array(rows["action"], dtype=np.float32).reshape(len(rows["time"]), -1),
+            reward=np.array(rows["reward"], dtype=np.float64),
+            frames=np.frombuffer(b"".join(self._frames), dtype=np.uint8),
+            frame_lengths=lengths,
+        )
+        meta = {**self.metadata, **info, "episode": self.episode, "steps": len(rows["time"])}
+        stem.with_suffix(".json").write_text(json.dumps(meta, indent=1, default=_plain))
+        self.episode += 1
+        self._rows, self._frames = {}, []
+        return stem.with_suffix(".npz")
+
+    @property
+    def unsaved(self) -> bool:
+        """Whether an episode has steps not yet written."""
+        return bool(self._rows.get("time"))
+
+
+def load_recording(path: str | Path) -> dict[str, Any]:
+    """An episode written by :class:`EpisodeRecorder`: arrays, raw frames split, metadata."""
+    path = Path(path)
+    try:
+        with np.load(path) as data:
+            arrays = {key: data[key] for key in data.files}
+        meta = json.loads(path.with_suffix(".json").read_text())
+    except (OSError, ValueError, KeyError) as exc:
+        raise XgoError(f"{path} is not a readable recording: {exc}") from None
+    offsets = np.concatenate([[0], np.cumsum(arrays["frame_lengths"])])
+    raw = arrays["frames"].tobytes()
+    arrays["raw_frames"] = [raw[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+    arrays["metadata"] = meta
+    return arrays
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return str(value)
