@@ -1,6 +1,5 @@
 """Hardware evaluation against the pty-served virtual Rider: preflight, watchdog, Ctrl-C, recordings."""
 
-import json
 import signal
 import subprocess
 import sys
@@ -79,9 +78,24 @@ def test_recordings_round_trip(tmp_path):
 def test_hardware_evaluation_records_every_episode(tmp_path):
     with served("--seed", "3") as (device, _):
         result = subprocess.run(
-            [sys.executable, EVALUATE, "--backend", "serial", "--port", device, "--yes", "--episodes", "2",
-             "--steps", "40", "--out", str(tmp_path)],
-            capture_output=True, text=True, timeout=120,
+            [
+                sys.executable,
+                EVALUATE,
+                "--backend",
+                "serial",
+                "--port",
+                device,
+                "--yes",
+                "--episodes",
+                "2",
+                "--steps",
+                "40",
+                "--out",
+                str(tmp_path),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
     assert result.returncode == 0, result.stderr
     assert "preflight: firmware R-SIM-1.0" in result.stdout and "Hz" in result.stdout
@@ -98,7 +112,10 @@ def test_hardware_evaluation_asks_for_confirmation(tmp_path):
     with served() as (device, _):
         result = subprocess.run(
             [sys.executable, EVALUATE, "--backend", "serial", "--port", device, "--out", str(tmp_path)],
-            input="no\n", capture_output=True, text=True, timeout=60,
+            input="no\n",
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
     assert result.returncode == 1 and "not confirmed" in result.stdout
     assert not list(tmp_path.glob("*.npz"))
@@ -107,10 +124,28 @@ def test_hardware_evaluation_asks_for_confirmation(tmp_path):
 def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
     with served() as (device, _):
         process = subprocess.Popen(
-            [sys.executable, EVALUATE, "--backend", "serial", "--port", device, "--yes", "--episodes", "1",
-             "--steps", "5000", "--max-speed", "0.3", "--policy", str(write_driving_policy(tmp_path)),
-             "--out", str(tmp_path / "rec")],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            [
+                sys.executable,
+                EVALUATE,
+                "--backend",
+                "serial",
+                "--port",
+                device,
+                "--yes",
+                "--episodes",
+                "1",
+                "--steps",
+                "5000",
+                "--max-speed",
+                "0.3",
+                "--policy",
+                str(write_driving_policy(tmp_path)),
+                "--out",
+                str(tmp_path / "rec"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         time.sleep(4.0)
         process.send_signal(signal.SIGINT)
@@ -131,9 +166,42 @@ def write_driving_policy(folder: Path) -> Path:
     from xgo_gym.deploy import ExportedPolicy
 
     policy = ExportedPolicy(
-        [(np.zeros((3, 18)), np.array([5.0, 0.0, 0.0]))], "tanh", False, np.zeros(18), np.ones(18), 0.0, 10.0,
-        -np.ones(3), np.ones(3), {"env_id": "XGO/RiderBalance-v0"},
+        [(np.zeros((3, 18)), np.array([5.0, 0.0, 0.0]))],
+        "tanh",
+        False,
+        np.zeros(18),
+        np.ones(18),
+        0.0,
+        10.0,
+        -np.ones(3),
+        np.ones(3),
+        {"env_id": "XGO/RiderBalance-v0"},
     )
     path = folder / "drive.json"
     policy.save(path)
     return path
+
+
+def test_replay_reruns_a_recording_in_simulation(tmp_path):
+    recorder = EpisodeRecorder(tmp_path, {"env_id": "XGO/RiderBalance-v0", "seed": 0})
+    import gymnasium as gym
+
+    env = gym.make("XGO/RiderBalance-v0", randomize=False)
+    obs, _ = env.reset(seed=0)
+    recorder.start()
+    for i in range(60):
+        action = np.array([0.5 if i < 30 else 0.0, 0.0, 0.0], dtype=np.float32)
+        obs, reward, _, _, info = env.step(action)
+        recorder.step(obs, info["applied_action"], reward, None)
+    path = recorder.finish({"seed": 0})
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train" / "replay.py"), str(path), "--out", str(tmp_path / "r.png")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    # Replaying a simulated recording in the same deterministic simulation matches it closely.
+    odometer = float(result.stdout.split("RMS difference, odometer (m): ")[1].split()[0])
+    assert odometer < 0.01
+    assert (tmp_path / "r.png").stat().st_size > 5000

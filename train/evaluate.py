@@ -107,7 +107,9 @@ class Episode:
     end_reason: str = "time limit"
 
 
-def run_episode(env: gym.Env, policy: Policy, seed: int, family: str, before_step=None, on_step=None) -> Episode:
+def run_episode(
+    env: gym.Env, policy: Policy, seed: int, family: str, before_step=None, on_step=None
+) -> Episode:
     """Roll one episode; compute its physical metrics.
 
     ``before_step()`` runs before each step and ``on_step(obs, action, reward, info)`` after it
@@ -369,13 +371,22 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
         state = preflight(rider, args.min_battery)
         print(f"preflight: firmware {state['firmware']}, battery {state['battery']} %, balancing")
         if not args.yes:
-            answer = input(f"run {args.episodes} episode(s) of {policy_name} on the robot at {args.port}? [yes/no] ")
+            answer = input(
+                f"run {args.episodes} episode(s) of {policy_name} on the robot at {args.port}? [yes/no] "
+            )
             if answer.strip().lower() not in ("y", "yes"):
                 print("not confirmed: nothing was sent")
                 return 1
         out = Path(args.out or "recordings")
         recorder = EpisodeRecorder(
-            out, {"env_id": env_id, "policy": policy_name, "port": args.port, "preflight": state, "suite": SUITE_VERSION}
+            out,
+            {
+                "env_id": env_id,
+                "policy": policy_name,
+                "port": args.port,
+                "preflight": state,
+                "suite": SUITE_VERSION,
+            },
         )
         act = capped(policy or baseline_policy(env), env, args.max_speed, args.max_yaw_rate)
         watchdog = Watchdog(rider, deadline=args.watchdog)
@@ -390,7 +401,9 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
 
             def on_step(obs, action, reward, info) -> None:
                 frame = rider.latest_feedback_frame
-                recorder.step(obs, action, reward, frame.encode() if frame is not None and not info["stale"] else None)
+                recorder.step(
+                    obs, action, reward, frame.encode() if frame is not None and not info["stale"] else None
+                )
 
             try:
                 episode = run_episode(env, act, args.seed + i, "hardware", before_step, on_step)
@@ -451,7 +464,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--max-speed", type=float, default=0.3, help="hardware speed cap, m/s")
     parser.add_argument("--max-yaw-rate", type=float, default=1.0, help="hardware yaw-rate cap, rad/s")
     parser.add_argument("--min-battery", type=int, default=30, help="preflight battery threshold, %%")
-    parser.add_argument("--watchdog", type=float, default=0.06, help="neutral set-points after this loop stall, s")
+    parser.add_argument(
+        "--watchdog", type=float, default=0.06, help="neutral set-points after this loop stall, s"
+    )
     args = parser.parse_args(argv)
 
     families = [f for f in args.families.split(",") if f]

@@ -39,7 +39,9 @@ def preflight(rider: Rider, min_battery: int = 30) -> dict[str, Any]:
         raise PreflightError(f"firmware {firmware!r} is not a Rider's (it should start with 'R')")
     battery = rider.read_battery()
     if battery < min_battery:
-        raise PreflightError(f"battery at {battery} %, below the {min_battery} % this run requires: charge it")
+        raise PreflightError(
+            f"battery at {battery} %, below the {min_battery} % this run requires: charge it"
+        )
     status = rider.read_status()
     if status != RiderStatus.BALANCING:
         raise PreflightError(f"status 0x{status:02X}: the robot is not balancing; stand it up first")
@@ -109,7 +111,12 @@ class LoopTimer:
     def report(self) -> dict[str, float]:
         """Achieved rate, overruns (periods longer than 1.5 nominal) and jitter."""
         if len(self.starts) < 2:
-            return {"steps": len(self.starts), "rate_hz": float("nan"), "overruns": 0, "jitter_ms": float("nan")}
+            return {
+                "steps": len(self.starts),
+                "rate_hz": float("nan"),
+                "overruns": 0,
+                "jitter_ms": float("nan"),
+            }
         periods = np.diff(self.starts)
         return {
             "steps": len(self.starts),
