@@ -395,7 +395,7 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
             timer = LoopTimer()
             recorder.start()
 
-            def before_step() -> None:
+            def before_step(timer: LoopTimer = timer) -> None:
                 timer.tick()
                 watchdog.kick()
 
