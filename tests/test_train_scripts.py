@@ -218,3 +218,18 @@ def test_export_matches_sb3_predict_in_process(ppo_run):
 
     policy, model, norm = export.export(ppo_run)
     assert export.largest_difference(policy, model, norm, "XGO/RiderBalance-v0", steps=50) < 1e-5
+
+
+def test_benchmark_writes_a_report(ppo_run, tmp_path):
+    sys.path.insert(0, str(ROOT / "train"))
+    script("evaluate.py", "--run", str(ppo_run), "--episodes", "1", "--steps", "20", "--families", "slopes", cwd=tmp_path)
+    out = tmp_path / "bench"
+    result = script(
+        "benchmark.py", "--run", str(ppo_run), "--out", str(out), "--steps", "20", "--trials", "1",
+        "--ppo-timesteps", "2048", cwd=tmp_path,
+    )
+    report = (out / "report.md").read_text()
+    assert "| XGO/RiderBalance-v0 |" in report and "Hopper-v5" in report and "frames/s" in report
+    assert "| slopes | drift_m |" in report
+    assert (out / f"learning_curve_{ppo_run.name}.png").stat().st_size > 5000
+    assert "report:" in result.stdout

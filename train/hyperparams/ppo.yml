@@ -1,6 +1,8 @@
 # PPO hyperparameters keyed by env id (rl-zoo3's layout). Values are plain data: nothing is eval'd.
 # Measured on this project's 2-core machine: DummyVecEnv with 4-8 envs in one process beats
 # SubprocVecEnv (the inter-process traffic costs more than the second core gives).
+# Balance: small exploration noise (std 0.08) matters most: every bit of noise on the speed
+# set-point is integrated by the firmware into drift, which the task penalizes.
 XGO/RiderBalance-v0:
   n_timesteps: 1000000
   policy: MlpPolicy
@@ -18,7 +20,7 @@ XGO/RiderBalance-v0:
   max_grad_norm: 0.5
   policy_kwargs:
     net_arch: [64, 64]
-    log_std_init: -1.5
+    log_std_init: -2.5
 
 XGO/RiderVelocity-v0:
   n_timesteps: 1500000

@@ -1,0 +1,169 @@
+# Benchmark report: env throughput, PPO training speed, a run's learning curve and evaluation table.
+"""Write a markdown benchmark report with plots.
+
+    python train/benchmark.py --run runs/RiderBalance-v0__ppo__1__... [--out benchmark]
+
+Measured in this run, on this machine: env steps per second for every registered id against the
+physics-only bound and Hopper-v5 (``bench_env.py``'s method), and PPO training frames per second
+on a short fresh run. Read from the given run folders: the learning curve (``tb/progress.csv``,
+``evaluations.npz``) and the evaluation table (``eval/results.json``, written by evaluate.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_env  # noqa: E402 - the sibling script
+
+import xgo_gym  # noqa: E402
+
+
+def env_throughput(steps: int, trials: int) -> list[dict]:
+    """Per id: us per step, physics bound, fraction of the bound, speed relative to Hopper-v5."""
+    hopper = gym.make("Hopper-v5")
+    hopper.reset(seed=0)
+    hopper_cost = statistics.median(
+        bench_env.time_env(hopper, np.zeros(hopper.action_space.shape, dtype=np.float32), steps) for _ in range(trials)
+    )
+    rows = []
+    for env_id in xgo_gym.ENV_IDS:
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        physics = env.unwrapped.backend.board.physics
+        scratch = mujoco.MjData(physics.model)
+        costs, bounds = [], []
+        for _ in range(trials):
+            bounds.append(bench_env.time_physics(physics.model, physics.data, scratch, steps))
+            costs.append(bench_env.time_env(env, np.zeros(3, dtype=np.float32), steps))
+        cost, bound = statistics.median(costs), statistics.median(bounds)
+        rows.append(
+            {"env_id": env_id, "us_per_step": cost * 1e6, "steps_per_s": 1 / cost, "physics_us": bound * 1e6,
+             "of_bound": bound / cost, "vs_hopper": hopper_cost / cost, "hopper_us": hopper_cost * 1e6}
+        )
+        env.close()
+    return rows
+
+
+def ppo_frames_per_second(env_id: str, timesteps: int) -> float:
+    """PPO training speed with the project's hyperparameters, on a short fresh run."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    import train
+
+    torch.set_num_threads(1)
+    hyperparams = train.load_hyperparams("ppo", env_id)
+    kwargs = {k: v for k, v in hyperparams.items() if k not in train.RUN_KEYS}
+    env = VecNormalize(train.make_env(env_id, int(hyperparams["n_envs"]), 0, hyperparams.get("vec_env", "dummy")))
+    model = PPO(hyperparams["policy"], env, seed=0, device="cpu", verbose=0, **kwargs)
+    started = time.perf_counter()
+    model.learn(timesteps)
+    fps = model.num_timesteps / (time.perf_counter() - started)
+    env.close()
+    return fps
+
+
+def learning_curve(run: Path, out: Path) -> Path | None:
+    """Training episode return and evaluation return against steps, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    progress = run / "tb" / "progress.csv"
+    if not progress.exists():
+        return None
+    rows = [r for r in csv.DictReader(progress.open()) if r.get("rollout/ep_rew_mean")]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([float(r["time/total_timesteps"]) for r in rows], [float(r["rollout/ep_rew_mean"]) for r in rows],
+            label="training episodes (with exploration)")
+    evaluations = run / "evaluations.npz"
+    if evaluations.exists():
+        data = np.load(evaluations)
+        ax.errorbar(data["timesteps"], data["results"].mean(axis=1), yerr=data["results"].std(axis=1), fmt="o-",
+                    label="evaluation (deterministic)", capsize=2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(run.name, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / f"learning_curve_{run.name}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """Measure, collect and write ``report.md``; returns its path."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", action="append", default=[], help="a trained run folder (repeatable)")
+    parser.add_argument("--out", default="benchmark", help="output folder")
+    parser.add_argument("--steps", type=int, default=250, help="env steps per throughput trial")
+    parser.add_argument("--trials", type=int, default=7)
+    parser.add_argument("--ppo-timesteps", type=int, default=20_480, help="steps of the PPO speed run")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    throughput = env_throughput(args.steps, args.trials)
+    fps = ppo_frames_per_second("XGO/RiderBalance-v0", args.ppo_timesteps)
+    lines = [
+        "# xgo_gym benchmark",
+        "",
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')} with `python train/benchmark.py "
+        + " ".join(argv if argv is not None else sys.argv[1:]) + "`.",
+        "",
+        "## Environment throughput (one step = 20 ms simulated)",
+        "",
+        "| env | us/step | steps/s | physics-only us | of bound | vs Hopper-v5 |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in throughput:
+        lines.append(
+            f"| {row['env_id']} | {row['us_per_step']:.1f} | {row['steps_per_s']:.0f} | {row['physics_us']:.1f} | "
+            f"{row['of_bound']:.2f} | {row['vs_hopper']:.2f} |"
+        )
+    lines += [
+        f"| Hopper-v5 | {throughput[0]['hopper_us']:.1f} | {1e6 / throughput[0]['hopper_us']:.0f} | | | 1.00 |",
+        "",
+        f"PPO training speed (XGO/RiderBalance-v0, hyperparams/ppo.yml, {args.ppo_timesteps} steps): "
+        f"**{fps:.0f} frames/s**.",
+    ]
+    for run in map(Path, args.run):
+        lines += ["", f"## Run {run.name}", ""]
+        curve = learning_curve(run, out)
+        if curve is not None:
+            lines.append(f"![learning curve]({curve.name})")
+        results = run / "eval" / "report.md"
+        if results.exists():
+            lines += ["", results.read_text().strip()]
+            for png in ("metrics.png", "trajectory_slopes.png"):
+                if (run / "eval" / png).exists():
+                    (out / f"{run.name}_{png}").write_bytes((run / "eval" / png).read_bytes())
+                    lines.append(f"\n![{png}]({run.name}_{png})")
+        config = run / "config.json"
+        if config.exists():
+            data = json.loads(config.read_text())
+            lines.append(f"\nTrained {data['total_timesteps']} steps of {data['args']['algo']} on {data['args']['env_id']}.")
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"\nreport: {report}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
