@@ -1,5 +1,6 @@
 """Hardware evaluation against the pty-served virtual Rider: preflight, watchdog, Ctrl-C, recordings."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -205,3 +206,36 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
     odometer = float(result.stdout.split("RMS difference, odometer (m): ")[1].split()[0])
     assert odometer < 0.01
     assert (tmp_path / "r.png").stat().st_size > 5000
+
+
+def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
+    import argparse
+
+    sys.path.insert(0, str(ROOT / "train"))
+    import evaluate
+
+    calls = {"n": 0}
+
+    def slow_policy(obs):
+        calls["n"] += 1
+        if calls["n"] == 10:
+            time.sleep(0.3)  # a stalled policy: five feedback periods without a command
+        return np.array([1.0, 0.0, 0.0], dtype=np.float32)
+
+    with served() as (device, _):
+        args = argparse.Namespace(
+            port=device,
+            steps=30,
+            episodes=1,
+            seed=0,
+            yes=True,
+            out=str(tmp_path),
+            min_battery=30,
+            max_speed=0.3,
+            max_yaw_rate=1.0,
+            watchdog=0.06,
+        )
+        assert evaluate.run_hardware(args, "XGO/RiderBalance-v0", "slow", slow_policy) == 0
+    meta = json.loads((tmp_path / "episode_000.json").read_text())
+    assert meta["watchdog_trips"] >= 1
+    assert meta["timing"]["overruns"] >= 1 and meta["timing"]["max_period_ms"] > 250

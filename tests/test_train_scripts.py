@@ -222,11 +222,32 @@ def test_export_matches_sb3_predict_in_process(ppo_run):
 
 def test_benchmark_writes_a_report(ppo_run, tmp_path):
     sys.path.insert(0, str(ROOT / "train"))
-    script("evaluate.py", "--run", str(ppo_run), "--episodes", "1", "--steps", "20", "--families", "slopes", cwd=tmp_path)
+    script(
+        "evaluate.py",
+        "--run",
+        str(ppo_run),
+        "--episodes",
+        "1",
+        "--steps",
+        "20",
+        "--families",
+        "slopes",
+        cwd=tmp_path,
+    )
     out = tmp_path / "bench"
     result = script(
-        "benchmark.py", "--run", str(ppo_run), "--out", str(out), "--steps", "20", "--trials", "1",
-        "--ppo-timesteps", "2048", cwd=tmp_path,
+        "benchmark.py",
+        "--run",
+        str(ppo_run),
+        "--out",
+        str(out),
+        "--steps",
+        "20",
+        "--trials",
+        "1",
+        "--ppo-timesteps",
+        "2048",
+        cwd=tmp_path,
     )
     report = (out / "report.md").read_text()
     assert "| XGO/RiderBalance-v0 |" in report and "Hopper-v5" in report and "frames/s" in report

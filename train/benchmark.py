@@ -35,7 +35,8 @@ def env_throughput(steps: int, trials: int) -> list[dict]:
     hopper = gym.make("Hopper-v5")
     hopper.reset(seed=0)
     hopper_cost = statistics.median(
-        bench_env.time_env(hopper, np.zeros(hopper.action_space.shape, dtype=np.float32), steps) for _ in range(trials)
+        bench_env.time_env(hopper, np.zeros(hopper.action_space.shape, dtype=np.float32), steps)
+        for _ in range(trials)
     )
     rows = []
     for env_id in xgo_gym.ENV_IDS:
@@ -49,8 +50,15 @@ def env_throughput(steps: int, trials: int) -> list[dict]:
             costs.append(bench_env.time_env(env, np.zeros(3, dtype=np.float32), steps))
         cost, bound = statistics.median(costs), statistics.median(bounds)
         rows.append(
-            {"env_id": env_id, "us_per_step": cost * 1e6, "steps_per_s": 1 / cost, "physics_us": bound * 1e6,
-             "of_bound": bound / cost, "vs_hopper": hopper_cost / cost, "hopper_us": hopper_cost * 1e6}
+            {
+                "env_id": env_id,
+                "us_per_step": cost * 1e6,
+                "steps_per_s": 1 / cost,
+                "physics_us": bound * 1e6,
+                "of_bound": bound / cost,
+                "vs_hopper": hopper_cost / cost,
+                "hopper_us": hopper_cost * 1e6,
+            }
         )
         env.close()
     return rows
@@ -67,7 +75,9 @@ def ppo_frames_per_second(env_id: str, timesteps: int) -> float:
     torch.set_num_threads(1)
     hyperparams = train.load_hyperparams("ppo", env_id)
     kwargs = {k: v for k, v in hyperparams.items() if k not in train.RUN_KEYS}
-    env = VecNormalize(train.make_env(env_id, int(hyperparams["n_envs"]), 0, hyperparams.get("vec_env", "dummy")))
+    env = VecNormalize(
+        train.make_env(env_id, int(hyperparams["n_envs"]), 0, hyperparams.get("vec_env", "dummy"))
+    )
     model = PPO(hyperparams["policy"], env, seed=0, device="cpu", verbose=0, **kwargs)
     started = time.perf_counter()
     model.learn(timesteps)
@@ -88,13 +98,22 @@ def learning_curve(run: Path, out: Path) -> Path | None:
         return None
     rows = [r for r in csv.DictReader(progress.open()) if r.get("rollout/ep_rew_mean")]
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot([float(r["time/total_timesteps"]) for r in rows], [float(r["rollout/ep_rew_mean"]) for r in rows],
-            label="training episodes (with exploration)")
+    ax.plot(
+        [float(r["time/total_timesteps"]) for r in rows],
+        [float(r["rollout/ep_rew_mean"]) for r in rows],
+        label="training episodes (with exploration)",
+    )
     evaluations = run / "evaluations.npz"
     if evaluations.exists():
         data = np.load(evaluations)
-        ax.errorbar(data["timesteps"], data["results"].mean(axis=1), yerr=data["results"].std(axis=1), fmt="o-",
-                    label="evaluation (deterministic)", capsize=2)
+        ax.errorbar(
+            data["timesteps"],
+            data["results"].mean(axis=1),
+            yerr=data["results"].std(axis=1),
+            fmt="o-",
+            label="evaluation (deterministic)",
+            capsize=2,
+        )
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode return")
     ax.set_title(run.name, fontsize=9)
@@ -124,7 +143,8 @@ def main(argv: list[str] | None = None) -> Path:
         "# xgo_gym benchmark",
         "",
         f"Measured {time.strftime('%Y-%m-%d %H:%M')} with `python train/benchmark.py "
-        + " ".join(argv if argv is not None else sys.argv[1:]) + "`.",
+        + " ".join(argv if argv is not None else sys.argv[1:])
+        + "`.",
         "",
         "## Environment throughput (one step = 20 ms simulated)",
         "",
@@ -157,7 +177,9 @@ def main(argv: list[str] | None = None) -> Path:
         config = run / "config.json"
         if config.exists():
             data = json.loads(config.read_text())
-            lines.append(f"\nTrained {data['total_timesteps']} steps of {data['args']['algo']} on {data['args']['env_id']}.")
+            lines.append(
+                f"\nTrained {data['total_timesteps']} steps of {data['args']['algo']} on {data['args']['env_id']}."
+            )
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -294,9 +294,10 @@ def plot(results: dict, out: Path) -> list[Path]:
             np.arange(len(families)) + width * (len(names) - 1) / 2, families, rotation=45, ha="right"
         )
         ax.set_title(metric, fontsize=9)
-    axes[0][0].legend(fontsize=8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(names), fontsize=8)
     fig.suptitle(f"{results['env_id']} - suite {results['suite']} (95 % intervals)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     bars = out / "metrics.png"
     fig.savefig(bars, dpi=110)
     plt.close(fig)
