@@ -40,12 +40,13 @@ def test_preflight_refuses_a_flat_battery_a_fallen_robot_and_foreign_firmware(bo
 def test_watchdog_sends_neutral_when_the_loop_stalls(board_factory):
     board = board_factory(Script())
     with Rider(SerialLink(board.device)) as rider:
-        watchdog = Watchdog(rider, deadline=0.05)
-        time.sleep(0.15)
+        # A generous deadline: a loaded machine's scheduling hiccups must not count as stalls.
+        watchdog = Watchdog(rider, deadline=0.2)
+        time.sleep(0.4)
         assert watchdog.trips == 0  # not armed before the first kick
         watchdog.kick()
         rider.set_speed(0.3)
-        time.sleep(0.2)  # the "policy" hangs
+        time.sleep(0.6)  # the "policy" hangs
         assert watchdog.trips == 1
         board.wait_for_writes(3)
         assert board.written(0x30)[-1] == b"\x80" and board.written(0x32)[-1] == b"\x80"

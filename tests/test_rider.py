@@ -127,8 +127,10 @@ def test_setpoints_encode_with_rounding(board):
 
 def test_out_of_range_setpoint_sends_nothing(board):
     with make_rider(board) as rider:
-        with pytest.raises(ProtocolError, match="outside"):
+        with pytest.raises(ProtocolError, match="safety cap"):
             rider.set_speed(2.0)
+        with pytest.raises(ProtocolError, match="outside"):
+            rider.set_height(0.2)
     board.wait_for_writes(2)
     assert board.written(0x30) == [b"\x80"]  # only the neutral of the exit
 
@@ -244,3 +246,16 @@ def test_polled_feedback_reads_documented_registers(board):
     assert fb.yaw == pytest.approx(90 * DEG)
     assert fb.accel_z == pytest.approx(9.8)
     assert [addr for addr, _ in board.read_requests] == [0x01, 0x02, 0x62, 0x63, 0x64, 0x65]
+
+
+def test_safety_caps_below_the_protocol_limits(board):
+    with make_rider(board) as rider:
+        with pytest.raises(ProtocolError, match="safety cap of 1"):
+            rider.set_speed(1.2)
+        with pytest.raises(ProtocolError, match="safety cap"):
+            rider.set_yaw_rate(-4.0)
+        rider.set_speed(1.0)  # at the cap is fine
+    with make_rider(board, speed_limit=1.5) as rider:
+        rider.set_speed(1.5)
+    with pytest.raises(ProtocolError, match="within the protocol"):
+        make_rider(board, speed_limit=2.0)

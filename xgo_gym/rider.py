@@ -18,6 +18,7 @@ checked for TYPE, ADDR and length, failed reads are retried and then raise
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -55,6 +56,9 @@ from xgo_gym.protocol.registers import (
 
 #: The board streams feedback at 50 Hz.
 FEEDBACK_PERIOD = 0.02
+#: Default safety caps of the client, below the protocol's 1.5 m/s and 360 deg/s.
+SPEED_LIMIT = 1.0
+YAW_RATE_LIMIT = math.pi
 #: Payload byte with which the board acknowledges entering firmware-update mode.
 FIRMWARE_UPDATE_ACK = 0x55
 
@@ -85,6 +89,8 @@ class Rider:
         read_retries: extra attempts after a read gets no valid reply.
         write_type: TYPE byte of writes, 0x00 (documented) or 0x01 (the vendor's Rider library).
         layout: layout of the automatic feedback stream.
+        speed_limit: largest forward speed the client will send, m/s (protocol: 1.5).
+        yaw_rate_limit: largest yaw rate the client will send, rad/s (protocol: 2 pi).
     """
 
     def __init__(
@@ -94,7 +100,18 @@ class Rider:
         read_retries: int = 2,
         write_type: int = FrameType.WRITE,
         layout: FeedbackLayout = DEFAULT_LAYOUT,
+        speed_limit: float = SPEED_LIMIT,
+        yaw_rate_limit: float = YAW_RATE_LIMIT,
     ) -> None:
+        if (
+            not 0.0 <= speed_limit <= SPEED_CODEC.maximum
+            or not 0.0 <= yaw_rate_limit <= YAW_RATE_CODEC.maximum
+        ):
+            raise ProtocolError(
+                f"safety caps must be within the protocol's limits ({SPEED_CODEC.maximum} m/s, "
+                f"{YAW_RATE_CODEC.maximum:.3f} rad/s), got {speed_limit} and {yaw_rate_limit}"
+            )
+        self.limits = {"speed": speed_limit, "yaw_rate": yaw_rate_limit}
         if write_type not in WRITE_TYPES:
             raise ProtocolError(f"write_type must be 0x00 or 0x01, got {write_type!r}")
         if not isinstance(read_retries, int) or read_retries < 0:
@@ -148,6 +165,12 @@ class Rider:
         self.counters.writes += 1
 
     def _set_point(self, name: str, codec: LinearU8, value: float) -> None:
+        limit = self.limits.get(name)
+        if limit is not None and abs(value) > limit:  # NaN falls through to the codec's own error
+            raise ProtocolError(
+                f"{name} set-point {value:g} {codec.unit} is beyond the client's safety cap of {limit:g} "
+                f"{codec.unit} (Rider({name}_limit=...) raises it, up to {codec.maximum:g})"
+            )
         self.link.write(self._setpoint_frames[name][codec.to_byte(value)])
         self.counters.writes += 1
 

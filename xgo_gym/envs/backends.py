@@ -15,6 +15,7 @@ import numpy as np
 
 from xgo_gym.errors import XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
+from xgo_gym.link.faults import FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import Rider
@@ -53,9 +54,12 @@ class SimBackend:
         wire_time: bool = False,
         render_size: tuple[int, int] = (480, 360),
         camera: str = "follow",
+        faults: FaultProfile | None = None,
     ) -> None:
         self.scene = scene
         self.wire_time = wire_time
+        self.faults = faults
+        self.faulty_link: FaultyLink | None = None
         self.render_size = render_size
         self.camera = camera
         self.board: VirtualRider | None = None
@@ -71,7 +75,9 @@ class SimBackend:
         if self.rider is None:
             self.board = VirtualRider(self.scene, seed=0)
             self.link = SimLink(self.board, wire_time=self.wire_time)
-            self.rider = Rider(self.link)
+            if self.faults is not None:
+                self.faulty_link = FaultyLink(self.link, self.faults)
+            self.rider = Rider(self.faulty_link or self.link)
         return self.rider
 
     def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
@@ -107,6 +113,11 @@ class SimBackend:
         self._push_probability = float(r.get("push_probability", 0.0))
         self._push_impulse = r.get("push_impulse")
         self.rider.parser.reset()
+        if self.faulty_link is not None:
+            # Faults continue across episodes, reproducibly from the episode's seed.
+            for injector in (self.faulty_link.receive_faults, self.faulty_link.send_faults):
+                injector.rng = np.random.default_rng(int(rng.integers(2**63)))
+            self.faulty_link._held.clear()
         self.rider.set_feedback(True)
 
     def disturb(self, rng: np.random.Generator) -> float:

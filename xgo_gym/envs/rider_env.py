@@ -12,8 +12,9 @@ from gymnasium import spaces
 from xgo_gym.envs.backends import SerialBackend, SimBackend
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
 from xgo_gym.envs.tasks import RANDOMIZATION_RANGES, TaskFileError, TaskSpec, load_task
-from xgo_gym.errors import XgoError
+from xgo_gym.errors import LinkDisconnectedError, LinkError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
+from xgo_gym.link.faults import FaultProfile
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.rider import FEEDBACK_PERIOD
 from xgo_gym.sim.model import WHEEL_RADIUS
@@ -144,6 +145,7 @@ class RiderEnv(gym.Env):
     | `render_mode` | str | None | `"rgb_array"` (headless, `MUJOCO_GL=egl`) or `"human"` (viewer) |
     | `width`, `height` | int | 480, 360 | `rgb_array` frame size |
     | `camera` | str | `"follow"` | the MJCF camera to render from |
+    | `faults` | dict | None | simulation only: a fault profile for the link (`drop`, `flip`, `duplicate`, `burst`, `burst_length`, `delay`, `delay_time`, `disconnect_after`, `seed`; see `xgo_gym/link/faults.py`) |
 
     ## Version History
 
@@ -169,16 +171,27 @@ class RiderEnv(gym.Env):
         width: int = 480,
         height: int = 360,
         camera: str = "follow",
+        faults: dict[str, Any] | None = None,
     ) -> None:
         self.task: TaskSpec = load_task(task)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise XgoError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         if backend == "sim":
+            try:
+                profile = FaultProfile.from_dict(faults) if faults else None
+            except (TypeError, ValueError) as exc:
+                raise XgoError(f"invalid fault profile: {exc}") from None
             self.backend = SimBackend(
-                scene or self.task.scene, wire_time=wire_time, render_size=(width, height), camera=camera
+                scene or self.task.scene,
+                wire_time=wire_time,
+                render_size=(width, height),
+                camera=camera,
+                faults=profile,
             )
         elif backend == "serial":
+            if faults:
+                raise XgoError('faults are injected in simulation only (backend="sim")')
             if render_mode is not None:
                 raise XgoError('render_mode needs backend="sim": a real robot is filmed, not rendered')
             self.backend = SerialBackend(port, baudrate, ready_timeout)
@@ -264,10 +277,15 @@ class RiderEnv(gym.Env):
         applied = tuple(
             max(p - limit, min(p + limit, max(-1.0, min(1.0, a)))) for a, p in zip(values, previous)
         )
-        self._send_action(applied)
-        pushed = self.backend.disturb(self.np_random)
-
-        feedback = self.rider.next_feedback(self.feedback_timeout)
+        try:
+            self._send_action(applied)
+            pushed = self.backend.disturb(self.np_random)
+            feedback = self.rider.next_feedback(self.feedback_timeout)
+        except LinkError as exc:
+            self._stop()
+            raise LinkDisconnectedError(
+                f"the link to the robot failed mid-episode ({exc}); neutral set-points were attempted"
+            ) from exc
         stale = feedback is None
         if stale:
             self._missing += 1
@@ -307,6 +325,9 @@ class RiderEnv(gym.Env):
             info["push_impulse"] = pushed
         if stale or truncated:
             info["link"] = self.rider.link_counters()
+            faulty = getattr(self.backend, "faulty_link", None)
+            if faulty is not None:
+                info["faults"] = faulty.counters()
         if self.render_mode == "human":
             self.render()
         return observation, reward, terminated, truncated, info
@@ -333,8 +354,12 @@ class RiderEnv(gym.Env):
         rider.set_height(self._height_mid + action[2] * self._height_half)
 
     def _stop(self) -> None:
+        """Send neutral set-points if the link still works (a failed link is reported elsewhere)."""
         if self.rider is not None and self.rider.link.is_open:
-            self.rider.stop()
+            try:
+                self.rider.stop()
+            except LinkError:
+                pass
 
     def _sample_command(self) -> None:
         spec = self.task.command

@@ -1,0 +1,156 @@
+# Soak test of the protocol path under injected faults: a million frames, nothing lost that survived.
+"""Push feedback frames through a faulty line into the parser and account for every one.
+
+    python train/soak.py [--frames 1000000] [--drop 0.001] [--flip 0.001] [--duplicate 0.0005] [--burst 0.0002]
+
+Each frame carries its sequence number (in the odometer field), so the script knows which frames
+the injected faults touched. It checks, and prints: no exception; every untouched frame recovered,
+in order; the parser's byte accounting equal to what the faulty line delivered; the frames the
+parser accepted equal to the untouched frames plus the touched ones it could not have told apart;
+the parser's buffer bounded; the process's memory flat from the first tenth of the run to the end.
+Exits with status 1 if any check fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+
+import numpy as np
+
+from xgo_gym.link.faults import FaultInjector, FaultProfile
+from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, FEEDBACK_FIELDS
+from xgo_gym.protocol.frames import MAX_FRAME_LENGTH
+from xgo_gym.protocol.parser import FrameParser
+
+SEQUENCE_FIELD = FEEDBACK_FIELDS.index("odometer")
+
+
+def frame_for(index: int) -> bytes:
+    """A feedback frame whose odometer holds ``index`` (exact in float32 up to 2**24)."""
+    values = [1.0, 1.0] + [0.01 * (index % 97)] * (len(FEEDBACK_FIELDS) - 2)
+    values[SEQUENCE_FIELD] = float(index)
+    return DEFAULT_LAYOUT.encode_frame(tuple(values))
+
+
+def max_rss_mib() -> float:
+    """Peak resident memory of this process so far, MiB."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int = 0) -> dict:
+    """Run the soak; returns its figures (``ok`` says whether every check passed)."""
+    injector = FaultInjector(profile)
+    parser = FrameParser()
+    rng = np.random.default_rng(seed)
+    size = DEFAULT_LAYOUT.frame_size
+    untouched_total = recovered_untouched = recovered_touched = 0
+    spurious = spurious_bytes = 0
+    in_order = True
+    last_index = -1
+    max_pending = 0
+    rss_after_warmup = None
+    started = time.perf_counter()
+    for first in range(0, frames, chunk_frames):
+        count = min(chunk_frames, frames - first)
+        chunk = b"".join(frame_for(i) for i in range(first, first + count))
+        corrupted, touched = injector.apply_with_map(chunk)
+        untouched = ~touched.reshape(count, size).any(axis=1)
+        untouched_total += int(untouched.sum())
+        # Arbitrary read sizes, as a serial port delivers them.
+        position = 0
+        while position < len(corrupted):
+            step = int(rng.integers(1, 200))
+            for frame in parser.feed(corrupted[position : position + step]):
+                local = -1
+                if DEFAULT_LAYOUT.matches(frame.type, frame.addr, frame.payload):
+                    odometer = DEFAULT_LAYOUT.decode(frame.payload).odometer
+                    index = int(odometer) if np.isfinite(odometer) else -1
+                    local = index - first
+                if 0 <= local < count and frame.payload == frame_for(index)[5:-3]:
+                    if untouched[local]:
+                        recovered_untouched += 1
+                    else:
+                        recovered_touched += 1  # a fault hit it but left it valid (a 1-in-256 sum)
+                    in_order &= index > last_index
+                    last_index = index
+                else:
+                    spurious += 1  # accepted yet not a sent frame: the 8-bit checksum's blind spot
+                    spurious_bytes += len(frame.payload) + 8
+            position += step
+            max_pending = max(max_pending, parser.pending)
+        if rss_after_warmup is None and first + count >= frames // 10:
+            rss_after_warmup = max_rss_mib()
+    elapsed = time.perf_counter() - started
+    c = parser.counters
+    figures = {
+        "frames_sent": frames,
+        "bytes_sent": frames * size,
+        "injected": injector.counters.as_dict(),
+        "frames_untouched": untouched_total,
+        "untouched_recovered": recovered_untouched,
+        "touched_but_valid": recovered_touched,
+        "spurious_frames": spurious,
+        "parser": c.as_dict(),
+        "max_pending_bytes": max_pending,
+        "seconds": elapsed,
+        "frames_per_second": frames / elapsed,
+        "rss_after_first_tenth_mib": rss_after_warmup,
+        "rss_at_end_mib": max_rss_mib(),
+    }
+    checks = {
+        "every untouched frame recovered": recovered_untouched == untouched_total,
+        "recovered frames in order": in_order,
+        "parser saw every delivered byte": c.bytes_fed == injector.counters.bytes_out,
+        "bytes accounted (frames + discarded + pending == fed)": c.bytes_fed
+        == (recovered_untouched + recovered_touched) * size
+        + spurious_bytes
+        + c.bytes_discarded
+        + parser.pending,
+        "frames accepted == recovered + spurious": c.frames_ok
+        == recovered_untouched + recovered_touched + spurious,
+        "parser buffer bounded": max_pending < MAX_FRAME_LENGTH,
+        "memory flat (< 5 MiB growth)": figures["rss_at_end_mib"] - (rss_after_warmup or 0) < 5.0,
+    }
+    figures["checks"] = checks
+    figures["ok"] = all(checks.values())
+    return figures
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run and print; exit status 1 if a check fails."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=1_000_000)
+    parser.add_argument("--drop", type=float, default=0.001, help="per-byte drop probability")
+    parser.add_argument("--flip", type=float, default=0.001, help="per-byte bit-flip probability")
+    parser.add_argument("--duplicate", type=float, default=0.0005, help="per-byte duplication probability")
+    parser.add_argument("--burst", type=float, default=0.0002, help="per-byte noise-burst probability")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    profile = FaultProfile(
+        drop=args.drop, flip=args.flip, duplicate=args.duplicate, burst=args.burst, seed=args.seed
+    )
+    figures = soak(args.frames, profile, seed=args.seed)
+    print(
+        f"{figures['frames_sent']} frames ({figures['bytes_sent']} bytes) in {figures['seconds']:.1f} s "
+        f"({figures['frames_per_second']:.0f} frames/s)"
+    )
+    print(f"injected: {figures['injected']}")
+    print(
+        f"untouched frames {figures['frames_untouched']}, recovered {figures['untouched_recovered']}; "
+        f"touched but still valid {figures['touched_but_valid']}; accepted but not a sent frame (checksum blind spot) {figures['spurious_frames']}"
+    )
+    print(f"parser: {figures['parser']}, max pending {figures['max_pending_bytes']} bytes")
+    print(
+        f"memory: {figures['rss_after_first_tenth_mib']:.1f} MiB after the first tenth, "
+        f"{figures['rss_at_end_mib']:.1f} MiB at the end"
+    )
+    for name, passed in figures["checks"].items():
+        print(f"  {'PASS' if passed else 'FAIL'}  {name}")
+    return 0 if figures["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
