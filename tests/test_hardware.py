@@ -99,6 +99,10 @@ def test_hardware_evaluation_records_every_episode(tmp_path):
             text=True,
             timeout=120,
         )
+        # The end of the run left neutral set-points in the board's memory.
+        rider = Rider(SerialLink(device))
+        assert rider.read_raw(0x30, 1) == b"\x80" and rider.read_raw(0x32, 1) == b"\x80"
+        rider.close()
     assert result.returncode == 0, result.stderr
     assert "preflight: firmware R-SIM-1.0" in result.stdout and "Hz" in result.stdout
     for episode in range(2):

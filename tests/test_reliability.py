@@ -213,3 +213,66 @@ class ClientAgainstBoard(RuleBasedStateMachine):
 
 ClientAgainstBoard.TestCase.settings = settings(max_examples=40, stateful_step_count=30, deadline=None)
 TestClientAgainstBoard = ClientAgainstBoard.TestCase
+
+
+def fake_run(folder: Path) -> Path:
+    """A run folder whose model file is garbage."""
+    import json
+
+    folder.mkdir()
+    (folder / "config.json").write_text(
+        json.dumps({"args": {"algo": "ppo", "env_id": "XGO/RiderBalance-v0"}})
+    )
+    (folder / "final_model.zip").write_bytes(b"this is not a zip file")
+    (folder / "normalization.json").write_text("{}")
+    return folder
+
+
+@pytest.mark.parametrize("tool", ["evaluate.py", "export.py"])
+def test_corrupt_model_files_are_clear_errors(tmp_path, tool):
+    run = fake_run(tmp_path / "run")
+    argv = ["--run", str(run)] if tool == "evaluate.py" else [str(run)]
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train" / tool), *argv], capture_output=True, text=True
+    )
+    assert result.returncode != 0
+    assert "cannot load the model" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_port_vanishing_mid_hardware_run_is_reported_and_the_recording_kept(tmp_path):
+    import signal
+    import time
+
+    from test_serve import served
+
+    from xgo_gym.hardware import load_recording
+
+    with served() as (device, server):
+        process = subprocess.Popen(
+            [
+                sys.executable,
+                str(ROOT / "train" / "evaluate.py"),
+                "--backend",
+                "serial",
+                "--port",
+                device,
+                "--yes",
+                "--episodes",
+                "1",
+                "--steps",
+                "5000",
+                "--out",
+                str(tmp_path),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        time.sleep(3.0)
+        server.send_signal(signal.SIGINT)  # the "USB adapter" goes away
+        server.wait(timeout=10)
+        out, err = process.communicate(timeout=60)
+    assert process.returncode == 1
+    assert "hardware evaluation stopped" in err and "Traceback" not in err
+    data = load_recording(tmp_path / "episode_000.npz")
+    assert len(data["observation"]) > 20 and data["metadata"]["end_reason"].startswith("error: ")

@@ -359,6 +359,7 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
     import signal
 
     from xgo_gym.envs import serial_id
+    from xgo_gym.errors import XgoError
     from xgo_gym.hardware import EpisodeRecorder, LoopTimer, Watchdog, preflight
 
     env = gym.make(serial_id(env_id), port=args.port, max_episode_steps=args.steps)
@@ -366,6 +367,7 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
     rider = unwrapped.backend.open()
     unwrapped.rider = rider
     watchdog = recorder = None
+    end_reason = "interrupted"
     # SIGTERM stops the robot the same way Ctrl-C does.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
@@ -434,18 +436,27 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
         print(f"recordings: {out}")
         return 0
     except KeyboardInterrupt:
+        end_reason = "interrupted (Ctrl-C or SIGTERM)"
         print("interrupted: neutral set-points sent, the episode so far is recorded")
         return 130
+    except XgoError as exc:
+        end_reason = f"error: {exc}"
+        raise
     finally:
         try:
             if rider.link.is_open:
                 rider.stop()
+        except XgoError:
+            pass  # the link is gone: nothing more can be sent
         finally:
             if watchdog is not None:
                 watchdog.close()
             if recorder is not None and recorder.unsaved:
-                recorder.finish({"end_reason": "interrupted", "link": rider.link_counters()})
-            env.close()
+                recorder.finish({"end_reason": end_reason, "link": rider.link_counters()})
+            try:
+                env.close()
+            except XgoError:
+                pass
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -500,7 +511,13 @@ def main(argv: list[str] | None = None) -> dict:
         if not args.port:
             raise SystemExit("--backend serial needs --port (e.g. /dev/ttyAMA0)")
         name, policy = list(policies.items())[-1]
-        raise SystemExit(run_hardware(args, env_id, name, policy))
+        from xgo_gym.errors import XgoError
+
+        try:
+            status = run_hardware(args, env_id, name, policy)
+        except XgoError as exc:  # a vanished port, a robot that will not balance, ...
+            raise SystemExit(f"hardware evaluation stopped: {exc}") from None
+        raise SystemExit(status)
     results = evaluate(env_id, policies, args.episodes, args.steps, args.seed, families)
     out = Path(args.out) if args.out else (Path(args.run[0]) / "eval" if args.run else Path("eval"))
     table = write_outputs(results, out)

@@ -47,7 +47,10 @@ def export(run_dir: Path) -> ExportedPolicy:
     model_path = run_dir / "best" / "best_model.zip"
     if not model_path.exists():
         model_path = run_dir / "final_model.zip"
-    model = {"ppo": PPO, "sac": SAC}[algo].load(model_path, device="cpu")
+    try:
+        model = {"ppo": PPO, "sac": SAC}[algo].load(model_path, device="cpu")
+    except Exception as exc:  # a corrupt or foreign file: say which, not a pickle traceback
+        raise SystemExit(f"cannot load the model {model_path}: {exc}") from None
     if algo == "ppo":
         hidden, head, squash = model.policy.mlp_extractor.policy_net, model.policy.action_net, False
     else:
