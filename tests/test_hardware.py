@@ -20,6 +20,14 @@ ROOT = Path(__file__).resolve().parents[1]
 EVALUATE = str(ROOT / "train" / "evaluate.py")
 
 
+def hardware_run(device: str, out: Path, episodes: int, steps: int, *extra: str) -> list[str]:
+    """The command line of a confirmed hardware evaluation against ``device``."""
+    return [
+        sys.executable, EVALUATE, "--backend", "serial", "--port", device, "--yes",
+        "--episodes", str(episodes), "--steps", str(steps), "--out", str(out), *extra,
+    ]  # fmt: skip
+
+
 def test_preflight_refuses_a_flat_battery_a_fallen_robot_and_foreign_firmware(board_factory):
     registers = {0x07: b"R-1.2.3\x00\x00\x00", 0x01: bytes([80]), 0x02: bytes([1])}
     cases = [
@@ -80,21 +88,7 @@ def test_recordings_round_trip(tmp_path):
 def test_hardware_evaluation_records_every_episode(tmp_path):
     with served("--seed", "3") as (device, _):
         result = subprocess.run(
-            [
-                sys.executable,
-                EVALUATE,
-                "--backend",
-                "serial",
-                "--port",
-                device,
-                "--yes",
-                "--episodes",
-                "2",
-                "--steps",
-                "40",
-                "--out",
-                str(tmp_path),
-            ],
+            hardware_run(device, tmp_path, 2, 40),
             capture_output=True,
             text=True,
             timeout=120,
@@ -130,25 +124,16 @@ def test_hardware_evaluation_asks_for_confirmation(tmp_path):
 def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
     with served() as (device, _):
         process = subprocess.Popen(
-            [
-                sys.executable,
-                EVALUATE,
-                "--backend",
-                "serial",
-                "--port",
+            hardware_run(
                 device,
-                "--yes",
-                "--episodes",
-                "1",
-                "--steps",
-                "5000",
+                tmp_path / "rec",
+                1,
+                5000,
                 "--max-speed",
                 "0.3",
                 "--policy",
                 str(write_driving_policy(tmp_path)),
-                "--out",
-                str(tmp_path / "rec"),
-            ],
+            ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

@@ -243,27 +243,14 @@ def test_a_port_vanishing_mid_hardware_run_is_reported_and_the_recording_kept(tm
     import signal
     import time
 
+    from test_hardware import hardware_run
     from test_serve import served
 
     from xgo_gym.hardware import load_recording
 
     with served() as (device, server):
         process = subprocess.Popen(
-            [
-                sys.executable,
-                str(ROOT / "train" / "evaluate.py"),
-                "--backend",
-                "serial",
-                "--port",
-                device,
-                "--yes",
-                "--episodes",
-                "1",
-                "--steps",
-                "5000",
-                "--out",
-                str(tmp_path),
-            ],
+            hardware_run(device, tmp_path, 1, 5000),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
