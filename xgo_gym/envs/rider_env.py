@@ -33,6 +33,13 @@ OBSERVATION_FIELDS: tuple[tuple[str, int, float, float], ...] = (
 )
 
 
+def _limit(action: float, previous: float, max_change: float) -> float:
+    """``action`` clipped to [-1, 1], then to within ``max_change`` of ``previous``."""
+    a = 1.0 if action > 1.0 else -1.0 if action < -1.0 else action
+    low, high = previous - max_change, previous + max_change
+    return high if a > high else low if a < low else a
+
+
 def _structure() -> dict[str, slice]:
     structure, start = {}, 0
     for name, size, _, _ in OBSERVATION_FIELDS:
@@ -274,9 +281,7 @@ class RiderEnv(gym.Env):
             raise ValueError(f"action must be finite, got {values}: neutral set-points were sent")
         limit = self.task.action.max_change
         previous = self._previous_action
-        applied = tuple(
-            max(p - limit, min(p + limit, max(-1.0, min(1.0, a)))) for a, p in zip(values, previous)
-        )
+        applied = tuple(_limit(a, p, limit) for a, p in zip(values, previous))
         try:
             self._send_action(applied)
             pushed = self.backend.disturb(self.np_random)

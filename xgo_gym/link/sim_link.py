@@ -19,9 +19,7 @@ class Board(Protocol):
     """What :class:`SimLink` needs of a virtual board."""
 
     tick_time: float
-
-    @property
-    def time(self) -> float: ...
+    time: float
 
     def receive(self, data: bytes) -> None: ...
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import string
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from xgo_gym.errors import ProtocolError
@@ -64,25 +64,22 @@ class LinearU8(Codec):
     wire_unit: str = ""
     size: int = 1
 
-    @property
-    def step(self) -> float:
-        """Physical value of one least significant bit (negative if ``hi < lo``)."""
-        return (self.hi - self.lo) / 254.0
+    def __post_init__(self) -> None:
+        # Derived once: to_byte runs for every set-point the environment sends.
+        object.__setattr__(self, "step", (self.hi - self.lo) / 254.0)
+        object.__setattr__(self, "neutral", (self.hi + self.lo) / 2.0)
+        object.__setattr__(self, "minimum", min(self.lo, self.hi))
+        object.__setattr__(self, "maximum", max(self.lo, self.hi))
+        object.__setattr__(self, "_tolerance", 1e-9 * (self.maximum - self.minimum))
 
-    @property
-    def neutral(self) -> float:
-        """The physical value of :data:`NEUTRAL_BYTE`."""
-        return (self.hi + self.lo) / 2.0
-
-    @property
-    def minimum(self) -> float:
-        """The smallest encodable value."""
-        return min(self.lo, self.hi)
-
-    @property
-    def maximum(self) -> float:
-        """The largest encodable value."""
-        return max(self.lo, self.hi)
+    step: float = field(init=False, repr=False, compare=False)
+    """Physical value of one least significant bit (negative if ``hi < lo``)."""
+    neutral: float = field(init=False, repr=False, compare=False)
+    """The physical value of :data:`NEUTRAL_BYTE`."""
+    minimum: float = field(init=False, repr=False, compare=False)
+    """The smallest encodable value."""
+    maximum: float = field(init=False, repr=False, compare=False)
+    """The largest encodable value."""
 
     def to_byte(self, value: float, clip: bool = False) -> int:
         """The byte for ``value``; out of range is an error unless ``clip``."""
@@ -93,7 +90,7 @@ class LinearU8(Codec):
         if not math.isfinite(value):
             raise ProtocolError(f"set-point must be finite, got {value}")
         # A hair of tolerance so that limits computed in another unit still encode.
-        tolerance = 1e-9 * (self.maximum - self.minimum)
+        tolerance = self._tolerance
         if not clip and not self.minimum - tolerance <= value <= self.maximum + tolerance:
             lo, hi = self.minimum * self.wire_scale, self.maximum * self.wire_scale
             raise ProtocolError(

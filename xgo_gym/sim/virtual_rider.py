@@ -252,6 +252,8 @@ class VirtualRider:
         ``pitch_rate`` (rad/s) are given to it after that, as a perturbed initial state.
         """
         self.physics.stand(LEG_TRAVEL / 2, x=x, y=y, yaw=yaw)
+        self.time = self._data.time
+        """Simulated time, s (kept as a plain attribute: the link reads it every tick)."""
         self.memory: dict[int, bytes] = {
             r.address: r.initial for r in BY_ADDRESS.values() if r.initial is not None
         }
@@ -293,16 +295,12 @@ class VirtualRider:
         self.run(SETTLE_TIME)
         self.physics.kick(velocity, pitch_rate)
         self.physics.data.time = 0.0
+        self.time = 0.0
         self._ticks = 0
         self._sample()
         self.output.clear()
 
     # ------------------------------------------------------------------ bytes in, bytes out
-
-    @property
-    def time(self) -> float:
-        """Simulated time, s."""
-        return self._data.time
 
     def receive(self, data: bytes) -> None:
         """Bytes from the host: parse them and act on every complete frame."""
@@ -528,6 +526,7 @@ class VirtualRider:
         elif mode is Mode.STANDING_UP:
             self._stand_up()
         mujoco.mj_step(self._model, self._data, SUBSTEPS)
+        self.time = self._data.time
         self._ticks += 1
         if self.feedback_enabled and self._ticks % TICKS_PER_FEEDBACK == 0:
             self._send_feedback()
