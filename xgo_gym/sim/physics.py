@@ -14,7 +14,7 @@ import numpy as np
 
 from xgo_gym.errors import XgoError
 from xgo_gym.sim.controller import PendulumParameters
-from xgo_gym.sim.model import CHASSIS_ABOVE_AXLE, LEG_TRAVEL, WHEEL_RADIUS, load_model
+from xgo_gym.sim.model import LEG_TRAVEL, WHEEL_RADIUS, load_model
 
 #: Physics steps per firmware tick: 2 ms steps, a 250 Hz control loop.
 SUBSTEPS = 2
@@ -132,15 +132,6 @@ class RiderPhysics:
         )
         return 2.0 - distance if distance >= 0 else 0.0
 
-    @property
-    def time(self) -> float:
-        """Simulated time, s."""
-        return float(self.data.time)
-
-    def step(self) -> None:
-        """Advance one firmware tick."""
-        mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
-
     # ------------------------------------------------------------------ sensors
 
     def read_sensors(self) -> list[float]:
@@ -245,8 +236,3 @@ class RiderPhysics:
             body_com_height=float(com[2] - axle_height),
             body_inertia=float(inertia),
         )
-
-    @staticmethod
-    def nominal_com_height(leg_extension: float) -> float:
-        """Chassis centre above the axle at a leg extension, m."""
-        return CHASSIS_ABOVE_AXLE + leg_extension
