@@ -131,6 +131,10 @@ class SimBackend:
         self.board.physics.push(impulse * math.cos(direction), impulse * math.sin(direction))
         return impulse
 
+    def fault_counters(self) -> dict[str, dict[str, int]] | None:
+        """What the fault injection has done, if a fault profile is set."""
+        return self.faulty_link.counters() if self.faulty_link is not None else None
+
     def truth(self) -> dict[str, float]:
         """Simulator-only state, for ``info``: never part of an observation."""
         data = self.board.physics.data
@@ -229,6 +233,10 @@ class SerialBackend:
     def truth(self) -> dict[str, float]:
         """Nothing: a real robot has no simulator truth."""
         return {}
+
+    def fault_counters(self) -> None:
+        """Nothing: faults are injected in simulation only."""
+        return None
 
     def render(self, mode: str):
         """A real robot is not rendered."""

@@ -320,6 +320,7 @@ class RiderEnv(gym.Env):
             truncated = True
             info["end_reason"] = f"no feedback for {self._missing} consecutive steps"
         elif terminated:
+            self._stop()  # a robot that has fallen or tilted too far gets no more speed
             info["end_reason"] = "fallen" if feedback.status == 0 else "tilt limit"
         info.update(self.backend.truth())
         info["stale"] = stale
@@ -330,9 +331,9 @@ class RiderEnv(gym.Env):
             info["push_impulse"] = pushed
         if stale or truncated:
             info["link"] = self.rider.link_counters()
-            faulty = getattr(self.backend, "faulty_link", None)
-            if faulty is not None:
-                info["faults"] = faulty.counters()
+            faults = self.backend.fault_counters()
+            if faults is not None:
+                info["faults"] = faults
         if self.render_mode == "human":
             self.render()
         return observation, reward, terminated, truncated, info
