@@ -19,6 +19,7 @@ BOARD = VirtualRider("flat", seed=0)
 
 
 def test_one_input(data: bytes) -> None:
+    """One fuzzer input: the properties of the module docstring must hold."""
     fdp = atheris.FuzzedDataProvider(data)
     board = BOARD
     if fdp.ConsumeBool():
@@ -34,6 +35,7 @@ def test_one_input(data: bytes) -> None:
 
 
 def main() -> None:
+    """Run the fuzzer with libFuzzer's command-line options."""
     atheris.Setup(sys.argv, test_one_input)
     atheris.Fuzz()
 

@@ -18,6 +18,7 @@ with atheris.instrument_imports():
 
 
 def test_one_input(data: bytes) -> None:
+    """One fuzzer input: the properties of the module docstring must hold."""
     fdp = atheris.FuzzedDataProvider(data)
     parser = FrameParser()
     good = 0
@@ -34,6 +35,7 @@ def test_one_input(data: bytes) -> None:
 
 
 def main() -> None:
+    """Run the fuzzer with libFuzzer's command-line options."""
     atheris.Setup(sys.argv, test_one_input)
     atheris.Fuzz()
 

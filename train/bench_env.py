@@ -48,6 +48,7 @@ def time_physics(model: mujoco.MjModel, source: mujoco.MjData, scratch: mujoco.M
 
 
 def main() -> None:
+    """Measure and print."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=250, help="steps per trial")
     parser.add_argument("--trials", type=int, default=9)

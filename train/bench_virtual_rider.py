@@ -74,6 +74,7 @@ def run_through_client(seconds: float, scene: str) -> float:
 
 
 def main() -> None:
+    """Measure and print."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per trial")
     parser.add_argument("--trials", type=int, default=7, help="alternating trials of each")

@@ -22,6 +22,7 @@ import train  # noqa: E402
 
 
 def main() -> int:
+    """Train, evaluate, print; 0 if the policy beats the baseline somewhere, else 1."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-id", default="XGO/RiderBalance-v0")
     parser.add_argument("--algo", default="ppo", choices=sorted(train.ALGORITHMS))

@@ -153,6 +153,7 @@ class _Reader:
         return TaskFileError(f"{self.path}: {prefix}{key} {message}")
 
     def take(self, key: str, default: Any = ...) -> Any:
+        """Remove and return a key's value (missing is an error unless a default is given)."""
         if key not in self.table:
             if default is ...:
                 raise self._fail(key, "is missing")
@@ -160,6 +161,7 @@ class _Reader:
         return self.table.pop(key)
 
     def number(self, key: str, low: float = -math.inf, high: float = math.inf, default: Any = ...) -> float:
+        """A finite number within [low, high]."""
         value = self.take(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise self._fail(key, f"must be a number, got {value!r}")
@@ -168,6 +170,7 @@ class _Reader:
         return float(value)
 
     def span(self, key: str, low: float = -math.inf, high: float = math.inf, default: Any = ...) -> tuple:
+        """A [low, high] pair inside the given bounds."""
         value = self.take(key, default)
         if (
             not isinstance(value, (list, tuple))
@@ -181,6 +184,7 @@ class _Reader:
         return (lo, hi)
 
     def done(self) -> None:
+        """Every key has been read: anything left is unknown, hence an error."""
         if self.table:
             raise self._fail(", ".join(sorted(self.table)), "unknown key(s)")
 

@@ -21,11 +21,14 @@ class Board(Protocol):
     tick_time: float
     time: float
 
-    def receive(self, data: bytes) -> None: ...
+    def receive(self, data: bytes) -> None:
+        """Take bytes from the host."""
 
-    def take_output(self) -> bytes: ...
+    def take_output(self) -> bytes:
+        """Hand over the bytes sent since the last call."""
 
-    def tick(self) -> None: ...
+    def tick(self) -> None:
+        """Advance one control period of simulated time."""
 
 
 class SimLink(Link):
