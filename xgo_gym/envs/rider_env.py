@@ -130,7 +130,8 @@ class RiderEnv(gym.Env):
     Terminated when the board reports a fall (status 0x00) or |pitch| or |roll| exceeds
     `termination.max_tilt` (0.6 rad). Truncated by `TimeLimit` after `max_episode_steps` (1000 =
     20 s), or after `max_missing_packets` consecutive steps without feedback (then
-    `info["end_reason"]` says so and neutral set-points are sent).
+    `info["end_reason"]` says so). A termination and a loss of feedback both send neutral
+    set-points.
 
     ## Arguments
 
