@@ -19,9 +19,10 @@ checked for TYPE, ADDR and length, failed reads are retried and then raise
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
+from xgo_gym.counters import Counters
 from xgo_gym.errors import LinkError, ProtocolError, ReadTimeoutError, RegisterError
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
 from xgo_gym.protocol.codecs import LinearU8
@@ -64,7 +65,7 @@ FIRMWARE_UPDATE_ACK = 0x55
 
 
 @dataclass(slots=True)
-class RiderCounters:
+class RiderCounters(Counters):
     """What the client has done and seen on its link."""
 
     writes: int = 0
@@ -74,10 +75,6 @@ class RiderCounters:
     feedback_frames: int = 0
     unexpected_frames: int = 0
     """Valid frames that were neither feedback nor the reply being waited for."""
-
-    def as_dict(self) -> dict[str, int]:
-        """The counters as a plain dict."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class Rider:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from xgo_gym.counters import Counters
 from xgo_gym.errors import LinkDisconnectedError
 from xgo_gym.link.base import Link
 
@@ -66,7 +67,7 @@ class FaultProfile:
 
 
 @dataclass
-class FaultCounters:
+class FaultCounters(Counters):
     """What an injector did."""
 
     bytes_in: int = 0
@@ -77,10 +78,6 @@ class FaultCounters:
     bursts: int = 0
     burst_bytes: int = 0
     delays: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        """The counters as a plain dict."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass

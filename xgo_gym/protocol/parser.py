@@ -11,13 +11,14 @@ not delay the reply behind it until LEN more bytes happen to arrive.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
+from xgo_gym.counters import Counters
 from xgo_gym.protocol.frames import HEADER, MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, Frame, checksum
 
 
 @dataclass(slots=True)
-class ParserCounters:
+class ParserCounters(Counters):
     """What a :class:`FrameParser` has seen since it was created (or reset)."""
 
     frames_ok: int = 0
@@ -29,10 +30,6 @@ class ParserCounters:
     bytes_discarded: int = 0
     """Bytes dropped while hunting for a frame: noise plus the bytes of rejected frames."""
     bytes_fed: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        """The counters as a plain dict (for ``info`` and logs)."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class FrameParser:

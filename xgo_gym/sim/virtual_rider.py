@@ -30,13 +30,14 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
+from xgo_gym.counters import Counters
 from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, Feedback, FeedbackLayout
@@ -114,7 +115,7 @@ DEFAULT_SENSOR_NOISE = SensorNoise()
 
 
 @dataclass
-class BoardCounters:
+class BoardCounters(Counters):
     """What the virtual board has received and done."""
 
     frames_received: int = 0
@@ -124,10 +125,6 @@ class BoardCounters:
     reads_rejected: int = 0
     frames_ignored: int = 0
     feedback_sent: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        """The counters as a plain dict."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class Measurement(NamedTuple):
