@@ -254,6 +254,8 @@ def test_safety_caps_below_the_protocol_limits(board):
             rider.set_speed(1.2)
         with pytest.raises(ProtocolError, match="safety cap"):
             rider.set_yaw_rate(-4.0)
+        with pytest.raises(ProtocolError, match="safety cap"):
+            rider.write("speed", 1.2)  # a generic write is capped too
         rider.set_speed(1.0)  # at the cap is fine
     with make_rider(board, speed_limit=1.5) as rider:
         rider.set_speed(1.5)

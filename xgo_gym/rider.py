@@ -25,7 +25,6 @@ from typing import Any
 from xgo_gym.counters import Counters
 from xgo_gym.errors import LinkError, ProtocolError, ReadTimeoutError, RegisterError
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
-from xgo_gym.protocol.codecs import LinearU8
 from xgo_gym.protocol.feedback import (
     DEFAULT_LAYOUT,
     POLLED_REGISTERS,
@@ -45,9 +44,7 @@ from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEFAULT_POSTURE,
-    HEIGHT_CODEC,
     LED_ADDRESSES,
-    ROLL_CODEC,
     SPEED_CODEC,
     YAW_RATE_CODEC,
     Access,
@@ -151,7 +148,10 @@ class Rider:
             raise RegisterError(
                 f"register 0x{reg.address:02X} ({reg.name}) is only written by its dedicated method"
             )
-        self._write(reg, value)
+        if reg.name in self._setpoint_frames:
+            self._set_point(reg.name, value)  # the safety caps hold for generic writes too
+        else:
+            self._write(reg, value)
 
     def _write(self, reg: Register, value: Any) -> None:
         self.write_raw(reg.address, reg.encode(value))
@@ -161,7 +161,8 @@ class Rider:
         self.link.write(encode_write(addr, data, self.write_type))
         self.counters.writes += 1
 
-    def _set_point(self, name: str, codec: LinearU8, value: float) -> None:
+    def _set_point(self, name: str, value: float) -> None:
+        codec = BY_NAME[name].codec
         limit = self.limits.get(name)
         if limit is not None and abs(value) > limit:  # NaN falls through to the codec's own error
             raise ProtocolError(
@@ -173,19 +174,19 @@ class Rider:
 
     def set_speed(self, speed: float) -> None:
         """Forward speed set-point in m/s (-1.5..1.5, forward positive)."""
-        self._set_point("speed", SPEED_CODEC, speed)
+        self._set_point("speed", speed)
 
     def set_yaw_rate(self, yaw_rate: float) -> None:
         """Yaw-rate set-point in rad/s (-2*pi..2*pi, left/counter-clockwise positive)."""
-        self._set_point("yaw_rate", YAW_RATE_CODEC, yaw_rate)
+        self._set_point("yaw_rate", yaw_rate)
 
     def set_height(self, height: float) -> None:
         """Body height set-point in m (0.060..0.120, the vendor's nominal scale)."""
-        self._set_point("height", HEIGHT_CODEC, height)
+        self._set_point("height", height)
 
     def set_roll(self, roll: float) -> None:
         """Body roll set-point in rad (-17..17 deg)."""
-        self._set_point("roll", ROLL_CODEC, roll)
+        self._set_point("roll", roll)
 
     def stop(self) -> None:
         """Neutral speed and yaw rate: the robot stands still, balancing."""
