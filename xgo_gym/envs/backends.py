@@ -115,9 +115,7 @@ class SimBackend:
         self.rider.parser.reset()
         if self.faulty_link is not None:
             # Faults continue across episodes, reproducibly from the episode's seed.
-            for injector in (self.faulty_link.receive_faults, self.faulty_link.send_faults):
-                injector.rng = np.random.default_rng(int(rng.integers(2**63)))
-            self.faulty_link._held.clear()
+            self.faulty_link.restart(rng)
         self.rider.set_feedback(True)
 
     def disturb(self, rng: np.random.Generator) -> float:

@@ -163,6 +163,12 @@ class FaultyLink(Link):
         self._started = inner.clock()
         self._disconnected = False
 
+    def restart(self, rng: np.random.Generator) -> None:
+        """Draw fresh fault sequences from ``rng`` and drop held-back bytes (a new episode)."""
+        for injector in (self.receive_faults, self.send_faults):
+            injector.rng = np.random.default_rng(int(rng.integers(2**63)))
+        self._held.clear()
+
     def _check(self) -> None:
         after = self.receive_faults.profile.disconnect_after
         if self._disconnected or (after is not None and self.inner.clock() - self._started >= after):
