@@ -29,7 +29,6 @@ the balance controller takes over. This is the one place where the emulation is 
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
@@ -44,7 +43,6 @@ from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, Feedback, FeedbackLayout
 from xgo_gym.protocol.frames import WRITE_TYPES, FrameType, encode_frame
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.registers import (
-    ATTITUDE_INT16_SCALE,
     BY_ADDRESS,
     BY_NAME,
     DEFAULT_POSTURE,
@@ -333,21 +331,18 @@ class VirtualRider:
         self.counters.reads_answered += 1
 
     def _read_sensor(self, name: str) -> bytes:
-        roll, pitch, yaw = self._attitude()
+        # Encoded with the register's own codec: the board and the client share the table.
+        codec = BY_NAME[name].codec
         if name == "battery":
-            return bytes((self.battery_percent,))
+            return codec.encode(self.battery_percent)
         if name == "status":
-            return bytes((self.status,))
+            return codec.encode(int(self.status))
         if name == "firmware":
-            return self.firmware.encode("ascii").ljust(10, b"\x00")[:10]
+            return codec.encode(self.firmware)
         if name == "imu":
-            return BY_NAME["imu"].codec.encode(self._measure().imu)
-        angles = {"roll": roll, "pitch": pitch, "yaw": yaw}
-        axis, _, kind = name.partition("_angle")
-        if kind == "_int16":
-            counts = round(angles[axis] / ATTITUDE_INT16_SCALE)
-            return struct.pack(">h", max(-32768, min(32767, counts)))
-        return struct.pack("<f", angles[axis] / DEG)
+            return codec.encode(self._measure().imu)
+        roll, pitch, yaw = self._attitude()
+        return codec.encode({"roll": roll, "pitch": pitch, "yaw": yaw}[name.partition("_angle")[0]])
 
     def _write(self, addr: int, data: bytes) -> None:
         # A write continues at the next address once its register is full.
