@@ -64,8 +64,9 @@ def baseline_policy(env: gym.Env) -> Policy:
     return act
 
 
-def load_run_policy(run_dir: Path) -> Policy:
-    """A trained run's policy: its model and its plain-JSON observation normalization."""
+def load_run(run_dir: Path) -> tuple:
+    """A run's (model, config, normalization, model path): the best model if the evaluation
+    callback kept one, else the final one. SB3 zips hold pickles: load only runs you made."""
     from stable_baselines3 import PPO, SAC
 
     run_dir = Path(run_dir)
@@ -82,6 +83,12 @@ def load_run_policy(run_dir: Path) -> Policy:
     except Exception as exc:  # a corrupt or foreign file: say which, not a pickle traceback
         raise SystemExit(f"cannot load the model {model_path}: {exc}") from None
     norm = json.loads((run_dir / "normalization.json").read_text())
+    return model, config, norm, model_path
+
+
+def load_run_policy(run_dir: Path) -> Policy:
+    """A trained run's policy: its model and its plain-JSON observation normalization."""
+    model, _, norm, _ = load_run(run_dir)
     mean, std = np.array(norm["obs_mean"]), np.sqrt(np.array(norm["obs_var"]) + norm["epsilon"])
     clip = norm["clip_obs"]
 

@@ -11,7 +11,6 @@ Load the file on the robot with ``xgo_gym.deploy.ExportedPolicy.load``: no SB3, 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -21,6 +20,10 @@ import torch
 
 import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.deploy import ExportedPolicy
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import evaluate  # noqa: E402 - the sibling script
 
 TOLERANCE = 1e-4
 
@@ -40,17 +43,8 @@ def activation_name(module: torch.nn.Module) -> str:
 
 def export(run_dir: Path) -> ExportedPolicy:
     """Build the exported policy of a run (our own SB3 zip: load only runs you made)."""
-    from stable_baselines3 import PPO, SAC
-
-    config = json.loads((run_dir / "config.json").read_text())
+    model, config, norm, model_path = evaluate.load_run(run_dir)
     algo = config["args"]["algo"]
-    model_path = run_dir / "best" / "best_model.zip"
-    if not model_path.exists():
-        model_path = run_dir / "final_model.zip"
-    try:
-        model = {"ppo": PPO, "sac": SAC}[algo].load(model_path, device="cpu")
-    except Exception as exc:  # a corrupt or foreign file: say which, not a pickle traceback
-        raise SystemExit(f"cannot load the model {model_path}: {exc}") from None
     if algo == "ppo":
         hidden, head, squash = model.policy.mlp_extractor.policy_net, model.policy.action_net, False
     else:
@@ -59,7 +53,6 @@ def export(run_dir: Path) -> ExportedPolicy:
         (layer.weight.detach().double().numpy(), layer.bias.detach().double().numpy())
         for layer in linear_layers(hidden) + [head]
     ]
-    norm = json.loads((run_dir / "normalization.json").read_text())
     space = model.action_space
     policy = ExportedPolicy(
         layers,
