@@ -9,7 +9,8 @@ from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 
 import xgo_gym
 from xgo_gym.envs import serial_id
-from xgo_gym.envs.rider_env import OBSERVATION_FIELDS, RiderEnv
+from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups
+from xgo_gym.envs.rider_env import RiderEnv
 from xgo_gym.errors import XgoError
 
 ENV_IDS = xgo_gym.ENV_IDS
@@ -120,10 +121,12 @@ def test_observation_elements_are_not_constant(env_id):
     assert constant <= allowed
 
 
-def test_observation_structure_covers_the_vector():
-    env = RiderEnv()
-    total = sum(size for _, size, _, _ in OBSERVATION_FIELDS)
+@pytest.mark.parametrize("observation_set", list(OBSERVATION_SETS))
+def test_observation_structure_covers_the_vector(observation_set):
+    env = RiderEnv(observation_set=observation_set)
+    total = sum(group.size for group in observation_groups(observation_set))
     assert env.observation_space.shape == (total,)
+    assert total == {"stream": 18, "documented": 13}[observation_set]
     covered = sorted(i for s in env.observation_structure.values() for i in range(s.start, s.stop))
     assert covered == list(range(total))
 

@@ -19,6 +19,14 @@ class RegisterError(ProtocolError):
     """A register is unknown, or is used against its access rights or its value range."""
 
 
+class ProfileError(XgoError, ValueError):
+    """A robot profile is missing, is not valid JSON, or holds a wrong value (the message names the key)."""
+
+
+class FeedbackError(XgoError):
+    """No usable feedback: nothing arrives, frames match no layout, or a field is not provided."""
+
+
 class LinkError(XgoError, OSError):
     """The byte link to the robot failed."""
 

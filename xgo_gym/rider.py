@@ -19,18 +19,24 @@ checked for TYPE, ADDR and length, failed reads are retried and then raise
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import numbers
+import warnings
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from xgo_gym.counters import Counters
-from xgo_gym.errors import LinkError, ProtocolError, ReadTimeoutError, RegisterError
+from xgo_gym.errors import FeedbackError, LinkError, ProtocolError, ReadTimeoutError, RegisterError
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
 from xgo_gym.protocol.feedback import (
-    DEFAULT_LAYOUT,
+    DOCUMENTED_FIELDS,
     POLLED_REGISTERS,
     Feedback,
-    FeedbackLayout,
     feedback_from_registers,
+    fill_from_registers,
+    registers_for,
 )
 from xgo_gym.protocol.frames import (
     OVERHEAD,
@@ -41,15 +47,15 @@ from xgo_gym.protocol.frames import (
     encode_write,
 )
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEFAULT_POSTURE,
     LED_ADDRESSES,
-    SPEED_CODEC,
-    YAW_RATE_CODEC,
+    MAX_SPEED,
+    MAX_YAW_RATE,
     Access,
     Register,
-    register,
 )
 
 #: The board streams feedback at 50 Hz.
@@ -59,6 +65,27 @@ SPEED_LIMIT = 1.0
 YAW_RATE_LIMIT = math.pi
 #: Payload byte with which the board acknowledges entering firmware-update mode.
 FIRMWARE_UPDATE_ACK = 0x55
+#: Where feedback comes from: the 0x08 stream, polled documented registers, or whichever works.
+FEEDBACK_SOURCES = ("stream", "polled", "auto")
+#: How long ``auto`` (and a stream start) waits for frames that match the profile's layout, s.
+STREAM_DETECT_TIME = 0.3
+
+
+class FeedbackFallbackWarning(UserWarning):
+    """``feedback="auto"`` found no usable stream and fell back to polling (the message says why)."""
+
+
+@dataclass
+class FeedbackStart:
+    """How :meth:`Rider.start_feedback` resolved the feedback source, and what it saw."""
+
+    source: str
+    """``"stream"`` or ``"polled"``."""
+    reason: str
+    completed_by: tuple[str, ...] = ()
+    """Registers polled after each stream frame for fields the stream lacks."""
+    seen: dict[str, float] = field(default_factory=dict)
+    """Frames that arrived while waiting for the stream: ``"TYPE 0x12 ADDR 0x08 LEN 66"`` -> per s."""
 
 
 @dataclass(slots=True)
@@ -80,9 +107,10 @@ class Rider:
     Args:
         link: the byte link (serial port or virtual Rider). The client owns it: :meth:`close`
             closes it.
+        profile: the robot's profile (a :class:`RobotProfile`, a JSON path or plain data; default
+            the shipped one): stream layout, set-point signs, IMU units.
         read_retries: extra attempts after a read gets no valid reply.
         write_type: TYPE byte of writes, 0x00 (documented) or 0x01 (the vendor's Rider library).
-        layout: layout of the automatic feedback stream.
         speed_limit: largest forward speed the client will send, m/s (protocol: 1.5).
         yaw_rate_limit: largest yaw rate the client will send, rad/s (protocol: 2 pi).
     """
@@ -91,19 +119,18 @@ class Rider:
         self,
         link: Link,
         *,
+        profile: RobotProfile | str | Path | dict | None = None,
         read_retries: int = 2,
         write_type: int = FrameType.WRITE,
-        layout: FeedbackLayout = DEFAULT_LAYOUT,
         speed_limit: float = SPEED_LIMIT,
         yaw_rate_limit: float = YAW_RATE_LIMIT,
     ) -> None:
-        if (
-            not 0.0 <= speed_limit <= SPEED_CODEC.maximum
-            or not 0.0 <= yaw_rate_limit <= YAW_RATE_CODEC.maximum
+        if not (_is_number(speed_limit) and _is_number(yaw_rate_limit)) or (
+            not 0.0 <= speed_limit <= MAX_SPEED or not 0.0 <= yaw_rate_limit <= MAX_YAW_RATE
         ):
             raise ProtocolError(
-                f"safety caps must be within the protocol's limits ({SPEED_CODEC.maximum} m/s, "
-                f"{YAW_RATE_CODEC.maximum:.3f} rad/s), got {speed_limit} and {yaw_rate_limit}"
+                f"safety caps must be within the protocol's limits ({MAX_SPEED} m/s, "
+                f"{MAX_YAW_RATE:.3f} rad/s), got {speed_limit!r} and {yaw_rate_limit!r}"
             )
         self.limits = {"speed": speed_limit, "yaw_rate": yaw_rate_limit}
         if write_type not in WRITE_TYPES:
@@ -111,9 +138,12 @@ class Rider:
         if not isinstance(read_retries, int) or read_retries < 0:
             raise ValueError(f"read_retries must be a non-negative integer, got {read_retries!r}")
         self.link = link
+        self.profile = resolve_profile(profile)
+        self.registers = self.profile.registers
+        self.layout = self.profile.stream
+        """The stream layout of the profile (``None``: the robot streams nothing)."""
         self.read_retries = read_retries
         self.write_type = int(write_type)
-        self.layout = layout
         self.parser = FrameParser()
         self.counters = RiderCounters()
         # Every frame a one-byte set-point write can be, built once: writes are the hot path.
@@ -126,7 +156,16 @@ class Rider:
         self.latest_feedback_time: float | None = None
         """:meth:`Link.clock` time at which :attr:`latest_feedback` was received."""
         self.latest_feedback_frame: Frame | None = None
-        """The frame :attr:`latest_feedback` was decoded from (``.encode()`` gives its bytes)."""
+        """The stream frame :attr:`latest_feedback` was decoded from (None when polled)."""
+        self._feedback_bytes: bytes | None = None
+        self.frame_listener: Callable[[Frame, float], None] | None = None
+        """Called with every valid frame received and its :meth:`Link.clock` time (probe, logs)."""
+        self.feedback_source: str | None = None
+        """``"stream"`` or ``"polled"`` after :meth:`start_feedback`; ``None`` before."""
+        self._completion: tuple[str, ...] = ()
+        self._span_reads: bool | None = None
+        self._last_poll_start = -math.inf
+        self._reply_log: list[bytes] | None = None
 
     @classmethod
     def open(cls, port: str, baudrate: int = DEFAULT_BAUDRATE, **kwargs: Any) -> Rider:
@@ -137,13 +176,22 @@ class Rider:
 
     # ------------------------------------------------------------------ writing
 
+    def register(self, key: int | str) -> Register:
+        """This robot's register by name or address; raises :class:`RegisterError` if unknown."""
+        table = self.registers if isinstance(key, str) else self.profile.registers_by_address
+        try:
+            return table[key]
+        except (KeyError, TypeError):
+            shown = f"0x{key:02X}" if isinstance(key, int) and not isinstance(key, bool) else repr(key)
+            raise RegisterError(f"unknown register {shown}") from None
+
     def write(self, key: int | str, value: Any) -> None:
         """Write one register by name or address, after encoding ``value`` with its codec.
 
         Registers that can harm the robot (calibration, firmware update, Bluetooth name) are
         refused here: use their dedicated methods.
         """
-        reg = register(key)
+        reg = self.register(key)
         if reg.explicit_only:
             raise RegisterError(
                 f"register 0x{reg.address:02X} ({reg.name}) is only written by its dedicated method"
@@ -162,7 +210,9 @@ class Rider:
         self.counters.writes += 1
 
     def _set_point(self, name: str, value: float) -> None:
-        codec = BY_NAME[name].codec
+        codec = self.registers[name].codec
+        if not _is_number(value):  # True would be 1.0 m/s, "0.2" a TypeError deep in the codec
+            raise ProtocolError(f"{name} set-point must be a real number, got {value!r}")
         limit = self.limits.get(name)
         if limit is not None and abs(value) > limit:  # NaN falls through to the codec's own error
             raise ProtocolError(
@@ -205,7 +255,7 @@ class Rider:
         """Colour of LED ``index`` (1-4) as (r, g, b) in 0..255; (0, 0, 0) is off."""
         if isinstance(index, bool) or index not in (1, 2, 3, 4):
             raise RegisterError(f"LED index must be 1, 2, 3 or 4, got {index!r}")
-        self._write(register(LED_ADDRESSES[index - 1]), color)
+        self._write(self.register(LED_ADDRESSES[index - 1]), color)
 
     def set_origin(self) -> None:
         """Make the current heading 0 and zero the odometer."""
@@ -277,17 +327,24 @@ class Rider:
             RegisterError: the register is unknown or write-only.
             ReadTimeoutError: no valid reply after ``1 + read_retries`` attempts.
         """
-        reg = register(key)
+        reg = self.register(key)
         if reg.access is not Access.READ:
             raise RegisterError(f"register 0x{reg.address:02X} ({reg.name}) is write-only")
         return reg.decode(self.read_raw(reg.address, reg.size))
 
-    def read_raw(self, addr: int, count: int) -> bytes:
-        """Request ``count`` bytes from ``addr`` and return the reply's payload."""
+    def read_raw(
+        self, addr: int, count: int, *, retries: int | None = None, also_accept: int | None = None
+    ) -> bytes:
+        """Request ``count`` bytes from ``addr`` and return the reply's payload.
+
+        ``also_accept`` is a second reply length taken as an answer (a board that answers a
+        spanning read with the first register only); ``retries`` overrides :attr:`read_retries`.
+        """
         request = encode_read_request(addr, count)
         timeout = self.link.reply_timeout(len(request), count + OVERHEAD)
         self.counters.reads += 1
-        attempts = 1 + self.read_retries
+        attempts = 1 + (self.read_retries if retries is None else retries)
+        lengths = (count, also_accept)
         for attempt in range(attempts):
             if attempt:
                 self.counters.read_retries += 1
@@ -295,11 +352,9 @@ class Rider:
             deadline = self.link.clock() + timeout
             while (remaining := deadline - self.link.clock()) > 0:
                 for frame in self._receive(remaining):
-                    if (
-                        frame.type == FrameType.READ_REPLY
-                        and frame.addr == addr
-                        and len(frame.payload) == count
-                    ):
+                    if frame.type == FrameType.READ_REPLY and frame.addr == addr and len(frame.payload) in lengths:
+                        if self._reply_log is not None:
+                            self._reply_log.append(frame.encode())
                         return frame.payload
                     self.counters.unexpected_frames += 1
         self.counters.read_failures += 1
@@ -307,6 +362,52 @@ class Rider:
             f"no valid reply to a read of {count} bytes at 0x{addr:02X} after {attempts} "
             f"attempts of {timeout * 1e3:.0f} ms (parser: {self.parser.counters.as_dict()})"
         )
+
+    def read_many(self, names: tuple[str, ...] | list[str], *, retries: int | None = None) -> dict[str, Any]:
+        """Read and decode several readable registers with as few round trips as the board allows.
+
+        Registers at adjacent addresses are read in one request that spans them, as the vendor
+        document describes reads ("continuously read data starting from the first address"). A
+        board that answers such a read with the first register only is remembered, and from then
+        on each register is read on its own.
+        """
+        regs = sorted((self.register(name) for name in names), key=lambda r: r.address)
+        for reg in regs:
+            if reg.access is not Access.READ:
+                raise RegisterError(f"register 0x{reg.address:02X} ({reg.name}) is write-only")
+        values: dict[str, Any] = {}
+        for group in _adjacent_groups(regs):
+            if len(group) == 1 or self._span_reads is False:
+                for reg in group:
+                    values[reg.name] = reg.decode(self.read_raw(reg.address, reg.size, retries=retries))
+                continue
+            total = sum(reg.size for reg in group)
+            payload = self.read_raw(group[0].address, total, retries=retries, also_accept=group[0].size)
+            if len(payload) == total:
+                self._span_reads = True
+                position = 0
+                for reg in group:
+                    values[reg.name] = reg.decode(payload[position : position + reg.size])
+                    position += reg.size
+            else:
+                self._span_reads = False
+                values[group[0].name] = group[0].decode(payload)
+                for reg in group[1:]:
+                    values[reg.name] = reg.decode(self.read_raw(reg.address, reg.size, retries=retries))
+        return values
+
+    @property
+    def latest_feedback_bytes(self) -> bytes:
+        """Every frame :attr:`latest_feedback` was built from, as wire bytes (the stream frame and
+        the read replies that completed it, or the replies of a poll)."""
+        if self._feedback_bytes is not None:
+            return self._feedback_bytes
+        return self.latest_feedback_frame.encode() if self.latest_feedback_frame is not None else b""
+
+    @property
+    def span_reads(self) -> bool | None:
+        """Whether the board answers reads that span adjacent registers (None: not tried yet)."""
+        return self._span_reads
 
     def read_battery(self) -> int:
         """Battery level in percent."""
@@ -328,18 +429,125 @@ class Rider:
         """Accelerometer xyz (m/s^2) then gyroscope xyz (rad/s)."""
         return self.read("imu")
 
-    def read_feedback_polled(self) -> Feedback:
+    def read_feedback_polled(self, *, retries: int | None = None) -> Feedback:
         """A :class:`Feedback` built from documented read registers only.
 
-        Fields no documented register holds (legs, wheels, odometer) are NaN. Costs six round
-        trips, about 12 ms at 115200 baud.
+        Fields no documented register holds (legs, wheels, odometer) are NaN. Two round trips on a
+        board that answers spanning reads (0x01-0x02 and 0x62-0x65, 72 bytes, about 6 ms of line
+        time at 115200 baud), six otherwise.
         """
-        return feedback_from_registers({name: self.read(name) for name in POLLED_REGISTERS})
+        return feedback_from_registers(self.read_many(POLLED_REGISTERS, retries=retries))
 
-    # ------------------------------------------------------------------ feedback stream
+    # ------------------------------------------------------------------ feedback
+
+    def start_feedback(self, source: str = "stream", wait: float = STREAM_DETECT_TIME) -> FeedbackStart:
+        """Choose and start the feedback source; :meth:`next_feedback` then delivers from it.
+
+        * ``"stream"``: switch the 0x08 stream on and wait up to ``wait`` s for a frame of the
+          profile's layout. Fields the layout lacks but a documented register holds are read
+          after every stream frame (:attr:`FeedbackStart.completed_by`).
+        * ``"polled"``: switch the stream off and read the documented registers every 20 ms.
+        * ``"auto"``: the stream if frames of the profile's layout arrive within ``wait``, else
+          polled, with one :class:`FeedbackFallbackWarning` that says what arrived instead.
+
+        Raises:
+            FeedbackError: nothing usable arrives; the message tells "no bytes at all" (port,
+                power, baud) from "frames that match no layout" (run ``xgo-gym probe``) from
+                "replies to reads but no stream" (use ``feedback="polled"``).
+        """
+        if source not in FEEDBACK_SOURCES:
+            raise FeedbackError(f"feedback source must be one of {', '.join(FEEDBACK_SOURCES)}; got {source!r}")
+        self.feedback_source = None
+        if source in ("stream", "auto") and self.layout is not None:
+            seen = self._wait_for_stream(wait)
+            if self.feedback_source == "stream":
+                missing = frozenset(DOCUMENTED_FIELDS) - self.profile.streamed_fields
+                self._completion = registers_for(missing)
+                return FeedbackStart("stream", "frames of the profile's layout arrive", self._completion, seen)
+            self.set_feedback(False)
+            answers = self._answers_reads()
+            if source == "stream":
+                raise FeedbackError(self._diagnose(seen, answers))
+            if not answers:
+                raise FeedbackError(self._diagnose(seen, answers))
+            reason = self._diagnose(seen, answers)
+            warnings.warn(f"feedback='auto' falls back to polling: {reason}", FeedbackFallbackWarning, stacklevel=2)
+            return self._start_polling(reason, seen)
+        if source == "stream":
+            raise FeedbackError(
+                "the robot profile says this robot streams nothing (\"stream\": null): use feedback='polled'"
+            )
+        self.set_feedback(False)
+        if not self._answers_reads():
+            raise FeedbackError(
+                "no reply to reads of the status register: no bytes at all from the robot? "
+                "Check the port, the power switch and the baud rate (115200)"
+            )
+        reason = "the profile declares no stream" if source == "auto" else "polled feedback was asked for"
+        return self._start_polling(reason, {})
+
+    def _start_polling(self, reason: str, seen: dict[str, float]) -> FeedbackStart:
+        self.feedback_source = "polled"
+        self._completion = ()
+        self._last_poll_start = -math.inf
+        return FeedbackStart("polled", reason, (), seen)
+
+    def _wait_for_stream(self, wait: float) -> dict[str, float]:
+        """Switch the stream on, wait for a frame of the layout; the frames that came instead."""
+        others: Counter[str] = Counter()
+        started = self.link.clock()
+        before = self.counters.feedback_frames
+        self.set_feedback(True)
+        deadline = started + wait
+        while self.counters.feedback_frames == before:
+            remaining = deadline - self.link.clock()
+            if remaining <= 0:
+                break
+            for frame in self._receive(remaining):
+                self.counters.unexpected_frames += 1
+                others[f"TYPE 0x{frame.type:02X} ADDR 0x{frame.addr:02X} LEN {len(frame.payload) + OVERHEAD}"] += 1
+        if self.counters.feedback_frames > before:
+            self.feedback_source = "stream"
+        elapsed = max(self.link.clock() - started, 1e-9)
+        return {key: count / elapsed for key, count in others.items()}
+
+    def _answers_reads(self) -> bool:
+        try:
+            self.read("status")
+        except ReadTimeoutError:
+            return False
+        return True
+
+    def _diagnose(self, seen: dict[str, float], answers_reads: bool) -> str:
+        expected = (
+            f"TYPE 0x{self.layout.frame_type:02X} ADDR 0x{self.layout.addr:02X} LEN {self.layout.frame_size}"
+            if self.layout is not None
+            else "none"
+        )
+        if seen:
+            arrived = ", ".join(f"{key} at {rate:.0f}/s" for key, rate in sorted(seen.items()))
+            return (
+                f"frames arrive that match no layout of the robot profile ({arrived}; the profile "
+                f"expects {expected}): run `xgo-gym probe --port PORT --out robot.json` and pass that profile"
+            )
+        if answers_reads:
+            return (
+                "the robot replies to reads but sends no stream after 0x08 = 1: use feedback='polled' "
+                "(or feedback='auto')"
+            )
+        return (
+            "no bytes at all from the robot: check the port, the power switch and the baud rate (115200)"
+        )
 
     def next_feedback(self, timeout: float = 2.5 * FEEDBACK_PERIOD) -> Feedback | None:
-        """Wait for the next streamed feedback packet; ``None`` if none arrives in ``timeout``."""
+        """The next feedback packet from the started source; ``None`` if none arrives in ``timeout``.
+
+        Streamed: waits for the next frame (and reads the registers that complete it). Polled:
+        waits until 20 ms after the previous poll began, then reads the documented registers.
+        Before :meth:`start_feedback`, it waits for a stream frame of the profile's layout.
+        """
+        if self.feedback_source == "polled":
+            return self._next_polled(timeout)
         deadline = self.link.clock() + timeout
         seen = self.counters.feedback_frames
         while self.counters.feedback_frames == seen:
@@ -348,7 +556,37 @@ class Rider:
                 return None
             for _ in self._receive(remaining):
                 self.counters.unexpected_frames += 1
+        if self._completion:
+            self._reply_log = [self.latest_feedback_frame.encode()]
+            try:
+                fill_from_registers(self.latest_feedback, self.read_many(self._completion, retries=0))
+            except ReadTimeoutError:
+                return None
+            finally:
+                self._feedback_bytes = b"".join(self._reply_log)
+                self._reply_log = None
         return self.latest_feedback
+
+    def _next_polled(self, timeout: float) -> Feedback | None:
+        link = self.link
+        due = self._last_poll_start + FEEDBACK_PERIOD
+        while (remaining := due - link.clock()) > 0:
+            for _ in self._receive(remaining):
+                self.counters.unexpected_frames += 1
+        self._last_poll_start = link.clock()
+        self._reply_log = []
+        try:
+            feedback = self.read_feedback_polled(retries=0)
+        except ReadTimeoutError:
+            return None
+        finally:
+            self._feedback_bytes = b"".join(self._reply_log)
+            self._reply_log = None
+        self.latest_feedback = feedback
+        self.latest_feedback_time = link.clock()
+        self.latest_feedback_frame = None
+        self.counters.feedback_frames += 1
+        return feedback
 
     def poll(self) -> None:
         """Take in whatever bytes have arrived, without waiting (updates :attr:`latest_feedback`)."""
@@ -356,13 +594,18 @@ class Rider:
             self.counters.unexpected_frames += 1
 
     def _receive(self, timeout: float) -> list[Frame]:
-        """Read once from the link; keep feedback, return every other frame."""
+        """Read once from the link; keep stream feedback, return every other frame."""
         others = []
+        layout = self.layout
+        listener = self.frame_listener
         for frame in self.parser.feed(self.link.read(timeout)):
-            if self.layout.matches(frame.type, frame.addr, frame.payload):
-                self.latest_feedback = self.layout.decode(frame.payload)
+            if listener is not None:
+                listener(frame, self.link.clock())
+            if layout is not None and layout.matches(frame.type, frame.addr, frame.payload):
+                self.latest_feedback = layout.decode(frame.payload)
                 self.latest_feedback_time = self.link.clock()
                 self.latest_feedback_frame = frame
+                self._feedback_bytes = None  # encoded only when asked for: this is the hot path
                 self.counters.feedback_frames += 1
             else:
                 others.append(frame)
@@ -391,3 +634,18 @@ class Rider:
             # The link failed, and that failure is already on its way up: do not mask it.
         finally:
             self.close()
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _adjacent_groups(regs: list[Register]) -> list[list[Register]]:
+    """Registers (sorted by address) in runs of consecutive addresses."""
+    groups: list[list[Register]] = []
+    for reg in regs:
+        if groups and reg.address == groups[-1][-1].address + 1:
+            groups[-1].append(reg)
+        else:
+            groups.append([reg])
+    return groups

@@ -2,14 +2,15 @@
 
 A backend opens a :class:`~xgo_gym.rider.Rider` client and does what only it can: put the robot
 into an initial state, disturb it, report simulator-only truth, render. The environment talks to
-the robot only through the client, so the same code runs on both backends.
+the robot only through the client, so the same code runs on both backends; :func:`make_backend`
+builds one by name (:data:`BACKENDS`), and :class:`Backend` is all the environment relies on.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -17,8 +18,10 @@ from xgo_gym.errors import XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.link.faults import FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import Rider
+from xgo_gym.sim import SCENES
 from xgo_gym.sim.virtual_rider import DEFAULT_SENSOR_NOISE, SensorNoise, VirtualRider
 
 DEG = math.pi / 180.0
@@ -26,6 +29,67 @@ DEG = math.pi / 180.0
 
 class RobotNotReadyError(XgoError):
     """The real robot did not report the balancing state in time."""
+
+
+class Backend(Protocol):
+    """What the environment needs of whatever stands behind it."""
+
+    deterministic: bool
+
+    def open(self) -> Rider:
+        """Connect and return the client (sends nothing)."""
+
+    def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
+        """Bring the robot into an episode's initial state."""
+
+    def disturb(self, rng: np.random.Generator) -> float:
+        """Maybe push the robot; the impulse applied, N s."""
+
+    def truth(self) -> dict[str, float]:
+        """Simulator-only state (empty on hardware)."""
+
+    def fault_counters(self) -> dict[str, dict[str, int]] | None:
+        """What fault injection has done, if any."""
+
+    def render(self, mode: str):
+        """A frame or a viewer update."""
+
+    def close(self) -> None:
+        """Stop the robot and release everything."""
+
+
+def make_backend(
+    name: str,
+    *,
+    scene: str = "flat",
+    port: str | None = None,
+    baudrate: int = DEFAULT_BAUDRATE,
+    wire_time: bool = False,
+    render_mode: str | None = None,
+    render_size: tuple[int, int] = (480, 360),
+    camera: str = "follow",
+    faults: dict[str, Any] | None = None,
+    ready_timeout: float = 10.0,
+    profile: RobotProfile = DEFAULT_PROFILE,
+) -> Backend:
+    """The backend called ``name`` (``"sim"`` or ``"serial"``); options that do not apply to it are errors."""
+    if name == "sim":
+        if scene not in SCENES:
+            raise XgoError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+        try:
+            fault_profile = FaultProfile.from_dict(faults) if faults else None
+        except (TypeError, ValueError) as exc:
+            raise XgoError(f"invalid fault profile: {exc}") from None
+        return SimBackend(
+            scene, wire_time=wire_time, render_size=render_size, camera=camera, faults=fault_profile, profile=profile
+        )
+    if name == "serial":
+        if faults:
+            raise XgoError('faults are injected in simulation only (backend="sim")')
+        if render_mode is not None:
+            raise XgoError('render_mode needs backend="sim": a real robot is filmed, not rendered')
+        return SerialBackend(port, baudrate, ready_timeout, profile=profile)
+    raise XgoError(f'backend must be one of {", ".join(BACKENDS)}, got {name!r}')
 
 
 def _uniform(rng: np.random.Generator, span: tuple[float, float] | None, nominal: float) -> float:
@@ -55,8 +119,10 @@ class SimBackend:
         render_size: tuple[int, int] = (480, 360),
         camera: str = "follow",
         faults: FaultProfile | None = None,
+        profile: RobotProfile = DEFAULT_PROFILE,
     ) -> None:
         self.scene = scene
+        self.profile = profile
         self.wire_time = wire_time
         self.faults = faults
         self.faulty_link: FaultyLink | None = None
@@ -69,15 +135,16 @@ class SimBackend:
         self._viewer = None
         self._push_probability = 0.0
         self._push_impulse: tuple[float, float] | None = None
+        self._start = (0.0, 0.0, 0.0)
 
     def open(self) -> Rider:
-        """Create the virtual Rider and a client over a SimLink."""
+        """Create the virtual Rider (speaking the profile's wire format) and a client over a SimLink."""
         if self.rider is None:
-            self.board = VirtualRider(self.scene, seed=0)
+            self.board = VirtualRider(self.scene, seed=0, profile=self.profile)
             self.link = SimLink(self.board, wire_time=self.wire_time)
             if self.faults is not None:
                 self.faulty_link = FaultyLink(self.link, self.faults)
-            self.rider = Rider(self.faulty_link or self.link)
+            self.rider = Rider(self.faulty_link or self.link, profile=self.profile)
         return self.rider
 
     def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
@@ -116,7 +183,8 @@ class SimBackend:
         if self.faulty_link is not None:
             # Faults continue across episodes, reproducibly from the episode's seed.
             self.faulty_link.restart(rng)
-        self.rider.set_feedback(True)
+        data = physics.data
+        self._start = (float(data.qpos[0]), float(data.qpos[1]), yaw)
 
     def disturb(self, rng: np.random.Generator) -> float:
         """Maybe push the robot (as randomized); returns the impulse applied, N s."""
@@ -139,11 +207,14 @@ class SimBackend:
         w, _, _, z = data.qpos[3:7]
         heading = 2.0 * math.atan2(z, w)
         vx, vy = float(data.qvel[0]), float(data.qvel[1])
+        x, y = float(data.qpos[0]), float(data.qpos[1])
+        x0, y0, heading0 = self._start
         return {
-            "x_position": float(data.qpos[0]),
-            "y_position": float(data.qpos[1]),
+            "x_position": x,
+            "y_position": y,
             "z_position": float(data.qpos[2]),
             "forward_velocity": vx * math.cos(heading) + vy * math.sin(heading),
+            "forward_displacement": (x - x0) * math.cos(heading0) + (y - y0) * math.sin(heading0),
             "yaw_rate": float(data.qvel[5]),
             "sim_time": float(data.time),
         }
@@ -192,18 +263,25 @@ class SerialBackend:
 
     deterministic = False
 
-    def __init__(self, port: str, baudrate: int = DEFAULT_BAUDRATE, ready_timeout: float = 10.0) -> None:
-        if not port:
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = DEFAULT_BAUDRATE,
+        ready_timeout: float = 10.0,
+        profile: RobotProfile = DEFAULT_PROFILE,
+    ) -> None:
+        if not port or not isinstance(port, str):
             raise XgoError('backend="serial" needs a port, e.g. port="/dev/ttyAMA0"')
         self.port = port
         self.baudrate = baudrate
         self.ready_timeout = ready_timeout
+        self.profile = profile
         self.rider: Rider | None = None
 
     def open(self) -> Rider:
         """Open the port (exclusively) and create the client; sends nothing."""
         if self.rider is None:
-            self.rider = Rider.open(self.port, self.baudrate)
+            self.rider = Rider.open(self.port, self.baudrate, profile=self.profile)
         return self.rider
 
     def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
@@ -222,7 +300,6 @@ class SerialBackend:
                 )
             time.sleep(0.1)
         rider.set_origin()
-        rider.set_feedback(True)
 
     def disturb(self, rng: np.random.Generator) -> float:
         """Nothing: the real world disturbs the robot by itself."""
@@ -249,3 +326,7 @@ class SerialBackend:
             finally:
                 self.rider.close()
                 self.rider = None
+
+
+#: The backends by name.
+BACKENDS: dict[str, type] = {"sim": SimBackend, "serial": SerialBackend}

@@ -3,34 +3,27 @@
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from xgo_gym.envs.backends import SerialBackend, SimBackend
+from xgo_gym.envs.backends import make_backend
+from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups, observed_fields
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
-from xgo_gym.envs.tasks import RANDOMIZATION_RANGES, TaskFileError, TaskSpec, load_task
-from xgo_gym.errors import LinkDisconnectedError, LinkError, XgoError
+from xgo_gym.envs.tasks import RANDOMIZATION_BOUNDS, TaskFileError, TaskSpec, load_task
+from xgo_gym.errors import FeedbackError, LinkDisconnectedError, LinkError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
-from xgo_gym.link.faults import FaultProfile
 from xgo_gym.protocol.feedback import Feedback
-from xgo_gym.rider import FEEDBACK_PERIOD
+from xgo_gym.protocol.profile import RobotProfile, resolve_profile
+from xgo_gym.rider import FEEDBACK_PERIOD, FEEDBACK_SOURCES
 from xgo_gym.sim.model import WHEEL_RADIUS
 
-#: (name, size, low, high) of each observation field, in order.
-OBSERVATION_FIELDS: tuple[tuple[str, int, float, float], ...] = (
-    ("pitch", 1, -math.pi / 2, math.pi / 2),
-    ("roll", 1, -math.pi / 2, math.pi / 2),
-    ("gyro", 3, -35.0, 35.0),
-    ("accel", 3, -80.0, 80.0),
-    ("wheel_speeds", 2, -80.0, 80.0),
-    ("legs", 2, -2.0, 2.0),
-    ("odometer", 1, -50.0, 50.0),
-    ("command", 2, -10.0, 10.0),
-    ("previous_action", 3, -1.0, 1.0),
-)
+#: Why an episode ended, as ``info["end_reason"]`` says it.
+END_FALLEN = "fallen"
+END_TILT = "tilt limit"
 
 
 def _limit(action: float, previous: float, max_change: float) -> float:
@@ -38,14 +31,6 @@ def _limit(action: float, previous: float, max_change: float) -> float:
     a = 1.0 if action > 1.0 else -1.0 if action < -1.0 else action
     low, high = previous - max_change, previous + max_change
     return high if a > high else low if a < low else a
-
-
-def _structure() -> dict[str, slice]:
-    structure, start = {}, 0
-    for name, size, _, _ in OBSERVATION_FIELDS:
-        structure[name] = slice(start, start + size)
-        start += size
-    return structure
 
 
 class RiderEnv(gym.Env):
@@ -180,41 +165,45 @@ class RiderEnv(gym.Env):
         height: int = 360,
         camera: str = "follow",
         faults: dict[str, Any] | None = None,
+        robot_profile: RobotProfile | str | dict | None = None,
+        feedback: str | None = None,
+        observation_set: str | None = None,
     ) -> None:
         self.task: TaskSpec = load_task(task)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise XgoError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
-        if backend == "sim":
-            try:
-                profile = FaultProfile.from_dict(faults) if faults else None
-            except (TypeError, ValueError) as exc:
-                raise XgoError(f"invalid fault profile: {exc}") from None
-            self.backend = SimBackend(
-                scene or self.task.scene,
-                wire_time=wire_time,
-                render_size=(width, height),
-                camera=camera,
-                faults=profile,
+        self.feedback_timeout = _positive("feedback_timeout", feedback_timeout)
+        if isinstance(max_missing_packets, bool) or not isinstance(max_missing_packets, int) or max_missing_packets < 0:
+            raise XgoError(f"max_missing_packets must be a non-negative integer, got {max_missing_packets!r}")
+        self.max_missing_packets = max_missing_packets
+        self.robot_profile = resolve_profile(robot_profile)
+        self.feedback = feedback if feedback is not None else ("stream" if backend == "sim" else "auto")
+        if self.feedback not in FEEDBACK_SOURCES:
+            raise FeedbackError(f"feedback must be one of {', '.join(FEEDBACK_SOURCES)}, got {self.feedback!r}")
+        self.observation_set = observation_set or self.task.observation_set
+        if self.observation_set not in OBSERVATION_SETS:
+            raise XgoError(
+                f"observation_set must be one of {', '.join(OBSERVATION_SETS)}, got {self.observation_set!r}"
             )
-        elif backend == "serial":
-            if faults:
-                raise XgoError('faults are injected in simulation only (backend="sim")')
-            if render_mode is not None:
-                raise XgoError('render_mode needs backend="sim": a real robot is filmed, not rendered')
-            self.backend = SerialBackend(port, baudrate, ready_timeout)
-        else:
-            raise XgoError(f'backend must be "sim" or "serial", got {backend!r}')
+        if self.feedback != "auto":
+            self._check_observable(self.feedback)
+        self.backend = make_backend(
+            backend,
+            scene=scene or self.task.scene,
+            port=port,
+            baudrate=baudrate,
+            wire_time=wire_time,
+            render_mode=render_mode,
+            render_size=(width, height),
+            camera=camera,
+            faults=faults,
+            ready_timeout=_positive("ready_timeout", ready_timeout),
+            profile=self.robot_profile,
+        )
         self.randomization = self._effective_randomization(randomize, randomization)
-        self.feedback_timeout = float(feedback_timeout)
-        self.max_missing_packets = int(max_missing_packets)
-
-        self.observation_structure = _structure()
-        low = np.concatenate([np.full(size, lo) for _, size, lo, _ in OBSERVATION_FIELDS])
-        high = np.concatenate([np.full(size, hi) for _, size, _, hi in OBSERVATION_FIELDS])
-        self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self._build_observation_table()
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-        self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
 
         action = self.task.action
         self._height_mid = 0.5 * (action.height_range[0] + action.height_range[1])
@@ -224,27 +213,68 @@ class RiderEnv(gym.Env):
             for term in self.task.rewards
         ]
         self.rider = None
+        self.feedback_source: str | None = None
+        """``"stream"`` or ``"polled"``: what ``feedback`` resolved to at the last reset."""
         self._previous_action = (0.0, 0.0, 0.0)
         self._command = (0.0, 0.0)
         self._command_steps_left = 0
         self._missing = 0
         self._odometer_origin = 0.0
 
+    def _check_observable(self, source: str) -> None:
+        provided = self.robot_profile.provided_fields(source)
+        missing = [f for f in observed_fields(self.observation_set) if f not in provided]
+        if missing:
+            raise FeedbackError(
+                f"observation field {missing[0]!r} (observation set {self.observation_set!r}) is not provided "
+                f"by feedback source {source!r} with robot profile {self.robot_profile.name or 'given'!r}: "
+                f"use observation_set='documented', or a robot whose stream carries it"
+            )
+
+    def _build_observation_table(self) -> None:
+        groups = observation_groups(self.observation_set)
+        self.observation_structure: dict[str, slice] = {}
+        start = 0
+        for group in groups:
+            self.observation_structure[group.name] = slice(start, start + group.size)
+            start += group.size
+        low = np.concatenate([np.full(g.size, g.low) for g in groups]).astype(np.float32)
+        high = np.concatenate([np.full(g.size, g.high) for g in groups]).astype(np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
+        fields = observed_fields(self.observation_set)
+        getter = attrgetter(*fields)
+        self._feedback_values = getter if len(fields) > 1 else (lambda fb: (getter(fb),))
+        self._odometer_index = fields.index("odometer") if "odometer" in fields else None
+        self._observes_command = "command" in self.observation_structure
+        self._observes_previous_action = "previous_action" in self.observation_structure
+
     def _effective_randomization(self, randomize: bool, overrides: dict[str, Any] | None) -> dict[str, Any]:
         chosen = dict(self.task.randomization) if randomize else {}
+        if overrides is not None and not isinstance(overrides, dict):
+            raise TaskFileError(f"randomization must be a dict, got {type(overrides).__name__}")
         for key, value in (overrides or {}).items():
             if key == "push_probability":
-                if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
                     raise TaskFileError(f"randomization push_probability must be in [0, 1], got {value!r}")
                 chosen[key] = float(value)
-            elif key in RANDOMIZATION_RANGES:
-                span = (value, value) if isinstance(value, (int, float)) else tuple(value)
-                if len(span) != 2 or not span[0] <= span[1]:
-                    raise TaskFileError(f"randomization {key} must be a number or [low, high], got {value!r}")
+            elif key in RANDOMIZATION_BOUNDS:
+                span = (value, value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+                low, high = RANDOMIZATION_BOUNDS[key]
+                if (
+                    not isinstance(span, (list, tuple))
+                    or len(span) != 2
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in span)
+                    or not low <= span[0] <= span[1] <= high
+                ):
+                    raise TaskFileError(
+                        f"randomization {key} must be a number or [low, high] within [{low:g}, {high:g}], "
+                        f"got {value!r}"
+                    )
                 chosen[key] = (float(span[0]), float(span[1]))
             else:
                 raise TaskFileError(
-                    f"unknown randomization {key!r}; known: {', '.join(RANDOMIZATION_RANGES)}, push_probability"
+                    f"unknown randomization {key!r}; known: {', '.join(RANDOMIZATION_BOUNDS)}, push_probability"
                 )
         return chosen
 
@@ -255,86 +285,37 @@ class RiderEnv(gym.Env):
         if self.rider is None:
             self.rider = self.backend.open()
         self.backend.reset(self.np_random, self.randomization)
+        feedback = self._start_feedback()
         self._previous_action = (0.0, 0.0, 0.0)
         self._send_action(self._previous_action)
         self._missing = 0
         self._sample_command()
-        feedback = self.rider.next_feedback(max(self.feedback_timeout, 0.2))
         if feedback is None:
-            raise XgoError("no feedback packet arrived after reset: is the robot powered and connected?")
+            raise FeedbackError(
+                f"no feedback packet arrived after reset ({self.feedback_source} feedback): "
+                "is the robot powered and connected?"
+            )
         self._odometer_origin = feedback.odometer if math.isfinite(feedback.odometer) else 0.0
         self._feedback = feedback
         observation = self._observe(feedback)
-        info = {**self.backend.truth(), "command": self._command}
+        info = {**self.backend.truth(), "command": self._command, "feedback_source": self.feedback_source}
         if self.render_mode == "human":
             self.render()
         return observation, info
 
     def step(self, action):
-        values = np.asarray(action, dtype=np.float64)
-        if values.shape != (3,):
-            self._stop()
-            raise ValueError(f"action must have shape (3,), got {values.shape}")
-        values = values.tolist()
-        total = values[0] + values[1] + values[2]
-        if not math.isfinite(total) or total != total:
-            self._stop()
-            raise ValueError(f"action must be finite, got {values}: neutral set-points were sent")
-        limit = self.task.action.max_change
-        previous = self._previous_action
-        applied = tuple(_limit(a, p, limit) for a, p in zip(values, previous))
-        try:
-            self._send_action(applied)
-            pushed = self.backend.disturb(self.np_random)
-            feedback = self.rider.next_feedback(self.feedback_timeout)
-        except LinkError as exc:
-            self._stop()
-            raise LinkDisconnectedError(
-                f"the link to the robot failed mid-episode ({exc}); neutral set-points were attempted"
-            ) from exc
-        stale = feedback is None
-        if stale:
-            self._missing += 1
-            feedback = self._feedback
-        else:
-            self._missing = 0
-            self._feedback = feedback
+        applied, previous = self._applied_action(action)
+        feedback, stale, pushed = self._exchange(applied)
         self._command_steps_left -= 1
         if self._command_steps_left <= 0:
             self._sample_command()
-
-        reward_inputs = self._reward_inputs(feedback, applied, previous)
-        reward = 0.0
         info: dict[str, Any] = {}
-        for name, weight, function, params in self._reward_terms:
-            value = weight * function(reward_inputs, **params)
-            info["reward_" + name] = value
-            reward += value
+        reward_inputs = self._reward_inputs(feedback, applied, previous)
+        reward = self._reward(reward_inputs, info)
         self._previous_action = applied
         observation = self._observe(feedback)
-
-        tilt = max(abs(feedback.pitch), abs(feedback.roll))
-        terminated = bool(feedback.status == 0 or tilt > self.task.max_tilt)
-        truncated = False
-        if self._missing > self.max_missing_packets:
-            self._stop()
-            truncated = True
-            info["end_reason"] = f"no feedback for {self._missing} consecutive steps"
-        elif terminated:
-            self._stop()  # a robot that has fallen or tilted too far gets no more speed
-            info["end_reason"] = "fallen" if feedback.status == 0 else "tilt limit"
-        info.update(self.backend.truth())
-        info["stale"] = stale
-        info["command"] = self._command
-        info["applied_action"] = applied
-        info["speed"] = reward_inputs.speed
-        if pushed:
-            info["push_impulse"] = pushed
-        if stale or truncated:
-            info["link"] = self.rider.link_counters()
-            faults = self.backend.fault_counters()
-            if faults is not None:
-                info["faults"] = faults
+        terminated, truncated = self._episode_end(feedback, info)
+        self._fill_info(info, feedback, reward_inputs, applied, stale, truncated, pushed)
         if self.render_mode == "human":
             self.render()
         return observation, reward, terminated, truncated, info
@@ -351,7 +332,103 @@ class RiderEnv(gym.Env):
         self.backend.close()
         self.rider = None
 
-    # ------------------------------------------------------------------ internals
+    # ------------------------------------------------------------------ the parts of a step
+
+    def _start_feedback(self) -> Feedback | None:
+        """Start the feedback source (``auto`` is resolved once, at the first reset); the first packet."""
+        rider = self.rider
+        source = self.feedback_source or self.feedback
+        start = rider.start_feedback(source)
+        if self.feedback_source is None:
+            self.feedback_source = start.source
+            self._check_observable(start.source)
+        if start.source == "stream":
+            return rider.latest_feedback
+        return rider.next_feedback(max(self.feedback_timeout, 0.2))
+
+    def _applied_action(self, action) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The action clipped and rate-limited; anything but three finite reals sends neutral and raises."""
+        try:
+            values = np.asarray(action)
+            if values.dtype.kind not in "biuf":
+                raise TypeError(f"dtype {values.dtype}")
+            values = values.astype(np.float64, copy=False)
+        except (TypeError, ValueError) as exc:
+            self._stop()
+            raise ValueError(
+                f"action must be three real numbers, got {action!r} ({exc}): neutral set-points were sent"
+            ) from None
+        if values.shape != (3,):
+            self._stop()
+            raise ValueError(f"action must have shape (3,), got {values.shape}: neutral set-points were sent")
+        values = values.tolist()
+        total = values[0] + values[1] + values[2]
+        if not math.isfinite(total) or total != total:
+            self._stop()
+            raise ValueError(f"action must be finite, got {values}: neutral set-points were sent")
+        limit = self.task.action.max_change
+        previous = self._previous_action
+        return tuple(_limit(a, p, limit) for a, p in zip(values, previous)), previous
+
+    def _exchange(self, applied) -> tuple[Feedback, bool, float]:
+        """Send the set-points, maybe push, wait for feedback: (feedback, stale, push impulse)."""
+        try:
+            self._send_action(applied)
+            pushed = self.backend.disturb(self.np_random)
+            feedback = self.rider.next_feedback(self.feedback_timeout)
+        except LinkError as exc:
+            self._stop()
+            raise LinkDisconnectedError(
+                f"the link to the robot failed mid-episode ({exc}); neutral set-points were attempted"
+            ) from exc
+        if feedback is None:
+            self._missing += 1
+            return self._feedback, True, pushed
+        self._missing = 0
+        self._feedback = feedback
+        return feedback, False, pushed
+
+    def _reward(self, inputs: RewardInputs, info: dict[str, Any]) -> float:
+        reward = 0.0
+        for name, weight, function, params in self._reward_terms:
+            value = weight * function(inputs, **params)
+            info["reward_" + name] = value
+            reward += value
+        return reward
+
+    def _episode_end(self, feedback: Feedback, info: dict[str, Any]) -> tuple[bool, bool]:
+        """(terminated, truncated); a fall, a tilt beyond the limit and a deaf line send neutral."""
+        tilt = max(abs(feedback.pitch), abs(feedback.roll))
+        terminated = bool(feedback.fallen or tilt > self.task.max_tilt)
+        truncated = False
+        if self._missing > self.max_missing_packets:
+            self._stop()
+            truncated = True
+            info["end_reason"] = f"no feedback for {self._missing} consecutive steps"
+        elif terminated:
+            self._stop()  # a robot that has fallen or tilted too far gets no more speed
+            info["end_reason"] = END_FALLEN if feedback.fallen else END_TILT
+        return terminated, truncated
+
+    def _fill_info(self, info, feedback, inputs, applied, stale, truncated, pushed) -> None:
+        info.update(self.backend.truth())
+        info["stale"] = stale
+        info["command"] = self._command
+        info["applied_action"] = applied
+        info["speed"] = inputs.speed
+        info["odometer"] = inputs.odometer
+        info["pitch"] = feedback.pitch
+        info["roll"] = feedback.roll
+        info["yaw_rate"] = feedback.gyro_z
+        if pushed:
+            info["push_impulse"] = pushed
+        if stale or truncated:
+            info["link"] = self.rider.link_counters()
+            faults = self.backend.fault_counters()
+            if faults is not None:
+                info["faults"] = faults
+
+    # ------------------------------------------------------------------ helpers
 
     def _send_action(self, action: tuple[float, float, float]) -> None:
         spec = self.task.action
@@ -381,12 +458,22 @@ class RiderEnv(gym.Env):
     def _reward_inputs(self, fb: Feedback, action, previous) -> RewardInputs:
         tilt = max(abs(fb.pitch), abs(fb.roll))
         sigma = self.task.upright_gate_sigma
+        speed = WHEEL_RADIUS * (0.5 * (fb.left_wheel_speed + fb.right_wheel_speed) + fb.gyro_y)
+        odometer = fb.odometer - self._odometer_origin
+        if speed != speed or odometer != odometer:
+            # A source without wheels or odometer (polled feedback): the simulator's truth stands
+            # in for rewards; a real robot has none, and those terms are then NaN.
+            truth = self.backend.truth()
+            if speed != speed:
+                speed = truth.get("forward_velocity", math.nan)
+            if odometer != odometer:
+                odometer = truth.get("forward_displacement", math.nan)
         return RewardInputs(
             pitch=fb.pitch,
             roll=fb.roll,
-            speed=WHEEL_RADIUS * (0.5 * (fb.left_wheel_speed + fb.right_wheel_speed) + fb.gyro_y),
+            speed=speed,
             yaw_rate=fb.gyro_z,
-            odometer=fb.odometer - self._odometer_origin,
+            odometer=odometer,
             command_speed=self._command[0],
             command_yaw_rate=self._command[1],
             action=action,
@@ -395,27 +482,22 @@ class RiderEnv(gym.Env):
         )
 
     def _observe(self, fb: Feedback) -> np.ndarray:
-        values = (
-            fb.pitch,
-            fb.roll,
-            fb.gyro_x,
-            fb.gyro_y,
-            fb.gyro_z,
-            fb.accel_x,
-            fb.accel_y,
-            fb.accel_z,
-            fb.left_wheel_speed,
-            fb.right_wheel_speed,
-            fb.left_leg,
-            fb.right_leg,
-            fb.odometer - self._odometer_origin,
-            self._command[0],
-            self._command[1],
-            *self._previous_action,
-        )
+        values = list(self._feedback_values(fb))
+        if self._odometer_index is not None:
+            values[self._odometer_index] -= self._odometer_origin
+        if self._observes_command:
+            values += self._command
+        if self._observes_previous_action:
+            values += self._previous_action
         obs = np.array(values, dtype=np.float32)
         total = sum(values)
-        if total != total:  # a NaN somewhere: a field the feedback source does not report
+        if total != total:  # a NaN somewhere: a field the source did not deliver this step
             np.nan_to_num(obs, copy=False, nan=0.0)
         np.clip(obs, self._obs_low, self._obs_high, out=obs)
         return obs
+
+
+def _positive(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise XgoError(f"{name} must be a positive number of seconds, got {value!r}")
+    return float(value)

@@ -15,13 +15,20 @@ uniformly), ``resample_seconds`` ([lo, hi]: how long each command holds).
 
 ``[termination]``: ``max_tilt`` (rad of pitch or roll beyond which the episode ends).
 
+``[observation]`` (optional): ``set``, the observation set the policy sees, ``"stream"`` (default,
+every field of the default stream) or ``"documented"`` (only what documented registers hold: what
+polled feedback provides on a robot without a stream); see :mod:`xgo_gym.envs.observations`.
+
 ``[rewards]``: ``upright_gate_sigma`` (rad), then one table per term, ``name = { weight = w, ... }``
-with the term's parameters.
+with the term's parameters. Weights are >= 0: a penalty term (``drift``, ``action_rate``) is
+negative by itself, so a negative weight would turn it into a reward. ``sigma`` is > 0.
 
 ``[randomization]``: ranges ``[lo, hi]`` drawn uniformly at every reset (``body_mass_scale``,
 ``payload_mass``, ``com_offset_x``, ``friction_scale``, ``motor_strength_scale``, ``gain_scale``,
 ``latency``, ``sensor_noise_scale``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
 ``initial_pitch_rate``) and ``push_probability`` (per step). All optional; absent means nominal.
+Each range must lie inside its physical bounds (:data:`RANDOMIZATION_BOUNDS`): a negative payload
+or a mass scale of zero would make the simulation meaningless.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import XgoError
 from xgo_gym.protocol.registers import HEIGHT_RANGE, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.sim import SCENES
@@ -47,20 +55,23 @@ class TaskFileError(XgoError, ValueError):
     """A task file is missing, is not valid TOML, or breaks the schema."""
 
 
-RANDOMIZATION_RANGES = (
-    "body_mass_scale",
-    "payload_mass",
-    "com_offset_x",
-    "friction_scale",
-    "motor_strength_scale",
-    "gain_scale",
-    "latency",
-    "sensor_noise_scale",
-    "slope_deg",
-    "push_impulse",
-    "initial_speed",
-    "initial_pitch_rate",
-)
+#: Each randomization entry and the physically meaningful bounds of its values (units as in the
+#: task files). Generous, but they keep the simulation physical: beyond them MuJoCo diverges.
+RANDOMIZATION_BOUNDS: dict[str, tuple[float, float]] = {
+    "body_mass_scale": (0.5, 2.0),
+    "payload_mass": (0.0, 0.5),  # kg: the legs' servos carry about this much
+    "com_offset_x": (-0.03, 0.03),  # m: a third of the chassis length either way
+    "friction_scale": (0.05, 5.0),
+    "motor_strength_scale": (0.1, 3.0),
+    "gain_scale": (0.2, 5.0),
+    "latency": (0.0, 0.5),  # s
+    "sensor_noise_scale": (0.0, 20.0),
+    "slope_deg": (-20.0, 20.0),
+    "push_impulse": (0.0, 2.0),  # N s
+    "initial_speed": (-1.0, 1.0),  # m/s
+    "initial_pitch_rate": (-3.0, 3.0),  # rad/s
+}
+RANDOMIZATION_RANGES = tuple(RANDOMIZATION_BOUNDS)
 
 
 @dataclass(frozen=True)
@@ -106,6 +117,7 @@ class TaskSpec:
     rewards: tuple[RewardTerm, ...]
     randomization: dict[str, Any]
     path: str = ""
+    observation_set: str = "stream"
 
     @property
     def name(self) -> str:
@@ -125,7 +137,11 @@ def task_files() -> list[Path]:
 
 def load_task(name_or_path: str | Path) -> TaskSpec:
     """Load a task by catalogue name (``"rider_balance_v0"``) or by path to a TOML file."""
+    if not isinstance(name_or_path, (str, Path)):
+        raise TaskFileError(f"task must be a catalogue name or a path, got {type(name_or_path).__name__}")
     path = Path(name_or_path)
+    if path.is_dir():
+        raise TaskFileError(f"task {path} is a directory, not a task file (a .toml file or a catalogue name)")
     if path.suffix != ".toml":
         path = Path(str(task_dir() / f"{name_or_path}.toml"))
     try:
@@ -133,6 +149,8 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
     except FileNotFoundError:
         known = ", ".join(p.stem for p in task_files())
         raise TaskFileError(f"task file not found: {path} (catalogue: {known})") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+        raise TaskFileError(f"task file {path} cannot be read: {exc}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -235,8 +253,8 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
                 f"{path}: rewards.{name} is not a reward term; known: {', '.join(sorted(REWARD_TERMS))}"
             )
         term = _Reader(rewards.take(name), f"rewards.{name}", path)
-        weight = term.number("weight")
-        params = {key: term.number(key) for key in list(term.table)}
+        weight = term.number("weight", 0.0)
+        params = {key: term.number(key, 1e-6 if key == "sigma" else -math.inf) for key in list(term.table)}
         expected = REWARD_TERMS[name].params
         if set(params) != set(expected):
             raise TaskFileError(
@@ -248,12 +266,20 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
 
     randomization_table = _Reader(top.take("randomization", {}), "randomization", path)
     randomization: dict[str, Any] = {}
-    for key in RANDOMIZATION_RANGES:
+    for key, bounds in RANDOMIZATION_BOUNDS.items():
         if key in randomization_table.table:
-            randomization[key] = randomization_table.span(key)
+            randomization[key] = randomization_table.span(key, *bounds)
     if "push_probability" in randomization_table.table:
         randomization["push_probability"] = randomization_table.number("push_probability", 0.0, 1.0)
     randomization_table.done()
+
+    observation = _Reader(top.take("observation", {}), "observation", path)
+    observation_set = observation.take("set", "stream")
+    if observation_set not in OBSERVATION_SETS:
+        raise TaskFileError(
+            f"{path}: observation.set must be one of {', '.join(OBSERVATION_SETS)}, got {observation_set!r}"
+        )
+    observation.done()
     top.done()
     return TaskSpec(
         id=task_id,
@@ -267,4 +293,5 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
         rewards=tuple(terms),
         randomization=randomization,
         path=path,
+        observation_set=observation_set,
     )

@@ -203,6 +203,31 @@ class Float32LE(Codec):
         return values[0] if self.count == 1 else values
 
 
+class ImuCodec(Float32LE):
+    """The six IMU floats of 0x65: the value is always (accel xyz, gyro xyz) in SI units.
+
+    Args:
+        scale: the six wire-to-SI scales, in wire order.
+        order: ``"accel_gyro"`` (the wire carries the accelerometer first) or ``"gyro_accel"``.
+    """
+
+    def __init__(self, scale: tuple[float, ...], order: str = "accel_gyro") -> None:
+        if order not in ("accel_gyro", "gyro_accel"):
+            raise ValueError(f"IMU order must be 'accel_gyro' or 'gyro_accel', got {order!r}")
+        super().__init__(6, tuple(scale), "m/s^2, rad/s")
+        object.__setattr__(self, "order", order)
+
+    def encode(self, value: tuple[float, ...]) -> bytes:
+        values = tuple(value)
+        if self.order == "gyro_accel" and len(values) == 6:
+            values = values[3:] + values[:3]
+        return super().encode(values)
+
+    def decode(self, data: bytes) -> tuple[float, ...]:
+        values = super().decode(data)
+        return values[3:] + values[:3] if self.order == "gyro_accel" else values
+
+
 @dataclass(frozen=True)
 class Int16BE(Codec):
     """A big-endian signed 16-bit integer times ``scale`` (SI)."""

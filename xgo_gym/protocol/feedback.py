@@ -3,10 +3,11 @@
 Two sources fill the same :class:`Feedback` value:
 
 * the **automatic stream** (register 0x08 = 1): one frame every 20 ms. The vendor does not publish
-  its layout for the Rider, so the project declares one, :data:`DEFAULT_LAYOUT` (the virtual board
-  emits it, the client decodes it). **It is an assumption until captured on a real robot.** A
-  captured layout can replace it without code changes: :meth:`FeedbackLayout.from_dict` reads the
-  same table from JSON.
+  its layout for the Rider, so the project declares one, :data:`DEFAULT_LAYOUT`, in the default
+  robot profile (the virtual board emits it, the client decodes it). **It is an assumption until
+  captured on a real robot**: ``xgo-gym probe`` infers a robot's layout and writes it into that
+  robot's profile (:mod:`xgo_gym.protocol.profile`), in the format of
+  :meth:`FeedbackLayout.from_dict`.
 * **polled reads** of documented registers only (:data:`POLLED_REGISTERS`): battery, status,
   attitude and IMU. Fields that no documented register holds (legs, wheels, odometer) stay NaN.
 """
@@ -23,7 +24,7 @@ from typing import Any
 
 from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
-from xgo_gym.protocol.registers import DEG, IMU_ACCEL_SCALE, IMU_GYRO_SCALE
+from xgo_gym.profiles import read_shipped_profile
 
 NAN = float("nan")
 
@@ -140,6 +141,16 @@ class FeedbackLayout:
         self._frame_head = HEADER + bytes((length, self.frame_type, self.addr))
         self._frame_sum = length + self.frame_type + self.addr
 
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, FeedbackLayout) and self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash(json.dumps(self.to_dict(), sort_keys=True))
+
+    def __repr__(self) -> str:
+        names = ", ".join(f"{f.name}:{f.type}" for f in self.fields)
+        return f"FeedbackLayout(TYPE 0x{self.frame_type:02X}, ADDR 0x{self.addr:02X}, {self.byte_order}, [{names}])"
+
     @property
     def payload_size(self) -> int:
         """Payload bytes of one feedback frame."""
@@ -197,17 +208,40 @@ class FeedbackLayout:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> FeedbackLayout:
-        """Build a layout from plain data, as written by :meth:`to_dict`."""
-        try:
-            fields_ = [LayoutField(**f) for f in data["fields"]]
-            return cls(
-                fields_,
-                frame_type=data.get("frame_type", FrameType.READ_REPLY),
-                addr=data.get("addr", 0x08),
-                byte_order=data.get("byte_order", "<"),
-            )
-        except (KeyError, TypeError) as exc:
-            raise ProtocolError(f"malformed feedback layout: {exc}") from None
+        """Build a layout from plain data, as written by :meth:`to_dict`.
+
+        Raises :class:`ProtocolError` naming the first key that is missing or wrong.
+        """
+        if not isinstance(data, Mapping):
+            raise ProtocolError(f"a feedback layout must be a JSON object, got {type(data).__name__}")
+        unknown = set(data) - {"frame_type", "addr", "byte_order", "fields"}
+        if unknown:
+            raise ProtocolError(f"unknown key {sorted(unknown)[0]!r} in a feedback layout")
+        for key in ("frame_type", "addr"):
+            value = data.get(key, 0)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
+                raise ProtocolError(f"layout {key!r} must be a byte (0..255), got {value!r}")
+        entries = data.get("fields")
+        if not isinstance(entries, list) or not entries:
+            raise ProtocolError("layout 'fields' must be a non-empty list")
+        fields_ = []
+        for i, entry in enumerate(entries):
+            if not isinstance(entry, Mapping) or set(entry) - {"name", "type", "scale", "wire_unit"}:
+                raise ProtocolError(
+                    f"layout fields[{i}] must be an object with name, type, scale (and wire_unit)"
+                )
+            scale = entry.get("scale", 1.0)
+            if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale == 0:
+                raise ProtocolError(f"layout fields[{i}] 'scale' must be a finite non-zero number, got {scale!r}")
+            if not isinstance(entry.get("name"), str) or not isinstance(entry.get("type"), str):
+                raise ProtocolError(f"layout fields[{i}] needs a string 'name' and 'type'")
+            fields_.append(LayoutField(entry["name"], entry["type"], float(scale), str(entry.get("wire_unit", ""))))
+        return cls(
+            fields_,
+            frame_type=data.get("frame_type", FrameType.READ_REPLY),
+            addr=data.get("addr", 0x08),
+            byte_order=data.get("byte_order", "<"),
+        )
 
     @classmethod
     def from_json(cls, path: str | Path) -> FeedbackLayout:
@@ -222,53 +256,56 @@ class FeedbackLayout:
         return cls.from_dict(data)
 
 
-#: The project's declared stream layout: 58 payload bytes, a 66-byte frame, ~3.3 kB/s at 50 Hz
-#: (29 % of a 115200-baud link). Assumed, not captured: see the module docstring.
-DEFAULT_LAYOUT = FeedbackLayout(
-    (
-        LayoutField("battery", "B", 1.0, "%"),
-        LayoutField("status", "B", 1.0, ""),
-        LayoutField("left_leg", "f", DEG, "deg"),
-        LayoutField("right_leg", "f", DEG, "deg"),
-        LayoutField("left_wheel_speed", "f", DEG, "deg/s"),
-        LayoutField("right_wheel_speed", "f", DEG, "deg/s"),
-        LayoutField("roll", "f", DEG, "deg"),
-        LayoutField("pitch", "f", DEG, "deg"),
-        LayoutField("yaw", "f", DEG, "deg"),
-        LayoutField("accel_x", "f", IMU_ACCEL_SCALE, "m/s^2"),
-        LayoutField("accel_y", "f", IMU_ACCEL_SCALE, "m/s^2"),
-        LayoutField("accel_z", "f", IMU_ACCEL_SCALE, "m/s^2"),
-        LayoutField("gyro_x", "f", IMU_GYRO_SCALE, "deg/s"),
-        LayoutField("gyro_y", "f", IMU_GYRO_SCALE, "deg/s"),
-        LayoutField("gyro_z", "f", IMU_GYRO_SCALE, "deg/s"),
-        LayoutField("odometer", "f", 1.0, "m"),
-    )
-)
+#: The stream layout of the shipped default profile: 58 payload bytes, a 66-byte frame, ~3.3 kB/s
+#: at 50 Hz (29 % of a 115200-baud link). Assumed, not captured: see the module docstring.
+DEFAULT_LAYOUT = FeedbackLayout.from_dict(read_shipped_profile()["stream"])
 
-#: The documented read registers that polled mode uses, in the order it reads them.
-POLLED_REGISTERS: tuple[str, ...] = (
-    "battery",
-    "status",
-    "roll_angle",
-    "pitch_angle",
-    "yaw_angle",
-    "imu",
-)
+#: Each feedback field that a documented read register holds, and that register: what polled
+#: mode can read. Legs, wheels and odometer are held by no documented register.
+FIELD_REGISTERS: dict[str, str] = {
+    "battery": "battery",
+    "status": "status",
+    "roll": "roll_angle",
+    "pitch": "pitch_angle",
+    "yaw": "yaw_angle",
+    **{name: "imu" for name in ("accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z")},
+}
+DOCUMENTED_FIELDS: tuple[str, ...] = tuple(FIELD_REGISTERS)
+#: The documented read registers that polled mode uses, in address order.
+POLLED_REGISTERS: tuple[str, ...] = ("battery", "status", "roll_angle", "pitch_angle", "yaw_angle", "imu")
+
+
+def registers_for(fields_: set[str] | frozenset[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """The documented registers that hold ``fields_``, in address order."""
+    wanted = {FIELD_REGISTERS[f] for f in fields_ if f in FIELD_REGISTERS}
+    return tuple(name for name in POLLED_REGISTERS if name in wanted)
+
+
+def fill_from_registers(feedback: Feedback, values: Mapping[str, Any]) -> Feedback:
+    """Set the fields of ``feedback`` held by the decoded registers in ``values``; returns it."""
+    if "battery" in values:
+        feedback.battery = float(values["battery"])
+    if "status" in values:
+        feedback.status = float(values["status"])
+    if "roll_angle" in values:
+        feedback.roll = values["roll_angle"]
+    if "pitch_angle" in values:
+        feedback.pitch = values["pitch_angle"]
+    if "yaw_angle" in values:
+        feedback.yaw = values["yaw_angle"]
+    if "imu" in values:
+        (
+            feedback.accel_x,
+            feedback.accel_y,
+            feedback.accel_z,
+            feedback.gyro_x,
+            feedback.gyro_y,
+            feedback.gyro_z,
+        ) = values["imu"]
+    return feedback
 
 
 def feedback_from_registers(values: Mapping[str, Any]) -> Feedback:
-    """Build a :class:`Feedback` from decoded register values (keys of :data:`POLLED_REGISTERS`)."""
-    ax, ay, az, gx, gy, gz = values["imu"]
-    return Feedback(
-        battery=float(values["battery"]),
-        status=float(values["status"]),
-        roll=values["roll_angle"],
-        pitch=values["pitch_angle"],
-        yaw=values["yaw_angle"],
-        accel_x=ax,
-        accel_y=ay,
-        accel_z=az,
-        gyro_x=gx,
-        gyro_y=gy,
-        gyro_z=gz,
-    )
+    """A :class:`Feedback` from decoded register values (keys of :data:`POLLED_REGISTERS`);
+    fields no given register holds are NaN."""
+    return fill_from_registers(Feedback(), values)

@@ -19,12 +19,14 @@ from dataclasses import dataclass
 from enum import Enum, IntEnum
 
 from xgo_gym.errors import RegisterError
+from xgo_gym.profiles import read_shipped_profile
 from xgo_gym.protocol.codecs import (
     AlphanumericName,
     Choice,
     Codec,
     FixedAscii,
     Float32LE,
+    ImuCodec,
     Int16BE,
     LinearU8,
     OnOff,
@@ -33,13 +35,6 @@ from xgo_gym.protocol.codecs import (
 )
 
 DEG = math.pi / 180.0
-
-#: +1: a byte above 0x80 on 0x30 drives forward (vendor document and library). Set to -1 if a robot
-#: proves otherwise; two third-party micro:bit extensions negate it.
-SPEED_SIGN = +1
-#: +1: a byte above 0x80 on 0x32 turns left, counter-clockwise seen from above (positive yaw rate
-#: with z up), as the vendor library and demos do. The vendor table's wording is ambiguous.
-YAW_RATE_SIGN = +1
 
 MAX_SPEED = 1.5
 """m/s at byte 0xFF (the vendor library's limit; the physical top speed is ~1.0-1.3 m/s)."""
@@ -50,11 +45,22 @@ HEIGHT_RANGE = (0.060, 0.120)
 MAX_ROLL = 17.0 * DEG
 """rad at byte 0xFF (17 deg)."""
 
-#: Units of the six IMU floats of 0x65, assumed: accelerometer in m/s^2, gyroscope in deg/s.
-IMU_ACCEL_SCALE = 1.0
-IMU_GYRO_SCALE = DEG
-#: Scale of the int16 attitude registers 0x66-0x68, assumed: 0.01 deg per count.
-ATTITUDE_INT16_SCALE = 0.01 * DEG
+#: The per-robot assumptions of the shipped default profile (``xgo_gym/profiles/rider_default.json``):
+#: +1 speed sign, a byte above 0x80 on 0x30 drives forward (vendor document and library; two
+#: third-party micro:bit extensions negate it); +1 yaw-rate sign, a byte above 0x80 on 0x32 turns
+#: left, counter-clockwise seen from above, as the vendor library and demos do (the vendor table's
+#: wording is ambiguous); the IMU floats of 0x65 in m/s^2 and deg/s, accelerometer first; the int16
+#: attitude registers 0x66-0x68 in 0.01 deg. A robot that differs gets a profile of its own
+#: (:mod:`xgo_gym.protocol.profile`), and the registers below are rebuilt from it.
+_DEFAULT = read_shipped_profile()
+SPEED_SIGN: int = _DEFAULT["speed_sign"]
+YAW_RATE_SIGN: int = _DEFAULT["yaw_rate_sign"]
+IMU_ORDER: str = _DEFAULT["imu_order"]
+IMU_ACCEL_SCALE: float = _DEFAULT["imu_accel_scale"]
+IMU_GYRO_SCALE: float = _DEFAULT["imu_gyro_scale"]
+ATTITUDE_INT16_SCALE: float = _DEFAULT["attitude_int16_scale"]
+#: The two orders in which the six floats of 0x65 may come.
+IMU_ORDERS = ("accel_gyro", "gyro_accel")
 
 #: Action ids of register 0x3E and what they do.
 ACTIONS = {
@@ -134,12 +140,50 @@ def _setpoint(limit: float, sign: int, unit: str, wire_scale: float, wire_unit: 
     return LinearU8(-sign * limit, sign * limit, unit, wire_scale, wire_unit)
 
 
-SPEED_CODEC = _setpoint(MAX_SPEED, SPEED_SIGN, "m/s", 1.0, "m/s")
-YAW_RATE_CODEC = _setpoint(MAX_YAW_RATE, YAW_RATE_SIGN, "rad/s", 1 / DEG, "deg/s")
 HEIGHT_CODEC = LinearU8(*HEIGHT_RANGE, "m", 1000.0, "mm")
 ROLL_CODEC = _setpoint(MAX_ROLL, +1, "rad", 1 / DEG, "deg")
 
 _R, _W = Access.READ, Access.WRITE
+
+
+def robot_dependent_registers(
+    speed_sign: int = SPEED_SIGN,
+    yaw_rate_sign: int = YAW_RATE_SIGN,
+    imu_order: str = IMU_ORDER,
+    imu_accel_scale: float = IMU_ACCEL_SCALE,
+    imu_gyro_scale: float = IMU_GYRO_SCALE,
+    attitude_int16_scale: float = ATTITUDE_INT16_SCALE,
+) -> tuple[Register, ...]:
+    """The registers whose meaning depends on the robot: set-point signs, IMU units and order,
+    int16 attitude scale. The IMU register's value is always accelerometer xyz then gyroscope xyz
+    in SI units; ``imu_order`` says in which order the wire carries the two triples."""
+    accel, gyro = (imu_accel_scale,) * 3, (imu_gyro_scale,) * 3
+    imu_scales = accel + gyro if imu_order == "accel_gyro" else gyro + accel
+    int16 = Int16BE(attitude_int16_scale, "rad")
+    return (
+        Register(0x30, "speed", _W, _setpoint(MAX_SPEED, speed_sign, "m/s", 1.0, "m/s"), "forward speed set-point", b"\x80"),
+        Register(
+            0x32,
+            "yaw_rate",
+            _W,
+            _setpoint(MAX_YAW_RATE, yaw_rate_sign, "rad/s", 1 / DEG, "deg/s"),
+            "yaw-rate set-point, left positive",
+            b"\x80",
+        ),
+        Register(
+            0x65,
+            "imu",
+            _R,
+            ImuCodec(imu_scales, imu_order),
+            "accelerometer xyz and gyroscope xyz, six float32 LE",
+        ),
+        Register(0x66, "roll_angle_int16", _R, int16, "roll, int16 BE"),
+        Register(0x67, "pitch_angle_int16", _R, int16, "pitch, int16 BE"),
+        Register(0x68, "yaw_angle_int16", _R, int16, "yaw, int16 BE"),
+    )
+
+
+_DEPENDENT = {r.name: r for r in robot_dependent_registers()}
 
 REGISTERS: tuple[Register, ...] = (
     Register(0x01, "battery", _R, UInt8(0, 100, "%"), "battery level, 0-100 %", b"\xff"),
@@ -165,8 +209,8 @@ REGISTERS: tuple[Register, ...] = (
         "Bluetooth name, letters and digits",
         explicit_only=True,
     ),
-    Register(0x30, "speed", _W, SPEED_CODEC, "forward speed set-point", b"\x80"),
-    Register(0x32, "yaw_rate", _W, YAW_RATE_CODEC, "yaw-rate set-point, left positive", b"\x80"),
+    _DEPENDENT["speed"],
+    _DEPENDENT["yaw_rate"],
     Register(0x35, "height", _W, HEIGHT_CODEC, "body height set-point", b"\x80"),
     Register(0x36, "roll", _W, ROLL_CODEC, "body roll set-point (not in the vendor table)", b"\x80"),
     Register(0x39, "periodic_roll", _W, UInt8(), "0 stop, 1-255 slowest to fastest roll rocking", b"\x00"),
@@ -177,16 +221,10 @@ REGISTERS: tuple[Register, ...] = (
     Register(0x62, "roll_angle", _R, Float32LE(scale=DEG, unit="rad"), "roll, float32 LE degrees"),
     Register(0x63, "pitch_angle", _R, Float32LE(scale=DEG, unit="rad"), "pitch, float32 LE degrees"),
     Register(0x64, "yaw_angle", _R, Float32LE(scale=DEG, unit="rad"), "yaw, float32 LE degrees"),
-    Register(
-        0x65,
-        "imu",
-        _R,
-        Float32LE(6, (IMU_ACCEL_SCALE,) * 3 + (IMU_GYRO_SCALE,) * 3, "m/s^2, rad/s"),
-        "accelerometer xyz then gyroscope xyz, six float32 LE",
-    ),
-    Register(0x66, "roll_angle_int16", _R, Int16BE(ATTITUDE_INT16_SCALE, "rad"), "roll, int16 BE"),
-    Register(0x67, "pitch_angle_int16", _R, Int16BE(ATTITUDE_INT16_SCALE, "rad"), "pitch, int16 BE"),
-    Register(0x68, "yaw_angle_int16", _R, Int16BE(ATTITUDE_INT16_SCALE, "rad"), "yaw, int16 BE"),
+    _DEPENDENT["imu"],
+    _DEPENDENT["roll_angle_int16"],
+    _DEPENDENT["pitch_angle_int16"],
+    _DEPENDENT["yaw_angle_int16"],
     Register(0x69, "led_1", _W, Rgb(), "LED 1 (front left) colour", b"\x00\x00\x00"),
     Register(0x6A, "led_2", _W, Rgb(), "LED 2 (rear left) colour", b"\x00\x00\x00"),
     Register(0x6B, "led_3", _W, Rgb(), "LED 3 (rear right) colour", b"\x00\x00\x00"),
@@ -198,6 +236,9 @@ REGISTERS: tuple[Register, ...] = (
 
 BY_ADDRESS: dict[int, Register] = {r.address: r for r in REGISTERS}
 BY_NAME: dict[str, Register] = {r.name: r for r in REGISTERS}
+#: The default robot's set-point codecs.
+SPEED_CODEC = BY_NAME["speed"].codec
+YAW_RATE_CODEC = BY_NAME["yaw_rate"].codec
 LED_ADDRESSES = (0x69, 0x6A, 0x6B, 0x6C)
 
 

@@ -17,7 +17,13 @@ What the emulated firmware does, register by register:
   whose payload is 0x55) and otherwise change nothing: the emulation has no servos to zero and no
   flash to write.
 * Reads of 0x62-0x68 come from the simulated IMU; 0x08 = 1 streams feedback every 20 ms of
-  simulated time in :data:`~xgo_gym.protocol.feedback.DEFAULT_LAYOUT`.
+  simulated time in the robot profile's stream layout (nothing, for a profile without a stream).
+  A read answers ``count`` bytes from its first address on, continuing through the registers
+  that follow (as the vendor document describes reads); a count no larger than the first
+  register gets that register's own bytes.
+* The robot profile (:class:`~xgo_gym.protocol.profile.RobotProfile`) decides the wire only:
+  the stream layout, the set-point signs, the IMU's units and order, the int16 attitude scale.
+  The physics is the same for every profile.
 * Writes with TYPE 0x00 and 0x01 both work; a write longer than its register continues at the
   next address; malformed frames, unknown addresses and invalid values are counted and ignored.
 
@@ -39,11 +45,11 @@ import numpy as np
 from xgo_gym.counters import Counters
 from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
-from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, Feedback, FeedbackLayout
-from xgo_gym.protocol.frames import WRITE_TYPES, FrameType, encode_frame
+from xgo_gym.protocol.feedback import Feedback
+from xgo_gym.protocol.frames import MAX_PAYLOAD_LENGTH, WRITE_TYPES, FrameType, encode_frame
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
-    BY_ADDRESS,
     BY_NAME,
     DEFAULT_POSTURE,
     DEG,
@@ -178,7 +184,7 @@ class VirtualRider:
         sensor_noise: IMU noise; ``None`` for none.
         motor_strength: scales the hub motors' torque limit.
         battery: initial state of charge, 0..1.
-        layout: the feedback stream's layout.
+        profile: the robot profile whose wire format the board speaks (default: the shipped one).
     """
 
     def __init__(
@@ -191,14 +197,19 @@ class VirtualRider:
         sensor_noise: SensorNoise | None = DEFAULT_SENSOR_NOISE,
         motor_strength: float = 1.0,
         battery: float = 0.95,
-        layout: FeedbackLayout = DEFAULT_LAYOUT,
+        profile: RobotProfile | str | dict | None = None,
     ) -> None:
         self.physics = RiderPhysics(scene, seed)
         self._model, self._data = self.physics.model, self.physics.data
         self._ctrl = self._data.ctrl
         self._left_motor, self._right_motor = self.physics.wheel_actuators
         self.gains = gains or ControllerGains()
-        self.layout = layout
+        self.profile = resolve_profile(profile)
+        self.registers = self.profile.registers
+        self._by_address = self.profile.registers_by_address
+        self.layout = self.profile.stream
+        self._speed_step = self.registers["speed"].codec.step
+        self._yaw_rate_step = self.registers["yaw_rate"].codec.step
         self.counters = BoardCounters()
         self.parser = FrameParser()
         self.output = bytearray()
@@ -250,7 +261,7 @@ class VirtualRider:
         self.time = self._data.time
         """Simulated time, s (kept as a plain attribute: the link reads it every tick)."""
         self.memory: dict[int, bytes] = {
-            r.address: r.initial for r in BY_ADDRESS.values() if r.initial is not None
+            r.address: r.initial for r in self._by_address.values() if r.initial is not None
         }
         self.firmware = FIRMWARE_VERSION
         self.bluetooth_name = "XGORider"
@@ -304,7 +315,7 @@ class VirtualRider:
             if frame.type in WRITE_TYPES:
                 self._write(frame.addr, frame.payload)
             elif frame.type == FrameType.READ:
-                self._read(frame.addr)
+                self._read(frame.addr, frame.payload[0] if len(frame.payload) == 1 else 0)
             else:
                 self.counters.frames_ignored += 1
 
@@ -317,22 +328,31 @@ class VirtualRider:
     def _send(self, frame_type: int, addr: int, payload: bytes) -> None:
         self.output += encode_frame(frame_type, addr, payload)
 
-    def _read(self, addr: int) -> None:
-        reg = BY_ADDRESS.get(addr)
+    def _read(self, addr: int, count: int) -> None:
+        reg = self._by_address.get(addr)
         if reg is None:
             self.counters.reads_rejected += 1
             return
-        if reg.access is Access.READ:
-            data = self._read_sensor(reg.name)
-        else:
-            data = self.memory.get(addr, bytes(reg.size))
-        # The board answers with the register's own size, whatever count was asked for.
+        # The first register's own bytes, then the registers that follow, until ``count`` bytes.
+        data = self._register_bytes(reg)
+        next_address = addr + 1
+        while len(data) < count:
+            following = self._by_address.get(next_address)
+            if following is None or len(data) + following.size > min(count, MAX_PAYLOAD_LENGTH):
+                break
+            data += self._register_bytes(following)
+            next_address += 1
         self._send(FrameType.READ_REPLY, addr, data)
         self.counters.reads_answered += 1
 
+    def _register_bytes(self, reg) -> bytes:
+        if reg.access is Access.READ:
+            return self._read_sensor(reg.name)
+        return self.memory.get(reg.address, bytes(reg.size))
+
     def _read_sensor(self, name: str) -> bytes:
-        # Encoded with the register's own codec: the board and the client share the table.
-        codec = BY_NAME[name].codec
+        # Encoded with the profile's codec: the board and the client share the table.
+        codec = self.registers[name].codec
         if name == "battery":
             return codec.encode(self.battery_percent)
         if name == "status":
@@ -348,7 +368,7 @@ class VirtualRider:
         # A write continues at the next address once its register is full.
         position = 0
         while position < len(data):
-            reg = BY_ADDRESS.get(addr)
+            reg = self._by_address.get(addr)
             if reg is None or reg.access is not Access.WRITE:
                 self.counters.writes_rejected += 1
                 position += 1
@@ -372,9 +392,9 @@ class VirtualRider:
             BY_NAME[name].codec.encode(value)
         self.memory[addr] = raw
         if name == "speed":
-            self.speed_setpoint = _deadband(raw[0]) * BY_NAME["speed"].codec.step
+            self.speed_setpoint = _deadband(raw[0]) * self._speed_step
         elif name == "yaw_rate":
-            self.yaw_rate_setpoint = _deadband(raw[0]) * BY_NAME["yaw_rate"].codec.step
+            self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step
         elif name == "height":
             lo, hi = HEIGHT_RANGE
             self.height_setpoint = (value - lo) / (hi - lo)
@@ -385,7 +405,7 @@ class VirtualRider:
         elif name == "roll_balance":
             self.roll_balance = value
         elif name == "feedback":
-            self.feedback_enabled = value
+            self.feedback_enabled = value and self.layout is not None
         elif name == "periodic_roll":
             self.periodic_roll_level = value
             self._periodic_started = self.time

@@ -1,0 +1,64 @@
+"""The observation table: named groups of feedback fields, and the sets a task may observe.
+
+One table builds both the observation space and the vector (:class:`~.rider_env.RiderEnv`). A
+group is either feedback fields (what the robot reports) or task state (the command, the previous
+action). A set names the groups a policy sees:
+
+* ``"stream"``: everything of the default stream layout (18 values);
+* ``"documented"``: only what the documented read registers hold, so what polled feedback provides
+  on a robot that streams nothing: attitude and IMU (13 values).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ObservationGroup:
+    """A named slice of the observation vector.
+
+    Attributes:
+        name: the key of ``observation_structure``.
+        fields: the :class:`~xgo_gym.protocol.feedback.Feedback` fields it holds; empty for task state.
+        size: its length.
+        low, high: bounds of every element.
+    """
+
+    name: str
+    fields: tuple[str, ...]
+    size: int
+    low: float
+    high: float
+
+
+OBSERVATION_GROUPS: dict[str, ObservationGroup] = {
+    g.name: g
+    for g in (
+        ObservationGroup("pitch", ("pitch",), 1, -math.pi / 2, math.pi / 2),
+        ObservationGroup("roll", ("roll",), 1, -math.pi / 2, math.pi / 2),
+        ObservationGroup("gyro", ("gyro_x", "gyro_y", "gyro_z"), 3, -35.0, 35.0),
+        ObservationGroup("accel", ("accel_x", "accel_y", "accel_z"), 3, -80.0, 80.0),
+        ObservationGroup("wheel_speeds", ("left_wheel_speed", "right_wheel_speed"), 2, -80.0, 80.0),
+        ObservationGroup("legs", ("left_leg", "right_leg"), 2, -2.0, 2.0),
+        ObservationGroup("odometer", ("odometer",), 1, -50.0, 50.0),
+        ObservationGroup("command", (), 2, -10.0, 10.0),
+        ObservationGroup("previous_action", (), 3, -1.0, 1.0),
+    )
+}
+
+OBSERVATION_SETS: dict[str, tuple[str, ...]] = {
+    "stream": tuple(OBSERVATION_GROUPS),
+    "documented": ("pitch", "roll", "gyro", "accel", "command", "previous_action"),
+}
+
+
+def observation_groups(set_name: str) -> tuple[ObservationGroup, ...]:
+    """The groups of a named set, in vector order."""
+    return tuple(OBSERVATION_GROUPS[name] for name in OBSERVATION_SETS[set_name])
+
+
+def observed_fields(set_name: str) -> tuple[str, ...]:
+    """The feedback fields a set observes."""
+    return tuple(f for group in observation_groups(set_name) for f in group.fields)

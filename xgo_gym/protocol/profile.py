@@ -1,0 +1,218 @@
+"""Robot profiles: every per-robot assumption about the wire, in one JSON file.
+
+Nobody has published what a real Rider streams, nor the signs of its set-point bytes or the units
+of its IMU registers. A :class:`RobotProfile` holds all of it::
+
+    {
+     "name": "my Rider",
+     "stream": {"frame_type": 18, "addr": 8, "byte_order": "<", "fields": [...]},  or null
+     "speed_sign": 1,               +1: a byte above 0x80 on 0x30 drives forward (the IMU's +x)
+     "yaw_rate_sign": 1,            +1: a byte above 0x80 on 0x32 turns left (+z, up)
+     "imu_order": "accel_gyro",     which triple of 0x65's six floats comes first
+     "imu_accel_scale": 1.0,        wire value x scale = m/s^2
+     "imu_gyro_scale": 0.01745...,  wire value x scale = rad/s
+     "attitude_int16_scale": ...,   int16 count of 0x66-0x68 x scale = rad
+     "evidence": {...}              optional: what ``xgo-gym probe`` saw, per item (ignored here)
+    }
+
+``stream`` uses :meth:`FeedbackLayout.to_dict`'s format, or ``null`` for a robot that streams
+nothing. The shipped default (``xgo_gym/profiles/rider_default.json``) is the project's own
+assumption; ``xgo-gym probe`` writes a profile for a real robot. The client, both environment
+backends, the hardware tools and the virtual board take a profile, so the simulator can play any
+robot and every path is tested against robots that differ from the default.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from xgo_gym.errors import ProfileError, ProtocolError
+from xgo_gym.profiles import DEFAULT_PROFILE_NAME, read_shipped_profile, shipped_profile_path
+from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS, FeedbackLayout
+from xgo_gym.protocol.registers import IMU_ORDERS, REGISTERS, Register, robot_dependent_registers
+
+#: Keys a profile file may hold; all but ``name`` and ``evidence`` are required.
+PROFILE_KEYS = (
+    "name",
+    "stream",
+    "speed_sign",
+    "yaw_rate_sign",
+    "imu_order",
+    "imu_accel_scale",
+    "imu_gyro_scale",
+    "attitude_int16_scale",
+    "evidence",
+)
+_REQUIRED = PROFILE_KEYS[1:-1]
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """What one robot puts on the wire (see the module docstring for the JSON format).
+
+    Attributes:
+        stream: the 0x08 stream's layout, or ``None`` if the robot streams nothing.
+        speed_sign: +1 if a speed byte above 0x80 drives forward, -1 if it drives backward.
+        yaw_rate_sign: +1 if a yaw-rate byte above 0x80 turns left, -1 if right.
+        imu_order: ``"accel_gyro"`` or ``"gyro_accel"``: the order of 0x65's two triples.
+        imu_accel_scale: accelerometer wire value times this is m/s^2.
+        imu_gyro_scale: gyroscope wire value times this is rad/s.
+        attitude_int16_scale: an int16 attitude count times this is rad.
+        name: a description.
+        evidence: what the probe measured, per item (kept, not interpreted).
+    """
+
+    stream: FeedbackLayout | None
+    speed_sign: int = 1
+    yaw_rate_sign: int = 1
+    imu_order: str = "accel_gyro"
+    imu_accel_scale: float = 1.0
+    imu_gyro_scale: float = math.pi / 180.0
+    attitude_int16_scale: float = 0.01 * math.pi / 180.0
+    name: str = ""
+    evidence: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        # The register table of this robot, built once: the client and the board look it up.
+        dependent = robot_dependent_registers(
+            self.speed_sign,
+            self.yaw_rate_sign,
+            self.imu_order,
+            self.imu_accel_scale,
+            self.imu_gyro_scale,
+            self.attitude_int16_scale,
+        )
+        replaced = {r.name: r for r in dependent}
+        table = tuple(replaced.get(r.name, r) for r in REGISTERS)
+        object.__setattr__(self, "registers", {r.name: r for r in table})
+        object.__setattr__(self, "registers_by_address", {r.address: r for r in table})
+
+    registers: dict[str, Register] = field(init=False, repr=False, compare=False)
+    """This robot's registers by name (the generic table, with the robot-dependent ones rebuilt)."""
+    registers_by_address: dict[int, Register] = field(init=False, repr=False, compare=False)
+
+    @property
+    def streamed_fields(self) -> frozenset[str]:
+        """The feedback fields the stream carries (none without a stream)."""
+        return frozenset(f.name for f in self.stream.fields) if self.stream is not None else frozenset()
+
+    def provided_fields(self, source: str) -> frozenset[str]:
+        """The feedback fields a source delivers: ``"polled"`` the documented registers' fields,
+        ``"stream"`` the stream's fields completed by polling the documented registers."""
+        if source == "polled":
+            return frozenset(DOCUMENTED_FIELDS)
+        if source == "stream":
+            return self.streamed_fields | frozenset(DOCUMENTED_FIELDS)
+        raise ProfileError(f'feedback source must be "stream" or "polled", got {source!r}')
+
+    # ------------------------------------------------------------------ plain data
+
+    def to_dict(self) -> dict[str, Any]:
+        """The profile as plain data (the JSON file's content)."""
+        data: dict[str, Any] = {
+            "name": self.name,
+            "stream": self.stream.to_dict() if self.stream is not None else None,
+            "speed_sign": self.speed_sign,
+            "yaw_rate_sign": self.yaw_rate_sign,
+            "imu_order": self.imu_order,
+            "imu_accel_scale": self.imu_accel_scale,
+            "imu_gyro_scale": self.imu_gyro_scale,
+            "attitude_int16_scale": self.attitude_int16_scale,
+        }
+        if self.evidence:
+            data["evidence"] = self.evidence
+        return data
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = "robot profile") -> RobotProfile:
+        """Build and validate a profile; :class:`ProfileError` names ``source`` and the bad key."""
+        if not isinstance(data, Mapping):
+            raise ProfileError(f"{source}: must be a JSON object, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(PROFILE_KEYS))
+        if unknown:
+            raise ProfileError(f"{source}: unknown key {unknown[0]!r} (known: {', '.join(PROFILE_KEYS)})")
+        missing = [key for key in _REQUIRED if key not in data]
+        if missing:
+            raise ProfileError(f"{source}: missing key {missing[0]!r}")
+        for key in ("speed_sign", "yaw_rate_sign"):
+            if data[key] not in (1, -1) or isinstance(data[key], bool):
+                raise ProfileError(f"{source}: {key!r} must be 1 or -1, got {data[key]!r}")
+        if data["imu_order"] not in IMU_ORDERS:
+            raise ProfileError(f"{source}: 'imu_order' must be one of {list(IMU_ORDERS)}, got {data['imu_order']!r}")
+        for key in ("imu_accel_scale", "imu_gyro_scale", "attitude_int16_scale"):
+            value = data[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ProfileError(f"{source}: {key!r} must be a positive number, got {value!r}")
+        name = data.get("name", "")
+        if not isinstance(name, str):
+            raise ProfileError(f"{source}: 'name' must be a string, got {name!r}")
+        evidence = data.get("evidence", {})
+        if not isinstance(evidence, Mapping):
+            raise ProfileError(f"{source}: 'evidence' must be an object")
+        stream = None
+        if data["stream"] is not None:
+            try:
+                stream = FeedbackLayout.from_dict(data["stream"])
+            except ProtocolError as exc:
+                raise ProfileError(f"{source}: 'stream': {exc}") from None
+        return cls(
+            stream=stream,
+            speed_sign=int(data["speed_sign"]),
+            yaw_rate_sign=int(data["yaw_rate_sign"]),
+            imu_order=data["imu_order"],
+            imu_accel_scale=float(data["imu_accel_scale"]),
+            imu_gyro_scale=float(data["imu_gyro_scale"]),
+            attitude_int16_scale=float(data["attitude_int16_scale"]),
+            name=name,
+            evidence=dict(evidence),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> RobotProfile:
+        """Read a profile file; a missing, unreadable or malformed file is a :class:`ProfileError`."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            raise ProfileError(f"robot profile not found: {path}") from None
+        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+            raise ProfileError(f"robot profile {path} cannot be read: {exc}") from None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ProfileError(f"robot profile {path} is not valid JSON: {exc}") from None
+        return cls.from_dict(data, source=f"robot profile {path}")
+
+    def save(self, path: str | Path) -> Path:
+        """Write the profile as JSON; returns the path."""
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        return path
+
+    @classmethod
+    def default(cls) -> RobotProfile:
+        """The shipped default profile (the project's assumptions)."""
+        return DEFAULT_PROFILE
+
+
+DEFAULT_PROFILE = RobotProfile.from_dict(
+    read_shipped_profile(DEFAULT_PROFILE_NAME), source=str(shipped_profile_path(DEFAULT_PROFILE_NAME))
+)
+
+
+def resolve_profile(profile: RobotProfile | Mapping[str, Any] | str | Path | None) -> RobotProfile:
+    """A profile from what a user passes: ``None`` (the default), a path, plain data or a profile."""
+    if profile is None:
+        return DEFAULT_PROFILE
+    if isinstance(profile, RobotProfile):
+        return profile
+    if isinstance(profile, Mapping):
+        return RobotProfile.from_dict(profile)
+    if isinstance(profile, (str, Path)):
+        return RobotProfile.load(profile)
+    raise ProfileError(f"a robot profile is a path, a dict or a RobotProfile, got {type(profile).__name__}")
