@@ -21,14 +21,55 @@ def main(argv: list[str] | None = None) -> int:
     )
     serve.add_argument("--scene", default="flat", choices=("flat", "slope", "rough"))
     serve.add_argument("--seed", type=int, default=0, help="seed of rough ground and sensor noise")
-    serve.add_argument("--baud", type=int, default=DEFAULT_BAUDRATE, help="pace output to this baud rate")
+    serve.add_argument("--baud", type=_baud, default=DEFAULT_BAUDRATE, help="pace output to this baud rate")
     serve.add_argument("--viewer", action="store_true", help="open a MuJoCo viewer window")
+    serve.add_argument(
+        "--profile", default=None, help="robot profile JSON: serve a robot with this wire format"
+    )
+    probe = commands.add_parser(
+        "probe",
+        help="commission a robot: read everything, infer its profile (stream, signs, units)",
+        description="Probe a Rider on a serial port. Without --move it only reads: firmware, battery, "
+        "status, every readable register, read latency and the 0x08 stream. With --move it runs short "
+        "capped motions (<= 0.15 m/s, <= 60 deg/s, <= 1.5 s each; neutral set-points on every exit) and "
+        "infers the robot's profile: stream layout, set-point signs, IMU units, int16 attitude scale. "
+        "Writes the profile (with evidence and a confidence per item) and prints a report.",
+    )
+    probe.add_argument("--port", required=True, help="serial device or pyserial URL")
+    probe.add_argument("--baud", type=_baud, default=DEFAULT_BAUDRATE, help="line speed")
+    probe.add_argument("--out", default="robot.json", help="where to write the inferred profile")
+    probe.add_argument("--move", action="store_true", help="run the capped motions and infer the profile")
+    probe.add_argument("--yes", action="store_true", help="do not ask before moving the robot")
+    probe.add_argument(
+        "--profile", default=None, help="the profile to compare against and to start from (default: shipped)"
+    )
     args = parser.parse_args(argv)
-    if args.command == "serve":
-        from xgo_gym.sim.server import serve as run_server
+    from xgo_gym.errors import XgoError
 
-        return run_server(args.scene, args.seed, args.baud, args.viewer)
+    try:
+        if args.command == "serve":
+            from xgo_gym.sim.server import serve as run_server
+
+            return run_server(args.scene, args.seed, args.baud, args.viewer, profile=args.profile)
+        if args.command == "probe":
+            from xgo_gym.probe import main as run_probe
+
+            return run_probe(args)
+    except XgoError as exc:
+        print(f"xgo-gym {args.command}: {exc}", file=sys.stderr)
+        return 1
     return 2
+
+
+def _baud(text: str) -> int:
+    """A positive integer baud rate (argparse type)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"baud rate must be an integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"baud rate must be positive, got {value}")
+    return value
 
 
 if __name__ == "__main__":

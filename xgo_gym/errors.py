@@ -27,6 +27,10 @@ class FeedbackError(XgoError):
     """No usable feedback: nothing arrives, frames match no layout, or a field is not provided."""
 
 
+class SimulationError(XgoError):
+    """The simulation stopped being physical (MuJoCo diverged and reset itself)."""
+
+
 class LinkError(XgoError, OSError):
     """The byte link to the robot failed."""
 

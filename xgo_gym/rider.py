@@ -352,7 +352,11 @@ class Rider:
             deadline = self.link.clock() + timeout
             while (remaining := deadline - self.link.clock()) > 0:
                 for frame in self._receive(remaining):
-                    if frame.type == FrameType.READ_REPLY and frame.addr == addr and len(frame.payload) in lengths:
+                    if (
+                        frame.type == FrameType.READ_REPLY
+                        and frame.addr == addr
+                        and len(frame.payload) in lengths
+                    ):
                         if self._reply_log is not None:
                             self._reply_log.append(frame.encode())
                         return frame.payload
@@ -364,7 +368,15 @@ class Rider:
         )
 
     def read_many(self, names: tuple[str, ...] | list[str], *, retries: int | None = None) -> dict[str, Any]:
-        """Read and decode several readable registers with as few round trips as the board allows.
+        """Read and decode several readable registers with as few round trips as the board allows
+        (see :meth:`read_many_raw`)."""
+        raw = self.read_many_raw(names, retries=retries)
+        return {name: self.registers[name].decode(data) for name, data in raw.items()}
+
+    def read_many_raw(
+        self, names: tuple[str, ...] | list[str], *, retries: int | None = None
+    ) -> dict[str, bytes]:
+        """Several readable registers' bytes, with as few round trips as the board allows.
 
         Registers at adjacent addresses are read in one request that spans them, as the vendor
         document describes reads ("continuously read data starting from the first address"). A
@@ -375,11 +387,11 @@ class Rider:
         for reg in regs:
             if reg.access is not Access.READ:
                 raise RegisterError(f"register 0x{reg.address:02X} ({reg.name}) is write-only")
-        values: dict[str, Any] = {}
+        values: dict[str, bytes] = {}
         for group in _adjacent_groups(regs):
             if len(group) == 1 or self._span_reads is False:
                 for reg in group:
-                    values[reg.name] = reg.decode(self.read_raw(reg.address, reg.size, retries=retries))
+                    values[reg.name] = self.read_raw(reg.address, reg.size, retries=retries)
                 continue
             total = sum(reg.size for reg in group)
             payload = self.read_raw(group[0].address, total, retries=retries, also_accept=group[0].size)
@@ -387,13 +399,13 @@ class Rider:
                 self._span_reads = True
                 position = 0
                 for reg in group:
-                    values[reg.name] = reg.decode(payload[position : position + reg.size])
+                    values[reg.name] = payload[position : position + reg.size]
                     position += reg.size
             else:
                 self._span_reads = False
-                values[group[0].name] = group[0].decode(payload)
+                values[group[0].name] = payload
                 for reg in group[1:]:
-                    values[reg.name] = reg.decode(self.read_raw(reg.address, reg.size, retries=retries))
+                    values[reg.name] = self.read_raw(reg.address, reg.size, retries=retries)
         return values
 
     @property
@@ -456,14 +468,18 @@ class Rider:
                 "replies to reads but no stream" (use ``feedback="polled"``).
         """
         if source not in FEEDBACK_SOURCES:
-            raise FeedbackError(f"feedback source must be one of {', '.join(FEEDBACK_SOURCES)}; got {source!r}")
+            raise FeedbackError(
+                f"feedback source must be one of {', '.join(FEEDBACK_SOURCES)}; got {source!r}"
+            )
         self.feedback_source = None
         if source in ("stream", "auto") and self.layout is not None:
             seen = self._wait_for_stream(wait)
             if self.feedback_source == "stream":
                 missing = frozenset(DOCUMENTED_FIELDS) - self.profile.streamed_fields
                 self._completion = registers_for(missing)
-                return FeedbackStart("stream", "frames of the profile's layout arrive", self._completion, seen)
+                return FeedbackStart(
+                    "stream", "frames of the profile's layout arrive", self._completion, seen
+                )
             self.set_feedback(False)
             answers = self._answers_reads()
             if source == "stream":
@@ -471,7 +487,9 @@ class Rider:
             if not answers:
                 raise FeedbackError(self._diagnose(seen, answers))
             reason = self._diagnose(seen, answers)
-            warnings.warn(f"feedback='auto' falls back to polling: {reason}", FeedbackFallbackWarning, stacklevel=2)
+            warnings.warn(
+                f"feedback='auto' falls back to polling: {reason}", FeedbackFallbackWarning, stacklevel=2
+            )
             return self._start_polling(reason, seen)
         if source == "stream":
             raise FeedbackError(
@@ -505,7 +523,9 @@ class Rider:
                 break
             for frame in self._receive(remaining):
                 self.counters.unexpected_frames += 1
-                others[f"TYPE 0x{frame.type:02X} ADDR 0x{frame.addr:02X} LEN {len(frame.payload) + OVERHEAD}"] += 1
+                others[
+                    f"TYPE 0x{frame.type:02X} ADDR 0x{frame.addr:02X} LEN {len(frame.payload) + OVERHEAD}"
+                ] += 1
         if self.counters.feedback_frames > before:
             self.feedback_source = "stream"
         elapsed = max(self.link.clock() - started, 1e-9)
@@ -535,9 +555,7 @@ class Rider:
                 "the robot replies to reads but sends no stream after 0x08 = 1: use feedback='polled' "
                 "(or feedback='auto')"
             )
-        return (
-            "no bytes at all from the robot: check the port, the power switch and the baud rate (115200)"
-        )
+        return "no bytes at all from the robot: check the port, the power switch and the baud rate (115200)"
 
     def next_feedback(self, timeout: float = 2.5 * FEEDBACK_PERIOD) -> Feedback | None:
         """The next feedback packet from the started source; ``None`` if none arrives in ``timeout``.
@@ -569,10 +587,7 @@ class Rider:
 
     def _next_polled(self, timeout: float) -> Feedback | None:
         link = self.link
-        due = self._last_poll_start + FEEDBACK_PERIOD
-        while (remaining := due - link.clock()) > 0:
-            for _ in self._receive(remaining):
-                self.counters.unexpected_frames += 1
+        self.wait(self._last_poll_start + FEEDBACK_PERIOD - link.clock())
         self._last_poll_start = link.clock()
         self._reply_log = []
         try:
@@ -587,6 +602,14 @@ class Rider:
         self.latest_feedback_frame = None
         self.counters.feedback_frames += 1
         return feedback
+
+    def wait(self, duration: float) -> None:
+        """Let ``duration`` seconds of link time pass, taking in whatever arrives (stream feedback
+        stays current). On the simulator this advances simulated time; on a port, wall time."""
+        deadline = self.link.clock() + duration
+        while (remaining := deadline - self.link.clock()) > 0:
+            for _ in self._receive(remaining):
+                self.counters.unexpected_frames += 1
 
     def poll(self) -> None:
         """Take in whatever bytes have arrived, without waiting (updates :attr:`latest_feedback`)."""

@@ -81,7 +81,12 @@ def make_backend(
         except (TypeError, ValueError) as exc:
             raise XgoError(f"invalid fault profile: {exc}") from None
         return SimBackend(
-            scene, wire_time=wire_time, render_size=render_size, camera=camera, faults=fault_profile, profile=profile
+            scene,
+            wire_time=wire_time,
+            render_size=render_size,
+            camera=camera,
+            faults=fault_profile,
+            profile=profile,
         )
     if name == "serial":
         if faults:
@@ -89,7 +94,7 @@ def make_backend(
         if render_mode is not None:
             raise XgoError('render_mode needs backend="sim": a real robot is filmed, not rendered')
         return SerialBackend(port, baudrate, ready_timeout, profile=profile)
-    raise XgoError(f'backend must be one of {", ".join(BACKENDS)}, got {name!r}')
+    raise XgoError(f"backend must be one of {', '.join(BACKENDS)}, got {name!r}")
 
 
 def _uniform(rng: np.random.Generator, span: tuple[float, float] | None, nominal: float) -> float:

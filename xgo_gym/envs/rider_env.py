@@ -174,13 +174,19 @@ class RiderEnv(gym.Env):
             raise XgoError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self.feedback_timeout = _positive("feedback_timeout", feedback_timeout)
-        if isinstance(max_missing_packets, bool) or not isinstance(max_missing_packets, int) or max_missing_packets < 0:
+        if (
+            isinstance(max_missing_packets, bool)
+            or not isinstance(max_missing_packets, int)
+            or max_missing_packets < 0
+        ):
             raise XgoError(f"max_missing_packets must be a non-negative integer, got {max_missing_packets!r}")
         self.max_missing_packets = max_missing_packets
         self.robot_profile = resolve_profile(robot_profile)
         self.feedback = feedback if feedback is not None else ("stream" if backend == "sim" else "auto")
         if self.feedback not in FEEDBACK_SOURCES:
-            raise FeedbackError(f"feedback must be one of {', '.join(FEEDBACK_SOURCES)}, got {self.feedback!r}")
+            raise FeedbackError(
+                f"feedback must be one of {', '.join(FEEDBACK_SOURCES)}, got {self.feedback!r}"
+            )
         self.observation_set = observation_set or self.task.observation_set
         if self.observation_set not in OBSERVATION_SETS:
             raise XgoError(
@@ -259,7 +265,11 @@ class RiderEnv(gym.Env):
                     raise TaskFileError(f"randomization push_probability must be in [0, 1], got {value!r}")
                 chosen[key] = float(value)
             elif key in RANDOMIZATION_BOUNDS:
-                span = (value, value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+                span = (
+                    (value, value)
+                    if isinstance(value, (int, float)) and not isinstance(value, bool)
+                    else value
+                )
                 low, high = RANDOMIZATION_BOUNDS[key]
                 if (
                     not isinstance(span, (list, tuple))
@@ -498,6 +508,11 @@ class RiderEnv(gym.Env):
 
 
 def _positive(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise XgoError(f"{name} must be a positive number of seconds, got {value!r}")
     return float(value)

@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.errors import ProtocolError
-from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
 from xgo_gym.profiles import read_shipped_profile
+from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
 
 NAN = float("nan")
 
@@ -81,7 +81,8 @@ class LayoutField:
     """One field of a stream layout: which :class:`Feedback` attribute, how it is stored.
 
     Attributes:
-        name: a :class:`Feedback` attribute.
+        name: a :class:`Feedback` attribute, or a placeholder starting with ``_`` for bytes whose
+            meaning is unknown (skipped when decoding).
         type: a struct format character (``B``, ``b``, ``H``, ``h``, ``I``, ``i``, ``f``).
         scale: wire value times ``scale`` is the SI value.
         wire_unit: the unit on the wire (documentation).
@@ -112,8 +113,10 @@ class FeedbackLayout:
     ) -> None:
         self.fields = tuple(fields)
         for field in self.fields:
-            if field.name not in FEEDBACK_FIELDS:
-                raise ProtocolError(f"layout field {field.name!r} is not a Feedback field")
+            if field.name not in FEEDBACK_FIELDS and not field.name.startswith("_"):
+                raise ProtocolError(
+                    f"layout field {field.name!r} is not a Feedback field (nor a placeholder named '_...')"
+                )
             if field.type not in _FIELD_TYPES or len(field.type) != 1:
                 raise ProtocolError(
                     f"layout field {field.name!r}: type must be one of {sorted(_FIELD_TYPES)}"
@@ -133,8 +136,14 @@ class FeedbackLayout:
         # Positions of each layout field among Feedback's fields, for building the value fast.
         index = {name: i for i, name in enumerate(names)}
         self._order = tuple(index.get(name, -1) for name in FEEDBACK_FIELDS)
-        positions = [FEEDBACK_FIELDS.index(f.name) for f in self.fields]
-        self._select = lambda values: [values[i] for i in positions]
+        # Placeholders ("_..."): bytes of unknown meaning, decoded into nothing, encoded as zero.
+        positions = [
+            FEEDBACK_FIELDS.index(f.name) if f.name in FEEDBACK_FIELDS else None for f in self.fields
+        ]
+        if None in positions:
+            self._select = lambda values: [0.0 if i is None else values[i] for i in positions]
+        else:
+            self._select = lambda values: [values[i] for i in positions]
         self._inverse_scales = tuple(1.0 / f.scale for f in self.fields)
         self._integer_positions = tuple(i for i, f in enumerate(self.fields) if f.type != "f")
         length = self._struct.size + OVERHEAD
@@ -231,11 +240,20 @@ class FeedbackLayout:
                     f"layout fields[{i}] must be an object with name, type, scale (and wire_unit)"
                 )
             scale = entry.get("scale", 1.0)
-            if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale == 0:
-                raise ProtocolError(f"layout fields[{i}] 'scale' must be a finite non-zero number, got {scale!r}")
+            if (
+                isinstance(scale, bool)
+                or not isinstance(scale, (int, float))
+                or not math.isfinite(scale)
+                or scale == 0
+            ):
+                raise ProtocolError(
+                    f"layout fields[{i}] 'scale' must be a finite non-zero number, got {scale!r}"
+                )
             if not isinstance(entry.get("name"), str) or not isinstance(entry.get("type"), str):
                 raise ProtocolError(f"layout fields[{i}] needs a string 'name' and 'type'")
-            fields_.append(LayoutField(entry["name"], entry["type"], float(scale), str(entry.get("wire_unit", ""))))
+            fields_.append(
+                LayoutField(entry["name"], entry["type"], float(scale), str(entry.get("wire_unit", "")))
+            )
         return cls(
             fields_,
             frame_type=data.get("frame_type", FrameType.READ_REPLY),

@@ -143,10 +143,17 @@ class RobotProfile:
             if data[key] not in (1, -1) or isinstance(data[key], bool):
                 raise ProfileError(f"{source}: {key!r} must be 1 or -1, got {data[key]!r}")
         if data["imu_order"] not in IMU_ORDERS:
-            raise ProfileError(f"{source}: 'imu_order' must be one of {list(IMU_ORDERS)}, got {data['imu_order']!r}")
+            raise ProfileError(
+                f"{source}: 'imu_order' must be one of {list(IMU_ORDERS)}, got {data['imu_order']!r}"
+            )
         for key in ("imu_accel_scale", "imu_gyro_scale", "attitude_int16_scale"):
             value = data[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value <= 0
+            ):
                 raise ProfileError(f"{source}: {key!r} must be a positive number, got {value!r}")
         name = data.get("name", "")
         if not isinstance(name, str):

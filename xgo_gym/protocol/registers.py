@@ -161,7 +161,14 @@ def robot_dependent_registers(
     imu_scales = accel + gyro if imu_order == "accel_gyro" else gyro + accel
     int16 = Int16BE(attitude_int16_scale, "rad")
     return (
-        Register(0x30, "speed", _W, _setpoint(MAX_SPEED, speed_sign, "m/s", 1.0, "m/s"), "forward speed set-point", b"\x80"),
+        Register(
+            0x30,
+            "speed",
+            _W,
+            _setpoint(MAX_SPEED, speed_sign, "m/s", 1.0, "m/s"),
+            "forward speed set-point",
+            b"\x80",
+        ),
         Register(
             0x32,
             "yaw_rate",

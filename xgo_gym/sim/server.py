@@ -17,7 +17,9 @@ import time
 import tty
 from typing import TextIO
 
+from xgo_gym.errors import XgoError
 from xgo_gym.link.base import BITS_PER_BYTE, DEFAULT_BAUDRATE
+from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 
@@ -30,6 +32,8 @@ class PtyServer:
     """
 
     def __init__(self, board: VirtualRider, baudrate: int = DEFAULT_BAUDRATE) -> None:
+        if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
+            raise XgoError(f"baud rate must be a positive integer, got {baudrate!r}")
         self.board = board
         self.baudrate = baudrate
         self.master, self.slave = pty.openpty()
@@ -102,9 +106,14 @@ def serve(
     baudrate: int = DEFAULT_BAUDRATE,
     viewer: bool = False,
     out: TextIO = sys.stdout,
+    profile: RobotProfile | str | None = None,
 ) -> int:
-    """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM."""
-    board = VirtualRider(scene, seed)
+    """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM.
+
+    ``profile`` makes the served robot speak another robot's wire format (stream layout, signs,
+    IMU units): a profile file, as ``xgo-gym probe`` writes them.
+    """
+    board = VirtualRider(scene, seed, profile=resolve_profile(profile))
     server = PtyServer(board, baudrate)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)

@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 
 from xgo_gym.counters import Counters
-from xgo_gym.errors import ProtocolError
+from xgo_gym.errors import ProtocolError, SimulationError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.frames import MAX_PAYLOAD_LENGTH, WRITE_TYPES, FrameType, encode_frame
@@ -538,6 +538,13 @@ class VirtualRider:
         elif mode is Mode.STANDING_UP:
             self._stand_up()
         mujoco.mj_step(self._model, self._data, SUBSTEPS)
+        if self._data.time <= self.time:
+            # MuJoCo resets the state (and its clock) when the accelerations blow up; a link
+            # waiting on simulated time would then wait forever.
+            raise SimulationError(
+                f"the simulation diverged at t = {self.time:.3f} s and MuJoCo reset it: the robot's "
+                "physics is not physical (check randomized masses, payload, gains)"
+            )
         self.time = self._data.time
         self._ticks += 1
         if self.feedback_enabled and self._ticks % TICKS_PER_FEEDBACK == 0:
