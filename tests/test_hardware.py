@@ -183,7 +183,7 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
     for i in range(60):
         action = np.array([0.5 if i < 30 else 0.0, 0.0, 0.0], dtype=np.float32)
         obs, reward, _, _, info = env.step(action)
-        recorder.step(obs, info["applied_action"], reward, None)
+        recorder.step(obs, info["applied_action"], reward, env.unwrapped.rider.latest_feedback_bytes)
     path = recorder.finish({"seed": 0})
     result = subprocess.run(
         [sys.executable, str(ROOT / "train" / "replay.py"), str(path), "--out", str(tmp_path / "r.png")],
@@ -224,6 +224,8 @@ def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
             max_speed=0.3,
             max_yaw_rate=1.0,
             watchdog=0.06,
+            robot_profile=None,
+            feedback="auto",
         )
         assert evaluate.run_hardware(args, "XGO/RiderBalance-v0", "slow", slow_policy) == 0
     meta = json.loads((tmp_path / "episode_000.json").read_text())

@@ -64,17 +64,36 @@ def baseline_policy(env: gym.Env) -> Policy:
     return act
 
 
+def read_run_config(run_dir: Path) -> dict:
+    """A run folder's config.json; a missing, truncated or foreign file is a one-line SystemExit."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise SystemExit(f"{run_dir} is not a run folder (no config.json)")
+    try:
+        config = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SystemExit(f"{path} is not valid JSON ({exc}): the run folder is damaged") from None
+    if (
+        not isinstance(config, dict)
+        or not isinstance(config.get("args"), dict)
+        or "env_id" not in config["args"]
+    ):
+        raise SystemExit(f"{path} is not an xgo_gym run configuration (no args.env_id)")
+    return config
+
+
 def load_run(run_dir: Path) -> tuple:
     """A run's (model, config, normalization, model path): the best model if the evaluation
     callback kept one, else the final one. SB3 zips hold pickles: load only runs you made."""
     from stable_baselines3 import PPO, SAC
 
     run_dir = Path(run_dir)
-    config_path = run_dir / "config.json"
-    if not config_path.exists():
-        raise SystemExit(f"{run_dir} is not a run folder (no config.json)")
-    config = json.loads(config_path.read_text())
-    algorithm = {"ppo": PPO, "sac": SAC}[config["args"]["algo"]]
+    config = read_run_config(run_dir)
+    algorithms = {"ppo": PPO, "sac": SAC}
+    algo = config["args"].get("algo")
+    if algo not in algorithms:
+        raise SystemExit(f"{run_dir}/config.json names algorithm {algo!r}; known: {', '.join(algorithms)}")
+    algorithm = algorithms[algo]
     model_path = run_dir / "best" / "best_model.zip"
     if not model_path.exists():
         model_path = run_dir / "final_model.zip"
@@ -84,6 +103,18 @@ def load_run(run_dir: Path) -> tuple:
         raise SystemExit(f"cannot load the model {model_path}: {exc}") from None
     norm = json.loads((run_dir / "normalization.json").read_text())
     return model, config, norm, model_path
+
+
+def run_env_kwargs(config: dict) -> dict:
+    """The environment options a run was trained with: its observation set, robot profile, feedback."""
+    kwargs = {}
+    if config.get("observation_set"):
+        kwargs["observation_set"] = config["observation_set"]
+    if config.get("robot_profile"):
+        kwargs["robot_profile"] = config["robot_profile"]
+    if config.get("args", {}).get("feedback"):
+        kwargs["feedback"] = config["args"]["feedback"]
+    return kwargs
 
 
 def load_run_policy(run_dir: Path) -> Policy:
@@ -122,7 +153,6 @@ def run_episode(
     ``before_step()`` runs before each step and ``on_step(obs, action, reward, info)`` after it
     (the hardware loop kicks its watchdog and records there).
     """
-    structure = env.unwrapped.observation_structure
     obs, _ = env.reset(seed=seed)
     series = {
         k: [] for k in ("pitch", "roll", "odometer", "speed", "command_speed", "yaw_rate", "command_yaw_rate")
@@ -137,12 +167,12 @@ def run_episode(
         obs, reward, terminated, truncated, info = env.step(action)
         if on_step is not None:
             on_step(obs, info["applied_action"], reward, info)
-        series["pitch"].append(float(obs[structure["pitch"]][0]))
-        series["roll"].append(float(obs[structure["roll"]][0]))
-        series["odometer"].append(float(obs[structure["odometer"]][0]))
+        series["pitch"].append(float(info["pitch"]))
+        series["roll"].append(float(info["roll"]))
+        series["odometer"].append(float(info["odometer"]))
         series["speed"].append(float(info["speed"]))
         series["command_speed"].append(float(info["command"][0]))
-        series["yaw_rate"].append(float(obs[structure["gyro"]][2]))
+        series["yaw_rate"].append(float(info["yaw_rate"]))
         series["command_yaw_rate"].append(float(info["command"][1]))
         if "push_impulse" in info:
             pushes.append(step)
@@ -210,9 +240,18 @@ def summarize(values: list[float], metric: str) -> dict[str, float]:
 
 
 def evaluate(
-    env_id: str, policies: dict[str, Policy | None], episodes: int, steps: int, seed: int, families
+    env_id: str,
+    policies: dict[str, Policy | None],
+    episodes: int,
+    steps: int,
+    seed: int,
+    families,
+    env_kwargs: dict | None = None,
 ) -> dict:
-    """Run every policy on every family; returns summaries and episodes."""
+    """Run every policy on every family; returns summaries and episodes.
+
+    ``env_kwargs`` are the policies' environment options (observation set, robot profile).
+    """
     results: dict = {
         "suite": SUITE_VERSION,
         "env_id": env_id,
@@ -223,7 +262,13 @@ def evaluate(
     results["summary"] = {}
     results["episodes_detail"] = {}
     for family in families:
-        env = gym.make(env_id, randomize=False, randomization=FAMILIES[family], max_episode_steps=steps)
+        env = gym.make(
+            env_id,
+            randomize=False,
+            randomization=FAMILIES[family],
+            max_episode_steps=steps,
+            **(env_kwargs or {}),
+        )
         for name, policy in policies.items():
             act = policy or baseline_policy(env)
             runs = [run_episode(env, act, seed + i, family) for i in range(episodes)]
@@ -361,18 +406,33 @@ def capped(policy: Policy, env: gym.Env, max_speed: float, max_yaw_rate: float) 
     return act
 
 
-def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> int:
-    """Episodes on a robot behind a serial port: preflight, confirmation, watchdog, recordings."""
+def run_hardware(
+    args, env_id: str, policy_name: str, policy: Policy | None, observation_set: str | None = None
+) -> int:
+    """Episodes on a robot behind a serial port: preflight, confirmation, watchdog, recordings.
+
+    The environment observes what the policy was trained to observe (``observation_set``); a robot
+    whose feedback cannot provide it is refused at the first reset, before anything moves.
+    """
     import signal
 
     from xgo_gym.envs import serial_id
     from xgo_gym.errors import XgoError
     from xgo_gym.hardware import EpisodeRecorder, LoopTimer, Watchdog, preflight
 
-    env = gym.make(serial_id(env_id), port=args.port, max_episode_steps=args.steps)
+    options = {"robot_profile": args.robot_profile, "feedback": args.feedback}
+    if observation_set:
+        options["observation_set"] = observation_set
+    env = gym.make(serial_id(env_id), port=args.port, max_episode_steps=args.steps, **options)
     unwrapped = env.unwrapped
-    rider = unwrapped.backend.open()
-    unwrapped.rider = rider
+    size = getattr(policy, "observation_size", None)
+    if size is not None and size != unwrapped.observation_space.shape[0]:
+        env.close()
+        raise XgoError(
+            f"the policy observes {size} values, the environment ({unwrapped.observation_set!r}) "
+            f"{unwrapped.observation_space.shape[0]}: it was trained on another observation set"
+        )
+    rider = unwrapped.open_robot()
     watchdog = recorder = None
     end_reason = "interrupted"
     # SIGTERM stops the robot the same way Ctrl-C does.
@@ -396,6 +456,9 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
                 "port": args.port,
                 "preflight": state,
                 "suite": SUITE_VERSION,
+                "observation_set": unwrapped.observation_set,
+                "feedback": args.feedback,
+                "robot_profile": unwrapped.robot_profile.to_dict(),
             },
         )
         act = capped(policy or baseline_policy(env), env, args.max_speed, args.max_yaw_rate)
@@ -410,10 +473,7 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
                 watchdog.kick()
 
             def on_step(obs, action, reward, info) -> None:
-                frame = rider.latest_feedback_frame
-                recorder.step(
-                    obs, action, reward, frame.encode() if frame is not None and not info["stale"] else None
-                )
+                recorder.step(obs, action, reward, None if info["stale"] else rider.latest_feedback_bytes)
 
             try:
                 episode = run_episode(env, act, args.seed + i, "hardware", before_step, on_step)
@@ -424,6 +484,7 @@ def run_hardware(args, env_id: str, policy_name: str, policy: Policy | None) -> 
             recorder.finish(
                 {
                     "seed": args.seed + i,
+                    "feedback_source": unwrapped.feedback_source,
                     "end_reason": episode.end_reason,
                     "metrics": episode.metrics,
                     "timing": timer.report(),
@@ -486,6 +547,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--watchdog", type=float, default=0.06, help="neutral set-points after this loop stall, s"
     )
+    parser.add_argument(
+        "--robot-profile", default=None, help="hardware: the robot's profile (xgo-gym probe); default shipped"
+    )
+    parser.add_argument(
+        "--feedback",
+        default="auto",
+        choices=("stream", "polled", "auto"),
+        help="hardware: where feedback comes from (auto: the stream if it matches the profile, else polling)",
+    )
     args = parser.parse_args(argv)
 
     families = [f for f in args.families.split(",") if f]
@@ -494,16 +564,14 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"unknown families {sorted(unknown)}; known: {', '.join(FAMILIES)}")
     env_id = args.env_id
     policies: dict[str, Policy | None] = {"baseline": None}
+    observation_sets: dict[str, str] = {}
+    trained_with: dict = {}
     for run in args.run:
-        config = (
-            json.loads((Path(run) / "config.json").read_text())
-            if (Path(run) / "config.json").exists()
-            else None
-        )
-        if config is None:
-            raise SystemExit(f"{run} is not a run folder (no config.json)")
+        config = read_run_config(Path(run))
         env_id = env_id or config["args"]["env_id"]
         policies[Path(run).name] = load_run_policy(Path(run))
+        trained_with = run_env_kwargs(config)
+        observation_sets[Path(run).name] = config.get("observation_set") or "stream"
     if args.policy:
         from xgo_gym.deploy import ExportedPolicy, PolicyFileError
 
@@ -513,6 +581,14 @@ def main(argv: list[str] | None = None) -> dict:
             raise SystemExit(str(exc)) from None
         env_id = env_id or exported.metadata.get("env_id")
         policies[Path(args.policy).stem] = exported
+        observation_sets[Path(args.policy).stem] = exported.observation_set
+        trained_with = {"observation_set": exported.observation_set}
+        if exported.metadata.get("robot_profile"):
+            trained_with["robot_profile"] = exported.metadata["robot_profile"]
+    if len(set(observation_sets.values())) > 1:
+        raise SystemExit(
+            f"the policies observe different observation sets ({observation_sets}): evaluate them apart"
+        )
     env_id = env_id or "XGO/RiderBalance-v0"
     if args.backend == "serial":
         if not args.port:
@@ -520,12 +596,15 @@ def main(argv: list[str] | None = None) -> dict:
         name, policy = list(policies.items())[-1]
         from xgo_gym.errors import XgoError
 
+        observation_set = observation_sets.get(name, "stream" if policy is not None else None)
         try:
-            status = run_hardware(args, env_id, name, policy)
+            status = run_hardware(args, env_id, name, policy, observation_set)
         except XgoError as exc:  # a vanished port, a robot that will not balance, ...
             raise SystemExit(f"hardware evaluation stopped: {exc}") from None
         raise SystemExit(status)
-    results = evaluate(env_id, policies, args.episodes, args.steps, args.seed, families)
+    if args.episodes < 1 or args.steps < 1:
+        raise SystemExit(f"--episodes and --steps must be at least 1, got {args.episodes} and {args.steps}")
+    results = evaluate(env_id, policies, args.episodes, args.steps, args.seed, families, trained_with)
     out = Path(args.out) if args.out else (Path(args.run[0]) / "eval" if args.run else Path("eval"))
     table = write_outputs(results, out)
     print(table)

@@ -64,14 +64,22 @@ def export(run_dir: Path) -> ExportedPolicy:
         norm["clip_obs"],
         space.low.astype(np.float64),
         space.high.astype(np.float64),
-        {"env_id": config["args"]["env_id"], "algo": algo, "model": model_path.name, "run": run_dir.name},
+        {
+            "env_id": config["args"]["env_id"],
+            "algo": algo,
+            "model": model_path.name,
+            "run": run_dir.name,
+            "observation_set": config.get("observation_set", "stream"),
+            "robot_profile": config.get("robot_profile"),
+            "env_kwargs": evaluate.run_env_kwargs(config),
+        },
     )
     return policy, model, norm
 
 
 def largest_difference(policy: ExportedPolicy, model, norm: dict, env_id: str, steps: int = 300) -> float:
     """Max |exported - SB3| over observations met while running the exported policy."""
-    env = gym.make(env_id)
+    env = gym.make(env_id, **policy.metadata.get("env_kwargs", {}))
     obs, _ = env.reset(seed=123)
     mean, std = np.array(norm["obs_mean"]), np.sqrt(np.array(norm["obs_var"]) + norm["epsilon"])
     worst = 0.0

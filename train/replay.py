@@ -4,8 +4,10 @@
     python train/replay.py recordings/episode_000.npz [--out replay.png]
 
 The recorded (rate-limited, applied) actions are sent to the virtual Rider in the deterministic
-evaluation mode, step for step. The plot shows recorded and simulated pitch, odometer and forward
-speed; the printed RMS differences are a sim-to-real gap in one number each.
+evaluation mode, step for step, with the recording's observation set and robot profile. The
+recorded motion is decoded from the recorded wire bytes with that profile. The plot shows recorded
+and simulated pitch, odometer and forward speed (those the robot's feedback has); the printed RMS
+differences are a sim-to-real gap in one number each.
 """
 
 from __future__ import annotations
@@ -18,28 +20,39 @@ import gymnasium as gym
 import numpy as np
 
 import xgo_gym  # noqa: F401 - registers the environments
+from xgo_gym.errors import XgoError
 from xgo_gym.hardware import load_recording
+from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.sim.model import WHEEL_RADIUS
 
 
-def simulate(env_id: str, actions: np.ndarray, seed: int) -> np.ndarray:
-    """Observations of the virtual Rider under the recorded actions (stops early on a fall)."""
-    env = gym.make(env_id, randomize=False, max_episode_steps=len(actions) + 1)
-    obs, _ = env.reset(seed=seed)
-    observations = []
+def simulate(env_id: str, actions: np.ndarray, seed: int, env_kwargs: dict) -> dict[str, np.ndarray]:
+    """Pitch, odometer and speed of the virtual Rider under the recorded actions (stops on a fall)."""
+    env = gym.make(env_id, randomize=False, max_episode_steps=len(actions) + 1, **env_kwargs)
+    env.reset(seed=seed)
+    rows = []
     for action in actions:
-        obs, _, terminated, truncated, _ = env.step(action)
-        observations.append(obs)
+        _, _, terminated, truncated, info = env.step(action)
+        rows.append((info["pitch"], info["odometer"], info["speed"]))
         if terminated or truncated:
             break
     env.close()
-    return np.array(observations)
+    pitch, odometer, speed = np.array(rows).T
+    return {"pitch (deg)": np.degrees(pitch), "odometer (m)": odometer, "speed (m/s)": speed}
 
 
-def speed(observations: np.ndarray, structure: dict[str, slice]) -> np.ndarray:
-    """Forward speed as the robot measures it: wheel radius x (mean wheel speed + pitch rate)."""
-    wheels = observations[:, structure["wheel_speeds"]].mean(axis=1)
-    return WHEEL_RADIUS * (wheels + observations[:, structure["gyro"]][:, 1])
+def recorded_motion(recording: dict, profile: RobotProfile) -> dict[str, np.ndarray]:
+    """Pitch, odometer (from the episode's first packet) and speed, decoded from the recorded bytes
+    with the recording's robot profile (NaN where its feedback had no such field)."""
+    packets = [profile.decode_feedback(raw) for raw in recording["raw_frames"]]
+    pitch = np.array([p.pitch for p in packets])
+    odometer = np.array([p.odometer for p in packets])
+    speed = np.array(
+        [WHEEL_RADIUS * (0.5 * (p.left_wheel_speed + p.right_wheel_speed) + p.gyro_y) for p in packets]
+    )
+    finite = odometer[np.isfinite(odometer)]
+    origin = finite[0] if finite.size else 0.0
+    return {"pitch (deg)": np.degrees(pitch), "odometer (m)": odometer - origin, "speed (m/s)": speed}
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
@@ -48,30 +61,36 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("recording", help="an episode_NNN.npz written by the hardware evaluation")
     parser.add_argument("--out", default=None, help="plot file (default: next to the recording)")
     args = parser.parse_args(argv)
-    recording = load_recording(args.recording)
-    meta = recording["metadata"]
+    try:
+        recording = load_recording(args.recording)
+        meta = recording["metadata"]
+        profile = resolve_profile(meta.get("robot_profile"))
+    except XgoError as exc:
+        raise SystemExit(str(exc)) from None
     env_id = meta["env_id"]
-    recorded = recording["observation"]
-    simulated = simulate(env_id, recording["action"], int(meta.get("seed", 0)))
-    n = min(len(recorded), len(simulated))
-    recorded, simulated = recorded[:n], simulated[:n]
-    structure = gym.make(env_id).unwrapped.observation_structure
+    env_kwargs = {"observation_set": meta.get("observation_set", "stream"), "robot_profile": profile}
+    recorded = recorded_motion(recording, profile)
+    simulated = simulate(env_id, recording["action"], int(meta.get("seed", 0)), env_kwargs)
+    n = min(len(recording["action"]), len(simulated["pitch (deg)"]))
     series = {
-        "pitch (deg)": (
-            np.degrees(recorded[:, structure["pitch"]][:, 0]),
-            np.degrees(simulated[:, structure["pitch"]][:, 0]),
-        ),
-        "odometer (m)": (recorded[:, structure["odometer"]][:, 0], simulated[:, structure["odometer"]][:, 0]),
-        "speed (m/s)": (speed(recorded, structure), speed(simulated, structure)),
+        name: (recorded[name][:n], simulated[name][:n])
+        for name in recorded
+        if np.isfinite(recorded[name][:n]).any()
     }
-    differences = {name: float(np.sqrt(np.mean((a - b) ** 2))) for name, (a, b) in series.items()}
+    if not series:
+        raise SystemExit(f"{args.recording} holds no decodable feedback bytes for its robot profile")
+    differences = {}
+    for name, (real, sim) in series.items():
+        both = np.isfinite(real) & np.isfinite(sim)
+        differences[name] = float(np.sqrt(np.mean((real[both] - sim[both]) ** 2))) if both.any() else math.nan
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(series), 1, figsize=(7, 2.2 * len(series)), sharex=True)
+    fig, axes = plt.subplots(len(series), 1, figsize=(7, 2.2 * len(series)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     t = np.arange(n) * 0.02
     for ax, (name, (real, sim)) in zip(axes, series.items()):
         ax.plot(t, real, label="recorded")

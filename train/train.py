@@ -14,6 +14,7 @@ Each run gets its own folder under ``--runs-dir``::
     evaluations.npz         the evaluation callback's returns
     final_model.zip         the model at the end
     normalization.json      observation normalization statistics, as plain data (no pickle)
+    robot_profile.json      the robot profile whose wire format the run trained on
 
 Model zips are SB3's format, which holds pickled objects: load only runs you made yourself.
 For the robot, export weights and ``normalization.json`` instead.
@@ -44,6 +45,8 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 import xgo_gym
+from xgo_gym.envs.observations import OBSERVATION_SETS
+from xgo_gym.errors import XgoError
 
 ALGORITHMS = {"ppo": PPO, "sac": SAC}
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
@@ -68,6 +71,9 @@ class Args:
     checkpoint_freq: int = 100_000
     torch_threads: int = 1
     progress_bar: bool = True
+    observation_set: str | None = None
+    robot_profile: str | None = None
+    feedback: str = "stream"
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -91,7 +97,32 @@ def parse_args(argv: list[str] | None = None) -> Args:
     )
     p.add_argument("--torch-threads", type=int, default=defaults.torch_threads, help="torch CPU threads")
     p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false", help="no progress bar")
+    p.add_argument(
+        "--observation-set",
+        default=None,
+        choices=sorted(OBSERVATION_SETS),
+        help="what the policy observes (default: the task file's); 'documented' for a robot without a stream",
+    )
+    p.add_argument(
+        "--robot-profile", default=None, help="train on the wire format of this robot profile (xgo-gym probe)"
+    )
+    p.add_argument(
+        "--feedback",
+        default=defaults.feedback,
+        choices=("stream", "polled"),
+        help="the simulated robot's feedback source (the bytes a given robot provides)",
+    )
     return Args(**vars(p.parse_args(argv)))
+
+
+def env_kwargs(args: Args) -> dict[str, Any]:
+    """The environment options a run was trained with (also what its evaluation must use)."""
+    kwargs: dict[str, Any] = {"feedback": args.feedback}
+    if args.observation_set:
+        kwargs["observation_set"] = args.observation_set
+    if args.robot_profile:
+        kwargs["robot_profile"] = args.robot_profile
+    return kwargs
 
 
 def load_hyperparams(algo: str, env_id: str, path: str | None = None) -> dict[str, Any]:
@@ -179,6 +210,9 @@ def main(argv: list[str] | None = None) -> Path:
         saved_config = json.loads((run_dir / "config.json").read_text())
         saved = saved_config["args"]
         args.env_id, args.algo, args.seed = saved["env_id"], saved["algo"], saved["seed"]
+        args.observation_set, args.feedback = saved.get("observation_set"), saved.get("feedback", "stream")
+        saved_profile = run_dir / "robot_profile.json"
+        args.robot_profile = str(saved_profile) if saved_profile.exists() else saved.get("robot_profile")
         hyperparams = saved_config["hyperparams"]
     else:
         hyperparams = load_hyperparams(args.algo, args.env_id, args.hyperparams)
@@ -186,6 +220,13 @@ def main(argv: list[str] | None = None) -> Path:
         name = args.run_name or f"{args.env_id.split('/')[-1]}__{args.algo}__{args.seed}__{stamp}"
         run_dir = Path(args.runs_dir) / name
         run_dir.mkdir(parents=True, exist_ok=False)
+    try:
+        probe_env = gym.make(args.env_id, **env_kwargs(args))
+    except XgoError as exc:  # an unreadable profile, an observation the feedback cannot provide, ...
+        raise SystemExit(f"cannot train {args.env_id}: {exc}") from None
+    observation_set = probe_env.unwrapped.observation_set
+    robot_profile = probe_env.unwrapped.robot_profile
+    probe_env.close()
     total = args.total_timesteps or int(hyperparams["n_timesteps"])
     algo_kwargs = {k: v for k, v in hyperparams.items() if k not in RUN_KEYS}
     n_envs = int(hyperparams.get("n_envs", 1))
@@ -204,15 +245,19 @@ def main(argv: list[str] | None = None) -> Path:
             "python": platform.python_version(),
         },
         "command": sys.argv,
+        "observation_set": observation_set,
+        "robot_profile": robot_profile.to_dict(),
     }
     if args.resume:
         # Keep the run's original configuration; record each resumption beside it.
         saved_config.setdefault("resumed", []).append({"at": time.strftime("%Y%m%d-%H%M%S"), **config})
         config = saved_config
     (run_dir / "config.json").write_text(json.dumps(config, indent=2))
+    robot_profile.save(run_dir / "robot_profile.json")
 
     set_random_seed(args.seed)
-    env = make_env(args.env_id, n_envs, args.seed, hyperparams.get("vec_env", "dummy"))
+    kwargs = env_kwargs(args)
+    env = make_env(args.env_id, n_envs, args.seed, hyperparams.get("vec_env", "dummy"), **kwargs)
     env = VecNormalize(
         env,
         norm_obs=bool(hyperparams.get("normalize", True)),
@@ -220,7 +265,7 @@ def main(argv: list[str] | None = None) -> Path:
         gamma=algo_kwargs.get("gamma", 0.99),
     )
     eval_env = VecNormalize(
-        make_env(args.env_id, 1, args.seed + 10_000, "dummy"), training=False, norm_reward=False
+        make_env(args.env_id, 1, args.seed + 10_000, "dummy", **kwargs), training=False, norm_reward=False
     )
 
     algorithm = ALGORITHMS[args.algo]

@@ -70,6 +70,11 @@ class ExportedPolicy:
         self.metadata = metadata or {}
 
     @property
+    def observation_set(self) -> str:
+        """The observation set the policy was trained on (``"stream"`` for files that predate sets)."""
+        return str(self.metadata.get("observation_set", "stream"))
+
+    @property
     def observation_size(self) -> int:
         """Length of the observation vector the policy expects."""
         return self.layers[0][0].shape[1]

@@ -288,12 +288,21 @@ class RiderEnv(gym.Env):
                 )
         return chosen
 
+    def open_robot(self):
+        """Connect to the robot (or the simulator) without resetting, and return the client.
+
+        For tools that check a robot before the first episode (the hardware evaluation's
+        preflight); :meth:`reset` uses the same connection.
+        """
+        if self.rider is None:
+            self.rider = self.backend.open()
+        return self.rider
+
     # ------------------------------------------------------------------ Gymnasium API
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if self.rider is None:
-            self.rider = self.backend.open()
+        self.open_robot()
         self.backend.reset(self.np_random, self.randomization)
         feedback = self._start_feedback()
         self._previous_action = (0.0, 0.0, 0.0)

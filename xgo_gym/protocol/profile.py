@@ -33,8 +33,10 @@ from typing import Any
 
 from xgo_gym.errors import ProfileError, ProtocolError
 from xgo_gym.profiles import DEFAULT_PROFILE_NAME, read_shipped_profile, shipped_profile_path
-from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS, FeedbackLayout
-from xgo_gym.protocol.registers import IMU_ORDERS, REGISTERS, Register, robot_dependent_registers
+from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS, Feedback, FeedbackLayout, fill_from_registers
+from xgo_gym.protocol.frames import FrameType
+from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.registers import IMU_ORDERS, REGISTERS, Access, Register, robot_dependent_registers
 
 #: Keys a profile file may hold; all but ``name`` and ``evidence`` are required.
 PROFILE_KEYS = (
@@ -109,6 +111,31 @@ class RobotProfile:
         if source == "stream":
             return self.streamed_fields | frozenset(DOCUMENTED_FIELDS)
         raise ProfileError(f'feedback source must be "stream" or "polled", got {source!r}')
+
+    def decode_feedback(self, data: bytes) -> Feedback:
+        """The :class:`Feedback` held by recorded wire bytes: a stream frame of this robot's
+        layout and/or read replies of documented registers (a span reply holds several)."""
+        feedback = Feedback()
+        values: dict[str, Any] = {}
+        for frame in FrameParser().feed(data):
+            if self.stream is not None and self.stream.matches(frame.type, frame.addr, frame.payload):
+                decoded = self.stream.decode(frame.payload)
+                for name in self.streamed_fields:
+                    setattr(feedback, name, getattr(decoded, name))
+                continue
+            if frame.type != FrameType.READ_REPLY:
+                continue
+            address, position = frame.addr, 0
+            while position < len(frame.payload) and address in self.registers_by_address:
+                reg = self.registers_by_address[address]
+                chunk = frame.payload[position : position + reg.size]
+                if len(chunk) < reg.size:
+                    break
+                if reg.access is Access.READ:
+                    values[reg.name] = reg.decode(chunk)
+                position += reg.size
+                address += 1
+        return fill_from_registers(feedback, values)
 
     # ------------------------------------------------------------------ plain data
 
