@@ -254,3 +254,42 @@ def test_benchmark_writes_a_report(ppo_run, tmp_path):
     assert "| slopes | drift_m |" in report
     assert (out / f"learning_curve_{ppo_run.name}.png").stat().st_size > 5000
     assert "report:" in result.stdout
+
+
+def test_a_documented_set_policy_balances_on_a_served_robot_without_a_stream(tmp_path):
+    """Train (tiny budget) on what a stream-less robot provides, export, and run the hardware
+    evaluation over a pty against such a robot; a stream-set policy is refused there."""
+    from robots import NO_STREAM
+    from test_serve import served
+
+    from xgo_gym.hardware import load_recording
+
+    profile = tmp_path / "no_stream.json"
+    profile.write_text(json.dumps(NO_STREAM))
+    runs = tmp_path / "runs"
+    common = ("--total-timesteps", "2048", "--runs-dir", str(runs), "--eval-freq", "2048", "--eval-episodes", "1",
+              "--checkpoint-freq", "2048", "--no-progress-bar")  # fmt: skip
+    script("train.py", "--run-name", "documented", "--observation-set", "documented", "--robot-profile",
+           str(profile), "--feedback", "polled", *common, cwd=tmp_path)  # fmt: skip
+    config = json.loads((runs / "documented" / "config.json").read_text())
+    assert config["observation_set"] == "documented" and config["robot_profile"]["stream"] is None
+    script("export.py", str(runs / "documented"), "--out", str(tmp_path / "documented.json"), cwd=tmp_path)
+    exported = json.loads((tmp_path / "documented.json").read_text())
+    assert exported["metadata"]["observation_set"] == "documented"
+    with served("--profile", str(profile)) as (device, _):
+        evaluation = [sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", device,
+                      "--yes", "--episodes", "1", "--steps", "150", "--robot-profile", str(profile)]  # fmt: skip
+        result = subprocess.run(
+            [*evaluation, "--policy", str(tmp_path / "documented.json"), "--out", str(tmp_path / "rec")],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stdout + result.stderr
+        # The stream-set baseline observes wheels and odometer, which this robot does not provide.
+        refused = subprocess.run([*evaluation, "--out", str(tmp_path / "rec2")], capture_output=True, text=True,
+                                 timeout=120)  # fmt: skip
+    meta = load_recording(tmp_path / "rec" / "episode_000.npz")["metadata"]
+    assert meta["feedback_source"] == "polled" and meta["observation_set"] == "documented"
+    assert meta["end_reason"] == "time limit" and meta["metrics"]["fell"] == 0.0 and meta["steps"] == 150
+    assert refused.returncode == 1
+    assert "'left_wheel_speed'" in refused.stderr and "feedback source 'polled'" in refused.stderr
+    assert "Traceback" not in refused.stderr

@@ -551,6 +551,12 @@ def main(argv: list[str] | None = None) -> dict:
         "--robot-profile", default=None, help="hardware: the robot's profile (xgo-gym probe); default shipped"
     )
     parser.add_argument(
+        "--observation-set",
+        default=None,
+        choices=("stream", "documented"),
+        help="what the baseline observes (a trained policy observes what it was trained on)",
+    )
+    parser.add_argument(
         "--feedback",
         default="auto",
         choices=("stream", "polled", "auto"),
@@ -596,7 +602,12 @@ def main(argv: list[str] | None = None) -> dict:
         name, policy = list(policies.items())[-1]
         from xgo_gym.errors import XgoError
 
-        observation_set = observation_sets.get(name, "stream" if policy is not None else None)
+        observation_set = observation_sets.get(name) or args.observation_set
+        if args.observation_set and observation_set != args.observation_set:
+            raise SystemExit(
+                f"{name} was trained on the {observation_set!r} observation set, not {args.observation_set!r}: "
+                "a policy observes what it was trained on"
+            )
         try:
             status = run_hardware(args, env_id, name, policy, observation_set)
         except XgoError as exc:  # a vanished port, a robot that will not balance, ...

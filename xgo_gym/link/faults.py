@@ -182,6 +182,10 @@ class FaultyLink(Link):
     def clock(self) -> float:
         return self.inner.clock()
 
+    def reply_timeout(self, request_bytes: int, reply_bytes: int) -> float:
+        delay = self.receive_faults.profile.delay_time if self.receive_faults.profile.delay else 0.0
+        return self.inner.reply_timeout(request_bytes, reply_bytes) + delay
+
     def write(self, frame: bytes) -> None:
         self._check()
         data = self.send_faults.apply(frame)

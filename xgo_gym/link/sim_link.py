@@ -63,6 +63,10 @@ class SimLink(Link):
     def is_open(self) -> bool:
         return self._open
 
+    def reply_timeout(self, request_bytes: int, reply_bytes: int) -> float:
+        # The modelled command latency delays every request on its way to the board.
+        return super().reply_timeout(request_bytes, reply_bytes) + self.latency
+
     def clock(self) -> float:
         return self.board.time
 

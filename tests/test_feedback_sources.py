@@ -1,0 +1,179 @@
+"""Feedback sources (stream, polled, auto), observation sets, and the errors at reset."""
+
+import time
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from fakes import Script
+from robots import NO_STREAM, PARTIAL_STREAM, REORDERED_OTHER_ADDRESS, ROBOTS
+
+import xgo_gym  # noqa: F401
+from xgo_gym.errors import FeedbackError
+from xgo_gym.link.base import Link
+from xgo_gym.link.serial_link import SerialLink
+from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS
+from xgo_gym.protocol.profile import RobotProfile
+from xgo_gym.rider import FeedbackFallbackWarning, Rider
+from xgo_gym.sim.virtual_rider import VirtualRider
+
+
+class DeadLink(Link):
+    """A port with nothing behind it: writes vanish, reads wait out their timeout (simulated)."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def write(self, frame: bytes) -> None:
+        pass
+
+    def read(self, timeout: float) -> bytes:
+        self.now += max(timeout, 0.0)
+        return b""
+
+    def clock(self) -> float:
+        return self.now
+
+    def close(self) -> None:
+        pass
+
+    @property
+    def is_open(self) -> bool:
+        return True
+
+
+def rider_for(board_profile, client_profile=None, **link_options):
+    board = VirtualRider(seed=0, profile=RobotProfile.from_dict(board_profile) if board_profile else None)
+    client = RobotProfile.from_dict(client_profile) if client_profile else board.profile
+    return board, Rider(SimLink(board, **link_options), profile=client)
+
+
+def test_a_partial_stream_is_completed_by_polling_the_registers_that_hold_the_rest():
+    board, rider = rider_for(PARTIAL_STREAM)
+    start = rider.start_feedback("stream")
+    assert start.source == "stream" and start.completed_by == ("status", "imu")
+    reads = rider.counters.reads
+    feedback = rider.next_feedback()
+    assert rider.counters.reads == reads + 2  # status, then the IMU: not adjacent
+    for name in DOCUMENTED_FIELDS:
+        assert np.isfinite(getattr(feedback, name)), name
+    assert feedback.status == 1 and abs(feedback.gyro_z) < 0.2
+    assert np.isnan(feedback.odometer)  # neither streamed nor held by a register
+
+
+def test_polled_feedback_arrives_every_20_ms_in_two_spanning_reads():
+    board, rider = rider_for(NO_STREAM, wire_time=True)
+    assert rider.start_feedback("polled").source == "polled"
+    times, reads = [], rider.counters.reads
+    for _ in range(50):
+        feedback = rider.next_feedback()
+        assert feedback is not None
+        times.append(rider.latest_feedback_time)
+    assert rider.span_reads is True
+    assert rider.counters.reads - reads == 2 * 50
+    assert np.diff(times) == pytest.approx(0.02, abs=0.0041)  # one board tick of quantization
+    assert np.isnan(feedback.left_leg) and np.isfinite(feedback.pitch)
+    # The bytes of each poll are kept, and decode to the same values.
+    decoded = rider.profile.decode_feedback(rider.latest_feedback_bytes)
+    assert decoded.pitch == feedback.pitch and decoded.gyro_z == feedback.gyro_z
+
+
+def test_a_board_that_answers_only_single_registers_is_polled_register_by_register(board_factory):
+    floats = {0x62 + i: np.float32(v).tobytes() for i, v in enumerate((1.0, 2.0, 3.0))}
+    registers = {0x01: bytes([77]), 0x02: bytes([1]), **floats, 0x65: np.zeros(6, np.float32).tobytes()}
+    board = board_factory(Script(registers=registers))
+    with Rider(SerialLink(board.device), profile=NO_STREAM) as rider:
+        rider.start_feedback("polled")
+        feedback = rider.next_feedback(timeout=1.0)
+        assert rider.span_reads is False
+        assert feedback.battery == 77 and feedback.yaw == pytest.approx(np.radians(3.0))
+
+
+def test_auto_takes_the_stream_when_it_matches_the_profile():
+    _, rider = rider_for(ROBOTS["int16_big_endian"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert rider.start_feedback("auto").source == "stream"
+
+
+def test_auto_falls_back_to_polling_and_says_what_arrived():
+    _, rider = rider_for(REORDERED_OTHER_ADDRESS, client_profile=ROBOTS["default"])
+    with pytest.warns(FeedbackFallbackWarning, match=r"TYPE 0x15 ADDR 0x80 LEN 66 at 5\d/s.*xgo-gym probe"):
+        start = rider.start_feedback("auto")
+    assert start.source == "polled"
+    assert rider.next_feedback() is not None
+
+
+@pytest.mark.parametrize(
+    "board, link, message",
+    [
+        (None, DeadLink, "no reply to a read|no bytes at all"),
+        (REORDERED_OTHER_ADDRESS, None, r"match no layout.*TYPE 0x15 ADDR 0x80.*run `xgo-gym probe"),
+        (NO_STREAM, None, "replies to reads but sends no stream.*feedback='polled'"),
+    ],
+)
+def test_stream_errors_tell_the_three_failures_apart(board, link, message):
+    if link is DeadLink:
+        rider = Rider(DeadLink())
+    else:
+        _, rider = rider_for(board, client_profile=ROBOTS["default"])
+    started = time.monotonic()
+    with pytest.raises(FeedbackError, match=message):
+        rider.start_feedback("stream")
+    assert time.monotonic() - started < 1.0
+
+
+def test_a_dead_port_is_a_clear_error_in_every_mode():
+    for source in ("stream", "polled", "auto"):
+        with pytest.raises(FeedbackError, match="no bytes at all"):
+            Rider(DeadLink()).start_feedback(source)
+
+
+# ---------------------------------------------------------------- observation sets in the env
+
+
+def test_an_observation_the_source_cannot_provide_is_an_error_at_make():
+    with pytest.raises(FeedbackError, match=r"'left_wheel_speed'.*feedback source 'polled'"):
+        gym.make("XGO/RiderBalance-v0", feedback="polled")
+    with pytest.raises(FeedbackError, match=r"'left_wheel_speed'.*feedback source 'stream'"):
+        gym.make("XGO/RiderBalance-v0", robot_profile=PARTIAL_STREAM, feedback="stream")
+
+
+def test_an_auto_source_is_checked_at_reset():
+    env = gym.make("XGO/RiderBalance-v0", robot_profile=NO_STREAM, feedback="auto")
+    with pytest.raises(FeedbackError, match=r"'left_wheel_speed'.*feedback source 'polled'"):
+        env.reset(seed=0)
+
+
+@pytest.mark.parametrize("feedback", ["polled", "auto"])
+def test_the_documented_set_runs_on_a_robot_without_a_stream(feedback):
+    env = gym.make(
+        "XGO/RiderBalance-v0", robot_profile=NO_STREAM, feedback=feedback, observation_set="documented"
+    )
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (13,) and info["feedback_source"] == "polled"
+    for _ in range(100):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs) and np.isfinite(reward) and not info["stale"]
+        assert not terminated
+    # Rewards that need the odometer use the simulator's truth when the robot has none.
+    assert np.isfinite(info["odometer"]) and np.isfinite(info["reward_drift"])
+
+
+@pytest.mark.parametrize("name", [n for n, p in ROBOTS.items() if p["stream"] and n != "partial_stream"])
+def test_the_same_seeded_episode_is_observed_alike_through_every_profile(name):
+    def episode(profile):
+        env = gym.make("XGO/RiderBalance-v0", robot_profile=profile, randomize=False)
+        observations = [env.reset(seed=3)[0]]
+        for i in range(60):
+            action = np.array([0.5 if i < 30 else -0.5, 0.3, 0.0], dtype=np.float32)
+            observations.append(env.step(action)[0])
+        return np.array(observations), env.unwrapped.observation_structure
+
+    reference, structure = episode(None)
+    other, _ = episode(ROBOTS[name])
+    for group, part in structure.items():
+        # Within the coarsest wire step of the test profiles (0.01 units or 0.01 deg).
+        assert other[:, part] == pytest.approx(reference[:, part], abs=0.011), group

@@ -1,0 +1,239 @@
+"""``xgo-gym probe`` against virtual Riders that differ from the default in every assumed way."""
+
+import json
+import math
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from robots import ROBOTS
+from test_feedback_sources import DeadLink
+from test_serve import served
+
+from xgo_gym import probe as probing
+from xgo_gym.hardware import load_recording
+from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
+from xgo_gym.protocol.registers import REGISTERS, Access
+from xgo_gym.rider import Rider
+from xgo_gym.sim.virtual_rider import VirtualRider
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Fields a polled register checks (2 % in the issue) and those checked against the model (20 %).
+REGISTER_CHECKED = {"battery", "status", "roll", "pitch", "yaw", "accel_x", "accel_y", "accel_z",
+                    "gyro_x", "gyro_y", "gyro_z"}  # fmt: skip
+
+
+def offsets(layout):
+    position, out = 0, {}
+    for field in layout.fields:
+        out[field.name] = (position, field.type, field.scale)
+        position += struct.calcsize(field.type)
+    return out
+
+
+def assert_recovered(probed: RobotProfile, true: RobotProfile) -> None:
+    """The probed profile is the true one: every field, offset, type, byte order, sign and unit."""
+    for key in ("speed_sign", "yaw_rate_sign", "imu_order"):
+        assert getattr(probed, key) == getattr(true, key), key
+    for key in ("imu_accel_scale", "imu_gyro_scale", "attitude_int16_scale"):
+        assert getattr(probed, key) == pytest.approx(getattr(true, key), rel=1e-9), key
+    if true.stream is None:
+        assert probed.stream is None
+        return
+    assert (probed.stream.frame_type, probed.stream.addr) == (true.stream.frame_type, true.stream.addr)
+    assert probed.stream.byte_order == true.stream.byte_order
+    assert probed.stream.payload_size == true.stream.payload_size
+    got, want = offsets(probed.stream), offsets(true.stream)
+    assert {n for n in got if not n.startswith("_")} == set(want)
+    for name, (offset, kind, scale) in want.items():
+        assert got[name][:2] == (offset, kind), name
+        # Measured: every scale snaps to its exact round unit (the issue allows 2 % and 20 %).
+        assert got[name][2] == pytest.approx(scale, rel=1e-9), name
+
+
+def probe_in_process(profile: RobotProfile, seed: int = 0) -> tuple[dict, VirtualRider]:
+    board = VirtualRider(seed=seed, profile=profile)
+    rider = Rider(SimLink(board, wire_time=True))  # the client starts from the default profile
+    return probing.probe(rider, move=True), board
+
+
+@pytest.mark.parametrize("name", list(ROBOTS))
+def test_probe_recovers_every_robot_profile(name):
+    true = RobotProfile.from_dict(ROBOTS[name])
+    report, board = probe_in_process(true)
+    assert_recovered(report["profile"], true)
+    evidence = report["evidence"]
+    for key in ("speed_sign", "yaw_rate_sign", "imu_order", "imu_accel_scale", "imu_gyro_scale"):
+        assert evidence[key]["confidence"] == "high", (key, evidence[key])
+    if true.stream is not None:
+        assert evidence["stream"]["unexplained_bytes"] == [] and evidence["stream"]["confidence"] == "high"
+    # The robot was left standing and neutral.
+    assert board.status == 1
+    assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
+    assert "matches the profile" in probing.format_report(report) or name != "default"
+
+
+def test_the_read_only_probe_moves_nothing_and_reports_the_stream():
+    board = VirtualRider(seed=0, profile=RobotProfile.from_dict(ROBOTS["reordered_other_address"]))
+    rider = Rider(SimLink(board, wire_time=True))
+    report = probing.probe(rider, move=False)
+    ro = report["read_only"]
+    assert "profile" not in report
+    assert board.memory[0x30] == b"\x80" and abs(board.physics.data.qvel[0]) < 0.05
+    assert ro["firmware"] == "R-SIM-1.0" and ro["span_reads"] is True
+    (stream,) = ro["stream"]["groups"]
+    assert (stream["type"], stream["addr"], stream["len"]) == ("0x15", "0x80", 66)
+    assert stream["frames_per_s"] == pytest.approx(50, abs=1) and not stream["matches_profile"]
+    assert 0 < ro["read_latency_ms"]["p50"] <= ro["read_latency_ms"]["p99"] < 20
+    readable = [r for r in REGISTERS if r.access is Access.READ]
+    assert len(ro["registers"]) == len(readable) == 10 and all(
+        v is not None for v in ro["registers"].values()
+    )
+
+
+def test_probe_where_nothing_answers_is_a_clear_error_within_a_second():
+    started = time.monotonic()
+    with pytest.raises(probing.ProbeError, match="nothing answers.*port, the power switch and the baud"):
+        probing.probe(Rider(DeadLink()), move=True)
+    assert time.monotonic() - started < 1.0
+
+
+class _InterruptingLink(SimLink):
+    """A link whose host is interrupted (Ctrl-C) once the robot has been moving for ``after`` s."""
+
+    def __init__(self, board, after):
+        super().__init__(board)
+        self.after, self.moving_since = after, None
+
+    def write(self, frame):
+        super().write(frame)
+        if frame[4] == 0x32 and frame[5] != 0x80 and self.moving_since is None:
+            self.moving_since = self.board.time
+        if self.moving_since is not None and self.board.time - self.moving_since > self.after:
+            self.after = math.inf
+            raise KeyboardInterrupt
+
+
+def test_probe_interrupted_mid_motion_sends_neutral_and_keeps_a_partial_report():
+    board = VirtualRider(seed=0)
+    report = probing.probe(Rider(_InterruptingLink(board, after=0.5)), move=True)
+    assert "Ctrl-C" in report["interrupted"] and "profile" not in report
+    assert report["read_only"]["firmware"] == "R-SIM-1.0"
+    assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
+    assert board.yaw_rate_setpoint == 0.0
+
+
+class _PushingLink(SimLink):
+    """Knocks the robot over half a second into the probe's motions."""
+
+    def read(self, timeout):
+        if self.board.time > 4.0 and not getattr(self, "pushed", False):
+            self.pushed = True
+            self.board.physics.push(3.0)
+        return super().read(timeout)
+
+
+def test_a_robot_that_falls_during_the_probe_stops_it_with_a_clear_message():
+    board = VirtualRider(seed=0)
+    report = probing.probe(Rider(_PushingLink(board)), move=True)
+    assert "fell during the probe" in report["interrupted"] and "profile" not in report
+    assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
+
+
+def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):
+    true = RobotProfile.from_dict(ROBOTS["int16_big_endian"])
+    served_profile = true.save(tmp_path / "true.json")
+    with served("--profile", str(served_profile)) as (device, _):
+        out = tmp_path / "robot.json"
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "xgo_gym",
+                "probe",
+                "--port",
+                device,
+                "--move",
+                "--yes",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert result.returncode == 0, result.stderr
+    assert "stream layout [high]" in result.stdout and "speed_sign: 1 [high]" in result.stdout
+    assert_recovered(RobotProfile.load(out), true)
+    report = json.loads((tmp_path / "robot.probe.json").read_text())
+    assert report["read_only"]["stream"]["stream"]["len"] == 40
+
+
+def test_probe_command_on_a_silent_port_says_so(tmp_path):
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    try:
+        started = time.monotonic()
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "xgo_gym",
+                "probe",
+                "--port",
+                os.ttyname(slave),
+                "--out",
+                str(tmp_path / "r.json"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert result.returncode == 1
+    assert "nothing answers on this port" in result.stderr and "Traceback" not in result.stderr
+    assert time.monotonic() - started < 15  # most of it is the interpreter's start
+
+
+# ---------------------------------------------------------------- hardware evaluation with a probed profile
+
+
+@pytest.mark.parametrize("name", list(ROBOTS))
+def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(name, tmp_path):
+    true = RobotProfile.from_dict(ROBOTS[name])
+    report, _ = probe_in_process(true, seed=1)
+    probed = report["profile"].save(tmp_path / "probed.json")
+    served_profile = true.save(tmp_path / "true.json")
+    documented = set(true.provided_fields("stream")) != set(DEFAULT_PROFILE.provided_fields("stream"))
+    with served("--profile", str(served_profile)) as (device, _):
+        command = [
+            sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", device,
+            "--yes", "--episodes", "1", "--steps", "25", "--out", str(tmp_path / "rec"),
+            "--robot-profile", str(probed), "--feedback", "auto",
+        ]  # fmt: skip
+        if documented:
+            command += ["--observation-set", "documented"]
+        result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    recording = load_recording(tmp_path / "rec" / "episode_000.npz")
+    meta = recording["metadata"]
+    assert meta["feedback_source"] == ("polled" if true.stream is None else "stream")
+    assert meta["robot_profile"]["stream"] == (
+        None if true.stream is None else report["profile"].stream.to_dict()
+    )
+    # What the probed profile decoded is what the true profile decodes from the same bytes.
+    fields = ("pitch", "roll", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
+    for observation, raw in zip(recording["observation"], recording["raw_frames"]):
+        if not raw:
+            continue
+        truth = true.decode_feedback(raw)
+        np.testing.assert_allclose(observation[:8], [getattr(truth, f) for f in fields], rtol=1e-6, atol=1e-6)

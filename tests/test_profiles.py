@@ -1,0 +1,140 @@
+"""Robot profiles: the shipped default, validation, and a virtual Rider that speaks any profile."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from robots import ROBOTS
+
+from xgo_gym.errors import ProfileError
+from xgo_gym.link.sim_link import SimLink
+from xgo_gym.profiles import read_shipped_profile, shipped_profile_path
+from xgo_gym.protocol import registers
+from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, FEEDBACK_FIELDS
+from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile, resolve_profile
+from xgo_gym.rider import Rider
+from xgo_gym.sim.virtual_rider import VirtualRider
+
+DEG = math.pi / 180
+
+
+def test_the_default_profile_is_the_shipped_file_and_the_registers_follow_it():
+    data = read_shipped_profile()
+    assert RobotProfile.from_dict(data) == DEFAULT_PROFILE
+    assert DEFAULT_PROFILE.stream == DEFAULT_LAYOUT
+    assert (registers.SPEED_SIGN, registers.YAW_RATE_SIGN) == (data["speed_sign"], data["yaw_rate_sign"])
+    assert registers.ATTITUDE_INT16_SCALE == data["attitude_int16_scale"] == pytest.approx(0.01 * DEG)
+    assert DEFAULT_PROFILE.registers["speed"].codec == registers.SPEED_CODEC
+    # Round trip through a file.
+    assert RobotProfile.from_dict(json.loads(json.dumps(DEFAULT_PROFILE.to_dict()))) == DEFAULT_PROFILE
+
+
+@pytest.mark.parametrize("name", list(ROBOTS))
+def test_every_test_robot_is_a_valid_profile_that_round_trips(name, tmp_path):
+    profile = RobotProfile.from_dict(ROBOTS[name])
+    assert RobotProfile.load(profile.save(tmp_path / "p.json")) == profile
+
+
+def _broken(**changes):
+    data = json.loads(shipped_profile_path().read_text())
+    data.update(changes)
+    return data
+
+
+def _long_stream():
+    stream = dict(read_shipped_profile()["stream"])
+    stream["fields"] = [{"name": f"_f{i}", "type": "f", "scale": 1.0} for i in range(31)]  # 124 bytes
+    return stream
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({k: v for k, v in read_shipped_profile().items() if k != "speed_sign"}, "missing key 'speed_sign'"),
+        (_broken(speed_sing=1), "unknown key 'speed_sing'"),
+        (_broken(speed_sign=2), "'speed_sign' must be 1 or -1"),
+        (_broken(yaw_rate_sign=True), "'yaw_rate_sign' must be 1 or -1"),
+        (_broken(imu_order="xyz"), "'imu_order' must be one of"),
+        (_broken(imu_gyro_scale=-1.0), "'imu_gyro_scale' must be a positive number"),
+        (_broken(attitude_int16_scale="0.01"), "'attitude_int16_scale' must be a positive number"),
+        (_broken(stream={"fields": [{"name": "speed", "type": "f"}]}), "'stream'.*not a Feedback field"),
+        (_broken(stream={"fields": [{"name": "pitch", "type": "d"}]}), "'stream'.*type must be one of"),
+        (_broken(stream={"fields": []}), "'stream'.*non-empty"),
+        (_broken(stream=_long_stream()), "'stream'.*payload must be 1..120 bytes"),
+        ([1, 2], "must be a JSON object"),
+    ],
+)
+def test_malformed_profiles_are_one_line_errors_naming_the_key(data, message):
+    with pytest.raises(ProfileError, match=message) as caught:
+        RobotProfile.from_dict(data)
+    assert "\n" not in str(caught.value)
+
+
+def test_unreadable_profile_files_are_clear_errors(tmp_path):
+    with pytest.raises(ProfileError, match="not found"):
+        RobotProfile.load(tmp_path / "missing.json")
+    with pytest.raises(ProfileError, match="cannot be read"):
+        RobotProfile.load(tmp_path)
+    (tmp_path / "bad.json").write_text("{ nope")
+    with pytest.raises(ProfileError, match="not valid JSON"):
+        resolve_profile(tmp_path / "bad.json")
+    with pytest.raises(ProfileError, match="a path, a dict or a RobotProfile"):
+        resolve_profile(42)
+
+
+def _served(profile, seed=0):
+    board = VirtualRider(seed=seed, profile=profile)
+    return board, Rider(SimLink(board), profile=profile)
+
+
+@pytest.mark.parametrize("name", list(ROBOTS))
+def test_the_virtual_rider_speaks_any_profile(name):
+    profile = RobotProfile.from_dict(ROBOTS[name])
+    board, rider = _served(profile)
+    rider.set_feedback(True)
+    feedback = rider.next_feedback()
+    if profile.stream is None:
+        assert feedback is None and board.counters.feedback_sent == 0
+    else:
+        truth = dict(zip(FEEDBACK_FIELDS, board.feedback_values()))
+        for field in profile.stream.fields:
+            if field.name.startswith("_"):
+                continue
+            # Within one wire step of the field (plus the 20 ms since the frame was sent).
+            assert getattr(feedback, field.name) == pytest.approx(
+                truth[field.name], abs=abs(field.scale) + 0.05
+            )
+    imu = rider.read_imu()
+    assert np.linalg.norm(imu[:3]) == pytest.approx(9.81, abs=0.3)  # SI, whatever the wire carries
+    assert rider.read("yaw_angle_int16") == pytest.approx(
+        rider.read("yaw_angle"), abs=profile.attitude_int16_scale
+    )
+
+
+@pytest.mark.parametrize("name", ["reversed_speed", "reversed_yaw"])
+def test_a_profile_changes_the_wire_not_the_physics(name):
+    """The same SI command moves a robot with reversed signs the same way through a client that
+    knows its profile, and the opposite way through one that assumes the default."""
+    profile = RobotProfile.from_dict(ROBOTS[name])
+
+    def motion(client_profile):
+        board = VirtualRider(seed=0, profile=profile)
+        rider = Rider(SimLink(board), profile=client_profile)
+        rider.set_speed(0.3)
+        rider.set_yaw_rate(1.0)
+        board.run(1.0)
+        data = board.physics.data
+        return float(data.qvel[0]), float(data.qvel[5])  # x velocity (heading 0), yaw rate
+
+    default_board = VirtualRider(seed=0)
+    rider = Rider(SimLink(default_board))
+    rider.set_speed(0.3)
+    rider.set_yaw_rate(1.0)
+    default_board.run(1.0)
+    reference = float(default_board.physics.data.qvel[0]), float(default_board.physics.data.qvel[5])
+    assert motion(profile) == pytest.approx(reference, abs=0.02)
+    wrong = motion(DEFAULT_PROFILE)
+    flipped = 0 if name == "reversed_speed" else 1
+    assert wrong[flipped] == pytest.approx(-reference[flipped], abs=0.1)
+    assert reference[flipped] * wrong[flipped] < 0
