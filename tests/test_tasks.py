@@ -68,3 +68,26 @@ def test_missing_and_invalid_files(tmp_path):
     broken.write_text("id = [")
     with pytest.raises(TaskFileError, match="not valid TOML"):
         load_task(broken)
+
+
+def test_the_env_docstring_reward_table_matches_the_task_files():
+    import re
+
+    from xgo_gym.envs.rider_env import RiderEnv
+    from xgo_gym.envs.tasks import load_task
+
+    tasks = {"balance": load_task("rider_balance_v0"), "velocity": load_task("rider_velocity_v0")}
+    section = RiderEnv.__doc__.split("## Rewards")[1].split("## Starting State")[0]
+    rows = re.findall(r"^\s*\| `(\w+)` \| [^|]*(?:\\\|[^|]*)*\| ([^|]+) \| ([^|]+) \|$", section, re.M)
+    documented = {name: {"balance": b.strip(), "velocity": v.strip()} for name, b, v in rows}
+    assert set(documented) == {t.name for task in tasks.values() for t in task.rewards}
+    for task_name, task in tasks.items():
+        declared = {t.name: t for t in task.rewards}
+        for name, cells in documented.items():
+            cell = cells[task_name]
+            if name not in declared:
+                assert cell == "-", (task_name, name)
+                continue
+            term = declared[name]
+            expected = f"{term.weight:g}" + (f" (σ {term.params['sigma']:g})" if "sigma" in term.params else "")
+            assert cell.replace(".0 ", " ").removesuffix(".0") == expected, (task_name, name, cell)

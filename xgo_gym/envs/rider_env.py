@@ -67,11 +67,16 @@ class RiderEnv(gym.Env):
 
     ## Observation Space
 
-    `Box(float32, (18,))`, built only from what the robot reports (decoded feedback), the task's
-    command and the previous (rate-limited) action; values are clipped into the bounds below.
-    `env.unwrapped.observation_structure` maps names to slices.
+    `Box(float32, (18,))` for the `"stream"` observation set (the default), `Box(float32, (13,))`
+    for `"documented"` (pitch, roll, gyroscope, accelerometer, command, previous action: what the
+    documented registers hold, so what a robot without a stream provides); the table of groups is
+    `xgo_gym/envs/observations.py`. Built only from what the robot reports (decoded feedback), the
+    task's command and the previous (rate-limited) action; values are clipped into the bounds below.
+    `env.unwrapped.observation_structure` maps names to slices. A field that the feedback source
+    cannot provide is a `FeedbackError` at `make` (or, for `feedback="auto"`, at the first `reset`),
+    never a silent zero.
 
-    | slice | name | unit | bounds |
+    | slice (stream set) | name | unit | bounds |
     |---|---|---|---|
     | 0 | pitch (positive leaning forward) | rad | ±π/2 |
     | 1 | roll (positive left side up) | rad | ±π/2 |
@@ -92,14 +97,18 @@ class RiderEnv(gym.Env):
     an uprightness gate `exp(-(tilt / upright_gate_sigma)²)`. Speed is measured as the robot
     measures it: wheel radius × (mean wheel speed + pitch rate).
 
+    A feedback source without wheels or odometer (polled) has the simulator's truth stand in for
+    those two inputs in simulation; on a real robot the terms that need them are NaN. The weights
+    below are the task files' (a test keeps them equal).
+
     | term | value | balance weight | velocity weight |
     |---|---|---|---|
     | `alive` | 1 | 0.5 | 0.2 |
-    | `upright` | exp(-(pitch² + roll²) / σ²) | 1.0 (σ 0.08) | 0.3 (σ 0.15) |
-    | `hold_position` | gate · exp(-(odometer / σ)²) | 1.0 (σ 0.25 m) | - |
-    | `drift` | -\|odometer\| (m) | 4.0 | - |
-    | `track_speed` | gate · exp(-((v - v_cmd) / σ)²) | - | 1.5 (σ 0.15 m/s) |
-    | `track_yaw_rate` | gate · exp(-((ω - ω_cmd) / σ)²) | 0.3 (σ 0.5) | 0.8 (σ 0.4 rad/s) |
+    | `upright` | exp(-(pitch² + roll²) / σ²) | 1.0 (σ 0.15) | 0.3 (σ 0.15) |
+    | `hold_position` | gate · exp(-(odometer / σ)²) | 1.0 (σ 0.25) | - |
+    | `drift` | -\|odometer\| (m) | 10.0 | - |
+    | `track_speed` | gate · exp(-((v - v_cmd) / σ)²) | - | 1.5 (σ 0.15) |
+    | `track_yaw_rate` | gate · exp(-((ω - ω_cmd) / σ)²) | 0.3 (σ 0.5) | 0.8 (σ 0.4) |
     | `action_rate` | -‖a - a_prev‖² | 0.1 | 0.5 |
 
     ## Starting State
@@ -108,7 +117,8 @@ class RiderEnv(gym.Env):
     [-π, π], then given a forward speed and a pitch rate drawn from `initial_speed` and
     `initial_pitch_rate`, with the episode's randomized physics. Hardware: no teleporting --
     neutral set-points, wait until the status register says balancing (`RobotNotReadyError` after
-    `ready_timeout`), then zero heading and odometer (0x06).
+    `ready_timeout`), then zero heading and odometer (0x06). Then the feedback source is started
+    (`feedback`: the 0x08 stream, polled registers, or `auto`, resolved at the first reset and kept).
 
     ## Episode End
 
@@ -139,6 +149,9 @@ class RiderEnv(gym.Env):
     | `width`, `height` | int | 480, 360 | `rgb_array` frame size |
     | `camera` | str | `"follow"` | the MJCF camera to render from |
     | `faults` | dict | None | simulation only: a fault profile for the link (`drop`, `flip`, `duplicate`, `burst`, `burst_length`, `delay`, `delay_time`, `disconnect_after`, `seed`; see `xgo_gym/link/faults.py`) |
+    | `robot_profile` | path, dict or `RobotProfile` | shipped default | the robot's wire format (stream layout, set-point signs, IMU units; `xgo-gym probe` writes one); in simulation the virtual Rider speaks it |
+    | `feedback` | `"stream"`, `"polled"`, `"auto"` | `"stream"` (sim), `"auto"` (serial) | where feedback comes from; `auto` takes the stream if it matches the profile, else polls (with a warning) |
+    | `observation_set` | `"stream"` or `"documented"` | task's | what the policy observes |
 
     ## Version History
 
