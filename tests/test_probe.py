@@ -28,6 +28,10 @@ REGISTER_CHECKED = {"battery", "status", "roll", "pitch", "yaw", "accel_x", "acc
                     "gyro_x", "gyro_y", "gyro_z"}  # fmt: skip
 
 
+def probe_command(port: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", "xgo_gym", "probe", "--port", port, *args]
+
+
 def offsets(layout):
     position, out = 0, {}
     for field in layout.fields:
@@ -151,18 +155,7 @@ def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):
     with served("--profile", str(served_profile)) as (device, _):
         out = tmp_path / "robot.json"
         result = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "xgo_gym",
-                "probe",
-                "--port",
-                device,
-                "--move",
-                "--yes",
-                "--out",
-                str(out),
-            ],
+            probe_command(device, "--move", "--yes", "--out", str(out)),
             capture_output=True,
             text=True,
             timeout=120,
@@ -182,16 +175,7 @@ def test_probe_command_on_a_silent_port_says_so(tmp_path):
     try:
         started = time.monotonic()
         result = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "xgo_gym",
-                "probe",
-                "--port",
-                os.ttyname(slave),
-                "--out",
-                str(tmp_path / "r.json"),
-            ],
+            probe_command(os.ttyname(slave), "--out", str(tmp_path / "r.json")),
             capture_output=True,
             text=True,
             timeout=60,

@@ -89,5 +89,7 @@ def test_the_env_docstring_reward_table_matches_the_task_files():
                 assert cell == "-", (task_name, name)
                 continue
             term = declared[name]
-            expected = f"{term.weight:g}" + (f" (σ {term.params['sigma']:g})" if "sigma" in term.params else "")
+            expected = f"{term.weight:g}" + (
+                f" (σ {term.params['sigma']:g})" if "sigma" in term.params else ""
+            )
             assert cell.replace(".0 ", " ").removesuffix(".0") == expected, (task_name, name, cell)

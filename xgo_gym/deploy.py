@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.errors import XgoError
+from xgo_gym.files import read_user_file
 
 FORMAT = "xgo_gym.mlp_policy/1"
 _ACTIVATIONS = {
@@ -63,7 +64,8 @@ class ExportedPolicy:
         self._activate = _ACTIVATIONS[activation]
         self.squash = squash
         self.obs_mean = obs_mean
-        self.obs_std = np.sqrt(obs_var + epsilon)
+        with np.errstate(invalid="ignore"):
+            self.obs_std = np.sqrt(obs_var + epsilon)
         self.clip_obs = clip_obs
         self.action_low = action_low
         self.action_high = action_high
@@ -151,10 +153,8 @@ class ExportedPolicy:
         """Read a policy file written by ``train/export.py``."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise PolicyFileError(f"policy file not found: {path}") from None
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            data = json.loads(read_user_file(path, PolicyFileError, "policy file"))
+        except json.JSONDecodeError as exc:
             raise PolicyFileError(f"{path} is not a policy file (not JSON: {exc})") from None
         return cls.from_dict(data)
 
@@ -173,5 +173,16 @@ def _check_shapes(policy: ExportedPolicy) -> None:
         policy.observation_size,
     ):
         raise PolicyFileError("normalization statistics do not match the observation size")
+    # A variance below zero (or NaN) would make every action NaN: refuse the file instead.
+    if not (
+        np.all(np.isfinite(policy.obs_mean))
+        and np.all(np.isfinite(policy.obs_std))
+        and np.all(policy.obs_std > 0)
+    ):
+        raise PolicyFileError("normalization statistics must be finite, with obs_var + epsilon > 0")
+    if not (np.isfinite(policy.clip_obs) and policy.clip_obs > 0):
+        raise PolicyFileError(f"clip_obs must be a positive number, got {policy.clip_obs}")
+    if not (np.all(np.isfinite(policy.action_low)) and np.all(policy.action_low < policy.action_high)):
+        raise PolicyFileError("action bounds must be finite with low < high")
     if policy.action_low.shape != (width,) or policy.action_high.shape != (width,):
         raise PolicyFileError("action bounds do not match the network's output")

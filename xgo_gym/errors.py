@@ -27,6 +27,10 @@ class FeedbackError(XgoError):
     """No usable feedback: nothing arrives, frames match no layout, or a field is not provided."""
 
 
+class ActionError(XgoError, ValueError):
+    """An action is not three finite real numbers (neutral set-points have been sent)."""
+
+
 class SimulationError(XgoError):
     """The simulation stopped being physical (MuJoCo diverged and reset itself)."""
 

@@ -14,7 +14,7 @@ from xgo_gym.envs.backends import make_backend
 from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups, observed_fields
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
 from xgo_gym.envs.tasks import RANDOMIZATION_BOUNDS, TaskFileError, TaskSpec, load_task
-from xgo_gym.errors import FeedbackError, LinkDisconnectedError, LinkError, XgoError
+from xgo_gym.errors import ActionError, FeedbackError, LinkDisconnectedError, LinkError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
@@ -61,8 +61,9 @@ class RiderEnv(gym.Env):
     | 1 | yaw rate, left positive | 0x32 | `-action.max_yaw_rate` (1.0 / 3.0 rad/s) | `+max_yaw_rate` |
     | 2 | body height | 0x35 | `action.height_range[0]` (0.070 m, nominal scale) | `height_range[1]` (0.110 m) |
 
-    Action 0 is neutral: standing still at middle height. A NaN or infinite action sends neutral
-    set-points and raises `ValueError`. One step writes the set-points and waits for the next
+    Action 0 is neutral: standing still at middle height. A NaN, infinite, complex or non-numeric
+    action, or one of another shape, sends neutral set-points and raises `ActionError` (an
+    `XgoError` and a `ValueError`). One step writes the set-points and waits for the next
     feedback packet: 20 ms, simulated or real.
 
     ## Observation Space
@@ -387,17 +388,19 @@ class RiderEnv(gym.Env):
             values = values.astype(np.float64, copy=False)
         except (TypeError, ValueError) as exc:
             self._stop()
-            raise ValueError(
+            raise ActionError(
                 f"action must be three real numbers, got {action!r} ({exc}): neutral set-points were sent"
             ) from None
         if values.shape != (3,):
             self._stop()
-            raise ValueError(f"action must have shape (3,), got {values.shape}: neutral set-points were sent")
+            raise ActionError(
+                f"action must have shape (3,), got {values.shape}: neutral set-points were sent"
+            )
         values = values.tolist()
         total = values[0] + values[1] + values[2]
         if not math.isfinite(total) or total != total:
             self._stop()
-            raise ValueError(f"action must be finite, got {values}: neutral set-points were sent")
+            raise ActionError(f"action must be finite, got {values}: neutral set-points were sent")
         limit = self.task.action.max_change
         previous = self._previous_action
         return tuple(_limit(a, p, limit) for a, p in zip(values, previous)), previous

@@ -42,6 +42,7 @@ from typing import Any
 
 from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import XgoError
+from xgo_gym.files import read_user_file
 from xgo_gym.protocol.registers import HEIGHT_RANGE, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.sim import SCENES
 
@@ -144,13 +145,10 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
         raise TaskFileError(f"task {path} is a directory, not a task file (a .toml file or a catalogue name)")
     if path.suffix != ".toml":
         path = Path(str(task_dir() / f"{name_or_path}.toml"))
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
+    if not path.exists():
         known = ", ".join(p.stem for p in task_files())
-        raise TaskFileError(f"task file not found: {path} (catalogue: {known})") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-        raise TaskFileError(f"task file {path} cannot be read: {exc}") from None
+        raise TaskFileError(f"task file not found: {path} (catalogue: {known})")
+    text = read_user_file(path, TaskFileError, "task file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.errors import ProtocolError
+from xgo_gym.files import read_user_file
 from xgo_gym.profiles import read_shipped_profile
 from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
 
@@ -266,9 +267,7 @@ class FeedbackLayout:
         """Load a layout from a JSON file (for a layout captured on a real robot)."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ProtocolError(f"feedback layout file not found: {path}") from None
+            data = json.loads(read_user_file(path, ProtocolError, "feedback layout file"))
         except json.JSONDecodeError as exc:
             raise ProtocolError(f"feedback layout {path} is not valid JSON: {exc}") from None
         return cls.from_dict(data)

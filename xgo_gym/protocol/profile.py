@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.errors import ProfileError, ProtocolError
+from xgo_gym.files import read_user_file
 from xgo_gym.profiles import DEFAULT_PROFILE_NAME, read_shipped_profile, shipped_profile_path
 from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS, Feedback, FeedbackLayout, fill_from_registers
 from xgo_gym.protocol.frames import FrameType
@@ -209,13 +210,7 @@ class RobotProfile:
     @classmethod
     def load(cls, path: str | Path) -> RobotProfile:
         """Read a profile file; a missing, unreadable or malformed file is a :class:`ProfileError`."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise ProfileError(f"robot profile not found: {path}") from None
-        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-            raise ProfileError(f"robot profile {path} cannot be read: {exc}") from None
+        text = read_user_file(path, ProfileError, "robot profile")
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
