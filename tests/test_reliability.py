@@ -132,6 +132,51 @@ def test_soak_of_twenty_thousand_frames():
     figures = soak.soak(20_000, FaultProfile(drop=0.002, flip=0.002, duplicate=0.001, burst=0.0005, seed=5))
     assert figures["ok"], figures["checks"]
     assert figures["untouched_recovered"] == figures["frames_untouched"] > 12_000
+    # Measured on this seed: 15 corrupted frames through the checksum, 5 of them caught as implausible.
+    assert figures["spurious_frames"] <= 30 and figures["spurious_caught_by_plausibility"] >= 3
+    assert figures["sent_frames_rejected_by_plausibility"] == 0
+
+
+def test_the_plausibility_check_rejects_impossible_feedback_but_follows_real_steps():
+    from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback, PlausibilityCheck
+
+    check = PlausibilityCheck(frozenset(FEEDBACK_FIELDS))
+
+    def packet(**changes):
+        values = dict(battery=90, status=1, left_leg=0.5, right_leg=0.5, left_wheel_speed=0, right_wheel_speed=0,
+                      roll=0.0, pitch=0.0, yaw=3.1, accel_x=0, accel_y=0, accel_z=9.8, gyro_x=0, gyro_y=0,
+                      gyro_z=0, odometer=0.5)  # fmt: skip
+        values.update(changes)
+        return Feedback(**values)
+
+    assert check.accept(packet(), 0.00)
+    assert not check.accept(packet(pitch=float("nan")), 0.02)
+    assert not check.accept(packet(pitch=4.0), 0.04)  # beyond pi
+    assert not check.accept(packet(status=7), 0.06)  # not a documented status
+    assert not check.accept(packet(gyro_z=1e25), 0.08)  # a flipped exponent bit
+    assert check.accept(packet(yaw=-3.1), 0.10)  # +pi and -pi are neighbours
+    assert not check.accept(packet(yaw=-3.1, pitch=0.9), 0.12)  # 0.9 rad in 20 ms: faster than any gyro
+    assert check.accept(packet(yaw=-3.1, pitch=0.05), 0.14)  # the lone outlier did not move the baseline
+    # A genuine step (set-origin zeroes yaw and odometer): rejected once, then followed.
+    assert not check.accept(packet(yaw=0.0, odometer=0.0), 0.16)
+    assert check.accept(packet(yaw=0.0, odometer=0.0), 0.18)
+    # Fields the source does not deliver are not checked.
+    assert PlausibilityCheck(frozenset({"pitch"})).accept(Feedback(pitch=0.1), 0.0)
+
+
+def test_the_client_drops_an_implausible_frame_that_passed_the_checksum():
+    from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, FEEDBACK_FIELDS
+
+    board = VirtualRider(seed=0)
+    rider = Rider(SimLink(board))
+    rider.set_feedback(True)
+    good = rider.next_feedback()
+    values = list(board.feedback_values())
+    values[FEEDBACK_FIELDS.index("pitch")] = 40.0  # well-formed, checksummed, impossible
+    board.output += DEFAULT_LAYOUT.encode_frame(tuple(values))
+    rider.poll()
+    assert rider.counters.implausible_feedback == 1 and rider.latest_feedback is good
+    assert rider.next_feedback() is not None and rider.counters.implausible_feedback == 1
 
 
 @pytest.mark.parametrize(("target", "runs"), [("fuzz_parser.py", 20_000), ("fuzz_board.py", 2_000)])

@@ -3,12 +3,16 @@
 
     python train/soak.py [--frames 1000000] [--drop 0.001] [--flip 0.001] [--duplicate 0.0005] [--burst 0.0002]
 
-Each frame carries its sequence number (in the odometer field), so the script knows which frames
-the injected faults touched. It checks, and prints: no exception; every untouched frame recovered,
-in order; the parser's byte accounting equal to what the faulty line delivered; the frames the
-parser accepted equal to the untouched frames plus the touched ones it could not have told apart;
-the parser's buffer bounded; the process's memory flat from the first tenth of the run to the end.
-Exits with status 1 if any check fails.
+Each frame carries its sequence number (in the odometer field, 0.1 mm per frame, so that the
+frames stay physically plausible: every other field moves smoothly within a Rider's range), so the
+script knows which frames the injected faults touched. It checks, and prints: no exception; every
+untouched frame recovered, in order; the parser's byte accounting equal to what the faulty line
+delivered; the frames the parser accepted equal to the untouched frames plus the touched ones it
+could not have told apart; the parser's buffer bounded; the process's memory flat from the first
+tenth of the run to the end; and the client's plausibility check (value ranges, attitude and
+odometer jumps) rejecting fewer than one sent frame in 10^5. It reports how many corrupted frames the 8-bit checksum
+let through, and how many of those the plausibility check then caught. Exits with status 1 if
+any check fails.
 """
 
 from __future__ import annotations
@@ -21,18 +25,34 @@ import time
 import numpy as np
 
 from xgo_gym.link.faults import FaultInjector, FaultProfile
-from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, FEEDBACK_FIELDS
+from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, FEEDBACK_FIELDS, PlausibilityCheck
 from xgo_gym.protocol.frames import MAX_FRAME_LENGTH
 from xgo_gym.protocol.parser import FrameParser
 
 SEQUENCE_FIELD = FEEDBACK_FIELDS.index("odometer")
+DEFAULT_LAYOUT_FIELDS = frozenset(f.name for f in DEFAULT_LAYOUT.fields)
+#: Odometer step per frame, m: tells the frames apart (exact enough in float32 up to 10**6 frames).
+SEQUENCE_STEP = 1e-4
+PERIOD = 0.02
 
 
 def frame_for(index: int) -> bytes:
-    """A feedback frame whose odometer holds ``index`` (exact in float32 up to 2**24)."""
-    values = [1.0, 1.0] + [0.01 * (index % 97)] * (len(FEEDBACK_FIELDS) - 2)
-    values[SEQUENCE_FIELD] = float(index)
-    return DEFAULT_LAYOUT.encode_frame(tuple(values))
+    """A plausible feedback frame whose odometer holds ``index`` steps of :data:`SEQUENCE_STEP`."""
+    phase = 2.0 * np.pi * index / 97.0
+    wave = float(np.sin(phase))
+    values = {
+        "battery": 95.0, "status": 1.0, "left_leg": 0.5 + 0.1 * wave, "right_leg": 0.5 - 0.1 * wave,
+        "left_wheel_speed": 5.0 * wave, "right_wheel_speed": -5.0 * wave, "roll": 0.05 * wave,
+        "pitch": 0.05 * float(np.cos(phase)), "yaw": 0.5 * wave, "accel_x": 0.2 * wave, "accel_y": -0.2 * wave,
+        "accel_z": 9.81 + 0.1 * wave, "gyro_x": 0.3 * wave, "gyro_y": -0.3 * wave, "gyro_z": 0.5 * wave,
+        "odometer": index * SEQUENCE_STEP,
+    }  # fmt: skip
+    return DEFAULT_LAYOUT.encode_frame(tuple(values[name] for name in FEEDBACK_FIELDS))
+
+
+def index_of(odometer: float) -> int:
+    """The sequence number a decoded odometer holds (-1 if none)."""
+    return int(round(odometer / SEQUENCE_STEP)) if np.isfinite(odometer) and abs(odometer) < 1e3 else -1
 
 
 def max_rss_mib() -> float:
@@ -48,6 +68,8 @@ def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int
     size = DEFAULT_LAYOUT.frame_size
     untouched_total = recovered_untouched = recovered_touched = 0
     spurious = spurious_bytes = 0
+    plausibility = PlausibilityCheck(DEFAULT_LAYOUT_FIELDS)
+    spurious_caught = good_rejected = 0
     in_order = True
     last_index = -1
     max_pending = 0
@@ -64,12 +86,15 @@ def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int
         while position < len(corrupted):
             step = int(rng.integers(1, 200))
             for frame in parser.feed(corrupted[position : position + step]):
-                local = -1
+                local, plausible = -1, False
                 if DEFAULT_LAYOUT.matches(frame.type, frame.addr, frame.payload):
-                    odometer = DEFAULT_LAYOUT.decode(frame.payload).odometer
-                    index = int(odometer) if np.isfinite(odometer) else -1
+                    feedback = DEFAULT_LAYOUT.decode(frame.payload)
+                    index = index_of(feedback.odometer)
                     local = index - first
+                    # Arrival time as the client would see it: where in the line the frame ended.
+                    plausible = plausibility.accept(feedback, (first + (position + step) / size) * PERIOD)
                 if 0 <= local < count and frame.payload == frame_for(index)[5:-3]:
+                    good_rejected += not plausible
                     if untouched[local]:
                         recovered_untouched += 1
                     else:
@@ -79,6 +104,7 @@ def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int
                 else:
                     spurious += 1  # accepted yet not a sent frame: the 8-bit checksum's blind spot
                     spurious_bytes += len(frame.payload) + 8
+                    spurious_caught += not plausible
             position += step
             max_pending = max(max_pending, parser.pending)
         if rss_after_warmup is None and first + count >= frames // 10:
@@ -93,6 +119,9 @@ def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int
         "untouched_recovered": recovered_untouched,
         "touched_but_valid": recovered_touched,
         "spurious_frames": spurious,
+        "frames_hit": frames - untouched_total,
+        "spurious_caught_by_plausibility": spurious_caught,
+        "sent_frames_rejected_by_plausibility": good_rejected,
         "parser": c.as_dict(),
         "max_pending_bytes": max_pending,
         "seconds": elapsed,
@@ -112,6 +141,9 @@ def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int
         "frames accepted == recovered + spurious": c.frames_ok
         == recovered_untouched + recovered_touched + spurious,
         "parser buffer bounded": max_pending < MAX_FRAME_LENGTH,
+        # A plausible corrupted frame can become the baseline that the next sent frame is then
+        # judged against: a few sent frames may go (a stale step each), never more than 1 in 10^5.
+        "plausibility check rejects < 1e-5 of the sent frames": good_rejected < 1e-5 * frames,
         "memory flat (< 5 MiB growth)": figures["rss_at_end_mib"] - (rss_after_warmup or 0) < 5.0,
     }
     figures["checks"] = checks
@@ -141,6 +173,13 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"untouched frames {figures['frames_untouched']}, recovered {figures['untouched_recovered']}; "
         f"touched but still valid {figures['touched_but_valid']}; accepted but not a sent frame (checksum blind spot) {figures['spurious_frames']}"
+    )
+    hit, through = figures["frames_hit"], figures["spurious_frames"]
+    caught = figures["spurious_caught_by_plausibility"]
+    print(
+        f"corrupted frames accepted by the checksum: {through} of {hit} frames hit ({through / max(hit, 1):.2e}); "
+        f"after the plausibility check: {through - caught} ({(through - caught) / max(hit, 1):.2e}); "
+        f"sent frames it rejected: {figures['sent_frames_rejected_by_plausibility']}"
     )
     print(f"parser: {figures['parser']}, max pending {figures['max_pending_bytes']} bytes")
     print(

@@ -34,6 +34,7 @@ from xgo_gym.protocol.feedback import (
     DOCUMENTED_FIELDS,
     POLLED_REGISTERS,
     Feedback,
+    PlausibilityCheck,
     feedback_from_registers,
     fill_from_registers,
     registers_for,
@@ -97,6 +98,8 @@ class RiderCounters(Counters):
     read_retries: int = 0
     read_failures: int = 0
     feedback_frames: int = 0
+    implausible_feedback: int = 0
+    """Packets that passed the checksum but held values no robot can report (dropped)."""
     unexpected_frames: int = 0
     """Valid frames that were neither feedback nor the reply being waited for."""
 
@@ -163,6 +166,8 @@ class Rider:
         self.feedback_source: str | None = None
         """``"stream"`` or ``"polled"`` after :meth:`start_feedback`; ``None`` before."""
         self._completion: tuple[str, ...] = ()
+        self.plausibility = PlausibilityCheck(self.profile.streamed_fields)
+        """Drops decoded feedback that no robot could report (see :class:`PlausibilityCheck`)."""
         self._span_reads: bool | None = None
         self._last_poll_start = -math.inf
         self._reply_log: list[bytes] | None = None
@@ -260,6 +265,7 @@ class Rider:
     def set_origin(self) -> None:
         """Make the current heading 0 and zero the odometer."""
         self._write(BY_NAME["set_origin"], 1)
+        self.plausibility.reset()  # yaw and odometer step to zero: not a corruption
 
     def set_heading_hold(self, enabled: bool) -> None:
         """Switch the firmware's heading-hold loop (on at power-up)."""
@@ -472,6 +478,7 @@ class Rider:
                 f"feedback source must be one of {', '.join(FEEDBACK_SOURCES)}; got {source!r}"
             )
         self.feedback_source = None
+        self.plausibility = PlausibilityCheck(self.profile.streamed_fields)
         if source in ("stream", "auto") and self.layout is not None:
             seen = self._wait_for_stream(wait)
             if self.feedback_source == "stream":
@@ -506,6 +513,7 @@ class Rider:
 
     def _start_polling(self, reason: str, seen: dict[str, float]) -> FeedbackStart:
         self.feedback_source = "polled"
+        self.plausibility = PlausibilityCheck(self.profile.provided_fields("polled"))
         self._completion = ()
         self._last_poll_start = -math.inf
         return FeedbackStart("polled", reason, (), seen)
@@ -597,6 +605,9 @@ class Rider:
         finally:
             self._feedback_bytes = b"".join(self._reply_log)
             self._reply_log = None
+        if not self.plausibility.accept(feedback, link.clock()):
+            self.counters.implausible_feedback += 1
+            return None
         self.latest_feedback = feedback
         self.latest_feedback_time = link.clock()
         self.latest_feedback_frame = None
@@ -625,8 +636,13 @@ class Rider:
             if listener is not None:
                 listener(frame, self.link.clock())
             if layout is not None and layout.matches(frame.type, frame.addr, frame.payload):
-                self.latest_feedback = layout.decode(frame.payload)
-                self.latest_feedback_time = self.link.clock()
+                feedback = layout.decode(frame.payload)
+                now = self.link.clock()
+                if not self.plausibility.accept(feedback, now):
+                    self.counters.implausible_feedback += 1
+                    continue
+                self.latest_feedback = feedback
+                self.latest_feedback_time = now
                 self.latest_feedback_frame = frame
                 self._feedback_bytes = None  # encoded only when asked for: this is the hot path
                 self.counters.feedback_frames += 1

@@ -326,3 +326,83 @@ def feedback_from_registers(values: Mapping[str, Any]) -> Feedback:
     """A :class:`Feedback` from decoded register values (keys of :data:`POLLED_REGISTERS`);
     fields no given register holds are NaN."""
     return fill_from_registers(Feedback(), values)
+
+
+#: Physically possible values of each field, SI (the 8-bit checksum lets about one corrupted frame
+#: in a thousand through; most such frames hold a value no Rider can report).
+PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
+    "battery": (0.0, 100.0),
+    "status": (0.0, 1.0),  # the documented values: 0 fallen, 1 balancing
+    "left_leg": (-2 * math.pi, 2 * math.pi),
+    "right_leg": (-2 * math.pi, 2 * math.pi),
+    # rad/s: the hub motors stop at 42 (400 rpm) but a fallen robot's free wheels run on (the
+    # emulation's reach 112): the bound only catches garbage.
+    "left_wheel_speed": (-500.0, 500.0),
+    "right_wheel_speed": (-500.0, 500.0),
+    "roll": (-math.pi, math.pi),
+    "pitch": (-math.pi, math.pi),
+    "yaw": (-2 * math.pi, 2 * math.pi),
+    "accel_x": (-160.0, 160.0),  # m/s^2: a 16 g accelerometer's range
+    "accel_y": (-160.0, 160.0),
+    "accel_z": (-160.0, 160.0),
+    "gyro_x": (-35.0, 35.0),  # rad/s: a 2000 deg/s gyroscope's range
+    "gyro_y": (-35.0, 35.0),
+    "gyro_z": (-35.0, 35.0),
+    "odometer": (-1e4, 1e4),
+}
+#: The fastest each field can change, per second: attitude at the gyroscope's range, legs at twice
+#: the servos' 10.5 rad/s, the odometer at twice the top speed.
+PLAUSIBLE_RATES: dict[str, float] = {
+    "roll": 35.0, "pitch": 35.0, "yaw": 35.0, "left_leg": 21.0, "right_leg": 21.0, "odometer": 3.0,
+}  # fmt: skip
+
+
+_CIRCULAR = frozenset({"roll", "yaw"})
+
+
+class PlausibilityCheck:
+    """Rejects decoded feedback that no robot could report: a value out of its physical range
+    (:data:`PLAUSIBLE_RANGES`, NaN included for the fields a source delivers) or a jump faster than
+    :data:`PLAUSIBLE_RATES` since the last accepted packet. A genuine step (the set-origin register
+    zeroes yaw and odometer) is accepted from its second packet on: two consecutive packets that
+    agree with each other start a new baseline, which a lone corrupted frame never does.
+
+    Args:
+        fields: the fields the source delivers (the others are NaN by design and not checked).
+    """
+
+    def __init__(self, fields: frozenset[str] | set[str] | tuple[str, ...]) -> None:
+        self._ranges = tuple((name, *PLAUSIBLE_RANGES[name]) for name in FEEDBACK_FIELDS if name in fields)
+        self._rates = tuple((name, PLAUSIBLE_RATES[name]) for name in PLAUSIBLE_RATES if name in fields)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the baseline (after a set-origin, a new episode, a new source)."""
+        self._accepted: tuple[float, Feedback] | None = None
+        self._rejected: tuple[float, Feedback] | None = None
+
+    def accept(self, feedback: Feedback, time: float) -> bool:
+        """Whether ``feedback``, received at ``time`` (s), is plausible; updates the baseline."""
+        for name, low, high in self._ranges:
+            value = getattr(feedback, name)
+            if not low <= value <= high:  # NaN fails too
+                return False
+        if self._accepted is None or self._continues(self._accepted, feedback, time):
+            self._accepted, self._rejected = (time, feedback), None
+            return True
+        if self._rejected is not None and self._continues(self._rejected, feedback, time):
+            self._accepted, self._rejected = (time, feedback), None
+            return True
+        self._rejected = (time, feedback)
+        return False
+
+    def _continues(self, earlier: tuple[float, Feedback], feedback: Feedback, time: float) -> bool:
+        then, before = earlier
+        elapsed = max(time - then, 0.02)
+        for name, rate in self._rates:
+            change = getattr(feedback, name) - getattr(before, name)
+            if name in _CIRCULAR:  # +pi and -pi are the same attitude
+                change = (change + math.pi) % (2 * math.pi) - math.pi
+            if abs(change) > rate * elapsed:
+                return False
+        return True
