@@ -221,3 +221,38 @@ def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(n
             continue
         truth = true.decode_feedback(raw)
         np.testing.assert_allclose(observation[:8], [getattr(truth, f) for f in fields], rtol=1e-6, atol=1e-6)
+
+
+def test_a_whole_episode_on_a_stream_less_robot_with_its_probed_profile(tmp_path):
+    """The serial env with feedback="auto" and the probed profile: a whole 1000-step episode (20 s
+    in real time) against the served robot, every step fresh, decoded as the true profile would."""
+    import gymnasium as gym
+
+    true = RobotProfile.from_dict(ROBOTS["no_stream"])
+    report, _ = probe_in_process(true, seed=2)
+    served_profile = true.save(tmp_path / "true.json")
+    with served("--profile", str(served_profile)) as (device, _):
+        env = gym.make(
+            "XGO/RiderBalanceSerial-v0",
+            port=device,
+            robot_profile=report["profile"],
+            feedback="auto",
+            observation_set="documented",
+        )
+        obs, info = env.reset(seed=0)
+        rider = env.unwrapped.rider
+        steps = stale = 0
+        while True:
+            obs, _, terminated, truncated, info = env.step(np.zeros(3, dtype=np.float32))
+            steps += 1
+            stale += info["stale"]
+            truth = true.decode_feedback(rider.latest_feedback_bytes)
+            assert obs[0] == pytest.approx(truth.pitch, abs=1e-6) and obs[1] == pytest.approx(
+                truth.roll, abs=1e-6
+            )
+            if terminated or truncated:
+                break
+        env.close()
+    assert env.unwrapped.feedback_source == "polled"
+    assert steps == 1000 and not terminated and info.get("end_reason") is None
+    assert stale <= 10  # measured 0 here; a loaded machine may miss a deadline now and then
