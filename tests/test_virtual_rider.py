@@ -4,14 +4,12 @@ Each test drives the emulated board with the project's own Rider client over a S
 command is encoded, parsed and decoded exactly as it would be for a real robot.
 """
 
-import math
-
-import numpy as np
 import pytest
 
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
+from xgo_gym.sim import fidelity
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 
@@ -39,61 +37,72 @@ def run(rider: Rider, seconds: float, sample=None) -> list:
     return samples
 
 
-def body_speed(board: VirtualRider) -> float:
-    vx, vy = board.physics.data.qvel[0:2]
-    yaw = board.feedback().yaw
-    return vx * math.cos(yaw) + vy * math.sin(yaw)
+# Each figure measured by `python train/fidelity.py` (2026-12-13, noise seed 3), held to at most
+# twice that: standing pitch RMS 0.112 deg, drift 0.07 mm; speed step 90 % in 0.74 s, steady
+# error 6.6 mm/s; yaw rate within 0.70 % (gyro) and 0.82 % (true); height span 41.85 mm; a
+# 0.2 N s push peaks at 6.48 deg and settles to 0.05 deg.
 
 
-def test_standing_still_for_ten_seconds(board, rider):
-    pitches = run(rider, 10.0, lambda fb: fb.pitch)
-    rms = math.sqrt(np.mean(np.square(pitches)))
-    drift = math.hypot(*board.physics.data.qpos[0:2])
-    assert rms < 1.0 * DEG
-    assert drift < 0.02
-    assert all(s == 1 for s in run(rider, 0.1, lambda fb: fb.status))
+def test_standing_still_for_ten_seconds():
+    figures = fidelity.standing()
+    assert figures["pitch_rms_deg"] < 0.22
+    assert figures["drift_m"] < 0.00014
 
 
-def test_speed_step_to_half_a_metre_per_second(board, rider):
-    run(rider, 1.0)
-    rider.set_speed(0.5)
-    speeds = []
-    for _ in range(round(4.0 / 0.02)):
-        feedback = rider.next_feedback()
-        assert feedback.status == 1
-        speeds.append(body_speed(board))
-    reached = next(i for i, v in enumerate(speeds) if v >= 0.45) * 0.02
-    steady = np.mean(speeds[-50:])
-    assert reached <= 1.5
-    assert abs(steady - 0.5) < 0.05
+def test_speed_step_to_half_a_metre_per_second():
+    figures = fidelity.speed_step(0.5)
+    assert 0.37 <= figures["rise_90_s"] <= 1.48
+    assert figures["steady_error_m_s"] < 0.013
 
 
-def test_yaw_rate_of_ninety_degrees_per_second(board, rider):
-    rider.set_yaw_rate(90 * DEG)
-    run(rider, 2.0)
-    rates = run(rider, 2.0, lambda fb: fb.gyro_z)
-    assert np.mean(rates) == pytest.approx(90 * DEG, rel=0.10)
-    assert board.physics.data.qvel[5] == pytest.approx(90 * DEG, rel=0.10)
+def test_yaw_rate_of_ninety_degrees_per_second():
+    figures = fidelity.yaw_tracking(90 * DEG)
+    assert figures["gyro_relative_error"] < 0.014
+    assert figures["true_relative_error"] < 0.016
 
 
-def test_height_from_lowest_to_highest_and_back(board, rider):
-    heights = {}
-    for target in (0.060, 0.120, 0.060):
-        rider.set_height(target)
-        statuses = run(rider, 1.5, lambda fb: fb.status)
-        assert all(s == 1 for s in statuses)
-        heights.setdefault(target, []).append(board.physics.data.qpos[2])
-    span = heights[0.120][0] - heights[0.060][0]
-    assert span == pytest.approx(0.042, abs=0.004)  # the real robot's 116-158 mm
-    assert heights[0.060][0] == pytest.approx(heights[0.060][1], abs=0.002)
+def test_height_from_lowest_to_highest_and_back():
+    figures = fidelity.height_span()
+    assert not figures["fell"]
+    assert figures["span_m"] == pytest.approx(0.042, abs=0.0003)  # the real robot's 116-158 mm
+    assert figures["return_error_m"] < 1e-4
 
 
-def test_small_push_is_recovered(board, rider):
-    run(rider, 0.5)
-    board.physics.push(0.2)
-    statuses = run(rider, 3.0, lambda fb: fb.status)
-    assert all(s == 1 for s in statuses)
-    assert abs(rider.latest_feedback.pitch) < 2 * DEG
+def test_small_push_is_recovered():
+    figures = fidelity.push(0.2)
+    assert not figures["fell"]
+    assert 3.2 < figures["peak_pitch_deg"] < 13.0
+    assert figures["final_pitch_deg"] < 0.1
+
+
+@pytest.mark.parametrize("height", fidelity.LIMIT_HEIGHTS)
+@pytest.mark.parametrize("speed, yaw_rate", fidelity.LIMIT_COMMANDS)
+def test_every_corner_of_the_set_point_range_is_driven_without_a_fall(speed, yaw_rate, height):
+    """The firmware tracks the set-points scaled down to what the wheels can do with torque to
+    spare (measured: the speed it reaches is within 0.04 m/s of that on the flat, 0.07 on slopes)."""
+    figures = fidelity.command_at_the_limits(speed, yaw_rate, height)
+    assert not figures["fell"]
+    assert figures["speed"] == pytest.approx(figures["tracked_speed"], abs=0.08)
+    assert figures["yaw_rate"] == pytest.approx(figures["tracked_yaw_rate"], abs=0.1)
+    assert abs(figures["tracked_speed"]) <= 0.87  # 75 % of the motors' no-load rim speed
+
+
+@pytest.mark.parametrize("slope", [6.0, -6.0])
+@pytest.mark.parametrize("payload", [0.0, 0.15])
+@pytest.mark.parametrize("speed, yaw_rate", fidelity.LIMIT_COMMANDS)
+def test_the_corners_on_a_six_degree_slope_with_payload(speed, yaw_rate, slope, payload):
+    figures = fidelity.command_at_the_limits(speed, yaw_rate, 0.090, slope, payload)
+    assert not figures["fell"]
+    assert figures["speed"] == pytest.approx(figures["tracked_speed"], abs=0.14)
+
+
+def test_a_fallen_robots_wheels_stop_and_its_imu_reads_gravity():
+    # Measured: at rest 0.78 s after the fall, odometer creep 0.01 mm, gravity within 0.05 m/s^2.
+    figures = fidelity.wheels_after_a_fall()
+    assert figures["fell"]
+    assert figures["rest_after_s"] < 1.5
+    assert figures["odometer_creep_m"] < 0.001
+    assert figures["gravity_error_m_s2"] < 0.1
 
 
 def test_big_push_falls_and_action_255_stands_up(board, rider):
@@ -103,7 +112,8 @@ def test_big_push_falls_and_action_255_stands_up(board, rider):
     assert rider.latest_feedback.status == 0
     assert rider.read_status() == 0
     assert board.mode is Mode.FALLEN
-    assert list(board.physics.data.ctrl[2:4]) == [0.0, 0.0]  # motors off
+    # Motors off: no drive, only the shorted phases' drag, and by now the wheels are at rest.
+    assert max(abs(c) for c in board.physics.data.ctrl[2:4]) < 1e-6
     rider.default_posture()
     run(rider, 4.0)
     assert rider.read_status() == 1

@@ -46,6 +46,14 @@ class ControllerGains:
         yaw_rate_ki: yaw-rate integral gain when heading hold is off, N m / rad.
         roll_kp: how fast the legs level the body in roll-balance mode, 1/s.
         max_yaw_acceleration: the yaw-rate set-point is ramped at this rate, rad/s^2.
+        max_wheel_speed_fraction: the speed and yaw-rate set-points the firmware tracks are
+            scaled down together until the faster wheel's demand, |v| + |yaw rate| x track / 2,
+            is at most this fraction of the hub motors' no-load rim speed (1.15 m/s), so that the
+            balance loop always keeps torque in hand: a motor at 60 % of its no-load speed still
+            has 40 % of its peak torque (the torque falls linearly to zero at no load). Without
+            it, a set-point beyond the wheels' reach (1.2 m/s, or 1.0 m/s while turning at
+            3 rad/s) saturates the motors and the robot flips. An estimate, and a parameter the
+            calibration can fit.
     """
 
     q_position: float = 60.0
@@ -60,6 +68,19 @@ class ControllerGains:
     yaw_rate_ki: float = 0.20
     roll_kp: float = 4.0
     max_yaw_acceleration: float = 12.0
+    max_wheel_speed_fraction: float = 0.75
+
+
+def saturate_setpoints(
+    speed: float, yaw_rate: float, max_rim_speed: float, half_track: float
+) -> tuple[float, float]:
+    """Speed and yaw rate scaled down together so that ``|speed| + |yaw_rate| * half_track`` (the
+    faster wheel's rim speed, m/s) is at most ``max_rim_speed``; the turn's radius is kept."""
+    demand = abs(speed) + abs(yaw_rate) * half_track
+    if demand <= max_rim_speed:
+        return speed, yaw_rate
+    factor = max_rim_speed / demand
+    return speed * factor, yaw_rate * factor
 
 
 @dataclass

@@ -134,6 +134,27 @@ class RiderPhysics:
 
     # ------------------------------------------------------------------ sensors
 
+    # Named accessors of the chassis' state (dm_control style), for tasks, tests and tools.
+
+    def position(self) -> tuple[float, float, float]:
+        """The chassis' position in the world, m."""
+        x, y, z = self.data.qpos[0:3]
+        return float(x), float(y), float(z)
+
+    def heading(self) -> float:
+        """The chassis' yaw in the world, rad (counter-clockwise from +x)."""
+        w, x, y, z = self.data.qpos[3:7]
+        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+    def forward_velocity(self) -> float:
+        """The chassis' velocity along its heading, m/s."""
+        heading = self.heading()
+        return float(self.data.qvel[0] * math.cos(heading) + self.data.qvel[1] * math.sin(heading))
+
+    def yaw_rate(self) -> float:
+        """The chassis' angular velocity about the world's z axis, rad/s."""
+        return float(self.data.qvel[5])
+
     def read_sensors(self) -> list[float]:
         """What the board's sensors read, as plain floats, in :data:`SENSOR_ORDER`.
 

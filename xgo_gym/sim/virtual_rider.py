@@ -58,7 +58,13 @@ from xgo_gym.protocol.registers import (
     Access,
     RiderStatus,
 )
-from xgo_gym.sim.controller import BalanceController, ControllerGains, lqr_gains, wrap_angle
+from xgo_gym.sim.controller import (
+    BalanceController,
+    ControllerGains,
+    lqr_gains,
+    saturate_setpoints,
+    wrap_angle,
+)
 from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.sim.motions import (
     ACTION_MOTIONS,
@@ -82,6 +88,11 @@ LEG_SPEED = 10.5 * LEG_LEVER_ARM
 MOTOR_PEAK_TORQUE = 0.26
 #: Hub motor no-load speed, 400 rpm, rad/s.
 MOTOR_NO_LOAD_SPEED = 400.0 * 2.0 * math.pi / 60.0
+#: Hub motor drag with the driver off, N m s / rad: the board shorts the motor phases when it gives
+#: up (a fallen robot), and the back-EMF brakes a free wheel to rest with a time constant of
+#: 0.2 s (an estimate: 5 x the wheel's axial inertia of 3.4e-5 kg m^2 per second), from the top
+#: speed in about a second.
+MOTOR_OFF_DRAG = 5.0 * 3.4e-5
 #: Hub motor torque constant: 0.13 N m at the rated 0.94 A, N m / A.
 MOTOR_TORQUE_CONSTANT = 0.13 / 0.94
 #: Battery: 2S 18500, 1400 mAh, C.
@@ -537,6 +548,10 @@ class VirtualRider:
             self._balance(sensors, noise)
         elif mode is Mode.STANDING_UP:
             self._stand_up()
+        else:  # fallen: motors off, phases shorted
+            ctrl = self._ctrl
+            ctrl[self._left_motor] = -MOTOR_OFF_DRAG * sensors[12]
+            ctrl[self._right_motor] = -MOTOR_OFF_DRAG * sensors[13]
         mujoco.mj_step(self._model, self._data, SUBSTEPS)
         if self._data.time <= self.time:
             # MuJoCo resets the state (and its clock) when the accelerations blow up; a link
@@ -557,9 +572,9 @@ class VirtualRider:
         if self.mode is Mode.BALANCING and (abs(now.pitch) > FALL_ANGLE or abs(now.roll) > FALL_ANGLE):
             self.mode = Mode.FALLEN
         if self.mode is Mode.FALLEN:
-            # Motors off, legs retracted: what the real robot does when it falls or is lifted.
+            # Motors off (their phases shorted: see the fast loop), legs retracted: what the real
+            # robot does when it falls or is lifted.
             self._torque = 0.0
-            self.physics.set_wheel_torques(0.0, 0.0)
             self._command_legs(0.0, 0.0, period)
             return
         if self.mode is Mode.STANDING_UP:
@@ -582,7 +597,10 @@ class VirtualRider:
             if self.periodic_height_level:
                 phase = 2.0 * math.pi * elapsed / periodic_period(self.periodic_height_level)
                 height = 0.5 + PERIODIC_HEIGHT_AMPLITUDE * math.sin(phase)
-        self._speed_command, self._yaw_rate_command = speed, yaw_rate
+        max_rim_speed = self.gains.max_wheel_speed_fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
+        self._speed_command, self._yaw_rate_command = saturate_setpoints(
+            speed, yaw_rate, max_rim_speed, 0.5 * TRACK_WIDTH
+        )
 
         # Gains scheduled on the current leg extension (linear between the two designs).
         extension = 0.5 * (now.legs[0] + now.legs[1])

@@ -1,0 +1,192 @@
+"""The virtual Rider's fidelity figures, measured through the real client path in simulated time.
+
+Each function runs one scenario on a fresh board with the project's own client over a
+:class:`~xgo_gym.link.sim_link.SimLink` (every command encoded, parsed and decoded as for a real
+robot) and returns its figures. ``train/fidelity.py`` prints them all (the README quotes that
+output); ``tests/test_virtual_rider.py`` holds each to a bound of at most twice what is measured.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
+from xgo_gym.rider import FEEDBACK_PERIOD, Rider
+from xgo_gym.sim.model import TRACK_WIDTH, WHEEL_RADIUS
+from xgo_gym.sim.virtual_rider import MOTOR_NO_LOAD_SPEED, Mode, VirtualRider
+
+#: The seed of every scenario's sensor noise.
+SEED = 3
+
+
+def _board(scene: str = "flat", seed: int = SEED) -> tuple[VirtualRider, Rider]:
+    board = VirtualRider(scene, seed=seed)
+    rider = Rider(SimLink(board), speed_limit=MAX_SPEED, yaw_rate_limit=MAX_YAW_RATE)
+    rider.set_feedback(True)
+    return board, rider
+
+
+def _packets(rider: Rider, seconds: float) -> list:
+    packets = []
+    for _ in range(round(seconds / FEEDBACK_PERIOD)):
+        packet = rider.next_feedback()
+        if packet is None:
+            raise RuntimeError("the virtual board stopped streaming")
+        packets.append(packet)
+    return packets
+
+
+def standing(seconds: float = 10.0) -> dict[str, float]:
+    """Standing still: pitch RMS (deg) and drift from the start (m)."""
+    board, rider = _board()
+    pitch = np.array([p.pitch for p in _packets(rider, seconds)])
+    return {
+        "pitch_rms_deg": math.degrees(math.sqrt(float(np.mean(pitch**2)))),
+        "drift_m": math.hypot(*board.physics.position()[:2]),
+    }
+
+
+def speed_step(target: float = 0.5) -> dict[str, float]:
+    """A speed step from rest: time to 90 % of ``target`` (s), steady error over the last second."""
+    board, rider = _board()
+    _packets(rider, 1.0)
+    rider.set_speed(target)
+    speeds = []
+    for _ in range(round(4.0 / FEEDBACK_PERIOD)):
+        _packets(rider, FEEDBACK_PERIOD)
+        speeds.append(board.physics.forward_velocity())
+    reached = next(i for i, v in enumerate(speeds) if v >= 0.9 * target) * FEEDBACK_PERIOD
+    return {"rise_90_s": reached, "steady_error_m_s": abs(float(np.mean(speeds[-50:])) - target)}
+
+
+def yaw_tracking(rate: float = 90 * DEG) -> dict[str, float]:
+    """A yaw-rate set-point held 4 s: relative error of the true yaw rate over the last 2 s."""
+    board, rider = _board()
+    rider.set_yaw_rate(rate)
+    _packets(rider, 2.0)
+    gyro = np.mean([p.gyro_z for p in _packets(rider, 2.0)])
+    return {
+        "gyro_relative_error": abs(float(gyro) / rate - 1.0),
+        "true_relative_error": abs(board.physics.yaw_rate() / rate - 1.0),
+    }
+
+
+def height_span() -> dict[str, float]:
+    """Lowest -> highest -> lowest: the body's travel (m), the return error (m), any fall."""
+    board, rider = _board()
+    heights = []
+    fell = False
+    for target in (0.060, 0.120, 0.060):
+        rider.set_height(target)
+        fell |= any(p.status != 1 for p in _packets(rider, 1.5))
+        heights.append(board.physics.position()[2])
+    return {
+        "span_m": heights[1] - heights[0],
+        "return_error_m": abs(heights[2] - heights[0]),
+        "fell": float(fell),
+    }
+
+
+def push(impulse: float = 0.2) -> dict[str, float]:
+    """A horizontal push while standing: peak pitch (deg), pitch 3 s later (deg), any fall."""
+    board, rider = _board()
+    _packets(rider, 0.5)
+    board.physics.push(impulse)
+    packets = _packets(rider, 3.0)
+    return {
+        "peak_pitch_deg": math.degrees(max(abs(p.pitch) for p in packets)),
+        "final_pitch_deg": math.degrees(abs(packets[-1].pitch)),
+        "fell": float(any(p.status != 1 for p in packets)),
+    }
+
+
+def saturated_setpoints(speed: float, yaw_rate: float, fraction: float) -> tuple[float, float]:
+    """What the firmware tracks for a command: scaled until the faster wheel is within its limit."""
+    limit = fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
+    demand = abs(speed) + abs(yaw_rate) * 0.5 * TRACK_WIDTH
+    factor = min(1.0, limit / demand) if demand else 1.0
+    return speed * factor, yaw_rate * factor
+
+
+def command_at_the_limits(
+    speed: float, yaw_rate: float, height: float = 0.090, slope_deg: float = 0.0, payload: float = 0.0
+) -> dict[str, float]:
+    """A set-point held 4 s, then neutral 2 s: whether the robot fell, and the speed and yaw rate
+    it reached over the last 2 s of the command against the saturated set-points it tracks."""
+    board = VirtualRider("flat", seed=SEED)
+    if slope_deg or payload:
+        board.physics.set_slope(math.radians(slope_deg), heading=0.0)
+        board.physics.set_mass(scale=1.0, payload=payload, com_offset_x=0.0)
+        board.reset()
+    rider = Rider(SimLink(board), speed_limit=MAX_SPEED, yaw_rate_limit=MAX_YAW_RATE)
+    rider.set_feedback(True)
+    rider.set_height(height)
+    _packets(rider, 1.0)
+    rider.set_speed(speed)
+    rider.set_yaw_rate(yaw_rate)
+    speeds, rates, fell = [], [], False
+    for _ in range(round(4.0 / FEEDBACK_PERIOD)):
+        fell |= _packets(rider, FEEDBACK_PERIOD)[0].status != 1
+        speeds.append(board.physics.forward_velocity())
+        rates.append(board.physics.yaw_rate())
+    rider.stop()
+    fell |= any(p.status != 1 for p in _packets(rider, 2.0))
+    tracked = saturated_setpoints(speed, yaw_rate, board.gains.max_wheel_speed_fraction)
+    return {
+        "fell": float(fell),
+        "speed": float(np.mean(speeds[-100:])),
+        "yaw_rate": float(np.mean(rates[-100:])),
+        "tracked_speed": tracked[0],
+        "tracked_yaw_rate": tracked[1],
+    }
+
+
+def wheels_after_a_fall(impulse: float = 2.0) -> dict[str, float]:
+    """Knocked over: seconds from the fall until both wheels turn slower than 0.5 rad/s, and how
+    far the odometer moves in the 2 s after that (m)."""
+    board, rider = _board()
+    _packets(rider, 0.5)
+    board.physics.push(impulse)
+    fallen_at = rest_at = None
+    for _ in range(round(5.0 / FEEDBACK_PERIOD)):
+        packet = _packets(rider, FEEDBACK_PERIOD)[0]
+        if fallen_at is None and board.mode is Mode.FALLEN:
+            fallen_at = board.time
+        if fallen_at is not None and max(abs(packet.left_wheel_speed), abs(packet.right_wheel_speed)) < 0.5:
+            rest_at = board.time
+            break
+    if rest_at is None:
+        return {"fell": float(fallen_at is not None), "rest_after_s": math.inf, "odometer_creep_m": math.inf}
+    odometer = rider.latest_feedback.odometer
+    later = _packets(rider, 2.0)[-1]
+    return {
+        "fell": 1.0,
+        "rest_after_s": rest_at - fallen_at,
+        "odometer_creep_m": abs(later.odometer - odometer),
+        "gravity_error_m_s2": gravity_error(later),
+    }
+
+
+def gravity_error(packet) -> float:
+    """How far the accelerometer of a robot at rest is from gravity as its reported roll and pitch
+    put it (m/s^2): the attitude of a robot on its back or side must agree with its IMU."""
+    roll, pitch = packet.roll, packet.pitch
+    expected = 9.81 * np.array(
+        [-math.sin(pitch), math.sin(roll) * math.cos(pitch), math.cos(roll) * math.cos(pitch)]
+    )
+    return float(np.linalg.norm(np.array([packet.accel_x, packet.accel_y, packet.accel_z]) - expected))
+
+
+#: The corners and axes of the protocol's set-point range (m/s, rad/s).
+LIMIT_COMMANDS = tuple(
+    (v, w)
+    for v, w in (
+        (MAX_SPEED, MAX_YAW_RATE), (MAX_SPEED, -MAX_YAW_RATE), (-MAX_SPEED, MAX_YAW_RATE),
+        (-MAX_SPEED, -MAX_YAW_RATE), (MAX_SPEED, 0.0), (-MAX_SPEED, 0.0), (0.0, MAX_YAW_RATE),
+    )
+)  # fmt: skip
+#: The body heights (m, nominal scale) the limits are tried at.
+LIMIT_HEIGHTS = (0.060, 0.090, 0.120)
