@@ -676,7 +676,10 @@ class Rider:
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+    kind = type(value)
+    if kind is float or kind is int:  # the hot path: the env sends plain floats
+        return True
+    return isinstance(value, numbers.Real) and kind is not bool
 
 
 def _adjacent_groups(regs: list[Register]) -> list[list[Register]]:
