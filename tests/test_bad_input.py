@@ -162,3 +162,15 @@ def test_serve_refuses_a_zero_baud_rate():
 def test_a_task_file_that_is_a_directory_is_named_as_such(tmp_path):
     with pytest.raises(TaskFileError, match="is a directory"):
         load_task(tmp_path)
+
+
+def test_a_task_files_episode_length_is_obeyed(tmp_path):
+    env = gym.make(
+        "XGO/RiderBalance-v0",
+        task=str(task_file(tmp_path, "max_episode_steps = 1000", "max_episode_steps = 5")),
+    )
+    env.reset(seed=0)
+    for step in range(1, 6):
+        _, _, terminated, truncated, info = env.step(np.zeros(3, dtype=np.float32))
+        assert truncated == (step == 5) and not terminated
+    assert info["end_reason"] == "time limit"

@@ -94,11 +94,13 @@ def test_reward_terms_sum_exactly_to_the_reward(env_id):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_initial_state_is_randomized(env_id):
     env = gym.make(env_id)
-    starts = [env.reset(seed=seed) for seed in range(4)]
+    starts = [env.reset(seed=seed) for seed in range(16)]
     observations = [obs for obs, _ in starts]
-    headings = [info["x_position"] for _, info in starts]
-    assert len({obs.tobytes() for obs in observations}) == 4
-    assert len(set(headings)) == 4
+    headings = np.array([info["heading"] for _, info in starts])
+    assert len({obs.tobytes() for obs in observations}) == 16
+    # Uniform in [-pi, pi): 16 draws spread over more than half the circle, in both halves.
+    assert np.ptp(headings) > math.pi and (headings < 0).any() and (headings > 0).any()
+    assert np.all(np.abs(headings) <= math.pi)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

@@ -55,9 +55,10 @@ def test_vectors_computed_in_research_notes(frame, expected):
     assert frame == bytes.fromhex(expected)
 
 
-def test_frame_value_encodes_itself():
-    frame = Frame(FrameType.READ_REPLY, 0x01, b"\x64")
-    assert frame.encode() == encode_read_reply(0x01, b"\x64")
+def test_a_frame_value_encodes_to_the_seed_documents_reply_bytes():
+    # The vendor document's reply to a read of 12 servo angles at 0x50.
+    expected = bytes([0x55, 0x00, 0x14, 0x12, 0x50] + [0x80] * 12 + [0x89, 0x00, 0xAA])
+    assert Frame(FrameType.READ_REPLY, 0x50, b"\x80" * 12).encode() == expected
 
 
 def test_write_refuses_a_read_type():

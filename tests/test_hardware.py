@@ -20,6 +20,23 @@ ROOT = Path(__file__).resolve().parents[1]
 EVALUATE = str(ROOT / "train" / "evaluate.py")
 
 
+def wait_for_line(process: subprocess.Popen, text: str, deadline: float) -> str:
+    """Read the process's stdout until a line holds ``text``; fail after ``deadline`` s."""
+    import selectors
+
+    selector = selectors.DefaultSelector()
+    selector.register(process.stdout, selectors.EVENT_READ)
+    end = time.monotonic() + deadline
+    while time.monotonic() < end:
+        if selector.select(timeout=max(0.0, end - time.monotonic())):
+            line = process.stdout.readline()
+            if text in line:
+                return line
+            if not line and process.poll() is not None:
+                break
+    raise AssertionError(f"no line with {text!r} within {deadline} s (exit code {process.poll()})")
+
+
 def hardware_run(device: str, out: Path, episodes: int, steps: int, *extra: str) -> list[str]:
     """The command line of a confirmed hardware evaluation against ``device``."""
     return [
@@ -138,7 +155,8 @@ def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
             stderr=subprocess.PIPE,
             text=True,
         )
-        time.sleep(4.0)
+        wait_for_line(process, "preflight:", deadline=30)
+        time.sleep(1.0)  # about 50 steps of driving: the run is under way
         process.send_signal(signal.SIGINT)
         out, err = process.communicate(timeout=30)
         assert process.returncode == 130, err

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from xgo_gym.protocol.frames import MAX_FRAME_LENGTH, Frame, encode_frame
+from xgo_gym.protocol.frames import MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, Frame, encode_frame
 from xgo_gym.protocol.parser import FrameParser
 
 A = encode_frame(0x00, 0x30, b"\xff")
@@ -218,3 +218,10 @@ def test_frames_behind_broken_frames_are_recovered(pieces, trailing_garbage, spl
     spurious = [g for g in got if g not in sent]
     if not spurious:
         assert got == sent
+        return
+    # A never-sent frame overlaps the good frames it cost: those that came back did so in order,
+    # and each spurious frame (at most 128 bytes) can have swallowed at most that many bytes' worth.
+    recovered = iter(sent)
+    assert all(any(g == s for s in recovered) for g in got if g in sent)
+    lost = len(sent) - sum(1 for g in got if g in sent)
+    assert lost <= len(spurious) * (MAX_FRAME_LENGTH // MIN_FRAME_LENGTH + 1)

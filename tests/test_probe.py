@@ -254,5 +254,5 @@ def test_a_whole_episode_on_a_stream_less_robot_with_its_probed_profile(tmp_path
                 break
         env.close()
     assert env.unwrapped.feedback_source == "polled"
-    assert steps == 1000 and not terminated and info.get("end_reason") is None
+    assert steps == 1000 and not terminated and info["end_reason"] == "time limit"
     assert stale <= 10  # measured 0 here; a loaded machine may miss a deadline now and then

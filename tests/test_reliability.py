@@ -288,7 +288,7 @@ def test_a_port_vanishing_mid_hardware_run_is_reported_and_the_recording_kept(tm
     import signal
     import time
 
-    from test_hardware import hardware_run
+    from test_hardware import hardware_run, wait_for_line
     from test_serve import served
 
     from xgo_gym.hardware import load_recording
@@ -300,7 +300,8 @@ def test_a_port_vanishing_mid_hardware_run_is_reported_and_the_recording_kept(tm
             stderr=subprocess.PIPE,
             text=True,
         )
-        time.sleep(3.0)
+        wait_for_line(process, "preflight:", deadline=30)
+        time.sleep(1.0)  # about 50 steps: the episode is under way
         server.send_signal(signal.SIGINT)  # the "USB adapter" goes away
         server.wait(timeout=10)
         out, err = process.communicate(timeout=60)

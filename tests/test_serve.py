@@ -34,24 +34,42 @@ def served(*args: str):
         process.stderr.close()
 
 
+def until(rider: Rider, condition, deadline: float):
+    """Stream feedback until ``condition(feedback)`` holds; fail after ``deadline`` s."""
+    end = time.monotonic() + deadline
+    while time.monotonic() < end:
+        feedback = rider.next_feedback(timeout=0.5)
+        if feedback is not None and condition(feedback):
+            return feedback
+    raise AssertionError(f"the condition did not hold within {deadline} s (last: {rider.latest_feedback})")
+
+
+def poll_until(read, condition, deadline: float):
+    """Call ``read()`` until ``condition(value)`` holds; fail after ``deadline`` s."""
+    end = time.monotonic() + deadline
+    while time.monotonic() < end:
+        value = read()
+        if condition(value):
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"the condition did not hold within {deadline} s (last value {value!r})")
+
+
 def test_plain_client_writes_setpoints_and_reads_attitude():
     with served("--seed", "4") as (device, _):
         with Rider.open(device) as rider:
             assert rider.read_firmware().startswith("R")
             rider.set_feedback(True)
             rider.set_speed(0.3)
-            time.sleep(1.0)
+            feedback = until(rider, lambda fb: fb.odometer > 0.1, deadline=5.0)  # it drives off
+            assert feedback.status == 1
             roll, pitch, yaw = rider.read_attitude()
             assert abs(roll) < 5 * DEG and abs(pitch) < 15 * DEG
-            feedback = rider.next_feedback(timeout=0.5)
-            assert feedback is not None and feedback.status == 1
-            assert feedback.odometer > 0.1  # it drove off in real time
+            assert abs(feedback.left_wheel_speed) > 5.0  # 0.3 m/s on 27.5 mm wheels is 11 rad/s
         # The context manager's exit sent neutral: a new client finds it slowing to a stop.
         with Rider.open(device) as rider:
             rider.set_feedback(True)
-            time.sleep(1.5)
-            feedback = rider.next_feedback(timeout=0.5)
-            assert abs(feedback.left_wheel_speed) < 2.0
+            until(rider, lambda fb: abs(fb.left_wheel_speed) < 2.0, deadline=5.0)
 
 
 def test_sigterm_stops_the_server_cleanly():
@@ -76,11 +94,12 @@ def test_the_vendors_xgolib_drives_the_simulator():
             assert robot.read_firmware() == "R-SIM-1.0"
             assert robot.rider_read_battery() == 95
             robot.rider_move_x(0.5)  # TYPE 0x01 write, as the vendor library sends it
-            time.sleep(1.0)
-            assert robot.rider_read_pitch() != 0
+            # Accelerating, a balancing robot leans forward (degrees, positive forward).
+            poll_until(robot.rider_read_pitch, lambda pitch: pitch > 2.0, deadline=3.0)
             robot.rider_move_x(0)  # encodes as 0x7F: the firmware's deadband stops the robot
-            robot.rider_turn(90)
-            time.sleep(1.0)
+            start = robot.rider_read_yaw()
+            robot.rider_turn(90)  # deg/s, left
+            poll_until(robot.rider_read_yaw, lambda yaw: (yaw - start + 180) % 360 - 180 > 30, deadline=3.0)
             roll = robot.rider_read_roll()
             assert abs(roll) < 5
         finally:

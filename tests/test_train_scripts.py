@@ -122,8 +122,12 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
         str(out),
         cwd=tmp_path,
     )
-    assert "| nominal | fell |" in result.stdout and "beats the baseline" in result.stdout
+    assert "| nominal | fell |" in result.stdout
     data = json.loads((out / "results.json").read_text())
+    # The printed verdict is the one the saved intervals give, whatever it is.
+    found = evaluate.wins(data, "tiny", "baseline")
+    verdict = ", ".join(f"{metric} ({family})" for family, metric in found) if found else "nothing"
+    assert f"tiny beats the baseline, with non-overlapping 95 % intervals, on: {verdict}" in result.stdout
     assert set(data["summary"]["pushes"]) == {"baseline", "tiny"}
     assert len(data["episodes"]["nominal"]["tiny"]) == 2
     assert (out / "report.md").read_text().startswith("Suite v1")

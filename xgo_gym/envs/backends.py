@@ -220,6 +220,7 @@ class SimBackend:
             "z_position": float(data.qpos[2]),
             "forward_velocity": vx * math.cos(heading) + vy * math.sin(heading),
             "forward_displacement": (x - x0) * math.cos(heading0) + (y - y0) * math.sin(heading0),
+            "heading": heading,
             "yaw_rate": float(data.qvel[5]),
             "sim_time": float(data.time),
         }

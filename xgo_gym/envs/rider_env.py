@@ -24,6 +24,7 @@ from xgo_gym.sim.model import WHEEL_RADIUS
 #: Why an episode ended, as ``info["end_reason"]`` says it.
 END_FALLEN = "fallen"
 END_TILT = "tilt limit"
+END_TIME_LIMIT = "time limit"
 
 
 def _limit(action: float, previous: float, max_change: float) -> float:
@@ -124,9 +125,11 @@ class RiderEnv(gym.Env):
     ## Episode End
 
     Terminated when the board reports a fall (status 0x00) or |pitch| or |roll| exceeds
-    `termination.max_tilt` (0.6 rad). Truncated by `TimeLimit` after `max_episode_steps` (1000 =
-    20 s), or after `max_missing_packets` consecutive steps without feedback (then
-    `info["end_reason"]` says so). A termination and a loss of feedback both send neutral
+    `termination.max_tilt` (0.6 rad). Truncated after the task file's `max_episode_steps` (1000 =
+    20 s; the env itself enforces it, so a `task=` file with a shorter episode is obeyed, and
+    `gym.make(..., max_episode_steps=N)` can shorten an episode but not lengthen it past the task
+    file's), or after `max_missing_packets` consecutive steps without feedback (`info["end_reason"]`
+    says which). A termination and a loss of feedback both send neutral
     set-points.
 
     ## Arguments
@@ -239,6 +242,7 @@ class RiderEnv(gym.Env):
         self._command = (0.0, 0.0)
         self._command_steps_left = 0
         self._missing = 0
+        self._elapsed_steps = 0
         self._odometer_origin = 0.0
 
     def _check_observable(self, source: str) -> None:
@@ -322,6 +326,7 @@ class RiderEnv(gym.Env):
         self._previous_action = (0.0, 0.0, 0.0)
         self._send_action(self._previous_action)
         self._missing = 0
+        self._elapsed_steps = 0
         self._sample_command()
         if feedback is None:
             raise FeedbackError(
@@ -436,6 +441,7 @@ class RiderEnv(gym.Env):
         tilt = max(abs(feedback.pitch), abs(feedback.roll))
         terminated = bool(feedback.fallen or tilt > self.task.max_tilt)
         truncated = False
+        self._elapsed_steps += 1
         if self._missing > self.max_missing_packets:
             self._stop()
             truncated = True
@@ -443,6 +449,11 @@ class RiderEnv(gym.Env):
         elif terminated:
             self._stop()  # a robot that has fallen or tilted too far gets no more speed
             info["end_reason"] = END_FALLEN if feedback.fallen else END_TILT
+        elif self._elapsed_steps >= self.task.max_episode_steps:
+            # The task file's own limit: a task= file with a shorter episode than its id's is kept
+            # (gym.make's TimeLimit, from the registration, can only cut an episode shorter).
+            truncated = True
+            info["end_reason"] = END_TIME_LIMIT
         return terminated, truncated
 
     def _fill_info(self, info, feedback, inputs, applied, stale, truncated, pushed) -> None:
