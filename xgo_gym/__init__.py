@@ -5,16 +5,29 @@ Layers, from the wire up (each imports only those below it):
 * :mod:`xgo_gym.protocol` -- frames, parser, register map, codecs, feedback layout (no I/O).
 * :mod:`xgo_gym.link` -- byte links: a serial port, or the in-process virtual Rider.
 * :mod:`xgo_gym.rider` -- the client: set-points and reads in SI units, safe stop.
+
+Every exception the project raises on purpose is in :mod:`xgo_gym.errors` and exported here.
 """
 
 from xgo_gym.errors import (
+    ActionError,
+    FeedbackError,
+    FeedbackFallbackWarning,
+    LinkClosedError,
     LinkDisconnectedError,
     LinkError,
+    PolicyFileError,
     PortBusyError,
     PortNotFoundError,
+    PreflightError,
+    ProbeError,
+    ProfileError,
     ProtocolError,
     ReadTimeoutError,
     RegisterError,
+    RobotNotReadyError,
+    SimulationError,
+    TaskFileError,
     XgoError,
 )
 
@@ -24,13 +37,24 @@ from xgo_gym.envs import ENV_IDS  # noqa: E402 - registers the environments with
 
 __all__ = [
     "ENV_IDS",
+    "ActionError",
+    "FeedbackError",
+    "FeedbackFallbackWarning",
+    "LinkClosedError",
     "LinkDisconnectedError",
     "LinkError",
+    "PolicyFileError",
     "PortBusyError",
     "PortNotFoundError",
+    "PreflightError",
+    "ProbeError",
+    "ProfileError",
     "ProtocolError",
     "ReadTimeoutError",
     "RegisterError",
+    "RobotNotReadyError",
+    "SimulationError",
+    "TaskFileError",
     "XgoError",
     "__version__",
 ]

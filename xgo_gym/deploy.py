@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from xgo_gym.errors import XgoError
+from xgo_gym.errors import PolicyFileError
 from xgo_gym.files import read_user_file
 
 FORMAT = "xgo_gym.mlp_policy/1"
@@ -26,10 +26,6 @@ _ACTIVATIONS = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, 0.0),
 }
-
-
-class PolicyFileError(XgoError, ValueError):
-    """A policy file is missing, corrupt, or not an exported xgo_gym policy."""
 
 
 class ExportedPolicy:

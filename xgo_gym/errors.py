@@ -57,3 +57,27 @@ class LinkClosedError(LinkError):
 
 class ReadTimeoutError(XgoError, TimeoutError):
     """The robot did not answer a read request in time, after every retry."""
+
+
+class TaskFileError(XgoError, ValueError):
+    """A task file is missing, is not valid TOML, or breaks the schema."""
+
+
+class RobotNotReadyError(XgoError):
+    """The real robot did not report the balancing state in time."""
+
+
+class PolicyFileError(XgoError, ValueError):
+    """A policy file is missing, corrupt, or not an exported xgo_gym policy."""
+
+
+class ProbeError(XgoError):
+    """The probe could not run (nothing answers, the robot is not balancing, it fell, ...)."""
+
+
+class PreflightError(XgoError):
+    """The robot is not in a state to run a policy on."""
+
+
+class FeedbackFallbackWarning(UserWarning):
+    """``feedback="auto"`` found no usable stream and fell back to polling (the message says why)."""

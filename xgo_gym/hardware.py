@@ -23,13 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from xgo_gym.errors import XgoError
+from xgo_gym.errors import PreflightError, XgoError
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
-
-
-class PreflightError(XgoError):
-    """The robot is not in a state to run a policy on."""
 
 
 def preflight(rider: Rider, min_battery: int = 30) -> dict[str, Any]:

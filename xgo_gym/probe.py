@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from xgo_gym.errors import ReadTimeoutError, XgoError
+from xgo_gym.errors import ProbeError, ReadTimeoutError, XgoError
 from xgo_gym.protocol.feedback import FeedbackLayout, LayoutField
 from xgo_gym.protocol.frames import OVERHEAD, Frame
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
@@ -142,10 +142,6 @@ FIELD_UNITS: dict[str, dict[str, float]] = {
 
 #: Candidate encodings of one stream field: struct character and size.
 _TYPES = (("B", 1), ("b", 1), ("h", 2), ("H", 2), ("i", 4), ("I", 4), ("f", 4))
-
-
-class ProbeError(XgoError):
-    """The probe could not run (nothing answers, the robot is not balancing, it fell, ...)."""
 
 
 # ---------------------------------------------------------------- recording

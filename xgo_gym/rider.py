@@ -28,7 +28,14 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.counters import Counters
-from xgo_gym.errors import FeedbackError, LinkError, ProtocolError, ReadTimeoutError, RegisterError
+from xgo_gym.errors import (
+    FeedbackError,
+    FeedbackFallbackWarning,
+    LinkError,
+    ProtocolError,
+    ReadTimeoutError,
+    RegisterError,
+)
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
 from xgo_gym.protocol.feedback import (
     DOCUMENTED_FIELDS,
@@ -70,10 +77,6 @@ FIRMWARE_UPDATE_ACK = 0x55
 FEEDBACK_SOURCES = ("stream", "polled", "auto")
 #: How long ``auto`` (and a stream start) waits for frames that match the profile's layout, s.
 STREAM_DETECT_TIME = 0.3
-
-
-class FeedbackFallbackWarning(UserWarning):
-    """``feedback="auto"`` found no usable stream and fell back to polling (the message says why)."""
 
 
 @dataclass

@@ -14,7 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from xgo_gym.errors import XgoError
+from xgo_gym.errors import RobotNotReadyError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.link.faults import FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
@@ -25,10 +25,6 @@ from xgo_gym.sim import SCENES
 from xgo_gym.sim.virtual_rider import DEFAULT_SENSOR_NOISE, SensorNoise, VirtualRider
 
 DEG = math.pi / 180.0
-
-
-class RobotNotReadyError(XgoError):
-    """The real robot did not report the balancing state in time."""
 
 
 class Backend(Protocol):

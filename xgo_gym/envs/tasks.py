@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.envs.observations import OBSERVATION_SETS
-from xgo_gym.errors import XgoError
+from xgo_gym.errors import TaskFileError
 from xgo_gym.files import read_user_file
 from xgo_gym.protocol.registers import HEIGHT_RANGE, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.sim import SCENES
@@ -50,10 +50,6 @@ if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
-
-
-class TaskFileError(XgoError, ValueError):
-    """A task file is missing, is not valid TOML, or breaks the schema."""
 
 
 #: Each randomization entry and the physically meaningful bounds of its values (units as in the
