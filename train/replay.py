@@ -23,7 +23,7 @@ import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.errors import XgoError
 from xgo_gym.hardware import load_recording
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
-from xgo_gym.sim.model import WHEEL_RADIUS
+from xgo_gym.sim.model import rolled
 
 
 def simulate(env_id: str, actions: np.ndarray, seed: int, env_kwargs: dict) -> dict[str, np.ndarray]:
@@ -47,9 +47,7 @@ def recorded_motion(recording: dict, profile: RobotProfile) -> dict[str, np.ndar
     packets = [profile.decode_feedback(raw) for raw in recording["raw_frames"]]
     pitch = np.array([p.pitch for p in packets])
     odometer = np.array([p.odometer for p in packets])
-    speed = np.array(
-        [WHEEL_RADIUS * (0.5 * (p.left_wheel_speed + p.right_wheel_speed) + p.gyro_y) for p in packets]
-    )
+    speed = np.array([rolled(p.left_wheel_speed, p.right_wheel_speed, p.gyro_y) for p in packets])
     finite = odometer[np.isfinite(odometer)]
     origin = finite[0] if finite.size else 0.0
     return {"pitch (deg)": np.degrees(pitch), "odometer (m)": odometer - origin, "speed (m/s)": speed}

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.errors import ProbeError, ReadTimeoutError, XgoError
+from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import FeedbackLayout, LayoutField
 from xgo_gym.protocol.frames import OVERHEAD, Frame
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
@@ -99,11 +100,11 @@ class Motion:
 RAMP_STEP = 0.02
 
 MOTIONS: tuple[Motion, ...] = (
-    Motion("turn", "yaw_rate", 0x80 + YAW_RATE_LSB),
-    Motion("roll", "roll", 0x80 + ROLL_LSB, ramp=True),
+    Motion("turn", "yaw_rate", NEUTRAL_BYTE + YAW_RATE_LSB),
+    Motion("roll", "roll", NEUTRAL_BYTE + ROLL_LSB, ramp=True),
     Motion("height", "height", HIGH_BYTE),
-    Motion("forward", "speed", 0x80 + SPEED_LSB),
-    Motion("backward", "speed", 0x80 - SPEED_LSB),
+    Motion("forward", "speed", NEUTRAL_BYTE + SPEED_LSB),
+    Motion("backward", "speed", NEUTRAL_BYTE - SPEED_LSB),
 )
 
 #: What the probe polls during the motions: every documented sensor register (0x01-0x02 and
@@ -115,7 +116,7 @@ POLLED = ("battery", "status", "roll_angle", "pitch_angle", "yaw_angle", "imu",
 
 #: What the wheels and legs are checked against (the model's own numbers; a real Rider's are
 #: estimates, hence the looser tolerance of those fields).
-from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS  # noqa: E402
+from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled  # noqa: E402
 from xgo_gym.sim.virtual_rider import LEG_LEVER_ARM  # noqa: E402
 
 #: Relative tolerances within which a fitted scale snaps to a round unit.
@@ -166,7 +167,7 @@ def _send(rider: Rider, recording: ProbeRecording, register: str, byte: int) -> 
 def neutral(rider: Rider) -> None:
     """Speed, yaw rate, height and roll back to their neutral bytes."""
     for name in ("speed", "yaw_rate", "height", "roll"):
-        rider.write_raw(BY_NAME[name].address, b"\x80")
+        rider.write_raw(BY_NAME[name].address, bytes((NEUTRAL_BYTE,)))
 
 
 def _record_for(rider: Rider, recording: ProbeRecording, duration: float, names=POLLED) -> None:
@@ -209,15 +210,15 @@ def run_motions(rider: Rider, recording: ProbeRecording, stream_on: bool) -> Non
         for motion in MOTIONS:
             start = rider.link.clock()
             if motion.ramp:
-                _ramp(rider, recording, motion, 0x80, motion.byte, HOLD)
+                _ramp(rider, recording, motion, NEUTRAL_BYTE, motion.byte, HOLD)
             else:
                 _send(rider, recording, motion.register, motion.byte)
                 _record_for(rider, recording, HOLD)
             middle = rider.link.clock()
             if motion.ramp:
-                _ramp(rider, recording, motion, motion.byte, 0x80, SETTLE)
+                _ramp(rider, recording, motion, motion.byte, NEUTRAL_BYTE, SETTLE)
             else:
-                _send(rider, recording, motion.register, 0x80)
+                _send(rider, recording, motion.register, NEUTRAL_BYTE)
                 _record_for(rider, recording, SETTLE)
             recording.phases.append((motion.name, start, middle))
             recording.phases.append((motion.name + " settle", middle, rider.link.clock()))
@@ -454,7 +455,7 @@ def infer_signs(polled: _Polled, recording: ProbeRecording, imu: dict[str, Item]
     items["yaw_rate_sign"] = Item(
         1 if rate > 0 else -1,
         "high" if abs(rate) > 10 * spread else "low",
-        f"byte 0x{0x80 + YAW_RATE_LSB:02X} on 0x32 turned the robot at {rate:+.4g} wire units about the IMU's "
+        f"byte 0x{NEUTRAL_BYTE + YAW_RATE_LSB:02X} on 0x32 turned the robot at {rate:+.4g} wire units about the IMU's "
         f"up axis (z {'up' if up > 0 else 'down'}; noise at rest {spread:.2g})",
     )
     votes = []
@@ -468,8 +469,8 @@ def infer_signs(polled: _Polled, recording: ProbeRecording, imu: dict[str, Item]
     items["speed_sign"] = Item(
         1 if lean > 0 else -1,
         "high" if agree else "low",
-        f"a balancing robot leans into its acceleration: in the first 0.4 s after byte 0x{0x80 + SPEED_LSB:02X} "
-        f"(and 0x{0x80 - SPEED_LSB:02X}, negated) on 0x30 the gyro y integrated to {votes[0]:+.3g} and "
+        f"a balancing robot leans into its acceleration: in the first 0.4 s after byte 0x{NEUTRAL_BYTE + SPEED_LSB:02X} "
+        f"(and 0x{NEUTRAL_BYTE - SPEED_LSB:02X}, negated) on 0x30 the gyro y integrated to {votes[0]:+.3g} and "
         f"{votes[1]:+.3g} wire units (positive: leaning toward +x)" + ("" if agree else "; the two disagree"),
     )
     return items
@@ -907,9 +908,10 @@ class StreamInference:
     def _odometer(self, candidates: list[_Candidate], wheels: list[_Assignment]) -> _Assignment | None:
         # Distance rolled: the wheels' mean speed plus the body's pitch rate, integrated, times the radius.
         left, right = wheels
-        speed = WHEEL_RADIUS * (
-            0.5 * (left.candidate.values * left.scale + right.candidate.values * right.scale)
-            + np.interp(self.t, self.polled.t, self.gyro[:, 1])
+        speed = rolled(
+            left.candidate.values * left.scale,
+            right.candidate.values * right.scale,
+            np.interp(self.t, self.polled.t, self.gyro[:, 1]),
         )
         distance = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(self.t))])
         scored = []

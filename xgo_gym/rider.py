@@ -37,6 +37,7 @@ from xgo_gym.errors import (
     RegisterError,
 )
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
+from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import (
     DOCUMENTED_FIELDS,
     POLLED_REGISTERS,
@@ -73,6 +74,7 @@ SPEED_LIMIT = 1.0
 YAW_RATE_LIMIT = math.pi
 #: Payload byte with which the board acknowledges entering firmware-update mode.
 FIRMWARE_UPDATE_ACK = 0x55
+_NEUTRAL = bytes((NEUTRAL_BYTE,))
 #: Where feedback comes from: the 0x08 stream, polled documented registers, or whichever works.
 FEEDBACK_SOURCES = ("stream", "polled", "auto")
 #: How long ``auto`` (and a stream start) waits for frames that match the profile's layout, s.
@@ -248,8 +250,8 @@ class Rider:
 
     def stop(self) -> None:
         """Neutral speed and yaw rate: the robot stands still, balancing."""
-        self.write_raw(BY_NAME["speed"].address, b"\x80")
-        self.write_raw(BY_NAME["yaw_rate"].address, b"\x80")
+        self.write_raw(BY_NAME["speed"].address, _NEUTRAL)
+        self.write_raw(BY_NAME["yaw_rate"].address, _NEUTRAL)
 
     def action(self, action_id: int) -> None:
         """Run a built-in action: 1-6, or 255 for the default posture."""

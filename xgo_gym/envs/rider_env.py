@@ -19,7 +19,7 @@ from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.rider import FEEDBACK_PERIOD, FEEDBACK_SOURCES
-from xgo_gym.sim.model import WHEEL_RADIUS
+from xgo_gym.sim.model import rolled
 
 #: Why an episode ended, as ``info["end_reason"]`` says it.
 END_FALLEN = "fallen"
@@ -504,7 +504,7 @@ class RiderEnv(gym.Env):
     def _reward_inputs(self, fb: Feedback, action, previous) -> RewardInputs:
         tilt = max(abs(fb.pitch), abs(fb.roll))
         sigma = self.task.upright_gate_sigma
-        speed = WHEEL_RADIUS * (0.5 * (fb.left_wheel_speed + fb.right_wheel_speed) + fb.gyro_y)
+        speed = rolled(fb.left_wheel_speed, fb.right_wheel_speed, fb.gyro_y)
         odometer = fb.odometer - self._odometer_origin
         if speed != speed or odometer != odometer:
             # A source without wheels or odometer (polled feedback): the simulator's truth stands

@@ -169,7 +169,7 @@ class FeedbackLayout:
     @property
     def frame_size(self) -> int:
         """Bytes of one whole feedback frame on the wire."""
-        return self._struct.size + 8
+        return self._struct.size + OVERHEAD
 
     def matches(self, frame_type: int, addr: int, payload: bytes) -> bool:
         """Whether a frame is a feedback frame of this layout."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from xgo_gym.counters import Counters
-from xgo_gym.protocol.frames import HEADER, MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, Frame, checksum
+from xgo_gym.protocol.frames import HEADER, MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, TAIL, Frame, checksum
 
 
 @dataclass(slots=True)
@@ -69,46 +69,28 @@ class FrameParser:
         counters = self.counters
         counters.bytes_fed += len(data)
         buf = self._buffer
-        size = len(data)
-        if (
-            not buf
-            and size >= MIN_FRAME_LENGTH
-            and data[2] == size
-            and data[0] == 0x55
-            and data[1] == 0x00
-            and data[-2] == 0x00
-            and data[-1] == 0xAA
-            and size <= self.max_frame_length
-        ):
+        max_length = self.max_frame_length
+        if not buf and len(data) >= MIN_FRAME_LENGTH and data[2] == len(data):
             # The common case, one whole frame per read: the same checks, without the search.
-            payload = bytes(data[5:-3])
-            if data[-3] == checksum(size, data[3], data[4], payload):
+            if data[:2] == HEADER and frame_defect(data, 0, len(data), max_length) is None:
                 counters.frames_ok += 1
-                return [Frame(data[3], data[4], payload)]
+                return [Frame(data[3], data[4], bytes(data[5:-3]))]
         buf += data
         frames: list[Frame] = []
         start = 0  # consumed prefix, deleted once at the end: one memmove per call
         end = len(buf)
-        max_length = self.max_frame_length
         while True:
             found = buf.find(HEADER, start)
             if found < 0:
-                # Keep a trailing 0x55: it may be the first half of a header.
-                keep_from = end - 1 if end > start and buf[end - 1] == 0x55 else end
+                # Keep a trailing first header byte: it may be the first half of a header.
+                keep_from = end - 1 if end > start and buf[end - 1] == HEADER[0] else end
                 counters.bytes_discarded += keep_from - start
                 start = keep_from
                 break
             counters.bytes_discarded += found - start
             start = found
-            if end - start < 3:
-                break
-            length = buf[start + 2]
-            if length < MIN_FRAME_LENGTH or length > max_length:
-                counters.bad_length += 1
-                counters.bytes_discarded += 1
-                start += 1
-                continue
-            if end - start < length:
+            defect = frame_defect(buf, start, end, max_length)
+            if defect is INCOMPLETE:
                 # A frame cut short on the line would hold every frame behind it until LEN bytes
                 # have arrived. If a complete valid frame already starts inside it, the cut
                 # frame is the garbage: skip to that frame now.
@@ -119,21 +101,13 @@ class FrameParser:
                 counters.bytes_discarded += later - start
                 start = later
                 continue
-            stop = start + length
-            if buf[stop - 2] != 0x00 or buf[stop - 1] != 0xAA:
-                counters.bad_tail += 1
+            if defect is not None:  # drop one byte and hunt for the next header
+                setattr(counters, defect, getattr(counters, defect) + 1)
                 counters.bytes_discarded += 1
                 start += 1
                 continue
-            frame_type = buf[start + 3]
-            addr = buf[start + 4]
-            payload = bytes(buf[start + 5 : stop - 3])
-            if buf[stop - 3] != checksum(length, frame_type, addr, payload):
-                counters.bad_checksum += 1
-                counters.bytes_discarded += 1
-                start += 1
-                continue
-            frames.append(Frame(frame_type, addr, payload))
+            stop = start + buf[start + 2]
+            frames.append(Frame(buf[start + 3], buf[start + 4], bytes(buf[start + 5 : stop - 3])))
             counters.frames_ok += 1
             start = stop
         del buf[:start]
@@ -143,17 +117,31 @@ class FrameParser:
         """Index of the first complete, valid frame in ``buffer[start:end]``, or -1."""
         buf = self._buffer
         while (start := buf.find(HEADER, start, end)) >= 0:
-            if end - start >= 3:
-                length = buf[start + 2]
-                stop = start + length
-                if (
-                    MIN_FRAME_LENGTH <= length <= self.max_frame_length
-                    and stop <= end
-                    and buf[stop - 2] == 0x00
-                    and buf[stop - 1] == 0xAA
-                    and buf[stop - 3]
-                    == checksum(length, buf[start + 3], buf[start + 4], buf[start + 5 : stop - 3])
-                ):
-                    return start
+            if frame_defect(buf, start, end, self.max_frame_length) is None:
+                return start
             start += 1
         return -1
+
+
+#: :func:`frame_defect`'s answer for a frame whose LEN bytes have not all arrived yet.
+INCOMPLETE = "incomplete"
+
+
+def frame_defect(buf, start: int, end: int, max_length: int = MAX_FRAME_LENGTH) -> str | None:
+    """What is wrong with the frame whose header starts at ``buf[start]`` (``buf[:end]`` received):
+    ``None`` for a valid frame, :data:`INCOMPLETE` if it is not all there yet, else the name of
+    the counter of its defect (``"bad_length"``, ``"bad_tail"``, ``"bad_checksum"``). The one
+    definition of a valid frame."""
+    if end - start < 3:
+        return INCOMPLETE
+    length = buf[start + 2]
+    if length < MIN_FRAME_LENGTH or length > max_length:
+        return "bad_length"
+    stop = start + length
+    if stop > end:
+        return INCOMPLETE
+    if buf[stop - 2 : stop] != TAIL:
+        return "bad_tail"
+    if buf[stop - 3] != checksum(length, buf[start + 3], buf[start + 4], buf[start + 5 : stop - 3]):
+        return "bad_checksum"
+    return None

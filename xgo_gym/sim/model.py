@@ -17,6 +17,15 @@ from xgo_gym.sim import SCENES
 
 #: Wheel radius, m (55 mm wheels: an estimate, the diameter is not published).
 WHEEL_RADIUS = 0.0275
+
+
+def rolled(left: float, right: float, body: float) -> float:
+    """How far (or how fast) the robot has rolled, as its encoders and IMU measure it: the wheels'
+    mean angle relative to the legs plus the body's pitch (or their rates), times the radius, m
+    (or m/s). The wheels turn relative to the legs, which pitch with the body."""
+    return WHEEL_RADIUS * (0.5 * (left + right) + body)
+
+
 #: Lateral distance between the wheel centres, m.
 TRACK_WIDTH = 0.098
 #: Leg extension range, m: 0 is the lowest body (116 mm tall), 0.042 the highest (158 mm).

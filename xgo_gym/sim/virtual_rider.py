@@ -65,7 +65,7 @@ from xgo_gym.sim.controller import (
     saturate_setpoints,
     wrap_angle,
 )
-from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
+from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled
 from xgo_gym.sim.motions import (
     ACTION_MOTIONS,
     PERFORMANCE_CYCLES,
@@ -504,7 +504,7 @@ class VirtualRider:
             imu=(ax + n[3], ay + n[4], az + n[5], gx + n[0], gy + n[1], gz + n[2]),
             wheels=(wl, wr, vl, vr),
             legs=(legl, legr),
-            position=WHEEL_RADIUS * (0.5 * (wl + wr) + pitch),
+            position=rolled(wl, wr, pitch),
         )
 
     def _attitude(self) -> tuple[float, float, float]:
@@ -630,8 +630,8 @@ class VirtualRider:
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         gy += n[1]
         torque, difference = self.controller.step(
-            WHEEL_RADIUS * (0.5 * (wl + wr) + pitch),
-            WHEEL_RADIUS * (0.5 * (vl + vr) + gy),
+            rolled(wl, wr, pitch),
+            rolled(vl, vr, gy),
             pitch,
             gy,
             yaw,
