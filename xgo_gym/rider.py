@@ -60,6 +60,7 @@ from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEFAULT_POSTURE,
+    FIRMWARE_UPDATE_ACK,
     LED_ADDRESSES,
     MAX_SPEED,
     MAX_YAW_RATE,
@@ -72,8 +73,6 @@ FEEDBACK_PERIOD = 0.02
 #: Default safety caps of the client, below the protocol's 1.5 m/s and 360 deg/s.
 SPEED_LIMIT = 1.0
 YAW_RATE_LIMIT = math.pi
-#: Payload byte with which the board acknowledges entering firmware-update mode.
-FIRMWARE_UPDATE_ACK = 0x55
 _NEUTRAL = bytes((NEUTRAL_BYTE,))
 #: Where feedback comes from: the 0x08 stream, polled documented registers, or whichever works.
 FEEDBACK_SOURCES = ("stream", "polled", "auto")

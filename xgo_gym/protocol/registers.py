@@ -73,6 +73,8 @@ ACTIONS = {
     255: "default posture (also stands a fallen robot up)",
 }
 DEFAULT_POSTURE = 255
+#: Payload byte with which the board acknowledges entering firmware-update mode (0x05 = 1).
+FIRMWARE_UPDATE_ACK = 0x55
 
 
 class Access(Enum):

@@ -53,6 +53,7 @@ from xgo_gym.protocol.registers import (
     BY_NAME,
     DEFAULT_POSTURE,
     DEG,
+    FIRMWARE_UPDATE_ACK,
     HEIGHT_RANGE,
     LED_ADDRESSES,
     Access,
@@ -104,6 +105,10 @@ FALL_ANGLE = 45.0 * DEG
 STAND_UP_TIMEOUT = 3.0
 #: Time given to a freshly placed robot to settle onto its wheels, s.
 SETTLE_TIME = 0.1
+
+
+#: Registers whose value is checked against its codec before anything is stored.
+_VALIDATED_BEFORE_STORING = frozenset({"action", "performance_mode", "set_origin", "firmware_update"})
 
 
 class Mode(Enum):
@@ -215,6 +220,12 @@ class VirtualRider:
         self._ctrl = self._data.ctrl
         self._left_motor, self._right_motor = self.physics.wheel_actuators
         self.gains = gains or ControllerGains()
+        self._write_handlers = {
+            reg.name: getattr(self, "_on_led" if reg.address in LED_ADDRESSES else f"_on_{reg.name}")
+            for reg in BY_NAME.values()
+            if reg.access is Access.WRITE
+            and (reg.address in LED_ADDRESSES or hasattr(self, f"_on_{reg.name}"))
+        }
         self.profile = resolve_profile(profile)
         self.registers = self.profile.registers
         self._by_address = self.profile.registers_by_address
@@ -398,50 +409,71 @@ class VirtualRider:
             self.counters.writes_applied += 1
 
     def _apply(self, name: str, addr: int, raw: bytes, value) -> None:
-        if name in ("action", "performance_mode", "set_origin", "firmware_update"):
-            # Validates the value before anything is stored.
+        if name in _VALIDATED_BEFORE_STORING:
             BY_NAME[name].codec.encode(value)
         self.memory[addr] = raw
-        if name == "speed":
-            self.speed_setpoint = _deadband(raw[0]) * self._speed_step
-        elif name == "yaw_rate":
-            self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step
-        elif name == "height":
-            lo, hi = HEIGHT_RANGE
-            self.height_setpoint = (value - lo) / (hi - lo)
-        elif name == "roll":
-            self.roll_setpoint = _deadband(raw[0]) * BY_NAME["roll"].codec.step
-        elif name == "heading_hold":
-            self.heading_hold = value
-        elif name == "roll_balance":
-            self.roll_balance = value
-        elif name == "feedback":
-            self.feedback_enabled = value and self.layout is not None
-        elif name == "periodic_roll":
-            self.periodic_roll_level = value
-            self._periodic_started = self.time
-        elif name == "periodic_height":
-            self.periodic_height_level = value
-            self._periodic_started = self.time
-        elif name == "set_origin":
-            now = self._measure()
-            self._yaw_offset = now.raw_yaw
-            self._odometer_offset = now.position
-        elif name == "action":
-            self._start_action(value)
-        elif name == "performance_mode":
-            self.motion = (
-                _ActiveMotion(PERFORMANCE_CYCLES[value], started=self.time, repeat=True) if value else None
-            )
-        elif name.startswith("led_"):
-            self.physics.set_led_color(LED_ADDRESSES.index(addr), value)
-        elif name == "bluetooth_name":
-            self.bluetooth_name = value
-        elif name == "calibration":
-            self.calibrating = value
-        elif name == "firmware_update":
-            self.firmware_update_requested = True
-            self._send(FrameType.READ_REPLY, addr, b"\x55")
+        handler = self._write_handlers.get(name)
+        if handler is not None:
+            handler(addr, raw, value)
+
+    # What the firmware does when a register is written (one handler per register; the table is
+    # built in __init__ from the names: _on_<register name>, _on_led for the four LEDs).
+
+    def _on_speed(self, addr: int, raw: bytes, value) -> None:
+        self.speed_setpoint = _deadband(raw[0]) * self._speed_step
+
+    def _on_yaw_rate(self, addr: int, raw: bytes, value) -> None:
+        self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step
+
+    def _on_height(self, addr: int, raw: bytes, value) -> None:
+        lo, hi = HEIGHT_RANGE
+        self.height_setpoint = (value - lo) / (hi - lo)
+
+    def _on_roll(self, addr: int, raw: bytes, value) -> None:
+        self.roll_setpoint = _deadband(raw[0]) * BY_NAME["roll"].codec.step
+
+    def _on_heading_hold(self, addr: int, raw: bytes, value) -> None:
+        self.heading_hold = value
+
+    def _on_roll_balance(self, addr: int, raw: bytes, value) -> None:
+        self.roll_balance = value
+
+    def _on_feedback(self, addr: int, raw: bytes, value) -> None:
+        self.feedback_enabled = value and self.layout is not None
+
+    def _on_periodic_roll(self, addr: int, raw: bytes, value) -> None:
+        self.periodic_roll_level = value
+        self._periodic_started = self.time
+
+    def _on_periodic_height(self, addr: int, raw: bytes, value) -> None:
+        self.periodic_height_level = value
+        self._periodic_started = self.time
+
+    def _on_set_origin(self, addr: int, raw: bytes, value) -> None:
+        now = self._measure()
+        self._yaw_offset = now.raw_yaw
+        self._odometer_offset = now.position
+
+    def _on_action(self, addr: int, raw: bytes, value) -> None:
+        self._start_action(value)
+
+    def _on_performance_mode(self, addr: int, raw: bytes, value) -> None:
+        self.motion = (
+            _ActiveMotion(PERFORMANCE_CYCLES[value], started=self.time, repeat=True) if value else None
+        )
+
+    def _on_led(self, addr: int, raw: bytes, value) -> None:
+        self.physics.set_led_color(LED_ADDRESSES.index(addr), value)
+
+    def _on_bluetooth_name(self, addr: int, raw: bytes, value) -> None:
+        self.bluetooth_name = value
+
+    def _on_calibration(self, addr: int, raw: bytes, value) -> None:
+        self.calibrating = value
+
+    def _on_firmware_update(self, addr: int, raw: bytes, value) -> None:
+        self.firmware_update_requested = True
+        self._send(FrameType.READ_REPLY, addr, bytes((FIRMWARE_UPDATE_ACK,)))
 
     def _start_action(self, action_id: int) -> None:
         if action_id == DEFAULT_POSTURE:
