@@ -58,7 +58,7 @@ def main() -> None:
     for env_id in xgo_gym.ENV_IDS:
         env = gym.make(env_id)
         env.reset(seed=0)
-        physics = env.unwrapped.backend.board.physics
+        physics = env.unwrapped.physics
         scratch = mujoco.MjData(physics.model)
         action = np.zeros(3, dtype=np.float32)
         env_costs, physics_costs = [], []

@@ -42,7 +42,7 @@ def env_throughput(steps: int, trials: int) -> list[dict]:
     for env_id in xgo_gym.ENV_IDS:
         env = gym.make(env_id)
         env.reset(seed=0)
-        physics = env.unwrapped.backend.board.physics
+        physics = env.unwrapped.physics
         scratch = mujoco.MjData(physics.model)
         costs, bounds = [], []
         for _ in range(trials):

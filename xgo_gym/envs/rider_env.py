@@ -306,6 +306,15 @@ class RiderEnv(gym.Env):
                 )
         return chosen
 
+    @property
+    def physics(self):
+        """The virtual Rider's :class:`~xgo_gym.sim.physics.RiderPhysics` (simulation only; after
+        :meth:`reset`): for benchmarks, tests and tools that need the model itself."""
+        board = getattr(self.backend, "board", None)
+        if board is None:
+            raise XgoError("physics exists in simulation only, after reset(); a real robot has none")
+        return board.physics
+
     def open_robot(self):
         """Connect to the robot (or the simulator) without resetting, and return the client.
 
