@@ -20,10 +20,8 @@ import torch
 
 import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.deploy import ExportedPolicy
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import evaluate  # noqa: E402 - the sibling script
+from xgo_gym.errors import RunFolderError
+from xgo_gym.runs import load_run, run_env_kwargs
 
 TOLERANCE = 1e-4
 
@@ -43,7 +41,7 @@ def activation_name(module: torch.nn.Module) -> str:
 
 def export(run_dir: Path) -> ExportedPolicy:
     """Build the exported policy of a run (our own SB3 zip: load only runs you made)."""
-    model, config, norm, model_path = evaluate.load_run(run_dir)
+    model, config, norm, model_path = load_run(run_dir)
     algo = config["args"]["algo"]
     if algo == "ppo":
         hidden, head, squash = model.policy.mlp_extractor.policy_net, model.policy.action_net, False
@@ -71,7 +69,7 @@ def export(run_dir: Path) -> ExportedPolicy:
             "run": run_dir.name,
             "observation_set": config.get("observation_set", "stream"),
             "robot_profile": config.get("robot_profile"),
-            "env_kwargs": evaluate.run_env_kwargs(config),
+            "env_kwargs": run_env_kwargs(config),
         },
     )
     return policy, model, norm
@@ -102,9 +100,10 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--out", default=None, help="output file (default: <run>/policy.json)")
     args = parser.parse_args(argv)
     run_dir = Path(args.run)
-    if not (run_dir / "config.json").exists():
-        raise SystemExit(f"{run_dir} is not a run folder (no config.json)")
-    policy, model, norm = export(run_dir)
+    try:
+        policy, model, norm = export(run_dir)
+    except RunFolderError as exc:
+        raise SystemExit(str(exc)) from None
     difference = largest_difference(policy, model, norm, policy.metadata["env_id"])
     if difference > TOLERANCE:
         raise SystemExit(f"exported policy differs from SB3's by {difference:.2e} (> {TOLERANCE:g})")

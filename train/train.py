@@ -37,7 +37,6 @@ import numpy as np
 import stable_baselines3
 import torch
 import yaml
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
@@ -47,8 +46,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 import xgo_gym
 from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import XgoError
+from xgo_gym.runs import NORMALIZATION_FILE, algorithms, load_normalization, save_normalization
 
-ALGORITHMS = {"ppo": PPO, "sac": SAC}
+ALGORITHMS = algorithms()
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
 RUN_KEYS = ("n_timesteps", "policy", "n_envs", "vec_env", "normalize")
@@ -138,27 +138,6 @@ def make_env(env_id: str, n_envs: int, seed: int, vec_env: str, **env_kwargs: An
     """Vectorized envs; ``module:id`` lets SubprocVecEnv workers import xgo_gym themselves."""
     cls = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}[vec_env]
     return make_vec_env(f"xgo_gym:{env_id}", n_envs=n_envs, seed=seed, vec_env_cls=cls, env_kwargs=env_kwargs)
-
-
-def save_normalization(venv: VecNormalize, path: Path) -> None:
-    """Observation normalization as plain JSON: mean, variance, count, clip, epsilon."""
-    rms = venv.obs_rms
-    data = {
-        "obs_mean": rms.mean.tolist(),
-        "obs_var": rms.var.tolist(),
-        "count": float(rms.count),
-        "clip_obs": float(venv.clip_obs),
-        "epsilon": float(venv.epsilon),
-    }
-    path.write_text(json.dumps(data, indent=1))
-
-
-def load_normalization(path: Path, venv: VecNormalize) -> None:
-    """Restore statistics written by :func:`save_normalization` into ``venv``."""
-    data = json.loads(Path(path).read_text())
-    venv.obs_rms.mean = np.array(data["obs_mean"])
-    venv.obs_rms.var = np.array(data["obs_var"])
-    venv.obs_rms.count = data["count"]
 
 
 class SaveNormalization(BaseCallback):
@@ -308,7 +287,7 @@ def main(argv: list[str] | None = None) -> Path:
     )
     elapsed = time.time() - started
     model.save(run_dir / "final_model.zip")
-    save_normalization(env, run_dir / "normalization.json")
+    save_normalization(env, run_dir / NORMALIZATION_FILE)
     # A last checkpoint, so that --resume continues from exactly here.
     model.save(run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
     save_normalization(env, run_dir / "checkpoints" / f"normalization_{model.num_timesteps}_steps.json")

@@ -79,5 +79,9 @@ class PreflightError(XgoError):
     """The robot is not in a state to run a policy on."""
 
 
+class RunFolderError(XgoError):
+    """A run folder is missing, damaged or foreign (config, model or normalization file)."""
+
+
 class FeedbackFallbackWarning(UserWarning):
     """``feedback="auto"`` found no usable stream and fell back to polling (the message says why)."""

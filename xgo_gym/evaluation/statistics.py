@@ -1,0 +1,33 @@
+"""Statistics of the evaluation suite: 95 % intervals of a metric over episodes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a proportion."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    denominator = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarize(values: list[float], metric: str) -> dict[str, float]:
+    """Mean and 95 % interval (Wilson for the fall rate, normal approximation otherwise)."""
+    finite = [v for v in values if not math.isnan(v)]
+    n = len(finite)
+    if n == 0:
+        return {"mean": float("nan"), "low": float("nan"), "high": float("nan"), "n": 0}
+    mean = float(np.mean(finite))
+    if metric == "fell":
+        low, high = wilson_interval(sum(finite), n)
+    else:
+        half = 1.96 * float(np.std(finite, ddof=1)) / math.sqrt(n) if n > 1 else float("nan")
+        low, high = mean - half, mean + half
+    return {"mean": mean, "low": low, "high": high, "n": n}

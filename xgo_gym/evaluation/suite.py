@@ -1,0 +1,180 @@
+"""The evaluation suite: seeded, versioned scenario families, scripted baselines, physical metrics.
+
+Every policy meets the same episodes: episode ``i`` of a family uses seed ``seed + i`` for all of
+them, so the comparison is paired. Metrics, per episode:
+
+* ``fell``: the episode ended in a fall (fall rate with a Wilson 95 % interval);
+* ``tilt_rms_deg``: RMS of the body tilt, sqrt(mean(pitch^2 + roll^2)), degrees;
+* ``drift_m``: distance from the starting point at the end, by odometer, m;
+* ``speed_rmse``: forward-speed tracking error against the command, m/s;
+* ``yaw_rate_rmse``: yaw-rate tracking error, rad/s;
+* ``settle_time_s``: after each push, time until |pitch| < 2 deg for 0.25 s (pushes family).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+import xgo_gym  # noqa: F401 - registers the environments
+from xgo_gym.evaluation.statistics import summarize
+
+#: Scenario families, versioned: change a family, bump the version.
+SUITE_VERSION = "v1"
+FAMILIES: dict[str, dict] = {
+    "nominal": {},
+    "pushes": {"push_probability": 0.02, "push_impulse": [0.15, 0.35]},
+    "payload": {"payload_mass": [0.10, 0.15]},
+    "slopes": {"slope_deg": [-6.0, 6.0]},
+    "latency": {"latency": [0.03, 0.05]},
+}
+METRICS = ("fell", "tilt_rms_deg", "drift_m", "speed_rmse", "yaw_rate_rmse", "settle_time_s")
+LOWER_IS_BETTER = set(METRICS)
+PERIOD = 0.02
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+def baseline_policy(env: gym.Env) -> Policy:
+    """The scripted controller of a task: neutral set-points, or the command passed straight through."""
+    unwrapped = env.unwrapped
+    command = unwrapped.observation_structure["command"]
+    spec = unwrapped.task.action
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        speed, yaw_rate = obs[command]
+        return np.array([speed / spec.max_speed, yaw_rate / spec.max_yaw_rate, 0.0], dtype=np.float32)
+
+    return act
+
+
+@dataclass
+class Episode:
+    """One episode's time series and metrics."""
+
+    family: str
+    seed: int
+    metrics: dict[str, float]
+    series: dict[str, list[float]]
+    end_reason: str = "time limit"
+
+
+def run_episode(
+    env: gym.Env, policy: Policy, seed: int, family: str, before_step=None, on_step=None
+) -> Episode:
+    """Roll one episode; compute its physical metrics.
+
+    ``before_step()`` runs before each step and ``on_step(obs, action, reward, info)`` after it
+    (the hardware loop kicks its watchdog and records there).
+    """
+    obs, _ = env.reset(seed=seed)
+    series = {
+        k: [] for k in ("pitch", "roll", "odometer", "speed", "command_speed", "yaw_rate", "command_yaw_rate")
+    }
+    pushes: list[int] = []
+    fell = False
+    step = 0
+    while True:
+        if before_step is not None:
+            before_step()
+        action = policy(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        if on_step is not None:
+            on_step(obs, info["applied_action"], reward, info)
+        series["pitch"].append(float(info["pitch"]))
+        series["roll"].append(float(info["roll"]))
+        series["odometer"].append(float(info["odometer"]))
+        series["speed"].append(float(info["speed"]))
+        series["command_speed"].append(float(info["command"][0]))
+        series["yaw_rate"].append(float(info["yaw_rate"]))
+        series["command_yaw_rate"].append(float(info["command"][1]))
+        if "push_impulse" in info:
+            pushes.append(step)
+        step += 1
+        if terminated or truncated:
+            fell = bool(terminated)
+            break
+    pitch, roll = np.array(series["pitch"]), np.array(series["roll"])
+    metrics = {
+        "fell": float(fell and info.get("end_reason") in ("fallen", "tilt limit")),
+        "tilt_rms_deg": math.degrees(math.sqrt(float(np.mean(pitch**2 + roll**2)))),
+        "drift_m": abs(series["odometer"][-1]),
+        "speed_rmse": float(np.sqrt(np.mean((np.array(series["speed"]) - series["command_speed"]) ** 2))),
+        "yaw_rate_rmse": float(
+            np.sqrt(np.mean((np.array(series["yaw_rate"]) - series["command_yaw_rate"]) ** 2))
+        ),
+        "settle_time_s": settle_time(pitch, pushes),
+    }
+    return Episode(family, seed, metrics, series, info.get("end_reason", "time limit"))
+
+
+def settle_time(
+    pitch: np.ndarray, pushes: list[int], threshold: float = math.radians(2.0), hold: int = 12
+) -> float:
+    """Mean time from each push until |pitch| stays under ``threshold`` for ``hold`` steps; NaN without pushes."""
+    times = []
+    calm = np.abs(pitch) < threshold
+    for start in pushes:
+        for i in range(start, len(pitch) - hold + 1):
+            if calm[i : i + hold].all():
+                times.append((i - start) * PERIOD)
+                break
+        else:
+            times.append((len(pitch) - start) * PERIOD)  # never settled before the end
+    return float(np.mean(times)) if times else float("nan")
+
+
+def evaluate(
+    env_id: str,
+    policies: dict[str, Policy | None],
+    episodes: int,
+    steps: int,
+    seed: int,
+    families,
+    env_kwargs: dict | None = None,
+) -> dict:
+    """Run every policy on every family; returns summaries and episodes.
+
+    ``env_kwargs`` are the policies' environment options (observation set, robot profile).
+    """
+    results: dict = {
+        "suite": SUITE_VERSION,
+        "env_id": env_id,
+        "episodes": episodes,
+        "steps": steps,
+        "seed": seed,
+    }
+    results["summary"] = {}
+    results["episodes_detail"] = {}
+    for family in families:
+        env = gym.make(
+            env_id,
+            randomize=False,
+            randomization=FAMILIES[family],
+            max_episode_steps=steps,
+            **(env_kwargs or {}),
+        )
+        for name, policy in policies.items():
+            act = policy or baseline_policy(env)
+            runs = [run_episode(env, act, seed + i, family) for i in range(episodes)]
+            results["summary"].setdefault(family, {})[name] = {
+                metric: summarize([r.metrics[metric] for r in runs], metric) for metric in METRICS
+            }
+            results["episodes_detail"].setdefault(family, {})[name] = runs
+        env.close()
+    return results
+
+
+def wins(results: dict, candidate: str, reference: str) -> list[tuple[str, str]]:
+    """(family, metric) where ``candidate`` beats ``reference`` with non-overlapping 95 % intervals."""
+    found = []
+    for family, by_policy in results["summary"].items():
+        for metric in METRICS:
+            a, b = by_policy[candidate][metric], by_policy[reference][metric]
+            if a["n"] and b["n"] and a["high"] < b["low"]:
+                found.append((family, metric))
+    return found
