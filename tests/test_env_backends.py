@@ -113,3 +113,35 @@ def test_pip_install_then_gym_make_from_another_directory(tmp_path):
     assert result.returncode == 0, result.stderr
     installed_from, shape = result.stdout.split()
     assert installed_from.startswith(str(target)) and shape == "(18,)"
+
+
+def test_the_package_runs_from_a_checkout_that_was_never_installed(tmp_path):
+    """Without the editable install (python -S skips its .pth finder), the checkout's own
+    top-level envs/ and models/ are found: the mapping to xgo_gym.tasks/models is not needed."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import numpy
+
+    root = Path(__file__).resolve().parents[1]
+    site_packages = Path(numpy.__file__).resolve().parents[1]
+    code = (
+        "import xgo_gym, gymnasium as gym\n"
+        "from xgo_gym.data import task_folder, model_folder\n"
+        "env = gym.make('XGO/RiderBalance-v0'); env.reset(seed=0); env.step(env.action_space.sample())\n"
+        "print(xgo_gym.__file__, task_folder(), model_folder())\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-S", "-c", code],
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": f"{root}{os.pathsep}{site_packages}"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    package, tasks, models = result.stdout.split()
+    assert package == str(root / "xgo_gym" / "__init__.py")
+    assert (tasks, models) == (str(root / "envs"), str(root / "models"))

@@ -36,10 +36,10 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from xgo_gym.data import task_folder
 from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import TaskFileError
 from xgo_gym.files import read_user_file
@@ -122,9 +122,9 @@ class TaskSpec:
         return Path(self.path).stem
 
 
-def task_dir():
-    """The installed task catalogue (the ``envs/`` folder of the checkout)."""
-    return resources.files("xgo_gym.tasks")
+def task_dir() -> Path:
+    """The task catalogue (``envs/`` in the checkout, installed as ``xgo_gym.tasks``)."""
+    return task_folder()
 
 
 def task_files() -> list[Path]:

@@ -6,12 +6,12 @@ package so that they are found from any working directory.
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from xgo_gym.data import model_folder
 from xgo_gym.errors import XgoError
 from xgo_gym.sim import SCENES
 
@@ -40,8 +40,7 @@ def scene_path(scene: str) -> Path:
     """Path of the MJCF file of a scene: ``"flat"``, ``"slope"`` or ``"rough"``."""
     if scene not in SCENES:
         raise XgoError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
-    path = resources.files("xgo_gym.models") / f"scene_{scene}.xml"
-    return Path(str(path))
+    return model_folder() / f"scene_{scene}.xml"
 
 
 def load_model(scene: str = "flat", seed: int | None = 0) -> mujoco.MjModel:
