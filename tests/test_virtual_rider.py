@@ -98,13 +98,15 @@ def test_the_corners_on_a_six_degree_slope_with_payload(speed, yaw_rate, slope, 
     assert figures["speed"] == pytest.approx(figures["tracked_speed"], abs=0.14)
 
 
-def test_a_fallen_robots_wheels_stop_and_its_imu_reads_gravity():
-    # Measured: at rest 0.78 s after the fall, odometer creep 0.01 mm, gravity within 0.05 m/s^2.
-    figures = fidelity.wheels_after_a_fall()
+@pytest.mark.parametrize("impulse", [2.0, -2.0])  # onto its back, onto its front
+def test_a_fallen_robots_wheels_stop_and_its_imu_reads_gravity(impulse):
+    # Measured: at rest 0.76-0.78 s after the fall, odometer creep under 0.05 mm, gravity within
+    # 0.05 m/s^2 (on its back) and 0.09 (on its front).
+    figures = fidelity.wheels_after_a_fall(impulse)
     assert figures["fell"]
     assert figures["rest_after_s"] < 1.5
-    assert figures["odometer_creep_m"] < 0.001
-    assert figures["gravity_error_m_s2"] < 0.1
+    assert figures["odometer_creep_m"] < 0.0001
+    assert figures["gravity_error_m_s2"] < 0.17
 
 
 def test_big_push_falls_and_action_255_stands_up(board, rider):
