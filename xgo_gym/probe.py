@@ -57,6 +57,10 @@ from xgo_gym.protocol.registers import (
 )
 from xgo_gym.rider import Rider
 
+# The wheels and legs are checked against the model's nominal geometry (a real Rider's is an
+# estimate, hence the looser tolerance of those fields).
+from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled
+
 #: Standard gravity, m/s^2.
 GRAVITY = 9.80665
 
@@ -112,13 +116,6 @@ MOTIONS: tuple[Motion, ...] = (
 POLLED = ("battery", "status", "roll_angle", "pitch_angle", "yaw_angle", "imu",
           "roll_angle_int16", "pitch_angle_int16", "yaw_angle_int16")  # fmt: skip
 
-# ---------------------------------------------------------------- the nominal robot geometry
-
-#: What the wheels and legs are checked against (the model's own numbers; a real Rider's are
-#: estimates, hence the looser tolerance of those fields).
-from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled  # noqa: E402
-from xgo_gym.sim.virtual_rider import LEG_LEVER_ARM  # noqa: E402
-
 #: Relative tolerances within which a fitted scale snaps to a round unit.
 REGISTER_TOLERANCE = 0.02
 MODEL_TOLERANCE = 0.2
@@ -157,6 +154,7 @@ class ProbeRecording:
     commands: list[tuple[float, str, int]] = field(default_factory=list)
     phases: list[tuple[str, float, float]] = field(default_factory=list)
     origin_time: float = 0.0
+    firmware: str = "?"
 
 
 def _send(rider: Rider, recording: ProbeRecording, register: str, byte: int) -> None:
@@ -976,13 +974,9 @@ def infer_profile(
         if item.confidence != "unsettled" and item.value is not None:
             data[key] = item.value
     data["stream"] = layout.to_dict() if layout is not None else None
-    data["name"] = name or f"probed robot (firmware {recording_firmware(recording)})"
+    data["name"] = name or f"probed robot (firmware {recording.firmware})"
     data["evidence"] = evidence
     return RobotProfile.from_dict(data, source="the inferred profile"), evidence
-
-
-def recording_firmware(recording: ProbeRecording) -> str:
-    return getattr(recording, "firmware", "?")
 
 
 def probe(
@@ -1012,8 +1006,7 @@ def probe(
     ):
         report["interrupted"] = "not confirmed: nothing moved"
         return report
-    recording = ProbeRecording()
-    recording.firmware = report["read_only"]["firmware"]
+    recording = ProbeRecording(firmware=report["read_only"]["firmware"])
     try:
         run_motions(rider, recording, stream is not None)
     except KeyboardInterrupt:

@@ -30,6 +30,9 @@ def rolled(left: float, right: float, body: float) -> float:
 TRACK_WIDTH = 0.098
 #: Leg extension range, m: 0 is the lowest body (116 mm tall), 0.042 the highest (158 mm).
 LEG_TRAVEL = 0.042
+#: Servo horn length turning servo angle into leg extension, m (the reported leg angles are
+#: extension over it; an assumption, as in models/README.md's leg servo gains).
+LEG_LEVER_ARM = 0.040
 #: Chassis centre above the wheel axle at zero leg extension, m.
 CHASSIS_ABOVE_AXLE = 0.0635
 #: Rough-ground bump height, m (the hfield's z scale in scene_rough.xml).

@@ -66,7 +66,7 @@ from xgo_gym.sim.controller import (
     saturate_setpoints,
     wrap_angle,
 )
-from xgo_gym.sim.model import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled
+from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled
 from xgo_gym.sim.motions import (
     ACTION_MOTIONS,
     PERFORMANCE_CYCLES,
@@ -81,8 +81,6 @@ from xgo_gym.sim.physics import SUBSTEPS, RiderPhysics, quat_to_euler
 FIRMWARE_VERSION = "R-SIM-1.0"
 #: Ticks per feedback packet: 250 Hz control, 50 Hz feedback.
 TICKS_PER_FEEDBACK = 5
-#: Servo horn length turning servo angle into leg extension, m (for the reported leg angles).
-LEG_LEVER_ARM = 0.040
 #: Leg servo speed, 10.5 rad/s at the horn, as leg extension speed, m/s.
 LEG_SPEED = 10.5 * LEG_LEVER_ARM
 #: Hub motor: peak torque (about twice the 0.10-0.13 N m rating, an estimate), N m.
