@@ -60,7 +60,8 @@ def test_task_files_with_meaningless_values_are_refused(tmp_path, old, new, mess
         gym.make("XGO/RiderBalance-v0", task=str(task_file(tmp_path, old, new)))
 
 
-def test_a_diverging_simulation_raises_instead_of_spinning():
+def test_a_diverging_simulation_raises_instead_of_spinning(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the working directory
     board = VirtualRider(seed=0)
     board.physics.set_mass(scale=1.0, payload=-5.0, com_offset_x=0.0)  # past every validation
     rider = Rider(SimLink(board))
