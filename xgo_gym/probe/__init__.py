@@ -1,0 +1,177 @@
+"""``xgo-gym probe``: commission a robot nobody has characterized, and write its profile.
+
+Without ``--move`` the probe only reads: firmware, battery, status, every readable register, the
+read round-trip latency, and the 0x08 stream (frames per second, TYPE, ADDR, LEN, whether they
+match the current profile). With ``--move`` it runs :data:`MOTIONS` -- short capped set-point steps
+(at most 0.15 m/s and 60 deg/s, 1.5 s each, neutral after each and on every exit, Ctrl-C included)
+-- while it records every stream frame and polls the documented registers, and then **infers**:
+
+* the IMU's register layout: which triple of 0x65 is the accelerometer (the one that carries
+  gravity at rest), its unit (the gravity magnitude) and the gyroscope's unit (its integral over
+  the turn against the change of the yaw float register, which is documented in degrees);
+* the set-point signs: forward is the way the robot leans first when it starts to drive (a
+  balancing robot leans into its acceleration: the integrated gyro y says which way, about the
+  IMU's +y axis, i.e. toward +x), left is +z about the IMU's up axis (the gyro during the turn);
+* the int16 attitude scale: 0x66-0x68 against the float registers;
+* the stream layout: every candidate decoding (offset, type, byte order) of the stream payload is
+  compared with what explains it: the polled registers (battery, status, attitude, IMU, scale
+  within a few percent), the leg geometry over the height and roll motions (legs; left is the leg
+  that extends when the body rolls left side up), the turn kinematics (wheels: right minus left
+  is the yaw rate times track over radius; left is the one that slows in a left turn) and the
+  wheels' integral (odometer). Scales snap to a round unit (deg, 0.01 deg, g, mm, rpm, ...) when
+  the fit is within the item's tolerance of one.
+
+Every item of the written profile carries its evidence and a confidence (``high``, ``medium``,
+``low``); an item the probe cannot settle is marked ``unsettled`` and keeps the starting
+profile's value, never a guess. The probe runs over any link: a serial port, or the virtual Rider
+on simulated time (which is how it is tested against robots that differ from the default).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from xgo_gym.errors import ProbeError, XgoError
+from xgo_gym.probe.inference import StreamInference, infer_profile, snap  # noqa: F401 - the public API
+from xgo_gym.probe.motions import MOTIONS, ProbeRecording, neutral, run_motions  # noqa: F401
+from xgo_gym.probe.readonly import listen_to_stream, read_only  # noqa: F401
+from xgo_gym.protocol.profile import RobotProfile, resolve_profile
+from xgo_gym.protocol.registers import RiderStatus
+from xgo_gym.rider import Rider
+
+
+def probe(
+    rider: Rider,
+    *,
+    move: bool = False,
+    base: RobotProfile | None = None,
+    confirm=None,
+) -> dict[str, Any]:
+    """Run the probe over ``rider``; returns the report (with ``"profile"`` when ``move``).
+
+    ``confirm(question) -> bool`` is asked before anything moves (``None``: do not ask).
+    Interrupted (Ctrl-C) or failed runs send neutral set-points and return a partial report with
+    ``"interrupted"`` set, as far as it got.
+    """
+    base = base or rider.profile
+    report: dict[str, Any] = {"read_only": read_only(rider, base)}
+    stream = report["read_only"]["stream"]["stream"]
+    if not move:
+        return report
+    if report["read_only"]["status"] != RiderStatus.BALANCING:
+        raise ProbeError(
+            f"status 0x{report['read_only']['status']:02X}: the robot is not balancing; stand it up before --move"
+        )
+    if confirm is not None and not confirm(
+        "run the probe's motions (turn, roll, height, forward/back nudges, <= 0.15 m/s, <= 60 deg/s)?"
+    ):
+        report["interrupted"] = "not confirmed: nothing moved"
+        return report
+    recording = ProbeRecording(firmware=report["read_only"]["firmware"])
+    try:
+        run_motions(rider, recording, stream is not None)
+    except KeyboardInterrupt:
+        report["interrupted"] = "Ctrl-C during the motions: neutral set-points sent"
+        return report
+    except (ProbeError, XgoError) as exc:
+        report["interrupted"] = f"{exc}"
+        return report
+    profile, evidence = infer_profile(recording, stream, base)
+    report["profile"] = profile
+    report["evidence"] = evidence
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """A short human-readable report."""
+    ro = report["read_only"]
+    lines = [
+        f"firmware {ro['firmware']!r}, battery {ro['battery']} %, status 0x{ro['status']:02X}",
+        f"read round trip: p50 {ro['read_latency_ms']['p50']} ms, p99 {ro['read_latency_ms']['p99']} ms "
+        f"({ro['read_latency_ms']['reads']} reads); spanning reads {'answered' if ro['span_reads'] else 'not answered'}",
+    ]
+    groups = ro["stream"]["groups"]
+    if not groups:
+        lines.append("stream: nothing arrived after 0x08 = 1")
+    for g in groups:
+        lines.append(
+            f"stream: TYPE {g['type']} ADDR {g['addr']} LEN {g['len']} at {g['frames_per_s']} frames/s"
+            + (" (matches the profile)" if g["matches_profile"] else " (does NOT match the profile)")
+        )
+    if "interrupted" in report:
+        lines.append(f"motions: {report['interrupted']}")
+    if "evidence" in report:
+        for key, item in report["evidence"].items():
+            if key == "stream":
+                continue
+            lines.append(f"{key}: {item['value']} [{item['confidence']}] {item['evidence']}")
+        stream = report["evidence"]["stream"]
+        if stream.get("value", "layout") is None:
+            lines.append("stream layout: none (the robot streams nothing): use feedback='polled'")
+        else:
+            lines.append(f"stream layout [{stream['confidence']}], byte order {stream['byte_order']!r}:")
+            for name, f in sorted(stream["fields"].items(), key=lambda kv: kv[1]["offset"]):
+                lines.append(
+                    f"  {f['offset']:3d} {f['type']} {name:18s} x {f['scale']:.6g} ({f['unit'] or 'fitted'}) "
+                    f"[{f['confidence']}]"
+                )
+            if stream["unexplained_bytes"]:
+                lines.append(f"  unexplained bytes: {stream['unexplained_bytes']}")
+    return "\n".join(lines)
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, RobotProfile):
+        return value.to_dict()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return str(value)
+
+
+def main(args) -> int:
+    """The ``xgo-gym probe`` command."""
+    base = resolve_profile(args.profile)
+    out = Path(args.out)
+    report_path = out.with_name(out.stem + ".probe.json")
+
+    def ask(question: str) -> bool:
+        if args.yes:
+            return True
+        answer = input(f"{question} The robot will move. [yes/no] ")
+        return answer.strip().lower() in ("y", "yes")
+
+    rider = Rider.open(args.port, args.baud, profile=base)
+    started = time.monotonic()
+    report: dict[str, Any] = {}
+    try:
+        report = probe(rider, move=args.move, base=base, confirm=ask)
+    except KeyboardInterrupt:
+        report.setdefault("interrupted", "Ctrl-C: neutral set-points sent")
+        print("interrupted: neutral set-points sent")
+        return 130
+    finally:
+        try:
+            if rider.link.is_open:
+                neutral(rider)
+                rider.stop()
+        except XgoError:
+            pass
+        rider.close()
+        if report:
+            report["seconds"] = round(time.monotonic() - started, 1)
+            report_path.write_text(json.dumps(report, indent=1, default=_plain) + "\n")
+    print(format_report(report))
+    print(f"report: {report_path}")
+    if "profile" in report:
+        report["profile"].save(out)
+        print(f"profile: {out}")
+        return 0
+    if args.move:
+        print("no profile written: the motions did not complete")
+        return 1
+    return 0

@@ -1,0 +1,157 @@
+"""The probe's capped motion plan, and the recording it makes while the robot moves."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from xgo_gym.errors import ProbeError, ReadTimeoutError, XgoError
+from xgo_gym.protocol.codecs import NEUTRAL_BYTE
+from xgo_gym.protocol.frames import Frame
+from xgo_gym.protocol.registers import (
+    BY_NAME,
+    DEG,
+    MAX_SPEED,
+    MAX_YAW_RATE,
+    RiderStatus,
+)
+from xgo_gym.rider import Rider
+
+# ---------------------------------------------------------------- the motion plan
+
+#: Largest speed and yaw rate the probe commands (the issue's caps), m/s and rad/s.
+PROBE_MAX_SPEED = 0.15
+PROBE_MAX_YAW_RATE = 60.0 * DEG
+#: Set-point offsets from neutral, in LSB of the protocol's full scale: 12 LSB of 1.5/127 m/s is
+#: 0.142 m/s, 20 LSB of 360/127 deg/s is 56.7 deg/s, 70 LSB of 17/127 deg is 9.4 deg of roll.
+SPEED_LSB = int(PROBE_MAX_SPEED / (MAX_SPEED / 127))
+YAW_RATE_LSB = int(PROBE_MAX_YAW_RATE / (MAX_YAW_RATE / 127))
+ROLL_LSB = 70
+#: Height byte of the raised posture (0x80 is the middle).
+HIGH_BYTE = 0xF0
+#: Each motion holds 1.5 s, then neutral for :data:`SETTLE`.
+HOLD = 1.5
+SETTLE = 1.0
+STILL = 1.0
+#: How often the registers are polled during the motions, s.
+POLL_PERIOD = 0.02
+#: How long the read-only stream check listens, s.
+LISTEN = 1.0
+
+
+@dataclass(frozen=True)
+class Motion:
+    """One capped motion: a raw set-point byte held for :data:`HOLD`, then neutral.
+
+    A ramped motion goes there and back in steps every :data:`RAMP_STEP` instead, so that its
+    rate (the roll rate, for the gyro's x axis) lasts the whole motion rather than a spike.
+    """
+
+    name: str
+    register: str
+    byte: int
+    ramp: bool = False
+
+
+#: Interval of a ramped motion's set-point steps, s.
+RAMP_STEP = 0.02
+
+MOTIONS: tuple[Motion, ...] = (
+    Motion("turn", "yaw_rate", NEUTRAL_BYTE + YAW_RATE_LSB),
+    Motion("roll", "roll", NEUTRAL_BYTE + ROLL_LSB, ramp=True),
+    Motion("height", "height", HIGH_BYTE),
+    Motion("forward", "speed", NEUTRAL_BYTE + SPEED_LSB),
+    Motion("backward", "speed", NEUTRAL_BYTE - SPEED_LSB),
+)
+
+#: What the probe polls during the motions: every documented sensor register (0x01-0x02 and
+#: 0x62-0x68, two reads on a board that answers spanning reads).
+POLLED = ("battery", "status", "roll_angle", "pitch_angle", "yaw_angle", "imu",
+          "roll_angle_int16", "pitch_angle_int16", "yaw_angle_int16")  # fmt: skip
+
+
+# ---------------------------------------------------------------- recording
+
+
+@dataclass
+class ProbeRecording:
+    """Everything the probe saw, with link-clock times."""
+
+    frames: list[tuple[float, Frame]] = field(default_factory=list)
+    polls: list[tuple[float, dict[str, bytes]]] = field(default_factory=list)
+    commands: list[tuple[float, str, int]] = field(default_factory=list)
+    phases: list[tuple[str, float, float]] = field(default_factory=list)
+    origin_time: float = 0.0
+    firmware: str = "?"
+
+
+def _send(rider: Rider, recording: ProbeRecording, register: str, byte: int) -> None:
+    rider.write_raw(BY_NAME[register].address, bytes((byte,)))
+    recording.commands.append((rider.link.clock(), register, byte))
+
+
+def neutral(rider: Rider) -> None:
+    """Speed, yaw rate, height and roll back to their neutral bytes."""
+    for name in ("speed", "yaw_rate", "height", "roll"):
+        rider.write_raw(BY_NAME[name].address, bytes((NEUTRAL_BYTE,)))
+
+
+def _record_for(rider: Rider, recording: ProbeRecording, duration: float, names=POLLED) -> None:
+    """Poll ``names`` every :data:`POLL_PERIOD` for ``duration`` s (stream frames arrive meanwhile)."""
+    link = rider.link
+    end = link.clock() + duration
+    while link.clock() < end:
+        started = link.clock()
+        try:
+            values = rider.read_many_raw(names, retries=0)
+        except ReadTimeoutError:
+            values = None
+        if values is not None:
+            recording.polls.append((link.clock(), values))
+            if values.get("status") == bytes((RiderStatus.FALLEN,)):
+                raise ProbeError("the robot fell during the probe (status 0x00): neutral sent; stand it up")
+        rider.wait(max(0.0, min(end, started + POLL_PERIOD) - link.clock()))
+
+
+def _ramp(
+    rider: Rider, recording: ProbeRecording, motion: Motion, first: int, last: int, duration: float
+) -> None:
+    steps = max(1, round(duration / RAMP_STEP))
+    for k in range(1, steps + 1):
+        _send(rider, recording, motion.register, round(first + (last - first) * k / steps))
+        _record_for(rider, recording, duration / steps)
+
+
+def run_motions(rider: Rider, recording: ProbeRecording, stream_on: bool) -> None:
+    """The capped motion plan, recorded; neutral set-points after each motion and on any exit."""
+    rider.frame_listener = lambda frame, t: recording.frames.append((t, frame))
+    try:
+        rider.set_origin()
+        recording.origin_time = rider.link.clock()
+        if stream_on:
+            rider.set_feedback(True)
+        start = rider.link.clock()
+        _record_for(rider, recording, STILL)
+        recording.phases.append(("still", start, rider.link.clock()))
+        for motion in MOTIONS:
+            start = rider.link.clock()
+            if motion.ramp:
+                _ramp(rider, recording, motion, NEUTRAL_BYTE, motion.byte, HOLD)
+            else:
+                _send(rider, recording, motion.register, motion.byte)
+                _record_for(rider, recording, HOLD)
+            middle = rider.link.clock()
+            if motion.ramp:
+                _ramp(rider, recording, motion, motion.byte, NEUTRAL_BYTE, SETTLE)
+            else:
+                _send(rider, recording, motion.register, NEUTRAL_BYTE)
+                _record_for(rider, recording, SETTLE)
+            recording.phases.append((motion.name, start, middle))
+            recording.phases.append((motion.name + " settle", middle, rider.link.clock()))
+    finally:
+        rider.frame_listener = None
+        try:
+            neutral(rider)
+            if stream_on:
+                rider.set_feedback(False)
+        except XgoError:
+            pass

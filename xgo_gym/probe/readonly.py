@@ -1,0 +1,90 @@
+"""The probe's read-only part: registers, read latency, and the 0x08 stream."""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from xgo_gym.errors import ProbeError, ReadTimeoutError
+from xgo_gym.probe.motions import LISTEN
+from xgo_gym.protocol.frames import OVERHEAD
+from xgo_gym.protocol.profile import RobotProfile
+from xgo_gym.protocol.registers import (
+    BY_NAME,
+    REGISTERS,
+    Access,
+)
+from xgo_gym.rider import Rider
+
+# ---------------------------------------------------------------- the read-only part
+
+
+def read_only(rider: Rider, profile: RobotProfile, latency_reads: int = 50) -> dict[str, Any]:
+    """Firmware, battery, status, every readable register, read latency, and the stream."""
+    link = rider.link
+    try:
+        firmware = rider.read("firmware")
+    except ReadTimeoutError as exc:
+        raise ProbeError(
+            f"nothing answers on this port: {exc}. Check the port, the power switch and the baud rate (115200)"
+        ) from None
+    report: dict[str, Any] = {"firmware": firmware}
+    registers = {}
+    for reg in REGISTERS:
+        if reg.access is Access.READ:
+            try:
+                raw = rider.read_raw(reg.address, reg.size)
+                registers[f"0x{reg.address:02X} {reg.name}"] = raw.hex(" ")
+            except ReadTimeoutError:
+                registers[f"0x{reg.address:02X} {reg.name}"] = None
+    report["registers"] = registers
+    report["battery"] = rider.read("battery")
+    report["status"] = rider.read("status")
+    times = []
+    for _ in range(latency_reads):
+        started = link.clock()
+        rider.read_raw(BY_NAME["status"].address, 1)
+        times.append(link.clock() - started)
+    report["read_latency_ms"] = {
+        "p50": round(float(np.percentile(times, 50)) * 1e3, 2),
+        "p99": round(float(np.percentile(times, 99)) * 1e3, 2),
+        "reads": latency_reads,
+    }
+    report["span_reads"] = _check_span_reads(rider)
+    report["stream"] = listen_to_stream(rider, profile)
+    return report
+
+
+def _check_span_reads(rider: Rider) -> bool:
+    rider.read_many_raw(("battery", "status"))
+    return bool(rider.span_reads)
+
+
+def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LISTEN) -> dict[str, Any]:
+    """Switch 0x08 on for ``duration`` s: which frames arrive, how often, whether they match."""
+    seen: Counter[tuple[int, int, int]] = Counter()
+    rider.frame_listener = lambda frame, t: seen.update([(frame.type, frame.addr, len(frame.payload))])
+    try:
+        rider.set_feedback(True)
+        started = rider.link.clock()
+        rider.wait(duration)
+        elapsed = rider.link.clock() - started
+    finally:
+        rider.frame_listener = None
+        rider.set_feedback(False)
+        rider.wait(0.05)
+    groups = [
+        {
+            "type": f"0x{t:02X}",
+            "addr": f"0x{a:02X}",
+            "len": n + OVERHEAD,
+            "frames_per_s": round(count / elapsed, 1),
+            "matches_profile": profile.stream is not None
+            and (t, a, n) == (profile.stream.frame_type, profile.stream.addr, profile.stream.payload_size),
+        }
+        for (t, a, n), count in seen.most_common()
+    ]
+    stream = groups[0] if groups and groups[0]["frames_per_s"] >= 10 else None
+    return {"groups": groups, "stream": stream}
