@@ -48,7 +48,7 @@ def test_a_negative_payload_is_refused_instead_of_hanging_reset():
         (
             "payload_mass = [0.0, 0.15]",
             "payload_mass = [-5.0, -4.0]",
-            r"randomization.payload_mass must satisfy 0",
+            r"randomization.payload_mass must be a number or \[low, high\] within \[0, 0.5\]",
         ),
         ("sigma = 0.15 }", "sigma = 0 }", r"rewards.upright.sigma must be in \[1e-06"),
         ("drift = { weight = 10.0 }", "drift = { weight = -10.0 }", r"rewards.drift.weight must be in \[0"),
@@ -82,7 +82,7 @@ def test_a_diverging_simulation_raises_instead_of_spinning(tmp_path, monkeypatch
         ({"task": 42}, "catalogue name or a path"),
         ({"observation_set": "everything"}, "observation_set must be one of"),
         ({"feedback": "telepathy"}, "feedback must be one of"),
-        ({"randomization": [1, 2]}, "randomization must be a dict"),
+        ({"randomization": [1, 2]}, "randomization must be a table of ranges"),
     ],
 )
 def test_wrong_env_arguments_fail_at_make(kwargs, message):

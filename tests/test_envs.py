@@ -11,6 +11,7 @@ import xgo_gym
 from xgo_gym.envs import serial_id
 from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups
 from xgo_gym.envs.rider_env import RiderEnv
+from xgo_gym.envs.tasks import Randomization
 from xgo_gym.errors import XgoError
 
 ENV_IDS = xgo_gym.ENV_IDS
@@ -190,7 +191,7 @@ def test_deterministic_mode_turns_randomization_off():
     backend = env.unwrapped.backend
     assert backend.board.motor_strength == 1.0 and backend.board.gain_scale == 1.0
     assert backend.link.latency == 0.0
-    assert env.unwrapped.randomization == {}
+    assert env.unwrapped.randomization == Randomization()
 
 
 def test_randomization_overrides_apply_and_are_validated():

@@ -37,7 +37,7 @@ def test_the_catalogue_loads():
 
 def test_a_good_file_parses():
     spec = parse_task(tomllib.loads(GOOD))
-    assert spec.id == "XGO/Test-v0" and spec.randomization == {"latency": (0.0, 0.02)}
+    assert spec.id == "XGO/Test-v0" and spec.randomization.as_dict() == {"latency": (0.0, 0.02)}
     assert [t.name for t in spec.rewards] == ["alive", "upright"]
 
 
@@ -50,7 +50,7 @@ def test_a_good_file_parses():
         (("height_range = [0.07, 0.11]", "height_range = [0.11, 0.07]"), "low <= high"),
         (("alive = { weight = 1.0 }", "jump = { weight = 1.0 }"), "rewards.jump is not a reward term"),
         (("upright = { weight = 1.0, sigma = 0.1 }", "upright = { weight = 1.0 }"), "takes parameters"),
-        (("latency = [0.0, 0.02]", "gravity = [0.0, 0.02]"), "unknown key"),
+        (("latency = [0.0, 0.02]", "gravity = [0.0, 0.02]"), "unknown randomization .gravity."),
         (('id = "XGO/Test-v0"', 'id = "test"'), "id must look like"),
         (("[termination]\nmax_tilt = 0.6", "[termination]\nmax_tilt = 0.6\nextra = 1"), "unknown key"),
     ],

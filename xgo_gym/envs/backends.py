@@ -14,6 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from xgo_gym.envs.tasks import Randomization
 from xgo_gym.errors import RobotNotReadyError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.link.faults import FaultProfile, FaultyLink
@@ -35,7 +36,7 @@ class Backend(Protocol):
     def open(self) -> Rider:
         """Connect and return the client (sends nothing)."""
 
-    def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
+    def reset(self, rng: np.random.Generator, randomization: Randomization) -> None:
         """Bring the robot into an episode's initial state."""
 
     def disturb(self, rng: np.random.Generator) -> float:
@@ -148,20 +149,20 @@ class SimBackend:
             self.rider = Rider(self.faulty_link or self.link, profile=self.profile)
         return self.rider
 
-    def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
+    def reset(self, rng: np.random.Generator, randomization: Randomization) -> None:
         """Randomize the robot and the world as declared, and power the board on anew."""
         board, physics, link = self.board, self.board.physics, self.link
         r = randomization
         physics.set_mass(
-            scale=_uniform(rng, r.get("body_mass_scale"), 1.0),
-            payload=_uniform(rng, r.get("payload_mass"), 0.0),
-            com_offset_x=_uniform(rng, r.get("com_offset_x"), 0.0),
+            scale=_uniform(rng, r.body_mass_scale, 1.0),
+            payload=_uniform(rng, r.payload_mass, 0.0),
+            com_offset_x=_uniform(rng, r.com_offset_x, 0.0),
         )
-        physics.set_friction(_uniform(rng, r.get("friction_scale"), 1.0))
-        board.motor_strength = _uniform(rng, r.get("motor_strength_scale"), 1.0)
-        board.gain_scale = _uniform(rng, r.get("gain_scale"), 1.0)
-        link.latency = _uniform(rng, r.get("latency"), 0.0)
-        noise_scale = _uniform(rng, r.get("sensor_noise_scale"), 1.0)
+        physics.set_friction(_uniform(rng, r.friction_scale, 1.0))
+        board.motor_strength = _uniform(rng, r.motor_strength_scale, 1.0)
+        board.gain_scale = _uniform(rng, r.gain_scale, 1.0)
+        link.latency = _uniform(rng, r.latency, 0.0)
+        noise_scale = _uniform(rng, r.sensor_noise_scale, 1.0)
         nominal = DEFAULT_SENSOR_NOISE
         board.seed_noise(
             int(rng.integers(2**63)),
@@ -170,16 +171,16 @@ class SimBackend:
             ),
         )
         yaw = float(rng.uniform(-math.pi, math.pi))
-        slope = _uniform(rng, r.get("slope_deg"), 0.0) * DEG if self.scene == "flat" else 0.0
+        slope = _uniform(rng, r.slope_deg, 0.0) * DEG if self.scene == "flat" else 0.0
         physics.set_slope(slope, heading=yaw)
         link.clear()
         board.reset(
             yaw=yaw,
-            velocity=_uniform(rng, r.get("initial_speed"), 0.0),
-            pitch_rate=_uniform(rng, r.get("initial_pitch_rate"), 0.0),
+            velocity=_uniform(rng, r.initial_speed, 0.0),
+            pitch_rate=_uniform(rng, r.initial_pitch_rate, 0.0),
         )
-        self._push_probability = float(r.get("push_probability", 0.0))
-        self._push_impulse = r.get("push_impulse")
+        self._push_probability = r.push_probability
+        self._push_impulse = r.push_impulse
         self.rider.parser.reset()
         if self.faulty_link is not None:
             # Faults continue across episodes, reproducibly from the episode's seed.
@@ -286,7 +287,7 @@ class SerialBackend:
             self.rider = Rider.open(self.port, self.baudrate, profile=self.profile)
         return self.rider
 
-    def reset(self, rng: np.random.Generator, randomization: dict[str, Any]) -> None:
+    def reset(self, rng: np.random.Generator, randomization: Randomization) -> None:
         """No teleporting: stop, wait until the robot balances, zero heading and odometer."""
         rider = self.rider
         rider.stop()

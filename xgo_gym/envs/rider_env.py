@@ -13,7 +13,7 @@ from gymnasium import spaces
 from xgo_gym.envs.backends import make_backend
 from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups, observed_fields
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
-from xgo_gym.envs.tasks import RANDOMIZATION_BOUNDS, TaskFileError, TaskSpec, load_task
+from xgo_gym.envs.tasks import Randomization, TaskSpec, load_task
 from xgo_gym.errors import ActionError, FeedbackError, LinkDisconnectedError, LinkError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.feedback import Feedback
@@ -224,7 +224,9 @@ class RiderEnv(gym.Env):
             ready_timeout=_positive("ready_timeout", ready_timeout),
             profile=self.robot_profile,
         )
-        self.randomization = self._effective_randomization(randomize, randomization)
+        self.randomization = (self.task.randomization if randomize else Randomization()).overridden(
+            randomization
+        )
         self._build_observation_table()
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
 
@@ -272,39 +274,6 @@ class RiderEnv(gym.Env):
         self._odometer_index = fields.index("odometer") if "odometer" in fields else None
         self._observes_command = "command" in self.observation_structure
         self._observes_previous_action = "previous_action" in self.observation_structure
-
-    def _effective_randomization(self, randomize: bool, overrides: dict[str, Any] | None) -> dict[str, Any]:
-        chosen = dict(self.task.randomization) if randomize else {}
-        if overrides is not None and not isinstance(overrides, dict):
-            raise TaskFileError(f"randomization must be a dict, got {type(overrides).__name__}")
-        for key, value in (overrides or {}).items():
-            if key == "push_probability":
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                    raise TaskFileError(f"randomization push_probability must be in [0, 1], got {value!r}")
-                chosen[key] = float(value)
-            elif key in RANDOMIZATION_BOUNDS:
-                span = (
-                    (value, value)
-                    if isinstance(value, (int, float)) and not isinstance(value, bool)
-                    else value
-                )
-                low, high = RANDOMIZATION_BOUNDS[key]
-                if (
-                    not isinstance(span, (list, tuple))
-                    or len(span) != 2
-                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in span)
-                    or not low <= span[0] <= span[1] <= high
-                ):
-                    raise TaskFileError(
-                        f"randomization {key} must be a number or [low, high] within [{low:g}, {high:g}], "
-                        f"got {value!r}"
-                    )
-                chosen[key] = (float(span[0]), float(span[1]))
-            else:
-                raise TaskFileError(
-                    f"unknown randomization {key!r}; known: {', '.join(RANDOMIZATION_BOUNDS)}, push_probability"
-                )
-        return chosen
 
     @property
     def physics(self):

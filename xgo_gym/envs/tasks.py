@@ -23,7 +23,8 @@ polled feedback provides on a robot without a stream); see :mod:`xgo_gym.envs.ob
 with the term's parameters. Weights are >= 0: a penalty term (``drift``, ``action_rate``) is
 negative by itself, so a negative weight would turn it into a reward. ``sigma`` is > 0.
 
-``[randomization]``: ranges ``[lo, hi]`` drawn uniformly at every reset (``body_mass_scale``,
+``[randomization]`` (read into a :class:`Randomization`): ranges ``[lo, hi]`` (or one number)
+drawn uniformly at every reset (``body_mass_scale``,
 ``payload_mass``, ``com_offset_x``, ``friction_scale``, ``motor_strength_scale``, ``gain_scale``,
 ``latency``, ``sensor_noise_scale``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
 ``initial_pitch_rate``) and ``push_probability`` (per step). All optional; absent means nominal.
@@ -35,7 +36,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +70,74 @@ RANDOMIZATION_BOUNDS: dict[str, tuple[float, float]] = {
     "initial_pitch_rate": (-3.0, 3.0),  # rad/s
 }
 RANDOMIZATION_RANGES = tuple(RANDOMIZATION_BOUNDS)
+
+Span = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """What is drawn anew at every reset: each a uniform range ``(low, high)`` in the task files'
+    units (``None``: nominal), validated once against :data:`RANDOMIZATION_BOUNDS`."""
+
+    body_mass_scale: Span | None = None
+    payload_mass: Span | None = None
+    com_offset_x: Span | None = None
+    friction_scale: Span | None = None
+    motor_strength_scale: Span | None = None
+    gain_scale: Span | None = None
+    latency: Span | None = None
+    sensor_noise_scale: Span | None = None
+    slope_deg: Span | None = None
+    push_impulse: Span | None = None
+    initial_speed: Span | None = None
+    initial_pitch_rate: Span | None = None
+    push_probability: float = 0.0
+    """Chance of a push at each step."""
+
+    @classmethod
+    def from_mapping(cls, data: Any, where: str = "randomization") -> Randomization:
+        """Validated ranges from plain data (a task file's table, or ``gym.make`` overrides): a
+        number is a range of one value; anything else is a :class:`TaskFileError` naming the key."""
+        return cls().overridden(data, where)
+
+    def overridden(self, overrides: Any, where: str = "randomization") -> Randomization:
+        """A copy with ``overrides`` (plain data, validated as :meth:`from_mapping`) applied."""
+        if overrides is None:
+            return self
+        if not isinstance(overrides, dict):
+            raise TaskFileError(f"{where} must be a table of ranges, got {type(overrides).__name__}")
+        changes: dict[str, Any] = {}
+        for key, value in overrides.items():
+            if key == "push_probability":
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                    raise TaskFileError(f"{where}.push_probability must be in [0, 1], got {value!r}")
+                changes[key] = float(value)
+                continue
+            if key not in RANDOMIZATION_BOUNDS:
+                known = ", ".join([*RANDOMIZATION_BOUNDS, "push_probability"])
+                raise TaskFileError(f"{where}: unknown randomization {key!r}; known: {known}")
+            low, high = RANDOMIZATION_BOUNDS[key]
+            span = (
+                (value, value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+            )
+            if (
+                not isinstance(span, (list, tuple))
+                or len(span) != 2
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in span)
+                or not low <= span[0] <= span[1] <= high  # NaN fails too
+            ):
+                raise TaskFileError(
+                    f"{where}.{key} must be a number or [low, high] within [{low:g}, {high:g}], got {value!r}"
+                )
+            changes[key] = (float(span[0]), float(span[1]))
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The entries that are set, as plain data (what a task file would hold)."""
+        data = {key: getattr(self, key) for key in RANDOMIZATION_BOUNDS if getattr(self, key) is not None}
+        if self.push_probability:
+            data["push_probability"] = self.push_probability
+        return data
 
 
 @dataclass(frozen=True)
@@ -112,7 +181,7 @@ class TaskSpec:
     max_tilt: float
     upright_gate_sigma: float
     rewards: tuple[RewardTerm, ...]
-    randomization: dict[str, Any]
+    randomization: Randomization
     path: str = ""
     observation_set: str = "stream"
 
@@ -258,14 +327,7 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
     if not terms:
         raise TaskFileError(f"{path}: [rewards] declares no term")
 
-    randomization_table = _Reader(top.take("randomization", {}), "randomization", path)
-    randomization: dict[str, Any] = {}
-    for key, bounds in RANDOMIZATION_BOUNDS.items():
-        if key in randomization_table.table:
-            randomization[key] = randomization_table.span(key, *bounds)
-    if "push_probability" in randomization_table.table:
-        randomization["push_probability"] = randomization_table.number("push_probability", 0.0, 1.0)
-    randomization_table.done()
+    randomization = Randomization.from_mapping(top.take("randomization", {}), f"{path}: randomization")
 
     observation = _Reader(top.take("observation", {}), "observation", path)
     observation_set = observation.take("set", "stream")
