@@ -15,8 +15,9 @@ import numpy as np
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
+from xgo_gym.sim.actuators import MOTOR_NO_LOAD_SPEED
 from xgo_gym.sim.model import TRACK_WIDTH, WHEEL_RADIUS
-from xgo_gym.sim.virtual_rider import MOTOR_NO_LOAD_SPEED, Mode, VirtualRider
+from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 #: The seed of every scenario's sensor noise.
 SEED = 3

@@ -59,6 +59,14 @@ from xgo_gym.protocol.registers import (
     Access,
     RiderStatus,
 )
+from xgo_gym.sim.actuators import (
+    MOTOR_NO_LOAD_SPEED,
+    MOTOR_OFF_DRAG,
+    MOTOR_PEAK_TORQUE,
+    Battery,
+    LegServoBus,
+    limit_motor_torque,
+)
 from xgo_gym.sim.controller import (
     BalanceController,
     ControllerGains,
@@ -81,23 +89,6 @@ from xgo_gym.sim.physics import SUBSTEPS, RiderPhysics, quat_to_euler
 FIRMWARE_VERSION = "R-SIM-1.0"
 #: Ticks per feedback packet: 250 Hz control, 50 Hz feedback.
 TICKS_PER_FEEDBACK = 5
-#: Leg servo speed, 10.5 rad/s at the horn, as leg extension speed, m/s.
-LEG_SPEED = 10.5 * LEG_LEVER_ARM
-#: Hub motor: peak torque (about twice the 0.10-0.13 N m rating, an estimate), N m.
-MOTOR_PEAK_TORQUE = 0.26
-#: Hub motor no-load speed, 400 rpm, rad/s.
-MOTOR_NO_LOAD_SPEED = 400.0 * 2.0 * math.pi / 60.0
-#: Hub motor drag with the driver off, N m s / rad: the board shorts the motor phases when it gives
-#: up (a fallen robot), and the back-EMF brakes a free wheel to rest with a time constant of
-#: 0.2 s (an estimate: 5 x the wheel's axial inertia of 3.4e-5 kg m^2 per second), from the top
-#: speed in about a second.
-MOTOR_OFF_DRAG = 5.0 * 3.4e-5
-#: Hub motor torque constant: 0.13 N m at the rated 0.94 A, N m / A.
-MOTOR_TORQUE_CONSTANT = 0.13 / 0.94
-#: Battery: 2S 18500, 1400 mAh, C.
-BATTERY_CAPACITY = 1.4 * 3600.0
-#: Current drawn by the boards, screen and idling servos: about 2 h on a charge, A.
-IDLE_CURRENT = 0.6
 #: Tilt at which the firmware declares a fall, rad.
 FALL_ANGLE = 45.0 * DEG
 STAND_UP_TIMEOUT = 3.0
@@ -172,15 +163,6 @@ class _ActiveMotion:
     repeat: bool = False
 
 
-def limit_motor_torque(torque: float, wheel_speed: float, peak: float) -> float:
-    """A hub motor's torque after its limits: ``peak`` at standstill, falling linearly to zero at
-    the no-load speed while motoring (braking keeps the full ``peak``)."""
-    if torque * wheel_speed > 0.0:
-        speed = wheel_speed if wheel_speed > 0.0 else -wheel_speed
-        peak *= 1.0 - speed / MOTOR_NO_LOAD_SPEED if speed < MOTOR_NO_LOAD_SPEED else 0.0
-    return peak if torque > peak else -peak if torque < -peak else torque
-
-
 def _deadband(byte: int) -> int:
     """Set-point offset from neutral in LSB, with ±1 LSB around 0x80 treated as zero."""
     offset = byte - NEUTRAL_BYTE
@@ -236,7 +218,9 @@ class VirtualRider:
         """Bytes the board has sent and nobody has taken yet (see :meth:`take_output`)."""
         self.tick_time = self.physics.tick_time
         # The servo bus runs at the slow-loop rate: the delay is a whole number of its periods.
-        self._servo_delay_periods = max(0, round(servo_delay / (self.tick_time * TICKS_PER_FEEDBACK)))
+        self.legs = LegServoBus(max(0, round(servo_delay / (self.tick_time * TICKS_PER_FEEDBACK))))
+        """The leg servos behind the servo bus (delay, then slew)."""
+        self.battery = Battery(battery)
         self.motor_strength = float(motor_strength)
         """Scales the hub motors' torque limit (a weaker or stronger robot)."""
         self.gain_scale = 1.0
@@ -299,11 +283,9 @@ class VirtualRider:
         self.motion: _ActiveMotion | None = None
         self.mode = Mode.BALANCING
         if battery is not None:
-            self.charge = float(battery)
+            self.battery.charge = float(battery)
         self.leg_difference = 0.0
-        self._leg_queue = [(LEG_TRAVEL / 2, LEG_TRAVEL / 2)] * (self._servo_delay_periods + 1)
-        self._leg_queue_index = 0
-        self._leg_command = [LEG_TRAVEL / 2, LEG_TRAVEL / 2]
+        self.legs.reset(LEG_TRAVEL / 2)
         self._periodic_started = 0.0
         self._stand_up_started = 0.0
         self._ticks = 0
@@ -497,7 +479,12 @@ class VirtualRider:
     @property
     def battery_percent(self) -> int:
         """Register 0x01, 0-100."""
-        return max(0, min(100, round(self.charge * 100.0)))
+        return self.battery.percent
+
+    @property
+    def charge(self) -> float:
+        """The battery's state of charge, 0..1."""
+        return self.battery.charge
 
     def seed_noise(self, seed: int | None, noise: SensorNoise | None = DEFAULT_SENSOR_NOISE) -> None:
         """Restart the sensor noise from ``seed``, at the given level (``None``: no noise)."""
@@ -677,17 +664,7 @@ class VirtualRider:
         ctrl[self._right_motor] = limit_motor_torque(0.5 * (torque + difference), vr + gy, peak)
 
     def _command_legs(self, left: float, right: float, period: float) -> None:
-        # The servo bus delays each command, then the servo slews at its top speed.
-        queue = self._leg_queue
-        index = self._leg_queue_index
-        delayed_left, delayed_right = queue[index]
-        queue[index] = (min(LEG_TRAVEL, max(0.0, left)), min(LEG_TRAVEL, max(0.0, right)))
-        self._leg_queue_index = (index + 1) % len(queue)
-        step = LEG_SPEED * period
-        command = self._leg_command
-        command[0] += max(-step, min(step, delayed_left - command[0]))
-        command[1] += max(-step, min(step, delayed_right - command[1]))
-        self.physics.set_leg_targets(command[0], command[1])
+        self.physics.set_leg_targets(*self.legs.command(left, right, period))
 
     def _stand_up(self) -> None:
         physics = self.physics
@@ -717,8 +694,7 @@ class VirtualRider:
             self.mode = Mode.FALLEN
 
     def _drain_battery(self, period: float) -> None:
-        current = IDLE_CURRENT + abs(self._torque) / MOTOR_TORQUE_CONSTANT
-        self.charge = max(0.0, self.charge - current * period / BATTERY_CAPACITY)
+        self.battery.drain(self._torque, period)
 
     # ------------------------------------------------------------------ feedback
 

@@ -1,0 +1,89 @@
+"""The Rider's actuators as the emulated firmware drives them: hub motors, the leg servo bus, and
+the battery they drain. Numbers and their sources: ``models/README.md``."""
+
+from __future__ import annotations
+
+import math
+
+from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL
+
+#: Hub motor: peak torque (about twice the 0.10-0.13 N m rating, an estimate), N m.
+MOTOR_PEAK_TORQUE = 0.26
+#: Hub motor no-load speed, 400 rpm, rad/s.
+MOTOR_NO_LOAD_SPEED = 400.0 * 2.0 * math.pi / 60.0
+#: Hub motor drag with the driver off, N m s / rad: the board shorts the motor phases when it gives
+#: up (a fallen robot), and the back-EMF brakes a free wheel to rest with a time constant of
+#: 0.2 s (an estimate: 5 x the wheel's axial inertia of 3.4e-5 kg m^2 per second), from the top
+#: speed in about a second.
+MOTOR_OFF_DRAG = 5.0 * 3.4e-5
+#: Hub motor torque constant: 0.13 N m at the rated 0.94 A, N m / A.
+MOTOR_TORQUE_CONSTANT = 0.13 / 0.94
+#: Leg servo speed, 10.5 rad/s at the horn, as leg extension speed, m/s.
+LEG_SPEED = 10.5 * LEG_LEVER_ARM
+#: Battery: 2S 18500, 1400 mAh, C.
+BATTERY_CAPACITY = 1.4 * 3600.0
+#: Current drawn by the boards, screen and idling servos: about 2 h on a charge, A.
+IDLE_CURRENT = 0.6
+
+
+def limit_motor_torque(torque: float, wheel_speed: float, peak: float) -> float:
+    """A hub motor's torque after its limits: ``peak`` at standstill, falling linearly to zero at
+    the no-load speed while motoring (braking keeps the full ``peak``)."""
+    if torque * wheel_speed > 0.0:
+        speed = wheel_speed if wheel_speed > 0.0 else -wheel_speed
+        peak *= 1.0 - speed / MOTOR_NO_LOAD_SPEED if speed < MOTOR_NO_LOAD_SPEED else 0.0
+    return peak if torque > peak else -peak if torque < -peak else torque
+
+
+class LegServoBus:
+    """The leg servos behind the board's servo bus: each command waits ``delay_periods`` bus
+    periods, then the servo slews towards it at :data:`LEG_SPEED`.
+
+    Args:
+        delay_periods: the command-to-motion delay, in bus periods.
+        extension: the legs' starting extension, m.
+    """
+
+    def __init__(self, delay_periods: int, extension: float = LEG_TRAVEL / 2) -> None:
+        self.delay_periods = delay_periods
+        self.reset(extension)
+
+    def reset(self, extension: float) -> None:
+        """Both legs at ``extension``, nothing in flight."""
+        self._queue = [(extension, extension)] * (self.delay_periods + 1)
+        self._index = 0
+        self.position = [extension, extension]
+        """Where the servos are now (left, right extension), m."""
+
+    def command(self, left: float, right: float, period: float) -> tuple[float, float]:
+        """Queue a command (clipped to the travel); the servos' positions one ``period`` later."""
+        queue, index = self._queue, self._index
+        delayed_left, delayed_right = queue[index]
+        queue[index] = (min(LEG_TRAVEL, max(0.0, left)), min(LEG_TRAVEL, max(0.0, right)))
+        self._index = (index + 1) % len(queue)
+        step = LEG_SPEED * period
+        position = self.position
+        position[0] += max(-step, min(step, delayed_left - position[0]))
+        position[1] += max(-step, min(step, delayed_right - position[1]))
+        return position[0], position[1]
+
+
+class Battery:
+    """The 2S pack: drained by the idle load and the hub motors' current.
+
+    Args:
+        charge: state of charge, 0..1.
+    """
+
+    def __init__(self, charge: float = 0.95) -> None:
+        self.charge = float(charge)
+
+    def drain(self, wheel_torque: float, seconds: float) -> None:
+        """Discharge for ``seconds`` while the motors deliver ``wheel_torque`` (N m, both)."""
+        current = IDLE_CURRENT + abs(wheel_torque) / MOTOR_TORQUE_CONSTANT
+        self.charge = max(0.0, self.charge - current * seconds / BATTERY_CAPACITY)
+
+    @property
+    def percent(self) -> int:
+        """Register 0x01, 0-100."""
+        return max(0, min(100, round(self.charge * 100.0)))
