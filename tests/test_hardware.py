@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fakes import Script
-from test_serve import served
+from test_serve import served, served_in_thread, wait_until
 
 from xgo_gym.hardware import EpisodeRecorder, LoopTimer, PreflightError, Watchdog, load_recording, preflight
 from xgo_gym.link import SerialLink
@@ -18,23 +18,6 @@ from xgo_gym.rider import Rider
 
 ROOT = Path(__file__).resolve().parents[1]
 EVALUATE = str(ROOT / "train" / "evaluate.py")
-
-
-def wait_for_line(process: subprocess.Popen, text: str, deadline: float) -> str:
-    """Read the process's stdout until a line holds ``text``; fail after ``deadline`` s."""
-    import selectors
-
-    selector = selectors.DefaultSelector()
-    selector.register(process.stdout, selectors.EVENT_READ)
-    end = time.monotonic() + deadline
-    while time.monotonic() < end:
-        if selector.select(timeout=max(0.0, end - time.monotonic())):
-            line = process.stdout.readline()
-            if text in line:
-                return line
-            if not line and process.poll() is not None:
-                break
-    raise AssertionError(f"no line with {text!r} within {deadline} s (exit code {process.poll()})")
 
 
 def hardware_run(device: str, out: Path, episodes: int, steps: int, *extra: str) -> list[str]:
@@ -139,7 +122,7 @@ def test_hardware_evaluation_asks_for_confirmation(tmp_path):
 
 
 def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
-    with served() as (device, _):
+    with served_in_thread() as (device, board, _):
         process = subprocess.Popen(
             hardware_run(
                 device,
@@ -155,8 +138,8 @@ def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
             stderr=subprocess.PIPE,
             text=True,
         )
-        wait_for_line(process, "preflight:", deadline=30)
-        time.sleep(1.0)  # about 50 steps of driving: the run is under way
+        # Three set-point writes a step (and 7 to start): 27 steps of driving, the run under way.
+        wait_until(lambda: board.counters.writes_applied > 90, deadline=30, what="27 steps of driving")
         process.send_signal(signal.SIGINT)
         out, err = process.communicate(timeout=30)
         assert process.returncode == 130, err

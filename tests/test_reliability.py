@@ -285,25 +285,21 @@ def test_corrupt_model_files_are_clear_errors(tmp_path, tool):
 
 
 def test_a_port_vanishing_mid_hardware_run_is_reported_and_the_recording_kept(tmp_path):
-    import signal
-    import time
-
-    from test_hardware import hardware_run, wait_for_line
-    from test_serve import served
+    from test_hardware import hardware_run
+    from test_serve import served_in_thread, wait_until
 
     from xgo_gym.hardware import load_recording
 
-    with served() as (device, server):
+    with served_in_thread() as (device, board, pull_the_adapter):
         process = subprocess.Popen(
             hardware_run(device, tmp_path, 1, 5000),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )
-        wait_for_line(process, "preflight:", deadline=30)
-        time.sleep(1.0)  # about 50 steps: the episode is under way
-        server.send_signal(signal.SIGINT)  # the "USB adapter" goes away
-        server.wait(timeout=10)
+        # Three set-point writes a step (and 7 to start): 27 steps, the episode under way.
+        wait_until(lambda: board.counters.writes_applied > 90, deadline=30, what="27 steps of the episode")
+        pull_the_adapter()
         out, err = process.communicate(timeout=60)
     assert process.returncode == 1
     assert "hardware evaluation stopped" in err and "Traceback" not in err

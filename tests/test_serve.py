@@ -3,6 +3,7 @@
 import signal
 import subprocess
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -11,6 +12,8 @@ import pytest
 
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
+from xgo_gym.sim.server import PtyServer
+from xgo_gym.sim.virtual_rider import VirtualRider
 
 
 @contextmanager
@@ -34,6 +37,40 @@ def served(*args: str):
         process.stderr.close()
 
 
+@contextmanager
+def served_in_thread(**board_options):
+    """The virtual Rider on a pty, served in real time by a thread of this process, so that a
+    test can watch the board (its counters, its memory) while a subprocess drives it. Yields
+    (device, board, stop); ``stop()`` takes the port away (an adapter pulled out)."""
+    board = VirtualRider(**board_options)
+    server = PtyServer(board)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    stopped = False
+
+    def stop() -> None:
+        nonlocal stopped
+        if not stopped:
+            stopped = True
+            server.stop()
+            thread.join(timeout=10)
+            server.close()
+
+    try:
+        yield server.device, board, stop
+    finally:
+        stop()
+
+
+def wait_until(condition, deadline: float, what: str) -> None:
+    """Poll ``condition()`` until it holds; fail after ``deadline`` s."""
+    end = time.monotonic() + deadline
+    while not condition():
+        if time.monotonic() > end:
+            raise AssertionError(f"{what} did not happen within {deadline} s")
+        time.sleep(0.01)
+
+
 def until(rider: Rider, condition, deadline: float):
     """Stream feedback until ``condition(feedback)`` holds; fail after ``deadline`` s."""
     end = time.monotonic() + deadline
@@ -45,13 +82,13 @@ def until(rider: Rider, condition, deadline: float):
 
 
 def poll_until(read, condition, deadline: float):
-    """Call ``read()`` until ``condition(value)`` holds; fail after ``deadline`` s."""
+    """Call ``read()`` (a read over the line, which paces the loop) until ``condition(value)``
+    holds; fail after ``deadline`` s."""
     end = time.monotonic() + deadline
     while time.monotonic() < end:
         value = read()
         if condition(value):
             return value
-        time.sleep(0.05)
     raise AssertionError(f"the condition did not hold within {deadline} s (last value {value!r})")
 
 
