@@ -23,6 +23,7 @@ import numbers
 import warnings
 from collections import Counter
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -407,10 +408,7 @@ class Rider:
             payload = self.read_raw(group[0].address, total, retries=retries, also_accept=group[0].size)
             if len(payload) == total:
                 self._span_reads = True
-                position = 0
-                for reg in group:
-                    values[reg.name] = payload[position : position + reg.size]
-                    position += reg.size
+                values.update(self.profile.split_reply(group[0].address, payload))
             else:
                 self._span_reads = False
                 values[group[0].name] = payload
@@ -493,11 +491,9 @@ class Rider:
                 )
             self.set_feedback(False)
             answers = self._answers_reads()
-            if source == "stream":
-                raise FeedbackError(self._diagnose(seen, answers))
-            if not answers:
-                raise FeedbackError(self._diagnose(seen, answers))
             reason = self._diagnose(seen, answers)
+            if source == "stream" or not answers:
+                raise FeedbackError(reason)
             warnings.warn(
                 f"feedback='auto' falls back to polling: {reason}", FeedbackFallbackWarning, stacklevel=2
             )
@@ -508,10 +504,7 @@ class Rider:
             )
         self.set_feedback(False)
         if not self._answers_reads():
-            raise FeedbackError(
-                "no reply to reads of the status register: no bytes at all from the robot? "
-                "Check the port, the power switch and the baud rate (115200)"
-            )
+            raise FeedbackError(self._diagnose({}, answers_reads=False))
         reason = "the profile declares no stream" if source == "auto" else "polled feedback was asked for"
         return self._start_polling(reason, {})
 
@@ -584,31 +577,25 @@ class Rider:
             remaining = deadline - self.link.clock()
             if remaining <= 0:
                 return None
-            for _ in self._receive(remaining):
-                self.counters.unexpected_frames += 1
+            self._take_in(remaining)
         if self._completion:
-            self._reply_log = [self.latest_feedback_frame.encode()]
-            try:
-                fill_from_registers(self.latest_feedback, self.read_many(self._completion, retries=0))
-            except ReadTimeoutError:
-                return None
-            finally:
-                self._feedback_bytes = b"".join(self._reply_log)
-                self._reply_log = None
+            with self._keeping_replies(self.latest_feedback_frame.encode()):
+                try:
+                    completion = self.read_many(self._completion, retries=0)
+                except ReadTimeoutError:
+                    return None
+            fill_from_registers(self.latest_feedback, completion)
         return self.latest_feedback
 
     def _next_polled(self, timeout: float) -> Feedback | None:
         link = self.link
         self.wait(self._last_poll_start + FEEDBACK_PERIOD - link.clock())
         self._last_poll_start = link.clock()
-        self._reply_log = []
-        try:
-            feedback = self.read_feedback_polled(retries=0)
-        except ReadTimeoutError:
-            return None
-        finally:
-            self._feedback_bytes = b"".join(self._reply_log)
-            self._reply_log = None
+        with self._keeping_replies():
+            try:
+                feedback = self.read_feedback_polled(retries=0)
+            except ReadTimeoutError:
+                return None
         if not self.plausibility.accept(feedback, link.clock()):
             self.counters.implausible_feedback += 1
             return None
@@ -618,18 +605,31 @@ class Rider:
         self.counters.feedback_frames += 1
         return feedback
 
+    @contextmanager
+    def _keeping_replies(self, first: bytes = b""):
+        """Within the block, the read replies received are kept as :attr:`latest_feedback_bytes`
+        (after ``first``): the bytes a polled or completed packet was built from."""
+        self._reply_log = [first] if first else []
+        try:
+            yield
+        finally:
+            self._feedback_bytes = b"".join(self._reply_log)
+            self._reply_log = None
+
     def wait(self, duration: float) -> None:
         """Let ``duration`` seconds of link time pass, taking in whatever arrives (stream feedback
         stays current). On the simulator this advances simulated time; on a port, wall time."""
         deadline = self.link.clock() + duration
         while (remaining := deadline - self.link.clock()) > 0:
-            for _ in self._receive(remaining):
-                self.counters.unexpected_frames += 1
+            self._take_in(remaining)
 
     def poll(self) -> None:
         """Take in whatever bytes have arrived, without waiting (updates :attr:`latest_feedback`)."""
-        for _ in self._receive(0.0):
-            self.counters.unexpected_frames += 1
+        self._take_in(0.0)
+
+    def _take_in(self, timeout: float) -> None:
+        """Read once: stream feedback is kept, any other frame counted as unexpected."""
+        self.counters.unexpected_frames += len(self._receive(timeout))
 
     def _receive(self, timeout: float) -> list[Frame]:
         """Read once from the link; keep stream feedback, return every other frame."""

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from xgo_gym.checks import is_finite_number
 from xgo_gym.envs.backends import make_backend
 from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups, observed_fields
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
@@ -522,11 +523,6 @@ class RiderEnv(gym.Env):
 
 
 def _positive(name: str, value: Any) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value <= 0
-    ):
+    if not is_finite_number(value) or value <= 0:
         raise XgoError(f"{name} must be a positive number of seconds, got {value!r}")
     return float(value)

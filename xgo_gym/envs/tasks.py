@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from xgo_gym.checks import is_finite_number, is_number
 from xgo_gym.data import task_folder
 from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import TaskFileError
@@ -109,7 +110,7 @@ class Randomization:
         changes: dict[str, Any] = {}
         for key, value in overrides.items():
             if key == "push_probability":
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                if not is_number(value) or not 0.0 <= value <= 1.0:
                     raise TaskFileError(f"{where}.push_probability must be in [0, 1], got {value!r}")
                 changes[key] = float(value)
                 continue
@@ -117,13 +118,11 @@ class Randomization:
                 known = ", ".join([*RANDOMIZATION_BOUNDS, "push_probability"])
                 raise TaskFileError(f"{where}: unknown randomization {key!r}; known: {known}")
             low, high = RANDOMIZATION_BOUNDS[key]
-            span = (
-                (value, value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
-            )
+            span = (value, value) if is_number(value) else value
             if (
                 not isinstance(span, (list, tuple))
                 or len(span) != 2
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in span)
+                or not all(is_number(v) for v in span)
                 or not low <= span[0] <= span[1] <= high  # NaN fails too
             ):
                 raise TaskFileError(
@@ -244,7 +243,7 @@ class _Reader:
     def number(self, key: str, low: float = -math.inf, high: float = math.inf, default: Any = ...) -> float:
         """A finite number within [low, high]."""
         value = self.take(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if not is_finite_number(value):
             raise self._fail(key, f"must be a number, got {value!r}")
         if not low <= value <= high:
             raise self._fail(key, f"must be in [{low:g}, {high:g}], got {value!r}")
@@ -253,11 +252,7 @@ class _Reader:
     def span(self, key: str, low: float = -math.inf, high: float = math.inf, default: Any = ...) -> tuple:
         """A [low, high] pair inside the given bounds."""
         value = self.take(key, default)
-        if (
-            not isinstance(value, (list, tuple))
-            or len(value) != 2
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-        ):
+        if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(is_number(v) for v in value):
             raise self._fail(key, f"must be [low, high], got {value!r}")
         lo, hi = float(value[0]), float(value[1])
         if not (math.isfinite(lo) and math.isfinite(hi) and low <= lo <= hi <= high):

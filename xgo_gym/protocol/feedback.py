@@ -22,6 +22,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from xgo_gym.checks import is_finite_number
 from xgo_gym.errors import ProtocolError
 from xgo_gym.files import read_user_file
 from xgo_gym.profiles import read_shipped_profile
@@ -241,12 +242,7 @@ class FeedbackLayout:
                     f"layout fields[{i}] must be an object with name, type, scale (and wire_unit)"
                 )
             scale = entry.get("scale", 1.0)
-            if (
-                isinstance(scale, bool)
-                or not isinstance(scale, (int, float))
-                or not math.isfinite(scale)
-                or scale == 0
-            ):
+            if not is_finite_number(scale) or scale == 0:
                 raise ProtocolError(
                     f"layout fields[{i}] 'scale' must be a finite non-zero number, got {scale!r}"
                 )

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from xgo_gym.checks import is_finite_number
 from xgo_gym.errors import ProfileError, ProtocolError
 from xgo_gym.files import read_user_file
 from xgo_gym.profiles import DEFAULT_PROFILE_NAME, read_shipped_profile, shipped_profile_path
@@ -113,6 +114,21 @@ class RobotProfile:
             return self.streamed_fields | frozenset(DOCUMENTED_FIELDS)
         raise ProfileError(f'feedback source must be "stream" or "polled", got {source!r}')
 
+    def split_reply(self, addr: int, payload: bytes) -> dict[str, bytes]:
+        """A read reply's payload, register by register: a reply to a read that spanned adjacent
+        registers holds each one's bytes in turn (a trailing partial register is left out)."""
+        parts: dict[str, bytes] = {}
+        position = 0
+        while position < len(payload) and addr in self.registers_by_address:
+            reg = self.registers_by_address[addr]
+            chunk = payload[position : position + reg.size]
+            if len(chunk) < reg.size:
+                break
+            parts[reg.name] = chunk
+            position += reg.size
+            addr += 1
+        return parts
+
     def decode_feedback(self, data: bytes) -> Feedback:
         """The :class:`Feedback` held by recorded wire bytes: a stream frame of this robot's
         layout and/or read replies of documented registers (a span reply holds several)."""
@@ -124,18 +140,10 @@ class RobotProfile:
                 for name in self.streamed_fields:
                     setattr(feedback, name, getattr(decoded, name))
                 continue
-            if frame.type != FrameType.READ_REPLY:
-                continue
-            address, position = frame.addr, 0
-            while position < len(frame.payload) and address in self.registers_by_address:
-                reg = self.registers_by_address[address]
-                chunk = frame.payload[position : position + reg.size]
-                if len(chunk) < reg.size:
-                    break
-                if reg.access is Access.READ:
-                    values[reg.name] = reg.decode(chunk)
-                position += reg.size
-                address += 1
+            if frame.type == FrameType.READ_REPLY:
+                for name, chunk in self.split_reply(frame.addr, frame.payload).items():
+                    if self.registers[name].access is Access.READ:
+                        values[name] = self.registers[name].decode(chunk)
         return fill_from_registers(feedback, values)
 
     # ------------------------------------------------------------------ plain data
@@ -176,12 +184,7 @@ class RobotProfile:
             )
         for key in ("imu_accel_scale", "imu_gyro_scale", "attitude_int16_scale"):
             value = data[key]
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-                or value <= 0
-            ):
+            if not is_finite_number(value) or value <= 0:
                 raise ProfileError(f"{source}: {key!r} must be a positive number, got {value!r}")
         name = data.get("name", "")
         if not isinstance(name, str):

@@ -15,16 +15,20 @@ import numpy as np
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
-from xgo_gym.sim.actuators import MOTOR_NO_LOAD_SPEED
-from xgo_gym.sim.model import TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 #: The seed of every scenario's sensor noise.
 SEED = 3
 
 
-def _board(scene: str = "flat", seed: int = SEED) -> tuple[VirtualRider, Rider]:
-    board = VirtualRider(scene, seed=seed)
+def _board(slope_deg: float = 0.0, payload: float = 0.0) -> tuple[VirtualRider, Rider]:
+    """A fresh board on the flat scene (tilted by ``slope_deg``, carrying ``payload`` kg) and a
+    client without the default safety caps, its stream on."""
+    board = VirtualRider("flat", seed=SEED)
+    if slope_deg or payload:
+        board.physics.set_slope(math.radians(slope_deg), heading=0.0)
+        board.physics.set_mass(scale=1.0, payload=payload, com_offset_x=0.0)
+        board.reset()
     rider = Rider(SimLink(board), speed_limit=MAX_SPEED, yaw_rate_limit=MAX_YAW_RATE)
     rider.set_feedback(True)
     return board, rider
@@ -104,26 +108,12 @@ def push(impulse: float = 0.2) -> dict[str, float]:
     }
 
 
-def saturated_setpoints(speed: float, yaw_rate: float, fraction: float) -> tuple[float, float]:
-    """What the firmware tracks for a command: scaled until the faster wheel is within its limit."""
-    limit = fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
-    demand = abs(speed) + abs(yaw_rate) * 0.5 * TRACK_WIDTH
-    factor = min(1.0, limit / demand) if demand else 1.0
-    return speed * factor, yaw_rate * factor
-
-
 def command_at_the_limits(
     speed: float, yaw_rate: float, height: float = 0.090, slope_deg: float = 0.0, payload: float = 0.0
 ) -> dict[str, float]:
     """A set-point held 4 s, then neutral 2 s: whether the robot fell, and the speed and yaw rate
     it reached over the last 2 s of the command against the saturated set-points it tracks."""
-    board = VirtualRider("flat", seed=SEED)
-    if slope_deg or payload:
-        board.physics.set_slope(math.radians(slope_deg), heading=0.0)
-        board.physics.set_mass(scale=1.0, payload=payload, com_offset_x=0.0)
-        board.reset()
-    rider = Rider(SimLink(board), speed_limit=MAX_SPEED, yaw_rate_limit=MAX_YAW_RATE)
-    rider.set_feedback(True)
+    board, rider = _board(slope_deg, payload)
     rider.set_height(height)
     _packets(rider, 1.0)
     rider.set_speed(speed)
@@ -135,7 +125,7 @@ def command_at_the_limits(
         rates.append(board.physics.yaw_rate())
     rider.stop()
     fell |= any(p.status != 1 for p in _packets(rider, 2.0))
-    tracked = saturated_setpoints(speed, yaw_rate, board.gains.max_wheel_speed_fraction)
+    tracked = board.tracked_setpoints(speed, yaw_rate)
     return {
         "fell": float(fell),
         "speed": float(np.mean(speeds[-100:])),

@@ -582,6 +582,13 @@ class VirtualRider:
         if self.feedback_enabled and self._ticks % TICKS_PER_FEEDBACK == 0:
             self._send_feedback()
 
+    def tracked_setpoints(self, speed: float, yaw_rate: float) -> tuple[float, float]:
+        """What the firmware tracks for a speed and yaw-rate command: both scaled down together
+        until the faster wheel is within ``gains.max_wheel_speed_fraction`` of the motors' no-load
+        rim speed (see :class:`~xgo_gym.sim.controller.ControllerGains`)."""
+        max_rim_speed = self.gains.max_wheel_speed_fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
+        return saturate_setpoints(speed, yaw_rate, max_rim_speed, 0.5 * TRACK_WIDTH)
+
     def _slow_loop(self) -> None:
         period = self.tick_time * TICKS_PER_FEEDBACK
         now = self._measure()
@@ -614,10 +621,7 @@ class VirtualRider:
             if self.periodic_height_level:
                 phase = 2.0 * math.pi * elapsed / periodic_period(self.periodic_height_level)
                 height = 0.5 + PERIODIC_HEIGHT_AMPLITUDE * math.sin(phase)
-        max_rim_speed = self.gains.max_wheel_speed_fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
-        self._speed_command, self._yaw_rate_command = saturate_setpoints(
-            speed, yaw_rate, max_rim_speed, 0.5 * TRACK_WIDTH
-        )
+        self._speed_command, self._yaw_rate_command = self.tracked_setpoints(speed, yaw_rate)
 
         # Gains scheduled on the current leg extension (linear between the two designs).
         extension = 0.5 * (now.legs[0] + now.legs[1])
