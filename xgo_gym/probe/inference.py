@@ -37,7 +37,6 @@ _RATE_UNITS = {"rad/s": 1.0, "deg/s": DEG, "0.1 deg/s": 0.1 * DEG, "0.01 deg/s":
 _ACCEL_UNITS = {"m/s^2": 1.0, "g": GRAVITY, "mg": GRAVITY / 1000, "0.01 m/s^2": 0.01,
                 "LSB (2 g)": GRAVITY / 16384, "LSB (4 g)": GRAVITY / 8192, "LSB (8 g)": GRAVITY / 4096}  # fmt: skip
 _LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 1e-3, "0.1 mm": 1e-4}
-_PLAIN_UNITS = {"": 1.0, "0.1": 0.1, "0.01": 0.01}
 FIELD_UNITS: dict[str, dict[str, float]] = {
     "battery": {"%": 1.0, "0.1 %": 0.1},
     "status": {"": 1.0},

@@ -80,7 +80,6 @@ class ProbeRecording:
     polls: list[tuple[float, dict[str, bytes]]] = field(default_factory=list)
     commands: list[tuple[float, str, int]] = field(default_factory=list)
     phases: list[tuple[str, float, float]] = field(default_factory=list)
-    origin_time: float = 0.0
     firmware: str = "?"
 
 
@@ -126,7 +125,6 @@ def run_motions(rider: Rider, recording: ProbeRecording, stream_on: bool) -> Non
     rider.frame_listener = lambda frame, t: recording.frames.append((t, frame))
     try:
         rider.set_origin()
-        recording.origin_time = rider.link.clock()
         if stream_on:
             rider.set_feedback(True)
         start = rider.link.clock()
