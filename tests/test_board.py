@@ -238,11 +238,15 @@ def test_wire_time_model_delays_replies_by_their_line_time():
     assert board.time - started >= 19 * 10 / 115200
 
 
-def test_command_latency_delays_the_effect():
+def test_command_latency_delays_a_write_to_the_tick_and_not_a_read():
     board = VirtualRider("flat", seed=1)
-    rider = Rider(SimLink(board, latency=0.1))
+    board.latency = 0.104  # not a whole number of 20 ms slow-loop periods
+    rider = Rider(SimLink(board))
     rider.set_speed(0.5)
-    board.run(0.05)
+    assert rider.read_battery() == board.battery_percent  # answered at once
+    board.run(0.104 - board.time)
     assert board.speed_setpoint == 0.0
-    rider.link.read(0.1)
+    board.run(0.004)
     assert board.speed_setpoint > 0.4
+    # Tracked from that tick on (its ramp has started), not from the next 20 ms slow-loop period.
+    assert board.controller.speed_ref == pytest.approx(board.gains.max_acceleration * board.tick_time)

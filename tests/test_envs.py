@@ -190,14 +190,14 @@ def test_deterministic_mode_turns_randomization_off():
     env.reset(seed=0)
     backend = env.unwrapped.backend
     assert backend.board.motor_strength == 1.0 and backend.board.gain_scale == 1.0
-    assert backend.link.latency == 0.0
+    assert backend.board.latency == 0.0
     assert env.unwrapped.randomization == Randomization()
 
 
 def test_randomization_overrides_apply_and_are_validated():
     env = gym.make("XGO/RiderBalance-v0", randomize=False, randomization={"latency": 0.03})
     env.reset(seed=0)
-    assert env.unwrapped.backend.link.latency == 0.03
+    assert env.unwrapped.backend.board.latency == 0.03
     with pytest.raises(XgoError, match="unknown randomization"):
         gym.make("XGO/RiderBalance-v0", randomization={"gravity": 3})
 

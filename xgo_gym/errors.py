@@ -83,5 +83,17 @@ class RunFolderError(XgoError):
     """A run folder is missing, damaged or foreign (config, model or normalization file)."""
 
 
+class ParameterError(XgoError, ValueError):
+    """A robot parameter (``--set``, a fit) is unknown or outside its physical bounds."""
+
+
+class RecordingError(XgoError, ValueError):
+    """A recording is missing, empty, truncated, or does not fit the others (profile, set-points)."""
+
+
+class CalibrationError(XgoError):
+    """A calibration cannot run, did not converge, or its fit file is damaged."""
+
+
 class FeedbackFallbackWarning(UserWarning):
     """``feedback="auto"`` found no usable stream and fell back to polling (the message says why)."""

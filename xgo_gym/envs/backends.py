@@ -23,7 +23,8 @@ from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import Rider
 from xgo_gym.sim import SCENES
-from xgo_gym.sim.virtual_rider import DEFAULT_SENSOR_NOISE, SensorNoise, VirtualRider
+from xgo_gym.sim.parameters import NOMINAL, apply_parameters, check_parameters
+from xgo_gym.sim.virtual_rider import VirtualRider
 
 DEG = math.pi / 180.0
 
@@ -68,6 +69,7 @@ def make_backend(
     faults: dict[str, Any] | None = None,
     ready_timeout: float = 10.0,
     profile: RobotProfile = DEFAULT_PROFILE,
+    parameters: dict[str, float] | None = None,
 ) -> Backend:
     """The backend called ``name`` (``"sim"`` or ``"serial"``); options that do not apply to it are errors."""
     if name == "sim":
@@ -84,8 +86,11 @@ def make_backend(
             camera=camera,
             faults=fault_profile,
             profile=profile,
+            parameters=parameters,
         )
     if name == "serial":
+        if parameters:
+            raise XgoError('a calibration describes the simulated robot (backend="sim"), not a real one')
         if faults:
             raise XgoError('faults are injected in simulation only (backend="sim")')
         if render_mode is not None:
@@ -109,6 +114,10 @@ class SimBackend:
         wire_time: charge each byte its time on a 115200-baud line.
         render_size: (width, height) of ``rgb_array`` frames.
         camera: the camera ``rgb_array`` renders from.
+        faults: a fault profile for the link.
+        profile: the robot profile the virtual Rider speaks.
+        parameters: the robot's physical parameters where they differ from the nominal model (a
+            calibration's fitted values): what a reset uses for everything not randomized.
     """
 
     deterministic = True
@@ -122,9 +131,11 @@ class SimBackend:
         camera: str = "follow",
         faults: FaultProfile | None = None,
         profile: RobotProfile = DEFAULT_PROFILE,
+        parameters: dict[str, float] | None = None,
     ) -> None:
         self.scene = scene
         self.profile = profile
+        self.nominal = {**NOMINAL, **check_parameters(parameters or {})}
         self.wire_time = wire_time
         self.faults = faults
         self.faulty_link: FaultyLink | None = None
@@ -153,23 +164,8 @@ class SimBackend:
         """Randomize the robot and the world as declared, and power the board on anew."""
         board, physics, link = self.board, self.board.physics, self.link
         r = randomization
-        physics.set_mass(
-            scale=_uniform(rng, r.body_mass_scale, 1.0),
-            payload=_uniform(rng, r.payload_mass, 0.0),
-            com_offset_x=_uniform(rng, r.com_offset_x, 0.0),
-        )
-        physics.set_friction(_uniform(rng, r.friction_scale, 1.0))
-        board.motor_strength = _uniform(rng, r.motor_strength_scale, 1.0)
-        board.gain_scale = _uniform(rng, r.gain_scale, 1.0)
-        link.latency = _uniform(rng, r.latency, 0.0)
-        noise_scale = _uniform(rng, r.sensor_noise_scale, 1.0)
-        nominal = DEFAULT_SENSOR_NOISE
-        board.seed_noise(
-            int(rng.integers(2**63)),
-            SensorNoise(
-                nominal.gyro * noise_scale, nominal.accel * noise_scale, nominal.attitude * noise_scale
-            ),
-        )
+        robot = {name: _uniform(rng, getattr(r, name), value) for name, value in self.nominal.items()}
+        apply_parameters(board, robot, noise_seed=int(rng.integers(2**63)))
         yaw = float(rng.uniform(-math.pi, math.pi))
         slope = _uniform(rng, r.slope_deg, 0.0) * DEG if self.scene == "flat" else 0.0
         physics.set_slope(slope, heading=yaw)

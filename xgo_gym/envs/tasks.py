@@ -26,7 +26,7 @@ negative by itself, so a negative weight would turn it into a reward. ``sigma`` 
 ``[randomization]`` (read into a :class:`Randomization`): ranges ``[lo, hi]`` (or one number)
 drawn uniformly at every reset (``body_mass_scale``,
 ``payload_mass``, ``com_offset_x``, ``friction_scale``, ``motor_strength_scale``, ``gain_scale``,
-``latency``, ``sensor_noise_scale``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
+``latency``, ``sensor_noise_scale``, ``servo_delay``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
 ``initial_pitch_rate``) and ``push_probability`` (per step). All optional; absent means nominal.
 Each range must lie inside its physical bounds (:data:`RANDOMIZATION_BOUNDS`): a negative payload
 or a mass scale of zero would make the simulation meaningless.
@@ -47,6 +47,7 @@ from xgo_gym.errors import TaskFileError
 from xgo_gym.files import read_user_file
 from xgo_gym.protocol.registers import HEIGHT_RANGE, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.sim import SCENES
+from xgo_gym.sim.parameters import PARAMETERS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -55,16 +56,10 @@ else:  # pragma: no cover - Python 3.10
 
 
 #: Each randomization entry and the physically meaningful bounds of its values (units as in the
-#: task files). Generous, but they keep the simulation physical: beyond them MuJoCo diverges.
+#: task files): the robot's parameters (:data:`~xgo_gym.sim.parameters.PARAMETERS`), then the
+#: episode's conditions. Generous, but they keep the simulation physical: beyond them MuJoCo diverges.
 RANDOMIZATION_BOUNDS: dict[str, tuple[float, float]] = {
-    "body_mass_scale": (0.5, 2.0),
-    "payload_mass": (0.0, 0.5),  # kg: the legs' servos carry about this much
-    "com_offset_x": (-0.03, 0.03),  # m: a third of the chassis length either way
-    "friction_scale": (0.05, 5.0),
-    "motor_strength_scale": (0.1, 3.0),
-    "gain_scale": (0.2, 5.0),
-    "latency": (0.0, 0.5),  # s
-    "sensor_noise_scale": (0.0, 20.0),
+    **{name: (p.low, p.high) for name, p in PARAMETERS.items()},
     "slope_deg": (-20.0, 20.0),
     "push_impulse": (0.0, 2.0),  # N s
     "initial_speed": (-1.0, 1.0),  # m/s
@@ -88,6 +83,7 @@ class Randomization:
     gain_scale: Span | None = None
     latency: Span | None = None
     sensor_noise_scale: Span | None = None
+    servo_delay: Span | None = None
     slope_deg: Span | None = None
     push_impulse: Span | None = None
     initial_speed: Span | None = None
@@ -129,6 +125,12 @@ class Randomization:
                     f"{where}.{key} must be a number or [low, high] within [{low:g}, {high:g}], got {value!r}"
                 )
             changes[key] = (float(span[0]), float(span[1]))
+        return replace(self, **changes)
+
+    def recentred(self, intervals: dict[str, tuple[float, float]]) -> Randomization:
+        """A copy whose randomized entries named in ``intervals`` draw from those intervals
+        instead (a calibration's: ranges around the fitted values); the others are unchanged."""
+        changes = {n: (float(lo), float(hi)) for n, (lo, hi) in intervals.items() if getattr(self, n, None)}
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:

@@ -3,7 +3,8 @@
 Writes reach the virtual board's input; reads advance the simulation, tick by tick, until the board
 has sent something or the timeout has passed **in simulated time**. No wall-clock time passes:
 simulation runs as fast as the CPU allows, and a reply that would take 2 ms on a real line takes
-2 ms of simulated time here only when the wire-time model is on.
+2 ms of simulated time here only when the wire-time model is on. (Host-to-board latency is the
+board's: :attr:`~xgo_gym.sim.VirtualRider.latency`.)
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ class SimLink(Link):
         board: the virtual board (a :class:`~xgo_gym.sim.VirtualRider`).
         baudrate: line speed for the wire-time model and for read deadlines.
         wire_time: if true, each byte costs ``10 / baudrate`` s each way.
-        latency: extra delay, s, before a written frame reaches the board (command latency).
     """
 
     response_margin = 0.01
@@ -49,12 +49,10 @@ class SimLink(Link):
         *,
         baudrate: int = DEFAULT_BAUDRATE,
         wire_time: bool = False,
-        latency: float = 0.0,
     ) -> None:
         self.board = board
         self.baudrate = int(baudrate)
         self.wire_time = bool(wire_time)
-        self.latency = float(latency)
         self._open = True
         self._to_board: deque[tuple[float, bytes]] = deque()
         self._from_board: deque[tuple[float, bytes]] = deque()
@@ -62,10 +60,6 @@ class SimLink(Link):
     @property
     def is_open(self) -> bool:
         return self._open
-
-    def reply_timeout(self, request_bytes: int, reply_bytes: int) -> float:
-        # The modelled command latency delays every request on its way to the board.
-        return super().reply_timeout(request_bytes, reply_bytes) + self.latency
 
     def clock(self) -> float:
         return self.board.time
@@ -76,7 +70,7 @@ class SimLink(Link):
 
     def write(self, frame: bytes) -> None:
         self._check_open()
-        delay = self.latency + (len(frame) * self.byte_time if self.wire_time else 0.0)
+        delay = len(frame) * self.byte_time if self.wire_time else 0.0
         if delay <= 0.0 and not self._to_board:
             self.board.receive(frame)
         else:
@@ -96,7 +90,7 @@ class SimLink(Link):
     def read(self, timeout: float) -> bytes:
         self._check_open()
         board = self.board
-        if not (self.wire_time or self.latency or self._to_board or self._from_board):
+        if not (self.wire_time or self._to_board or self._from_board):
             # Nothing in flight and no delays to model: tick until the board says something.
             deadline = board.time + max(0.0, timeout)
             output = board.output

@@ -39,32 +39,49 @@ class LegServoBus:
     """The leg servos behind the board's servo bus: each command waits ``delay_periods`` bus
     periods, then the servo slews towards it at :data:`LEG_SPEED`.
 
+    A fractional delay mixes the motions of the two whole-period delays around it linearly, so
+    that the delay is a continuous parameter (the calibration fits it); a whole number of periods
+    is exactly that delay.
+
     Args:
-        delay_periods: the command-to-motion delay, in bus periods.
+        delay_periods: the command-to-motion delay, in bus periods (>= 0).
         extension: the legs' starting extension, m.
     """
 
-    def __init__(self, delay_periods: int, extension: float = LEG_TRAVEL / 2) -> None:
+    def __init__(self, delay_periods: float, extension: float = LEG_TRAVEL / 2) -> None:
         self.delay_periods = delay_periods
         self.reset(extension)
 
     def reset(self, extension: float) -> None:
         """Both legs at ``extension``, nothing in flight."""
-        self._queue = [(extension, extension)] * (self.delay_periods + 1)
+        whole = int(math.floor(self.delay_periods))
+        self._fraction = self.delay_periods - whole
+        self._queue = [(extension, extension)] * (whole + 2)
         self._index = 0
+        self._early = [extension, extension]
+        self._late = [extension, extension]
         self.position = [extension, extension]
         """Where the servos are now (left, right extension), m."""
 
     def command(self, left: float, right: float, period: float) -> tuple[float, float]:
         """Queue a command (clipped to the travel); the servos' positions one ``period`` later."""
         queue, index = self._queue, self._index
-        delayed_left, delayed_right = queue[index]
+        size = len(queue)
+        # queue[index] is the oldest command (whole + 1 periods ago), the next one is whole ago.
+        late_target = queue[index]
+        early_target = queue[(index + 1) % size]
         queue[index] = (min(LEG_TRAVEL, max(0.0, left)), min(LEG_TRAVEL, max(0.0, right)))
-        self._index = (index + 1) % len(queue)
+        self._index = (index + 1) % size
         step = LEG_SPEED * period
-        position = self.position
-        position[0] += max(-step, min(step, delayed_left - position[0]))
-        position[1] += max(-step, min(step, delayed_right - position[1]))
+        early, late, position = self._early, self._late, self.position
+        f = self._fraction
+        for side in (0, 1):
+            early[side] += max(-step, min(step, early_target[side] - early[side]))
+            if f:
+                late[side] += max(-step, min(step, late_target[side] - late[side]))
+                position[side] = early[side] + f * (late[side] - early[side])
+            else:
+                position[side] = early[side]
         return position[0], position[1]
 
 

@@ -83,6 +83,7 @@ class RiderPhysics:
         self._ground_quat = (1.0, 0.0, 0.0, 0.0)
         self.nominal_body_ipos = np.array(m.body_ipos)
         self.nominal_friction = np.array(m.geom_friction)
+        self.nominal_sameframe = int(m.body_sameframe[self.chassis_id])
         self.stand(LEG_TRAVEL / 2)
 
     # ------------------------------------------------------------------ state
@@ -213,6 +214,9 @@ class RiderPhysics:
         m.body_mass[body] = total
         m.body_ipos[body] = ipos
         m.body_inertia[body] = self.nominal_body_inertia[body] * (total / self.nominal_body_mass[body])
+        # The compiler marks a body whose inertial frame is its own frame ("same frame") and then
+        # ignores body_ipos: without this, an offset centre of mass would not move at all.
+        m.body_sameframe[body] = 0 if ipos.any() else self.nominal_sameframe
 
     def set_friction(self, scale: float = 1.0) -> None:
         """Scale the sliding friction of every geom relative to the model as loaded."""

@@ -26,6 +26,9 @@ What the emulated firmware does, register by register:
   The physics is the same for every profile.
 * Writes with TYPE 0x00 and 0x01 both work; a write longer than its register continues at the
   next address; malformed frames, unknown addresses and invalid values are counted and ignored.
+  A write takes effect :attr:`VirtualRider.latency` seconds after it arrives (at the first tick
+  after that; reads are answered at once), and a new speed or yaw-rate set-point is tracked from
+  that tick on, not from the next 20 ms period, so that a latency shows to within one tick.
 
 Stand-up: the real robot springs up with a leg kick that the simplified legs cannot perform. The
 emulation replaces it with an external righting wrench on the chassis for up to 3 s, after which
@@ -35,6 +38,7 @@ the balance controller takes over. This is the one place where the emulation is 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
@@ -178,7 +182,7 @@ class VirtualRider:
         gains: the balance controller's gains.
         servo_delay: leg servo command-to-motion delay, s (measured 40-100 ms on XGO servos).
         sensor_noise: IMU noise; ``None`` for none.
-        motor_strength: scales the hub motors' torque limit.
+        motor_strength: scales the hub motors' torque (their torque constant and their limit).
         battery: initial state of charge, 0..1.
         profile: the robot profile whose wire format the board speaks (default: the shipped one).
     """
@@ -217,12 +221,15 @@ class VirtualRider:
         self.output = bytearray()
         """Bytes the board has sent and nobody has taken yet (see :meth:`take_output`)."""
         self.tick_time = self.physics.tick_time
-        # The servo bus runs at the slow-loop rate: the delay is a whole number of its periods.
-        self.legs = LegServoBus(max(0, round(servo_delay / (self.tick_time * TICKS_PER_FEEDBACK))))
+        self.legs = LegServoBus(0.0)
         """The leg servos behind the servo bus (delay, then slew)."""
         self.battery = Battery(battery)
         self.motor_strength = float(motor_strength)
-        """Scales the hub motors' torque limit (a weaker or stronger robot)."""
+        """Scales the hub motors' torque, constant and limit (a weaker or stronger robot)."""
+        self.latency = 0.0
+        """Host-to-board latency, s: a write takes effect this long after it arrives."""
+        self.servo_delay = servo_delay
+        self._delayed_writes: deque[tuple[float, int, bytes]] = deque()
         self.gain_scale = 1.0
         """Scales the balance controller's gains (a differently tuned firmware)."""
         self.sensor_noise = sensor_noise
@@ -234,6 +241,18 @@ class VirtualRider:
         self.reset(battery=battery)
 
     # ------------------------------------------------------------------ set-up
+
+    @property
+    def servo_delay(self) -> float:
+        """Leg servo command-to-motion delay, s. The servo bus runs at the slow-loop rate (20 ms);
+        a delay between two of its periods mixes them (see :class:`LegServoBus`)."""
+        return self.legs.delay_periods * self.tick_time * TICKS_PER_FEEDBACK
+
+    @servo_delay.setter
+    def servo_delay(self, seconds: float) -> None:
+        # Rounded so that a whole number of periods (60 ms) is exactly that many.
+        self.legs.delay_periods = max(0.0, round(seconds / (self.tick_time * TICKS_PER_FEEDBACK), 6))
+        self.legs.reset(self.legs.position[0])
 
     def design_controller(self) -> None:
         """(Re)compute the LQR gains at both ends of the leg travel from the current model."""
@@ -293,6 +312,7 @@ class VirtualRider:
         self._odometer_offset = 0.0
         self.physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self.output.clear()
+        self._delayed_writes.clear()
         self.parser.reset()
         self._sample()
         now = self._measure()
@@ -315,7 +335,10 @@ class VirtualRider:
         for frame in self.parser.feed(data):
             self.counters.frames_received += 1
             if frame.type in WRITE_TYPES:
-                self._write(frame.addr, frame.payload)
+                if self.latency > 0.0:
+                    self._delayed_writes.append((self.time + self.latency, frame.addr, frame.payload))
+                else:
+                    self._write(frame.addr, frame.payload)
             elif frame.type == FrameType.READ:
                 self._read(frame.addr, frame.payload[0] if len(frame.payload) == 1 else 0)
             else:
@@ -401,9 +424,19 @@ class VirtualRider:
 
     def _on_speed(self, addr: int, raw: bytes, value) -> None:
         self.speed_setpoint = _deadband(raw[0]) * self._speed_step
+        self._track_new_setpoints()
 
     def _on_yaw_rate(self, addr: int, raw: bytes, value) -> None:
         self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step
+        self._track_new_setpoints()
+
+    def _track_new_setpoints(self) -> None:
+        # Tracked from the next tick on (the slow loop would take them up to 20 ms later); while a
+        # motion sequence runs, it decides, in the slow loop.
+        if self.mode is Mode.BALANCING and self.motion is None:
+            self._speed_command, self._yaw_rate_command = self.tracked_setpoints(
+                self.speed_setpoint, self.yaw_rate_setpoint
+            )
 
     def _on_height(self, addr: int, raw: bytes, value) -> None:
         lo, hi = HEIGHT_RANGE
@@ -556,6 +589,8 @@ class VirtualRider:
         bus, fall detection, motion sequencing, battery and gain scheduling) runs every
         :data:`TICKS_PER_FEEDBACK` ticks (50 Hz), in step with the feedback stream.
         """
+        if self._delayed_writes:
+            self._apply_due_writes()
         sensors = self._sensors = self._data.sensordata.tolist()
         noise = self._noise = self._next_noise() if self.sensor_noise is not None else _NO_NOISE
         if self._ticks % TICKS_PER_FEEDBACK == 0:
@@ -581,6 +616,12 @@ class VirtualRider:
         self._ticks += 1
         if self.feedback_enabled and self._ticks % TICKS_PER_FEEDBACK == 0:
             self._send_feedback()
+
+    def _apply_due_writes(self) -> None:
+        delayed = self._delayed_writes
+        while delayed and delayed[0][0] <= self.time + 1e-9:
+            _, addr, payload = delayed.popleft()
+            self._write(addr, payload)
 
     def tracked_setpoints(self, speed: float, yaw_rate: float) -> tuple[float, float]:
         """What the firmware tracks for a speed and yaw-rate command: both scaled down together
@@ -662,10 +703,12 @@ class VirtualRider:
             self.heading_hold,
         )
         self._torque = torque
-        peak = MOTOR_PEAK_TORQUE * self.motor_strength
+        strength = self.motor_strength
+        peak = MOTOR_PEAK_TORQUE * strength
+        half = 0.5 * strength
         ctrl = self._ctrl
-        ctrl[self._left_motor] = limit_motor_torque(0.5 * (torque - difference), vl + gy, peak)
-        ctrl[self._right_motor] = limit_motor_torque(0.5 * (torque + difference), vr + gy, peak)
+        ctrl[self._left_motor] = limit_motor_torque(half * (torque - difference), vl + gy, peak)
+        ctrl[self._right_motor] = limit_motor_torque(half * (torque + difference), vr + gy, peak)
 
     def _command_legs(self, left: float, right: float, period: float) -> None:
         self.physics.set_leg_targets(*self.legs.command(left, right, period))
