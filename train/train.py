@@ -15,6 +15,7 @@ Each run gets its own folder under ``--runs-dir``::
     final_model.zip         the model at the end
     normalization.json      observation normalization statistics, as plain data (no pickle)
     robot_profile.json      the robot profile whose wire format the run trained on
+    calibration.json        the fit the simulated robot was calibrated to (--calibration)
 
 Model zips are SB3's format, which holds pickled objects: load only runs you made yourself.
 For the robot, export weights and ``normalization.json`` instead.
@@ -74,6 +75,7 @@ class Args:
     observation_set: str | None = None
     robot_profile: str | None = None
     feedback: str = "stream"
+    calibration: str | None = None
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -112,6 +114,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
         choices=("stream", "polled"),
         help="the simulated robot's feedback source (the bytes a given robot provides)",
     )
+    p.add_argument(
+        "--calibration",
+        default=None,
+        help="fit.json (train/calibrate.py): train on the fitted robot, randomization centred on the fit",
+    )
     return Args(**vars(p.parse_args(argv)))
 
 
@@ -122,6 +129,8 @@ def env_kwargs(args: Args) -> dict[str, Any]:
         kwargs["observation_set"] = args.observation_set
     if args.robot_profile:
         kwargs["robot_profile"] = args.robot_profile
+    if args.calibration:
+        kwargs["calibration"] = args.calibration
     return kwargs
 
 
@@ -192,6 +201,8 @@ def main(argv: list[str] | None = None) -> Path:
         args.observation_set, args.feedback = saved.get("observation_set"), saved.get("feedback", "stream")
         saved_profile = run_dir / "robot_profile.json"
         args.robot_profile = str(saved_profile) if saved_profile.exists() else saved.get("robot_profile")
+        saved_fit = run_dir / "calibration.json"
+        args.calibration = str(saved_fit) if saved_fit.exists() else None
         hyperparams = saved_config["hyperparams"]
     else:
         hyperparams = load_hyperparams(args.algo, args.env_id, args.hyperparams)
@@ -205,6 +216,7 @@ def main(argv: list[str] | None = None) -> Path:
         raise SystemExit(f"cannot train {args.env_id}: {exc}") from None
     observation_set = probe_env.unwrapped.observation_set
     robot_profile = probe_env.unwrapped.robot_profile
+    calibration = probe_env.unwrapped.calibration
     probe_env.close()
     total = args.total_timesteps or int(hyperparams["n_timesteps"])
     algo_kwargs = {k: v for k, v in hyperparams.items() if k not in RUN_KEYS}
@@ -226,6 +238,7 @@ def main(argv: list[str] | None = None) -> Path:
         "command": sys.argv,
         "observation_set": observation_set,
         "robot_profile": robot_profile.to_dict(),
+        "calibration": calibration.to_dict() if calibration else None,
     }
     if args.resume:
         # Keep the run's original configuration; record each resumption beside it.
@@ -233,6 +246,8 @@ def main(argv: list[str] | None = None) -> Path:
         config = saved_config
     (run_dir / "config.json").write_text(json.dumps(config, indent=2))
     robot_profile.save(run_dir / "robot_profile.json")
+    if calibration is not None:
+        (run_dir / "calibration.json").write_text(json.dumps(calibration.to_dict(), indent=1))
 
     set_random_seed(args.seed)
     kwargs = env_kwargs(args)

@@ -26,6 +26,17 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument(
         "--profile", default=None, help="robot profile JSON: serve a robot with this wire format"
     )
+    serve.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a physical parameter of the served robot, named as in the task files' [randomization] "
+        "(payload_mass=0.1, latency=0.03, motor_strength_scale=0.9, ...; repeatable)",
+    )
+    serve.add_argument(
+        "--calibration", default=None, help="fit.json (train/calibrate.py): serve the fitted robot"
+    )
     probe = commands.add_parser(
         "probe",
         help="commission a robot: read everything, infer its profile (stream, signs, units)",
@@ -48,9 +59,18 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "serve":
+            from xgo_gym.sim.parameters import parse_assignments
             from xgo_gym.sim.server import serve as run_server
 
-            return run_server(args.scene, args.seed, args.baud, args.viewer, profile=args.profile)
+            return run_server(
+                args.scene,
+                args.seed,
+                args.baud,
+                args.viewer,
+                profile=args.profile,
+                parameters=parse_assignments(args.set),
+                calibration=args.calibration,
+            )
         if args.command == "probe":
             from xgo_gym.probe import main as run_probe
 

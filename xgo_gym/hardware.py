@@ -17,6 +17,7 @@ import json
 import math
 import threading
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -182,7 +183,7 @@ def load_recording(path: str | Path) -> dict[str, Any]:
         with np.load(path) as data:
             arrays = {key: data[key] for key in data.files}
         meta = json.loads(path.with_suffix(".json").read_text())
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
         raise XgoError(f"{path} is not a readable recording: {exc}") from None
     offsets = np.concatenate([[0], np.cumsum(arrays["frame_lengths"])])
     raw = arrays["frames"].tobytes()

@@ -97,7 +97,8 @@ def load_run(run_dir: Path) -> tuple:
 
 
 def run_env_kwargs(config: dict) -> dict:
-    """The environment options a run was trained with: its observation set, robot profile, feedback."""
+    """The environment options a run was trained with: its observation set, robot profile, feedback
+    and calibration (a simulated robot's)."""
     kwargs = {}
     if config.get("observation_set"):
         kwargs["observation_set"] = config["observation_set"]
@@ -105,6 +106,8 @@ def run_env_kwargs(config: dict) -> dict:
         kwargs["robot_profile"] = config["robot_profile"]
     if config.get("args", {}).get("feedback"):
         kwargs["feedback"] = config["args"]["feedback"]
+    if config.get("calibration"):
+        kwargs["calibration"] = config["calibration"]
     return kwargs
 
 

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from xgo_gym.calibration.fit_file import load_calibration
 from xgo_gym.checks import is_finite_number
 from xgo_gym.envs.backends import make_backend
 from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups, observed_fields
@@ -157,6 +158,7 @@ class RiderEnv(gym.Env):
     | `robot_profile` | path, dict or `RobotProfile` | shipped default | the robot's wire format (stream layout, set-point signs, IMU units; `xgo-gym probe` writes one); in simulation the virtual Rider speaks it |
     | `feedback` | `"stream"`, `"polled"`, `"auto"` | `"stream"` (sim), `"auto"` (serial) | where feedback comes from; `auto` takes the stream if it matches the profile, else polls (with a warning) |
     | `observation_set` | `"stream"` or `"documented"` | task's | what the policy observes |
+    | `calibration` | path or dict | None | simulation only: a `fit.json` (`train/calibrate.py`): the robot has the fitted parameters, and those the task randomizes are drawn from the fit's 95 % intervals instead |
 
     ## Version History
 
@@ -186,8 +188,10 @@ class RiderEnv(gym.Env):
         robot_profile: RobotProfile | str | dict | None = None,
         feedback: str | None = None,
         observation_set: str | None = None,
+        calibration: str | dict | None = None,
     ) -> None:
         self.task: TaskSpec = load_task(task)
+        self.calibration = load_calibration(calibration)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise XgoError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
@@ -224,10 +228,12 @@ class RiderEnv(gym.Env):
             faults=faults,
             ready_timeout=_positive("ready_timeout", ready_timeout),
             profile=self.robot_profile,
+            parameters=self.calibration.values if self.calibration else None,
         )
-        self.randomization = (self.task.randomization if randomize else Randomization()).overridden(
-            randomization
-        )
+        self.randomization = self.task.randomization if randomize else Randomization()
+        if self.calibration is not None:
+            self.randomization = self.randomization.recentred(self.calibration.intervals)
+        self.randomization = self.randomization.overridden(randomization)
         self._build_observation_table()
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
 

@@ -107,13 +107,27 @@ def serve(
     viewer: bool = False,
     out: TextIO = sys.stdout,
     profile: RobotProfile | str | None = None,
+    parameters: dict[str, float] | None = None,
+    calibration: str | None = None,
 ) -> int:
     """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM.
 
     ``profile`` makes the served robot speak another robot's wire format (stream layout, signs,
-    IMU units): a profile file, as ``xgo-gym probe`` writes them.
+    IMU units): a profile file, as ``xgo-gym probe`` writes them. ``calibration`` (a ``fit.json``)
+    gives it a fitted robot's physics (and, without ``profile``, that robot's wire format);
+    ``parameters`` (``--set``: names and units of the task files' ``[randomization]``) set
+    single values on top -- a robot whose physics a fit does not know.
     """
+    from xgo_gym.calibration.fit_file import load_calibration
+    from xgo_gym.sim.parameters import apply_parameters, check_parameters
+
+    fitted = load_calibration(calibration)
+    if profile is None and fitted is not None:
+        profile = fitted.robot_profile
+    values = {**(fitted.values if fitted else {}), **check_parameters(parameters or {}, "--set")}
     board = VirtualRider(scene, seed, profile=resolve_profile(profile))
+    apply_parameters(board, values, noise_seed=seed)
+    board.reset()
     server = PtyServer(board, baudrate)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)

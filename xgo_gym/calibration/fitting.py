@@ -1,0 +1,357 @@
+"""The calibration fit: the robot's parameters that make the virtual Rider replay its recordings.
+
+Each recording's set-points are replayed through the whole virtual Rider (:mod:`.replay`), and
+the residuals -- simulated minus recorded pitch, pitch rate, wheel speed, odometer and yaw rate,
+each divided by the recorded signal's standard deviation -- are minimized by scipy's bounded
+``least_squares`` (trust-region reflective).
+
+Why least squares and not CMA-ES: the residual is a long vector of a few smooth parameters, which
+is what Gauss-Newton is for -- it converges in a handful of Jacobians (each one replay per
+parameter, spread over both cores), where CMA-ES needs hundreds of evaluations and says nothing
+about uncertainty; the Jacobian at the optimum gives the 95 % intervals, as ``mujoco.sysid``
+does. The replay is deterministic (no sensor noise), and the two parameters the emulation applies
+in steps (latency: a 4 ms tick; servo delay: mixed between 20 ms bus periods) get finite-
+difference steps no smaller than those, so the Jacobian sees them.
+
+Intervals: ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance, widened by ``(1 + rho) / (1 - rho)``
+for the residuals' lag-1 autocorrelation ``rho`` (neighbouring samples of a time series are not
+independent), then clipped to the parameter's bounds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from xgo_gym.calibration.recordings import ExcitationRecording, check_same_robot
+from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
+from xgo_gym.errors import CalibrationError
+from xgo_gym.sim.parameters import NOMINAL, PARAMETERS
+
+#: What a fit fits unless told otherwise.
+DEFAULT_FIT = (
+    "payload_mass",
+    "com_offset_x",
+    "motor_strength_scale",
+    "gain_scale",
+    "latency",
+    "servo_delay",
+    "friction_scale",
+)
+#: Finite-difference steps, in each parameter's units (others: 2 % of their range). Latency's is
+#: two 4 ms ticks, so that the Jacobian does not fall between them.
+STEPS: dict[str, float] = {
+    "body_mass_scale": 0.03,
+    "payload_mass": 0.01,
+    "com_offset_x": 0.0005,
+    "friction_scale": 0.1,
+    "motor_strength_scale": 0.03,
+    "gain_scale": 0.03,
+    "latency": 0.008,
+    "servo_delay": 0.01,
+}
+#: Fitted only in the last stage: weakly observed, they would otherwise pull the first steps aside.
+LATE_PARAMETERS = ("friction_scale", "latency")
+#: The latency scan looks this many ticks either side of the first stage's estimate.
+LATENCY_SCAN_TICKS = 6
+#: The board's tick, s: a latency takes effect in whole ticks.
+TICK = 0.004
+#: Parameters a fit cannot take: the replay runs without sensor noise.
+NOT_FITTABLE = ("sensor_noise_scale",)
+#: The normalized residual of a sample the replay could not produce (the simulated robot diverged).
+MISSING_RESIDUAL = 10.0
+#: z of a two-sided 95 % interval.
+Z95 = 1.959964
+
+
+@dataclass
+class FitResult:
+    """A fit: values and intervals, and the replay errors before (nominal) and after."""
+
+    names: tuple[str, ...]
+    values: dict[str, float]
+    intervals: dict[str, tuple[float, float]]
+    converged: bool
+    message: str
+    evaluations: int
+    seconds: float
+    signals: tuple[str, ...]
+    scales: dict[str, float]
+    """Each signal's normalization (its recorded standard deviation)."""
+    rmse: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    """recording -> ``"before"``/``"after"`` -> signal (or ``"normalized"``) -> RMSE."""
+    holdout: tuple[str, ...] = ()
+    """Which recordings of :attr:`rmse` were held out of the fit."""
+
+    def to_dict(self, profile: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The ``fit.json`` content (:mod:`xgo_gym.calibration.fit_file` reads it)."""
+        return {
+            "parameters": {
+                name: {
+                    "value": self.values[name],
+                    "low": self.intervals[name][0],
+                    "high": self.intervals[name][1],
+                    "unit": PARAMETERS[name].unit,
+                }
+                for name in self.names
+            },
+            "converged": self.converged,
+            "message": self.message,
+            "evaluations": self.evaluations,
+            "seconds": round(self.seconds, 1),
+            "signals": {name: {"unit": SIGNALS[name], "scale": self.scales[name]} for name in self.signals},
+            "rmse": self.rmse,
+            "holdout": list(self.holdout),
+            "robot_profile": profile,
+        }
+
+
+def check_names(names: Sequence[str]) -> tuple[str, ...]:
+    """Parameter names to fit, each known and fittable (else a :class:`CalibrationError`)."""
+    names = tuple(names)
+    for name in names:
+        if name not in PARAMETERS or name in NOT_FITTABLE:
+            fittable = ", ".join(n for n in PARAMETERS if n not in NOT_FITTABLE)
+            raise CalibrationError(f"cannot fit {name!r}: the fittable parameters are {fittable}")
+    if not names or len(set(names)) != len(names):
+        raise CalibrationError(f"name each parameter to fit once, got {', '.join(names) or 'none'}")
+    return names
+
+
+# ---------------------------------------------------------------------- replays, in workers
+
+_WORKER: dict[str, Any] = {}
+
+
+def _start_worker(profile_dict: dict, feedback_source: str, jobs: list[tuple]) -> None:
+    # One replayer per process, built once; torch is not involved, numpy threads stay at one.
+    from xgo_gym.protocol.profile import resolve_profile
+
+    _WORKER["replayer"] = Replayer(resolve_profile(profile_dict), feedback_source)
+    _WORKER["jobs"] = jobs
+
+
+def _replay(task: tuple[int, dict[str, float]]) -> np.ndarray:
+    index, parameters = task
+    setpoints, initial, battery = _WORKER["jobs"][index]
+    rows = _WORKER["replayer"].run(setpoints, parameters, initial, battery)
+    return np.stack(list(signals(rows).values()), axis=1)
+
+
+class _Replays:
+    """Replays parameter sets on every recording, in a pool of processes (or in this one)."""
+
+    def __init__(self, recordings: list[ExcitationRecording], workers: int) -> None:
+        first = recordings[0]
+        jobs = [(r.setpoints, r.initial_state, r.battery) for r in recordings]
+        args = (first.profile.to_dict(), first.feedback_source, jobs)
+        if workers > 1:
+            self._pool = ProcessPoolExecutor(workers, initializer=_start_worker, initargs=args)
+            self._map = lambda tasks: list(self._pool.map(_replay, tasks))
+        else:
+            self._pool = None
+            _start_worker(*args)
+            self._map = lambda tasks: [_replay(t) for t in tasks]
+
+    def __call__(self, parameter_sets: list[dict[str, float]], which: range) -> list[list[np.ndarray]]:
+        """For each parameter set, the simulated signals of the recordings ``which`` selects."""
+        tasks = [(i, p) for p in parameter_sets for i in which]
+        results = self._map(tasks)
+        n = len(which)
+        return [results[k * n : (k + 1) * n] for k in range(len(parameter_sets))]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+
+# ---------------------------------------------------------------------- the fit
+
+
+def _signal_matrix(recording: ExcitationRecording, observed: tuple[str, ...]) -> np.ndarray:
+    s = recording.signals
+    return np.stack([s[name] for name in SIGNALS], axis=1)[:, [list(SIGNALS).index(n) for n in observed]]
+
+
+def fit(
+    recordings: list[ExcitationRecording],
+    holdout: Sequence[ExcitationRecording] = (),
+    names: Sequence[str] = DEFAULT_FIT,
+    *,
+    start: dict[str, float] | None = None,
+    workers: int | None = None,
+    max_evaluations: int = 40,
+    progress: Callable[[int, float], None] | None = None,
+) -> FitResult:
+    """Fit ``names`` to ``recordings`` (all of one robot), from the nominal model (or ``start``).
+
+    In three stages: least squares on everything but the weakly observed parameters
+    (:data:`LATE_PARAMETERS`); a scan of the latency over the ticks around its estimate (the
+    residual is flat between ticks, so least squares alone stalls beside the best one); least
+    squares on everything from there, whose Jacobian gives the intervals. ``max_evaluations``
+    bounds each least-squares stage.
+
+    ``holdout`` recordings are only replayed, before and after. ``progress(evaluations,
+    normalized_rmse)`` is called after each evaluation of the residuals. A fit that stops before
+    converging (``max_evaluations`` reached, or no step reduces the residuals) is returned with
+    ``converged=False`` and its best values.
+    """
+    from scipy.optimize import least_squares
+
+    names = check_names(names)
+    everything = list(recordings) + list(holdout)
+    observed = check_same_robot(everything)
+    workers = workers or min(2, os.cpu_count() or 1)
+    recorded = [_signal_matrix(r, observed) for r in everything]
+    fit_range = range(0, len(recordings))
+    stacked = np.concatenate([recorded[i] for i in fit_range])
+    scales = np.array([max(float(np.nanstd(stacked[:, j])), 1e-6) for j in range(len(observed))])
+    columns = [list(SIGNALS).index(n) for n in observed]
+    cache: dict[tuple, np.ndarray] = {}
+    evaluations = 0
+    started = time.perf_counter()
+    replays = _Replays(everything, workers)
+
+    def residuals_of(parameter_sets: list[dict[str, float]]) -> list[np.ndarray]:
+        nonlocal evaluations
+        keys = [tuple(sorted(p.items())) for p in parameter_sets]
+        missing = [p for p, k in zip(parameter_sets, keys) if k not in cache]
+        if missing:
+            for p, sims in zip(missing, replays(missing, fit_range)):
+                blocks = []
+                for i, sim in zip(fit_range, sims):
+                    rec = recorded[i]
+                    sim = sim[:, columns]
+                    r = (sim - rec) / scales
+                    r = np.where(np.isfinite(rec), np.where(np.isfinite(sim), r, MISSING_RESIDUAL), 0.0)
+                    blocks.append(r.ravel())
+                cache[tuple(sorted(p.items()))] = np.concatenate(blocks)
+            evaluations += len(missing)
+        return [cache[k] for k in keys]
+
+    def solve(subset: tuple[str, ...], base: dict[str, float]):
+        low = np.array([PARAMETERS[n].low for n in subset])
+        high = np.array([PARAMETERS[n].high for n in subset])
+        steps = np.array([STEPS.get(n, 0.02 * (PARAMETERS[n].high - PARAMETERS[n].low)) for n in subset])
+
+        def full(x: np.ndarray) -> dict[str, float]:
+            return {**base, **{n: float(v) for n, v in zip(subset, x)}}
+
+        def fun(x: np.ndarray) -> np.ndarray:
+            r = residuals_of([full(x)])[0]
+            if progress is not None:
+                progress(evaluations, float(np.sqrt(np.mean(r**2))))
+            return r
+
+        def jac(x: np.ndarray) -> np.ndarray:
+            # Forward differences, stepping inwards at a bound.
+            signs = np.where(x + steps <= high, 1.0, -1.0)
+            shifted = []
+            for i in range(len(x)):
+                xi = x.copy()
+                xi[i] += signs[i] * steps[i]
+                shifted.append(full(xi))
+            base_r, *others = residuals_of([full(x), *shifted])
+            return np.stack([(o - base_r) / (signs[i] * steps[i]) for i, o in enumerate(others)], axis=1)
+
+        x0 = np.clip([base[n] for n in subset], low, high)
+        solution = least_squares(
+            fun, x0, jac=jac, bounds=(low, high), x_scale=steps, method="trf", max_nfev=max_evaluations
+        )
+        return full(solution.x), solution, low, high
+
+    values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
+    try:
+        early = tuple(n for n in names if n not in LATE_PARAMETERS)
+        if early and len(early) < len(names):
+            values, _, _, _ = solve(early, values)
+        if "latency" in names:
+            values = _scan_latency(values, residuals_of)
+        values, solution, low, high = solve(names, values)
+        converged = bool(solution.success) and solution.status > 0
+        x = np.array([values[n] for n in names])
+        r = residuals_of([values])[0]
+        intervals = _intervals(x, solution.jac, r, low, high, len(observed))
+        # Report: every recording (held-out ones too), nominal and fitted.
+        nominal = {n: NOMINAL[n] for n in names}
+        before, after = replays([nominal, values], range(len(everything)))
+    finally:
+        replays.close()
+    result = FitResult(
+        names=names,
+        values=values,
+        intervals={n: (float(lo), float(hi)) for n, (lo, hi) in zip(names, intervals)},
+        converged=converged,
+        message=str(solution.message),
+        evaluations=evaluations,
+        seconds=time.perf_counter() - started,
+        signals=observed,
+        scales={n: float(s) for n, s in zip(observed, scales)},
+        holdout=tuple(r.label for r in holdout),
+    )
+    for i, recording in enumerate(everything):
+        result.rmse[recording.label] = {
+            "before": _rmse(before[i][:, columns], recorded[i], observed, scales),
+            "after": _rmse(after[i][:, columns], recorded[i], observed, scales),
+        }
+    return result
+
+
+def _scan_latency(
+    values: dict[str, float], residuals_of, ticks: int = LATENCY_SCAN_TICKS
+) -> dict[str, float]:
+    """The latency, among the ticks around its estimate, with the smallest residual."""
+    tick = TICK
+    centre = round(values["latency"] / tick)
+    low, high = PARAMETERS["latency"].low, PARAMETERS["latency"].high
+    # Half a tick early: a write due then is applied at the tick, as any latency up to it.
+    candidates = sorted(
+        {min(high, max(low, (k - 0.5) * tick)) for k in range(centre - ticks, centre + ticks + 1)}
+    )
+    sets = [{**values, "latency": c} for c in candidates]
+    costs = [float(r @ r) for r in residuals_of(sets)]
+    return sets[int(np.argmin(costs))]
+
+
+def _rmse(
+    sim: np.ndarray, rec: np.ndarray, observed: tuple[str, ...], scales: np.ndarray
+) -> dict[str, float]:
+    both = np.isfinite(sim) & np.isfinite(rec)
+    out = {}
+    squares = []
+    for j, name in enumerate(observed):
+        d = (sim[both[:, j], j] - rec[both[:, j], j]) if both[:, j].any() else np.array([math.nan])
+        out[name] = float(np.sqrt(np.mean(d**2)))
+        squares.append(out[name] / scales[j])
+    # A replay that diverged counts its missing samples at MISSING_RESIDUAL.
+    missing = np.isfinite(rec) & ~np.isfinite(sim)
+    share = missing.sum() / max(1, np.isfinite(rec).sum())
+    mean_square = (1 - share) * float(np.mean(np.square(squares))) + share * MISSING_RESIDUAL**2
+    out["normalized"] = float(math.sqrt(mean_square))
+    return out
+
+
+def _intervals(
+    x: np.ndarray, j: np.ndarray, r: np.ndarray, low: np.ndarray, high: np.ndarray, n_signals: int
+) -> list[tuple[float, float]]:
+    m, n = j.shape
+    variance = float(r @ r) / max(1, m - n)
+    series = r.reshape(-1, n_signals)
+    a, b = series[:-1].ravel(), series[1:].ravel()
+    rho = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.99)
+    inflation = (1.0 + rho) / (1.0 - rho)
+    covariance = variance * inflation * np.linalg.pinv(j.T @ j)
+    sigma = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    # A direction the data do not constrain (a zero column): the interval is the whole range.
+    unconstrained = ~np.isfinite(sigma) | (np.abs(j).sum(axis=0) == 0)
+    lo = np.where(unconstrained, low, np.maximum(low, x - Z95 * sigma))
+    hi = np.where(unconstrained, high, np.minimum(high, x + Z95 * sigma))
+    return list(zip(lo, hi))
