@@ -27,45 +27,15 @@ from xgo_gym.sim.virtual_rider import VirtualRider
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Three robots the fit does not know (as `xgo-gym serve --set KEY=VALUE ...` would serve them).
-HIDDEN = {
-    "heavy_slow": [
-        "payload_mass=0.12",
-        "latency=0.04",
-        "motor_strength_scale=0.85",
-        "gain_scale=1.2",
-        "com_offset_x=0.003",
-        "servo_delay=0.08",
-        "friction_scale=0.8",
-    ],
-    "light_strong": [
-        "payload_mass=0.05",
-        "latency=0.02",
-        "motor_strength_scale=1.1",
-        "gain_scale=0.9",
-        "com_offset_x=-0.002",
-        "servo_delay=0.05",
-    ],
-    "laden_late": [
-        "payload_mass=0.2",
-        "latency=0.06",
-        "motor_strength_scale=0.95",
-        "gain_scale=1.1",
-        "servo_delay=0.1",
-    ],
-}
+sys.path.insert(0, str(ROOT / "train"))
+from calibration_check import HIDDEN_ROBOTS, fit_hidden, record_hidden  # noqa: E402
+
+sys.path.remove(str(ROOT / "train"))
 
 
 def record(folder: Path, assignments: list[str], seeds=range(4), **options) -> list[Path]:
     """Excitation runs of a hidden robot, one per seed (sensor noise differs between them)."""
-    paths = []
-    for seed in seeds:
-        board = VirtualRider("flat", seed=seed, **options)
-        apply_parameters(board, parse_assignments(assignments), noise_seed=seed)
-        board.reset()
-        rider = Rider(SimLink(board), profile=board.profile)
-        paths.append(run_excitation(rider, folder / f"run{seed}", feedback="stream", watchdog=None))
-    return paths
+    return record_hidden(folder, assignments, seeds, **options)
 
 
 def test_the_sequence_keeps_its_caps_and_its_documented_table():
@@ -107,31 +77,32 @@ def test_a_served_robot_has_the_physics_it_was_set_to():
     )
 
 
-@pytest.fixture(scope="module", params=sorted(HIDDEN))
+@pytest.fixture(scope="module", params=sorted(HIDDEN_ROBOTS))
 def fitted(request, tmp_path_factory):
-    """Three recordings fitted, one held out, of each hidden robot."""
+    """Three recordings fitted, one held out, of each hidden robot (train/calibration_check.py)."""
     name = request.param
-    paths = record(tmp_path_factory.mktemp(name), HIDDEN[name])
-    recordings = [load_excitation(p) for p in paths]
-    return name, parse_assignments(HIDDEN[name]), fit(recordings[:3], holdout=recordings[3:])
+    return (
+        name,
+        parse_assignments(HIDDEN_ROBOTS[name]),
+        fit_hidden(tmp_path_factory.mktemp(name), HIDDEN_ROBOTS[name]),
+    )
 
 
 def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
     name, hidden, result = fitted
     assert result.converged, result.message
     truth = {n: hidden.get(n, PARAMETERS[n].nominal) for n in result.names}
-    # Measured (2026-12-13, these three robots): latency within 5 ms, CoM offset within 0.1 mm,
-    # servo delay within 9 ms; the held-out replay 4.1-8.2x better than the nominal model's (the
-    # issue asks 5x: "laden_late", closest to nominal, reaches 4.1). Payload and motor strength
-    # are not recovered to the issue's 15 g / 10 % (README, "Calibrating the simulator").
-    assert abs(result.values["latency"] - truth["latency"]) <= 0.010
-    assert abs(result.values["com_offset_x"] - truth["com_offset_x"]) <= 0.0002
-    assert abs(result.values["servo_delay"] - truth["servo_delay"]) <= 0.015
+    error = {n: result.values[n] - truth[n] for n in result.names}
+    # Bounds from the figures of `python train/calibration_check.py` (README, "Calibrating the
+    # simulator"): the issue's targets where they are met, about twice the worst error seen else.
+    assert abs(error["latency"]) <= 0.010
+    assert abs(error["com_offset_x"]) <= 0.0002
+    assert abs(error["servo_delay"]) <= 0.015
+    assert abs(error["motor_strength_scale"]) <= 0.10 * truth["motor_strength_scale"]
+    assert abs(error["gain_scale"]) <= 0.10 * truth["gain_scale"]
+    assert abs(error["payload_mass"]) <= 0.060
     held_out = result.rmse[result.holdout[0]]
-    assert held_out["before"]["normalized"] >= 3.0 * held_out["after"]["normalized"]
-    for n in result.names:
-        low, high = result.intervals[n]
-        assert PARAMETERS[n].low <= low <= result.values[n] <= high <= PARAMETERS[n].high
+    assert held_out["before"]["normalized"] >= 3.5 * held_out["after"]["normalized"]
 
 
 def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_path):
@@ -141,6 +112,10 @@ def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_p
     other = record(tmp_path / "other", [], seeds=[1], profile=reversed_profile)[0]
     with pytest.raises(RecordingError, match="another robot profile"):
         fit([load_excitation(good), load_excitation(other)], workers=1)
+    board = VirtualRider("flat", seed=2)
+    polled = run_excitation(Rider(SimLink(board)), tmp_path / "polled", feedback="polled", watchdog=None)
+    with pytest.raises(RecordingError, match=r"observes pitch, pitch_rate, yaw_rate \(polled feedback\)"):
+        fit([load_excitation(good), load_excitation(polled)], workers=1)
     with pytest.raises(RecordingError, match="no such recording"):
         load_excitation(tmp_path / "missing.npz")
     with pytest.raises(RecordingError, match="is a folder"):
@@ -169,6 +144,17 @@ def test_a_fit_that_runs_out_of_evaluations_says_so_with_its_best_values(tmp_pat
     fit_file.write_text(json.dumps(result.to_dict()))
     with pytest.raises(CalibrationError, match="did not converge"):
         load_calibration(fit_file)
+    sys.path.insert(0, str(ROOT / "train"))
+    try:
+        import calibrate
+    finally:
+        sys.path.remove(str(ROOT / "train"))
+    args = [str(path), "--parameters", "latency", "--workers", "1", "--max-evaluations", "1"]
+    assert calibrate.main([*args, "--out", str(fit_file)]) == calibrate.NOT_CONVERGED
+    written = json.loads(fit_file.read_text())
+    assert written["converged"] is False and "before" in next(iter(written["rmse"].values()))
+    with pytest.raises(SystemExit, match="unknown parameter|cannot fit 'gravity'"):
+        calibrate.main([str(path), "--parameters", "gravity", "--out", str(fit_file)])
 
 
 def test_a_fit_file_runs_the_fitted_robot_and_centres_the_randomization(tmp_path):

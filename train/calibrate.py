@@ -148,9 +148,9 @@ def _progress_bar():
 
     bar = tqdm(desc="replays", unit="set", leave=False)
 
-    def update(evaluations: int, rmse: float) -> None:
+    def update(evaluations: int, rmse: float) -> None:  # rmse of the weighted residuals
         bar.n = evaluations
-        bar.set_postfix(rmse=f"{rmse:.4f}", refresh=True)
+        bar.set_postfix(residual=f"{rmse:.4f}", refresh=True)
 
     update.close = bar.close
     return update

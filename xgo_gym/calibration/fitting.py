@@ -13,9 +13,13 @@ does. The replay is deterministic (no sensor noise), and the two parameters the 
 in steps (latency: a 4 ms tick; servo delay: mixed between 20 ms bus periods) get finite-
 difference steps no smaller than those, so the Jacobian sees them.
 
-Intervals: ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance, widened by ``(1 + rho) / (1 - rho)``
-for the residuals' lag-1 autocorrelation ``rho`` (neighbouring samples of a time series are not
-independent), then clipped to the parameter's bounds.
+Each signal's residual is divided by its own residual RMS after the first stage (iteratively
+reweighted: each signal counts by how well the model follows it, not by its size).
+
+Intervals: ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance, widened by the residuals'
+integrated autocorrelation time (neighbouring samples of a closed loop's time series are far from
+independent), widened by the emulation's resolution (a latency: one 4 ms tick), then clipped to
+the parameter's bounds.
 """
 
 from __future__ import annotations
@@ -57,12 +61,21 @@ STEPS: dict[str, float] = {
     "latency": 0.008,
     "servo_delay": 0.01,
 }
-#: Fitted only in the last stage: weakly observed, they would otherwise pull the first steps aside.
-LATE_PARAMETERS = ("friction_scale", "latency")
-#: The latency scan looks this many ticks either side of the first stage's estimate.
-LATENCY_SCAN_TICKS = 6
+#: Fitted only in the last stage: weakly observed, it trades against motor strength and payload
+#: and would lead the first steps into a valley beside the truth.
+LATE_PARAMETERS = ("friction_scale",)
 #: The board's tick, s: a latency takes effect in whole ticks.
 TICK = 0.004
+#: How finely the emulation resolves a parameter (its units): an interval is at least this wide
+#: either side (a latency takes effect at a whole tick: any value within one is the same robot).
+RESOLUTION: dict[str, float] = {"latency": TICK}
+#: Parameters whose residual has steps or several valleys, scanned on a grid (their units) after
+#: the first stage: latency over the ticks around its estimate, servo delay over its likely range.
+SCANS: dict[str, Callable[[float], list[float]]] = {
+    # Half a tick early: a write due then is applied at the tick, as any latency up to it.
+    "latency": lambda value: [max(0.0, (round(value / TICK) + k - 0.5) * TICK) for k in range(-8, 9)],
+    "servo_delay": lambda value: [0.01 * k for k in range(0, 17)],
+}
 #: Parameters a fit cannot take: the replay runs without sensor noise.
 NOT_FITTABLE = ("sensor_noise_scale",)
 #: The normalized residual of a sample the replay could not produce (the simulated robot diverged).
@@ -192,11 +205,10 @@ def fit(
 ) -> FitResult:
     """Fit ``names`` to ``recordings`` (all of one robot), from the nominal model (or ``start``).
 
-    In three stages: least squares on everything but the weakly observed parameters
-    (:data:`LATE_PARAMETERS`); a scan of the latency over the ticks around its estimate (the
-    residual is flat between ticks, so least squares alone stalls beside the best one); least
-    squares on everything from there, whose Jacobian gives the intervals. ``max_evaluations``
-    bounds each least-squares stage.
+    In stages, because the residual has valleys beside the truth: least squares on everything
+    but the scanned (:data:`SCANS`) and the late (:data:`LATE_PARAMETERS`) parameters; a grid scan
+    of each scanned one; least squares on all but the late ones; then on everything, whose
+    Jacobian gives the intervals. ``max_evaluations`` bounds each least-squares stage.
 
     ``holdout`` recordings are only replayed, before and after. ``progress(evaluations,
     normalized_rmse)`` is called after each evaluation of the residuals. A fit that stops before
@@ -214,27 +226,34 @@ def fit(
     stacked = np.concatenate([recorded[i] for i in fit_range])
     scales = np.array([max(float(np.nanstd(stacked[:, j])), 1e-6) for j in range(len(observed))])
     columns = [list(SIGNALS).index(n) for n in observed]
-    cache: dict[tuple, np.ndarray] = {}
+    # What the residuals are divided by: first each signal's recorded spread, then (after the
+    # first stage) its residual RMS there, so that each signal counts by how well the model can
+    # follow it (maximum likelihood for per-signal noise levels) and not by how large it is.
+    weights = scales.copy()
+    cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
     evaluations = 0
     started = time.perf_counter()
     replays = _Replays(everything, workers)
 
-    def residuals_of(parameter_sets: list[dict[str, float]]) -> list[np.ndarray]:
+    def differences_of(parameter_sets: list[dict[str, float]]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Simulated minus recorded (0 where nothing was recorded), and where the replay failed."""
         nonlocal evaluations
         keys = [tuple(sorted(p.items())) for p in parameter_sets]
         missing = [p for p, k in zip(parameter_sets, keys) if k not in cache]
         if missing:
             for p, sims in zip(missing, replays(missing, fit_range)):
-                blocks = []
-                for i, sim in zip(fit_range, sims):
-                    rec = recorded[i]
-                    sim = sim[:, columns]
-                    r = (sim - rec) / scales
-                    r = np.where(np.isfinite(rec), np.where(np.isfinite(sim), r, MISSING_RESIDUAL), 0.0)
-                    blocks.append(r.ravel())
-                cache[tuple(sorted(p.items()))] = np.concatenate(blocks)
+                rec = np.concatenate([recorded[i] for i in fit_range])
+                sim = np.concatenate([sim[:, columns] for sim in sims])
+                failed = np.isfinite(rec) & ~np.isfinite(sim)
+                cache[tuple(sorted(p.items()))] = (np.nan_to_num(sim - rec), failed)
             evaluations += len(missing)
         return [cache[k] for k in keys]
+
+    def residuals_of(parameter_sets: list[dict[str, float]]) -> list[np.ndarray]:
+        return [
+            np.where(failed, MISSING_RESIDUAL, d / weights).ravel()
+            for d, failed in differences_of(parameter_sets)
+        ]
 
     def solve(subset: tuple[str, ...], base: dict[str, float]):
         low = np.array([PARAMETERS[n].low for n in subset])
@@ -269,16 +288,25 @@ def fit(
 
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
     try:
-        early = tuple(n for n in names if n not in LATE_PARAMETERS)
-        if early and len(early) < len(names):
+        early = tuple(n for n in names if n not in LATE_PARAMETERS and n not in SCANS)
+        scanned = [n for n in names if n in SCANS]
+        for name in scanned:
+            values = _scan(name, values, residuals_of)
+        if early:
             values, _, _, _ = solve(early, values)
-        if "latency" in names:
-            values = _scan_latency(values, residuals_of)
+        d, failed = differences_of([values])[0]
+        weights = np.maximum(np.sqrt(np.mean(d[~failed.any(axis=1)] ** 2, axis=0)), 0.01 * scales)
+        for name in scanned:
+            values = _scan(name, values, residuals_of)
+        middle = tuple(n for n in names if n not in LATE_PARAMETERS)
+        if scanned and middle and len(middle) < len(names):
+            values, _, _, _ = solve(middle, values)
         values, solution, low, high = solve(names, values)
         converged = bool(solution.success) and solution.status > 0
         x = np.array([values[n] for n in names])
         r = residuals_of([values])[0]
-        intervals = _intervals(x, solution.jac, r, low, high, len(observed))
+        resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
+        intervals = _intervals(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
         nominal = {n: NOMINAL[n] for n in names}
         before, after = replays([nominal, values], range(len(everything)))
@@ -304,18 +332,11 @@ def fit(
     return result
 
 
-def _scan_latency(
-    values: dict[str, float], residuals_of, ticks: int = LATENCY_SCAN_TICKS
-) -> dict[str, float]:
-    """The latency, among the ticks around its estimate, with the smallest residual."""
-    tick = TICK
-    centre = round(values["latency"] / tick)
-    low, high = PARAMETERS["latency"].low, PARAMETERS["latency"].high
-    # Half a tick early: a write due then is applied at the tick, as any latency up to it.
-    candidates = sorted(
-        {min(high, max(low, (k - 0.5) * tick)) for k in range(centre - ticks, centre + ticks + 1)}
-    )
-    sets = [{**values, "latency": c} for c in candidates]
+def _scan(name: str, values: dict[str, float], residuals_of) -> dict[str, float]:
+    """``values`` with ``name`` set to the grid value (:data:`SCANS`) of the smallest residual."""
+    bounds = PARAMETERS[name]
+    grid = sorted({min(bounds.high, max(bounds.low, c)) for c in SCANS[name](values[name])})
+    sets = [{**values, name: c} for c in grid]
     costs = [float(r @ r) for r in residuals_of(sets)]
     return sets[int(np.argmin(costs))]
 
@@ -339,19 +360,39 @@ def _rmse(
 
 
 def _intervals(
-    x: np.ndarray, j: np.ndarray, r: np.ndarray, low: np.ndarray, high: np.ndarray, n_signals: int
+    x: np.ndarray,
+    j: np.ndarray,
+    r: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    n_signals: int,
+    resolution: np.ndarray,
 ) -> list[tuple[float, float]]:
     m, n = j.shape
     variance = float(r @ r) / max(1, m - n)
-    series = r.reshape(-1, n_signals)
-    a, b = series[:-1].ravel(), series[1:].ravel()
-    rho = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else 0.0
-    rho = min(max(rho, 0.0), 0.99)
-    inflation = (1.0 + rho) / (1.0 - rho)
-    covariance = variance * inflation * np.linalg.pinv(j.T @ j)
+    covariance = variance * _correlation_time(r.reshape(-1, n_signals)) * np.linalg.pinv(j.T @ j)
     sigma = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    half_width = Z95 * sigma + resolution
     # A direction the data do not constrain (a zero column): the interval is the whole range.
     unconstrained = ~np.isfinite(sigma) | (np.abs(j).sum(axis=0) == 0)
-    lo = np.where(unconstrained, low, np.maximum(low, x - Z95 * sigma))
-    hi = np.where(unconstrained, high, np.minimum(high, x + Z95 * sigma))
+    lo = np.where(unconstrained, low, np.maximum(low, x - half_width))
+    hi = np.where(unconstrained, high, np.minimum(high, x + half_width))
     return list(zip(lo, hi))
+
+
+def _correlation_time(series: np.ndarray, max_lag: int = 500) -> float:
+    """How many samples one independent sample is worth: the integrated autocorrelation time
+    ``1 + 2 sum rho_k`` of the residual series (summed until rho first drops below zero), the
+    largest over the signals. Residuals of a closed loop wander slowly, so this is far above 1."""
+    worst = 1.0
+    for column in series.T:
+        c = column - column.mean()
+        power = float(c @ c)
+        if power <= 0:
+            continue
+        spectrum = np.fft.rfft(c, 2 * len(c))
+        rho = np.fft.irfft(spectrum * np.conj(spectrum))[: min(max_lag, len(c))] / power
+        negative = np.nonzero(rho < 0)[0]
+        cut = negative[0] if negative.size else len(rho)
+        worst = max(worst, 1.0 + 2.0 * float(rho[1:cut].sum()))
+    return worst
