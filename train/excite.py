@@ -18,6 +18,7 @@ import signal
 from pathlib import Path
 
 from xgo_gym.calibration.excitation import run_excitation
+from xgo_gym.cli import baud_argument
 from xgo_gym.errors import XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.profile import resolve_profile
@@ -34,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--port", required=True, help="serial device or pyserial URL")
     parser.add_argument("--out", default="recordings/excite", help="recordings folder")
-    parser.add_argument("--baud", type=int, default=DEFAULT_BAUDRATE, help="line speed")
+    parser.add_argument("--baud", type=baud_argument, default=DEFAULT_BAUDRATE, help="line speed")
     parser.add_argument(
         "--robot-profile", default=None, help="the robot's profile (xgo-gym probe); default shipped"
     )

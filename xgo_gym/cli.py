@@ -21,7 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     serve.add_argument("--scene", default="flat", choices=("flat", "slope", "rough"))
     serve.add_argument("--seed", type=int, default=0, help="seed of rough ground and sensor noise")
-    serve.add_argument("--baud", type=_baud, default=DEFAULT_BAUDRATE, help="pace output to this baud rate")
+    serve.add_argument(
+        "--baud", type=baud_argument, default=DEFAULT_BAUDRATE, help="pace output to this baud rate"
+    )
     serve.add_argument("--viewer", action="store_true", help="open a MuJoCo viewer window")
     serve.add_argument(
         "--profile", default=None, help="robot profile JSON: serve a robot with this wire format"
@@ -47,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         "Writes the profile (with evidence and a confidence per item) and prints a report.",
     )
     probe.add_argument("--port", required=True, help="serial device or pyserial URL")
-    probe.add_argument("--baud", type=_baud, default=DEFAULT_BAUDRATE, help="line speed")
+    probe.add_argument("--baud", type=baud_argument, default=DEFAULT_BAUDRATE, help="line speed")
     probe.add_argument("--out", default="robot.json", help="where to write the inferred profile")
     probe.add_argument("--move", action="store_true", help="run the capped motions and infer the profile")
     probe.add_argument("--yes", action="store_true", help="do not ask before moving the robot")
@@ -81,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     return 2
 
 
-def _baud(text: str) -> int:
+def baud_argument(text: str) -> int:
     """A positive integer baud rate (argparse type)."""
     try:
         value = int(text)
