@@ -201,21 +201,18 @@ class SimBackend:
 
     def truth(self) -> dict[str, float]:
         """Simulator-only state, for ``info``: never part of an observation."""
-        data = self.board.physics.data
-        w, _, _, z = data.qpos[3:7]
-        heading = 2.0 * math.atan2(z, w)
-        vx, vy = float(data.qvel[0]), float(data.qvel[1])
-        x, y = float(data.qpos[0]), float(data.qpos[1])
+        physics = self.board.physics
+        x, y, z = physics.position()
         x0, y0, heading0 = self._start
         return {
             "x_position": x,
             "y_position": y,
-            "z_position": float(data.qpos[2]),
-            "forward_velocity": vx * math.cos(heading) + vy * math.sin(heading),
+            "z_position": z,
+            "forward_velocity": physics.forward_velocity(),
             "forward_displacement": (x - x0) * math.cos(heading0) + (y - y0) * math.sin(heading0),
-            "heading": heading,
-            "yaw_rate": float(data.qvel[5]),
-            "sim_time": float(data.time),
+            "heading": physics.heading(),
+            "yaw_rate": physics.yaw_rate(),
+            "sim_time": float(physics.data.time),
         }
 
     def render(self, mode: str):
