@@ -33,11 +33,6 @@ from calibration_check import HIDDEN_ROBOTS, fit_hidden, record_hidden  # noqa: 
 sys.path.remove(str(ROOT / "train"))
 
 
-def record(folder: Path, assignments: list[str], seeds=range(4), **options) -> list[Path]:
-    """Excitation runs of a hidden robot, one per seed (sensor noise differs between them)."""
-    return record_hidden(folder, assignments, seeds, **options)
-
-
 def test_the_sequence_keeps_its_caps_and_its_documented_table():
     setpoints = sequence()
     assert np.abs(setpoints[:, 0]).max() <= excitation.MAX_SPEED
@@ -106,10 +101,10 @@ def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
 
 
 def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_path):
-    good = record(tmp_path / "good", [], seeds=[0])[0]
+    good = record_hidden(tmp_path / "good", [], seeds=[0])[0]
     reversed_profile = json.loads((ROOT / "xgo_gym/profiles/rider_default.json").read_text())
     reversed_profile["speed_sign"] = -reversed_profile["speed_sign"]
-    other = record(tmp_path / "other", [], seeds=[1], profile=reversed_profile)[0]
+    other = record_hidden(tmp_path / "other", [], seeds=[1], profile=reversed_profile)[0]
     with pytest.raises(RecordingError, match="another robot profile"):
         fit([load_excitation(good), load_excitation(other)], workers=1)
     board = VirtualRider("flat", seed=2)
@@ -136,7 +131,7 @@ def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_p
 
 
 def test_a_fit_that_runs_out_of_evaluations_says_so_with_its_best_values(tmp_path):
-    path = record(tmp_path, ["latency=0.03"], seeds=[0])[0]
+    path = record_hidden(tmp_path, ["latency=0.03"], seeds=[0])[0]
     result = fit([load_excitation(path)], names=["latency", "gain_scale"], workers=1, max_evaluations=1)
     assert not result.converged and "maximum number" in result.message
     assert set(result.values) == {"latency", "gain_scale"}
@@ -260,5 +255,5 @@ def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypat
     assert episode.observations.shape == (20, 18) and episode.actions.shape == (19, 3)
     with pytest.raises(SystemExit, match="not a hardware-evaluation episode"):
         export_dataset.main(
-            ["--recordings", str(record(tmp_path, [], seeds=[0])[0]), "--dataset-id", "xgo/x-v0"]
+            ["--recordings", str(record_hidden(tmp_path, [], seeds=[0])[0]), "--dataset-id", "xgo/x-v0"]
         )

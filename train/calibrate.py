@@ -26,7 +26,7 @@ import numpy as np
 
 from xgo_gym.calibration.fitting import DEFAULT_FIT, FitResult, fit
 from xgo_gym.calibration.recordings import ExcitationRecording, load_excitation
-from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
+from xgo_gym.calibration.replay import SIGNALS
 from xgo_gym.errors import XgoError
 from xgo_gym.sim.parameters import NOMINAL, PARAMETERS
 
@@ -64,17 +64,10 @@ def report(result: FitResult, recordings: list[ExcitationRecording], out: Path) 
         for signal in [*result.signals, "normalized"]:
             cells.append(f"{rmse['before'][signal]:.4g} → {rmse['after'][signal]:.4g}")
         lines.append("| " + " | ".join(cells) + " |")
-    replayer = Replayer(recordings[0].profile, recordings[0].feedback_source)
-    nominal = {n: NOMINAL[n] for n in result.names}
     lines.append("")
     for recording in recordings:
         rec = recording.signals
-        before = signals(
-            replayer.run(recording.setpoints, nominal, recording.initial_state, recording.battery)
-        )
-        after = signals(
-            replayer.run(recording.setpoints, result.values, recording.initial_state, recording.battery)
-        )
+        before, after = (result.simulated[recording.label][which] for which in ("before", "after"))
         fig, axes = plt.subplots(len(result.signals), 1, figsize=(8, 1.8 * len(result.signals)), sharex=True)
         axes = np.atleast_1d(axes)
         t = np.arange(len(recording.rows)) * 0.02

@@ -93,25 +93,30 @@ def main(argv: list[str] | None = None):
         if args.recordings:
             buffers, env_id, env_kwargs = hardware_buffers(args.recordings)
             env = gym.make(env_id, **env_kwargs)
-            dataset = minari.create_dataset_from_buffers(
-                args.dataset_id,
-                buffers,
-                env=env,
-                eval_env=env,
-                algorithm_name="hardware evaluation recordings",
-                author=args.author,
-                description=f"{len(buffers)} episode(s) of {env_id} recorded on a robot",
-            )
+            source = "hardware evaluation recordings"
+            description = f"{len(buffers)} episode(s) of {env_id} recorded on a robot"
         else:
-            dataset = _collect_sim(args, minari)
+            buffers, env, source = sim_buffers(args)
+            description = f"{args.sim_episodes} simulated episode(s) of {args.env_id}"
+        dataset = minari.create_dataset_from_buffers(
+            args.dataset_id,
+            buffers,
+            env=env,
+            eval_env=env,
+            algorithm_name=source,
+            author=args.author,
+            description=description,
+        )
+        env.close()
     except (XgoError, ValueError) as exc:
         raise SystemExit(f"export_dataset: {exc}") from None
     print(f"dataset {args.dataset_id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps")
     return dataset
 
 
-def _collect_sim(args, minari):
-    # Episodes collected by hand into buffers: Minari's DataCollector would need jax.
+def sim_buffers(args) -> tuple[list, gym.Env, str]:
+    """Minari episode buffers of simulated episodes, the env they ran in, and who acted."""
+    # Collected by hand into buffers: Minari's DataCollector would need jax.
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     kwargs = {"max_episode_steps": args.steps}
@@ -138,17 +143,7 @@ def _collect_sim(args, minari):
             if terminated or truncated:
                 break
         buffers.append(EpisodeBuffer(id=i, seed=args.seed + i, infos={}, **episode))
-    dataset = minari.create_dataset_from_buffers(
-        args.dataset_id,
-        buffers,
-        env=env,
-        eval_env=env,
-        algorithm_name=policy_name,
-        author=args.author,
-        description=f"{args.sim_episodes} simulated episode(s) of {args.env_id}",
-    )
-    env.close()
-    return dataset
+    return buffers, env, policy_name
 
 
 if __name__ == "__main__":

@@ -107,17 +107,21 @@ def feedback_row(packet: Feedback | None) -> np.ndarray:
 def drive(
     rider: Rider,
     setpoints: np.ndarray,
-    on_step: Callable[[int, Feedback | None], None] | None = None,
+    on_step: Callable[[int, Feedback | None, np.ndarray], None] | None = None,
     *,
+    rows: np.ndarray | None = None,
     timeout: float = 2.5 * FEEDBACK_PERIOD,
 ) -> np.ndarray:
-    """Send set-point row ``k`` right after feedback packet ``k``; returns the packets as rows.
+    """Send set-point row ``k`` right after feedback packet ``k``; returns the packets as rows
+    (into ``rows`` if given, so that what came before an exception is kept). ``on_step(k, packet,
+    row)`` runs after each packet.
 
     Only the set-points that change are written. The feedback source must have been started. More
     than :data:`MAX_MISSED_PACKETS` missing packets in a row stop the robot and raise
     :class:`~xgo_gym.errors.FeedbackError`.
     """
-    rows = np.full((len(setpoints), len(FEEDBACK_FIELDS)), np.nan)
+    if rows is None:
+        rows = np.full((len(setpoints), len(FEEDBACK_FIELDS)), np.nan)
     last = (None, None, None)
     missed = 0
     for k, (speed, yaw_rate, height) in enumerate(setpoints):
@@ -128,7 +132,7 @@ def drive(
             raise FeedbackError(f"no feedback for {missed} packets in a row at step {k}: stopped the robot")
         rows[k] = feedback_row(packet)
         if on_step is not None:
-            on_step(k, packet)
+            on_step(k, packet, rows[k])
         if speed != last[0]:
             rider.set_speed(float(speed))
         if yaw_rate != last[1]:
@@ -186,12 +190,10 @@ def run_excitation(
     guard = Watchdog(rider, deadline=watchdog) if watchdog is not None else None
     end_reason = "interrupted"
 
-    def record(k: int, packet: Feedback | None) -> None:
+    def record(k: int, packet: Feedback | None, row: np.ndarray) -> None:
         if guard is not None:
             guard.kick()
-        recorder.step(
-            feedback_row(packet), setpoints[k], 0.0, rider.latest_feedback_bytes if packet else None
-        )
+        recorder.step(row, setpoints[k], 0.0, rider.latest_feedback_bytes if packet else None)
 
     try:
         drive(rider, setpoints, record)

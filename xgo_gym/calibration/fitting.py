@@ -102,6 +102,8 @@ class FitResult:
     """recording -> ``"before"``/``"after"`` -> signal (or ``"normalized"``) -> RMSE."""
     holdout: tuple[str, ...] = ()
     """Which recordings of :attr:`rmse` were held out of the fit."""
+    simulated: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
+    """recording -> ``"before"``/``"after"`` -> signal -> the replayed series (not in fit.json)."""
 
     def to_dict(self, profile: dict[str, Any] | None = None) -> dict[str, Any]:
         """The ``fit.json`` content (:mod:`xgo_gym.calibration.fit_file` reads it)."""
@@ -190,7 +192,7 @@ class _Replays:
 
 def _signal_matrix(recording: ExcitationRecording, observed: tuple[str, ...]) -> np.ndarray:
     s = recording.signals
-    return np.stack([s[name] for name in SIGNALS], axis=1)[:, [list(SIGNALS).index(n) for n in observed]]
+    return np.stack([s[name] for name in observed], axis=1)
 
 
 def fit(
@@ -210,8 +212,8 @@ def fit(
     of each scanned one; least squares on all but the late ones; then on everything, whose
     Jacobian gives the intervals. ``max_evaluations`` bounds each least-squares stage.
 
-    ``holdout`` recordings are only replayed, before and after. ``progress(evaluations,
-    normalized_rmse)`` is called after each evaluation of the residuals. A fit that stops before
+    ``holdout`` recordings are only replayed, before and after. ``progress(evaluations, rms)`` is
+    called after each evaluation of the residuals (``rms``: of the weighted residuals). A fit that stops before
     converging (``max_evaluations`` reached, or no step reduces the residuals) is returned with
     ``converged=False`` and its best values.
     """
@@ -239,13 +241,11 @@ def fit(
         """Simulated minus recorded (0 where nothing was recorded), and where the replay failed."""
         nonlocal evaluations
         keys = [tuple(sorted(p.items())) for p in parameter_sets]
-        missing = [p for p, k in zip(parameter_sets, keys) if k not in cache]
+        missing = {k: p for p, k in zip(parameter_sets, keys) if k not in cache}
         if missing:
-            for p, sims in zip(missing, replays(missing, fit_range)):
-                rec = np.concatenate([recorded[i] for i in fit_range])
+            for k, sims in zip(missing, replays(list(missing.values()), fit_range)):
                 sim = np.concatenate([sim[:, columns] for sim in sims])
-                failed = np.isfinite(rec) & ~np.isfinite(sim)
-                cache[tuple(sorted(p.items()))] = (np.nan_to_num(sim - rec), failed)
+                cache[k] = (np.nan_to_num(sim - stacked), np.isfinite(stacked) & ~np.isfinite(sim))
             evaluations += len(missing)
         return [cache[k] for k in keys]
 
@@ -325,6 +325,10 @@ def fit(
         holdout=tuple(r.label for r in holdout),
     )
     for i, recording in enumerate(everything):
+        result.simulated[recording.label] = {
+            "before": dict(zip(SIGNALS, before[i].T)),
+            "after": dict(zip(SIGNALS, after[i].T)),
+        }
         result.rmse[recording.label] = {
             "before": _rmse(before[i][:, columns], recorded[i], observed, scales),
             "after": _rmse(after[i][:, columns], recorded[i], observed, scales),

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from xgo_gym.calibration.excitation import drive, feedback_row
+from xgo_gym.calibration.excitation import drive
 from xgo_gym.errors import FeedbackError, SimulationError
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
@@ -86,12 +86,8 @@ class Replayer:
         rider.start_feedback(self.feedback_source)
         rider.set_origin()
         rows = np.full((len(setpoints), len(FEEDBACK_FIELDS)), np.nan)
-
-        def keep(k: int, packet) -> None:
-            rows[k] = feedback_row(packet)
-
         try:
-            drive(rider, setpoints, keep)
+            drive(rider, setpoints, rows=rows)
         except (SimulationError, FeedbackError):
             pass  # a robot that diverges or goes silent: the rows so far stand, the rest is NaN
         return rows

@@ -43,7 +43,9 @@ PARAMETERS: dict[str, Parameter] = {
         Parameter("gain_scale", 0.2, 5.0, 1.0, "", "the firmware's balance (LQR) gains"),
         Parameter("latency", 0.0, 0.5, 0.0, "s", "host to board: a write takes effect this late"),
         Parameter("sensor_noise_scale", 0.0, 20.0, 1.0, "", "the IMU's noise relative to the nominal"),
-        Parameter("servo_delay", 0.0, 0.2, 0.06, "s", "leg servo command to motion (20 ms bus steps)"),
+        Parameter(
+            "servo_delay", 0.0, 0.2, 0.06, "s", "leg servo command to motion (the bus runs every 20 ms)"
+        ),
     )
 }
 #: The nominal robot.

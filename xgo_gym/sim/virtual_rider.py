@@ -87,6 +87,7 @@ from xgo_gym.sim.motions import (
     Overrides,
     periodic_period,
 )
+from xgo_gym.sim.parameters import NOMINAL
 from xgo_gym.sim.physics import SUBSTEPS, RiderPhysics, quat_to_euler
 
 #: Firmware string of the emulation (10 bytes on the wire, 'R' for Rider).
@@ -193,7 +194,7 @@ class VirtualRider:
         seed: int | None = 0,
         *,
         gains: ControllerGains | None = None,
-        servo_delay: float = 0.06,
+        servo_delay: float = NOMINAL["servo_delay"],
         sensor_noise: SensorNoise | None = DEFAULT_SENSOR_NOISE,
         motor_strength: float = 1.0,
         battery: float = 0.95,
