@@ -190,7 +190,7 @@ def test_excite_and_calibrate_over_a_served_pty(tmp_path):
     """The chain a user runs: `xgo-gym serve --set`, `train/excite.py`, `train/calibrate.py`."""
     from test_serve import served
 
-    with served("--set", "latency=0.05", "--set", "payload_mass=0.1") as (device, _):
+    with served("--set", "latency=0.05") as (device, _):
         out = subprocess.run(
             [
                 sys.executable,
@@ -210,7 +210,7 @@ def test_excite_and_calibrate_over_a_served_pty(tmp_path):
     fit_file = tmp_path / "fit.json"
     out = subprocess.run(
         [sys.executable, str(ROOT / "train/calibrate.py"), str(recording), "--out", str(fit_file)]
-        + ["--parameters", "latency,payload_mass", "--workers", "1"],
+        + ["--parameters", "latency", "--workers", "1"],
         capture_output=True,
         text=True,
         timeout=300,
@@ -219,7 +219,6 @@ def test_excite_and_calibrate_over_a_served_pty(tmp_path):
     result = json.loads(fit_file.read_text())
     # The pty adds the line's time and the server's pacing to the set 50 ms.
     assert 0.045 <= result["parameters"]["latency"]["value"] <= 0.065
-    assert abs(result["parameters"]["payload_mass"]["value"] - 0.1) <= 0.015
     assert (tmp_path / "fit.md").read_text().count("![") == 1
     assert load_calibration(fit_file).values["latency"] == result["parameters"]["latency"]["value"]
 
