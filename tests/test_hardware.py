@@ -202,8 +202,7 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
 def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
     import argparse
 
-    sys.path.insert(0, str(ROOT / "train"))
-    import evaluate
+    from xgo_gym.evaluation.hardware_run import run_hardware
 
     calls = {"n": 0}
 
@@ -228,7 +227,7 @@ def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
             robot_profile=None,
             feedback="auto",
         )
-        assert evaluate.run_hardware(args, "XGO/RiderBalance-v0", "slow", slow_policy) == 0
+        assert run_hardware(args, "XGO/RiderBalance-v0", "slow", slow_policy) == 0
     meta = json.loads((tmp_path / "episode_000.json").read_text())
     assert meta["watchdog_trips"] >= 1
     assert meta["timing"]["overruns"] >= 1 and meta["timing"]["max_period_ms"] > 250

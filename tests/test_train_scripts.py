@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "train"))
+from xgo_gym.evaluation import statistics, suite
 
-import evaluate  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def script(name: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -125,7 +124,7 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
     assert "| nominal | fell |" in result.stdout
     data = json.loads((out / "results.json").read_text())
     # The printed verdict is the one the saved intervals give, whatever it is.
-    found = evaluate.wins(data, "tiny", "baseline")
+    found = suite.wins(data, "tiny", "baseline")
     verdict = ", ".join(f"{metric} ({family})" for family, metric in found) if found else "nothing"
     assert f"tiny beats the baseline, with non-overlapping 95 % intervals, on: {verdict}" in result.stdout
     assert set(data["summary"]["pushes"]) == {"baseline", "tiny"}
@@ -167,7 +166,7 @@ def test_the_baseline_passes_the_command_straight_through():
 
     env = gym.make("XGO/RiderVelocity-v0")
     obs, info = env.reset(seed=0)
-    action = evaluate.baseline_policy(env)(obs)
+    action = suite.baseline_policy(env)(obs)
     spec = env.unwrapped.task.action
     assert action[0] == pytest.approx(info["command"][0] / spec.max_speed, rel=1e-6)
     assert action[1] == pytest.approx(info["command"][1] / spec.max_yaw_rate, rel=1e-6)
@@ -180,21 +179,21 @@ def test_the_baseline_passes_the_command_straight_through():
     [(0, 20, 0.0, 0.1611), (10, 20, 0.2993, 0.7007), (20, 20, 0.8389, 1.0), (1, 10, 0.0179, 0.4042)],
 )
 def test_wilson_interval(successes, n, low, high):
-    lo, hi = evaluate.wilson_interval(successes, n)
+    lo, hi = statistics.wilson_interval(successes, n)
     assert lo == pytest.approx(low, abs=1e-3) and hi == pytest.approx(high, abs=1e-3)
 
 
 def test_settle_time_counts_until_the_pitch_stays_calm():
     pitch = np.array([0.0] * 5 + [0.2] * 10 + [0.0] * 30)
-    assert evaluate.settle_time(pitch, [5]) == pytest.approx(10 * 0.02)
-    assert math.isnan(evaluate.settle_time(pitch, []))
-    assert evaluate.settle_time(np.full(20, 0.2), [0]) == pytest.approx(20 * 0.02)
+    assert suite.settle_time(pitch, [5]) == pytest.approx(10 * 0.02)
+    assert math.isnan(suite.settle_time(pitch, []))
+    assert suite.settle_time(np.full(20, 0.2), [0]) == pytest.approx(20 * 0.02)
 
 
 def test_summary_intervals():
-    s = evaluate.summarize([1.0, 2.0, 3.0, float("nan")], "drift_m")
+    s = statistics.summarize([1.0, 2.0, 3.0, float("nan")], "drift_m")
     assert s["n"] == 3 and s["mean"] == 2.0 and s["low"] < 2.0 < s["high"]
-    fall = evaluate.summarize([0.0, 1.0, 0.0, 0.0], "fell")
+    fall = statistics.summarize([0.0, 1.0, 0.0, 0.0], "fell")
     assert fall["mean"] == 0.25 and 0.0 < fall["low"] < 0.25 < fall["high"] < 1.0
 
 
@@ -225,7 +224,6 @@ def test_export_matches_sb3_predict_in_process(ppo_run):
 
 
 def test_benchmark_writes_a_report(ppo_run, tmp_path):
-    sys.path.insert(0, str(ROOT / "train"))
     script(
         "evaluate.py",
         "--run",
@@ -297,3 +295,83 @@ def test_a_documented_set_policy_balances_on_a_served_robot_without_a_stream(tmp
     assert refused.returncode == 1
     assert "'left_wheel_speed'" in refused.stderr and "feedback source 'polled'" in refused.stderr
     assert "Traceback" not in refused.stderr
+
+
+def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "train" / "main_job.py"),
+            "--total-timesteps",
+            "2048",
+            "--episodes",
+            "1",
+            "--runs-dir",
+            str(tmp_path),
+            "--no-progress-bar",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    (run,) = tmp_path.iterdir()
+    report = (run / "eval" / "report.md").read_text()
+    assert "| nominal | tilt_rms_deg |" in report and "| latency |" in report
+    line = next(x for x in result.stdout.splitlines() if "beats the baseline" in x)
+    # The exit status is the verdict: 1 when the policy beats the baseline nowhere.
+    assert result.returncode == (1 if line.endswith("on: nothing") else 0), result.stderr[-2000:]
+
+
+def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
+    out = tmp_path / "m" / "bench_env.md"
+    script("bench_env.py", "--steps", "20", "--trials", "1", "--report", str(out), cwd=tmp_path)
+    text = out.read_text()
+    assert text.startswith("# Environment throughput\n")
+    assert (
+        "by `python " in text and "bench_env.py --steps 20 --trials 1 --report" in text and "(commit " in text
+    )
+    assert "| XGO/RiderBalance-v0 |" in text and "| Hopper-v5 |" in text
+
+
+def test_hyperparameter_files_hold_only_keys_the_algorithms_or_rl_zoo3_know():
+    import inspect
+
+    from xgo_gym.runs import algorithms
+    from xgo_gym.training import RUN_KEYS, load_hyperparams
+
+    for algo, cls in algorithms().items():
+        known = set(inspect.signature(cls.__init__).parameters) | set(RUN_KEYS)
+        for env_id in ("XGO/RiderBalance-v0", "XGO/RiderVelocity-v0"):
+            entry = load_hyperparams(ROOT / "train" / "hyperparams" / f"{algo}.yml", env_id)
+            assert set(entry) <= known, (algo, env_id, set(entry) - known)
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (
+            "XGO/RiderVelocity-v0: {n_envs: 1}\n",
+            "has no entry for XGO/RiderBalance-v0; it has: XGO/RiderVelocity-v0",
+        ),
+        ("[unclosed\n", "cannot read the hyperparameter file"),
+        ("", "has no entry for XGO/RiderBalance-v0; it has: nothing"),
+    ],
+)
+def test_train_refuses_a_bad_hyperparameter_file_in_one_line(tmp_path, content, message):
+    path = tmp_path / "h.yml"
+    path.write_text(content)
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "train" / "train.py"),
+            "--hyperparams",
+            str(path),
+            "--runs-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 1 and message in result.stderr and "Traceback" not in result.stderr

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.profiles import shipped_profile_path
 from xgo_gym.rider import Rider
 
@@ -73,19 +74,21 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="wall seconds per source")
     parser.add_argument("--profile", default=str(shipped_profile_path()), help="the served robot's profile")
+    add_report_argument(parser)
     args = parser.parse_args(argv)
-    results = {}
-    with served(args.profile) as device:
-        for source in ("stream", "polled"):
-            results[source] = figures = measure(device, args.profile, source, args.seconds)
-            verdict = "meets" if figures["hz"] >= AIMS[source] else "MISSES"
-            print(
-                f"{source:6s}: {figures['hz']:5.1f} packets/s ({verdict} the aim of {AIMS[source]:g}), "
-                f"interval mean {figures['mean_ms']:.1f} ms, max {figures['max_ms']:.1f} ms, "
-                f"{figures['reads_per_packet']:.1f} reads and {figures['bytes_in_per_packet']:.0f} bytes in "
-                f"per packet, {figures['missed']} timeouts"
-            )
-    return results
+    with recorded_output(args.report, "Feedback rates over a pty"):
+        results = {}
+        with served(args.profile) as device:
+            for source in ("stream", "polled"):
+                results[source] = figures = measure(device, args.profile, source, args.seconds)
+                verdict = "meets" if figures["hz"] >= AIMS[source] else "MISSES"
+                print(
+                    f"{source:6s}: {figures['hz']:5.1f} packets/s ({verdict} the aim of {AIMS[source]:g}), "
+                    f"interval mean {figures['mean_ms']:.1f} ms, max {figures['max_ms']:.1f} ms, "
+                    f"{figures['reads_per_packet']:.1f} reads and {figures['bytes_in_per_packet']:.0f} bytes in "
+                    f"per packet, {figures['missed']} timeouts"
+                )
+        return results
 
 
 if __name__ == "__main__":

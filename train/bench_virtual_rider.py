@@ -20,6 +20,7 @@ import time
 import mujoco
 import numpy as np
 
+from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.rider import Rider
 from xgo_gym.sim.physics import SUBSTEPS
@@ -79,36 +80,37 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per trial")
     parser.add_argument("--trials", type=int, default=7, help="alternating trials of each")
     parser.add_argument("--scene", default="flat", choices=("flat", "slope", "rough"))
+    add_report_argument(parser)
     args = parser.parse_args()
-
-    board = VirtualRider(args.scene)
-    board.feedback_enabled = True
-    model = board.physics.model
-    replay = mujoco.MjData(model)
-    ticks = round(args.seconds / board.tick_time)
-    emulated, physics = [], []
-    for _ in range(args.trials):
-        board.reset()
+    with recorded_output(args.report, "Emulation overhead (virtual Rider)"):
+        board = VirtualRider(args.scene)
         board.feedback_enabled = True
-        mujoco.mj_copyData(replay, model, board.physics.data)
-        emulated.append(run_emulation(board, ticks))
-        # The replay follows a run from the same start: same model, same kind of trajectory.
-        board.reset()
-        physics.append(run_physics(model, replay, record_controls(board, ticks)))
-    periods = args.seconds / PERIOD
-    emulation_cost = statistics.median(emulated) / periods
-    physics_cost = statistics.median(physics) / periods
-    client_cost = run_through_client(args.seconds, args.scene)
+        model = board.physics.model
+        replay = mujoco.MjData(model)
+        ticks = round(args.seconds / board.tick_time)
+        emulated, physics = [], []
+        for _ in range(args.trials):
+            board.reset()
+            board.feedback_enabled = True
+            mujoco.mj_copyData(replay, model, board.physics.data)
+            emulated.append(run_emulation(board, ticks))
+            # The replay follows a run from the same start: same model, same kind of trajectory.
+            board.reset()
+            physics.append(run_physics(model, replay, record_controls(board, ticks)))
+        periods = args.seconds / PERIOD
+        emulation_cost = statistics.median(emulated) / periods
+        physics_cost = statistics.median(physics) / periods
+        client_cost = run_through_client(args.seconds, args.scene)
 
-    print(f"scene {args.scene}, {args.trials} trials of {args.seconds:g} s simulated, medians:")
-    steps = TICKS_PER_FEEDBACK * SUBSTEPS
-    print(f"  physics only ({steps} x mj_step)      {physics_cost * 1e6:8.1f} us per 20 ms")
-    print(f"  emulated board + physics        {emulation_cost * 1e6:8.1f} us per 20 ms")
-    print(f"  client + protocol + board       {client_cost * 1e6:8.1f} us per 20 ms step")
-    overhead = 100 * (emulation_cost / physics_cost - 1)
-    print(f"  emulation overhead on physics   {overhead:8.1f} %  (aim: <= 30 %)")
-    print(f"  real-time factor (board)        {PERIOD / emulation_cost:8.0f} x")
-    print(f"  real-time factor (client path)  {PERIOD / client_cost:8.0f} x")
+        print(f"scene {args.scene}, {args.trials} trials of {args.seconds:g} s simulated, medians:")
+        steps = TICKS_PER_FEEDBACK * SUBSTEPS
+        print(f"  physics only ({steps} x mj_step)      {physics_cost * 1e6:8.1f} us per 20 ms")
+        print(f"  emulated board + physics        {emulation_cost * 1e6:8.1f} us per 20 ms")
+        print(f"  client + protocol + board       {client_cost * 1e6:8.1f} us per 20 ms step")
+        overhead = 100 * (emulation_cost / physics_cost - 1)
+        print(f"  emulation overhead on physics   {overhead:8.1f} %  (aim: <= 30 %)")
+        print(f"  real-time factor (board)        {PERIOD / emulation_cost:8.0f} x")
+        print(f"  real-time factor (client path)  {PERIOD / client_cost:8.0f} x")
 
 
 if __name__ == "__main__":

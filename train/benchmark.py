@@ -14,54 +14,15 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import statistics
-import sys
 import time
 from pathlib import Path
 
-import gymnasium as gym
-import mujoco
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from xgo_gym.benchmarks import env_throughput, measurement_header, throughput_table
+from xgo_gym.training import RUN_KEYS, load_hyperparams, make_env
 
-import bench_env  # noqa: E402 - the sibling script
-
-import xgo_gym  # noqa: E402
-
-
-def env_throughput(steps: int, trials: int) -> list[dict]:
-    """Per id: us per step, physics bound, fraction of the bound, speed relative to Hopper-v5."""
-    hopper = gym.make("Hopper-v5")
-    hopper.reset(seed=0)
-    hopper_cost = statistics.median(
-        bench_env.time_env(hopper, np.zeros(hopper.action_space.shape, dtype=np.float32), steps)
-        for _ in range(trials)
-    )
-    rows = []
-    for env_id in xgo_gym.ENV_IDS:
-        env = gym.make(env_id)
-        env.reset(seed=0)
-        physics = env.unwrapped.physics
-        scratch = mujoco.MjData(physics.model)
-        costs, bounds = [], []
-        for _ in range(trials):
-            bounds.append(bench_env.time_physics(physics.model, physics.data, scratch, steps))
-            costs.append(bench_env.time_env(env, np.zeros(3, dtype=np.float32), steps))
-        cost, bound = statistics.median(costs), statistics.median(bounds)
-        rows.append(
-            {
-                "env_id": env_id,
-                "us_per_step": cost * 1e6,
-                "steps_per_s": 1 / cost,
-                "physics_us": bound * 1e6,
-                "of_bound": bound / cost,
-                "vs_hopper": hopper_cost / cost,
-                "hopper_us": hopper_cost * 1e6,
-            }
-        )
-        env.close()
-    return rows
+HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
 
 def ppo_frames_per_second(env_id: str, timesteps: int) -> float:
@@ -70,14 +31,10 @@ def ppo_frames_per_second(env_id: str, timesteps: int) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    import train
-
     torch.set_num_threads(1)
-    hyperparams = train.load_hyperparams("ppo", env_id)
-    kwargs = {k: v for k, v in hyperparams.items() if k not in train.RUN_KEYS}
-    env = VecNormalize(
-        train.make_env(env_id, int(hyperparams["n_envs"]), 0, hyperparams.get("vec_env", "dummy"))
-    )
+    hyperparams = load_hyperparams(HYPERPARAMS_DIR / "ppo.yml", env_id)
+    kwargs = {k: v for k, v in hyperparams.items() if k not in RUN_KEYS}
+    env = VecNormalize(make_env(env_id, int(hyperparams["n_envs"]), 0))
     model = PPO(hyperparams["policy"], env, seed=0, device="cpu", verbose=0, **kwargs)
     started = time.perf_counter()
     model.learn(timesteps)
@@ -140,24 +97,10 @@ def main(argv: list[str] | None = None) -> Path:
     throughput = env_throughput(args.steps, args.trials)
     fps = ppo_frames_per_second("XGO/RiderBalance-v0", args.ppo_timesteps)
     lines = [
-        "# xgo_gym benchmark",
-        "",
-        f"Measured {time.strftime('%Y-%m-%d %H:%M')} with `python train/benchmark.py "
-        + " ".join(argv if argv is not None else sys.argv[1:])
-        + "`.",
-        "",
+        measurement_header("xgo_gym benchmark", argv=None if argv is None else ["train/benchmark.py", *argv]),
         "## Environment throughput (one step = 20 ms simulated)",
         "",
-        "| env | us/step | steps/s | physics-only us | of bound | vs Hopper-v5 |",
-        "|---|---|---|---|---|---|",
-    ]
-    for row in throughput:
-        lines.append(
-            f"| {row['env_id']} | {row['us_per_step']:.1f} | {row['steps_per_s']:.0f} | {row['physics_us']:.1f} | "
-            f"{row['of_bound']:.2f} | {row['vs_hopper']:.2f} |"
-        )
-    lines += [
-        f"| Hopper-v5 | {throughput[0]['hopper_us']:.1f} | {1e6 / throughput[0]['hopper_us']:.0f} | | | 1.00 |",
+        throughput_table(throughput),
         "",
         f"PPO training speed (XGO/RiderBalance-v0, hyperparams/ppo.yml, {args.ppo_timesteps} steps): "
         f"**{fps:.0f} frames/s**.",

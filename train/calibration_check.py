@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.calibration.excitation import run_excitation
 from xgo_gym.calibration.fitting import DEFAULT_FIT, FitResult, fit
 from xgo_gym.calibration.recordings import load_excitation
@@ -89,18 +90,20 @@ def table_row(name: str, assignments: list[str], result: FitResult) -> str:
 def main(argv: list[str] | None = None) -> list[str]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=None, help="where the recordings go (default: a temporary folder)")
+    add_report_argument(parser)
     args = parser.parse_args(argv)
-    started = time.perf_counter()
-    header = ["hidden robot", *DEFAULT_FIT, "held-out normalized RMSE, nominal → fit", "fit time"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    with tempfile.TemporaryDirectory() as scratch:
-        root = Path(args.out or scratch)
-        for name, assignments in HIDDEN_ROBOTS.items():
-            lines.append(table_row(name, assignments, fit_hidden(root / name, assignments)))
-            print(lines[-1], flush=True)
-    print("\n".join(lines))
-    print(f"total {time.perf_counter() - started:.0f} s")
-    return lines
+    with recorded_output(args.report, "Calibration on hidden robots"):
+        started = time.perf_counter()
+        header = ["hidden robot", *DEFAULT_FIT, "held-out normalized RMSE, nominal → fit", "fit time"]
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        with tempfile.TemporaryDirectory() as scratch:
+            root = Path(args.out or scratch)
+            for name, assignments in HIDDEN_ROBOTS.items():
+                lines.append(table_row(name, assignments, fit_hidden(root / name, assignments)))
+                print(lines[-1], flush=True)
+        print("\n".join(lines))
+        print(f"total {time.perf_counter() - started:.0f} s")
+        return lines
 
 
 if __name__ == "__main__":

@@ -28,7 +28,9 @@ from xgo_gym.evaluation.hardware_run import capped, run_hardware  # noqa: F401 -
 from xgo_gym.evaluation.reports import markdown_table, plot, write_outputs  # noqa: F401
 from xgo_gym.evaluation.statistics import summarize, wilson_interval  # noqa: F401
 from xgo_gym.evaluation.suite import (  # noqa: F401
+    EPISODE_STEPS,
     FAMILIES,
+    FIRST_SEED,
     METRICS,
     SUITE_VERSION,
     Episode,
@@ -37,6 +39,7 @@ from xgo_gym.evaluation.suite import (  # noqa: F401
     evaluate,
     run_episode,
     settle_time,
+    verdict,
     wins,
 )
 from xgo_gym.runs import load_run, load_run_policy, read_run_config, run_env_kwargs  # noqa: F401
@@ -55,8 +58,8 @@ def _main(argv: list[str] | None) -> dict:
     parser.add_argument("--run", action="append", default=[], help="a run folder (repeatable)")
     parser.add_argument("--env-id", default=None, help="the task (default: the run's)")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per family and policy")
-    parser.add_argument("--steps", type=int, default=500, help="steps per episode (20 ms each)")
-    parser.add_argument("--seed", type=int, default=1000, help="seed of the first episode")
+    parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per episode (20 ms each)")
+    parser.add_argument("--seed", type=int, default=FIRST_SEED, help="seed of the first episode")
     parser.add_argument("--families", default=",".join(FAMILIES), help="comma-separated scenario families")
     parser.add_argument("--out", default=None, help="output folder (hardware: recordings folder)")
     parser.add_argument("--policy", default=None, help="an exported policy file (train/export.py)")
@@ -142,9 +145,7 @@ def _main(argv: list[str] | None) -> dict:
     table = write_outputs(results, out)
     print(table)
     for name in list(policies)[1:]:
-        found = wins(results, name, "baseline")
-        verdict = ", ".join(f"{m} ({f})" for f, m in found) if found else "nothing"
-        print(f"\n{name} beats the baseline, with non-overlapping 95 % intervals, on: {verdict}")
+        print(f"\n{verdict(results, name)}")
     print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
     return results
 

@@ -13,44 +13,50 @@ from __future__ import annotations
 import argparse
 import time
 
+from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.sim import fidelity
 
 
 def main(argv: list[str] | None = None) -> dict:
     """Measure and print; returns the figures."""
-    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args(argv)
-    started = time.perf_counter()
-    figures = {
-        "standing 10 s": fidelity.standing(),
-        "speed step 0 -> 0.5 m/s": fidelity.speed_step(),
-        "yaw rate 90 deg/s": fidelity.yaw_tracking(),
-        "height lowest -> highest -> lowest": fidelity.height_span(),
-        "push 0.2 N s": fidelity.push(0.2),
-        "knocked over (2 N s)": fidelity.wheels_after_a_fall(),
-    }
-    for name, values in figures.items():
-        print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()))
-    print("set-points at the protocol's limits, 4 s each (speed m/s, yaw rate rad/s: reached / tracked):")
-    limits = {}
-    for slope, payload in ((0.0, 0.0), (6.0, 0.0), (6.0, 0.15), (-6.0, 0.0), (-6.0, 0.15)):
-        for height in fidelity.LIMIT_HEIGHTS:
-            for speed, yaw_rate in fidelity.LIMIT_COMMANDS:
-                r = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload)
-                limits[(slope, payload, height, speed, yaw_rate)] = r
-                if height == 0.090 or r["fell"]:
-                    print(
-                        f"  slope {slope:+.0f} deg, payload {payload:.2f} kg, height {height:.3f} m, command "
-                        f"{speed:+.2f} {yaw_rate:+.2f}: {'FELL' if r['fell'] else 'no fall'}, "
-                        f"{r['speed']:+.3f} / {r['tracked_speed']:+.3f}, {r['yaw_rate']:+.3f} / {r['tracked_yaw_rate']:+.3f}"
-                    )
-    falls = sum(r["fell"] for r in limits.values())
-    worst = max(abs(r["speed"] - r["tracked_speed"]) for r in limits.values() if not r["fell"])
-    print(
-        f"  {len(limits)} runs, {falls:.0f} falls; largest speed gap to the tracked set-point {worst:.3f} m/s"
-    )
-    figures["limits"] = limits
-    print(f"({time.perf_counter() - started:.0f} s of wall time; simulated time, noise seed {fidelity.SEED})")
-    return figures
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_report_argument(parser)
+    args = parser.parse_args(argv)
+    with recorded_output(args.report, "Virtual Rider fidelity"):
+        started = time.perf_counter()
+        figures = {
+            "standing 10 s": fidelity.standing(),
+            "speed step 0 -> 0.5 m/s": fidelity.speed_step(),
+            "yaw rate 90 deg/s": fidelity.yaw_tracking(),
+            "height lowest -> highest -> lowest": fidelity.height_span(),
+            "push 0.2 N s": fidelity.push(0.2),
+            "knocked over (2 N s)": fidelity.wheels_after_a_fall(),
+        }
+        for name, values in figures.items():
+            print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()))
+        print("set-points at the protocol's limits, 4 s each (speed m/s, yaw rate rad/s: reached / tracked):")
+        limits = {}
+        for slope, payload in ((0.0, 0.0), (6.0, 0.0), (6.0, 0.15), (-6.0, 0.0), (-6.0, 0.15)):
+            for height in fidelity.LIMIT_HEIGHTS:
+                for speed, yaw_rate in fidelity.LIMIT_COMMANDS:
+                    r = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload)
+                    limits[(slope, payload, height, speed, yaw_rate)] = r
+                    if height == 0.090 or r["fell"]:
+                        print(
+                            f"  slope {slope:+.0f} deg, payload {payload:.2f} kg, height {height:.3f} m, command "
+                            f"{speed:+.2f} {yaw_rate:+.2f}: {'FELL' if r['fell'] else 'no fall'}, "
+                            f"{r['speed']:+.3f} / {r['tracked_speed']:+.3f}, {r['yaw_rate']:+.3f} / {r['tracked_yaw_rate']:+.3f}"
+                        )
+        falls = sum(r["fell"] for r in limits.values())
+        worst = max(abs(r["speed"] - r["tracked_speed"]) for r in limits.values() if not r["fell"])
+        print(
+            f"  {len(limits)} runs, {falls:.0f} falls; largest speed gap to the tracked set-point {worst:.3f} m/s"
+        )
+        figures["limits"] = limits
+        print(
+            f"({time.perf_counter() - started:.0f} s of wall time; simulated time, noise seed {fidelity.SEED})"
+        )
+        return figures
 
 
 if __name__ == "__main__":

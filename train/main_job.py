@@ -12,20 +12,24 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from xgo_gym.benchmarks import add_report_argument, recorded_output
+from xgo_gym.errors import XgoError
+from xgo_gym.evaluation.reports import write_outputs
+from xgo_gym.evaluation.suite import evaluate, verdict, wins
+from xgo_gym.runs import algorithms, load_run_policy, read_run_config, run_env_kwargs
+from xgo_gym.training import TrainSettings, load_hyperparams, train
 
-import evaluate  # noqa: E402 - the sibling scripts
-
-import train  # noqa: E402
+HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
 
 def main() -> int:
     """Train, evaluate, print; 0 if the policy beats the baseline somewhere, else 1."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-id", default="XGO/RiderBalance-v0")
-    parser.add_argument("--algo", default="ppo", choices=sorted(train.ALGORITHMS))
+    parser.add_argument("--algo", default="ppo", choices=sorted(algorithms()))
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
         "--total-timesteps", type=int, default=None, help="default: the hyperparameter file's"
@@ -33,25 +37,39 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes per family")
     parser.add_argument("--runs-dir", default="runs")
     parser.add_argument("--no-progress-bar", action="store_true")
+    add_report_argument(parser)
     args = parser.parse_args()
-
-    train_argv = [
-        "--env-id",
-        args.env_id,
-        "--algo",
-        args.algo,
-        "--seed",
-        str(args.seed),
-        "--runs-dir",
-        args.runs_dir,
-    ]
-    if args.total_timesteps:
-        train_argv += ["--total-timesteps", str(args.total_timesteps)]
-    if args.no_progress_bar:
-        train_argv.append("--no-progress-bar")
-    run_dir = train.main(train_argv)
-    results = evaluate.main(["--run", str(run_dir), "--episodes", str(args.episodes)])
-    return 0 if evaluate.wins(results, run_dir.name, "baseline") else 1
+    if args.episodes < 1:
+        parser.error(f"--episodes must be at least 1, got {args.episodes}")
+    settings = TrainSettings(
+        env_id=args.env_id,
+        algo=args.algo,
+        seed=args.seed,
+        total_timesteps=args.total_timesteps,
+        runs_dir=args.runs_dir,
+        progress_bar=not args.no_progress_bar,
+    )
+    started = time.perf_counter()
+    try:
+        run_dir = train(settings, load_hyperparams(HYPERPARAMS_DIR / f"{args.algo}.yml", args.env_id))
+        policies = {"baseline": None, run_dir.name: load_run_policy(run_dir)}
+        config = read_run_config(run_dir)
+    except XgoError as exc:
+        raise SystemExit(str(exc)) from None
+    trained = time.perf_counter() - started
+    results = evaluate(args.env_id, policies, args.episodes, env_kwargs=run_env_kwargs(config))
+    out = run_dir / "eval"
+    table = write_outputs(results, out)
+    with recorded_output(args.report, "Main job: train and evaluate", markdown=True):
+        print(
+            f"{args.algo} on {args.env_id}, seed {args.seed}: {config['total_timesteps']} steps trained in "
+            f"{trained:.0f} s, evaluated in {time.perf_counter() - started - trained:.0f} s "
+            f"({args.episodes} paired episodes per family); run folder {run_dir}\n"
+        )
+        print(table)
+        print(f"\n{verdict(results, run_dir.name)}")
+        print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
+    return 0 if wins(results, run_dir.name, "baseline") else 1
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.link.faults import FaultInjector, FaultProfile
 from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, FEEDBACK_FIELDS, PlausibilityCheck
 from xgo_gym.protocol.frames import MAX_FRAME_LENGTH
@@ -160,35 +161,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duplicate", type=float, default=0.0005, help="per-byte duplication probability")
     parser.add_argument("--burst", type=float, default=0.0002, help="per-byte noise-burst probability")
     parser.add_argument("--seed", type=int, default=0)
+    add_report_argument(parser)
     args = parser.parse_args(argv)
-    profile = FaultProfile(
-        drop=args.drop, flip=args.flip, duplicate=args.duplicate, burst=args.burst, seed=args.seed
-    )
-    figures = soak(args.frames, profile, seed=args.seed)
-    print(
-        f"{figures['frames_sent']} frames ({figures['bytes_sent']} bytes) in {figures['seconds']:.1f} s "
-        f"({figures['frames_per_second']:.0f} frames/s)"
-    )
-    print(f"injected: {figures['injected']}")
-    print(
-        f"untouched frames {figures['frames_untouched']}, recovered {figures['untouched_recovered']}; "
-        f"touched but still valid {figures['touched_but_valid']}; accepted but not a sent frame (checksum blind spot) {figures['spurious_frames']}"
-    )
-    hit, through = figures["frames_hit"], figures["spurious_frames"]
-    caught = figures["spurious_caught_by_plausibility"]
-    print(
-        f"corrupted frames accepted by the checksum: {through} of {hit} frames hit ({through / max(hit, 1):.2e}); "
-        f"after the plausibility check: {through - caught} ({(through - caught) / max(hit, 1):.2e}); "
-        f"sent frames it rejected: {figures['sent_frames_rejected_by_plausibility']}"
-    )
-    print(f"parser: {figures['parser']}, max pending {figures['max_pending_bytes']} bytes")
-    print(
-        f"memory: {figures['rss_after_first_tenth_mib']:.1f} MiB after the first tenth, "
-        f"{figures['rss_at_end_mib']:.1f} MiB at the end"
-    )
-    for name, passed in figures["checks"].items():
-        print(f"  {'PASS' if passed else 'FAIL'}  {name}")
-    return 0 if figures["ok"] else 1
+    with recorded_output(args.report, "Parser soak"):
+        profile = FaultProfile(
+            drop=args.drop, flip=args.flip, duplicate=args.duplicate, burst=args.burst, seed=args.seed
+        )
+        figures = soak(args.frames, profile, seed=args.seed)
+        print(
+            f"{figures['frames_sent']} frames ({figures['bytes_sent']} bytes) in {figures['seconds']:.1f} s "
+            f"({figures['frames_per_second']:.0f} frames/s)"
+        )
+        print(f"injected: {figures['injected']}")
+        print(
+            f"untouched frames {figures['frames_untouched']}, recovered {figures['untouched_recovered']}; "
+            f"touched but still valid {figures['touched_but_valid']}; accepted but not a sent frame (checksum blind spot) {figures['spurious_frames']}"
+        )
+        hit, through = figures["frames_hit"], figures["spurious_frames"]
+        caught = figures["spurious_caught_by_plausibility"]
+        print(
+            f"corrupted frames accepted by the checksum: {through} of {hit} frames hit ({through / max(hit, 1):.2e}); "
+            f"after the plausibility check: {through - caught} ({(through - caught) / max(hit, 1):.2e}); "
+            f"sent frames it rejected: {figures['sent_frames_rejected_by_plausibility']}"
+        )
+        print(f"parser: {figures['parser']}, max pending {figures['max_pending_bytes']} bytes")
+        print(
+            f"memory: {figures['rss_after_first_tenth_mib']:.1f} MiB after the first tenth, "
+            f"{figures['rss_at_end_mib']:.1f} MiB at the end"
+        )
+        for name, passed in figures["checks"].items():
+            print(f"  {'PASS' if passed else 'FAIL'}  {name}")
+        return 0 if figures["ok"] else 1
 
 
 if __name__ == "__main__":

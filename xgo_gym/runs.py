@@ -108,6 +108,7 @@ def run_env_kwargs(config: dict) -> dict:
         kwargs["feedback"] = config["args"]["feedback"]
     if config.get("calibration"):
         kwargs["calibration"] = config["calibration"]
+    kwargs.update(config.get("args", {}).get("env_overrides") or {})
     return kwargs
 
 

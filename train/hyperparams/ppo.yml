@@ -1,13 +1,13 @@
 # PPO hyperparameters keyed by env id (rl-zoo3's layout). Values are plain data: nothing is eval'd.
 # Measured on this project's 2-core machine: DummyVecEnv with 4-8 envs in one process beats
-# SubprocVecEnv (the inter-process traffic costs more than the second core gives).
+# SubprocVecEnv (the inter-process traffic costs more than the second core gives): train.py's
+# --vec-env (rl-zoo3's option of the same name) defaults to dummy.
 # Balance: small exploration noise (std 0.08) matters most: every bit of noise on the speed
 # set-point is integrated by the firmware into drift, which the task penalizes.
 XGO/RiderBalance-v0:
   n_timesteps: 1000000
   policy: MlpPolicy
   n_envs: 8
-  vec_env: dummy
   normalize: true
   n_steps: 256              # per env: 2048 transitions per update
   batch_size: 256
@@ -26,7 +26,6 @@ XGO/RiderVelocity-v0:
   n_timesteps: 1500000
   policy: MlpPolicy
   n_envs: 8
-  vec_env: dummy
   normalize: true
   n_steps: 256
   batch_size: 256

@@ -3,7 +3,6 @@ XGO/RiderBalance-v0:
   n_timesteps: 300000
   policy: MlpPolicy
   n_envs: 1
-  vec_env: dummy
   normalize: true
   learning_rate: 3.0e-4
   buffer_size: 300000
@@ -20,7 +19,6 @@ XGO/RiderVelocity-v0:
   n_timesteps: 500000
   policy: MlpPolicy
   n_envs: 1
-  vec_env: dummy
   normalize: true
   learning_rate: 3.0e-4
   buffer_size: 500000

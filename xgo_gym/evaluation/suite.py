@@ -35,6 +35,9 @@ FAMILIES: dict[str, dict] = {
 METRICS = ("fell", "tilt_rms_deg", "drift_m", "speed_rmse", "yaw_rate_rmse", "settle_time_s")
 LOWER_IS_BETTER = set(METRICS)
 PERIOD = 0.02
+#: An evaluation episode's length (10 s) and the seed of its first episode, unless told otherwise.
+EPISODE_STEPS = 500
+FIRST_SEED = 1000
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -131,10 +134,10 @@ def settle_time(
 def evaluate(
     env_id: str,
     policies: dict[str, Policy | None],
-    episodes: int,
-    steps: int,
-    seed: int,
-    families,
+    episodes: int = 20,
+    steps: int = EPISODE_STEPS,
+    seed: int = FIRST_SEED,
+    families=tuple(FAMILIES),
     env_kwargs: dict | None = None,
 ) -> dict:
     """Run every policy on every family; returns summaries and episodes.
@@ -167,6 +170,13 @@ def evaluate(
             results["episodes_detail"].setdefault(family, {})[name] = runs
         env.close()
     return results
+
+
+def verdict(results: dict, candidate: str, reference: str = "baseline") -> str:
+    """One line: where ``candidate`` beats ``reference`` (:func:`wins`), or that it beats it nowhere."""
+    found = wins(results, candidate, reference)
+    where = ", ".join(f"{metric} ({family})" for family, metric in found) if found else "nothing"
+    return f"{candidate} beats the {reference}, with non-overlapping 95 % intervals, on: {where}"
 
 
 def wins(results: dict, candidate: str, reference: str) -> list[tuple[str, str]]:
