@@ -80,3 +80,16 @@ PERIODIC_HEIGHT_AMPLITUDE = 0.25
 def periodic_period(level: int) -> float:
     """Period of a periodic motion for a speed byte 1..255: 4 s (slowest) to 2 s (fastest)."""
     return 4.0 - 2.0 * (level - 1) / 254.0
+
+
+def periodic_posture(
+    roll_level: int, height_level: int, elapsed: float, roll: float, height: float
+) -> tuple[float, float]:
+    """Roll (rad) and height (0..1) with the periodic roll (0x39) and height (0x82) motions at
+    their speed levels (0: off, the given value stays), ``elapsed`` s after they were started."""
+    if roll_level:
+        roll = PERIODIC_ROLL_AMPLITUDE * math.sin(2.0 * math.pi * elapsed / periodic_period(roll_level))
+    if height_level:
+        phase = 2.0 * math.pi * elapsed / periodic_period(height_level)
+        height = 0.5 + PERIODIC_HEIGHT_AMPLITUDE * math.sin(phase)
+    return roll, height

@@ -31,6 +31,8 @@ SENSOR_ORDER = (
     ("left_leg_extension", 1),
     ("right_leg_extension", 1),
 )
+#: Where each sensor's first value sits in the sensor block.
+SENSOR_INDEX = {name: sum(size for _, size in SENSOR_ORDER[:i]) for i, (name, _) in enumerate(SENSOR_ORDER)}
 
 
 def quat_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -155,6 +157,18 @@ class RiderPhysics:
     def yaw_rate(self) -> float:
         """The chassis' angular velocity about the world's z axis, rad/s."""
         return float(self.data.qvel[5])
+
+    def orientation(self) -> np.ndarray:
+        """The chassis' rotation matrix (3 x 3, body axes as columns, world frame)."""
+        return self.data.xmat[self.chassis_id].reshape(3, 3)
+
+    def angular_velocity(self) -> np.ndarray:
+        """The chassis' angular velocity in the world frame, rad/s."""
+        return self.data.cvel[self.chassis_id][:3]
+
+    def mass(self) -> float:
+        """The robot's whole mass (chassis and everything it carries), kg."""
+        return float(self.model.body_subtreemass[self.chassis_id])
 
     def read_sensors(self) -> list[float]:
         """What the board's sensors read, as plain floats, in :data:`SENSOR_ORDER`.

@@ -1,8 +1,8 @@
 """The virtual Rider: an emulation of the XGO Rider's driver board over a MuJoCo model.
 
 It takes the bytes a host would send to the real robot's ESP32 board and produces the bytes the
-board would send back, while the model moves. Register memory comes from the same table the client
-encodes with (:mod:`xgo_gym.protocol.registers`); frames go through the same parser.
+board would send back, while the model moves. Its register file (:mod:`.register_file`) uses the
+same table the client encodes with (:mod:`xgo_gym.protocol.registers`) and the same parser.
 
 What the emulated firmware does, register by register:
 
@@ -18,17 +18,13 @@ What the emulated firmware does, register by register:
   flash to write.
 * Reads of 0x62-0x68 come from the simulated IMU; 0x08 = 1 streams feedback every 20 ms of
   simulated time in the robot profile's stream layout (nothing, for a profile without a stream).
-  A read answers ``count`` bytes from its first address on, continuing through the registers
-  that follow (as the vendor document describes reads); a count no larger than the first
-  register gets that register's own bytes.
 * The robot profile (:class:`~xgo_gym.protocol.profile.RobotProfile`) decides the wire only:
   the stream layout, the set-point signs, the IMU's units and order, the int16 attitude scale.
   The physics is the same for every profile.
-* Writes with TYPE 0x00 and 0x01 both work; a write longer than its register continues at the
-  next address; malformed frames, unknown addresses and invalid values are counted and ignored.
-  A write takes effect :attr:`VirtualRider.latency` seconds after it arrives (at the first tick
-  after that; reads are answered at once), and a new speed or yaw-rate set-point is tracked from
-  that tick on, not from the next 20 ms period, so that a latency shows to within one tick.
+* Frames, register memory, reads and writes are the :class:`~.register_file.RegisterFile`'s (its
+  docstring says how reads span registers and how writes are delayed by :attr:`VirtualRider.latency`);
+  a new speed or yaw-rate set-point is tracked from the tick its write takes effect, not from the
+  next 20 ms period, so that a latency shows to within one tick.
 
 Stand-up: the real robot springs up with a leg kick that the simplified legs cannot perform. The
 emulation replaces it with an external righting wrench on the chassis for up to 3 s, after which
@@ -38,20 +34,16 @@ the balance controller takes over. This is the one place where the emulation is 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from enum import Enum
-from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
-from xgo_gym.counters import Counters
-from xgo_gym.errors import ProtocolError, SimulationError
+from xgo_gym.errors import SimulationError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import Feedback
-from xgo_gym.protocol.frames import MAX_PAYLOAD_LENGTH, WRITE_TYPES, FrameType, encode_frame
-from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.frames import FrameType
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
     BY_NAME,
@@ -82,13 +74,22 @@ from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADI
 from xgo_gym.sim.motions import (
     ACTION_MOTIONS,
     PERFORMANCE_CYCLES,
-    PERIODIC_HEIGHT_AMPLITUDE,
-    PERIODIC_ROLL_AMPLITUDE,
     Overrides,
-    periodic_period,
+    periodic_posture,
 )
 from xgo_gym.sim.parameters import NOMINAL
-from xgo_gym.sim.physics import SUBSTEPS, RiderPhysics, quat_to_euler
+from xgo_gym.sim.physics import SENSOR_INDEX, SUBSTEPS, RiderPhysics
+from xgo_gym.sim.register_file import BoardCounters, RegisterFile
+from xgo_gym.sim.sensors import DEFAULT_SENSOR_NOISE, Measurement, NoiseStream, SensorNoise, measure
+
+__all__ = [
+    "DEFAULT_SENSOR_NOISE",
+    "FIRMWARE_VERSION",
+    "TICKS_PER_FEEDBACK",
+    "Mode",
+    "SensorNoise",
+    "VirtualRider",
+]
 
 #: Firmware string of the emulation (10 bytes on the wire, 'R' for Rider).
 FIRMWARE_VERSION = "R-SIM-1.0"
@@ -99,10 +100,8 @@ FALL_ANGLE = 45.0 * DEG
 STAND_UP_TIMEOUT = 3.0
 #: Time given to a freshly placed robot to settle onto its wheels, s.
 SETTLE_TIME = 0.1
-
-
-#: Registers whose value is checked against its codec before anything is stored.
-_VALIDATED_BEFORE_STORING = frozenset({"action", "performance_mode", "set_origin", "firmware_update"})
+_LEFT_WHEEL_SPEED = SENSOR_INDEX["left_wheel_speed"]
+_RIGHT_WHEEL_SPEED = SENSOR_INDEX["right_wheel_speed"]
 
 
 class Mode(Enum):
@@ -111,53 +110,6 @@ class Mode(Enum):
     BALANCING = "balancing"
     FALLEN = "fallen"
     STANDING_UP = "standing up"
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Standard deviations of the IMU noise the firmware sees and reports."""
-
-    gyro: float = 0.01
-    """rad/s."""
-    accel: float = 0.05
-    """m/s^2."""
-    attitude: float = 0.1 * DEG
-    """rad."""
-
-
-DEFAULT_SENSOR_NOISE = SensorNoise()
-
-
-@dataclass
-class BoardCounters(Counters):
-    """What the virtual board has received and done."""
-
-    frames_received: int = 0
-    writes_applied: int = 0
-    writes_rejected: int = 0
-    reads_answered: int = 0
-    reads_rejected: int = 0
-    frames_ignored: int = 0
-    feedback_sent: int = 0
-
-
-class Measurement(NamedTuple):
-    """One sample of the board's sensors, noise included, in SI units."""
-
-    roll: float
-    pitch: float
-    raw_yaw: float
-    """Yaw from the IMU, before the set-origin offset."""
-    imu: tuple[float, float, float, float, float, float]
-    """Accelerometer xyz, gyroscope xyz."""
-    wheels: tuple[float, float, float, float]
-    """Wheel angles and speeds (left, right, left, right), relative to the legs."""
-    legs: tuple[float, float]
-    position: float
-    """Distance rolled forward, from the encoders and the pitch."""
-
-
-_NO_NOISE = [0.0] * 7
 
 
 @dataclass
@@ -213,35 +165,42 @@ class VirtualRider:
         }
         self.profile = resolve_profile(profile)
         self.registers = self.profile.registers
-        self._by_address = self.profile.registers_by_address
         self.layout = self.profile.stream
         self._speed_step = self.registers["speed"].codec.step
         self._yaw_rate_step = self.registers["yaw_rate"].codec.step
         self.counters = BoardCounters()
-        self.parser = FrameParser()
-        self.output = bytearray()
-        """Bytes the board has sent and nobody has taken yet (see :meth:`take_output`)."""
+        self.wire = RegisterFile(self.profile, self._write_handlers, self._read_sensor, self.counters)
+        """Frames in, register memory, replies out."""
+        self.parser, self.memory, self.output = self.wire.parser, self.wire.memory, self.wire.output
         self.tick_time = self.physics.tick_time
         self.legs = LegServoBus(0.0)
         """The leg servos behind the servo bus (delay, then slew)."""
         self.battery = Battery(battery)
         self.motor_strength = float(motor_strength)
         """Scales the hub motors' torque, constant and limit (a weaker or stronger robot)."""
-        self.latency = 0.0
-        """Host-to-board latency, s: a write takes effect this long after it arrives."""
         self.servo_delay = servo_delay
-        self._delayed_writes: deque[tuple[float, int, bytes]] = deque()
         self.gain_scale = 1.0
         """Scales the balance controller's gains (a differently tuned firmware)."""
-        self.sensor_noise = sensor_noise
-        self._rng = np.random.default_rng(seed)
-        self._noise_block: list[list[float]] = []
-        self._noise_index = 0
+        self.noise = NoiseStream(seed, sensor_noise)
         self.controller = BalanceController(self.gains, self.tick_time, (0.0,) * 4)
         self.design_controller()
         self.reset(battery=battery)
 
     # ------------------------------------------------------------------ set-up
+
+    @property
+    def latency(self) -> float:
+        """Host-to-board latency, s: a write takes effect this long after it arrives."""
+        return self.wire.latency
+
+    @latency.setter
+    def latency(self, seconds: float) -> None:
+        self.wire.latency = float(seconds)
+
+    @property
+    def sensor_noise(self) -> SensorNoise | None:
+        """The IMU's noise level (``None``: none); see :meth:`seed_noise`."""
+        return self.noise.level
 
     @property
     def servo_delay(self) -> float:
@@ -284,9 +243,7 @@ class VirtualRider:
         self.physics.stand(LEG_TRAVEL / 2, x=x, y=y, yaw=yaw)
         self.time = self._data.time
         """Simulated time, s (kept as a plain attribute: the link reads it every tick)."""
-        self.memory: dict[int, bytes] = {
-            r.address: r.initial for r in self._by_address.values() if r.initial is not None
-        }
+        self.wire.reset()
         self.firmware = FIRMWARE_VERSION
         self.bluetooth_name = "XGORider"
         self.calibrating = False
@@ -312,9 +269,6 @@ class VirtualRider:
         self._yaw_offset = 0.0
         self._odometer_offset = 0.0
         self.physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        self.output.clear()
-        self._delayed_writes.clear()
-        self.parser.reset()
         self._sample()
         now = self._measure()
         self.controller.reset(now.position, now.raw_yaw)
@@ -332,49 +286,12 @@ class VirtualRider:
     # ------------------------------------------------------------------ bytes in, bytes out
 
     def receive(self, data: bytes) -> None:
-        """Bytes from the host: parse them and act on every complete frame."""
-        for frame in self.parser.feed(data):
-            self.counters.frames_received += 1
-            if frame.type in WRITE_TYPES:
-                if self.latency > 0.0:
-                    self._delayed_writes.append((self.time + self.latency, frame.addr, frame.payload))
-                else:
-                    self._write(frame.addr, frame.payload)
-            elif frame.type == FrameType.READ:
-                self._read(frame.addr, frame.payload[0] if len(frame.payload) == 1 else 0)
-            else:
-                self.counters.frames_ignored += 1
+        """Bytes from the host: the register file acts on every complete frame."""
+        self.wire.receive(data, self.time)
 
     def take_output(self) -> bytes:
         """The bytes the board has sent since the last call."""
-        data = bytes(self.output)
-        self.output.clear()
-        return data
-
-    def _send(self, frame_type: int, addr: int, payload: bytes) -> None:
-        self.output += encode_frame(frame_type, addr, payload)
-
-    def _read(self, addr: int, count: int) -> None:
-        reg = self._by_address.get(addr)
-        if reg is None:
-            self.counters.reads_rejected += 1
-            return
-        # The first register's own bytes, then the registers that follow, until ``count`` bytes.
-        data = self._register_bytes(reg)
-        next_address = addr + 1
-        while len(data) < count:
-            following = self._by_address.get(next_address)
-            if following is None or len(data) + following.size > min(count, MAX_PAYLOAD_LENGTH):
-                break
-            data += self._register_bytes(following)
-            next_address += 1
-        self._send(FrameType.READ_REPLY, addr, data)
-        self.counters.reads_answered += 1
-
-    def _register_bytes(self, reg) -> bytes:
-        if reg.access is Access.READ:
-            return self._read_sensor(reg.name)
-        return self.memory.get(reg.address, bytes(reg.size))
+        return self.wire.take_output()
 
     def _read_sensor(self, name: str) -> bytes:
         # Encoded with the profile's codec: the board and the client share the table.
@@ -389,36 +306,6 @@ class VirtualRider:
             return codec.encode(self._measure().imu)
         roll, pitch, yaw = self._attitude()
         return codec.encode({"roll": roll, "pitch": pitch, "yaw": yaw}[name.partition("_angle")[0]])
-
-    def _write(self, addr: int, data: bytes) -> None:
-        # A write continues at the next address once its register is full.
-        position = 0
-        while position < len(data):
-            reg = self._by_address.get(addr)
-            if reg is None or reg.access is not Access.WRITE:
-                self.counters.writes_rejected += 1
-                position += 1
-                addr += 1
-                continue
-            size = len(data) - position if reg.name == "bluetooth_name" else reg.size
-            chunk = data[position : position + size]
-            position += size
-            addr += 1
-            try:
-                value = reg.decode(chunk)
-                self._apply(reg.name, reg.address, chunk, value)
-            except ProtocolError:
-                self.counters.writes_rejected += 1
-                continue
-            self.counters.writes_applied += 1
-
-    def _apply(self, name: str, addr: int, raw: bytes, value) -> None:
-        if name in _VALIDATED_BEFORE_STORING:
-            BY_NAME[name].codec.encode(value)
-        self.memory[addr] = raw
-        handler = self._write_handlers.get(name)
-        if handler is not None:
-            handler(addr, raw, value)
 
     # What the firmware does when a register is written (one handler per register; the table is
     # built in __init__ from the names: _on_<register name>, _on_led for the four LEDs).
@@ -487,7 +374,7 @@ class VirtualRider:
 
     def _on_firmware_update(self, addr: int, raw: bytes, value) -> None:
         self.firmware_update_requested = True
-        self._send(FrameType.READ_REPLY, addr, bytes((FIRMWARE_UPDATE_ACK,)))
+        self.wire.send(FrameType.READ_REPLY, addr, bytes((FIRMWARE_UPDATE_ACK,)))
 
     def _start_action(self, action_id: int) -> None:
         if action_id == DEFAULT_POSTURE:
@@ -522,41 +409,16 @@ class VirtualRider:
 
     def seed_noise(self, seed: int | None, noise: SensorNoise | None = DEFAULT_SENSOR_NOISE) -> None:
         """Restart the sensor noise from ``seed``, at the given level (``None``: no noise)."""
-        self._rng = np.random.default_rng(seed)
-        self.sensor_noise = noise
-        self._noise_block = []
-        self._noise_index = 0
-
-    def _next_noise(self) -> list[float]:
-        if self._noise_index >= len(self._noise_block):
-            noise = self.sensor_noise
-            scale = np.array([noise.gyro] * 3 + [noise.accel] * 3 + [noise.attitude])
-            self._noise_block = (self._rng.standard_normal((512, 7)) * scale).tolist()
-            self._noise_index = 0
-        row = self._noise_block[self._noise_index]
-        self._noise_index += 1
-        return row
+        self.noise = NoiseStream(seed, noise)
 
     def _sample(self) -> None:
         """Take this tick's sensor sample (and its noise); derived values are computed on demand."""
         self._sensors = self._data.sensordata.tolist()
-        self._noise = self._next_noise() if self.sensor_noise is not None else _NO_NOISE
+        self._noise = self.noise.next()
 
     def _measure(self) -> Measurement:
         """Everything the board knows from this tick's sample."""
-        gx, gy, gz, ax, ay, az, qw, qx, qy, qz, wl, wr, vl, vr, legl, legr = self._sensors
-        n = self._noise
-        roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
-        pitch += n[6]
-        return Measurement(
-            roll=roll,
-            pitch=pitch,
-            raw_yaw=yaw,
-            imu=(ax + n[3], ay + n[4], az + n[5], gx + n[0], gy + n[1], gz + n[2]),
-            wheels=(wl, wr, vl, vr),
-            legs=(legl, legr),
-            position=rolled(wl, wr, pitch),
-        )
+        return measure(self._sensors, self._noise)
 
     def _attitude(self) -> tuple[float, float, float]:
         now = self._measure()
@@ -590,10 +452,10 @@ class VirtualRider:
         bus, fall detection, motion sequencing, battery and gain scheduling) runs every
         :data:`TICKS_PER_FEEDBACK` ticks (50 Hz), in step with the feedback stream.
         """
-        if self._delayed_writes:
-            self._apply_due_writes()
+        if self.wire.writes_pending:
+            self.wire.apply_due_writes(self.time)
         sensors = self._sensors = self._data.sensordata.tolist()
-        noise = self._noise = self._next_noise() if self.sensor_noise is not None else _NO_NOISE
+        noise = self._noise = self.noise.next()
         if self._ticks % TICKS_PER_FEEDBACK == 0:
             self._slow_loop()
         mode = self.mode
@@ -603,8 +465,8 @@ class VirtualRider:
             self._stand_up()
         else:  # fallen: motors off, phases shorted
             ctrl = self._ctrl
-            ctrl[self._left_motor] = -MOTOR_OFF_DRAG * sensors[12]
-            ctrl[self._right_motor] = -MOTOR_OFF_DRAG * sensors[13]
+            ctrl[self._left_motor] = -MOTOR_OFF_DRAG * sensors[_LEFT_WHEEL_SPEED]
+            ctrl[self._right_motor] = -MOTOR_OFF_DRAG * sensors[_RIGHT_WHEEL_SPEED]
         mujoco.mj_step(self._model, self._data, SUBSTEPS)
         if self._data.time <= self.time:
             # MuJoCo resets the state (and its clock) when the accelerations blow up; a link
@@ -617,12 +479,6 @@ class VirtualRider:
         self._ticks += 1
         if self.feedback_enabled and self._ticks % TICKS_PER_FEEDBACK == 0:
             self._send_feedback()
-
-    def _apply_due_writes(self) -> None:
-        delayed = self._delayed_writes
-        while delayed and delayed[0][0] <= self.time + 1e-9:
-            _, addr, payload = delayed.popleft()
-            self._write(addr, payload)
 
     def tracked_setpoints(self, speed: float, yaw_rate: float) -> tuple[float, float]:
         """What the firmware tracks for a speed and yaw-rate command: both scaled down together
@@ -656,13 +512,13 @@ class VirtualRider:
             height = height if overrides.height is None else overrides.height
             roll = roll if overrides.roll is None else overrides.roll
         if self.periodic_roll_level or self.periodic_height_level:
-            elapsed = self.time - self._periodic_started
-            if self.periodic_roll_level:
-                phase = 2.0 * math.pi * elapsed / periodic_period(self.periodic_roll_level)
-                roll = PERIODIC_ROLL_AMPLITUDE * math.sin(phase)
-            if self.periodic_height_level:
-                phase = 2.0 * math.pi * elapsed / periodic_period(self.periodic_height_level)
-                height = 0.5 + PERIODIC_HEIGHT_AMPLITUDE * math.sin(phase)
+            roll, height = periodic_posture(
+                self.periodic_roll_level,
+                self.periodic_height_level,
+                self.time - self._periodic_started,
+                roll,
+                height,
+            )
         self._speed_command, self._yaw_rate_command = self.tracked_setpoints(speed, yaw_rate)
 
         # Gains scheduled on the current leg extension (linear between the two designs).
@@ -717,8 +573,7 @@ class VirtualRider:
     def _stand_up(self) -> None:
         physics = self.physics
         physics.set_wheel_torques(0.0, 0.0)
-        data = physics.data
-        orientation = data.xmat[physics.chassis_id].reshape(3, 3)
+        orientation = physics.orientation()
         body_z = orientation[:, 2]
         # Torque about the axis that turns the body's z axis back to vertical, proportional to
         # the angle left to turn, damped. Upside down, that axis is the body's pitch axis.
@@ -726,10 +581,9 @@ class VirtualRider:
         norm = float(np.linalg.norm(axis))
         axis = axis / norm if norm > 1e-6 else orientation[:, 1]
         angle = math.acos(max(-1.0, min(1.0, float(body_z[2]))))
-        angular_velocity = data.cvel[physics.chassis_id][:3]
+        angular_velocity = physics.angular_velocity()
         torque = 0.5 * angle * axis - 0.05 * angular_velocity
-        mass = float(physics.model.body_subtreemass[physics.chassis_id])
-        lift = 0.5 * mass * 9.81 if body_z[2] < 0.9 else 0.0
+        lift = 0.5 * physics.mass() * 9.81 if body_z[2] < 0.9 else 0.0
         physics.set_external_wrench((0.0, 0.0, lift), tuple(torque))
         upright = body_z[2] > math.cos(5.0 * DEG) and float(np.linalg.norm(angular_velocity)) < 1.0
         if upright:
@@ -769,7 +623,7 @@ class VirtualRider:
         return Feedback(*self.feedback_values())
 
     def _send_feedback(self) -> None:
-        self.output += self.layout.encode_frame(self.feedback_values())
+        self.wire.output += self.layout.encode_frame(self.feedback_values())
         self.counters.feedback_sent += 1
 
     # ------------------------------------------------------------------ for tests and tasks
