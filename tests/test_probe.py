@@ -77,6 +77,13 @@ def test_probe_recovers_every_robot_profile(name):
         assert evidence[key]["confidence"] == "high", (key, evidence[key])
     if true.stream is not None:
         assert evidence["stream"]["unexplained_bytes"] == [] and evidence["stream"]["confidence"] == "high"
+        # Each IMU field stands out from every candidate elsewhere in the frame (the same bytes read
+        # as another type do not count as a rival).
+        fields = evidence["stream"]["fields"]
+        for axis in {"accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"} & set(fields):
+            text = fields[axis]["evidence"]
+            margin = float(re.search(r"leaves ([0-9.]+|inf)x", text).group(1))
+            assert margin > 2.0, (axis, text)
     # The robot was left standing and neutral.
     assert board.status == 1
     assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
@@ -162,11 +169,11 @@ def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):
             timeout=120,
         )
     assert result.returncode == 0, result.stderr
-    # Over a real-time pty the layout's confidence depends on the host's timing: on a loaded 2-core
-    # machine 1 run in 6 (measured 2026-12-13, also before this session's changes) rates accel_y,
-    # a mostly-noise field, [low] while recovering the layout exactly. The exact recovery below is
-    # the check; the in-process tests hold the confidences deterministically.
-    assert re.search(r"^stream layout \[(high|medium|low)\]", result.stdout, re.M), result.stdout
+    # Over a real-time pty the stream and the polls sample the IMU at instants the host's timing
+    # moves, so a mostly-noise field (accel_y) is explained only in part; it rates medium when no
+    # candidate elsewhere in the frame comes near it (8 runs, 6 of them on a loaded machine,
+    # 2026-12-13: all rated high, accel_y's margin 3.3-25x).
+    assert re.search(r"^stream layout \[(high|medium)\]", result.stdout, re.M), result.stdout
     assert "speed_sign: 1 [high]" in result.stdout
     assert_recovered(RobotProfile.load(out), true)
     report = json.loads((tmp_path / "robot.probe.json").read_text())

@@ -23,7 +23,11 @@ match the current profile). With ``--move`` it runs :data:`MOTIONS` -- short cap
 
 Every item of the written profile carries its evidence and a confidence (``high``, ``medium``,
 ``low``); an item the probe cannot settle is marked ``unsettled`` and keeps the starting
-profile's value, never a guess. The probe runs over any link: a serial port, or the virtual Rider
+profile's value, never a guess. A stream field rates ``high`` when the polled register explains
+over 90 % of its variation and the best candidate elsewhere in the frame leaves more than twice
+the error; ``medium`` when over 75 % is explained or no candidate elsewhere comes within 3x (a
+mostly-noise field such as a sideways acceleration, sampled by the stream and the polls at
+different instants); otherwise ``low``. The probe runs over any link: a serial port, or the virtual Rider
 on simulated time (which is how it is tested against robots that differ from the default).
 """
 

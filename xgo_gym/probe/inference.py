@@ -46,6 +46,10 @@ FIELD_UNITS: dict[str, dict[str, float]] = {
     "odometer": _LENGTH_UNITS,
 }
 
+#: How many times the error of the best candidate elsewhere in the frame must exceed the chosen
+#: one's for a partly explained field to rate medium rather than low.
+MARGIN_FOR_A_NOISY_FIELD = 3.0
+
 #: Candidate encodings of one stream field: struct character and size.
 _TYPES = (("B", 1), ("b", 1), ("h", 2), ("H", 2), ("i", 4), ("I", 4), ("f", 4))
 
@@ -249,6 +253,10 @@ class _Candidate:
     type: str
     size: int
     values: np.ndarray
+
+
+def _overlap(a: _Candidate, b: _Candidate) -> bool:
+    return a.offset < b.offset + b.size and b.offset < a.offset + a.size
 
 
 def _candidates(payloads: np.ndarray, byte_order: str) -> list[_Candidate]:
@@ -490,13 +498,17 @@ class StreamInference:
             return None
         explained = max(explained, 0.0)
         residual = math.sqrt(error)
-        runner_up = next((e for e in scored[1:] if e[3] is not c), None)
+        # The runner-up is the best candidate elsewhere in the frame: one sharing the winner's bytes
+        # (the same bytes read as a wider or unsigned type) says nothing about where the field is.
+        runner_up = next((e for e in scored[1:] if not _overlap(e[3], c)), None)
         margin = (runner_up[0] / max(error, 1e-12)) if runner_up else math.inf
         confidence = (
             "high"
             if (explained > 0.9 or error < 1e-3) and margin > 2
             else "medium"
-            if explained > 0.75 or error < 3e-3
+            # A mostly-noise field (a sideways acceleration) is explained only in part by polls
+            # taken at other instants, but a field nothing else in the frame comes near is found.
+            if explained > 0.75 or error < 3e-3 or margin > MARGIN_FOR_A_NOISY_FIELD
             else "low"
         )
         return _Assignment(
