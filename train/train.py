@@ -16,6 +16,7 @@ Each run gets its own folder under ``--runs-dir``::
     normalization.json      observation normalization statistics, as plain data (no pickle)
     robot_profile.json      the robot profile whose wire format the run trained on
     calibration.json        the fit the simulated robot was calibrated to (--calibration)
+    task.toml               the task file the run trained on (--task)
 
 Model zips are SB3's format, which holds pickled objects: load only runs you made yourself.
 For the robot, export weights and ``normalization.json`` instead.
@@ -76,6 +77,11 @@ def parse_args(argv: list[str] | None = None) -> TrainSettings:
         default=defaults.feedback,
         choices=("stream", "polled"),
         help="the simulated robot's feedback source (the bytes a given robot provides)",
+    )
+    p.add_argument(
+        "--task",
+        default=None,
+        help="a task file (TOML) instead of the env id's own, e.g. a sweep's best_task.toml",
     )
     p.add_argument(
         "--calibration",

@@ -108,7 +108,8 @@ def run_env_kwargs(config: dict) -> dict:
         kwargs["feedback"] = config["args"]["feedback"]
     if config.get("calibration"):
         kwargs["calibration"] = config["calibration"]
-    kwargs.update(config.get("args", {}).get("env_overrides") or {})
+    if config.get("args", {}).get("task"):
+        kwargs["task"] = config["args"]["task"]
     return kwargs
 
 

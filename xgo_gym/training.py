@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import json
 import platform
+import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -65,12 +66,13 @@ class TrainSettings:
     robot_profile: str | None = None
     feedback: str = "stream"
     calibration: str | None = None
-    #: Extra environment options (e.g. a sweep's reward weights or randomization ranges).
-    env_overrides: dict[str, Any] = field(default_factory=dict)
+    task: str | None = None
 
     def env_kwargs(self) -> dict[str, Any]:
         """The environment options the run trains with (also what its evaluation must use)."""
-        kwargs: dict[str, Any] = {"feedback": self.feedback, **self.env_overrides}
+        kwargs: dict[str, Any] = {"feedback": self.feedback}
+        if self.task:
+            kwargs["task"] = self.task
         if self.observation_set:
             kwargs["observation_set"] = self.observation_set
         if self.robot_profile:
@@ -149,11 +151,12 @@ def _restore_settings(settings: TrainSettings, saved_config: dict, run_dir: Path
         saved.get("feedback", "stream"),
     )
     settings.vec_env = saved.get("vec_env", "dummy")
-    settings.env_overrides = saved.get("env_overrides") or {}
     saved_profile = run_dir / "robot_profile.json"
     settings.robot_profile = str(saved_profile) if saved_profile.exists() else saved.get("robot_profile")
     saved_fit = run_dir / "calibration.json"
     settings.calibration = str(saved_fit) if saved_fit.exists() else None
+    saved_task = run_dir / "task.toml"
+    settings.task = str(saved_task.resolve()) if saved_task.exists() else saved.get("task")
 
 
 def _open_run_folder(settings: TrainSettings, hyperparams: dict | None) -> tuple[Path, dict, dict | None]:
@@ -176,6 +179,16 @@ def _open_run_folder(settings: TrainSettings, hyperparams: dict | None) -> tuple
     except FileExistsError:
         raise RunFolderError(f"{run_dir} exists already: choose another --run-name or --resume it") from None
     return run_dir, dict(hyperparams), None
+
+
+def _keep_task_file(settings: TrainSettings, run_dir: Path) -> None:
+    """A run trained on a task file keeps a copy (``task.toml``), which its evaluation then uses."""
+    if not settings.task:
+        return
+    kept = (run_dir / "task.toml").resolve()
+    if Path(settings.task).resolve() != kept:
+        shutil.copyfile(settings.task, kept)
+    settings.task = str(kept)
 
 
 def _write_config(settings, hyperparams, total, run_dir, saved_config, probe_env) -> None:
@@ -227,6 +240,8 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
     except XgoError as exc:  # an unreadable profile, an observation the feedback cannot provide, ...
         raise RunFolderError(f"cannot train {settings.env_id}: {exc}") from None
     total = settings.total_timesteps or int(hyperparams["n_timesteps"])
+    _keep_task_file(settings, run_dir)
+    kwargs = settings.env_kwargs()
     _write_config(settings, hyperparams, total, run_dir, saved_config, probe_env)
     probe_env.close()
 
