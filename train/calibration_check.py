@@ -14,6 +14,7 @@ and the fit's time.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -92,18 +93,19 @@ def main(argv: list[str] | None = None) -> list[str]:
     parser.add_argument("--out", default=None, help="where the recordings go (default: a temporary folder)")
     add_report_argument(parser)
     args = parser.parse_args(argv)
-    with recorded_output(args.report, "Calibration on hidden robots"):
-        started = time.perf_counter()
-        header = ["hidden robot", *DEFAULT_FIT, "held-out normalized RMSE, nominal → fit", "fit time"]
-        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        with tempfile.TemporaryDirectory() as scratch:
-            root = Path(args.out or scratch)
-            for name, assignments in HIDDEN_ROBOTS.items():
-                lines.append(table_row(name, assignments, fit_hidden(root / name, assignments)))
-                print(lines[-1], flush=True)
+    started = time.perf_counter()
+    header = ["hidden robot", *DEFAULT_FIT, "held-out normalized RMSE, nominal → fit", "fit time"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    with tempfile.TemporaryDirectory() as scratch:
+        root = Path(args.out or scratch)
+        for name, assignments in HIDDEN_ROBOTS.items():
+            lines.append(table_row(name, assignments, fit_hidden(root / name, assignments)))
+            print(lines[-1], file=sys.stderr, flush=True)  # progress; the table follows on stdout
+    with recorded_output(args.report, "Calibration on hidden robots", markdown=True):
+        print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.\n")
         print("\n".join(lines))
-        print(f"total {time.perf_counter() - started:.0f} s")
-        return lines
+        print(f"\ntotal {time.perf_counter() - started:.0f} s")
+    return lines
 
 
 if __name__ == "__main__":

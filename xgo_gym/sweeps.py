@@ -536,6 +536,10 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None, resume: bo
         raise SweepError(f"{out} holds no sweep to resume (no {experiment})")
     if not resume and experiment.exists():
         raise SweepError(f"{out} holds a sweep already: --resume it, or choose another --out")
+    # Every evaluation checkpoints its trial (a resume loses at most one evaluation interval), and
+    # keeping one checkpoint makes Tune snapshot the experiment each time: what is wanted here, so
+    # its warning that snapshots come often is not shown.
+    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
     print(start_ray(address))
     trainable = tune.with_resources(tune.with_parameters(run_trial, spec=spec), {"cpu": 1})
     try:
