@@ -187,7 +187,14 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
         recorder.step(obs, info["applied_action"], reward, env.unwrapped.rider.latest_feedback_bytes)
     path = recorder.finish({"seed": 0})
     result = subprocess.run(
-        [sys.executable, str(ROOT / "train" / "replay.py"), str(path), "--out", str(tmp_path / "r.png")],
+        [
+            sys.executable,
+            str(ROOT / "train" / "replay.py"),
+            str(path),
+            "--out",
+            str(tmp_path / "r.png"),
+            "--video",
+        ],
         capture_output=True,
         text=True,
         timeout=120,
@@ -197,6 +204,18 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
     odometer = float(result.stdout.split("RMS difference, odometer (m): ")[1].split()[0])
     assert odometer < 0.01
     assert (tmp_path / "r.png").stat().st_size > 5000
+    # The video: the replay's frames on the left, the signal plot with a moving red cursor on the right.
+    import imageio.v3 as iio
+
+    frames = iio.imread(path.with_suffix(".replay.mp4"))
+    assert frames.shape[0] == 60 and frames.shape[1] == 240 and frames.shape[2] > 320 + 200
+
+    def cursor(frame) -> float:
+        panel = frame[:, 320:].astype(int)
+        red = (panel[..., 0] > 180) & (panel[..., 1] < 100) & (panel[..., 2] < 100)
+        return float(np.nonzero(red.any(axis=0))[0].mean())
+
+    assert cursor(frames[5]) < cursor(frames[30]) < cursor(frames[55])
 
 
 def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):

@@ -318,6 +318,9 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     (run,) = tmp_path.iterdir()
     report = (run / "eval" / "report.md").read_text()
     assert "| nominal | tilt_rms_deg |" in report and "| latency |" in report
+    # The main job films its task's pushes episode, policy beside baseline, and links it.
+    assert (run / "eval" / "video_pushes.mp4").stat().st_size > 10_000
+    assert "[pushes](video_pushes.mp4)" in report
     line = next(x for x in result.stdout.splitlines() if "beats the baseline" in x)
     # The exit status is the verdict: 1 when the policy beats the baseline nowhere.
     assert result.returncode == (1 if line.endswith("on: nothing") else 0), result.stderr[-2000:]

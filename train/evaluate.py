@@ -15,7 +15,8 @@ them, so the comparison is paired. Metrics, per episode:
 * ``settle_time_s``: after each push, time until |pitch| < 2 deg for 0.25 s (pushes family).
 
 Outputs in ``--out`` (default ``<run>/eval`` or ``eval/``): ``report.md`` (a markdown table),
-``results.json`` (all episodes and summaries) and PNG plots.
+``results.json`` (all episodes and summaries) and PNG plots; with ``--video``, one mp4 per family
+(the baseline and the policy side by side on the family's first seed), linked from the report.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from xgo_gym.cli import rerun_arguments
 from xgo_gym.errors import RunFolderError
 from xgo_gym.evaluation.hardware_run import capped, run_hardware  # noqa: F401 - public through the script too
 from xgo_gym.evaluation.reports import markdown_table, plot, write_outputs  # noqa: F401
@@ -42,7 +44,17 @@ from xgo_gym.evaluation.suite import (  # noqa: F401
     verdict,
     wins,
 )
+from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.runs import load_run, load_run_policy, read_run_config, run_env_kwargs  # noqa: F401
+
+
+def open_telemetry(args):
+    """The run's Rerun recording, if ``--rerun`` or ``--rerun-spawn`` asks for one."""
+    if not (args.rerun or args.rerun_spawn):
+        return None
+    from xgo_gym.telemetry import Telemetry
+
+    return Telemetry(args.rerun, spawn=args.rerun_spawn, application="xgo_gym evaluate")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -87,6 +99,12 @@ def _main(argv: list[str] | None) -> dict:
         choices=("stream", "polled", "auto"),
         help="hardware: where feedback comes from (auto: the stream if it matches the profile, else polling)",
     )
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help="also write video_<family>.mp4 per family: the baseline and the policy side by side (sim)",
+    )
+    rerun_arguments(parser)
     args = parser.parse_args(argv)
 
     families = [f for f in args.families.split(",") if f]
@@ -134,16 +152,33 @@ def _main(argv: list[str] | None) -> dict:
                 "a policy observes what it was trained on"
             )
         try:
-            status = run_hardware(args, env_id, name, policy, observation_set)
+            status = run_hardware(args, env_id, name, policy, observation_set, open_telemetry(args))
         except XgoError as exc:  # a vanished port, a robot that will not balance, ...
             raise SystemExit(f"hardware evaluation stopped: {exc}") from None
         raise SystemExit(status)
     if args.episodes < 1 or args.steps < 1:
         raise SystemExit(f"--episodes and --steps must be at least 1, got {args.episodes} and {args.steps}")
-    results = evaluate(env_id, policies, args.episodes, args.steps, args.seed, families, trained_with)
+    telemetry = open_telemetry(args)
+    try:
+        results = evaluate(
+            env_id, policies, args.episodes, args.steps, args.seed, families, trained_with, telemetry
+        )
+    finally:
+        if telemetry is not None:
+            telemetry.close()
+            print(f"telemetry: {args.rerun or 'the live viewer'}")
     out = Path(args.out) if args.out else (Path(args.run[0]) / "eval" if args.run else Path("eval"))
     table = write_outputs(results, out)
     print(table)
+    if args.video:
+        name = list(policies)[-1]
+        if name == "baseline":
+            raise SystemExit("--video shows a policy beside the baseline: give --run or --policy")
+        videos = family_videos(
+            env_id, (name, policies[name]), families, args.seed, args.steps, out, trained_with
+        )
+        link_videos(out / "report.md", videos)
+        print(f"\nvideos: {', '.join(str(v) for v in videos)}")
     for name in list(policies)[1:]:
         print(f"\n{verdict(results, name)}")
     print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")

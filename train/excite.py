@@ -18,7 +18,7 @@ import signal
 from pathlib import Path
 
 from xgo_gym.calibration.excitation import run_excitation
-from xgo_gym.cli import baud_argument
+from xgo_gym.cli import baud_argument, rerun_arguments
 from xgo_gym.errors import XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.profile import resolve_profile
@@ -48,10 +48,16 @@ def main(argv: list[str] | None = None) -> int:
         default=3 * FEEDBACK_PERIOD,
         help="neutral set-points after this loop stall, s",
     )
+    rerun_arguments(parser)
     args = parser.parse_args(argv)
     # SIGTERM stops the robot the way Ctrl-C does.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    telemetry = None
     try:
+        if args.rerun or args.rerun_spawn:
+            from xgo_gym.telemetry import Telemetry
+
+            telemetry = Telemetry(args.rerun, spawn=args.rerun_spawn, application="xgo_gym excite")
         profile = resolve_profile(args.robot_profile)
         with Rider.open(args.port, args.baud, profile=profile) as rider:
             path = run_excitation(
@@ -62,12 +68,16 @@ def main(argv: list[str] | None = None) -> int:
                 watchdog=args.watchdog,
                 confirm=None if args.yes else ask,
                 metadata={"port": args.port},
+                telemetry=telemetry,
             )
     except KeyboardInterrupt:
         print("interrupted: neutral set-points sent, the run so far is recorded")
         return 130
     except XgoError as exc:
         raise SystemExit(f"excite: {exc}") from None
+    finally:
+        if telemetry is not None:
+            telemetry.close()
     if path is None:
         print("not confirmed: nothing was sent")
         return 1

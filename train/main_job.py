@@ -18,7 +18,8 @@ from pathlib import Path
 from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.reports import write_outputs
-from xgo_gym.evaluation.suite import evaluate, verdict, wins
+from xgo_gym.evaluation.suite import EPISODE_STEPS, FIRST_SEED, evaluate, verdict, wins
+from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.runs import algorithms, load_run_policy, read_run_config, run_env_kwargs
 from xgo_gym.training import TrainSettings, load_hyperparams, train
 
@@ -37,6 +38,11 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes per family")
     parser.add_argument("--runs-dir", default="runs")
     parser.add_argument("--no-progress-bar", action="store_true")
+    parser.add_argument(
+        "--video-family",
+        default="pushes",
+        help="the family whose first episode is filmed, policy beside baseline ('' for none)",
+    )
     add_report_argument(parser)
     args = parser.parse_args()
     if args.episodes < 1:
@@ -60,6 +66,19 @@ def main() -> int:
     results = evaluate(args.env_id, policies, args.episodes, env_kwargs=run_env_kwargs(config))
     out = run_dir / "eval"
     table = write_outputs(results, out)
+    videos = []
+    if args.video_family:
+        candidate = (run_dir.name, policies[run_dir.name])
+        videos = family_videos(
+            args.env_id,
+            candidate,
+            [args.video_family],
+            FIRST_SEED,
+            EPISODE_STEPS,
+            out,
+            run_env_kwargs(config),
+        )
+        link_videos(out / "report.md", videos)
     with recorded_output(args.report, "Main job: train and evaluate", markdown=True):
         print(
             f"{args.algo} on {args.env_id}, seed {args.seed}: {config['total_timesteps']} steps trained in "
@@ -69,6 +88,8 @@ def main() -> int:
         print(table)
         print(f"\n{verdict(results, run_dir.name)}")
         print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
+        if videos:
+            print(f"video ({args.video_family}, baseline left, policy right): {videos[0]}")
     return 0 if wins(results, run_dir.name, "baseline") else 1
 
 

@@ -21,24 +21,57 @@ import numpy as np
 
 import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.errors import XgoError
+from xgo_gym.evaluation.videos import FRAME_SIZE, write_video
 from xgo_gym.hardware import load_recording
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.sim.model import rolled
 
 
-def simulate(env_id: str, actions: np.ndarray, seed: int, env_kwargs: dict) -> dict[str, np.ndarray]:
-    """Pitch, odometer and speed of the virtual Rider under the recorded actions (stops on a fall)."""
-    env = gym.make(env_id, randomize=False, max_episode_steps=len(actions) + 1, **env_kwargs)
+def simulate(
+    env_id: str, actions: np.ndarray, seed: int, env_kwargs: dict, frames: list | None = None
+) -> dict[str, np.ndarray]:
+    """Pitch, odometer and speed of the virtual Rider under the recorded actions (stops on a fall);
+    with a ``frames`` list, each step's rendered image is appended to it."""
+    rendering = {}
+    if frames is not None:
+        width, height = FRAME_SIZE
+        rendering = {"render_mode": "rgb_array", "width": width, "height": height}
+    env = gym.make(env_id, randomize=False, max_episode_steps=len(actions) + 1, **rendering, **env_kwargs)
     env.reset(seed=seed)
     rows = []
     for action in actions:
         _, _, terminated, truncated, info = env.step(action)
         rows.append((info["pitch"], info["odometer"], info["speed"]))
+        if frames is not None:
+            frames.append(env.render())
         if terminated or truncated:
             break
     env.close()
     pitch, odometer, speed = np.array(rows).T
     return {"pitch (deg)": np.degrees(pitch), "odometer (m)": odometer, "speed (m/s)": speed}
+
+
+def replay_video(frames: list[np.ndarray], fig, ax, t: np.ndarray, path: Path) -> Path:
+    """The simulated replay (left) beside the plot of recorded and simulated signals (right), with a
+    cursor at each frame's time."""
+    from PIL import Image
+
+    height = frames[0].shape[0]
+    fig.canvas.draw()
+    plot = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    scale = height / plot.shape[0]
+    plot = np.asarray(Image.fromarray(plot).resize((int(plot.shape[1] * scale) // 16 * 16, height)))
+    # Where each time falls in the plot, in the resized image's pixels (the axes share x).
+    to_pixels = ax.transData.transform
+    x0, _ = to_pixels((t[0], 0.0))
+    x1, _ = to_pixels((t[-1], 0.0))
+    columns = np.interp(t, [t[0], t[-1]], [x0 * scale, x1 * scale]).astype(int)
+    out = []
+    for i, frame in enumerate(frames):
+        panel = plot.copy()
+        panel[:, max(0, columns[i] - 1) : columns[i] + 1] = (220, 40, 40)
+        out.append(np.concatenate([frame, panel], axis=1))
+    return write_video(out, path)
 
 
 def recorded_motion(recording: dict, profile: RobotProfile) -> dict[str, np.ndarray]:
@@ -58,6 +91,11 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("recording", help="an episode_NNN.npz written by the hardware evaluation")
     parser.add_argument("--out", default=None, help="plot file (default: next to the recording)")
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help="also write <recording>.replay.mp4: the simulated replay beside the recorded signals",
+    )
     args = parser.parse_args(argv)
     try:
         recording = load_recording(args.recording)
@@ -68,7 +106,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     env_id = meta["env_id"]
     env_kwargs = {"observation_set": meta.get("observation_set", "stream"), "robot_profile": profile}
     recorded = recorded_motion(recording, profile)
-    simulated = simulate(env_id, recording["action"], int(meta.get("seed", 0)), env_kwargs)
+    frames: list | None = [] if args.video else None
+    simulated = simulate(env_id, recording["action"], int(meta.get("seed", 0)), env_kwargs, frames)
     n = min(len(recording["action"]), len(simulated["pitch (deg)"]))
     series = {
         name: (recorded[name][:n], simulated[name][:n])
@@ -100,6 +139,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     fig.tight_layout()
     out = Path(args.out) if args.out else Path(args.recording).with_suffix(".replay.png")
     fig.savefig(out, dpi=110)
+    if frames:
+        video = replay_video(frames[:n], fig, axes[-1], t, Path(args.recording).with_suffix(".replay.mp4"))
+        print(f"video: {video}")
     plt.close(fig)
     for name, value in differences.items():
         print(f"RMS difference, {name}: {value:.4f}" if math.isfinite(value) else f"{name}: n/a")

@@ -28,6 +28,7 @@ from xgo_gym.errors import (
     ReadTimeoutError,
     RecordingError,
     RegisterError,
+    RenderError,
     RobotNotReadyError,
     SimulationError,
     TaskFileError,
@@ -35,6 +36,11 @@ from xgo_gym.errors import (
 )
 
 __version__ = "0.1.0"
+
+from xgo_gym.rendering import select_gl_platform  # noqa: E402
+
+# Before anything imports MuJoCo, which reads MUJOCO_GL once: headless machines render with EGL.
+select_gl_platform()
 
 from xgo_gym.envs import ENV_IDS  # noqa: E402 - registers the environments with Gymnasium
 
@@ -58,6 +64,7 @@ __all__ = [
     "ReadTimeoutError",
     "RecordingError",
     "RegisterError",
+    "RenderError",
     "RobotNotReadyError",
     "SimulationError",
     "TaskFileError",

@@ -8,6 +8,14 @@ import sys
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 
 
+def rerun_arguments(parser) -> None:
+    """``--rerun FILE.rrd`` and ``--rerun-spawn``: telemetry to a Rerun file or a live viewer."""
+    parser.add_argument("--rerun", default=None, help="record telemetry to this Rerun file (.rrd)")
+    parser.add_argument(
+        "--rerun-spawn", action="store_true", help="show the telemetry in a live Rerun viewer"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``xgo-gym`` console script."""
     parser = argparse.ArgumentParser(prog="xgo-gym", description="XGO Rider tools")
@@ -39,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument(
         "--calibration", default=None, help="fit.json (train/calibrate.py): serve the fitted robot"
     )
+    rerun_arguments(serve)
     probe = commands.add_parser(
         "probe",
         help="commission a robot: read everything, infer its profile (stream, signs, units)",
@@ -56,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     probe.add_argument(
         "--profile", default=None, help="the profile to compare against and to start from (default: shipped)"
     )
+    rerun_arguments(probe)
     args = parser.parse_args(argv)
     from xgo_gym.errors import XgoError
 
@@ -72,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
                 profile=args.profile,
                 parameters=parse_assignments(args.set),
                 calibration=args.calibration,
+                rerun=args.rerun,
+                rerun_spawn=args.rerun_spawn,
             )
         if args.command == "probe":
             from xgo_gym.probe import main as run_probe

@@ -87,6 +87,10 @@ class ParameterError(XgoError, ValueError):
     """A robot parameter (``--set``, a fit) is unknown or outside its physical bounds."""
 
 
+class RenderError(XgoError, RuntimeError):
+    """MuJoCo cannot render here (no display and no working EGL or OSMesa), or a video cannot be written."""
+
+
 class RecordingError(XgoError, ValueError):
     """A recording is missing, empty, truncated, or does not fit the others (profile, set-points)."""
 

@@ -105,6 +105,12 @@ class LoopTimer:
         """A step starts now."""
         self.starts.append(time.monotonic())
 
+    def recent_rate_hz(self, window: int = 25) -> float:
+        """The step rate over the last ``window`` steps (0 before two steps)."""
+        starts = self.starts[-(window + 1) :]
+        span = starts[-1] - starts[0] if len(starts) > 1 else 0.0
+        return (len(starts) - 1) / span if span > 0 else 0.0
+
     def report(self) -> dict[str, float]:
         """Achieved rate, overruns (periods longer than 1.5 nominal) and jitter."""
         if len(self.starts) < 2:
@@ -200,3 +206,55 @@ def _plain(value: Any) -> Any:
     if isinstance(value, float) and math.isnan(value):
         return None
     return str(value)
+
+
+class StatusLine:
+    """A live status line for a hardware run: step rate, stale steps, tilt, battery, watchdog trips
+    and the episode's progress.
+
+    On a terminal it is one line that rich redraws four times a second and clears when the
+    episode ends (the per-episode summary stays). On anything else (a pipe, a log file, CI) there
+    are no control characters: a plain line every ``plain_every`` steps instead.
+    """
+
+    def __init__(self, episodes: int, steps: int, stream=None, plain_every: int = 250) -> None:
+        import sys
+
+        self.episodes, self.steps, self.plain_every = episodes, steps, plain_every
+        self.stream = stream if stream is not None else sys.stdout
+        self.live = None
+        if getattr(self.stream, "isatty", lambda: False)():
+            from rich.console import Console
+            from rich.live import Live
+
+            console = Console(file=self.stream, highlight=False)
+            self.live = Live("", console=console, refresh_per_second=4, transient=True)
+            self.live.start()
+
+    def text(
+        self, episode: int, step: int, rate_hz: float, stale: int, tilt_deg: float, battery, trips: int
+    ) -> str:
+        """The status as one line of plain text."""
+        battery_text = "?" if battery is None else f"{battery:.0f} %"
+        return (
+            f"episode {episode + 1}/{self.episodes} step {step}/{self.steps} {rate_hz:.1f} Hz, "
+            f"stale {stale}, tilt {tilt_deg:.1f}°, battery {battery_text}, watchdog {trips}"
+        )
+
+    def update(
+        self, episode: int, step: int, rate_hz: float, stale: int, tilt_deg: float, battery, trips: int
+    ) -> None:
+        """Show the current state (redrawn on a terminal; every ``plain_every`` steps elsewhere)."""
+        line = self.text(episode, step, rate_hz, stale, tilt_deg, battery, trips)
+        if self.live is not None:
+            from rich.text import Text
+
+            self.live.update(Text(line, no_wrap=True, overflow="ellipsis"))
+        elif step % self.plain_every == 0:
+            print(line, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        """Remove the live line (a terminal) before the summary is printed."""
+        if self.live is not None:
+            self.live.stop()
+            self.live = None

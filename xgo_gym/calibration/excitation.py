@@ -152,6 +152,7 @@ def run_excitation(
     watchdog: float | None = 3 * FEEDBACK_PERIOD,
     confirm: Callable[[str], bool] | None = None,
     metadata: dict[str, Any] | None = None,
+    telemetry=None,
 ) -> Path | None:
     """Run the sequence on the robot behind ``rider`` and record it into ``out``; returns the
     recording's path (``None`` if the operator did not confirm: nothing was sent).
@@ -160,7 +161,8 @@ def run_excitation(
     confirmation (``confirm(question)``; ``None``: confirmed), a watchdog that sends neutral
     set-points when the loop stalls for ``watchdog`` s of wall time (``None``: none, for a robot
     in simulated time), and neutral set-points on every exit (Ctrl-C included). An interrupted
-    run still writes what it recorded.
+    run still writes what it recorded. ``telemetry`` (a :class:`~xgo_gym.telemetry.Telemetry`)
+    also gets every step: the feedback and the set-points sent.
     """
     from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight
 
@@ -194,6 +196,8 @@ def run_excitation(
         if guard is not None:
             guard.kick()
         recorder.step(row, setpoints[k], 0.0, rider.latest_feedback_bytes if packet else None)
+        if telemetry is not None:
+            telemetry.log_step(k * FEEDBACK_PERIOD, packet, tuple(setpoints[k]), packet is None, None)
 
     try:
         drive(rider, setpoints, record)

@@ -21,6 +21,7 @@ from xgo_gym.link.faults import FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import RiderStatus
+from xgo_gym.rendering import renderer
 from xgo_gym.rider import Rider
 from xgo_gym.sim import SCENES
 from xgo_gym.sim.parameters import NOMINAL, apply_parameters, check_parameters
@@ -220,10 +221,8 @@ class SimBackend:
         physics = self.board.physics
         if mode == "rgb_array":
             if self._renderer is None:
-                import mujoco
-
                 width, height = self.render_size
-                self._renderer = mujoco.Renderer(physics.model, height=height, width=width)
+                self._renderer = renderer(physics.model, width, height)
             self._renderer.update_scene(physics.data, camera=self.camera)
             return self._renderer.render()
         if mode == "human":

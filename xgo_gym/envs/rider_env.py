@@ -151,7 +151,7 @@ class RiderEnv(gym.Env):
     | `feedback_timeout` | float | 0.05 | s to wait for a feedback packet before the step is stale |
     | `max_missing_packets` | int | 10 | consecutive stale steps that end the episode |
     | `ready_timeout` | float | 10.0 | s a hardware reset waits for the robot to balance |
-    | `render_mode` | str | None | `"rgb_array"` (headless, `MUJOCO_GL=egl`) or `"human"` (viewer) |
+    | `render_mode` | str | None | `"rgb_array"` (headless: see `xgo_gym.rendering`) or `"human"` (viewer) |
     | `width`, `height` | int | 480, 360 | `rgb_array` frame size |
     | `camera` | str | `"follow"` | the MJCF camera to render from |
     | `faults` | dict | None | simulation only: a fault profile for the link (`drop`, `flip`, `duplicate`, `burst`, `burst_length`, `delay`, `delay_time`, `disconnect_after`, `seed`; see `xgo_gym/link/faults.py`) |
@@ -446,6 +446,7 @@ class RiderEnv(gym.Env):
         info["stale"] = stale
         info["command"] = self._command
         info["applied_action"] = applied
+        info["setpoints"] = self._setpoints
         info["speed"] = inputs.speed
         info["odometer"] = inputs.odometer
         info["pitch"] = feedback.pitch
@@ -464,9 +465,14 @@ class RiderEnv(gym.Env):
     def _send_action(self, action: tuple[float, float, float]) -> None:
         spec = self.task.action
         rider = self.rider
-        rider.set_speed(action[0] * spec.max_speed)
-        rider.set_yaw_rate(action[1] * spec.max_yaw_rate)
-        rider.set_height(self._height_mid + action[2] * self._height_half)
+        self._setpoints = (
+            action[0] * spec.max_speed,
+            action[1] * spec.max_yaw_rate,
+            self._height_mid + action[2] * self._height_half,
+        )
+        rider.set_speed(self._setpoints[0])
+        rider.set_yaw_rate(self._setpoints[1])
+        rider.set_height(self._setpoints[2])
 
     def _stop(self) -> None:
         """Send neutral set-points if the link still works (a failed link is reported elsewhere)."""

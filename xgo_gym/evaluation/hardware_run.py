@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 from xgo_gym.evaluation.statistics import summarize
-from xgo_gym.evaluation.suite import METRICS, SUITE_VERSION, Policy, baseline_policy, run_episode
+from xgo_gym.evaluation.suite import (
+    METRICS,
+    SUITE_VERSION,
+    Policy,
+    baseline_policy,
+    run_episode,
+    telemetry_logger,
+)
 
 
 def capped(policy: Policy, env: gym.Env, max_speed: float, max_yaw_rate: float) -> Policy:
@@ -27,7 +35,12 @@ def capped(policy: Policy, env: gym.Env, max_speed: float, max_yaw_rate: float) 
 
 
 def run_hardware(
-    args, env_id: str, policy_name: str, policy: Policy | None, observation_set: str | None = None
+    args,
+    env_id: str,
+    policy_name: str,
+    policy: Policy | None,
+    observation_set: str | None = None,
+    telemetry=None,
 ) -> int:
     """Episodes on a robot behind a serial port: preflight, confirmation, watchdog, recordings.
 
@@ -38,7 +51,7 @@ def run_hardware(
 
     from xgo_gym.envs import serial_id
     from xgo_gym.errors import XgoError
-    from xgo_gym.hardware import EpisodeRecorder, LoopTimer, Watchdog, preflight
+    from xgo_gym.hardware import EpisodeRecorder, LoopTimer, StatusLine, Watchdog, preflight
 
     options = {"robot_profile": args.robot_profile, "feedback": args.feedback}
     if observation_set:
@@ -87,17 +100,39 @@ def run_hardware(
         for i in range(args.episodes):
             timer = LoopTimer()
             recorder.start()
+            status = StatusLine(args.episodes, args.steps)
+            stale = [0]
+            log = None
+            if telemetry is not None:
+                telemetry.start_episode(f"hardware/{policy_name}/episode_{i:03d}")
+                log = telemetry_logger(env, telemetry)
 
             def before_step(timer: LoopTimer = timer) -> None:
                 timer.tick()
                 watchdog.kick()
 
-            def on_step(obs, action, reward, info) -> None:
+            def on_step(
+                obs, action, reward, info, i=i, timer=timer, status=status, stale=stale, log=log
+            ) -> None:
                 recorder.step(obs, action, reward, None if info["stale"] else rider.latest_feedback_bytes)
+                if log is not None:
+                    log(obs, action, reward, info)
+                stale[0] += bool(info["stale"])
+                feedback = rider.latest_feedback
+                status.update(
+                    episode=i,
+                    step=len(timer.starts),
+                    rate_hz=timer.recent_rate_hz(),
+                    stale=stale[0],
+                    tilt_deg=math.degrees(math.hypot(float(info["pitch"]), float(info["roll"]))),
+                    battery=None if feedback is None else feedback.battery,
+                    trips=watchdog.trips,
+                )
 
             try:
                 episode = run_episode(env, act, args.seed + i, "hardware", before_step, on_step)
             finally:
+                status.close()
                 watchdog.disarm()
                 rider.stop()
             episodes.append(episode)
@@ -141,6 +176,8 @@ def run_hardware(
                 watchdog.close()
             if recorder is not None and recorder.unsaved:
                 recorder.finish({"end_reason": end_reason, "link": rider.link_counters()})
+            if telemetry is not None:
+                telemetry.close()
             try:
                 env.close()
             except XgoError:

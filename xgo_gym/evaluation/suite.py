@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 import xgo_gym  # noqa: F401 - registers the environments
+from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.statistics import summarize
 
 #: Scenario families, versioned: change a family, bump the version.
@@ -131,6 +132,33 @@ def settle_time(
     return float(np.mean(times)) if times else float("nan")
 
 
+def telemetry_logger(env: gym.Env, telemetry, image_every: int = 10):
+    """An ``on_step`` for :func:`run_episode` that logs each step to ``telemetry``: the feedback,
+    the set-points sent, staleness and the link's counters; in simulation also the chassis pose and,
+    every ``image_every`` steps of an env that renders, the camera image."""
+    unwrapped = env.unwrapped
+    renders = env.render_mode == "rgb_array"
+    steps = [0]
+
+    def on_step(obs, action, reward, info) -> None:
+        t = info.get("sim_time", unwrapped.rider.latest_feedback_time)
+        t = float(t) if t is not None else steps[0] * PERIOD
+        telemetry.log_step(
+            t, unwrapped.rider.latest_feedback, info["setpoints"], info["stale"], info.get("link")
+        )
+        try:
+            physics = unwrapped.physics
+        except XgoError:  # a real robot: no pose, no camera
+            physics = None
+        if physics is not None:
+            telemetry.log_pose(t, physics.position(), physics.quaternion())
+            if renders and steps[0] % image_every == 0:
+                telemetry.log_image(t, env.render())
+        steps[0] += 1
+
+    return on_step
+
+
 def evaluate(
     env_id: str,
     policies: dict[str, Policy | None],
@@ -139,10 +167,13 @@ def evaluate(
     seed: int = FIRST_SEED,
     families=tuple(FAMILIES),
     env_kwargs: dict | None = None,
+    telemetry=None,
 ) -> dict:
     """Run every policy on every family; returns summaries and episodes.
 
     ``env_kwargs`` are the policies' environment options (observation set, robot profile).
+    ``telemetry`` (a :class:`~xgo_gym.telemetry.Telemetry`) records every episode under
+    ``<family>/<policy>/seed_<seed>/``, with the robot's pose and the camera image.
     """
     results: dict = {
         "suite": SUITE_VERSION,
@@ -154,16 +185,24 @@ def evaluate(
     results["summary"] = {}
     results["episodes_detail"] = {}
     for family in families:
+        rendering = {"render_mode": "rgb_array", "width": 160, "height": 120} if telemetry is not None else {}
         env = gym.make(
             env_id,
             randomize=False,
             randomization=FAMILIES[family],
             max_episode_steps=steps,
+            **rendering,
             **(env_kwargs or {}),
         )
         for name, policy in policies.items():
             act = policy or baseline_policy(env)
-            runs = [run_episode(env, act, seed + i, family) for i in range(episodes)]
+            runs = []
+            for i in range(episodes):
+                on_step = None
+                if telemetry is not None:
+                    telemetry.start_episode(f"{family}/{name}/seed_{seed + i}")
+                    on_step = telemetry_logger(env, telemetry)
+                runs.append(run_episode(env, act, seed + i, family, on_step=on_step))
             results["summary"].setdefault(family, {})[name] = {
                 metric: summarize([r.metrics[metric] for r in runs], metric) for metric in METRICS
             }

@@ -55,10 +55,13 @@ def probe(
     move: bool = False,
     base: RobotProfile | None = None,
     confirm=None,
+    telemetry=None,
 ) -> dict[str, Any]:
     """Run the probe over ``rider``; returns the report (with ``"profile"`` when ``move``).
 
     ``confirm(question) -> bool`` is asked before anything moves (``None``: do not ask).
+    ``telemetry`` (a :class:`~xgo_gym.telemetry.Telemetry`) gets the motions' recording: the
+    stream decoded with the inferred profile (else the starting one) and the set-points sent.
     Interrupted (Ctrl-C) or failed runs send neutral set-points and return a partial report with
     ``"interrupted"`` set, as far as it got.
     """
@@ -85,10 +88,29 @@ def probe(
     except (ProbeError, XgoError) as exc:
         report["interrupted"] = f"{exc}"
         return report
+    finally:
+        if telemetry is not None:
+            log_recording(telemetry, recording, base)
     profile, evidence = infer_profile(recording, stream, base)
     report["profile"] = profile
     report["evidence"] = evidence
+    if telemetry is not None:
+        telemetry.start_episode("probed_profile")
+        log_recording(telemetry, recording, profile)
     return report
+
+
+def log_recording(telemetry, recording: ProbeRecording, profile: RobotProfile) -> None:
+    """The probe's recording as telemetry, read with ``profile``: the stream frames it matches,
+    decoded, and every set-point byte sent, in SI units."""
+    layout = profile.stream
+    for t, frame in recording.frames:
+        if layout is not None and layout.matches(frame.type, frame.addr, frame.payload):
+            telemetry.log_step(t, layout.decode(frame.payload))
+    for t, register, byte in recording.commands:
+        if register in ("speed", "yaw_rate", "height"):
+            value = profile.registers[register].decode(bytes((byte,)))
+            telemetry.log_setpoint(t, register, value)
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -152,8 +174,13 @@ def main(args) -> int:
     rider = Rider.open(args.port, args.baud, profile=base)
     started = time.monotonic()
     report: dict[str, Any] = {}
+    telemetry = None
+    if getattr(args, "rerun", None) or getattr(args, "rerun_spawn", False):
+        from xgo_gym.telemetry import Telemetry
+
+        telemetry = Telemetry(args.rerun, spawn=args.rerun_spawn, application="xgo_gym probe")
     try:
-        report = probe(rider, move=args.move, base=base, confirm=ask)
+        report = probe(rider, move=args.move, base=base, confirm=ask, telemetry=telemetry)
     except KeyboardInterrupt:
         report.setdefault("interrupted", "Ctrl-C: neutral set-points sent")
         print("interrupted: neutral set-points sent")
@@ -166,6 +193,8 @@ def main(args) -> int:
         except XgoError:
             pass
         rider.close()
+        if telemetry is not None:
+            telemetry.close()
         if report:
             report["seconds"] = round(time.monotonic() - started, 1)
             report_path.write_text(json.dumps(report, indent=1, default=_plain) + "\n")

@@ -158,6 +158,11 @@ class RiderPhysics:
         """The chassis' angular velocity about the world's z axis, rad/s."""
         return float(self.data.qvel[5])
 
+    def quaternion(self) -> tuple[float, float, float, float]:
+        """The chassis' orientation as a unit quaternion (w, x, y, z), world frame."""
+        w, x, y, z = self.data.qpos[3:7]
+        return float(w), float(x), float(y), float(z)
+
     def orientation(self) -> np.ndarray:
         """The chassis' rotation matrix (3 x 3, body axes as columns, world frame)."""
         return self.data.xmat[self.chassis_id].reshape(3, 3)

@@ -20,7 +20,8 @@ from typing import TextIO
 from xgo_gym.errors import XgoError
 from xgo_gym.link.base import BITS_PER_BYTE, DEFAULT_BAUDRATE
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
-from xgo_gym.sim.virtual_rider import VirtualRider
+from xgo_gym.protocol.registers import HEIGHT_RANGE
+from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, VirtualRider
 
 
 class PtyServer:
@@ -52,14 +53,15 @@ class PtyServer:
         """Ask :meth:`run` to return after the current tick."""
         self._stopping = True
 
-    def run(self, viewer=None, duration: float | None = None) -> None:
-        """Run in real time until :meth:`stop` (or for ``duration`` wall seconds)."""
+    def run(self, viewer=None, duration: float | None = None, telemetry=None) -> None:
+        """Run in real time until :meth:`stop` (or for ``duration`` wall seconds); ``telemetry``
+        (a :class:`~xgo_gym.telemetry.Telemetry`) gets the board's state every 20 ms."""
         board = self.board
         tick = board.tick_time
         bytes_per_tick = max(1, int(self.baudrate / BITS_PER_BYTE * tick))
         started = time.monotonic()
         sim_started = board.time
-        next_sync = 0
+        next_sync = ticks = 0
         while not self._stopping:
             now = time.monotonic()
             if duration is not None and now - started >= duration:
@@ -76,6 +78,9 @@ class PtyServer:
                     board.receive(data)
                 continue
             board.tick()
+            ticks += 1
+            if telemetry is not None and ticks % TICKS_PER_FEEDBACK == 0:
+                log_board(telemetry, board)
             self._pending += board.take_output()
             if self._pending:
                 chunk = bytes(self._pending[:bytes_per_tick])
@@ -100,6 +105,15 @@ class PtyServer:
                 pass
 
 
+def log_board(telemetry, board: VirtualRider) -> None:
+    """The board's feedback, the set-points it tracks, its counters and the robot's pose."""
+    low, high = HEIGHT_RANGE
+    height = low + board.height_setpoint * (high - low)
+    setpoints = (board.speed_setpoint, board.yaw_rate_setpoint, height)
+    telemetry.log_step(board.time, board.feedback(), setpoints, None, board.counters.as_dict())
+    telemetry.log_pose(board.time, board.physics.position(), board.physics.quaternion())
+
+
 def serve(
     scene: str = "flat",
     seed: int = 0,
@@ -109,6 +123,8 @@ def serve(
     profile: RobotProfile | str | None = None,
     parameters: dict[str, float] | None = None,
     calibration: str | None = None,
+    rerun: str | None = None,
+    rerun_spawn: bool = False,
 ) -> int:
     """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM.
 
@@ -116,7 +132,8 @@ def serve(
     IMU units): a profile file, as ``xgo-gym probe`` writes them. ``calibration`` (a ``fit.json``)
     gives it a fitted robot's physics (and, without ``profile``, that robot's wire format);
     ``parameters`` (``--set``: names and units of the task files' ``[randomization]``) set
-    single values on top -- a robot whose physics a fit does not know.
+    single values on top -- a robot whose physics a fit does not know. ``rerun`` (a ``.rrd``
+    path) and ``rerun_spawn`` record the board's telemetry (:mod:`xgo_gym.telemetry`).
     """
     from xgo_gym.calibration.fit_file import load_calibration
     from xgo_gym.sim.parameters import apply_parameters, check_parameters
@@ -132,15 +149,21 @@ def serve(
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
     print(server.device, file=out, flush=True)
-    window = None
+    window = telemetry = None
     try:
+        if rerun or rerun_spawn:
+            from xgo_gym.telemetry import Telemetry
+
+            telemetry = Telemetry(rerun, spawn=rerun_spawn, application="xgo_gym serve")
         if viewer:
             import mujoco.viewer
 
             window = mujoco.viewer.launch_passive(board.physics.model, board.physics.data)
-        server.run(viewer=window)
+        server.run(viewer=window, telemetry=telemetry)
     finally:
         if window is not None:
             window.close()
+        if telemetry is not None:
+            telemetry.close()
         server.close()
     return 0
