@@ -48,7 +48,7 @@ def test_missing_corrupt_and_foreign_files_are_clear_errors(tmp_path):
     with pytest.raises(PolicyFileError, match="not found"):
         ExportedPolicy.load(tmp_path / "none.json")
     (tmp_path / "zip.json").write_bytes(b"PK\x03\x04 not json")
-    with pytest.raises(PolicyFileError, match="not JSON"):
+    with pytest.raises(PolicyFileError, match="is not valid JSON"):
         ExportedPolicy.load(tmp_path / "zip.json")
     (tmp_path / "foreign.json").write_text(json.dumps({"format": "onnx"}))
     with pytest.raises(PolicyFileError, match="not an exported xgo_gym policy"):

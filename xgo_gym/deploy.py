@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.errors import PolicyFileError
-from xgo_gym.files import read_user_file
+from xgo_gym.files import read_user_json
 
 FORMAT = "xgo_gym.mlp_policy/1"
 _ACTIVATIONS = {
@@ -147,12 +147,7 @@ class ExportedPolicy:
     @classmethod
     def load(cls, path: str | Path) -> ExportedPolicy:
         """Read a policy file written by ``train/export.py``."""
-        path = Path(path)
-        try:
-            data = json.loads(read_user_file(path, PolicyFileError, "policy file"))
-        except json.JSONDecodeError as exc:
-            raise PolicyFileError(f"{path} is not a policy file (not JSON: {exc})") from None
-        return cls.from_dict(data)
+        return cls.from_dict(read_user_json(path, PolicyFileError, "policy file"))
 
 
 def _check_shapes(policy: ExportedPolicy) -> None:

@@ -51,7 +51,7 @@ def run_hardware(
 
     from xgo_gym.envs import serial_id
     from xgo_gym.errors import XgoError
-    from xgo_gym.hardware import EpisodeRecorder, LoopTimer, StatusLine, Watchdog, preflight
+    from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight
 
     options = {"robot_profile": args.robot_profile, "feedback": args.feedback}
     if observation_set:
@@ -98,56 +98,8 @@ def run_hardware(
         watchdog = Watchdog(rider, deadline=args.watchdog)
         episodes = []
         for i in range(args.episodes):
-            timer = LoopTimer()
-            recorder.start()
-            status = StatusLine(args.episodes, args.steps)
-            stale = [0]
-            log = None
-            if telemetry is not None:
-                telemetry.start_episode(f"hardware/{policy_name}/episode_{i:03d}")
-                log = telemetry_logger(env, telemetry)
-
-            def before_step(timer: LoopTimer = timer) -> None:
-                timer.tick()
-                watchdog.kick()
-
-            def on_step(
-                obs, action, reward, info, i=i, timer=timer, status=status, stale=stale, log=log
-            ) -> None:
-                recorder.step(obs, action, reward, None if info["stale"] else rider.latest_feedback_bytes)
-                if log is not None:
-                    log(obs, action, reward, info)
-                stale[0] += bool(info["stale"])
-                feedback = rider.latest_feedback
-                status.update(
-                    episode=i,
-                    step=len(timer.starts),
-                    rate_hz=timer.recent_rate_hz(),
-                    stale=stale[0],
-                    tilt_deg=math.degrees(math.hypot(float(info["pitch"]), float(info["roll"]))),
-                    battery=None if feedback is None else feedback.battery,
-                    trips=watchdog.trips,
-                )
-
-            try:
-                episode = run_episode(env, act, args.seed + i, "hardware", before_step, on_step)
-            finally:
-                status.close()
-                watchdog.disarm()
-                rider.stop()
+            episode, timing = _hardware_episode(env, act, i, args, recorder, watchdog, telemetry, policy_name)
             episodes.append(episode)
-            recorder.finish(
-                {
-                    "seed": args.seed + i,
-                    "feedback_source": unwrapped.feedback_source,
-                    "end_reason": episode.end_reason,
-                    "metrics": episode.metrics,
-                    "timing": timer.report(),
-                    "link": rider.link_counters(),
-                    "watchdog_trips": watchdog.trips,
-                }
-            )
-            timing = timer.report()
             print(
                 f"episode {i}: {episode.end_reason}, {timing['steps']} steps at {timing['rate_hz']:.1f} Hz, "
                 f"{timing['overruns']} overruns, jitter {timing['jitter_ms']:.1f} ms, watchdog trips {watchdog.trips}"
@@ -182,3 +134,62 @@ def run_hardware(
                 env.close()
             except XgoError:
                 pass
+
+
+def _hardware_episode(env, act, index: int, args, recorder, watchdog, telemetry, policy_name: str):
+    """One episode on the robot: the watchdog kicked before each step, every step recorded and shown
+    on the status line (and in the telemetry), neutral set-points at its end, whatever ends it.
+    Returns the episode and its loop timing."""
+    from xgo_gym.hardware import LoopTimer, StatusLine
+
+    unwrapped = env.unwrapped
+    rider = unwrapped.rider
+    timer = LoopTimer()
+    status = StatusLine(args.episodes, args.steps)
+    log = None
+    if telemetry is not None:
+        telemetry.start_episode(f"hardware/{policy_name}/episode_{index:03d}")
+        log = telemetry_logger(env, telemetry)
+    stale = 0
+
+    def before_step() -> None:
+        timer.tick()
+        watchdog.kick()
+
+    def on_step(obs, action, reward, info) -> None:
+        nonlocal stale
+        recorder.step(obs, action, reward, None if info["stale"] else rider.latest_feedback_bytes)
+        if log is not None:
+            log(obs, action, reward, info)
+        stale += bool(info["stale"])
+        feedback = rider.latest_feedback
+        status.update(
+            episode=index,
+            step=len(timer.starts),
+            rate_hz=timer.recent_rate_hz(),
+            stale=stale,
+            tilt_deg=math.degrees(math.hypot(float(info["pitch"]), float(info["roll"]))),
+            battery=None if feedback is None else feedback.battery,
+            trips=watchdog.trips,
+        )
+
+    recorder.start()
+    try:
+        episode = run_episode(env, act, args.seed + index, "hardware", before_step, on_step)
+    finally:
+        status.close()
+        watchdog.disarm()
+        rider.stop()
+    timing = timer.report()
+    recorder.finish(
+        {
+            "seed": args.seed + index,
+            "feedback_source": unwrapped.feedback_source,
+            "end_reason": episode.end_reason,
+            "metrics": episode.metrics,
+            "timing": timing,
+            "link": rider.link_counters(),
+            "watchdog_trips": watchdog.trips,
+        }
+    )
+    return episode, timing

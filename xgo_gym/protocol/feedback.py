@@ -24,7 +24,7 @@ from typing import Any
 
 from xgo_gym.checks import is_finite_number
 from xgo_gym.errors import ProtocolError
-from xgo_gym.files import read_user_file
+from xgo_gym.files import read_user_json
 from xgo_gym.profiles import read_shipped_profile
 from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
 
@@ -261,12 +261,7 @@ class FeedbackLayout:
     @classmethod
     def from_json(cls, path: str | Path) -> FeedbackLayout:
         """Load a layout from a JSON file (for a layout captured on a real robot)."""
-        path = Path(path)
-        try:
-            data = json.loads(read_user_file(path, ProtocolError, "feedback layout file"))
-        except json.JSONDecodeError as exc:
-            raise ProtocolError(f"feedback layout {path} is not valid JSON: {exc}") from None
-        return cls.from_dict(data)
+        return cls.from_dict(read_user_json(path, ProtocolError, "feedback layout file"))
 
 
 #: The stream layout of the shipped default profile: 58 payload bytes, a 66-byte frame, ~3.3 kB/s
