@@ -284,3 +284,14 @@ def test_rl_zoo3_trains_with_each_hyperparameter_file_unchanged(tmp_path, algo, 
     # rl-zoo3 adds its own defaults to policy_kwargs (use_sde for SAC); everything else is the file's.
     assert saved.pop("policy_kwargs").items() >= entry.pop("policy_kwargs").items()
     assert saved == entry
+
+
+def test_ray_address_in_the_environment_is_joined_like_address(monkeypatch):
+    from xgo_gym.sweeps import start_ray
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
+    with pytest.raises(SweepError, match=f"cannot reach a Ray cluster at 127.0.0.1:{port}"):
+        start_ray(None)
