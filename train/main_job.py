@@ -82,7 +82,7 @@ def main() -> int:
     with recorded_output(args.report, "Main job: train and evaluate", markdown=True):
         print(
             f"{args.algo} on {args.env_id}, seed {args.seed}: {config['total_timesteps']} steps trained in "
-            f"{trained:.0f} s, evaluated in {time.perf_counter() - started - trained:.0f} s "
+            f"{trained:.0f} s, evaluated and filmed in {time.perf_counter() - started - trained:.0f} s "
             f"({args.episodes} paired episodes per family); run folder {run_dir}\n"
         )
         print(table)
