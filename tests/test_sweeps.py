@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from test_serve import wait_until
 
 from xgo_gym.sweeps import SweepError, check_address, load_sweep
 from xgo_gym.training import load_hyperparams
@@ -111,10 +112,12 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
         text=True,
         cwd=tmp_path,
     )
-    deadline = time.monotonic() + 120
-    while not list(out.glob("tune/*/checkpoint_000002")):  # the first trial is half-way trained
-        assert process.poll() is None and time.monotonic() < deadline, "no checkpoint before the deadline"
-        time.sleep(0.2)
+
+    def half_way() -> bool:  # the first trial has checkpointed twice
+        assert process.poll() is None, "the sweep ended before its first trial was half-way"
+        return bool(list(out.glob("tune/*/checkpoint_000002")))
+
+    wait_until(half_way, 120, "a checkpoint half-way through the first trial")
     process.send_signal(signal.SIGINT)
     stdout, _ = process.communicate(timeout=120)
     assert "interrupted: finish it with" in stdout and "--resume" in stdout
@@ -196,6 +199,7 @@ def test_a_sweep_joins_a_two_node_cluster_and_trials_land_on_both(tmp_path):
         ),
         ({"seeds": []}, "seeds must be a non-empty list of integers"),
         ({"algo": "td3"}, "algo 'td3' is not an algorithm; known: ppo, sac"),
+        ({"hyperparams": "nosuch.yml"}, "hyperparams unusable: cannot read the hyperparameter file"),
     ],
 )
 def test_a_bad_sweep_file_is_a_one_line_error(tmp_path, changes, message):

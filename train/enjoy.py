@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from xgo_gym.errors import XgoError
-from xgo_gym.evaluation.suite import EPISODE_STEPS, FAMILIES, FIRST_SEED, run_episode
+from xgo_gym.evaluation.suite import EPISODE_STEPS, FAMILIES, FIRST_SEED, family_env, run_episode
 from xgo_gym.evaluation.videos import record_episode, side_by_side, write_video
 from xgo_gym.runs import load_run_policy, read_run_config, run_env_kwargs
 
@@ -45,16 +45,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise SystemExit("no display to open a window on: give --out FILE.mp4 for a video instead")
-        import gymnasium as gym
-
-        env = gym.make(
-            env_id,
-            randomize=False,
-            randomization=FAMILIES[args.family],
-            max_episode_steps=args.steps,
-            render_mode="human",
-            **env_kwargs,
-        )
+        env = family_env(env_id, args.family, args.steps, env_kwargs, render_mode="human")
         episode = run_episode(env, policy, args.seed, args.family)
         env.close()
     except XgoError as exc:

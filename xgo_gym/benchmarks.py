@@ -13,7 +13,6 @@ import os
 import platform
 import shlex
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ import mujoco
 import numpy as np
 
 import xgo_gym
+from xgo_gym.data import checkout_git
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK
 
@@ -114,19 +114,12 @@ def throughput_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _git(*args: str) -> str:
-    out = subprocess.run(["git", *args], capture_output=True, text=True, cwd=Path(__file__).parent, timeout=5)
-    return out.stdout.strip()
-
-
 def _commit() -> str:
-    try:
-        dirty = _git("status", "--porcelain", "--untracked-files=no")
-        return (
-            _git("rev-parse", "--short", "HEAD") + (" with uncommitted changes" if dirty else "")
-        ) or "unknown"
-    except (OSError, subprocess.SubprocessError):
+    commit = checkout_git("rev-parse", "--short", "HEAD")
+    if not commit:
         return "unknown"
+    dirty = checkout_git("status", "--porcelain", "--untracked-files=no")
+    return commit + (" with uncommitted changes" if dirty else "")
 
 
 def add_report_argument(parser) -> None:

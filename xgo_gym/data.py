@@ -8,6 +8,7 @@ the package also runs straight from a checkout that was never installed.
 
 from __future__ import annotations
 
+import subprocess
 from importlib import resources
 from pathlib import Path
 
@@ -29,3 +30,13 @@ def task_folder() -> Path:
 def model_folder() -> Path:
     """The MJCF models: ``models/`` in the checkout, ``xgo_gym.models`` installed."""
     return _folder("xgo_gym.models", "models")
+
+
+def checkout_git(*args: str) -> str | None:
+    """What ``git ARGS`` prints in the package's checkout (``None`` when installed, or without git):
+    the commit a run folder or a measurement file records."""
+    try:
+        out = subprocess.run(["git", *args], capture_output=True, text=True, cwd=_CHECKOUT, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None

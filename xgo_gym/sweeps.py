@@ -36,6 +36,7 @@ import inspect
 import json
 import math
 import os
+import shutil
 import socket
 import time
 from dataclasses import dataclass, field
@@ -88,7 +89,8 @@ class SweepSpec:
     path: Path
     env_id: str
     algo: str
-    hyperparams_file: Path
+    base_hyperparams: dict[str, Any]
+    """The hyperparameter entry the sampled values are laid over (read once, by the driver)."""
     total_timesteps: int
     seeds: list[int]
     trials: int
@@ -103,13 +105,6 @@ class SweepSpec:
     space: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     grace_period: int = 0
     reduction_factor: int = 2
-
-    @property
-    def base_hyperparams(self) -> dict[str, Any]:
-        """The hyperparameter entry the sampled values are laid over."""
-        from xgo_gym.training import load_hyperparams
-
-        return load_hyperparams(self.hyperparams_file, self.env_id)
 
 
 def _fail(path: Path, where: str, message: str) -> SweepError:
@@ -129,6 +124,7 @@ def load_sweep(path: str | Path, default_hyperparams_dir: Path | None = None) ->
     import xgo_gym
     from xgo_gym.evaluation.suite import FAMILIES, LOWER_IS_BETTER, METRICS
     from xgo_gym.runs import algorithms
+    from xgo_gym.training import load_hyperparams
 
     path = Path(path)
     try:
@@ -155,6 +151,10 @@ def load_sweep(path: str | Path, default_hyperparams_dir: Path | None = None) ->
         if values["hyperparams"]
         else (default_hyperparams_dir or Path("train/hyperparams")) / f"{algo}.yml"
     )
+    try:
+        base_hyperparams = load_hyperparams(hyperparams_file, env_id)
+    except XgoError as exc:  # checked here, not in every trial on whichever node runs it
+        raise _fail(path, "hyperparams", f"unusable: {exc}") from None
     seeds = values["seeds"]
     if not isinstance(seeds, list) or not seeds:
         raise _fail(path, "seeds", f"must be a non-empty list of integers, got {seeds!r}")
@@ -223,7 +223,7 @@ def load_sweep(path: str | Path, default_hyperparams_dir: Path | None = None) ->
         path=path,
         env_id=env_id,
         algo=algo,
-        hyperparams_file=hyperparams_file,
+        base_hyperparams=base_hyperparams,
         total_timesteps=total,
         seeds=seeds,
         trials=_int(path, "trials", values["trials"]),
@@ -422,8 +422,6 @@ def run_trial(config: dict[str, Any], spec: SweepSpec) -> None:
 
 def _seed_settings(spec: SweepSpec, seed: int, run_dir: Path, task_path: Path):
     """A seed's training run: resumed if it reached a checkpoint, else started afresh."""
-    import shutil
-
     from xgo_gym.training import TrainSettings
 
     resumable = any((run_dir / "checkpoints").glob("model_*_steps.zip"))

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import platform
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -29,6 +28,7 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 import xgo_gym
+from xgo_gym.data import checkout_git
 from xgo_gym.errors import RunFolderError, XgoError
 from xgo_gym.runs import (
     NORMALIZATION_FILE,
@@ -120,17 +120,6 @@ class SaveNormalization(BaseCallback):
         return True
 
 
-def git_commit() -> str | None:
-    """The checkout's commit, if the package runs from a git checkout."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent, timeout=5
-        )
-        return out.stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
 def latest_checkpoint(run_dir: Path) -> tuple[Path, Path]:
     """The newest checkpoint of a run and its normalization file."""
     checkpoints = sorted(
@@ -198,7 +187,7 @@ def _write_config(settings, hyperparams, total, run_dir, saved_config, probe_env
         "args": asdict(settings),
         "hyperparams": hyperparams,
         "total_timesteps": total,
-        "git_commit": git_commit(),
+        "git_commit": checkout_git("rev-parse", "HEAD") or None,
         "versions": {
             "xgo_gym": xgo_gym.__version__,
             "stable_baselines3": stable_baselines3.__version__,
@@ -234,13 +223,12 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
         raise RunFolderError(f"unknown algorithm {settings.algo!r}; known: {', '.join(algorithms())}")
     torch.set_num_threads(settings.torch_threads)
     run_dir, hyperparams, saved_config = _open_run_folder(settings, hyperparams)
-    kwargs = settings.env_kwargs()
     try:
-        probe_env = gym.make(settings.env_id, **kwargs)
+        probe_env = gym.make(settings.env_id, **settings.env_kwargs())
     except XgoError as exc:  # an unreadable profile, an observation the feedback cannot provide, ...
         raise RunFolderError(f"cannot train {settings.env_id}: {exc}") from None
     total = settings.total_timesteps or int(hyperparams["n_timesteps"])
-    _keep_task_file(settings, run_dir)
+    _keep_task_file(settings, run_dir)  # the run's env options now name its copy of the task file
     kwargs = settings.env_kwargs()
     _write_config(settings, hyperparams, total, run_dir, saved_config, probe_env)
     probe_env.close()

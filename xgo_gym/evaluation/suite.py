@@ -21,7 +21,6 @@ import gymnasium as gym
 import numpy as np
 
 import xgo_gym  # noqa: F401 - registers the environments
-from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.statistics import summarize
 
 #: Scenario families, versioned: change a family, bump the version.
@@ -132,6 +131,19 @@ def settle_time(
     return float(np.mean(times)) if times else float("nan")
 
 
+def family_env(env_id: str, family: str, steps: int, env_kwargs: dict | None = None, **rendering) -> gym.Env:
+    """The environment of one scenario family: nominal physics plus the family's randomization,
+    episodes of ``steps`` (``rendering``: ``render_mode``, ``width``, ``height``)."""
+    return gym.make(
+        env_id,
+        randomize=False,
+        randomization=FAMILIES[family],
+        max_episode_steps=steps,
+        **rendering,
+        **(env_kwargs or {}),
+    )
+
+
 def telemetry_logger(env: gym.Env, telemetry, image_every: int = 10):
     """An ``on_step`` for :func:`run_episode` that logs each step to ``telemetry``: the feedback,
     the set-points sent, staleness and the link's counters; in simulation also the chassis pose and,
@@ -146,11 +158,8 @@ def telemetry_logger(env: gym.Env, telemetry, image_every: int = 10):
         telemetry.log_step(
             t, unwrapped.rider.latest_feedback, info["setpoints"], info["stale"], info.get("link")
         )
-        try:
+        if "sim_time" in info:  # simulation (a real robot has no pose and no camera)
             physics = unwrapped.physics
-        except XgoError:  # a real robot: no pose, no camera
-            physics = None
-        if physics is not None:
             telemetry.log_pose(t, physics.position(), physics.quaternion())
             if renders and steps[0] % image_every == 0:
                 telemetry.log_image(t, env.render())
@@ -186,14 +195,7 @@ def evaluate(
     results["episodes_detail"] = {}
     for family in families:
         rendering = {"render_mode": "rgb_array", "width": 160, "height": 120} if telemetry is not None else {}
-        env = gym.make(
-            env_id,
-            randomize=False,
-            randomization=FAMILIES[family],
-            max_episode_steps=steps,
-            **rendering,
-            **(env_kwargs or {}),
-        )
+        env = family_env(env_id, family, steps, env_kwargs, **rendering)
         for name, policy in policies.items():
             act = policy or baseline_policy(env)
             runs = []

@@ -10,11 +10,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
 from xgo_gym.errors import RenderError
-from xgo_gym.evaluation.suite import FAMILIES, Policy, baseline_policy, run_episode
+from xgo_gym.evaluation.suite import Policy, baseline_policy, family_env, run_episode
 
 #: Frames per second: one per 20 ms step.
 FPS = 50
@@ -52,16 +51,7 @@ def record_episode(
     """The captioned frames of one evaluation episode (the same episode :func:`run_episode`
     scores: same seed, same family); ``policy`` ``None`` is the task's baseline."""
     width, height = size
-    env = gym.make(
-        env_id,
-        randomize=False,
-        randomization=FAMILIES[family],
-        max_episode_steps=steps,
-        render_mode="rgb_array",
-        width=width,
-        height=height,
-        **(env_kwargs or {}),
-    )
+    env = family_env(env_id, family, steps, env_kwargs, render_mode="rgb_array", width=width, height=height)
     act = policy or baseline_policy(env)
     frames: list[np.ndarray] = []
     push: dict = {"until": -1.0, "text": ""}
