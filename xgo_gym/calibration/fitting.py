@@ -2,8 +2,15 @@
 
 Each recording's set-points are replayed through the whole virtual Rider (:mod:`.replay`), and
 the residuals -- simulated minus recorded pitch, pitch rate, wheel speed, odometer and yaw rate,
-each divided by the recorded signal's standard deviation -- are minimized by scipy's bounded
-``least_squares`` (trust-region reflective).
+both low-passed at :data:`SMOOTHING_HZ` (:func:`smooth`), each divided by the recorded signal's
+standard deviation -- are minimized by scipy's bounded ``least_squares`` (trust-region
+reflective). The replay RMSEs of the report compare the same low-passed signals.
+
+Why low-passed: the IMU's white noise fills the stream's band up to its 25 Hz Nyquist frequency,
+and no replay can reproduce it. Compared raw, it sets a floor under the replay error that the
+true parameters themselves do not get below (a normalized RMSE of 0.070 on a robot whose nominal
+replay is at 0.31, `laden_late` of ``train/calibration_check.py``); at 5 Hz, above the sequence's
+chirp (3 Hz) and the balance loop's response to it, that floor is 0.032.
 
 Why least squares and not CMA-ES: the residual is a long vector of a few smooth parameters, which
 is what Gauss-Newton is for -- it converges in a handful of Jacobians (each one replay per
@@ -37,6 +44,7 @@ import numpy as np
 from xgo_gym.calibration.recordings import ExcitationRecording, check_same_robot
 from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
 from xgo_gym.errors import CalibrationError
+from xgo_gym.rider import FEEDBACK_PERIOD
 from xgo_gym.sim.parameters import NOMINAL, PARAMETERS
 
 #: What a fit fits unless told otherwise.
@@ -53,11 +61,11 @@ DEFAULT_FIT = (
 #: two 4 ms ticks, so that the Jacobian does not fall between them.
 STEPS: dict[str, float] = {
     "body_mass_scale": 0.03,
-    "payload_mass": 0.01,
+    "payload_mass": 0.003,
     "com_offset_x": 0.0005,
     "friction_scale": 0.1,
-    "motor_strength_scale": 0.03,
-    "gain_scale": 0.03,
+    "motor_strength_scale": 0.01,
+    "gain_scale": 0.01,
     "latency": 0.008,
     "servo_delay": 0.01,
 }
@@ -80,6 +88,8 @@ SCANS: dict[str, Callable[[float], list[float]]] = {
 NOT_FITTABLE = ("sensor_noise_scale",)
 #: The normalized residual of a sample the replay could not produce (the simulated robot diverged).
 MISSING_RESIDUAL = 10.0
+#: The compared signals are low-passed at this frequency, Hz (see the module's docstring).
+SMOOTHING_HZ = 5.0
 #: z of a two-sided 95 % interval.
 Z95 = 1.959964
 
@@ -97,7 +107,7 @@ class FitResult:
     seconds: float
     signals: tuple[str, ...]
     scales: dict[str, float]
-    """Each signal's normalization (its recorded standard deviation)."""
+    """Each signal's normalization (its recorded standard deviation, low-passed)."""
     rmse: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
     """recording -> ``"before"``/``"after"`` -> signal (or ``"normalized"``) -> RMSE."""
     holdout: tuple[str, ...] = ()
@@ -190,9 +200,27 @@ class _Replays:
 # ---------------------------------------------------------------------- the fit
 
 
+def smooth(series: np.ndarray) -> np.ndarray:
+    """Each column of a 50 Hz series low-passed at :data:`SMOOTHING_HZ` (a second-order
+    Butterworth run forwards and backwards: no lag). NaN stays NaN; the filter bridges the gaps."""
+    from scipy.signal import butter, filtfilt
+
+    b, a = butter(2, SMOOTHING_HZ * 2.0 * FEEDBACK_PERIOD)
+    smoothed = np.full(series.shape, np.nan)
+    samples = np.arange(len(series))
+    for j, column in enumerate(series.T):
+        finite = np.isfinite(column)
+        if finite.sum() <= 3 * max(len(a), len(b)):  # too short for the filter: left as it is
+            smoothed[:, j] = column
+            continue
+        bridged = np.interp(samples, samples[finite], column[finite])
+        smoothed[:, j] = np.where(finite, filtfilt(b, a, bridged), np.nan)
+    return smoothed
+
+
 def _signal_matrix(recording: ExcitationRecording, observed: tuple[str, ...]) -> np.ndarray:
     s = recording.signals
-    return np.stack([s[name] for name in observed], axis=1)
+    return smooth(np.stack([s[name] for name in observed], axis=1))
 
 
 def fit(
@@ -244,7 +272,7 @@ def fit(
         missing = {k: p for p, k in zip(parameter_sets, keys) if k not in cache}
         if missing:
             for k, sims in zip(missing, replays(list(missing.values()), fit_range)):
-                sim = np.concatenate([sim[:, columns] for sim in sims])
+                sim = np.concatenate([smooth(sim[:, columns]) for sim in sims])
                 cache[k] = (np.nan_to_num(sim - stacked), np.isfinite(stacked) & ~np.isfinite(sim))
             evaluations += len(missing)
         return [cache[k] for k in keys]
@@ -302,6 +330,15 @@ def fit(
         if scanned and middle and len(middle) < len(names):
             values, _, _, _ = solve(middle, values)
         values, solution, low, high = solve(names, values)
+        # The scans ran with the other parameters still off, and a valley they chose may lie
+        # beside the truth (servo delay: 0.06 s for a robot of 0.08 s): solve again from a grid
+        # point that is cheaper now, and keep whichever ends cheaper.
+        for name in scanned:
+            rescanned = _scan(name, values, residuals_of)
+            if rescanned != values:
+                candidate = solve(names, rescanned)
+                if _cost(residuals_of([candidate[0]])[0]) < _cost(residuals_of([values])[0]):
+                    values, solution, low, high = candidate
         converged = bool(solution.success) and solution.status > 0
         x = np.array([values[n] for n in names])
         r = residuals_of([values])[0]
@@ -330,10 +367,14 @@ def fit(
             "after": dict(zip(SIGNALS, after[i].T)),
         }
         result.rmse[recording.label] = {
-            "before": _rmse(before[i][:, columns], recorded[i], observed, scales),
-            "after": _rmse(after[i][:, columns], recorded[i], observed, scales),
+            "before": _rmse(smooth(before[i][:, columns]), recorded[i], observed, scales),
+            "after": _rmse(smooth(after[i][:, columns]), recorded[i], observed, scales),
         }
     return result
+
+
+def _cost(residuals: np.ndarray) -> float:
+    return float(residuals @ residuals)
 
 
 def _scan(name: str, values: dict[str, float], residuals_of) -> dict[str, float]:
@@ -341,7 +382,7 @@ def _scan(name: str, values: dict[str, float], residuals_of) -> dict[str, float]
     bounds = PARAMETERS[name]
     grid = sorted({min(bounds.high, max(bounds.low, c)) for c in SCANS[name](values[name])})
     sets = [{**values, name: c} for c in grid]
-    costs = [float(r @ r) for r in residuals_of(sets)]
+    costs = [_cost(r) for r in residuals_of(sets)]
     return sets[int(np.argmin(costs))]
 
 
