@@ -321,9 +321,56 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     # The main job films its task's pushes episode, policy beside baseline, and links it.
     assert (run / "eval" / "video_pushes.mp4").stat().st_size > 10_000
     assert "[pushes](video_pushes.mp4)" in report
-    line = next(x for x in result.stdout.splitlines() if "beats the baseline" in x)
-    # The exit status is the verdict: 1 when the policy beats the baseline nowhere.
-    assert result.returncode == (1 if line.endswith("on: nothing") else 0), result.stderr[-2000:]
+    # The exit status is the deployment judgement, one line per criterion of the balance task.
+    criteria = [x for x in result.stdout.splitlines() if x.startswith(("- PASS ", "- FAIL "))]
+    assert len(criteria) == 3 * 4 + 2, result.stdout
+    assert any(" nominal tilt_rms_deg: " in x for x in criteria)
+    assert any(" slopes drift_m: " in x for x in criteria)
+    failed = any(x.startswith("- FAIL") for x in criteria)
+    assert ("Not worth deploying" in result.stdout) == failed
+    assert result.returncode == (1 if failed else 0), result.stderr[-2000:]
+
+
+def _summary(candidate: dict, baseline: dict) -> dict:
+    """Suite results whose families all have the given per-metric (mean, low, high)."""
+
+    def block(values):
+        return {m: {"mean": v[0], "low": v[1], "high": v[2], "n": 20} for m, v in values.items()}
+
+    return {
+        "env_id": "XGO/RiderBalance-v0",
+        "summary": {
+            family: {"policy": block(candidate[family]), "baseline": block(baseline[family])}
+            for family in suite.FAMILIES
+        },
+    }
+
+
+def test_a_policy_is_worth_deploying_only_if_no_worse_where_the_firmware_does_well_and_better_elsewhere():
+    calm = {
+        "fell": (0, 0, 0.16),
+        "tilt_rms_deg": (0.10, 0.1, 0.1),
+        "drift_m": (0.0, 0, 0),
+        "yaw_rate_rmse": (0.01, 0, 0.02),
+    }
+    carried_off = {**calm, "drift_m": (0.18, 0.13, 0.23)}
+    baseline = {f: (carried_off if f in ("pushes", "slopes") else calm) for f in suite.FAMILIES}
+    creeping_back = {**calm, "drift_m": (0.05, 0.03, 0.07)}
+    good = {f: (creeping_back if f in ("pushes", "slopes") else calm) for f in suite.FAMILIES}
+    deployable, lines = suite.judge(_summary(good, baseline), "policy")
+    assert deployable and all(x.startswith("PASS") for x in lines) and len(lines) == 14
+    # Worse on flat ground than the tolerance (0.05 deg of tilt): not deployable, and it says where.
+    wobbly = {**good, "nominal": {**calm, "tilt_rms_deg": (0.16, 0.15, 0.17)}}
+    deployable, lines = suite.judge(_summary(wobbly, baseline), "policy")
+    assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
+        "FAIL nominal tilt_rms_deg"
+    ]
+    # Within the tolerance but no better on slopes (overlapping intervals): not deployable.
+    no_gain = {**good, "slopes": {**calm, "drift_m": (0.15, 0.10, 0.20)}}
+    deployable, lines = suite.judge(_summary(no_gain, baseline), "policy")
+    assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
+        "FAIL slopes drift_m"
+    ]
 
 
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):

@@ -4,8 +4,11 @@
 
     python train/main_job.py [--env-id XGO/RiderBalance-v0] [--total-timesteps N] [--episodes 20]
 
-Exits with status 1 if the trained policy beats the baseline on no metric of any family with
-non-overlapping 95 % intervals: a policy file alone is not a result.
+Exits with status 1 unless the trained policy is worth deploying by its task's deployment criteria
+(:data:`xgo_gym.evaluation.suite.DEPLOYMENT_CRITERIA`; balance: no worse than the baseline beyond
+stated tolerances on the nominal, payload and latency families, and better on drift under pushes
+and on slopes). An id without criteria must beat the baseline on some metric with non-overlapping
+95 % intervals: a policy file alone is not a result.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from pathlib import Path
 from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.reports import write_outputs
-from xgo_gym.evaluation.suite import EPISODE_STEPS, FIRST_SEED, evaluate, verdict, wins
+from xgo_gym.evaluation.suite import EPISODE_STEPS, FIRST_SEED, evaluate, judge, verdict
 from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.runs import algorithms, load_run_policy, read_run_config, run_env_kwargs
 from xgo_gym.training import TrainSettings, load_hyperparams, train
@@ -27,7 +30,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
 
 def main() -> int:
-    """Train, evaluate, print; 0 if the policy beats the baseline somewhere, else 1."""
+    """Train, evaluate, print; 0 if the policy is worth deploying (:func:`judge`), else 1."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-id", default="XGO/RiderBalance-v0")
     parser.add_argument("--algo", default="ppo", choices=sorted(algorithms()))
@@ -64,6 +67,7 @@ def main() -> int:
         raise SystemExit(str(exc)) from None
     trained = time.perf_counter() - started
     results = evaluate(args.env_id, policies, args.episodes, env_kwargs=run_env_kwargs(config))
+    deployable, judgement = judge(results, run_dir.name)
     out = run_dir / "eval"
     table = write_outputs(results, out)
     videos = []
@@ -86,11 +90,13 @@ def main() -> int:
             f"({args.episodes} paired episodes per family); run folder {run_dir}\n"
         )
         print(table)
-        print(f"\n{verdict(results, run_dir.name)}")
+        print(f"\n{verdict(results, run_dir.name)}\n")
+        print("Worth deploying" if deployable else "Not worth deploying", "by the task's criteria:")
+        print("\n".join(f"- {line}" for line in judgement))
         print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
         if videos:
             print(f"video ({args.video_family}, baseline left, policy right): {videos[0]}")
-    return 0 if wins(results, run_dir.name, "baseline") else 1
+    return 0 if deployable else 1
 
 
 if __name__ == "__main__":

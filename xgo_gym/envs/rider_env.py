@@ -36,6 +36,15 @@ def _limit(action: float, previous: float, max_change: float) -> float:
     return high if a > high else low if a < low else a
 
 
+def _beyond_deadzone(action: float, zone: float) -> float:
+    """``action`` with [-zone, zone] sent as neutral and the rest stretched back over [-1, 1]."""
+    if action > zone:
+        return (action - zone) / (1.0 - zone)
+    if action < -zone:
+        return (action + zone) / (1.0 - zone)
+    return 0.0
+
+
 class RiderEnv(gym.Env):
     r"""
     ## Description
@@ -55,8 +64,9 @@ class RiderEnv(gym.Env):
     ## Action Space
 
     `Box(-1, 1, (3,), float32)`, each step clipped to the box, then rate-limited to change by at
-    most `action.max_change` per step (0.25), then quantized by the protocol (one LSB is 11.8 mm/s,
-    2.8 °/s, 0.24 mm):
+    most `action.max_change` per step (0.25); speed and yaw rate within `±action.deadzone` (0.15
+    balance, 0 velocity) are sent as neutral and the rest of the range is stretched over the whole
+    set-point range; then the protocol quantizes (one LSB is 11.8 mm/s, 2.8 °/s, 0.24 mm):
 
     | index | set-point | register | at -1 | at +1 |
     |---|---|---|---|---|
@@ -465,9 +475,15 @@ class RiderEnv(gym.Env):
     def _send_action(self, action: tuple[float, float, float]) -> None:
         spec = self.task.action
         rider = self.rider
+        speed, yaw_rate = action[0], action[1]
+        if spec.deadzone:
+            speed, yaw_rate = (
+                _beyond_deadzone(speed, spec.deadzone),
+                _beyond_deadzone(yaw_rate, spec.deadzone),
+            )
         self._setpoints = (
-            action[0] * spec.max_speed,
-            action[1] * spec.max_yaw_rate,
+            speed * spec.max_speed,
+            yaw_rate * spec.max_yaw_rate,
             self._height_mid + action[2] * self._height_half,
         )
         rider.set_speed(self._setpoints[0])

@@ -8,7 +8,10 @@ named functions of :mod:`xgo_gym.envs.rewards`. The keys, all required unless a 
 
 ``[action]``: ``max_speed`` (m/s at action[0] = +1), ``max_yaw_rate`` (rad/s at action[1] = +1),
 ``height_range`` ([m, m], the height register's nominal scale at action[2] = -1 and +1),
-``max_change`` (largest change of any action component per step, in action units).
+``max_change`` (largest change of any action component per step, in action units), ``deadzone``
+(optional, default 0: speed and yaw-rate actions within ``±deadzone`` send the neutral set-point,
+the rest of [-1, 1] is stretched over the whole set-point range, so that a policy can ask for
+exactly nothing, which the firmware turns into holding its place and heading).
 
 ``[command]``: ``speed_range`` and ``yaw_rate_range`` ([lo, hi] in m/s and rad/s, drawn
 uniformly), ``resample_seconds`` ([lo, hi]: how long each command holds).
@@ -55,6 +58,8 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 
+#: The widest action deadzone a task may declare: beyond, most of the action range would do nothing.
+MAX_DEADZONE = 0.5
 #: Each randomization entry and the physically meaningful bounds of its values (units as in the
 #: task files): the robot's parameters (:data:`~xgo_gym.sim.parameters.PARAMETERS`), then the
 #: episode's conditions. Generous, but they keep the simulation physical: beyond them MuJoCo diverges.
@@ -149,6 +154,7 @@ class ActionSpec:
     max_yaw_rate: float
     height_range: tuple[float, float]
     max_change: float
+    deadzone: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -289,6 +295,7 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
         max_yaw_rate=action.number("max_yaw_rate", 0.0, MAX_YAW_RATE),
         height_range=action.span("height_range", *HEIGHT_RANGE),
         max_change=action.number("max_change", 1e-6, 2.0),
+        deadzone=action.number("deadzone", 0.0, MAX_DEADZONE, default=0.0),
     )
     action.done()
 

@@ -213,6 +213,59 @@ def evaluate(
     return results
 
 
+@dataclass(frozen=True)
+class DeploymentCriteria:
+    """What a trained policy must show against its task's baseline to be worth deploying: no worse
+    where the firmware alone does well, better where it does not."""
+
+    hold: tuple[str, ...]
+    """Families where the policy may be worse than the baseline by at most :attr:`tolerances`."""
+    tolerances: dict[str, float]
+    """metric -> how much the policy's mean may exceed the baseline's there, in the metric's units."""
+    better: dict[str, str]
+    """family -> the metric the policy must win there with non-overlapping 95 % intervals."""
+
+
+#: Deployment criteria by env id. An id without any is judged by :func:`wins` alone (better
+#: somewhere). Balance: the firmware holds place, tilt and heading on flat ground near perfectly
+#: and is carried off by pushes and slopes.
+DEPLOYMENT_CRITERIA: dict[str, DeploymentCriteria] = {
+    "XGO/RiderBalance-v0": DeploymentCriteria(
+        hold=("nominal", "payload", "latency"),
+        tolerances={"fell": 0.0, "tilt_rms_deg": 0.05, "drift_m": 0.005, "yaw_rate_rmse": 0.02},
+        better={"pushes": "drift_m", "slopes": "drift_m"},
+    ),
+}
+
+
+def judge(results: dict, candidate: str, reference: str = "baseline") -> tuple[bool, list[str]]:
+    """Whether ``candidate`` is worth deploying instead of ``reference`` by its env id's
+    :data:`DEPLOYMENT_CRITERIA`, with one line per criterion (``PASS``/``FAIL`` and the figures)."""
+    summary = results["summary"]
+    criteria = DEPLOYMENT_CRITERIA.get(results["env_id"])
+    if criteria is None:
+        found = wins(results, candidate, reference)
+        return bool(found), [("PASS " if found else "FAIL ") + verdict(results, candidate, reference)]
+    lines, passed = [], True
+    for family in criteria.hold:
+        for metric, tolerance in criteria.tolerances.items():
+            a, b = summary[family][candidate][metric]["mean"], summary[family][reference][metric]["mean"]
+            ok = a <= b + tolerance
+            passed &= ok
+            lines.append(
+                f"{'PASS' if ok else 'FAIL'} {family} {metric}: {a:.4g} <= {reference} {b:.4g} + {tolerance:g}"
+            )
+    for family, metric in criteria.better.items():
+        a, b = summary[family][candidate][metric], summary[family][reference][metric]
+        ok = bool(a["n"] and b["n"] and a["high"] < b["low"])
+        passed &= ok
+        lines.append(
+            f"{'PASS' if ok else 'FAIL'} {family} {metric}: [{a['low']:.4g}, {a['high']:.4g}] below "
+            f"{reference} [{b['low']:.4g}, {b['high']:.4g}]"
+        )
+    return passed, lines
+
+
 def verdict(results: dict, candidate: str, reference: str = "baseline") -> str:
     """One line: where ``candidate`` beats ``reference`` (:func:`wins`), or that it beats it nowhere."""
     found = wins(results, candidate, reference)
