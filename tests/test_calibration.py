@@ -17,7 +17,7 @@ import pytest
 from xgo_gym.calibration import excitation
 from xgo_gym.calibration.excitation import SEGMENTS, run_excitation, sequence
 from xgo_gym.calibration.fit_file import load_calibration
-from xgo_gym.calibration.fitting import fit
+from xgo_gym.calibration.fitting import fit, smooth
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
 from xgo_gym.link.sim_link import SimLink
@@ -95,9 +95,24 @@ def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
     assert abs(error["servo_delay"]) <= 0.015
     assert abs(error["motor_strength_scale"]) <= 0.10 * truth["motor_strength_scale"]
     assert abs(error["gain_scale"]) <= 0.10 * truth["gain_scale"]
-    assert abs(error["payload_mass"]) <= 0.060
+    assert abs(error["payload_mass"]) <= 0.060  # 46 g on heavy_slow, within 15 g on the others
     held_out = result.rmse[result.holdout[0]]
-    assert held_out["before"]["normalized"] >= 3.5 * held_out["after"]["normalized"]
+    assert held_out["before"]["normalized"] >= 5.0 * held_out["after"]["normalized"]  # 8.5-15x measured
+
+
+def test_the_compared_signals_keep_the_dynamics_and_lose_the_white_noise():
+    t = np.arange(1000) * 0.02
+    motion = np.sin(2 * np.pi * 1.0 * t)  # 1 Hz, inside the excitation's band
+    noise = 0.1 * np.random.default_rng(0).standard_normal(t.size)
+    recorded = np.stack([motion + noise, motion], axis=1)
+    recorded[100:110, 0] = np.nan  # missed packets
+    smoothed = smooth(recorded)
+    assert np.isnan(smoothed[100:110, 0]).all() and np.isfinite(smoothed[:100]).all()
+    kept = np.isfinite(smoothed[:, 0])
+    # The 1 Hz motion passes without lag or loss (0.002 off at most); of the noise (0.1 rms) 0.041
+    # is left.
+    assert np.abs(smoothed[:, 1] - motion).max() < 0.004
+    assert np.sqrt(np.mean((smoothed[kept, 0] - motion[kept]) ** 2)) < 0.05
 
 
 def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_path):

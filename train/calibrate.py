@@ -7,7 +7,7 @@ Each recording's set-points are replayed through the whole virtual Rider (board 
 the parameters (default: payload mass, CoM offset, motor strength, gain scale, latency, servo
 delay, friction; ``--parameters`` names others from the task files' ``[randomization]``) are fitted
 by bounded least squares on the normalized residuals of pitch, pitch rate, wheel speed, odometer
-and yaw rate (``xgo_gym/calibration/fitting.py`` says how, and why least squares). Writes
+and yaw rate, low-passed at 5 Hz (``xgo_gym/calibration/fitting.py`` says how, and why). Writes
 ``fit.json`` (values, 95 % intervals, RMSE before and after per recording and signal), a markdown
 report and a PNG per recording next to it. A fit that does not converge is written, marked so,
 and the exit status is 3. Use the fit with ``gym.make(..., calibration="fit.json")``,
