@@ -157,15 +157,17 @@ def test_the_balance_deadzone_sends_neutral_and_stretches_the_rest():
     env = gym.make("XGO/RiderBalance-v0", randomize=False)
     env.reset(seed=0)
     spec = env.unwrapped.task.action
-    assert spec.deadzone == 0.15
-    _, _, _, _, info = env.step(np.array([0.14, -0.1, 0.2], dtype=np.float32))
+    assert spec.deadzone == 0.08
+    _, _, _, _, info = env.step(np.array([0.07, -0.075, 0.2], dtype=np.float32))
     assert info["setpoints"][:2] == (0.0, 0.0) and info["setpoints"][2] > 0.090
     for _ in range(4):  # rate-limited to 0.25 per step
-        _, _, _, _, info = env.step(np.array([0.575, -1.0, 0.0], dtype=np.float32))
+        _, _, _, _, info = env.step(np.array([0.54, -1.0, 0.0], dtype=np.float32))
     speed, yaw_rate, _ = info["setpoints"]
     assert speed == pytest.approx(0.5 * spec.max_speed) and yaw_rate == pytest.approx(-spec.max_yaw_rate)
     # The robot drives as asked: the firmware settles on 0.15 m/s (13 LSB: 0.153) after catching up.
-    speeds = [env.step(np.array([0.575, 0.0, 0.0], dtype=np.float32))[4]["forward_velocity"] for _ in range(200)]
+    speeds = [
+        env.step(np.array([0.54, 0.0, 0.0], dtype=np.float32))[4]["forward_velocity"] for _ in range(200)
+    ]
     assert np.mean(speeds[150:]) == pytest.approx(0.153, abs=0.006)
 
 

@@ -93,3 +93,14 @@ def test_the_env_docstring_reward_table_matches_the_task_files():
                 f" (σ {term.params['sigma']:g})" if "sigma" in term.params else ""
             )
             assert cell.replace(".0 ", " ").removesuffix(".0") == expected, (task_name, name, cell)
+
+
+def test_the_env_docstring_action_numbers_match_the_task_files():
+    from xgo_gym.envs.rider_env import RiderEnv
+    from xgo_gym.envs.tasks import load_task
+
+    balance, velocity = load_task("rider_balance_v0").action, load_task("rider_velocity_v0").action
+    section = " ".join(RiderEnv.__doc__.split("## Action Space")[1].split("## Observation Space")[0].split())
+    assert f"at most `action.max_change` per step ({balance.max_change:g})" in section
+    assert balance.max_change == velocity.max_change
+    assert f"`±action.deadzone` ({balance.deadzone:g} balance, {velocity.deadzone:g} velocity)" in section

@@ -346,6 +346,18 @@ def _summary(candidate: dict, baseline: dict) -> dict:
     }
 
 
+def test_the_readme_states_the_deployment_criteria_of_the_suite():
+    criteria = suite.DEPLOYMENT_CRITERIA["XGO/RiderBalance-v0"]
+    text = " ".join((ROOT / "README.md").read_text().split())
+    tolerance = criteria.tolerances
+    assert (
+        f"on the {', '.join(criteria.hold[:-1])} and {criteria.hold[-1]} families no more falls than the baseline "
+        f"and at most {tolerance['tilt_rms_deg']:g}° more tilt RMS, {tolerance['drift_m'] * 1000:g} mm more drift "
+        f"and {tolerance['yaw_rate_rmse']:g} rad/s more yaw-rate RMSE; on {' and '.join(criteria.better)} less drift"
+    ) in text
+    assert tolerance["fell"] == 0 and set(criteria.better.values()) == {"drift_m"}
+
+
 def test_a_policy_is_worth_deploying_only_if_no_worse_where_the_firmware_does_well_and_better_elsewhere():
     calm = {
         "fell": (0, 0, 0.16),
