@@ -18,7 +18,11 @@ parameter, spread over both cores), where CMA-ES needs hundreds of evaluations a
 about uncertainty; the Jacobian at the optimum gives the 95 % intervals, as ``mujoco.sysid``
 does. The replay is deterministic (no sensor noise), and the two parameters the emulation applies
 in steps (latency: a 4 ms tick; servo delay: mixed between 20 ms bus periods) get finite-
-difference steps no smaller than those, so the Jacobian sees them.
+difference steps no smaller than those, so the Jacobian sees them. Its limit, measured: along the
+valley where payload, motor strength and gain scale trade against each other the residual is not
+smooth at that scale, and the fit can stop beside the truth at a higher residual than the truth's
+(``heavy_slow`` of ``train/calibration_check.py``); a CMA-ES stage walked further along it, but not
+far enough to pay for its three minutes (README, "Calibrating the simulator").
 
 Each signal's residual is divided by its own residual RMS after the first stage (iteratively
 reweighted: each signal counts by how well the model follows it, not by its size).

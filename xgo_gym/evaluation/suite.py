@@ -257,7 +257,7 @@ def judge(results: dict, candidate: str, reference: str = "baseline") -> tuple[b
             )
     for family, metric in criteria.better.items():
         a, b = summary[family][candidate][metric], summary[family][reference][metric]
-        ok = bool(a["n"] and b["n"] and a["high"] < b["low"])
+        ok = _beats(a, b)
         passed &= ok
         lines.append(
             f"{'PASS' if ok else 'FAIL'} {family} {metric}: [{a['low']:.4g}, {a['high']:.4g}] below "
@@ -278,7 +278,11 @@ def wins(results: dict, candidate: str, reference: str) -> list[tuple[str, str]]
     found = []
     for family, by_policy in results["summary"].items():
         for metric in METRICS:
-            a, b = by_policy[candidate][metric], by_policy[reference][metric]
-            if a["n"] and b["n"] and a["high"] < b["low"]:
+            if _beats(by_policy[candidate][metric], by_policy[reference][metric]):
                 found.append((family, metric))
     return found
+
+
+def _beats(a: dict, b: dict) -> bool:
+    """Whether summary ``a`` (:func:`~xgo_gym.evaluation.statistics.summarize`) lies wholly below ``b``."""
+    return bool(a["n"] and b["n"] and a["high"] < b["low"])
