@@ -95,7 +95,7 @@ def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
     assert abs(error["servo_delay"]) <= 0.015
     assert abs(error["motor_strength_scale"]) <= 0.10 * truth["motor_strength_scale"]
     assert abs(error["gain_scale"]) <= 0.10 * truth["gain_scale"]
-    assert abs(error["payload_mass"]) <= 0.060  # 46 g on heavy_slow, within 15 g on the others
+    assert abs(error["payload_mass"]) <= 0.015  # the target; 4-9 g measured
     held_out = result.rmse[result.holdout[0]]
     assert held_out["before"]["normalized"] >= 5.0 * held_out["after"]["normalized"]  # 8.5-15x measured
 

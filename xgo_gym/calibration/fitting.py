@@ -20,9 +20,11 @@ does. The replay is deterministic (no sensor noise), and the two parameters the 
 in steps (latency: a 4 ms tick; servo delay: mixed between 20 ms bus periods) get finite-
 difference steps no smaller than those, so the Jacobian sees them. Its limit, measured: along the
 valley where payload, motor strength and gain scale trade against each other the residual is not
-smooth at that scale, and the fit can stop beside the truth at a higher residual than the truth's
-(``heavy_slow`` of ``train/calibration_check.py``); a CMA-ES stage walked further along it, but not
-far enough to pay for its three minutes (README, "Calibrating the simulator").
+smooth at that scale, and least squares can stop beside the truth at a higher residual than the
+truth's (``heavy_slow`` of ``train/calibration_check.py``: 74 g for 120 g). So payload is then
+*profiled* (:data:`PROFILES`): held at a few values either side while the others are solved for,
+and the fit restarts from the cheapest point if it beats the fit (``heavy_slow``: 114 g). A CMA-ES
+stage walked the valley too, but slower and not as far (99 g, three minutes more per fit).
 
 Each signal's residual is divided by its own residual RMS after the first stage (iteratively
 reweighted: each signal counts by how well the model follows it, not by its size).
@@ -88,6 +90,14 @@ SCANS: dict[str, Callable[[float], list[float]]] = {
     "latency": lambda value: [max(0.0, (round(value / TICK) + k - 0.5) * TICK) for k in range(-8, 9)],
     "servo_delay": lambda value: [0.01 * k for k in range(0, 17)],
 }
+#: Parameters profiled after the last stage: held at each grid value (their units, around the
+#: fitted value) while the others are solved for, because least squares stops in a valley beside
+#: the truth where they trade against others (payload against motor strength and gain scale).
+PROFILES: dict[str, Callable[[float], list[float]]] = {
+    "payload_mass": lambda value: [value + 0.04 * k for k in (-2, -1, 1, 2)],
+}
+#: How many evaluations each profile point's solve may take.
+PROFILE_EVALUATIONS = 8
 #: Parameters a fit cannot take: the replay runs without sensor noise.
 NOT_FITTABLE = ("sensor_noise_scale",)
 #: The normalized residual of a sample the replay could not produce (the simulated robot diverged).
@@ -242,7 +252,9 @@ def fit(
     In stages, because the residual has valleys beside the truth: least squares on everything
     but the scanned (:data:`SCANS`) and the late (:data:`LATE_PARAMETERS`) parameters; a grid scan
     of each scanned one; least squares on all but the late ones; then on everything, whose
-    Jacobian gives the intervals. ``max_evaluations`` bounds each least-squares stage.
+    Jacobian gives the intervals; then the scans again and the profiles (:data:`PROFILES`), each
+    restarting the last stage from a cheaper point if one is found. ``max_evaluations`` bounds
+    each least-squares stage (:data:`PROFILE_EVALUATIONS` each profile point's).
 
     ``holdout`` recordings are only replayed, before and after. ``progress(evaluations, rms)`` is
     called after each evaluation of the residuals (``rms``: of the weighted residuals). A fit that stops before
@@ -287,7 +299,7 @@ def fit(
             for d, failed in differences_of(parameter_sets)
         ]
 
-    def solve(subset: tuple[str, ...], base: dict[str, float]):
+    def solve(subset: tuple[str, ...], base: dict[str, float], limit: int = max_evaluations):
         low = np.array([PARAMETERS[n].low for n in subset])
         high = np.array([PARAMETERS[n].high for n in subset])
         steps = np.array([STEPS.get(n, 0.02 * (PARAMETERS[n].high - PARAMETERS[n].low)) for n in subset])
@@ -314,7 +326,7 @@ def fit(
 
         x0 = np.clip([base[n] for n in subset], low, high)
         solution = least_squares(
-            fun, x0, jac=jac, bounds=(low, high), x_scale=steps, method="trf", max_nfev=max_evaluations
+            fun, x0, jac=jac, bounds=(low, high), x_scale=steps, method="trf", max_nfev=limit
         )
         return full(solution.x), solution, low, high
 
@@ -341,6 +353,16 @@ def fit(
             rescanned = _scan(name, values, residuals_of)
             if rescanned != values:
                 candidate = solve(names, rescanned)
+                if _cost(residuals_of([candidate[0]])[0]) < _cost(residuals_of([values])[0]):
+                    values, solution, low, high = candidate
+        for name in (n for n in names if n in PROFILES):
+            others = tuple(n for n in names if n != name)
+            bounds = PARAMETERS[name]
+            points = sorted({min(bounds.high, max(bounds.low, v)) for v in PROFILES[name](values[name])})
+            profiled = [solve(others, {**values, name: v}, PROFILE_EVALUATIONS)[0] for v in points]
+            costs = [_cost(r) for r in residuals_of(profiled)]
+            if min(costs) < _cost(residuals_of([values])[0]):
+                candidate = solve(names, profiled[int(np.argmin(costs))])
                 if _cost(residuals_of([candidate[0]])[0]) < _cost(residuals_of([values])[0]):
                     values, solution, low, high = candidate
         converged = bool(solution.success) and solution.status > 0
