@@ -17,8 +17,8 @@ from xgo_gym.errors import XgoError
 ENV_IDS = xgo_gym.ENV_IDS
 
 
-def test_both_ids_are_registered_with_time_limits():
-    assert set(ENV_IDS) == {"XGO/RiderBalance-v0", "XGO/RiderVelocity-v0"}
+def test_every_id_is_registered_with_a_time_limit():
+    assert set(ENV_IDS) == {"XGO/RiderBalance-v0", "XGO/RiderVelocity-v0", "XGO/RiderWaypoints-v0"}
     for env_id in ENV_IDS:
         assert gym.spec(env_id).max_episode_steps == 1000
 

@@ -29,7 +29,7 @@ latency = [0.0, 0.02]
 
 def test_the_catalogue_loads():
     names = [p.stem for p in task_files()]
-    assert names == ["rider_balance_v0", "rider_velocity_v0"]
+    assert names == ["rider_balance_v0", "rider_velocity_v0", "rider_waypoints_v0"]
     for name in names:
         spec = load_task(name)
         assert spec.rewards and spec.max_episode_steps == 1000

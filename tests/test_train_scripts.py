@@ -152,6 +152,55 @@ def test_evaluate_the_baseline_alone_on_the_velocity_task(tmp_path):
     assert "speed_rmse" in result.stdout
 
 
+def test_evaluate_the_pursuit_baseline_on_the_waypoint_families(tmp_path):
+    result = script(
+        "evaluate.py",
+        "--env-id",
+        "XGO/RiderWaypoints-v0",
+        "--episodes",
+        "2",
+        "--out",
+        str(tmp_path),
+        cwd=tmp_path,
+    )
+    # The task's own families and metrics, over its whole episode; its paths drawn on the courses.
+    assert "500 steps" not in result.stdout and "1000 steps" in result.stdout
+    for family in suite.WAYPOINT_FAMILIES:
+        assert f"| {family} | success | 1.000 " in result.stdout
+        assert f"| {family} | time_to_goal_s |" in result.stdout
+    assert "speed_rmse" not in result.stdout and "| pushes |" not in result.stdout
+    assert (tmp_path / "courses.png").stat().st_size > 20_000
+
+
+def test_tune_pursuit_ranks_grid_points_and_prints_the_gains_for_the_task_file(tmp_path):
+    out = tmp_path / "tune.md"
+    result = script(
+        "tune_pursuit.py",
+        "--episodes",
+        "2",
+        "--workers",
+        "1",
+        "--grid",
+        "cruise=0.2,1.0;lookahead=0.45;slowdown=1;spin=2",
+        "--report",
+        str(out),
+        cwd=tmp_path,
+    )
+    rows = [
+        line for line in out.read_text().splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |")
+    ]
+    # The faster cruise wins: a fifth of the speed does not even finish in the time limit.
+    assert rows[0].startswith("| 1 | 1 | 0.45 | 1 | 2 |") and rows[1].startswith("| 2 | 0.2 |")
+    assert "cruise = 1\nlookahead = 0.45\nslowdown = 1\nspin = 2" in result.stdout
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "train" / "tune_pursuit.py"), "--grid", "spin=-1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode != 0 and "--grid.spin must be a number in [0, 20]" in bad.stderr
+
+
 def test_evaluate_refuses_a_folder_that_is_not_a_run(tmp_path):
     result = subprocess.run(
         [sys.executable, str(ROOT / "train" / "evaluate.py"), "--run", str(tmp_path)],
@@ -331,14 +380,14 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     assert result.returncode == (1 if failed else 0), result.stderr[-2000:]
 
 
-def _summary(candidate: dict, baseline: dict) -> dict:
+def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v0") -> dict:
     """Suite results whose families all have the given per-metric (mean, low, high)."""
 
     def block(values):
         return {m: {"mean": v[0], "low": v[1], "high": v[2], "n": 20} for m, v in values.items()}
 
     return {
-        "env_id": "XGO/RiderBalance-v0",
+        "env_id": env_id,
         "summary": {
             family: {"policy": block(candidate[family]), "baseline": block(baseline[family])}
             for family in suite.FAMILIES
@@ -383,6 +432,30 @@ def test_a_policy_is_worth_deploying_only_if_no_worse_where_the_firmware_does_we
     assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
         "FAIL slopes drift_m"
     ]
+
+
+def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_sooner():
+    pursuit = {"success": (0.95, 0.76, 0.99), "fell": (0.05, 0.01, 0.24), "time_to_goal_s": (4.4, 4.1, 4.7)}
+    baseline = {f: pursuit for f in suite.FAMILIES}
+    faster = {f: {**pursuit, "time_to_goal_s": (3.6, 3.4, 3.8)} for f in suite.FAMILIES}
+    env_id = "XGO/RiderWaypoints-v0"
+    deployable, lines = suite.judge(_summary(faster, baseline, env_id), "policy")
+    assert (
+        deployable and len(lines) == 3 * 2 + 1 and "waypoints time_to_goal_s: [3.4, 3.8] below" in lines[-1]
+    )
+    # Success counts upwards: succeeding less often fails however fast, and more often is a win.
+    careless = {**faster, "rough": {**faster["rough"], "success": (0.9, 0.7, 0.97)}}
+    deployable, lines = suite.judge(_summary(careless, baseline, env_id), "policy")
+    assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
+        "FAIL rough success"
+    ]
+    surer = {**baseline, "nominal": {**pursuit, "success": (1.0, 0.995, 1.0)}}
+    assert ("nominal", "success") in suite.wins(_summary(surer, baseline, env_id), "policy", "baseline")
+    assert ("nominal", "success") not in suite.wins(_summary(baseline, surer, env_id), "policy", "baseline")
+    # Faster, but not with non-overlapping intervals: not deployable.
+    close = {f: {**pursuit, "time_to_goal_s": (4.2, 3.9, 4.5)} for f in suite.FAMILIES}
+    deployable, _ = suite.judge(_summary(close, baseline, env_id), "policy")
+    assert not deployable
 
 
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):

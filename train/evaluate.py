@@ -38,7 +38,9 @@ from xgo_gym.evaluation.suite import (  # noqa: F401
     Episode,
     Policy,
     baseline_policy,
+    episode_steps,
     evaluate,
+    families_of,
     run_episode,
     settle_time,
     verdict,
@@ -70,9 +72,18 @@ def _main(argv: list[str] | None) -> dict:
     parser.add_argument("--run", action="append", default=[], help="a run folder (repeatable)")
     parser.add_argument("--env-id", default=None, help="the task (default: the run's)")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per family and policy")
-    parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per episode (20 ms each)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="steps per episode (20 ms each; default 500, a waypoint task's whole episode)",
+    )
     parser.add_argument("--seed", type=int, default=FIRST_SEED, help="seed of the first episode")
-    parser.add_argument("--families", default=",".join(FAMILIES), help="comma-separated scenario families")
+    parser.add_argument(
+        "--families",
+        default=None,
+        help="comma-separated scenario families (default: the task's, families_of)",
+    )
     parser.add_argument("--out", default=None, help="output folder (hardware: recordings folder)")
     parser.add_argument("--policy", default=None, help="an exported policy file (train/export.py)")
     parser.add_argument("--backend", default="sim", choices=("sim", "serial"), help="serial: a real robot")
@@ -107,10 +118,6 @@ def _main(argv: list[str] | None) -> dict:
     rerun_arguments(parser)
     args = parser.parse_args(argv)
 
-    families = [f for f in args.families.split(",") if f]
-    unknown = set(families) - set(FAMILIES)
-    if unknown:
-        raise SystemExit(f"unknown families {sorted(unknown)}; known: {', '.join(FAMILIES)}")
     env_id = args.env_id
     policies: dict[str, Policy | None] = {"baseline": None}
     observation_sets: dict[str, str] = {}
@@ -139,6 +146,11 @@ def _main(argv: list[str] | None) -> dict:
             f"the policies observe different observation sets ({observation_sets}): evaluate them apart"
         )
     env_id = env_id or "XGO/RiderBalance-v0"
+    families = [f for f in args.families.split(",") if f] if args.families else list(families_of(env_id))
+    unknown = set(families) - set(FAMILIES)
+    if unknown:
+        raise SystemExit(f"unknown families {sorted(unknown)}; known: {', '.join(FAMILIES)}")
+    args.steps = args.steps or episode_steps(env_id)
     if args.backend == "serial":
         if not args.port:
             raise SystemExit("--backend serial needs --port (e.g. /dev/ttyAMA0)")

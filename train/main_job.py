@@ -21,7 +21,7 @@ from pathlib import Path
 from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.reports import write_outputs
-from xgo_gym.evaluation.suite import EPISODE_STEPS, FIRST_SEED, evaluate, judge, verdict
+from xgo_gym.evaluation.suite import FIRST_SEED, episode_steps, evaluate, families_of, judge, verdict
 from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.runs import algorithms, load_run_policy, read_run_config, run_env_kwargs
 from xgo_gym.training import TrainSettings, load_hyperparams, train
@@ -43,8 +43,9 @@ def main() -> int:
     parser.add_argument("--no-progress-bar", action="store_true")
     parser.add_argument(
         "--video-family",
-        default="pushes",
-        help="the family whose first episode is filmed, policy beside baseline ('' for none)",
+        default=None,
+        help="the family whose first episode is filmed, policy beside baseline "
+        "(default: pushes, or a waypoint task's 'waypoints'; '' for none)",
     )
     add_report_argument(parser)
     args = parser.parse_args()
@@ -71,6 +72,8 @@ def main() -> int:
     out = run_dir / "eval"
     table = write_outputs(results, out)
     videos = []
+    if args.video_family is None:
+        args.video_family = "pushes" if "pushes" in families_of(args.env_id) else families_of(args.env_id)[1]
     if args.video_family:
         candidate = (run_dir.name, policies[run_dir.name])
         videos = family_videos(
@@ -78,7 +81,7 @@ def main() -> int:
             candidate,
             [args.video_family],
             FIRST_SEED,
-            EPISODE_STEPS,
+            episode_steps(args.env_id),
             out,
             run_env_kwargs(config),
         )

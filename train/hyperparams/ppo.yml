@@ -39,3 +39,22 @@ XGO/RiderVelocity-v0:
   policy_kwargs:
     net_arch: [128, 128]
     log_std_init: -1.0
+
+# Waypoints: a longer horizon than velocity tracking (gamma 0.99: a course takes 4-6 s).
+XGO/RiderWaypoints-v0:
+  n_timesteps: 1000000
+  policy: MlpPolicy
+  n_envs: 8
+  normalize: true
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs:
+    net_arch: [128, 128]
+    log_std_init: -1.0

@@ -12,6 +12,8 @@ import gymnasium as gym
 from xgo_gym.envs.tasks import load_task, task_files
 
 ENTRY_POINT = "xgo_gym.envs.rider_env:RiderEnv"
+#: The entry point of a task with a ``[waypoints]`` table.
+WAYPOINTS_ENTRY_POINT = "xgo_gym.envs.waypoints_env:RiderWaypointsEnv"
 
 
 def serial_id(task_id: str) -> str:
@@ -25,16 +27,17 @@ def register_envs() -> list[str]:
     ids = []
     for path in task_files():
         spec = load_task(path)
+        entry_point = ENTRY_POINT if spec.waypoints is None else WAYPOINTS_ENTRY_POINT
         if spec.id not in gym.registry:
             gym.register(
                 id=spec.id,
-                entry_point=ENTRY_POINT,
+                entry_point=entry_point,
                 kwargs={"task": spec.name},
                 max_episode_steps=spec.max_episode_steps,
             )
             gym.register(
                 id=serial_id(spec.id),
-                entry_point=ENTRY_POINT,
+                entry_point=entry_point,
                 kwargs={"task": spec.name, "backend": "serial"},
                 max_episode_steps=spec.max_episode_steps,
                 nondeterministic=True,

@@ -7,6 +7,9 @@ action). A set names the groups a policy sees:
 * ``"stream"``: everything of the default stream layout (18 values);
 * ``"documented"``: only what the documented read registers hold, so what polled feedback provides
   on a robot that streams nothing: attitude and IMU (13 values).
+
+The ``"command"`` slot of a set holds the task's goal: the command to track, or, for a waypoint
+task, the next waypoints (``"waypoints"``: two of them, x forward and y left of the robot, m).
 """
 
 from __future__ import annotations
@@ -44,19 +47,26 @@ OBSERVATION_GROUPS: dict[str, ObservationGroup] = {
         ObservationGroup("legs", ("left_leg", "right_leg"), 2, -2.0, 2.0),
         ObservationGroup("odometer", ("odometer",), 1, -50.0, 50.0),
         ObservationGroup("command", (), 2, -10.0, 10.0),
+        ObservationGroup("waypoints", (), 4, -20.0, 20.0),
         ObservationGroup("previous_action", (), 3, -1.0, 1.0),
     )
 }
 
 OBSERVATION_SETS: dict[str, tuple[str, ...]] = {
-    "stream": tuple(OBSERVATION_GROUPS),
+    "stream": tuple(name for name in OBSERVATION_GROUPS if name != "waypoints"),
     "documented": ("pitch", "roll", "gyro", "accel", "command", "previous_action"),
 }
 
 
-def observation_groups(set_name: str) -> tuple[ObservationGroup, ...]:
-    """The groups of a named set, in vector order."""
-    return tuple(OBSERVATION_GROUPS[name] for name in OBSERVATION_SETS[set_name])
+#: The groups a task's goal may be, in the ``"command"`` slot of a set.
+GOAL_GROUPS = ("command", "waypoints")
+
+
+def observation_groups(set_name: str, goal: str = "command") -> tuple[ObservationGroup, ...]:
+    """The groups of a named set, in vector order, with the task's ``goal`` group (:data:`GOAL_GROUPS`)."""
+    return tuple(
+        OBSERVATION_GROUPS[goal if name == "command" else name] for name in OBSERVATION_SETS[set_name]
+    )
 
 
 def observed_fields(set_name: str) -> tuple[str, ...]:

@@ -30,6 +30,10 @@ class RewardInputs:
     previous_action: tuple[float, ...]
     upright_gate: float
     """``exp(-(tilt / upright_gate_sigma)^2)``, with tilt the larger of |pitch| and |roll|."""
+    progress: float = 0.0
+    """A waypoint task: how much closer this step brought the robot to its current waypoint, m."""
+    waypoints_reached: int = 0
+    """A waypoint task: how many waypoints this step reached."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,16 @@ def action_rate(r: RewardInputs) -> float:
     return -sum((a - b) * (a - b) for a, b in zip(r.action, r.previous_action))
 
 
+def progress(r: RewardInputs) -> float:
+    """Metres gained this step towards the current waypoint (negative going away)."""
+    return r.progress
+
+
+def waypoint(r: RewardInputs) -> float:
+    """The number of waypoints reached this step: a bonus for each."""
+    return float(r.waypoints_reached)
+
+
 REWARD_TERMS: dict[str, RewardFunction] = {
     "alive": RewardFunction(alive, ()),
     "upright": RewardFunction(upright, ("sigma",)),
@@ -85,4 +99,6 @@ REWARD_TERMS: dict[str, RewardFunction] = {
     "track_speed": RewardFunction(track_speed, ("sigma",)),
     "track_yaw_rate": RewardFunction(track_yaw_rate, ("sigma",)),
     "action_rate": RewardFunction(action_rate, ()),
+    "progress": RewardFunction(progress, ()),
+    "waypoint": RewardFunction(waypoint, ()),
 }

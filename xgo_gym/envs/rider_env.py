@@ -60,6 +60,7 @@ class RiderEnv(gym.Env):
     |---|---|---|
     | `XGO/RiderBalance-v0` | `rider_balance_v0.toml` | stay upright and hold position under pushes, payload and slopes |
     | `XGO/RiderVelocity-v0` | `rider_velocity_v0.toml` | track resampled forward-speed and yaw-rate commands |
+    | `XGO/RiderWaypoints-v0` | `rider_waypoints_v0.toml` | drive through a course of waypoints (:class:`~xgo_gym.envs.waypoints_env.RiderWaypointsEnv`, a subclass: its docstring has the differences) |
 
     ## Action Space
 
@@ -176,6 +177,8 @@ class RiderEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": int(round(1 / FEEDBACK_PERIOD))}
+    #: The observation group of the task's goal (:data:`~xgo_gym.envs.observations.GOAL_GROUPS`).
+    goal_group = "command"
 
     def __init__(
         self,
@@ -275,7 +278,7 @@ class RiderEnv(gym.Env):
             )
 
     def _build_observation_table(self) -> None:
-        groups = observation_groups(self.observation_set)
+        groups = observation_groups(self.observation_set, self.goal_group)
         self.observation_structure: dict[str, slice] = {}
         start = 0
         for group in groups:
@@ -289,7 +292,7 @@ class RiderEnv(gym.Env):
         getter = attrgetter(*fields)
         self._feedback_values = getter if len(fields) > 1 else (lambda fb: (getter(fb),))
         self._odometer_index = fields.index("odometer") if "odometer" in fields else None
-        self._observes_command = "command" in self.observation_structure
+        self._observes_goal = self.goal_group in self.observation_structure
         self._observes_previous_action = "previous_action" in self.observation_structure
 
     @property
@@ -330,6 +333,7 @@ class RiderEnv(gym.Env):
             )
         self._odometer_origin = feedback.odometer if math.isfinite(feedback.odometer) else 0.0
         self._feedback = feedback
+        self._start_goal(feedback)
         observation = self._observe(feedback)
         info = {**self.backend.truth(), "command": self._command, "feedback_source": self.feedback_source}
         if self.render_mode == "human":
@@ -339,9 +343,7 @@ class RiderEnv(gym.Env):
     def step(self, action):
         applied, previous = self._applied_action(action)
         feedback, stale, pushed = self._exchange(applied)
-        self._command_steps_left -= 1
-        if self._command_steps_left <= 0:
-            self._sample_command()
+        self._advance_goal(feedback)
         info: dict[str, Any] = {}
         reward_inputs = self._reward_inputs(feedback, applied, previous)
         reward = self._reward(reward_inputs, info)
@@ -498,6 +500,19 @@ class RiderEnv(gym.Env):
             except LinkError:
                 pass
 
+    def _start_goal(self, feedback: Feedback) -> None:
+        """Set up the episode's goal from its first feedback (a command task: drawn at reset)."""
+
+    def _advance_goal(self, feedback: Feedback) -> None:
+        """Follow the goal after a step: a command is resampled when its time is up."""
+        self._command_steps_left -= 1
+        if self._command_steps_left <= 0:
+            self._sample_command()
+
+    def _goal(self) -> tuple[float, ...]:
+        """The goal's observation values: the command."""
+        return self._command
+
     def _sample_command(self) -> None:
         spec = self.task.command
         rng = self.np_random
@@ -538,8 +553,8 @@ class RiderEnv(gym.Env):
         values = list(self._feedback_values(fb))
         if self._odometer_index is not None:
             values[self._odometer_index] -= self._odometer_origin
-        if self._observes_command:
-            values += self._command
+        if self._observes_goal:
+            values += self._goal()
         if self._observes_previous_action:
             values += self._previous_action
         obs = np.array(values, dtype=np.float32)

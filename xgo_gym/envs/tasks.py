@@ -22,6 +22,14 @@ uniformly), ``resample_seconds`` ([lo, hi]: how long each command holds).
 every field of the default stream) or ``"documented"`` (only what documented registers hold: what
 polled feedback provides on a robot without a stream); see :mod:`xgo_gym.envs.observations`.
 
+``[waypoints]`` (optional; makes the task a waypoint task, :mod:`xgo_gym.envs.waypoints`): ``count``
+(waypoints per course), ``segment_length`` ([m, m], drawn uniformly for each leg), ``turn_deg``
+([lo, hi], degrees: the change of direction at the start and at each waypoint, drawn uniformly,
+left or right at random), ``reach_radius`` (m: a waypoint is reached within this distance, by dead
+reckoning; the course is done at the last). ``[waypoints.pursuit]``: the gains of the task's
+scripted baseline (:class:`~xgo_gym.evaluation.pursuit.PursuitGains`), as ``train/tune_pursuit.py``
+chose them. A waypoint task's command ranges must be zero: its goal is the course.
+
 ``[rewards]``: ``upright_gate_sigma`` (rad), then one table per term, ``name = { weight = w, ... }``
 with the term's parameters. Weights are >= 0: a penalty term (``drift``, ``action_rate``) is
 negative by itself, so a negative weight would turn it into a reward. ``sigma`` is > 0.
@@ -167,6 +175,17 @@ class CommandSpec:
 
 
 @dataclass(frozen=True)
+class WaypointSpec:
+    """How a waypoint task draws its courses, and its baseline's gains."""
+
+    count: int
+    segment_length: tuple[float, float]
+    turn_deg: tuple[float, float]
+    reach_radius: float
+    pursuit: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class RewardTerm:
     """One weighted term: a function of :mod:`xgo_gym.envs.rewards` and its parameters."""
 
@@ -191,6 +210,8 @@ class TaskSpec:
     randomization: Randomization
     path: str = ""
     observation_set: str = "stream"
+    waypoints: WaypointSpec | None = None
+    """A waypoint task's courses; None for a command-tracking task."""
 
     @property
     def name(self) -> str:
@@ -340,6 +361,7 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
             f"{path}: observation.set must be one of {', '.join(OBSERVATION_SETS)}, got {observation_set!r}"
         )
     observation.done()
+    waypoints = _waypoints(top.take("waypoints", None), command_spec, path)
     top.done()
     return TaskSpec(
         id=task_id,
@@ -354,4 +376,29 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
         randomization=randomization,
         path=path,
         observation_set=observation_set,
+        waypoints=waypoints,
     )
+
+
+def _waypoints(table: Any, command: CommandSpec, path: str) -> WaypointSpec | None:
+    if table is None:
+        return None
+    from xgo_gym.evaluation.pursuit import PursuitGains  # the baseline's gains live with the baseline
+
+    reader = _Reader(table, "waypoints", path)
+    count = reader.number("count", 1, 100)
+    if count != int(count):
+        raise TaskFileError(f"{path}: waypoints.count must be an integer, got {count!r}")
+    if command.speed_range != (0.0, 0.0) or command.yaw_rate_range != (0.0, 0.0):
+        raise TaskFileError(
+            f"{path}: a waypoint task's command ranges must be [0, 0]: its goal is the course"
+        )
+    spec = WaypointSpec(
+        count=int(count),
+        segment_length=reader.span("segment_length", 0.05, 20.0),
+        turn_deg=reader.span("turn_deg", 0.0, 180.0),
+        reach_radius=reader.number("reach_radius", 0.01, 5.0),
+        pursuit=PursuitGains.from_mapping(reader.take("pursuit"), f"{path}: waypoints.pursuit").as_dict(),
+    )
+    reader.done()
+    return spec

@@ -9,6 +9,8 @@ import numpy as np
 
 from xgo_gym.evaluation.suite import METRICS, PERIOD
 
+_EMPTY = {"mean": float("nan"), "low": float("nan"), "high": float("nan"), "n": 0}
+
 
 def markdown_table(results: dict) -> str:
     """One row per family and metric, one column per policy: mean [95 % interval]."""
@@ -22,7 +24,7 @@ def markdown_table(results: dict) -> str:
         "|---|---|" + "---|" * len(names),
     ]
     for family in families:
-        for metric in METRICS:
+        for metric in (m for m in METRICS if m in results["summary"][family][names[0]]):
             cells = []
             for name in names:
                 s = results["summary"][family][name][metric]
@@ -42,12 +44,16 @@ def plot(results: dict, out: Path) -> list[Path]:
 
     families = list(results["summary"])
     names = list(results["summary"][families[0]])
-    shown = [m for m in METRICS if any(results["summary"][f][n][m]["n"] for f in families for n in names)]
+    shown = [
+        m
+        for m in METRICS
+        if any(results["summary"][f][n].get(m, {"n": 0})["n"] for f in families for n in names)
+    ]
     fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.4), squeeze=False)
     width = 0.8 / len(names)
     for ax, metric in zip(axes[0], shown):
         for k, name in enumerate(names):
-            s = [results["summary"][f][name][metric] for f in families]
+            s = [results["summary"][f][name].get(metric, _EMPTY) for f in families]
             means = np.array([v["mean"] for v in s])
             err = np.array([[v["mean"] - v["low"], v["high"] - v["mean"]] for v in s]).T
             ax.bar(
@@ -86,7 +92,45 @@ def plot(results: dict, out: Path) -> list[Path]:
     trajectory = out / f"trajectory_{family}.png"
     fig.savefig(trajectory, dpi=110)
     plt.close(fig)
+    if results["episodes_detail"][family][names[0]][0].course is not None:
+        return [bars, trajectory, plot_courses(results, out)]
     return [bars, trajectory]
+
+
+def plot_courses(results: dict, out: Path, per_family: int = 3) -> Path:
+    """A waypoint task's first ``per_family`` courses of each family, each policy's path on them
+    (odometry frame, as the robot dead-reckoned it); ``courses.png``."""
+    import matplotlib.pyplot as plt
+
+    detail = results["episodes_detail"]
+    families = list(detail)
+    names = list(detail[families[0]])
+    fig, axes = plt.subplots(
+        len(families), per_family, figsize=(3.2 * per_family, 3.2 * len(families)), squeeze=False
+    )
+    for row, family in zip(axes, families):
+        for k, ax in enumerate(row):
+            reference = detail[family][names[0]]
+            if k >= len(reference):
+                ax.axis("off")
+                continue
+            course = np.vstack([[0.0, 0.0], reference[k].course])
+            ax.plot(course[:, 0], course[:, 1], "k--", lw=0.8, marker="o", ms=4, label="course")
+            for name in names:
+                episode = detail[family][name][k]
+                label = f"{name} ({episode.end_reason}, {len(episode.series['x']) * PERIOD:.1f} s)"
+                ax.plot(episode.series["x"], episode.series["y"], lw=1.2, label=label)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title(f"{family}, seed {reference[k].seed}", fontsize=9)
+            ax.legend(fontsize=6, loc="best")
+    fig.suptitle(
+        f"{results['env_id']}: paths by dead reckoning (x forward, y left at the start, m)", fontsize=10
+    )
+    fig.tight_layout()
+    path = out / "courses.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def write_outputs(results: dict, out: Path) -> str:

@@ -6,6 +6,9 @@ import math
 
 import numpy as np
 
+#: Metrics that are rates of an event per episode (0 or 1 each), with a Wilson interval.
+PROPORTIONS = ("fell", "success")
+
 
 def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
     """Wilson score interval of a proportion."""
@@ -19,13 +22,13 @@ def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, f
 
 
 def summarize(values: list[float], metric: str) -> dict[str, float]:
-    """Mean and 95 % interval (Wilson for the fall rate, normal approximation otherwise)."""
+    """Mean and 95 % interval (Wilson for the fall and success rates, normal approximation otherwise)."""
     finite = [v for v in values if not math.isnan(v)]
     n = len(finite)
     if n == 0:
         return {"mean": float("nan"), "low": float("nan"), "high": float("nan"), "n": 0}
     mean = float(np.mean(finite))
-    if metric == "fell":
+    if metric in PROPORTIONS:
         low, high = wilson_interval(sum(finite), n)
     else:
         half = 1.96 * float(np.std(finite, ddof=1)) / math.sqrt(n) if n > 1 else float("nan")

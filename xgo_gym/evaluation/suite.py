@@ -9,6 +9,15 @@ them, so the comparison is paired. Metrics, per episode:
 * ``speed_rmse``: forward-speed tracking error against the command, m/s;
 * ``yaw_rate_rmse``: yaw-rate tracking error, rad/s;
 * ``settle_time_s``: after each push, time until |pitch| < 2 deg for 0.25 s (pushes family).
+
+A waypoint task (``XGO/RiderWaypoints-v0``) is judged by its course, on its own families
+(:func:`families_of`: ``nominal``, ``waypoints`` -- the training distribution's slopes, payload,
+latency and pushes at once -- and ``rough`` ground), over the task's full episode:
+
+* ``success``: the last waypoint was reached (success rate with a Wilson 95 % interval);
+* ``time_to_goal_s``: time to reach it, successful episodes only;
+* ``path_length_ratio``: distance rolled over the course's length, successful episodes only;
+* ``max_tilt_deg``: the largest tilt of the episode, degrees.
 """
 
 from __future__ import annotations
@@ -21,19 +30,56 @@ import gymnasium as gym
 import numpy as np
 
 import xgo_gym  # noqa: F401 - registers the environments
+from xgo_gym.envs import WAYPOINTS_ENTRY_POINT
+from xgo_gym.evaluation.pursuit import PursuitGains, pursuit_action
 from xgo_gym.evaluation.statistics import summarize
 
 #: Scenario families, versioned: change a family, bump the version.
-SUITE_VERSION = "v1"
+SUITE_VERSION = "v2"
 FAMILIES: dict[str, dict] = {
     "nominal": {},
     "pushes": {"push_probability": 0.02, "push_impulse": [0.15, 0.35]},
     "payload": {"payload_mass": [0.10, 0.15]},
     "slopes": {"slope_deg": [-6.0, 6.0]},
     "latency": {"latency": [0.03, 0.05]},
+    "waypoints": {
+        "slope_deg": [-4.0, 4.0],
+        "payload_mass": [0.0, 0.10],
+        "latency": [0.0, 0.04],
+        "push_probability": 0.005,
+        "push_impulse": [0.05, 0.15],
+    },
+    "rough": {},
 }
-METRICS = ("fell", "tilt_rms_deg", "drift_m", "speed_rmse", "yaw_rate_rmse", "settle_time_s")
-LOWER_IS_BETTER = set(METRICS)
+#: Families on another scene than the task's.
+FAMILY_SCENES = {"rough": "rough"}
+#: The families a command task is evaluated on (a waypoint task: :data:`WAYPOINT_FAMILIES`).
+COMMAND_FAMILIES = ("nominal", "pushes", "payload", "slopes", "latency")
+WAYPOINT_FAMILIES = ("nominal", "waypoints", "rough")
+METRICS = (
+    "fell",
+    "tilt_rms_deg",
+    "drift_m",
+    "speed_rmse",
+    "yaw_rate_rmse",
+    "settle_time_s",
+    "success",
+    "time_to_goal_s",
+    "path_length_ratio",
+    "max_tilt_deg",
+)
+LOWER_IS_BETTER = set(METRICS) - {"success"}
+#: What a command task and a waypoint task are measured by.
+COMMAND_METRICS = METRICS[:6]
+WAYPOINT_METRICS = (
+    "success",
+    "time_to_goal_s",
+    "path_length_ratio",
+    "fell",
+    "max_tilt_deg",
+    "tilt_rms_deg",
+    "settle_time_s",
+)
 PERIOD = 0.02
 #: An evaluation episode's length (10 s) and the seed of its first episode, unless told otherwise.
 EPISODE_STEPS = 500
@@ -42,15 +88,52 @@ FIRST_SEED = 1000
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
+def is_waypoint_task(env_id: str) -> bool:
+    """Whether ``env_id`` is a waypoint task (its task file has a ``[waypoints]`` table)."""
+    return gym.spec(env_id).entry_point == WAYPOINTS_ENTRY_POINT
+
+
+def families_of(env_id: str) -> tuple[str, ...]:
+    """The families ``env_id`` is evaluated on unless told otherwise."""
+    return WAYPOINT_FAMILIES if is_waypoint_task(env_id) else COMMAND_FAMILIES
+
+
+def metrics_of(env_id: str) -> tuple[str, ...]:
+    """The metrics ``env_id``'s evaluation summarizes."""
+    return WAYPOINT_METRICS if is_waypoint_task(env_id) else COMMAND_METRICS
+
+
+def episode_steps(env_id: str) -> int:
+    """An evaluation episode's length for ``env_id``: :data:`EPISODE_STEPS`, or a waypoint task's
+    whole episode (the time to reach the goal is what is measured)."""
+    spec = gym.spec(env_id)
+    return spec.max_episode_steps if is_waypoint_task(env_id) else EPISODE_STEPS
+
+
 def baseline_policy(env: gym.Env) -> Policy:
-    """The scripted controller of a task: neutral set-points, or the command passed straight through."""
+    """The scripted controller of a task: neutral set-points, the command passed straight through,
+    or (a waypoint task) pure pursuit with the task's tuned gains (:mod:`.pursuit`)."""
     unwrapped = env.unwrapped
+    if unwrapped.task.waypoints is not None:
+        return pursuit_policy(env, PursuitGains(**unwrapped.task.waypoints.pursuit))
     command = unwrapped.observation_structure["command"]
     spec = unwrapped.task.action
 
     def act(obs: np.ndarray) -> np.ndarray:
         speed, yaw_rate = obs[command]
         return np.array([speed / spec.max_speed, yaw_rate / spec.max_yaw_rate, 0.0], dtype=np.float32)
+
+    return act
+
+
+def pursuit_policy(env: gym.Env, gains: PursuitGains) -> Policy:
+    """Pure pursuit (:func:`~.pursuit.pursuit_action`) of the waypoints ``env`` observes."""
+    unwrapped = env.unwrapped
+    waypoints = unwrapped.observation_structure["waypoints"]
+    spec = unwrapped.task.action
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return pursuit_action(obs[waypoints].reshape(2, 2), gains, spec.max_speed, spec.max_yaw_rate)
 
     return act
 
@@ -64,6 +147,8 @@ class Episode:
     metrics: dict[str, float]
     series: dict[str, list[float]]
     end_reason: str = "time limit"
+    course: list[list[float]] | None = None
+    """A waypoint task's course (odometry frame, m); its ``series`` then has ``x`` and ``y``."""
 
 
 def run_episode(
@@ -74,10 +159,13 @@ def run_episode(
     ``before_step()`` runs before each step and ``on_step(obs, action, reward, info)`` after it
     (the hardware loop kicks its watchdog and records there).
     """
-    obs, _ = env.reset(seed=seed)
+    obs, reset_info = env.reset(seed=seed)
     series = {
         k: [] for k in ("pitch", "roll", "odometer", "speed", "command_speed", "yaw_rate", "command_yaw_rate")
     }
+    course = reset_info.get("course")
+    if course is not None:
+        series["x"], series["y"] = [], []
     pushes: list[int] = []
     fell = False
     step = 0
@@ -95,6 +183,9 @@ def run_episode(
         series["command_speed"].append(float(info["command"][0]))
         series["yaw_rate"].append(float(info["yaw_rate"]))
         series["command_yaw_rate"].append(float(info["command"][1]))
+        if course is not None:
+            series["x"].append(float(info["odometry_pose"][0]))
+            series["y"].append(float(info["odometry_pose"][1]))
         if "push_impulse" in info:
             pushes.append(step)
         step += 1
@@ -111,8 +202,29 @@ def run_episode(
             np.sqrt(np.mean((np.array(series["yaw_rate"]) - series["command_yaw_rate"]) ** 2))
         ),
         "settle_time_s": settle_time(pitch, pushes),
+        **_course_metrics(info, step, pitch, roll, course is not None),
     }
-    return Episode(family, seed, metrics, series, info.get("end_reason", "time limit"))
+    return Episode(
+        family,
+        seed,
+        metrics,
+        series,
+        info.get("end_reason", "time limit"),
+        None if course is None else np.asarray(course).tolist(),
+    )
+
+
+def _course_metrics(info: dict, steps: int, pitch: np.ndarray, roll: np.ndarray, on_course: bool) -> dict:
+    """The waypoint metrics of an episode (NaN for a command task)."""
+    if not on_course:
+        return {m: math.nan for m in ("success", "time_to_goal_s", "path_length_ratio", "max_tilt_deg")}
+    success = bool(info["goal_reached"])
+    return {
+        "success": float(success),
+        "time_to_goal_s": steps * PERIOD if success else math.nan,
+        "path_length_ratio": info["path_length"] / info["course_length"] if success else math.nan,
+        "max_tilt_deg": math.degrees(float(np.max(np.maximum(np.abs(pitch), np.abs(roll))))),
+    }
 
 
 def settle_time(
@@ -134,13 +246,16 @@ def settle_time(
 def family_env(env_id: str, family: str, steps: int, env_kwargs: dict | None = None, **rendering) -> gym.Env:
     """The environment of one scenario family: nominal physics plus the family's randomization,
     episodes of ``steps`` (``rendering``: ``render_mode``, ``width``, ``height``)."""
+    options = dict(env_kwargs or {})
+    if family in FAMILY_SCENES:
+        options["scene"] = FAMILY_SCENES[family]
     return gym.make(
         env_id,
         randomize=False,
         randomization=FAMILIES[family],
         max_episode_steps=steps,
         **rendering,
-        **(env_kwargs or {}),
+        **options,
     )
 
 
@@ -172,18 +287,21 @@ def evaluate(
     env_id: str,
     policies: dict[str, Policy | None],
     episodes: int = 20,
-    steps: int = EPISODE_STEPS,
+    steps: int | None = None,
     seed: int = FIRST_SEED,
-    families=tuple(FAMILIES),
+    families=None,
     env_kwargs: dict | None = None,
     telemetry=None,
 ) -> dict:
     """Run every policy on every family; returns summaries and episodes.
 
+    ``steps`` defaults to :func:`episode_steps`, ``families`` to :func:`families_of`.
     ``env_kwargs`` are the policies' environment options (observation set, robot profile).
     ``telemetry`` (a :class:`~xgo_gym.telemetry.Telemetry`) records every episode under
     ``<family>/<policy>/seed_<seed>/``, with the robot's pose and the camera image.
     """
+    steps = steps or episode_steps(env_id)
+    families = tuple(families or families_of(env_id))
     results: dict = {
         "suite": SUITE_VERSION,
         "env_id": env_id,
@@ -206,7 +324,7 @@ def evaluate(
                     on_step = telemetry_logger(env, telemetry)
                 runs.append(run_episode(env, act, seed + i, family, on_step=on_step))
             results["summary"].setdefault(family, {})[name] = {
-                metric: summarize([r.metrics[metric] for r in runs], metric) for metric in METRICS
+                metric: summarize([r.metrics[metric] for r in runs], metric) for metric in metrics_of(env_id)
             }
             results["episodes_detail"].setdefault(family, {})[name] = runs
         env.close()
@@ -235,6 +353,12 @@ DEPLOYMENT_CRITERIA: dict[str, DeploymentCriteria] = {
         tolerances={"fell": 0.0, "tilt_rms_deg": 0.05, "drift_m": 0.005, "yaw_rate_rmse": 0.02},
         better={"pushes": "drift_m", "slopes": "drift_m"},
     ),
+    # Waypoints: at least the tuned pursuit's success, and faster.
+    "XGO/RiderWaypoints-v0": DeploymentCriteria(
+        hold=WAYPOINT_FAMILIES,
+        tolerances={"success": 0.0, "fell": 0.0},
+        better={"waypoints": "time_to_goal_s"},
+    ),
 }
 
 
@@ -250,18 +374,19 @@ def judge(results: dict, candidate: str, reference: str = "baseline") -> tuple[b
     for family in criteria.hold:
         for metric, tolerance in criteria.tolerances.items():
             a, b = summary[family][candidate][metric]["mean"], summary[family][reference][metric]["mean"]
-            ok = a <= b + tolerance
+            if metric in LOWER_IS_BETTER:
+                ok, claim = a <= b + tolerance, f"{a:.4g} <= {reference} {b:.4g} + {tolerance:g}"
+            else:
+                ok, claim = a >= b - tolerance, f"{a:.4g} >= {reference} {b:.4g} - {tolerance:g}"
             passed &= ok
-            lines.append(
-                f"{'PASS' if ok else 'FAIL'} {family} {metric}: {a:.4g} <= {reference} {b:.4g} + {tolerance:g}"
-            )
+            lines.append(f"{'PASS' if ok else 'FAIL'} {family} {metric}: {claim}")
     for family, metric in criteria.better.items():
         a, b = summary[family][candidate][metric], summary[family][reference][metric]
-        ok = _beats(a, b)
+        ok = _better(a, b, metric)
         passed &= ok
         lines.append(
-            f"{'PASS' if ok else 'FAIL'} {family} {metric}: [{a['low']:.4g}, {a['high']:.4g}] below "
-            f"{reference} [{b['low']:.4g}, {b['high']:.4g}]"
+            f"{'PASS' if ok else 'FAIL'} {family} {metric}: [{a['low']:.4g}, {a['high']:.4g}] "
+            f"{'below' if metric in LOWER_IS_BETTER else 'above'} {reference} [{b['low']:.4g}, {b['high']:.4g}]"
         )
     return passed, lines
 
@@ -277,12 +402,14 @@ def wins(results: dict, candidate: str, reference: str) -> list[tuple[str, str]]
     """(family, metric) where ``candidate`` beats ``reference`` with non-overlapping 95 % intervals."""
     found = []
     for family, by_policy in results["summary"].items():
-        for metric in METRICS:
-            if _beats(by_policy[candidate][metric], by_policy[reference][metric]):
+        for metric in (m for m in METRICS if m in by_policy[candidate]):
+            if _better(by_policy[candidate][metric], by_policy[reference][metric], metric):
                 found.append((family, metric))
     return found
 
 
-def _beats(a: dict, b: dict) -> bool:
-    """Whether summary ``a`` (:func:`~xgo_gym.evaluation.statistics.summarize`) lies wholly below ``b``."""
-    return bool(a["n"] and b["n"] and a["high"] < b["low"])
+def _better(a: dict, b: dict, metric: str) -> bool:
+    """Whether summary ``a`` (:func:`~xgo_gym.evaluation.statistics.summarize`) is better than
+    ``b``: its interval wholly below (above, for a metric where higher is better)."""
+    low, high = (a, b) if metric in LOWER_IS_BETTER else (b, a)
+    return bool(a["n"] and b["n"] and low["high"] < high["low"])

@@ -1,0 +1,166 @@
+"""The waypoint task: courses, dead reckoning, the env's episode and reward, the pursuit baseline."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import xgo_gym  # noqa: F401 - registers the environments
+from xgo_gym.envs.tasks import WaypointSpec, load_task, parse_task
+from xgo_gym.envs.waypoints import DeadReckoning, course_length, draw_course
+from xgo_gym.envs.waypoints_env import END_GOAL
+from xgo_gym.errors import FeedbackError, TaskFileError
+from xgo_gym.evaluation.pursuit import PursuitGains, carrot, pursuit_action
+from xgo_gym.evaluation.suite import baseline_policy
+
+ENV_ID = "XGO/RiderWaypoints-v0"
+
+
+def test_a_course_has_the_declared_legs_and_turns():
+    spec = WaypointSpec(count=5, segment_length=(0.5, 1.0), turn_deg=(20.0, 60.0), reach_radius=0.1)
+    course = draw_course(spec, np.random.default_rng(3))
+    legs = np.diff(np.vstack([[0.0, 0.0], course]), axis=0)
+    lengths = np.hypot(legs[:, 0], legs[:, 1])
+    assert course.shape == (5, 2)
+    assert ((lengths >= 0.5) & (lengths <= 1.0)).all()
+    headings = np.arctan2(legs[:, 1], legs[:, 0])
+    turns = np.degrees(np.abs(np.diff(np.concatenate([[0.0], headings]))))
+    turns = np.minimum(turns, 360 - turns)
+    assert ((turns >= 20 - 1e-9) & (turns <= 60 + 1e-9)).all()
+    assert course_length(course) == pytest.approx(lengths.sum())
+
+
+def test_dead_reckoning_follows_an_arc_exactly_and_sees_points_from_the_robot():
+    # A quarter circle of radius 1 m, left, in 50 steps: odometer and yaw grow linearly.
+    reckoning = DeadReckoning(odometer=5.0, yaw=1.0)  # the frame starts wherever the robot is
+    for k in range(1, 51):
+        reckoning.update(5.0 + k * (math.pi / 2) / 50, 1.0 + k * (math.pi / 2) / 50)
+    assert (reckoning.x, reckoning.y) == (pytest.approx(1.0, abs=1e-3), pytest.approx(1.0, abs=1e-3))
+    assert reckoning.heading == pytest.approx(math.pi / 2)
+    assert reckoning.path_length == pytest.approx(math.pi / 2)
+    ahead, left = reckoning.to_robot_frame(np.array([1.0, 2.0]))  # 1 m further along +y
+    assert (ahead, left) == (pytest.approx(1.0, abs=1e-3), pytest.approx(0.0, abs=1e-3))
+    reckoning.update(math.nan, 2.0)  # a missed reading changes nothing
+    assert reckoning.heading == pytest.approx(math.pi / 2)
+
+
+def test_the_carrot_runs_along_the_course_and_stops_at_its_end():
+    waypoints = np.array([[0.3, 0.0], [0.3, 1.0]])
+    assert carrot(waypoints, 0.2) == pytest.approx((0.2, 0.0))
+    assert carrot(waypoints, 0.5) == pytest.approx((0.3, 0.2))
+    assert carrot(waypoints, 5.0) == pytest.approx((0.3, 1.0))
+    gains = PursuitGains(cruise=1.0, lookahead=0.5, slowdown=2.0, spin=0.5)
+    behind = pursuit_action(np.array([[-1.0, 0.0], [-1.0, 0.0]]), gains, 1.0, 3.0)
+    assert behind[0] == 0.0 and abs(behind[1]) == pytest.approx(0.5 * math.pi / 3)  # turns on the spot
+    left = pursuit_action(np.array([[1.0, 1.0], [1.0, 1.0]]), gains, 1.0, 3.0)
+    assert 0 < left[0] < 1 and left[1] > 0
+
+
+def test_the_pursuit_baseline_drives_the_course_to_its_goal():
+    env = gym.make(ENV_ID, randomize=False)
+    act = baseline_policy(env)
+    obs, info = env.reset(seed=4)
+    course = info["course"]
+    reached, index, distance, compared = 0, 0, math.hypot(*course[0]), 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        reached += info["reward_waypoint"]
+        if info["waypoint_index"] == index:  # progress: 10 per metre gained on the current waypoint
+            assert info["reward_progress"] == pytest.approx(10.0 * (distance - info["distance_to_waypoint"]))
+            compared += 1
+        index, distance = info["waypoint_index"], info["distance_to_waypoint"]
+        if terminated or truncated:
+            break
+    assert compared > 100
+    assert terminated and not truncated and info["end_reason"] == END_GOAL and info["goal_reached"]
+    assert info["waypoint_index"] == len(course) == 4 and reached == 4.0
+    x, y, _ = info["odometry_pose"]
+    assert math.hypot(x - course[-1][0], y - course[-1][1]) <= 0.15
+    # Shorter than the course: the lookahead and the reach radius cut its corners (0.87 measured).
+    assert info["path_length"] / info["course_length"] == pytest.approx(0.87, abs=0.05)
+    env.close()
+
+
+def test_the_observation_holds_the_next_two_waypoints_in_the_robot_frame():
+    env = gym.make(ENV_ID, randomize=False)
+    obs, info = env.reset(seed=0)
+    first, second = obs[env.unwrapped.observation_structure["waypoints"]].reshape(2, 2)
+    # At reset the robot frame is the odometry frame.
+    np.testing.assert_allclose(first, info["course"][0], atol=1e-5)
+    np.testing.assert_allclose(second, info["course"][1], atol=1e-5)
+    for _ in range(50):  # drive off on an arc
+        obs, *_, info = env.step(np.array([0.5, 0.3, 0.0], dtype=np.float32))
+    x, y, heading = info["odometry_pose"]
+    assert heading > 0.3 and x > 0.2  # it has turned left and moved on
+    target = env.unwrapped.course[info["waypoint_index"]]
+    dx, dy = target[0] - x, target[1] - y
+    ahead = math.cos(heading) * dx + math.sin(heading) * dy
+    left = -math.sin(heading) * dx + math.cos(heading) * dy
+    seen = obs[env.unwrapped.observation_structure["waypoints"]][:2]
+    np.testing.assert_allclose(seen, (ahead, left), atol=1e-5)
+    env.close()
+
+
+def test_dead_reckoning_matches_the_simulator_within_a_percent_of_the_path():
+    env = gym.make(ENV_ID)  # randomized: payload, slopes, pushes, latency
+    act = baseline_policy(env)
+    for seed in range(3):
+        obs, info = env.reset(seed=seed)
+        x0, y0, h0 = info["x_position"], info["y_position"], info["heading"]
+        while True:
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            if terminated or truncated:
+                break
+        dx, dy = info["x_position"] - x0, info["y_position"] - y0
+        true_x, true_y = math.cos(h0) * dx + math.sin(h0) * dy, -math.sin(h0) * dx + math.cos(h0) * dy
+        x, y, _ = info["odometry_pose"]
+        # Measured: at most 0.9 % of the distance rolled over six randomized courses.
+        assert math.hypot(true_x - x, true_y - y) <= 0.015 * info["path_length"]
+    env.close()
+
+
+def test_a_feedback_source_without_odometer_cannot_run_the_waypoint_task():
+    with pytest.raises(FeedbackError, match="dead-reckons from odometer and yaw"):
+        gym.make(ENV_ID, feedback="polled", observation_set="documented")
+
+
+def test_waypoint_task_files_are_validated():
+    data = _task_data()
+    data["command"]["speed_range"] = [0.0, 0.5]
+    with pytest.raises(TaskFileError, match="command ranges must be"):
+        parse_task(data)
+    data = _task_data()
+    data["waypoints"]["pursuit"]["lookahead"] = -1.0
+    with pytest.raises(TaskFileError, match=r"pursuit.lookahead must be a number in \[0.01, 5\]"):
+        parse_task(data)
+    data = _task_data()
+    del data["waypoints"]["pursuit"]["spin"]
+    with pytest.raises(TaskFileError, match="must give exactly"):
+        parse_task(data)
+    data = _task_data()
+    data["waypoints"]["count"] = 2.5
+    with pytest.raises(TaskFileError, match="count must be an integer"):
+        parse_task(data)
+
+
+def _task_data() -> dict:
+    import tomllib
+
+    return tomllib.loads(open(load_task("rider_waypoints_v0").path).read())
+
+
+def test_the_env_docstring_states_the_task_files_numbers():
+    from xgo_gym.envs.waypoints_env import RiderWaypointsEnv
+
+    task = load_task("rider_waypoints_v0")
+    spec = task.waypoints
+    text = " ".join(RiderWaypointsEnv.__doc__.split())
+    assert f"`waypoints.count` legs ({spec.count})" in text
+    assert (
+        f"`waypoints.segment_length` long ({spec.segment_length[0]:g} to {spec.segment_length[1]:g} m)"
+        in text
+    )
+    assert f"`waypoints.turn_deg` ({spec.turn_deg[0]:g} to {spec.turn_deg[1]:g}°)" in text
+    assert f"`waypoints.reach_radius` ({spec.reach_radius:g} m)" in text
+    assert f"time limit ({task.max_episode_steps} steps, {task.max_episode_steps * 0.02:g} s)" in text
