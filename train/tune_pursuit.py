@@ -103,7 +103,9 @@ def main(argv: list[str] | None = None) -> list[tuple[dict[str, float], dict[str
         for rank, (point, result) in enumerate(ranked[: args.top], 1):
             cells = [f"{point[n]:g}" for n in grid]
             print(
-                f"| {rank} | " + " | ".join(cells) + f" | {result['score_s']:.3f} | {result['success']:.2f} | "
+                f"| {rank} | "
+                + " | ".join(cells)
+                + f" | {result['score_s']:.3f} | {result['success']:.2f} | "
                 f"{result['fell']:.2f} | {result['time_to_goal_s']:.3f} |"
             )
         best = ranked[0][0]
