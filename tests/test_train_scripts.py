@@ -56,8 +56,28 @@ def test_train_writes_a_complete_run_folder(ppo_run):
         "normalization.json",
         "evaluations.npz",
         "best/best_model.zip",
+        "best/normalization.json",
     ):
         assert (ppo_run / name).exists(), name
+    # The best model is loaded with the statistics it was evaluated with, not the final ones.
+    from xgo_gym.runs import load_run
+
+    _, _, norm, model_path = load_run(ppo_run)
+    assert model_path == ppo_run / "best" / "best_model.zip"
+    assert norm == json.loads((ppo_run / "best" / "normalization.json").read_text())
+
+
+def test_a_best_model_without_its_normalization_is_passed_over_for_the_final_one(ppo_run, tmp_path):
+    import shutil
+
+    from xgo_gym.runs import load_run
+
+    older = tmp_path / "older"  # a run written before best/normalization.json existed
+    shutil.copytree(ppo_run, older)
+    (older / "best" / "normalization.json").unlink()
+    _, _, norm, model_path = load_run(older)
+    assert model_path == older / "final_model.zip"
+    assert norm == json.loads((older / "normalization.json").read_text())
     assert list((ppo_run / "checkpoints").glob("model_*_steps.zip"))
     assert list((ppo_run / "tb").glob("events.out.tfevents.*"))
     config = json.loads((ppo_run / "config.json").read_text())

@@ -10,7 +10,8 @@ Each run gets its own folder under ``--runs-dir``::
     config.json             every setting: arguments, hyperparameters, versions, git commit
     tb/                     TensorBoard logs (``tensorboard --logdir runs``) and progress.csv
     checkpoints/            model_<steps>_steps.zip + normalization_<steps>_steps.json
-    best/best_model.zip     best model of the evaluation callback (separate simulated env)
+    best/best_model.zip     best model of the evaluation callback (separate simulated env),
+    best/normalization.json   with the normalization it was evaluated with (loaded together)
     evaluations.npz         the evaluation callback's returns
     final_model.zip         the model at the end
     normalization.json      observation normalization statistics, as plain data (no pickle)

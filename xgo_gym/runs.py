@@ -85,14 +85,18 @@ def load_run(run_dir: Path) -> tuple:
     if algo not in known:
         raise RunFolderError(f"{run_dir}/config.json names algorithm {algo!r}; known: {', '.join(known)}")
     algorithm = known[algo]
-    model_path = run_dir / "best" / "best_model.zip"
-    if not model_path.exists():
-        model_path = run_dir / "final_model.zip"
+    # The best model with the normalization it was evaluated with; without that file (a run made
+    # before it was written) the final model, whose normalization is the run's own.
+    best = run_dir / "best"
+    if (best / "best_model.zip").exists() and (best / NORMALIZATION_FILE).exists():
+        model_path, norm_path = best / "best_model.zip", best / NORMALIZATION_FILE
+    else:
+        model_path, norm_path = run_dir / "final_model.zip", run_dir / NORMALIZATION_FILE
     try:
         model = algorithm.load(model_path, device="cpu")
     except Exception as exc:  # a corrupt or foreign file: say which, not a pickle traceback
         raise RunFolderError(f"cannot load the model {model_path}: {exc}") from None
-    norm = read_normalization(run_dir / NORMALIZATION_FILE)
+    norm = read_normalization(norm_path)
     return model, config, norm, model_path
 
 

@@ -120,6 +120,20 @@ class SaveNormalization(BaseCallback):
         return True
 
 
+class SaveBestNormalization(BaseCallback):
+    """The evaluation callback's ``callback_on_new_best``: writes the normalization the new best
+    model was evaluated with beside it (``best/normalization.json``), so that the two are loaded
+    together -- the final statistics can differ enough to spoil the best model."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        self.path = path
+
+    def _on_step(self) -> bool:
+        save_normalization(self.model.get_vec_normalize_env(), self.path)
+        return True
+
+
 def latest_checkpoint(run_dir: Path) -> tuple[Path, Path]:
     """The newest checkpoint of a run and its normalization file."""
     checkpoints = sorted(
@@ -256,6 +270,7 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
         n_eval_episodes=settings.eval_episodes,
         eval_freq=max(1, settings.eval_freq // n_envs),
         best_model_save_path=str(run_dir / "best"),
+        callback_on_new_best=SaveBestNormalization(run_dir / "best" / NORMALIZATION_FILE),
         log_path=str(run_dir),
         deterministic=True,
         verbose=0,
