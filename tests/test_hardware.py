@@ -108,6 +108,18 @@ def test_hardware_evaluation_records_every_episode(tmp_path):
         assert meta["timing"]["steps"] == 40 and "frames_ok" in meta["link"]
 
 
+def test_hardware_evaluation_of_the_waypoint_task_reports_its_own_metrics(tmp_path):
+    with served("--seed", "4") as (device, _):
+        command = hardware_run(device, tmp_path, 1, 100, "--env-id", "XGO/RiderWaypoints-v0")
+        result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    # Capped at 0.3 m/s, 2 s do not reach the goal of a course of metres: no success, no time.
+    assert "time limit, 100 steps" in result.stdout and "  success: 0.000 " in result.stdout
+    assert "max_tilt_deg" in result.stdout and "speed_rmse" not in result.stdout
+    meta = load_recording(tmp_path / "episode_000.npz")["metadata"]
+    assert meta["env_id"] == "XGO/RiderWaypoints-v0"
+
+
 def test_hardware_evaluation_asks_for_confirmation(tmp_path):
     with served() as (device, _):
         result = subprocess.run(

@@ -10,10 +10,10 @@ import numpy as np
 
 from xgo_gym.evaluation.statistics import summarize
 from xgo_gym.evaluation.suite import (
-    METRICS,
     SUITE_VERSION,
     Policy,
     baseline_policy,
+    metrics_of,
     run_episode,
     telemetry_logger,
 )
@@ -104,7 +104,7 @@ def run_hardware(
                 f"episode {i}: {episode.end_reason}, {timing['steps']} steps at {timing['rate_hz']:.1f} Hz, "
                 f"{timing['overruns']} overruns, jitter {timing['jitter_ms']:.1f} ms, watchdog trips {watchdog.trips}"
             )
-        for metric in METRICS:
+        for metric in metrics_of(env_id):
             s = summarize([e.metrics[metric] for e in episodes], metric)
             if s["n"]:
                 print(f"  {metric}: {s['mean']:.3f} [{s['low']:.3f}, {s['high']:.3f}]")
