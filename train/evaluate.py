@@ -14,6 +14,11 @@ them, so the comparison is paired. Metrics, per episode:
 * ``yaw_rate_rmse``: yaw-rate tracking error, rad/s;
 * ``settle_time_s``: after each push, time until |pitch| < 2 deg for 0.25 s (pushes family).
 
+A waypoint task (``--env-id XGO/RiderWaypoints-v0``) has its own families (``nominal``,
+``waypoints``, ``rough``), runs its whole 20 s episode, and is measured by success rate, time to
+goal, path-length ratio, falls and max tilt against tuned pure pursuit; ``courses.png`` draws
+the paths on their courses. ``xgo_gym.evaluation.suite`` documents every metric.
+
 Outputs in ``--out`` (default ``<run>/eval`` or ``eval/``): ``report.md`` (a markdown table),
 ``results.json`` (all episodes and summaries) and PNG plots; with ``--video``, one mp4 per family
 (the baseline and the policy side by side on the family's first seed), linked from the report.
