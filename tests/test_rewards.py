@@ -53,6 +53,23 @@ def test_each_term_by_hand():
     assert term(VELOCITY, "action_rate", r) == pytest.approx(-0.03625)
 
 
+WAYPOINTS = {t.name: t for t in load_task("rider_waypoints_v0").rewards}
+
+
+def test_the_waypoint_terms_by_hand():
+    assert WAYPOINTS["progress"].weight == 10.0 and WAYPOINTS["waypoint"].weight == 1.0
+    assert WAYPOINTS["time"].weight == 0.05
+    # progress: 10 per metre gained towards the current waypoint, negative going away.
+    assert term(WAYPOINTS, "progress", inputs(progress=0.015)) == pytest.approx(0.15)
+    assert term(WAYPOINTS, "progress", inputs(progress=-0.01)) == pytest.approx(-0.1)
+    # waypoint: 1 for each reached this step; time: -0.05 every step, whatever happens.
+    assert term(WAYPOINTS, "waypoint", inputs(waypoints_reached=2)) == 2.0
+    assert term(WAYPOINTS, "time", inputs()) == -0.05
+    # A 4.4 s course of 3.6 m costs 220 steps of time (-11) against 40 of progress and waypoints:
+    # falling early is never the better deal.
+    assert 220 * term(WAYPOINTS, "time", inputs()) + 10.0 * 3.6 + 4 > 0
+
+
 def test_tracking_terms_pay_nothing_while_falling_over():
     falling = inputs(upright_gate=0.0, speed=0.4, yaw_rate=0.2, odometer=0.0)
     for name in ("track_speed", "track_yaw_rate"):

@@ -86,6 +86,11 @@ def progress(r: RewardInputs) -> float:
     return r.progress
 
 
+def time_taken(r: RewardInputs) -> float:
+    """-1 every step: a penalty on the time a task takes (a waypoint course)."""
+    return -1.0
+
+
 def waypoint(r: RewardInputs) -> float:
     """The number of waypoints reached this step: a bonus for each."""
     return float(r.waypoints_reached)
@@ -101,4 +106,5 @@ REWARD_TERMS: dict[str, RewardFunction] = {
     "action_rate": RewardFunction(action_rate, ()),
     "progress": RewardFunction(progress, ()),
     "waypoint": RewardFunction(waypoint, ()),
+    "time": RewardFunction(time_taken, ()),
 }

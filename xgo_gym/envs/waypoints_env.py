@@ -43,9 +43,11 @@ class RiderWaypointsEnv(RiderEnv):
     ## Rewards
 
     The task file's weighted terms, each in `info["reward_<name>"]`: `progress` (metres gained
-    towards the current waypoint this step), `waypoint` (1 for each waypoint reached) and the
-    common `action_rate`. There is no reward for staying alive or upright: a slow course would
-    earn more than a fast one. A fall ends the episode, and with it the progress still to come.
+    towards the current waypoint this step), `waypoint` (1 for each waypoint reached), `time` (-1
+    every step) and the common `action_rate`. There is no reward for staying alive or upright,
+    and time costs: without that, a slow course would earn as much as a fast one, and the
+    evaluation callback would keep the slowest smooth policy as the best (measured: 9.6 s against
+    4.9 s with it, 1M steps). A fall ends the episode, and with it the progress still to come.
 
     ## Episode End
 
