@@ -164,3 +164,6 @@ def test_the_env_docstring_states_the_task_files_numbers():
     assert f"`waypoints.turn_deg` ({spec.turn_deg[0]:g} to {spec.turn_deg[1]:g}°)" in text
     assert f"`waypoints.reach_radius` ({spec.reach_radius:g} m)" in text
     assert f"time limit ({task.max_episode_steps} steps, {task.max_episode_steps * 0.02:g} s)" in text
+    action, velocity = task.action, load_task("rider_velocity_v0").action
+    assert (action.max_speed, action.max_yaw_rate) == (velocity.max_speed, velocity.max_yaw_rate)
+    assert f"(±{action.max_speed:.1f} m/s, ±{action.max_yaw_rate:.1f} rad/s at ±1)" in text

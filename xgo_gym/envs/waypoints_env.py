@@ -25,7 +25,8 @@ class RiderWaypointsEnv(RiderEnv):
     The XGO Rider drives through a course of waypoints, as fast as it can without falling, on
     ground and with a robot randomized as the task file says (`envs/rider_waypoints_v0.toml`:
     slopes, payload, latency, pushes). Everything else -- the set-point actions, the feedback,
-    the backends, the arguments -- is :class:`~xgo_gym.envs.rider_env.RiderEnv`'s.
+    the backends, the arguments -- is :class:`~xgo_gym.envs.rider_env.RiderEnv`'s, with the
+    velocity task's action ranges (±1.0 m/s, ±3.0 rad/s at ±1).
 
     The course is drawn at every reset in the *odometry frame*, the robot's pose at reset (x
     forward, y left, m): `waypoints.count` legs (4), each `waypoints.segment_length` long (0.6 to
