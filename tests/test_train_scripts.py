@@ -427,6 +427,24 @@ def test_the_readme_states_the_deployment_criteria_of_the_suite():
     assert tolerance["fell"] == 0 and set(criteria.better.values()) == {"drift_m"}
 
 
+def test_the_readme_states_the_waypoint_criteria_and_families_of_the_suite():
+    criteria = suite.DEPLOYMENT_CRITERIA["XGO/RiderWaypoints-v0"]
+    text = " ".join((ROOT / "README.md").read_text().split())
+    assert criteria.hold == suite.WAYPOINT_FAMILIES and criteria.tolerances == {"success": 0.0, "fell": 0.0}
+    assert criteria.better == {"waypoints": "time_to_goal_s"}
+    assert (
+        "worth deploying if its success rate is no lower and it falls no more often in every family, and "
+        "its time to goal on `waypoints` is lower with non-overlapping 95 % intervals"
+    ) in text
+    assert (
+        "its own families: `nominal`, `waypoints` (slopes up to ±4°, payload up to 0.1 kg, latency up to 40 ms"
+        in text
+    )
+    family = suite.FAMILIES["waypoints"]
+    assert family["slope_deg"] == [-4.0, 4.0] and family["payload_mass"] == [0.0, 0.10]
+    assert family["latency"] == [0.0, 0.04]
+
+
 def test_a_policy_is_worth_deploying_only_if_no_worse_where_the_firmware_does_well_and_better_elsewhere():
     calm = {
         "fell": (0, 0, 0.16),
