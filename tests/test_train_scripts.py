@@ -149,7 +149,7 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
     assert f"tiny beats the baseline, with non-overlapping 95 % intervals, on: {verdict}" in result.stdout
     assert set(data["summary"]["pushes"]) == {"baseline", "tiny"}
     assert len(data["episodes"]["nominal"]["tiny"]) == 2
-    assert (out / "report.md").read_text().startswith("Suite v1")
+    assert (out / "report.md").read_text().startswith(f"Suite {suite.SUITE_VERSION} ")
     for png in ("metrics.png", "trajectory_nominal.png"):
         assert (out / png).stat().st_size > 5000
 
