@@ -37,9 +37,6 @@ GRID: dict[str, tuple[float, ...]] = {
 
 def score(env_id: str, gains: PursuitGains, seeds: range) -> dict[str, float]:
     """Success rate, falls and time score of ``gains`` over the episodes ``seeds``."""
-    import torch
-
-    torch.set_num_threads(1)
     env = gym.make(env_id)
     limit = env.spec.max_episode_steps * PERIOD
     act = pursuit_policy(env, gains)

@@ -361,9 +361,10 @@ def fit(
             points = sorted({min(bounds.high, max(bounds.low, v)) for v in PROFILES[name](values[name])})
             profiled = [solve(others, {**values, name: v}, PROFILE_EVALUATIONS)[0] for v in points]
             costs = [_cost(r) for r in residuals_of(profiled)]
-            if min(costs) < _cost(residuals_of([values])[0]):
+            current = _cost(residuals_of([values])[0])
+            if min(costs) < current:
                 candidate = solve(names, profiled[int(np.argmin(costs))])
-                if _cost(residuals_of([candidate[0]])[0]) < _cost(residuals_of([values])[0]):
+                if _cost(residuals_of([candidate[0]])[0]) < current:
                     values, solution, low, high = candidate
         converged = bool(solution.success) and solution.status > 0
         x = np.array([values[n] for n in names])

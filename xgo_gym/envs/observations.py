@@ -52,14 +52,14 @@ OBSERVATION_GROUPS: dict[str, ObservationGroup] = {
     )
 }
 
-OBSERVATION_SETS: dict[str, tuple[str, ...]] = {
-    "stream": tuple(name for name in OBSERVATION_GROUPS if name != "waypoints"),
-    "documented": ("pitch", "roll", "gyro", "accel", "command", "previous_action"),
-}
-
-
 #: The groups a task's goal may be, in the ``"command"`` slot of a set.
 GOAL_GROUPS = ("command", "waypoints")
+
+OBSERVATION_SETS: dict[str, tuple[str, ...]] = {
+    # Every group, with the command's slot for the goal (the other goal groups take it instead).
+    "stream": tuple(name for name in OBSERVATION_GROUPS if name == "command" or name not in GOAL_GROUPS),
+    "documented": ("pitch", "roll", "gyro", "accel", "command", "previous_action"),
+}
 
 
 def observation_groups(set_name: str, goal: str = "command") -> tuple[ObservationGroup, ...]:

@@ -74,6 +74,7 @@ class RiderWaypointsEnv(RiderEnv):
         self.reckoning: DeadReckoning | None = None
         self.waypoint_index = 0
         """How many waypoints have been reached (the index of the current one)."""
+        self._course_length = 0.0
         self._progress = 0.0
         self._reached = 0
 
@@ -94,7 +95,7 @@ class RiderWaypointsEnv(RiderEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         observation, info = super().reset(seed=seed, options=options)
         info["course"] = self.course.copy()
-        info["course_length"] = course_length(self.course)
+        info["course_length"] = self._course_length
         return observation, info
 
     # ------------------------------------------------------------------ the goal

@@ -9,7 +9,11 @@ import numpy as np
 
 from xgo_gym.evaluation.suite import METRICS, PERIOD
 
-_EMPTY = {"mean": float("nan"), "low": float("nan"), "high": float("nan"), "n": 0}
+
+def summarized_metrics(results: dict) -> list[str]:
+    """The metrics the results summarize (a task's own: :func:`~.suite.metrics_of`), in suite order."""
+    first = next(iter(results["summary"].values()))
+    return [m for m in METRICS if m in next(iter(first.values()))]
 
 
 def markdown_table(results: dict) -> str:
@@ -24,7 +28,7 @@ def markdown_table(results: dict) -> str:
         "|---|---|" + "---|" * len(names),
     ]
     for family in families:
-        for metric in (m for m in METRICS if m in results["summary"][family][names[0]]):
+        for metric in summarized_metrics(results):
             cells = []
             for name in names:
                 s = results["summary"][family][name][metric]
@@ -46,14 +50,14 @@ def plot(results: dict, out: Path) -> list[Path]:
     names = list(results["summary"][families[0]])
     shown = [
         m
-        for m in METRICS
-        if any(results["summary"][f][n].get(m, {"n": 0})["n"] for f in families for n in names)
+        for m in summarized_metrics(results)
+        if any(results["summary"][f][n][m]["n"] for f in families for n in names)
     ]
     fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.4), squeeze=False)
     width = 0.8 / len(names)
     for ax, metric in zip(axes[0], shown):
         for k, name in enumerate(names):
-            s = [results["summary"][f][name].get(metric, _EMPTY) for f in families]
+            s = [results["summary"][f][name][metric] for f in families]
             means = np.array([v["mean"] for v in s])
             err = np.array([[v["mean"] - v["low"], v["high"] - v["mean"]] for v in s]).T
             ax.bar(
