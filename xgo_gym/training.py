@@ -37,11 +37,12 @@ from xgo_gym.runs import (
     read_run_config,
     save_normalization,
 )
+from xgo_gym.vec_env import WorkerVecEnv
 
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm (rl-zoo3's names).
 RUN_KEYS = ("n_timesteps", "policy", "n_envs", "normalize")
 #: Vector env classes by the name ``--vec-env`` takes (rl-zoo3's option of the same name).
-VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
+VEC_ENVS = {"workers": WorkerVecEnv, "dummy": DummyVecEnv, "subproc": SubprocVecEnv}
 
 
 @dataclass
@@ -56,7 +57,7 @@ class TrainSettings:
     run_name: str | None = None
     resume: str | None = None
     hyperparams: str | None = None
-    vec_env: str = "dummy"
+    vec_env: str = "workers"
     eval_freq: int = 50_000
     eval_episodes: int = 5
     checkpoint_freq: int = 100_000
@@ -95,8 +96,10 @@ def load_hyperparams(path: str | Path, env_id: str) -> dict[str, Any]:
     return dict(table[env_id])
 
 
-def make_env(env_id: str, n_envs: int, seed: int, vec_env: str = "dummy", **env_kwargs: Any) -> VecEnv:
-    """Vectorized envs; ``module:id`` lets SubprocVecEnv workers import xgo_gym themselves."""
+def make_env(env_id: str, n_envs: int, seed: int, vec_env: str = "workers", **env_kwargs: Any) -> VecEnv:
+    """Vectorized envs: ``workers`` (:class:`~xgo_gym.vec_env.WorkerVecEnv`, one worker process per
+    spare core), or SB3's ``dummy`` and ``subproc``; ``module:id`` lets worker processes import
+    xgo_gym themselves."""
     if vec_env not in VEC_ENVS:
         raise RunFolderError(f"unknown vec_env {vec_env!r}; known: {', '.join(VEC_ENVS)}")
     return make_vec_env(

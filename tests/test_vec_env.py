@@ -1,0 +1,156 @@
+"""WorkerVecEnv: the same transitions as SB3's DummyVecEnv, spread over worker processes."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from xgo_gym.errors import ActionError, XgoError
+from xgo_gym.vec_env import WorkerError, WorkerVecEnv, default_workers
+
+ENV = "xgo_gym:XGO/RiderBalance-v0"
+#: Short episodes, so that the autoreset happens within a test.
+SHORT = {"max_episode_steps": 40}
+
+
+def _same(a, b) -> bool:
+    """Equal, arrays included (bitwise, dtype too), through dicts, lists and tuples."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return type(a) is type(b) and a.dtype == b.dtype and np.array_equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
+    return a == b
+
+
+def _pair(n_envs: int, workers: int, env_id: str = ENV, **env_kwargs):
+    kwargs = {"n_envs": n_envs, "seed": 7, "env_kwargs": {**SHORT, **env_kwargs}}
+    dummy = make_vec_env(env_id, vec_env_cls=DummyVecEnv, **kwargs)
+    shared = make_vec_env(env_id, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": workers}, **kwargs)
+    return dummy, shared
+
+
+@pytest.mark.parametrize(
+    ("env_id", "n_envs", "workers"),
+    [
+        (ENV, 1, 0),
+        (ENV, 4, 1),
+        ("xgo_gym:XGO/RiderVelocity-v0", 4, 1),
+        ("xgo_gym:XGO/RiderWaypoints-v0", 3, 2),
+    ],
+)
+def test_the_same_transitions_as_dummy_vec_env_bitwise(env_id, n_envs, workers):
+    dummy, shared = _pair(n_envs, workers, env_id)
+    try:
+        assert np.array_equal(dummy.reset(), shared.reset())
+        assert _same(dummy.reset_infos, shared.reset_infos)
+        rng = np.random.default_rng(0)
+        ends = 0
+        for _ in range(90):  # two and a bit episodes of 40 steps
+            actions = rng.uniform(-1, 1, (n_envs, 3)).astype(np.float32)
+            expected, got = dummy.step(actions), shared.step(actions)
+            for a, b in zip(expected[:3], got[:3]):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+            for a, b in zip(expected[3], got[3]):
+                for info in (a, b):  # Monitor's episode record holds its wall time, which differs
+                    info.get("episode", {}).pop("t", None)
+                assert _same(a, b)
+            assert _same(dummy.reset_infos, shared.reset_infos)
+            ends += int(expected[2].sum())
+        assert ends >= 2 * n_envs
+    finally:
+        dummy.close()
+        shared.close()
+
+
+def test_attributes_methods_and_wrappers_are_reached_in_env_order():
+    envs = make_vec_env(ENV, n_envs=5, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 2})
+    try:
+        assert envs.get_attr("render_mode") == ["rgb_array"] * 5
+        envs.set_attr("tag", "two", indices=[2])
+        envs.set_attr("tag", "four", indices=[4])
+        assert envs.get_attr("tag", indices=[4, 2]) == ["four", "two"]
+        assert envs.env_is_wrapped(Monitor) == [True] * 5
+        lengths = envs.env_method("get_episode_lengths", indices=[3, 0])
+        assert lengths == [[], []]
+        with pytest.raises(AttributeError):
+            envs.get_attr("no_such_attribute")
+        assert envs.get_attr("tag", indices=[2]) == ["two"]  # the failure lost nothing
+    finally:
+        envs.close()
+
+
+def test_a_nan_action_in_a_worker_is_raised_as_itself_and_the_envs_go_on():
+    envs = make_vec_env(ENV, n_envs=2, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 1})
+    try:
+        envs.reset()
+        actions = np.zeros((2, 3), dtype=np.float32)
+        actions[1, 0] = np.nan  # env 1 lives in the worker
+        started = time.monotonic()
+        with pytest.raises(ActionError, match="finite"):
+            envs.step(actions)
+        assert time.monotonic() - started < 1.0
+        envs.reset()
+        obs, rewards, dones, infos = envs.step(np.zeros((2, 3), dtype=np.float32))
+        assert obs.shape == (2, envs.observation_space.shape[0]) and np.isfinite(rewards).all()
+    finally:
+        envs.close()
+
+
+def test_a_dead_worker_is_a_clear_error_not_a_hang():
+    envs = make_vec_env(ENV, n_envs=2, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 1})
+    try:
+        envs.reset()
+        worker = envs._processes[0]
+        worker.kill()
+        worker.join(timeout=5.0)
+        started = time.monotonic()
+        with pytest.raises(WorkerError, match="worker 1"):
+            envs.step(np.zeros((2, 3), dtype=np.float32))
+        assert time.monotonic() - started < 1.0
+    finally:
+        envs.close()
+
+
+def test_an_env_that_cannot_be_built_is_reported_from_the_worker():
+    with pytest.raises(XgoError, match="backend"):
+        make_vec_env(
+            ENV,
+            n_envs=2,
+            seed=0,
+            env_kwargs={"backend": "no-such-backend"},
+            vec_env_cls=WorkerVecEnv,
+            vec_env_kwargs={"workers": 1},
+        )
+
+
+@pytest.mark.parametrize("workers", [-1, 2, 1.5, True, "1"])
+def test_workers_must_leave_the_training_process_a_share(workers):
+    with pytest.raises(XgoError, match="workers"):
+        make_vec_env(ENV, n_envs=2, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": workers})
+
+
+def test_default_workers_use_the_spare_cores():
+    cores = os.cpu_count() or 1
+    assert default_workers(1) == 0
+    assert default_workers(8) == min(7, cores - 1)
+
+
+def test_vec_normalize_over_workers_matches_dummy():
+    dummy, shared = (VecNormalize(v) for v in _pair(4, 1))
+    try:
+        assert np.array_equal(dummy.reset(), shared.reset())
+        for _ in range(45):
+            actions = np.full((4, 3), 0.3, dtype=np.float32)
+            assert np.array_equal(dummy.step(actions)[0], shared.step(actions)[0])
+        assert np.array_equal(dummy.obs_rms.mean, shared.obs_rms.mean)
+    finally:
+        dummy.close()
+        shared.close()
