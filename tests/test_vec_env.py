@@ -1,16 +1,19 @@
-"""WorkerVecEnv: the same transitions as SB3's DummyVecEnv, spread over worker processes."""
+"""The shared vector envs: SB3's (WorkerVecEnv, against DummyVecEnv) and Gymnasium's (the ids' vector
+entry point, against SyncVectorEnv), the same transitions bitwise, spread over worker processes."""
 
 from __future__ import annotations
 
 import os
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from xgo_gym.envs.vector import RiderVectorEnv
 from xgo_gym.errors import ActionError, XgoError
 from xgo_gym.vec_env import WorkerError, WorkerVecEnv, default_workers
 
@@ -108,7 +111,7 @@ def test_a_dead_worker_is_a_clear_error_not_a_hang():
     envs = make_vec_env(ENV, n_envs=2, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 1})
     try:
         envs.reset()
-        worker = envs._processes[0]
+        worker = envs.envs.processes[0]
         worker.kill()
         worker.join(timeout=5.0)
         started = time.monotonic()
@@ -154,3 +157,79 @@ def test_vec_normalize_over_workers_matches_dummy():
     finally:
         dummy.close()
         shared.close()
+
+
+# ---------------------------------------------------------------------- Gymnasium's vector API
+
+
+@pytest.mark.parametrize(
+    ("env_id", "num_envs", "workers"),
+    [("XGO/RiderBalance-v0", 1, 0), ("XGO/RiderBalance-v0", 4, 1), ("XGO/RiderWaypoints-v0", 3, 2)],
+)
+def test_the_vector_entry_point_gives_what_sync_vector_env_gives_bitwise(env_id, num_envs, workers):
+    sync = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **SHORT)
+    shared = gym.make_vec(
+        env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", workers=workers, **SHORT
+    )
+    try:
+        assert isinstance(shared.unwrapped, RiderVectorEnv) and shared.unwrapped.envs.workers == workers
+        assert shared.single_observation_space == sync.single_observation_space
+        assert (
+            shared.action_space == sync.action_space
+            and shared.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"]
+        )
+        expected, got = sync.reset(seed=11), shared.reset(seed=11)
+        assert _same(expected, got)
+        rng = np.random.default_rng(1)
+        ends = 0
+        for _ in range(90):
+            actions = rng.uniform(-1, 1, (num_envs, 3)).astype(np.float32)
+            expected, got = sync.step(actions), shared.step(actions)
+            assert _same(expected, got)
+            ends += int(np.sum(expected[2] | expected[3]))
+        assert ends >= 2 * num_envs
+        # A partial reset: only the masked envs start again.
+        mask = np.zeros(num_envs, dtype=bool)
+        mask[-1] = True
+        assert _same(
+            sync.reset(seed=5, options={"reset_mask": mask}),
+            shared.reset(seed=5, options={"reset_mask": mask}),
+        )
+        actions = np.zeros((num_envs, 3), dtype=np.float32)
+        assert _same(sync.step(actions), shared.step(actions))
+    finally:
+        sync.close()
+        shared.close()
+
+
+def test_make_vec_defaults_to_the_vector_entry_point_with_one_worker_per_spare_core():
+    envs = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, render_mode="rgb_array")
+    try:
+        assert isinstance(envs.unwrapped, RiderVectorEnv)
+        assert envs.unwrapped.envs.workers == default_workers(3)
+        envs.reset(seed=0)
+        assert envs.get_attr("render_mode") == ("rgb_array",) * 3
+        assert [spec.id for spec in envs.call("spec")] == ["XGO/RiderVelocity-v0"] * 3
+        frames = envs.render()
+        assert len(frames) == 3 and frames[0].ndim == 3
+    finally:
+        envs.close()
+
+
+def test_a_bad_vector_request_is_a_clear_error():
+    with pytest.raises(XgoError, match="num_envs"):
+        gym.make_vec("XGO/RiderBalance-v0", num_envs=0, vectorization_mode="vector_entry_point")
+    envs = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, vectorization_mode="vector_entry_point", workers=1)
+    try:
+        with pytest.raises(XgoError, match="reset_mask"):
+            envs.reset(options={"reset_mask": np.ones(2, dtype=bool)})  # before the first reset
+        envs.reset(seed=0)
+        with pytest.raises(XgoError, match="one seed per env"):
+            envs.reset(seed=[1, 2, 3])
+        actions = np.zeros((2, 3), dtype=np.float32)
+        actions[1, 2] = np.inf
+        with pytest.raises(ActionError):
+            envs.step(actions)
+        assert envs.step(np.zeros((2, 3), dtype=np.float32))[0].shape == (2, 18)
+    finally:
+        envs.close()

@@ -1,36 +1,80 @@
-"""Benchmark: environment steps per second against the physics bound and Gymnasium's Hopper-v5.
+"""Benchmark: environment steps per second against the physics bound and Gymnasium's Hopper-v5,
+vector envs in one and two processes, PPO's training speed on the rider and on Hopper-v5, memory.
 
 For each registered id, alternating trials of (a) env steps with a fixed action and (b) the same
 model's raw physics for the same simulated time (``substeps x mj_step`` from the env's own state),
-then Hopper-v5 with a fixed action as a familiar reference. All figures come from one run.
+then Hopper-v5 with a fixed action as a familiar reference. Then the balance task's vector env
+(``xgo_gym.vec_env.WorkerVecEnv``) with N envs in this process and shared with one worker process;
+PPO with the balance task's hyperparameters on both the rider and Hopper-v5; the memory an env
+costs. All figures come from one run.
 
-    python train/bench_env.py [--steps 250] [--trials 9] [--report docs/measurements/bench_env.md]
+    python train/bench_env.py [--steps 250] [--trials 9] [--ppo-timesteps 16384] [--report docs/measurements/bench_env.md]
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from xgo_gym.benchmarks import add_report_argument, env_throughput, recorded_output, throughput_table
+from xgo_gym.benchmarks import (
+    add_report_argument,
+    env_throughput,
+    memory_per_env,
+    ppo_frames_per_second,
+    recorded_output,
+    throughput_table,
+    vec_env_table,
+    vec_env_throughput,
+)
+from xgo_gym.training import load_hyperparams
+
+HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
+ENV_ID = "XGO/RiderBalance-v0"
+#: Numbers of envs in the vector env rows.
+SIZES = (1, 4, 16, 64)
 
 
 def main() -> None:
     """Measure and print (and write the figures to ``--report``)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=250, help="steps per trial")
+    parser.add_argument(
+        "--steps", type=int, default=250, help="env steps per trial (per env-step of a vector env)"
+    )
     parser.add_argument("--trials", type=int, default=9)
+    parser.add_argument("--ppo-timesteps", type=int, default=16_384, help="frames of each PPO speed run")
     add_report_argument(parser)
     args = parser.parse_args()
-    if args.steps < 1 or args.trials < 1:
-        parser.error("--steps and --trials must be at least 1")
+    if args.steps < 1 or args.trials < 1 or args.ppo_timesteps < 1:
+        parser.error("--steps, --trials and --ppo-timesteps must be at least 1")
     with recorded_output(args.report, "Environment throughput", markdown=True):
-        body = (
+        rows = env_throughput(args.steps, args.trials)
+        print(
             f"{args.trials} trials of {args.steps} steps, medians; one env step is 20 ms simulated.\n\n"
-            + throughput_table(env_throughput(args.steps, args.trials))
+            + throughput_table(rows)
             + "\n\n'of bound': physics-only cost / env cost (aim >= 0.7); "
             "'vs Hopper-v5': Hopper cost / env cost (aim >= 1).\n"
         )
-        print(body)
+        physics_us = next(row["physics_us"] for row in rows if row["env_id"] == ENV_ID)
+        vec_rows = vec_env_throughput(ENV_ID, SIZES, args.steps * 4, max(3, args.trials // 3), physics_us)
+        print(
+            f"{ENV_ID} as an SB3 vector env (WorkerVecEnv, {args.steps * 4} env-steps per trial, medians), "
+            f"against the same physics bound ({physics_us:.1f} µs):\n\n"
+            + vec_env_table(vec_rows)
+            + "\n\n'two processes': the envs shared between this process and one worker process.\n"
+        )
+        hyperparams = load_hyperparams(HYPERPARAMS, ENV_ID)
+        rider_fps = ppo_frames_per_second(ENV_ID, args.ppo_timesteps, hyperparams)
+        hopper_fps = ppo_frames_per_second("Hopper-v5", args.ppo_timesteps, hyperparams)
+        print(
+            f"PPO with {ENV_ID}'s hyperparameters ({hyperparams['n_envs']} envs, WorkerVecEnv, one torch "
+            f"thread), {args.ppo_timesteps} frames each:\n\n"
+            "| env | frames/s |\n|---|---|\n"
+            f"| {ENV_ID} | {rider_fps:.0f} |\n| Hopper-v5 | {hopper_fps:.0f} |\n\n"
+            f"rider / Hopper-v5: {rider_fps / hopper_fps:.2f} (aim >= 1).\n"
+        )
+        print(
+            f"Memory: {memory_per_env(ENV_ID):.1f} MiB of resident memory per {ENV_ID} env (16 made and reset)."
+        )
 
 
 if __name__ == "__main__":

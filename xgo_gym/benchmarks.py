@@ -98,6 +98,119 @@ def env_throughput(steps: int, trials: int, env_ids=xgo_gym.ENV_IDS) -> list[dic
     return rows
 
 
+def time_vec_env(envs, steps: int) -> float:
+    """Seconds per env-step of an SB3 vector env over ``steps`` steps with fixed actions."""
+    actions = np.zeros((envs.num_envs, *envs.action_space.shape), dtype=envs.action_space.dtype)
+    started = time.perf_counter()
+    for _ in range(steps):
+        envs.step(actions)
+    return (time.perf_counter() - started) / (steps * envs.num_envs)
+
+
+def vec_env_throughput(
+    env_id: str, sizes: tuple[int, ...], steps: int, trials: int, physics_us: float
+) -> list[dict]:
+    """Per number of envs N: µs per env-step of :class:`~xgo_gym.vec_env.WorkerVecEnv` with every
+    env in this process and with one worker process beside it (2 processes), each against the
+    physics bound ``physics_us``; the two alternate, trial by trial, and each figure is a median."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from xgo_gym.vec_env import WorkerVecEnv
+
+    rows = []
+    for n in sizes:
+        layouts = {"one process": 0} | ({"two processes": 1} if n > 1 else {})
+        envs = {
+            name: make_vec_env(
+                f"xgo_gym:{env_id}", n_envs=n, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": w}
+            )
+            for name, w in layouts.items()
+        }
+        costs: dict[str, list[float]] = {name: [] for name in envs}
+        for vec in envs.values():
+            vec.reset()
+            time_vec_env(vec, 10)  # warm up
+        per_trial = max(10, steps // n)  # vector steps: about ``steps`` env-steps per trial
+        for _ in range(trials):
+            for name, vec in envs.items():
+                costs[name].append(time_vec_env(vec, per_trial))
+        for vec in envs.values():
+            vec.close()
+        one = statistics.median(costs["one process"])
+        two = statistics.median(costs["two processes"]) if "two processes" in costs else float("nan")
+        rows.append(
+            {
+                "n_envs": n,
+                "one_process_us": one * 1e6,
+                "one_process_of_bound": physics_us / (one * 1e6),
+                "two_processes_us": two * 1e6,
+                "scaling": one / two,
+            }
+        )
+    return rows
+
+
+def vec_env_table(rows: list[dict]) -> str:
+    """The rows of :func:`vec_env_throughput` as a markdown table."""
+    lines = [
+        "| envs | one process: µs per env-step | of bound | two processes: µs per env-step | two / one process |",
+        "|---|---|---|---|---|",
+    ]
+    for row in rows:
+        two = "" if np.isnan(row["two_processes_us"]) else f"{row['two_processes_us']:.1f}"
+        scaling = "" if np.isnan(row["scaling"]) else f"{row['scaling']:.2f}"
+        lines.append(
+            f"| {row['n_envs']} | {row['one_process_us']:.1f} | {row['one_process_of_bound']:.2f} | {two} | {scaling} |"
+        )
+    return "\n".join(lines)
+
+
+def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_env: str = "workers") -> float:
+    """PPO's training speed on ``env_id`` (any registered id, Hopper-v5 too) with ``hyperparams``
+    (an entry of a hyperparameter file) on a short fresh run: frames per second, one torch thread."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from xgo_gym.training import RUN_KEYS, VEC_ENVS
+
+    torch.set_num_threads(1)
+    kwargs = {k: v for k, v in hyperparams.items() if k not in RUN_KEYS}
+    module = "xgo_gym:" if env_id in xgo_gym.ENV_IDS else ""
+    envs = make_vec_env(
+        f"{module}{env_id}", n_envs=int(hyperparams["n_envs"]), seed=0, vec_env_cls=VEC_ENVS[vec_env]
+    )
+    envs = VecNormalize(envs) if hyperparams.get("normalize", True) else envs
+    model = PPO(hyperparams["policy"], envs, seed=0, device="cpu", verbose=0, **kwargs)
+    started = time.perf_counter()
+    model.learn(timesteps)
+    fps = model.num_timesteps / (time.perf_counter() - started)
+    envs.close()
+    return fps
+
+
+def memory_per_env(env_id: str, n_envs: int = 16) -> float:
+    """Resident memory one more env costs, MiB: the growth of this process's RSS while ``n_envs``
+    envs are made and reset, divided by ``n_envs`` (the first env, which loads the libraries, is
+    made before the measurement)."""
+
+    def rss_mib() -> float:
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    first = gym.make(env_id)
+    first.reset(seed=0)
+    before = rss_mib()
+    envs = [gym.make(env_id) for _ in range(n_envs)]
+    for i, env in enumerate(envs):
+        env.reset(seed=i)
+    growth = rss_mib() - before
+    for env in [first, *envs]:
+        env.close()
+    return growth / n_envs
+
+
 def throughput_table(rows: list[dict]) -> str:
     """The rows of :func:`env_throughput` as a markdown table."""
     lines = [

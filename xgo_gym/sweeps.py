@@ -439,6 +439,8 @@ def _seed_settings(spec: SweepSpec, seed: int, run_dir: Path, task_path: Path):
         eval_episodes=spec.eval_episodes,
         checkpoint_freq=spec.eval_freq,
         torch_threads=1,
+        # One core per trial: Ray runs the trials side by side, so no worker processes within one.
+        vec_env="dummy",
         progress_bar=False,
         task=str(task_path),
     )

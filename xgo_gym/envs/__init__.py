@@ -1,11 +1,13 @@
 """Gymnasium environments of the XGO Rider, registered from the task files in ``envs/``.
 
 ``import xgo_gym`` registers, for each task file, its id (``XGO/RiderBalance-v0``, ...) on the
-simulator by default, and a hardware twin (``XGO/RiderBalanceSerial-v0``, ...) registered as
+simulator by default (with a vector entry point: :mod:`xgo_gym.envs.vector`), and a hardware twin (``XGO/RiderBalanceSerial-v0``, ...) registered as
 nondeterministic with Gymnasium's passive checker off, which needs ``port=...``.
 """
 
 from __future__ import annotations
+
+import functools
 
 import gymnasium as gym
 
@@ -22,6 +24,12 @@ def serial_id(task_id: str) -> str:
     return f"{name}Serial-{version}"
 
 
+def _make_vector_env(env_id: str, **kwargs):
+    from xgo_gym.envs.vector import make_vector_env  # multiprocessing and all: only when asked for
+
+    return make_vector_env(env_id, **kwargs)
+
+
 def register_envs() -> list[str]:
     """Register every task of the catalogue (idempotent); returns the simulation ids."""
     ids = []
@@ -34,6 +42,8 @@ def register_envs() -> list[str]:
                 entry_point=entry_point,
                 kwargs={"task": spec.name},
                 max_episode_steps=spec.max_episode_steps,
+                # gym.make_vec: the envs shared between this process and a worker per spare core
+                vector_entry_point=functools.partial(_make_vector_env, spec.id),
             )
             gym.register(
                 id=serial_id(spec.id),

@@ -1,0 +1,523 @@
+"""A Gymnasium vector env of the rider's ids: N envs shared between the calling process and
+worker processes; the ids' vector entry point.
+
+Gymnasium's sync vector env steps every env in the calling process (one core), its async one gives
+each env a process of its own, which on a 2-core machine costs more in messages (one round trip per
+env per step) than the second core gives (SB3's two vector envs are the same two designs). Here the
+N envs are split into shares (:class:`SharedEnvs`): the calling process steps the first share
+itself while each worker process (one per spare core, by default) steps another, and one message
+per worker carries a step's actions out and its results back. The worker's wake-up, ~0.2 ms on
+this project's virtual machines, is hidden behind the calling process's own share.
+
+``gym.make_vec("XGO/RiderBalance-v0", num_envs=8)`` (the vector entry point is the default mode
+for these ids; ``workers=`` sets the worker processes) gives what Gymnasium's ``SyncVectorEnv``
+gives, bitwise: next-step autoreset, infos batched with their ``_name`` masks, ``reset_mask``.
+:class:`~xgo_gym.vec_env.WorkerVecEnv` is the same for Stable-Baselines3.
+
+Unlike the vector envs they stand in for, the shares' infos are not deep-copied (each env builds
+fresh info dicts every step), and an exception in a worker (a NaN action, say) is raised again in
+the calling process as itself, instead of a broken pipe.
+
+This is not yet the batched simulator of DESIGN.md's "Scale" (the firmware vectorized over N): each
+env is still a whole scalar env, and the shares run side by side on the cores.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import pickle
+import signal
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import CloudpickleWrapper, batch_space
+
+from xgo_gym.errors import XgoError
+
+__all__ = [
+    "CallMethod",
+    "EnvGroup",
+    "GetAttribute",
+    "RiderVectorEnv",
+    "SharedEnvs",
+    "WorkerError",
+    "default_workers",
+    "make_vector_env",
+]
+
+#: How long a process polls for the next message before it blocks on it, s (see
+#: :func:`_spin_until_readable`): longer than a policy's forward pass between two steps.
+SPIN_SECONDS = 0.002
+
+
+class WorkerError(XgoError):
+    """A worker process failed in a way that cannot be raised again as itself (it died, or raised
+    something that does not pickle)."""
+
+
+def default_workers(n_envs: int) -> int:
+    """Worker processes for ``n_envs`` envs: one per core besides the calling process's own, and
+    fewer than the envs (the calling process keeps a share)."""
+    return max(0, min(n_envs - 1, (os.cpu_count() or 1) - 1))
+
+
+class EnvGroup:
+    """Some envs stepped in turn: what one worker (or the calling process) runs for its share.
+
+    Args:
+        env_fns: one function per env, each returning a new env.
+    """
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]]) -> None:
+        self.envs = [fn() for fn in env_fns]
+        if len({id(env.unwrapped) for env in self.envs}) != len(self.envs):
+            raise XgoError("each env function must return a new env (got the same one twice)")
+
+    def step_and_reset(self, actions: np.ndarray):
+        """SB3's step: each env steps with its action; a finished episode is reset at once."""
+        observations, rewards, dones, infos, reset_infos = [], [], [], [], []
+        for env, action in zip(self.envs, actions):
+            observation, reward, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            info["TimeLimit.truncated"] = truncated and not terminated
+            reset_info = None
+            if done:
+                info["terminal_observation"] = observation
+                observation, reset_info = env.reset()
+            observations.append(observation)
+            rewards.append(reward)
+            dones.append(done)
+            infos.append(info)
+            reset_infos.append(reset_info)
+        # float32 rewards and bool dones: what DummyVecEnv's buffers hold.
+        rewards = np.array(rewards, dtype=np.float32)
+        return np.stack(observations), rewards, np.array(dones, dtype=bool), infos, reset_infos
+
+    def step_or_reset(self, actions: np.ndarray, finished: Sequence[bool]):
+        """Gymnasium's next-step autoreset: an env whose episode ``finished`` at the last step is
+        reset (reward 0, neither terminated nor truncated), the others step."""
+        observations, rewards, terminations, truncations, infos = [], [], [], [], []
+        for env, action, reset in zip(self.envs, actions, finished):
+            if reset:
+                observation, info = env.reset()
+                reward, terminated, truncated = 0.0, False, False
+            else:
+                observation, reward, terminated, truncated, info = env.step(action)
+            observations.append(observation)
+            rewards.append(reward)
+            terminations.append(terminated)
+            truncations.append(truncated)
+            infos.append(info)
+        return (
+            np.stack(observations),
+            np.array(rewards, dtype=np.float64),
+            np.array(terminations, dtype=bool),
+            np.array(truncations, dtype=bool),
+            infos,
+        )
+
+    def reset(
+        self, seeds: Sequence[int | None], options: Sequence[dict | None], local: Sequence[int] | None = None
+    ):
+        """Reset the envs at the ``local`` indices (default: all) with their seeds and options:
+        their observations and reset infos, as lists."""
+        envs = self.envs if local is None else [self.envs[i] for i in local]
+        observations, reset_infos = [], []
+        for env, seed, option in zip(envs, seeds, options):
+            observation, info = env.reset(seed=seed, options=option)
+            observations.append(observation)
+            reset_infos.append(info)
+        return observations, reset_infos
+
+    def call(self, local: Sequence[int], function: Callable[[gym.Env], Any]) -> list[Any]:
+        """``function(env)`` for the envs at the ``local`` indices."""
+        return [function(self.envs[i]) for i in local]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+#: The EnvGroup methods a worker runs on request.
+_COMMANDS = frozenset({"step_and_reset", "step_or_reset", "reset", "call"})
+
+
+def _spin_until_readable(connection, seconds: float) -> None:
+    """Poll ``connection`` for up to ``seconds`` before the caller blocks on it: a process woken
+    from a blocking read starts ~0.2 ms late on a virtual machine, longer than a step's message.
+    Within a rollout the next message comes sooner than that; between rollouts (while the policy
+    trains) the wait is long and the caller blocks, leaving the core to the training."""
+    deadline = time.perf_counter() + seconds
+    while not connection.poll():
+        if time.perf_counter() > deadline:
+            return
+
+
+def _serve(remote, parent_remote, env_fns: CloudpickleWrapper) -> None:
+    """A worker's loop: build its envs, then run the commands it is sent until told to close."""
+    # Ctrl-C reaches the whole process group: the calling process decides what an interrupt means
+    # (train.py saves, a sweep stops its trial) and closes its workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent_remote.close()
+    group = None
+    try:
+        group = EnvGroup(env_fns.fn)
+        remote.send(("ok", None))
+        while True:
+            _spin_until_readable(remote, SPIN_SECONDS)
+            command, args = remote.recv()
+            if command == "close":
+                break
+            try:
+                if command not in _COMMANDS:
+                    raise WorkerError(f"unknown worker command {command!r}")
+                answer = getattr(group, command)(*args)
+            except Exception as exc:  # raised again in the calling process
+                remote.send(("error", _portable(exc)))
+            else:
+                remote.send(("ok", answer))
+    except (EOFError, BrokenPipeError):
+        pass  # the calling process is gone: nothing to answer
+    except Exception as exc:  # building the envs failed
+        remote.send(("error", _portable(exc)))
+    finally:
+        if group is not None:
+            group.close()
+        remote.close()
+
+
+def _portable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling, else a :class:`WorkerError` carrying its traceback."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        text = "".join(traceback.format_exception(exc))
+        return WorkerError(f"a worker raised {type(exc).__name__}: {exc}\n{text}")
+
+
+class SharedEnvs:
+    """N envs split into ``workers + 1`` contiguous shares: the first stepped in this process, each
+    other one in a worker process of its own.
+
+    Args:
+        env_fns: one function per env, each returning a new env (sent to the workers with
+            cloudpickle).
+        workers: worker processes besides this one (default: :func:`default_workers`); 0 runs
+            every env here.
+        start_method: multiprocessing start method (default: ``forkserver`` where there is one,
+            as SB3's ``SubprocVecEnv``: safe with torch's threads in the calling process).
+    """
+
+    def __init__(
+        self,
+        env_fns: Sequence[Callable[[], gym.Env]],
+        workers: int | None = None,
+        start_method: str | None = None,
+    ) -> None:
+        n_envs = len(env_fns)
+        if n_envs < 1:
+            raise XgoError("a vector env needs at least one env function")
+        workers = default_workers(n_envs) if workers is None else workers
+        if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers < n_envs:
+            raise XgoError(
+                f"workers must be an integer in 0..{n_envs - 1} (each worker and this process need "
+                f"an env at least), got {workers!r}"
+            )
+        self.n_envs = n_envs
+        self.workers = workers
+        self.shares = [share.tolist() for share in np.array_split(np.arange(n_envs), workers + 1)]
+        """The env indices of each share; share 0 is this process's."""
+        self._where = [(s, i) for s, share in enumerate(self.shares) for i in range(len(share))]
+        self._remotes: list = []
+        self._processes: list = []
+        self._pending = False
+        self.closed = False
+        if workers:
+            self._start([[env_fns[i] for i in share] for share in self.shares[1:]], start_method)
+        try:
+            self.local = EnvGroup([env_fns[i] for i in self.shares[0]])
+        except BaseException:
+            self._stop_workers()
+            raise
+
+    @property
+    def processes(self) -> list:
+        """The worker processes (``multiprocessing.Process``), share 1 onwards."""
+        return list(self._processes)
+
+    def _start(self, shares: list[list[Callable[[], gym.Env]]], start_method: str | None) -> None:
+        if start_method is None:
+            start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        context = mp.get_context(start_method)
+        for fns in shares:
+            remote, work_remote = context.Pipe()
+            # daemon: a worker dies with the calling process, never outlives it
+            process = context.Process(
+                target=_serve, args=(work_remote, remote, CloudpickleWrapper(fns)), daemon=True
+            )
+            process.start()
+            work_remote.close()
+            self._remotes.append(remote)
+            self._processes.append(process)
+        try:
+            self._gather(range(len(self._remotes)))  # each worker has built its envs (or says why not)
+        except BaseException:
+            self._stop_workers()
+            raise
+
+    # ------------------------------------------------------------------ messages
+
+    def _send(self, worker: int, command: str, args: tuple) -> None:
+        try:
+            self._remotes[worker].send((command, args))
+        except (BrokenPipeError, OSError) as exc:
+            raise WorkerError(f"worker {worker + 1} is gone ({exc}); its envs cannot be reached") from None
+
+    def _receive(self, worker: int) -> Any:
+        remote = self._remotes[worker]
+        try:
+            _spin_until_readable(remote, SPIN_SECONDS)
+            status, answer = remote.recv()
+        except (EOFError, OSError):
+            self._processes[worker].join(timeout=1.0)
+            code = self._processes[worker].exitcode
+            raise WorkerError(f"worker {worker + 1} died (exit code {code}); its envs are lost") from None
+        if status == "error":
+            raise answer
+        return answer
+
+    def _gather(self, workers) -> list[Any]:
+        """Each of ``workers``' answers; the first failure is raised once all have answered."""
+        answers, failure = [], None
+        for worker in workers:
+            try:
+                answers.append(self._receive(worker))
+            except Exception as exc:
+                failure = failure or exc
+                answers.append(None)
+        if failure is not None:
+            raise failure
+        return answers
+
+    def _stop_workers(self) -> None:
+        for worker in range(len(self._remotes)):
+            try:
+                self._send(worker, "close", ())
+            except WorkerError:
+                pass
+        for process in self._processes:
+            process.join(timeout=5.0)
+            if process.is_alive():
+                process.terminate()
+        for remote in self._remotes:
+            remote.close()
+
+    # ------------------------------------------------------------------ running the shares
+
+    def start(self, command: str, args_per_share: Sequence[tuple]) -> None:
+        """Send ``command`` to every worker with its share's arguments (share 0's are kept for
+        :meth:`finish`, which runs it here while the workers work)."""
+        for worker, args in enumerate(args_per_share[1:]):
+            self._send(worker, command, args)
+        self._pending = (command, args_per_share[0])
+
+    def finish(self) -> list[Any]:
+        """Run the started command on share 0, then collect the workers' answers: one result per
+        share, in order. If any share fails, every worker's answer is still taken off the line
+        and the first failure is raised."""
+        command, args = self._pending
+        self._pending = False
+        try:
+            own = getattr(self.local, command)(*args)
+        except BaseException:
+            try:
+                self._gather(range(len(self._remotes)))
+            finally:
+                raise
+        return [own, *self._gather(range(len(self._remotes)))]
+
+    def run(self, command: str, args_per_share: Sequence[tuple]) -> list[Any]:
+        """:meth:`start` and :meth:`finish`."""
+        self.start(command, args_per_share)
+        return self.finish()
+
+    def split(self, values: Sequence[Any]) -> list[Any]:
+        """``values`` (one per env) cut into the shares' parts."""
+        return [values[share[0] : share[-1] + 1] for share in self.shares]
+
+    def call(self, indices: Sequence[int], function: Callable[[gym.Env], Any]) -> list[Any]:
+        """``function(env)`` (picklable) for each env at ``indices``, in that order."""
+        locals_by_share: dict[int, list[int]] = {}
+        for i in indices:
+            share, local = self._where[i]
+            locals_by_share.setdefault(share, []).append(local)
+        args = [(locals_by_share.get(share, []), function) for share in range(len(self.shares))]
+        answers = self.run("call", args)
+        taken = [0] * len(self.shares)
+        ordered = []
+        for i in indices:
+            share = self._where[i][0]
+            ordered.append(answers[share][taken[share]])
+            taken[share] += 1
+        return ordered
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        if self._pending:
+            try:
+                self._gather(range(len(self._remotes)))
+            except Exception:
+                pass  # closing anyway
+        self.local.close()
+        self._stop_workers()
+
+
+class RiderVectorEnv(gym.vector.VectorEnv):
+    """A Gymnasium vector env over :class:`SharedEnvs`, with next-step autoreset (see the
+    module's docstring); the registered ids' vector entry point.
+
+    Args:
+        env_fns: one function per env, each returning a new env.
+        workers: worker processes besides this one (default: one per spare core).
+        start_method: multiprocessing start method (default: ``forkserver`` where there is one).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        env_fns: Sequence[Callable[[], gym.Env]],
+        workers: int | None = None,
+        start_method: str | None = None,
+    ) -> None:
+        self.envs = SharedEnvs(env_fns, workers, start_method)
+        first = self.envs.local.envs[0]
+        self.num_envs = len(env_fns)
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(first.observation_space, self.num_envs)
+        self.action_space = batch_space(first.action_space, self.num_envs)
+        self.metadata = {**first.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
+        self.render_mode = first.render_mode
+        self._finished = np.zeros(self.num_envs, dtype=bool)
+        self._observations: np.ndarray | None = None
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
+        if seed is None or isinstance(seed, int):
+            seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise XgoError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
+        mask = None
+        if options is not None and "reset_mask" in options:
+            options = dict(options)
+            mask = np.asarray(options.pop("reset_mask"))
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_ or not mask.any():
+                raise XgoError(f"options['reset_mask'] must be {self.num_envs} booleans, at least one true")
+            if self._observations is None:
+                raise XgoError("the first reset resets every env: reset_mask comes later")
+        else:
+            mask = np.ones(self.num_envs, dtype=bool)
+        envs = self.envs
+        args = []
+        for share in envs.shares:
+            local = [j for j, i in enumerate(share) if mask[i]]
+            args.append(([seeds[share[j]] for j in local], [options] * len(local), local))
+        results = envs.run("reset", args)
+        indices = np.flatnonzero(mask)
+        observations = [observation for share, _ in results for observation in share]
+        if self._observations is None:
+            self._observations = np.stack(observations)
+        else:
+            self._observations[indices] = np.stack(observations)
+        infos: dict[str, Any] = {}
+        for i, info in zip(indices.tolist(), (info for _, share in results for info in share)):
+            infos = self._add_info(infos, info, i)
+        self._finished[indices] = False
+        return self._observations.copy(), infos
+
+    def step(self, actions):
+        actions = np.asarray(actions)
+        envs = self.envs
+        finished = envs.split(self._finished.tolist())
+        results = envs.run(
+            "step_or_reset", [(part, done) for part, done in zip(envs.split(actions), finished)]
+        )
+        observations, rewards, terminations, truncations, share_infos = zip(*results)
+        infos: dict[str, Any] = {}
+        for i, info in enumerate(info for share in share_infos for info in share):
+            infos = self._add_info(infos, info, i)
+        terminations, truncations = np.concatenate(terminations), np.concatenate(truncations)
+        self._finished = terminations | truncations
+        self._observations = np.concatenate(observations)
+        return self._observations.copy(), np.concatenate(rewards), terminations, truncations, infos
+
+    def render(self):
+        return tuple(self.envs.call(range(self.num_envs), CallMethod("render", (), {})))
+
+    def call(self, name: str, *args, **kwargs) -> tuple[Any, ...]:
+        """``env.<name>(*args, **kwargs)`` (or the attribute's value) in every env, as SyncVectorEnv's."""
+        return tuple(
+            self.envs.call(range(self.num_envs), CallMethod(name, args, kwargs, value_if_attribute=True))
+        )
+
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        return tuple(self.envs.call(range(self.num_envs), GetAttribute(name)))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.envs.close()
+
+
+# Picklable callables for SharedEnvs.call (a lambda would not pickle on its way to a worker).
+
+
+class GetAttribute:
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __call__(self, env: gym.Env) -> Any:
+        return env.get_wrapper_attr(self.name)
+
+
+class CallMethod:
+    def __init__(self, name: str, args: tuple, kwargs: dict, value_if_attribute: bool = False) -> None:
+        self.name, self.args, self.kwargs = name, args, kwargs
+        self.value_if_attribute = value_if_attribute
+
+    def __call__(self, env: gym.Env) -> Any:
+        function = env.get_wrapper_attr(self.name)
+        if self.value_if_attribute and not callable(function):
+            return function  # Gymnasium's call(): an attribute's value
+        return function(*self.args, **self.kwargs)
+
+
+class _MakeEnv:
+    """``gym.make(env_id, **kwargs)`` in whichever process calls it (xgo_gym registers the ids)."""
+
+    def __init__(self, env_id: str, kwargs: dict[str, Any]) -> None:
+        self.env_id, self.kwargs = env_id, kwargs
+
+    def __call__(self) -> gym.Env:
+        import xgo_gym  # noqa: F401 - registers the ids in a fresh worker
+
+        return gym.make(self.env_id, **self.kwargs)
+
+
+def make_vector_env(
+    env_id: str, num_envs: int = 1, workers: int | None = None, **kwargs: Any
+) -> RiderVectorEnv:
+    """The vector entry point of ``env_id``: ``num_envs`` envs made with ``kwargs`` (as
+    ``gym.make(env_id, **kwargs)`` would), shared with ``workers`` worker processes."""
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise XgoError(f"num_envs must be a positive integer, got {num_envs!r}")
+    return RiderVectorEnv([_MakeEnv(env_id, dict(kwargs)) for _ in range(num_envs)], workers)
