@@ -203,16 +203,16 @@ class SimBackend:
     def truth(self) -> dict[str, float]:
         """Simulator-only state, for ``info``: never part of an observation."""
         physics = self.board.physics
-        x, y, z = physics.position()
+        x, y, z, heading, forward_velocity, yaw_rate = physics.chassis_state()
         x0, y0, heading0 = self._start
         return {
             "x_position": x,
             "y_position": y,
             "z_position": z,
-            "forward_velocity": physics.forward_velocity(),
+            "forward_velocity": forward_velocity,
             "forward_displacement": (x - x0) * math.cos(heading0) + (y - y0) * math.sin(heading0),
-            "heading": physics.heading(),
-            "yaw_rate": physics.yaw_rate(),
+            "heading": heading,
+            "yaw_rate": yaw_rate,
             "sim_time": float(physics.data.time),
         }
 

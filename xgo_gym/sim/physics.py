@@ -149,6 +149,14 @@ class RiderPhysics:
         w, x, y, z = self.data.qpos[3:7]
         return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
+    def chassis_state(self) -> tuple[float, float, float, float, float, float]:
+        """:meth:`position` (x, y, z), :meth:`heading`, :meth:`forward_velocity` and
+        :meth:`yaw_rate` from one read of the state: what an env's ``info`` reports every step."""
+        x, y, z, w, qx, qy, qz = self.data.qpos[0:7].tolist()
+        vx, vy, _, _, _, yaw_rate = self.data.qvel[0:6].tolist()
+        heading = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return x, y, z, heading, vx * math.cos(heading) + vy * math.sin(heading), yaw_rate
+
     def forward_velocity(self) -> float:
         """The chassis' velocity along its heading, m/s."""
         heading = self.heading()
