@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -498,13 +499,24 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
 
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     out = tmp_path / "m" / "bench_env.md"
-    script("bench_env.py", "--steps", "20", "--trials", "1", "--report", str(out), cwd=tmp_path)
+    args = ("--steps", "20", "--trials", "1", "--ppo-timesteps", "256")
+    script("bench_env.py", *args, "--report", str(out), cwd=tmp_path)
     text = out.read_text()
     assert text.startswith("# Environment throughput\n")
     assert (
-        "by `python " in text and "bench_env.py --steps 20 --trials 1 --report" in text and "(commit " in text
+        "by `python " in text
+        and "bench_env.py " + " ".join(args) + " --report" in text
+        and "(commit " in text
     )
     assert "| XGO/RiderBalance-v0 |" in text and "| Hopper-v5 |" in text
+    # The vector env in one and two processes at each size, PPO on both envs, memory.
+    rows = [line.split("|")[1:-1] for line in text.splitlines() if re.match(r"\| (1|4|16|64) \|", line)]
+    assert [int(row[0]) for row in rows] == [1, 4, 16, 64]
+    assert all(float(row[1]) > 0 and 0 < float(row[2]) < 2 for row in rows)
+    assert rows[0][3].strip() == "" and all(float(row[4]) > 0 for row in rows[1:])
+    assert re.search(r"rider / Hopper-v5: \d+\.\d\d", text)
+    assert re.search(r"no messages between them, give \d+\.\d\dx one such process", text)
+    assert re.search(r"Memory: \d+\.\d MiB", text)
 
 
 def test_hyperparameter_files_hold_only_keys_the_algorithms_or_rl_zoo3_know():

@@ -4,6 +4,8 @@ entry point, against SyncVectorEnv), the same transitions bitwise, spread over w
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import time
 
 import gymnasium as gym
@@ -12,6 +14,7 @@ import pytest
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from test_serve import wait_until
 
 from xgo_gym.envs.vector import RiderVectorEnv
 from xgo_gym.errors import ActionError, XgoError
@@ -122,6 +125,39 @@ def test_a_dead_worker_is_a_clear_error_not_a_hang():
         envs.close()
 
 
+def test_a_worker_outlives_neither_a_killed_training_process():
+    """SIGKILL leaves no atexit to stop the workers: each must notice its line close and exit."""
+    program = (
+        "import sys\n"
+        "from stable_baselines3.common.env_util import make_vec_env\n"
+        "from xgo_gym.vec_env import WorkerVecEnv\n"
+        "if __name__ == '__main__':\n"
+        f"    envs = make_vec_env({ENV!r}, n_envs=3, vec_env_cls=WorkerVecEnv, vec_env_kwargs={{'workers': 2}})\n"
+        "    print(*[p.pid for p in envs.envs.processes], flush=True)\n"
+        "    sys.stdin.read()\n"
+    )
+    parent = subprocess.Popen(
+        [sys.executable, "-c", program], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        workers = [int(pid) for pid in parent.stdout.readline().split()]
+        assert len(workers) == 2 and all(_alive(pid) for pid in workers)
+        parent.kill()
+        parent.wait(timeout=10)
+        wait_until(lambda: not any(_alive(pid) for pid in workers), 10.0, "the orphaned workers' exit")
+    finally:
+        parent.kill()
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split(") ")[-1][0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_an_env_that_cannot_be_built_is_reported_from_the_worker():
     with pytest.raises(XgoError, match="backend"):
         make_vec_env(
@@ -164,7 +200,12 @@ def test_vec_normalize_over_workers_matches_dummy():
 
 @pytest.mark.parametrize(
     ("env_id", "num_envs", "workers"),
-    [("XGO/RiderBalance-v0", 1, 0), ("XGO/RiderBalance-v0", 4, 1), ("XGO/RiderWaypoints-v0", 3, 2)],
+    [
+        ("XGO/RiderBalance-v0", 1, 0),
+        ("XGO/RiderBalance-v0", 4, 1),
+        ("XGO/RiderVelocity-v0", 4, 1),
+        ("XGO/RiderWaypoints-v0", 3, 2),
+    ],
 )
 def test_the_vector_entry_point_gives_what_sync_vector_env_gives_bitwise(env_id, num_envs, workers):
     sync = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **SHORT)
@@ -200,6 +241,15 @@ def test_the_vector_entry_point_gives_what_sync_vector_env_gives_bitwise(env_id,
     finally:
         sync.close()
         shared.close()
+
+
+def test_every_simulation_id_has_the_vector_entry_point_and_no_hardware_id_has():
+    import xgo_gym
+    from xgo_gym.envs import serial_id
+
+    for env_id in xgo_gym.ENV_IDS:
+        assert gym.spec(env_id).vector_entry_point is not None
+        assert gym.spec(serial_id(env_id)).vector_entry_point is None  # one robot per port
 
 
 def test_make_vec_defaults_to_the_vector_entry_point_with_one_worker_per_spare_core():

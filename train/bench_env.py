@@ -19,6 +19,7 @@ from pathlib import Path
 from xgo_gym.benchmarks import (
     add_report_argument,
     env_throughput,
+    independent_scaling,
     memory_per_env,
     ppo_frames_per_second,
     recorded_output,
@@ -61,6 +62,11 @@ def main() -> None:
             f"against the same physics bound ({physics_us:.1f} µs):\n\n"
             + vec_env_table(vec_rows)
             + "\n\n'two processes': the envs shared between this process and one worker process.\n"
+        )
+        ceiling = independent_scaling(ENV_ID, 8, args.steps)
+        print(
+            f"This machine's ceiling for two processes: two independent processes of 8 envs each, stepping at "
+            f"the same time with no messages between them, give {ceiling:.2f}x one such process.\n"
         )
         hyperparams = load_hyperparams(HYPERPARAMS, ENV_ID)
         rider_fps = ppo_frames_per_second(ENV_ID, args.ppo_timesteps, hyperparams)

@@ -14,33 +14,14 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from xgo_gym.benchmarks import env_throughput, measurement_header, throughput_table
-from xgo_gym.training import RUN_KEYS, load_hyperparams, make_env
+from xgo_gym.benchmarks import env_throughput, measurement_header, ppo_frames_per_second, throughput_table
+from xgo_gym.training import load_hyperparams
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
-
-
-def ppo_frames_per_second(env_id: str, timesteps: int) -> float:
-    """PPO training speed with the project's hyperparameters, on a short fresh run."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    torch.set_num_threads(1)
-    hyperparams = load_hyperparams(HYPERPARAMS_DIR / "ppo.yml", env_id)
-    kwargs = {k: v for k, v in hyperparams.items() if k not in RUN_KEYS}
-    env = VecNormalize(make_env(env_id, int(hyperparams["n_envs"]), 0))
-    model = PPO(hyperparams["policy"], env, seed=0, device="cpu", verbose=0, **kwargs)
-    started = time.perf_counter()
-    model.learn(timesteps)
-    fps = model.num_timesteps / (time.perf_counter() - started)
-    env.close()
-    return fps
 
 
 def learning_curve(run: Path, out: Path) -> Path | None:
@@ -95,7 +76,10 @@ def main(argv: list[str] | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
 
     throughput = env_throughput(args.steps, args.trials)
-    fps = ppo_frames_per_second("XGO/RiderBalance-v0", args.ppo_timesteps)
+    env_id = "XGO/RiderBalance-v0"
+    fps = ppo_frames_per_second(
+        env_id, args.ppo_timesteps, load_hyperparams(HYPERPARAMS_DIR / "ppo.yml", env_id)
+    )
     lines = [
         measurement_header("xgo_gym benchmark", argv=None if argv is None else ["train/benchmark.py", *argv]),
         "## Environment throughput (one step = 20 ms simulated)",

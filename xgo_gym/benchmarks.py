@@ -150,6 +150,47 @@ def vec_env_throughput(
     return rows
 
 
+def _step_envs_alone(env_id: str, n_envs: int, steps: int, start, results) -> None:
+    """One process of :func:`independent_scaling`: ``n_envs`` envs stepped in turn, timed from a
+    common start; puts its seconds per env-step."""
+    from xgo_gym.envs.vector import EnvGroup, EnvMaker
+
+    group = EnvGroup([EnvMaker(env_id, {}) for _ in range(n_envs)])
+    group.reset(list(range(n_envs)), [None] * n_envs)
+    actions = np.zeros((n_envs, 3), dtype=np.float32)
+    group.step_and_reset(actions)
+    start.wait()
+    started = time.perf_counter()
+    for _ in range(steps):
+        group.step_and_reset(actions)
+    results.put((time.perf_counter() - started) / (steps * n_envs))
+    group.close()
+
+
+def independent_scaling(env_id: str, n_envs: int, steps: int, processes: int = 2) -> float:
+    """This machine's own ceiling for a vector env on ``processes`` cores: the throughput of
+    ``processes`` independent processes, each stepping ``n_envs`` envs at the same time, over one
+    such process's (no messages between them at all)."""
+    import multiprocessing as mp
+
+    context = mp.get_context("spawn")
+
+    def run(count: int) -> float:
+        start, results = context.Barrier(count), context.Queue()
+        workers = [
+            context.Process(target=_step_envs_alone, args=(env_id, n_envs, steps, start, results))
+            for _ in range(count)
+        ]
+        for worker in workers:
+            worker.start()
+        costs = [results.get(timeout=600) for _ in workers]
+        for worker in workers:
+            worker.join()
+        return sum(1.0 / cost for cost in costs)
+
+    return run(processes) / run(1)
+
+
 def vec_env_table(rows: list[dict]) -> str:
     """The rows of :func:`vec_env_throughput` as a markdown table."""
     lines = [

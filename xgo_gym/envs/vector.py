@@ -43,6 +43,7 @@ from xgo_gym.errors import XgoError
 __all__ = [
     "CallMethod",
     "EnvGroup",
+    "EnvMaker",
     "GetAttribute",
     "RiderVectorEnv",
     "SharedEnvs",
@@ -501,7 +502,7 @@ class CallMethod:
         return function(*self.args, **self.kwargs)
 
 
-class _MakeEnv:
+class EnvMaker:
     """``gym.make(env_id, **kwargs)`` in whichever process calls it (xgo_gym registers the ids)."""
 
     def __init__(self, env_id: str, kwargs: dict[str, Any]) -> None:
@@ -520,4 +521,4 @@ def make_vector_env(
     ``gym.make(env_id, **kwargs)`` would), shared with ``workers`` worker processes."""
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise XgoError(f"num_envs must be a positive integer, got {num_envs!r}")
-    return RiderVectorEnv([_MakeEnv(env_id, dict(kwargs)) for _ in range(num_envs)], workers)
+    return RiderVectorEnv([EnvMaker(env_id, dict(kwargs)) for _ in range(num_envs)], workers)
