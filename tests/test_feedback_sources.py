@@ -80,6 +80,19 @@ def test_polled_feedback_arrives_every_20_ms_in_two_spanning_reads():
     assert decoded.pitch == feedback.pitch and decoded.gyro_z == feedback.gyro_z
 
 
+def test_a_poll_that_times_out_keeps_the_bytes_of_the_packet_still_current():
+    """A missed poll leaves latest_feedback as it was, and latest_feedback_bytes with it (they were
+    once the failed poll's partial replies, which decode to NaN)."""
+    board, rider = rider_for(NO_STREAM)
+    rider.start_feedback("polled")
+    kept = rider.next_feedback()
+    rider.link = DeadLink()  # the line goes quiet
+    assert rider.next_feedback() is None
+    assert rider.latest_feedback is kept
+    decoded = rider.profile.decode_feedback(rider.latest_feedback_bytes)
+    assert decoded.pitch == kept.pitch and decoded.gyro_z == kept.gyro_z
+
+
 def test_a_board_that_answers_only_single_registers_is_polled_register_by_register(board_factory):
     floats = {0x62 + i: np.float32(v).tobytes() for i, v in enumerate((1.0, 2.0, 3.0))}
     registers = {0x01: bytes([77]), 0x02: bytes([1]), **floats, 0x65: np.zeros(6, np.float32).tobytes()}

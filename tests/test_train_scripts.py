@@ -222,6 +222,33 @@ def test_tune_pursuit_ranks_grid_points_and_prints_the_gains_for_the_task_file(t
     assert bad.returncode != 0 and "--grid.spin must be a number in [0, 20]" in bad.stderr
 
 
+def test_the_suite_gives_the_same_results_in_worker_processes(ppo_run):
+    from xgo_gym.runs import load_run_policy
+
+    policies = {"baseline": None, "policy": load_run_policy(ppo_run)}
+    options = {"episodes": 2, "steps": 60, "families": ["nominal", "pushes"]}
+    here = suite.evaluate("XGO/RiderBalance-v0", policies, workers=1, **options)
+    there = suite.evaluate("XGO/RiderBalance-v0", policies, workers=2, **options)
+    assert repr(here) == repr(there)  # every series and metric, NaN included
+    assert len(here["episodes_detail"]["pushes"]["policy"]) == 2
+
+
+def test_a_policy_that_does_not_pickle_is_evaluated_here():
+    import threading
+
+    lock = threading.Lock()  # no pickle of it exists
+
+    def neutral(obs):
+        with lock:
+            return np.zeros(3, dtype=np.float32)
+
+    families = ["nominal", "payload"]  # two pairs: worker processes, were the policy to pickle
+    results = suite.evaluate(
+        "XGO/RiderBalance-v0", {"neutral": neutral}, episodes=1, steps=10, families=families, workers=2
+    )
+    assert [results["summary"][f]["neutral"]["fell"]["mean"] for f in families] == [0.0, 0.0]
+
+
 def test_evaluate_refuses_a_folder_that_is_not_a_run(tmp_path):
     result = subprocess.run(
         [sys.executable, str(ROOT / "train" / "evaluate.py"), "--run", str(tmp_path)],

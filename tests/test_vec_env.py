@@ -252,6 +252,35 @@ def test_every_simulation_id_has_the_vector_entry_point_and_no_hardware_id_has()
         assert gym.spec(serial_id(env_id)).vector_entry_point is None  # one robot per port
 
 
+def test_the_specs_still_serialize():
+    import xgo_gym
+
+    for env_id in xgo_gym.ENV_IDS:  # Minari datasets store the spec as JSON
+        assert gym.envs.registration.EnvSpec.from_json(gym.spec(env_id).to_json()) == gym.spec(env_id)
+
+
+def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
+    from xgo_gym.data import task_folder
+
+    source = (task_folder() / "rider_balance_v0.toml").read_text()
+    own = tmp_path / "own.toml"
+    own.write_text(source)
+    envs = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(own), workers=1, **SHORT)
+    sync = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(own), vectorization_mode="sync", **SHORT)
+    try:
+        assert _same(envs.reset(seed=3), sync.reset(seed=3))
+        actions = np.full((2, 3), 0.2, dtype=np.float32)
+        assert _same(envs.step(actions), sync.step(actions))
+    finally:
+        envs.close()
+        sync.close()
+    foreign = tmp_path / "foreign.toml"
+    foreign.write_text(source.replace('id = "XGO/RiderBalance-v0"', 'id = "XGO/RiderOther-v0"'))
+    assert 'id = "XGO/RiderOther-v0"' in foreign.read_text()
+    with pytest.raises(XgoError, match="not registered"):
+        gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(foreign))
+
+
 def test_make_vec_defaults_to_the_vector_entry_point_with_one_worker_per_spare_core():
     envs = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, render_mode="rgb_array")
     try:

@@ -85,6 +85,13 @@ def _main(argv: list[str] | None) -> dict:
     )
     parser.add_argument("--seed", type=int, default=FIRST_SEED, help="seed of the first episode")
     parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="simulation: processes evaluating the (family, policy) pairs side by side (default: one "
+        "per core; 1: in this process, as with --rerun); the results are the same",
+    )
+    parser.add_argument(
         "--families",
         default=None,
         help="comma-separated scenario families (default: the task's, families_of)",
@@ -175,10 +182,20 @@ def _main(argv: list[str] | None) -> dict:
         raise SystemExit(status)
     if args.episodes < 1 or args.steps < 1:
         raise SystemExit(f"--episodes and --steps must be at least 1, got {args.episodes} and {args.steps}")
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit(f"--workers must be at least 1, got {args.workers}")
     telemetry = open_telemetry(args)
     try:
         results = evaluate(
-            env_id, policies, args.episodes, args.steps, args.seed, families, trained_with, telemetry
+            env_id,
+            policies,
+            args.episodes,
+            args.steps,
+            args.seed,
+            families,
+            trained_with,
+            telemetry,
+            args.workers,
         )
     finally:
         if telemetry is not None:

@@ -579,19 +579,20 @@ class Rider:
                 return None
             self._take_in(remaining)
         if self._completion:
-            with self._keeping_replies(self.latest_feedback_frame.encode()):
+            with self._logging_replies(self.latest_feedback_frame.encode()) as replies:
                 try:
                     completion = self.read_many(self._completion, retries=0)
                 except ReadTimeoutError:
                     return None
             fill_from_registers(self.latest_feedback, completion)
+            self._feedback_bytes = b"".join(replies)
         return self.latest_feedback
 
     def _next_polled(self, timeout: float) -> Feedback | None:
         link = self.link
         self.wait(self._last_poll_start + FEEDBACK_PERIOD - link.clock())
         self._last_poll_start = link.clock()
-        with self._keeping_replies():
+        with self._logging_replies() as replies:
             try:
                 feedback = self.read_feedback_polled(retries=0)
             except ReadTimeoutError:
@@ -599,6 +600,7 @@ class Rider:
         if not self.plausibility.accept(feedback, link.clock()):
             self.counters.implausible_feedback += 1
             return None
+        self._feedback_bytes = b"".join(replies)
         self.latest_feedback = feedback
         self.latest_feedback_time = link.clock()
         self.latest_feedback_frame = None
@@ -606,14 +608,15 @@ class Rider:
         return feedback
 
     @contextmanager
-    def _keeping_replies(self, first: bytes = b""):
-        """Within the block, the read replies received are kept as :attr:`latest_feedback_bytes`
-        (after ``first``): the bytes a polled or completed packet was built from."""
+    def _logging_replies(self, first: bytes = b""):
+        """Within the block, the read replies received are logged (after ``first``) in the list
+        it yields: the bytes a polled or completed packet is built from. The caller makes them
+        :attr:`latest_feedback_bytes` only for a packet it keeps, so that a poll that timed out or
+        was implausible leaves the bytes of the packet still current."""
         self._reply_log = [first] if first else []
         try:
-            yield
+            yield self._reply_log
         finally:
-            self._feedback_bytes = b"".join(self._reply_log)
             self._reply_log = None
 
     def wait(self, duration: float) -> None:

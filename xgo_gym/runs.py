@@ -117,15 +117,38 @@ def run_env_kwargs(config: dict) -> dict:
     return kwargs
 
 
-def load_run_policy(run_dir: Path) -> Policy:
-    """A trained run's policy: its model and its plain-JSON observation normalization."""
-    model, _, norm, _ = load_run(run_dir)
-    mean, std = np.array(norm["obs_mean"]), np.sqrt(np.array(norm["obs_var"]) + norm["epsilon"])
-    clip = norm["clip_obs"]
+class RunPolicy:
+    """A trained run's policy: its model and its plain-JSON observation normalization, acting
+    deterministically. It pickles as its run folder, and loads the folder again where it is
+    unpickled (an evaluation's worker process), instead of carrying the model's pickle along.
 
-    def act(obs: np.ndarray) -> np.ndarray:
-        normalized = np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
-        action, _ = model.predict(normalized, deterministic=True)
+    Args:
+        run_dir: the run folder (its best model, or its final one: :func:`load_run`).
+    """
+
+    def __init__(self, run_dir: Path | str) -> None:
+        self.run_dir = Path(run_dir)
+        self._load()
+
+    def _load(self) -> None:
+        self._model, _, norm, _ = load_run(self.run_dir)
+        self._mean = np.array(norm["obs_mean"])
+        self._std = np.sqrt(np.array(norm["obs_var"]) + norm["epsilon"])
+        self._clip = norm["clip_obs"]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        normalized = np.clip((obs - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
+        action, _ = self._model.predict(normalized, deterministic=True)
         return action
 
-    return act
+    def __getstate__(self) -> dict:
+        return {"run_dir": str(self.run_dir)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.run_dir = Path(state["run_dir"])
+        self._load()
+
+
+def load_run_policy(run_dir: Path) -> Policy:
+    """A trained run's policy (:class:`RunPolicy`)."""
+    return RunPolicy(run_dir)

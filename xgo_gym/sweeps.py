@@ -460,6 +460,7 @@ def _evaluate_seed(spec: SweepSpec, run_dir: Path) -> float:
         FIRST_SEED,
         [spec.family],
         run_env_kwargs(read_run_config(run_dir)),
+        workers=1,  # Ray runs the trials side by side
     )
     write_outputs(results, run_dir / "eval")
     return float(results["summary"][spec.family][run_dir.name][spec.metric]["mean"])

@@ -7,8 +7,6 @@ nondeterministic with Gymnasium's passive checker off, which needs ``port=...``.
 
 from __future__ import annotations
 
-import functools
-
 import gymnasium as gym
 
 from xgo_gym.envs.tasks import load_task, task_files
@@ -24,10 +22,10 @@ def serial_id(task_id: str) -> str:
     return f"{name}Serial-{version}"
 
 
-def _make_vector_env(env_id: str, **kwargs):
-    from xgo_gym.envs.vector import make_vector_env  # multiprocessing and all: only when asked for
-
-    return make_vector_env(env_id, **kwargs)
+#: The vector entry point of every simulation id (a string, so that specs serialize).
+VECTOR_ENTRY_POINT = "xgo_gym.envs.vector:make_task_vector_env"
+#: Task name -> its simulation id, as registered.
+TASK_IDS: dict[str, str] = {}
 
 
 def register_envs() -> list[str]:
@@ -43,7 +41,7 @@ def register_envs() -> list[str]:
                 kwargs={"task": spec.name},
                 max_episode_steps=spec.max_episode_steps,
                 # gym.make_vec: the envs shared between this process and a worker per spare core
-                vector_entry_point=functools.partial(_make_vector_env, spec.id),
+                vector_entry_point=VECTOR_ENTRY_POINT,
             )
             gym.register(
                 id=serial_id(spec.id),
@@ -53,6 +51,7 @@ def register_envs() -> list[str]:
                 nondeterministic=True,
                 disable_env_checker=True,
             )
+        TASK_IDS[spec.name] = spec.id
         ids.append(spec.id)
     return ids
 

@@ -49,6 +49,7 @@ __all__ = [
     "SharedEnvs",
     "WorkerError",
     "default_workers",
+    "make_task_vector_env",
     "make_vector_env",
 ]
 
@@ -522,3 +523,23 @@ def make_vector_env(
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise XgoError(f"num_envs must be a positive integer, got {num_envs!r}")
     return RiderVectorEnv([EnvMaker(env_id, dict(kwargs)) for _ in range(num_envs)], workers)
+
+
+def make_task_vector_env(
+    num_envs: int = 1, *, task: str, workers: int | None = None, **kwargs: Any
+) -> RiderVectorEnv:
+    """The simulation ids' vector entry point: Gymnasium passes the id's ``task`` (or the one given
+    to ``make_vec``) and the rest of the env options. The envs are made under the simulation id of
+    that task (a task file names its id), so that they are what ``gym.make`` makes for it."""
+    from xgo_gym.envs import TASK_IDS
+    from xgo_gym.envs.tasks import load_task
+
+    env_id = TASK_IDS.get(task) if isinstance(task, str) else None
+    if env_id is None:
+        env_id = load_task(task).id
+        if env_id not in TASK_IDS.values():
+            raise XgoError(
+                f"the task {task!r} names the id {env_id!r}, which is not registered: make its envs with "
+                "vectorization_mode='sync', or register its id"
+            )
+    return make_vector_env(env_id, num_envs, workers, task=task, **kwargs)

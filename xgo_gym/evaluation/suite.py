@@ -23,6 +23,7 @@ latency and pushes at once -- and ``rough`` ground), over the task's full episod
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -292,6 +293,7 @@ def evaluate(
     families=None,
     env_kwargs: dict | None = None,
     telemetry=None,
+    workers: int | None = None,
 ) -> dict:
     """Run every policy on every family; returns summaries and episodes.
 
@@ -299,6 +301,9 @@ def evaluate(
     ``env_kwargs`` are the policies' environment options (observation set, robot profile).
     ``telemetry`` (a :class:`~xgo_gym.telemetry.Telemetry`) records every episode under
     ``<family>/<policy>/seed_<seed>/``, with the robot's pose and the camera image.
+    ``workers`` processes evaluate the (family, policy) pairs side by side (default: one per
+    core; 1 evaluates here, and so does any run with telemetry or a policy that does not pickle).
+    Every episode is seeded by its own number, so the results are the same either way.
     """
     steps = steps or episode_steps(env_id)
     families = tuple(families or families_of(env_id))
@@ -309,26 +314,89 @@ def evaluate(
         "steps": steps,
         "seed": seed,
     }
+    pairs = [(family, name) for family in families for name in policies]
+    workers = min(len(pairs), os.cpu_count() or 1) if workers is None else workers
+    shipped = _shippable(policies) if telemetry is None and workers > 1 and len(pairs) > 1 else None
+    if shipped is not None:
+        runs = _evaluate_in_processes(env_id, shipped, pairs, episodes, steps, seed, env_kwargs, workers)
+    else:
+        runs = _evaluate_here(env_id, policies, families, episodes, steps, seed, env_kwargs, telemetry)
     results["summary"] = {}
     results["episodes_detail"] = {}
+    for family, name in pairs:
+        results["summary"].setdefault(family, {})[name] = {
+            metric: summarize([r.metrics[metric] for r in runs[family, name]], metric)
+            for metric in metrics_of(env_id)
+        }
+        results["episodes_detail"].setdefault(family, {})[name] = runs[family, name]
+    return results
+
+
+def _evaluate_here(env_id, policies, families, episodes, steps, seed, env_kwargs, telemetry) -> dict:
+    """(family, policy name) -> episodes, one family's env at a time, in this process."""
+    runs = {}
     for family in families:
         rendering = {"render_mode": "rgb_array", "width": 160, "height": 120} if telemetry is not None else {}
         env = family_env(env_id, family, steps, env_kwargs, **rendering)
         for name, policy in policies.items():
             act = policy or baseline_policy(env)
-            runs = []
+            episodes_run = []
             for i in range(episodes):
                 on_step = None
                 if telemetry is not None:
                     telemetry.start_episode(f"{family}/{name}/seed_{seed + i}")
                     on_step = telemetry_logger(env, telemetry)
-                runs.append(run_episode(env, act, seed + i, family, on_step=on_step))
-            results["summary"].setdefault(family, {})[name] = {
-                metric: summarize([r.metrics[metric] for r in runs], metric) for metric in metrics_of(env_id)
-            }
-            results["episodes_detail"].setdefault(family, {})[name] = runs
+                episodes_run.append(run_episode(env, act, seed + i, family, on_step=on_step))
+            runs[family, name] = episodes_run
         env.close()
-    return results
+    return runs
+
+
+def _shippable(policies: dict[str, Policy | None]) -> dict[str, bytes] | None:
+    """The policies as cloudpickle bytes for worker processes, or ``None`` if one will not go."""
+    import cloudpickle
+
+    try:
+        return {name: cloudpickle.dumps(policy) for name, policy in policies.items()}
+    except Exception:  # a policy holding a lock, a live port, ...: evaluated here instead
+        return None
+
+
+def _evaluate_pair(env_id, family, name, policy_bytes, episodes, steps, seed, env_kwargs) -> list[Episode]:
+    """One (family, policy) pair's episodes, in a worker process."""
+    import pickle
+
+    try:  # one torch thread per worker: the workers run side by side
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    policy = pickle.loads(policy_bytes)
+    env = family_env(env_id, family, steps, env_kwargs)
+    try:
+        act = policy or baseline_policy(env)
+        return [run_episode(env, act, seed + i, family) for i in range(episodes)]
+    finally:
+        env.close()
+
+
+def _evaluate_in_processes(env_id, shipped, pairs, episodes, steps, seed, env_kwargs, workers) -> dict:
+    """(family, policy name) -> episodes, the pairs spread over ``workers`` processes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    context = multiprocessing.get_context(
+        "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    )
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {
+            (family, name): pool.submit(
+                _evaluate_pair, env_id, family, name, shipped[name], episodes, steps, seed, env_kwargs
+            )
+            for family, name in pairs
+        }
+        return {pair: future.result() for pair, future in futures.items()}
 
 
 @dataclass(frozen=True)
