@@ -158,6 +158,24 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def test_an_unguarded_script_is_told_what_to_do(tmp_path):
+    """Workers import the main module first: a script that makes a vector env at its top level
+    would start workers from its workers; multiprocessing stops that, and the error says why."""
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        'import gymnasium as gym\nimport xgo_gym\ngym.make_vec("XGO/RiderBalance-v0", num_envs=2, workers=1)\n'
+    )
+    result = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert result.returncode != 0
+    assert (
+        "WorkerError" in result.stderr
+        and 'if __name__ == "__main__":' in result.stderr
+        and "workers=0" in result.stderr
+    )
+
+
 def test_an_env_that_cannot_be_built_is_reported_from_the_worker():
     with pytest.raises(XgoError, match="backend"):
         make_vec_env(

@@ -270,6 +270,13 @@ class SharedEnvs:
             self._processes.append(process)
         try:
             self._gather(range(len(self._remotes)))  # each worker has built its envs (or says why not)
+        except WorkerError as exc:
+            self._stop_workers()
+            raise WorkerError(
+                f"a worker process exited before it had built its envs ({exc}). A worker starts by importing the main module "
+                f"({start_method} start): a script that makes vector envs as it runs needs its code under "
+                '`if __name__ == "__main__":`; or pass workers=0 to step every env in this process'
+            ) from None
         except BaseException:
             self._stop_workers()
             raise
