@@ -587,3 +587,21 @@ def test_train_refuses_a_bad_hyperparameter_file_in_one_line(tmp_path, content, 
         timeout=120,
     )
     assert result.returncode == 1 and message in result.stderr and "Traceback" not in result.stderr
+
+
+def test_the_readme_quotes_the_vector_env_figures_of_bench_env_md():
+    """The README's vector-env figures are those of the committed measurement file."""
+    bench = (ROOT / "docs" / "measurements" / "bench_env.md").read_text()
+    text = " ".join((ROOT / "README.md").read_text().split())
+    rows = {
+        int(r[0]): r
+        for r in (line.split("|")[1:-1] for line in bench.splitlines())
+        if r and r[0].strip().isdigit()
+    }
+    ceiling = re.search(r"give (\d+\.\d\d)x one such process", bench).group(1)
+    ppo = re.search(r"rider / Hopper-v5: (\d+\.\d\d)", bench).group(1)
+    assert (
+        f"two processes stepped the balance task's envs {float(rows[4][4]):.2f}× (4 envs) to "
+        f"{float(rows[64][4]):.2f}× (64 envs) as fast as one, against {ceiling}× for two processes"
+    ) in text
+    assert f"trained at {ppo}× its speed on Hopper-v5" in text

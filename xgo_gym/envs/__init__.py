@@ -1,8 +1,9 @@
 """Gymnasium environments of the XGO Rider, registered from the task files in ``envs/``.
 
 ``import xgo_gym`` registers, for each task file, its id (``XGO/RiderBalance-v0``, ...) on the
-simulator by default (with a vector entry point: :mod:`xgo_gym.envs.vector`), and a hardware twin (``XGO/RiderBalanceSerial-v0``, ...) registered as
-nondeterministic with Gymnasium's passive checker off, which needs ``port=...``.
+simulator by default, with a vector entry point (:mod:`xgo_gym.envs.vector`), and a hardware twin
+(``XGO/RiderBalanceSerial-v0``, ...) registered as nondeterministic with Gymnasium's passive
+checker off, which needs ``port=...`` (and has no vector entry point: one robot per port).
 """
 
 from __future__ import annotations
