@@ -114,7 +114,7 @@ def test_a_dead_worker_is_a_clear_error_not_a_hang():
     envs = make_vec_env(ENV, n_envs=2, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 1})
     try:
         envs.reset()
-        worker = envs.envs.processes[0]
+        worker = envs.shared.processes[0]
         worker.kill()
         worker.join(timeout=5.0)
         started = time.monotonic()
@@ -133,7 +133,7 @@ def test_a_worker_outlives_neither_a_killed_training_process():
         "from xgo_gym.vec_env import WorkerVecEnv\n"
         "if __name__ == '__main__':\n"
         f"    envs = make_vec_env({ENV!r}, n_envs=3, vec_env_cls=WorkerVecEnv, vec_env_kwargs={{'workers': 2}})\n"
-        "    print(*[p.pid for p in envs.envs.processes], flush=True)\n"
+        "    print(*[p.pid for p in envs.shared.processes], flush=True)\n"
         "    sys.stdin.read()\n"
     )
     parent = subprocess.Popen(
@@ -231,7 +231,7 @@ def test_the_vector_entry_point_gives_what_sync_vector_env_gives_bitwise(env_id,
         env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", workers=workers, **SHORT
     )
     try:
-        assert isinstance(shared.unwrapped, RiderVectorEnv) and shared.unwrapped.envs.workers == workers
+        assert isinstance(shared.unwrapped, RiderVectorEnv) and shared.unwrapped.shared.workers == workers
         assert shared.single_observation_space == sync.single_observation_space
         assert (
             shared.action_space == sync.action_space
@@ -303,7 +303,7 @@ def test_make_vec_defaults_to_the_vector_entry_point_with_one_worker_per_spare_c
     envs = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, render_mode="rgb_array")
     try:
         assert isinstance(envs.unwrapped, RiderVectorEnv)
-        assert envs.unwrapped.envs.workers == default_workers(3)
+        assert envs.unwrapped.shared.workers == default_workers(3)
         envs.reset(seed=0)
         assert envs.get_attr("render_mode") == ("rgb_array",) * 3
         assert [spec.id for spec in envs.call("spec")] == ["XGO/RiderVelocity-v0"] * 3

@@ -38,19 +38,20 @@ class WorkerVecEnv(VecEnv):
         workers: int | None = None,
         start_method: str | None = None,
     ) -> None:
-        self.envs = SharedEnvs(env_fns, workers, start_method)
-        first = self.envs.local.envs[0]
+        self.shared = SharedEnvs(env_fns, workers, start_method)
+        """The envs and their worker processes."""
+        first = self.shared.local.envs[0]
         super().__init__(len(env_fns), first.observation_space, first.action_space)
 
     @property
     def workers(self) -> int:
-        return self.envs.workers
+        return self.shared.workers
 
     def step_async(self, actions: np.ndarray) -> None:
-        self.envs.start("step_and_reset", [(part,) for part in self.envs.split(actions)])
+        self.shared.start("step_and_reset", [(part,) for part in self.shared.split(actions)])
 
     def step_wait(self) -> VecEnvStepReturn:
-        observations, rewards, dones, infos, reset_infos = zip(*self.envs.finish())
+        observations, rewards, dones, infos, reset_infos = zip(*self.shared.finish())
         for i, reset_info in enumerate(r for share in reset_infos for r in share):
             if reset_info is not None:
                 self.reset_infos[i] = reset_info
@@ -58,7 +59,7 @@ class WorkerVecEnv(VecEnv):
         return np.concatenate(observations), np.concatenate(rewards), np.concatenate(dones), infos
 
     def reset(self) -> VecEnvObs:
-        envs = self.envs
+        envs = self.shared
         options = [option or None for option in self._options]  # DummyVecEnv passes only options given
         results = envs.run("reset", list(zip(envs.split(self._seeds), envs.split(options))))
         self.reset_infos = [info for _, share in results for info in share]
@@ -67,24 +68,26 @@ class WorkerVecEnv(VecEnv):
         return np.stack([observation for share, _ in results for observation in share])
 
     def close(self) -> None:
-        self.envs.close()
+        self.shared.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return self.envs.call(self._get_indices(indices), GetAttribute(attr_name))
+        return self.shared.call(self._get_indices(indices), GetAttribute(attr_name))
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        self.envs.call(self._get_indices(indices), _Setter(attr_name, value))
+        self.shared.call(self._get_indices(indices), _Setter(attr_name, value))
 
     def env_method(
         self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
     ) -> list[Any]:
-        return self.envs.call(self._get_indices(indices), CallMethod(method_name, method_args, method_kwargs))
+        return self.shared.call(
+            self._get_indices(indices), CallMethod(method_name, method_args, method_kwargs)
+        )
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return self.envs.call(self._get_indices(indices), _WrapperCheck(wrapper_class))
+        return self.shared.call(self._get_indices(indices), _WrapperCheck(wrapper_class))
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        return self.envs.call(range(self.num_envs), CallMethod("render", (), {}))
+        return self.shared.call(range(self.num_envs), CallMethod("render", (), {}))
 
 
 # Picklable callables for SharedEnvs.call.

@@ -408,8 +408,9 @@ class RiderVectorEnv(gym.vector.VectorEnv):
         workers: int | None = None,
         start_method: str | None = None,
     ) -> None:
-        self.envs = SharedEnvs(env_fns, workers, start_method)
-        first = self.envs.local.envs[0]
+        self.shared = SharedEnvs(env_fns, workers, start_method)
+        """The envs and their worker processes."""
+        first = self.shared.local.envs[0]
         self.num_envs = len(env_fns)
         self.single_observation_space = first.observation_space
         self.single_action_space = first.action_space
@@ -437,7 +438,7 @@ class RiderVectorEnv(gym.vector.VectorEnv):
                 raise XgoError("the first reset resets every env: reset_mask comes later")
         else:
             mask = np.ones(self.num_envs, dtype=bool)
-        envs = self.envs
+        envs = self.shared
         args = []
         for share in envs.shares:
             local = [j for j, i in enumerate(share) if mask[i]]
@@ -457,7 +458,7 @@ class RiderVectorEnv(gym.vector.VectorEnv):
 
     def step(self, actions):
         actions = np.asarray(actions)
-        envs = self.envs
+        envs = self.shared
         finished = envs.split(self._finished.tolist())
         results = envs.run(
             "step_or_reset", [(part, done) for part, done in zip(envs.split(actions), finished)]
@@ -472,19 +473,19 @@ class RiderVectorEnv(gym.vector.VectorEnv):
         return self._observations.copy(), np.concatenate(rewards), terminations, truncations, infos
 
     def render(self):
-        return tuple(self.envs.call(range(self.num_envs), CallMethod("render", (), {})))
+        return tuple(self.shared.call(range(self.num_envs), CallMethod("render", (), {})))
 
     def call(self, name: str, *args, **kwargs) -> tuple[Any, ...]:
         """``env.<name>(*args, **kwargs)`` (or the attribute's value) in every env, as SyncVectorEnv's."""
         return tuple(
-            self.envs.call(range(self.num_envs), CallMethod(name, args, kwargs, value_if_attribute=True))
+            self.shared.call(range(self.num_envs), CallMethod(name, args, kwargs, value_if_attribute=True))
         )
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
-        return tuple(self.envs.call(range(self.num_envs), GetAttribute(name)))
+        return tuple(self.shared.call(range(self.num_envs), GetAttribute(name)))
 
     def close_extras(self, **kwargs: Any) -> None:
-        self.envs.close()
+        self.shared.close()
 
 
 # Picklable callables for SharedEnvs.call (a lambda would not pickle on its way to a worker).
