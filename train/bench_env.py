@@ -56,9 +56,10 @@ def main() -> None:
             "'vs Hopper-v5': Hopper cost / env cost (aim >= 1).\n"
         )
         physics_us = next(row["physics_us"] for row in rows if row["env_id"] == ENV_ID)
-        vec_rows = vec_env_throughput(ENV_ID, SIZES, args.steps * 4, max(3, args.trials // 3), physics_us)
+        vec_steps = 4 * args.steps  # per trial: the vector rows measure N envs at once
+        vec_rows = vec_env_throughput(ENV_ID, SIZES, vec_steps, max(3, args.trials // 3), physics_us)
         print(
-            f"{ENV_ID} as an SB3 vector env (WorkerVecEnv, {args.steps * 4} env-steps per trial, medians), "
+            f"{ENV_ID} as an SB3 vector env (WorkerVecEnv, {vec_steps} env-steps per trial, medians), "
             f"against the same physics bound ({physics_us:.1f} µs):\n\n"
             + vec_env_table(vec_rows)
             + "\n\n'two processes': the envs shared between this process and one worker process.\n"

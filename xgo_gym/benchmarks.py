@@ -157,7 +157,8 @@ def _step_envs_alone(env_id: str, n_envs: int, steps: int, start, results) -> No
 
     group = EnvGroup([EnvMaker(env_id, {}) for _ in range(n_envs)])
     group.reset(list(range(n_envs)), [None] * n_envs)
-    actions = np.zeros((n_envs, 3), dtype=np.float32)
+    space = group.envs[0].action_space
+    actions = np.zeros((n_envs, *space.shape), dtype=space.dtype)
     group.step_and_reset(actions)
     start.wait()
     started = time.perf_counter()

@@ -51,6 +51,7 @@ __all__ = [
     "default_workers",
     "make_task_vector_env",
     "make_vector_env",
+    "process_context",
 ]
 
 #: How long a process polls for the next message before it blocks on it, s (see
@@ -61,6 +62,14 @@ SPIN_SECONDS = 0.002
 class WorkerError(XgoError):
     """A worker process failed in a way that cannot be raised again as itself (it died, or raised
     something that does not pickle)."""
+
+
+def process_context(start_method: str | None = None):
+    """The multiprocessing context worker processes start in: ``forkserver`` where there is one
+    (as SB3's ``SubprocVecEnv``: safe with torch's threads in the calling process), else ``spawn``."""
+    if start_method is None:
+        start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    return mp.get_context(start_method)
 
 
 def default_workers(n_envs: int) -> int:
@@ -232,7 +241,6 @@ class SharedEnvs:
                 f"workers must be an integer in 0..{n_envs - 1} (each worker and this process need "
                 f"an env at least), got {workers!r}"
             )
-        self.n_envs = n_envs
         self.workers = workers
         self.shares = [share.tolist() for share in np.array_split(np.arange(n_envs), workers + 1)]
         """The env indices of each share; share 0 is this process's."""
@@ -255,9 +263,7 @@ class SharedEnvs:
         return list(self._processes)
 
     def _start(self, shares: list[list[Callable[[], gym.Env]]], start_method: str | None) -> None:
-        if start_method is None:
-            start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-        context = mp.get_context(start_method)
+        context = process_context(start_method)
         for fns in shares:
             remote, work_remote = context.Pipe()
             # daemon: a worker dies with the calling process, never outlives it
@@ -274,7 +280,7 @@ class SharedEnvs:
             self._stop_workers()
             raise WorkerError(
                 f"a worker process exited before it had built its envs ({exc}). A worker starts by importing the main module "
-                f"({start_method} start): a script that makes vector envs as it runs needs its code under "
+                f"({context.get_start_method()} start): a script that makes vector envs as it runs needs its code under "
                 '`if __name__ == "__main__":`; or pass workers=0 to step every env in this process'
             ) from None
         except BaseException:
@@ -428,7 +434,6 @@ class RiderVectorEnv(gym.vector.VectorEnv):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise XgoError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
-        mask = None
         if options is not None and "reset_mask" in options:
             options = dict(options)
             mask = np.asarray(options.pop("reset_mask"))

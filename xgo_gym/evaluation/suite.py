@@ -22,6 +22,7 @@ latency and pushes at once -- and ``rough`` ground), over the task's full episod
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Callable
@@ -339,16 +340,21 @@ def _evaluate_here(env_id, policies, families, episodes, steps, seed, env_kwargs
         rendering = {"render_mode": "rgb_array", "width": 160, "height": 120} if telemetry is not None else {}
         env = family_env(env_id, family, steps, env_kwargs, **rendering)
         for name, policy in policies.items():
-            act = policy or baseline_policy(env)
-            episodes_run = []
-            for i in range(episodes):
-                on_step = None
-                if telemetry is not None:
-                    telemetry.start_episode(f"{family}/{name}/seed_{seed + i}")
-                    on_step = telemetry_logger(env, telemetry)
-                episodes_run.append(run_episode(env, act, seed + i, family, on_step=on_step))
-            runs[family, name] = episodes_run
+            runs[family, name] = _pair_episodes(env, family, name, policy, episodes, seed, telemetry)
         env.close()
+    return runs
+
+
+def _pair_episodes(env, family, name, policy, episodes, seed, telemetry=None) -> list[Episode]:
+    """One policy's episodes on one family's ``env`` (``policy`` ``None``: the task's baseline)."""
+    act = policy or baseline_policy(env)
+    runs = []
+    for i in range(episodes):
+        on_step = None
+        if telemetry is not None:
+            telemetry.start_episode(f"{family}/{name}/seed_{seed + i}")
+            on_step = telemetry_logger(env, telemetry)
+        runs.append(run_episode(env, act, seed + i, family, on_step=on_step))
     return runs
 
 
@@ -362,8 +368,9 @@ def _shippable(policies: dict[str, Policy | None]) -> dict[str, bytes] | None:
         return None
 
 
-def _evaluate_pair(env_id, family, name, policy_bytes, episodes, steps, seed, env_kwargs) -> list[Episode]:
-    """One (family, policy) pair's episodes, in a worker process."""
+@functools.lru_cache(maxsize=8)
+def _unpickled(policy_bytes: bytes) -> Policy | None:
+    """A shipped policy, unpickled once per worker process (a run's policy loads its model then)."""
     import pickle
 
     try:  # one torch thread per worker: the workers run side by side
@@ -372,24 +379,25 @@ def _evaluate_pair(env_id, family, name, policy_bytes, episodes, steps, seed, en
         torch.set_num_threads(1)
     except ImportError:
         pass
-    policy = pickle.loads(policy_bytes)
+    return pickle.loads(policy_bytes)
+
+
+def _evaluate_pair(env_id, family, name, policy_bytes, episodes, steps, seed, env_kwargs) -> list[Episode]:
+    """One (family, policy) pair's episodes, in a worker process."""
     env = family_env(env_id, family, steps, env_kwargs)
     try:
-        act = policy or baseline_policy(env)
-        return [run_episode(env, act, seed + i, family) for i in range(episodes)]
+        return _pair_episodes(env, family, name, _unpickled(policy_bytes), episodes, seed)
     finally:
         env.close()
 
 
 def _evaluate_in_processes(env_id, shipped, pairs, episodes, steps, seed, env_kwargs, workers) -> dict:
     """(family, policy name) -> episodes, the pairs spread over ``workers`` processes."""
-    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    context = multiprocessing.get_context(
-        "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-    )
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    from xgo_gym.envs.vector import process_context
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=process_context()) as pool:
         futures = {
             (family, name): pool.submit(
                 _evaluate_pair, env_id, family, name, shipped[name], episodes, steps, seed, env_kwargs
