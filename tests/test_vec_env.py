@@ -307,6 +307,12 @@ def test_make_vec_defaults_to_the_vector_entry_point_with_one_worker_per_spare_c
         envs.reset(seed=0)
         assert envs.get_attr("render_mode") == ("rgb_array",) * 3
         assert [spec.id for spec in envs.call("spec")] == ["XGO/RiderVelocity-v0"] * 3
+        envs.set_attr("tag", ["zero", "one", "two"])  # envs 1 and 2 live in the worker
+        assert envs.get_attr("tag") == ("zero", "one", "two")
+        envs.set_attr("tag", "all")
+        assert envs.get_attr("tag") == ("all",) * 3
+        with pytest.raises(XgoError, match="one value per env"):
+            envs.set_attr("tag", ["too", "few"])
         frames = envs.render()
         assert len(frames) == 3 and frames[0].ndim == 3
     finally:

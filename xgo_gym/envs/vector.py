@@ -489,6 +489,17 @@ class RiderVectorEnv(gym.vector.VectorEnv):
     def get_attr(self, name: str) -> tuple[Any, ...]:
         return tuple(self.shared.call(range(self.num_envs), GetAttribute(name)))
 
+    def set_attr(self, name: str, values: list[Any] | tuple[Any, ...] | Any) -> None:
+        """Set ``name`` in every env: to ``values[i]`` in env ``i`` if a list or tuple, else to
+        ``values`` in all (as SyncVectorEnv's)."""
+        if not isinstance(values, (list, tuple)):
+            self.shared.call(range(self.num_envs), SetAttribute(name, values))
+            return
+        if len(values) != self.num_envs:
+            raise XgoError(f"set_attr needs one value per env ({self.num_envs}), got {len(values)}")
+        for i, value in enumerate(values):
+            self.shared.call([i], SetAttribute(name, value))
+
     def close_extras(self, **kwargs: Any) -> None:
         self.shared.close()
 
@@ -502,6 +513,14 @@ class GetAttribute:
 
     def __call__(self, env: gym.Env) -> Any:
         return env.get_wrapper_attr(self.name)
+
+
+class SetAttribute:
+    def __init__(self, name: str, value: Any) -> None:
+        self.name, self.value = name, value
+
+    def __call__(self, env: gym.Env) -> None:
+        env.set_wrapper_attr(self.name, self.value)
 
 
 class CallMethod:
