@@ -542,6 +542,16 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     assert all(float(row[1]) > 0 and 0 < float(row[2]) < 2 for row in rows)
     assert rows[0][3].strip() == "" and all(float(row[4]) > 0 for row in rows[1:])
     assert re.search(r"rider / Hopper-v5: \d+\.\d\d", text)
+    batching = [
+        line.split("|")[1:-1] for line in text.splitlines() if "mujoco.rollout" in line or "loop of" in line
+    ]
+    assert [row[0].split(",")[0].strip() for row in batching] == [
+        "loop of mj_step over MjData",
+        "mujoco.rollout per tick",
+        "mujoco.rollout per tick",
+        "mujoco.rollout per env step (open loop)",
+    ]
+    assert float(batching[0][2]) == 1.0 and all(float(row[1]) > 0 for row in batching)
     assert re.search(r"no messages between them, give \d+\.\d\dx one such process", text)
     assert re.search(r"Memory: \d+\.\d MiB", text)
 

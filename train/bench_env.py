@@ -5,6 +5,8 @@ For each registered id, alternating trials of (a) env steps with a fixed action 
 model's raw physics for the same simulated time (``substeps x mj_step`` from the env's own state),
 then Hopper-v5 with a fixed action as a familiar reference. Then the balance task's vector env
 (``xgo_gym.vec_env.WorkerVecEnv``) with N envs in this process and shared with one worker process;
+the ways a batched simulator could step the physics of 16 robots (a loop over ``MjData``,
+``mujoco.rollout`` with one thread and with every core);
 PPO with the balance task's hyperparameters on both the rider and Hopper-v5; the memory an env
 costs. All figures come from one run.
 
@@ -21,18 +23,23 @@ from xgo_gym.benchmarks import (
     env_throughput,
     independent_scaling,
     memory_per_env,
+    physics_batching,
+    physics_batching_table,
     ppo_frames_per_second,
     recorded_output,
     throughput_table,
     vec_env_table,
     vec_env_throughput,
 )
+from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.training import load_hyperparams
 
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
 ENV_ID = "XGO/RiderBalance-v0"
 #: Numbers of envs in the vector env rows.
 SIZES = (1, 4, 16, 64)
+#: Robots in the physics-batching rows.
+BATCH_SIZE = 16
 
 
 def main() -> None:
@@ -63,6 +70,14 @@ def main() -> None:
             f"against the same physics bound ({physics_us:.1f} µs):\n\n"
             + vec_env_table(vec_rows)
             + "\n\n'two processes': the envs shared between this process and one worker process.\n"
+        )
+        batch_ticks = 5 * args.steps
+        batching = physics_batching(ENV_ID, BATCH_SIZE, batch_ticks, max(3, args.trials // 3))
+        print(
+            f"Stepping the physics of {BATCH_SIZE} robots for a batched simulator, one firmware tick "
+            f"({SUBSTEPS} mj_steps) at a time, {batch_ticks} ticks per trial, medians:\n\n"
+            + physics_batching_table(batching)
+            + "\n"
         )
         ceiling = independent_scaling(ENV_ID, 8, args.steps)
         print(

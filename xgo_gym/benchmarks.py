@@ -192,6 +192,92 @@ def independent_scaling(env_id: str, n_envs: int, steps: int, processes: int = 2
     return run(processes) / run(1)
 
 
+def physics_batching(
+    env_id: str, n_envs: int, ticks: int, trials: int, threads: int | None = None
+) -> list[dict]:
+    """How fast the physics of ``n_envs`` robots can be stepped, per env-step (µs), by each way a
+    batched simulator could step it, medians of alternating ``trials`` of ``ticks`` firmware ticks.
+
+    The firmware closes its loop every tick (``SUBSTEPS`` mj_steps): it reads the sensors and sets
+    the motors before the next. So the candidates step N states one tick at a time: a loop of
+    ``mj_step`` over N ``MjData``, and ``mujoco.rollout`` over the N states with one thread and with
+    ``threads`` (default: every core; a persistent pool). For reference, a rollout of a whole env
+    step at once, which only an open-loop controller could use.
+    """
+    from mujoco import rollout
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    model, source = env.unwrapped.physics.model, env.unwrapped.physics.data
+    threads = threads or os.cpu_count() or 1
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state_size = mujoco.mj_stateSize(model, spec)
+    datas = [mujoco.MjData(model) for _ in range(n_envs)]
+
+    def fresh_states() -> np.ndarray:
+        states = np.empty((n_envs, state_size))
+        for data, state in zip(datas, states):
+            mujoco.mj_copyData(data, model, source)
+            mujoco.mj_getState(model, data, state, spec)
+        return states
+
+    def loop() -> float:
+        fresh_states()
+        ctrl = np.array(source.ctrl)
+        started = time.perf_counter()
+        for _ in range(ticks):
+            for data in datas:
+                data.ctrl[:] = ctrl
+                mujoco.mj_step(model, data, SUBSTEPS)
+                data.sensordata.tolist()  # what the firmware reads each tick
+        return time.perf_counter() - started
+
+    def rolled(nthread: int, steps_per_call: int) -> float:
+        states = fresh_states()
+        control = np.tile(np.array(source.ctrl), (n_envs, steps_per_call, 1))
+        state_out = np.empty((n_envs, steps_per_call, state_size))
+        sensor_out = np.empty((n_envs, steps_per_call, model.nsensordata))
+        thread_datas = [mujoco.MjData(model) for _ in range(nthread)]
+        models = [model] * n_envs
+        kwargs = dict(nstep=steps_per_call, state=state_out, sensordata=sensor_out, persistent_pool=True)
+        rollout.rollout(models, thread_datas, states, control, **kwargs)  # starts the pool
+        calls = ticks * SUBSTEPS // steps_per_call
+        started = time.perf_counter()
+        for _ in range(calls):
+            rollout.rollout(models, thread_datas, states, control, skip_checks=True, **kwargs)
+            states = state_out[:, -1]
+        spent = time.perf_counter() - started
+        rollout.shutdown_persistent_pool()
+        return spent
+
+    whole_step = PHYSICS_STEPS_PER_ENV_STEP
+    candidates = {
+        "loop of mj_step over MjData, per tick": loop,
+        "mujoco.rollout per tick, 1 thread": lambda: rolled(1, SUBSTEPS),
+        f"mujoco.rollout per tick, {threads} threads": lambda: rolled(threads, SUBSTEPS),
+        f"mujoco.rollout per env step (open loop), {threads} threads": lambda: rolled(threads, whole_step),
+    }
+    spent: dict[str, list[float]] = {name: [] for name in candidates}
+    for _ in range(trials):
+        for name, run in candidates.items():
+            spent[name].append(run())
+    env.close()
+    env_steps = ticks * n_envs / TICKS_PER_FEEDBACK
+    loop_us = statistics.median(spent["loop of mj_step over MjData, per tick"]) / env_steps * 1e6
+    rows = []
+    for name, times in spent.items():
+        us = statistics.median(times) / env_steps * 1e6
+        rows.append({"method": name, "us_per_env_step": us, "vs_loop": loop_us / us})
+    return rows
+
+
+def physics_batching_table(rows: list[dict]) -> str:
+    """The rows of :func:`physics_batching` as a markdown table."""
+    lines = ["| physics of N robots | µs per env-step | speed vs the loop |", "|---|---|---|"]
+    lines += [f"| {r['method']} | {r['us_per_env_step']:.1f} | {r['vs_loop']:.2f} |" for r in rows]
+    return "\n".join(lines)
+
+
 def vec_env_table(rows: list[dict]) -> str:
     """The rows of :func:`vec_env_throughput` as a markdown table."""
     lines = [

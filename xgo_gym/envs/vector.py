@@ -19,7 +19,11 @@ fresh info dicts every step), and an exception in a worker (a NaN action, say) i
 the calling process as itself, instead of a broken pipe.
 
 This is not yet the batched simulator of DESIGN.md's "Scale" (the firmware vectorized over N): each
-env is still a whole scalar env, and the shares run side by side on the cores.
+env is still a whole scalar env, and the shares run side by side on the cores. For that simulator,
+``train/bench_env.py`` measures how to step N physics states between two firmware ticks: a
+``mujoco.rollout`` over them with one thread is about as fast as a loop of ``mj_step``, and with a
+thread per core it is slower (a tick of 16 robots is too little work to share out), so the cores
+stay the shares' (``docs/measurements/bench_env.md``).
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ __all__ = [
     "EnvMaker",
     "GetAttribute",
     "RiderVectorEnv",
+    "SetAttribute",
     "SharedEnvs",
     "WorkerError",
     "default_workers",
