@@ -250,12 +250,15 @@ def physics_batching(
         rollout.shutdown_persistent_pool()
         return spent
 
-    whole_step = PHYSICS_STEPS_PER_ENV_STEP
+    every_core = f"{threads} thread{'s' if threads > 1 else ''}"
+    baseline = "loop of mj_step over MjData, per tick"
     candidates = {
-        "loop of mj_step over MjData, per tick": loop,
+        baseline: loop,
         "mujoco.rollout per tick, 1 thread": lambda: rolled(1, SUBSTEPS),
-        f"mujoco.rollout per tick, {threads} threads": lambda: rolled(threads, SUBSTEPS),
-        f"mujoco.rollout per env step (open loop), {threads} threads": lambda: rolled(threads, whole_step),
+        f"mujoco.rollout per tick, {every_core}": lambda: rolled(threads, SUBSTEPS),
+        f"mujoco.rollout per env step (open loop), {every_core}": lambda: rolled(
+            threads, PHYSICS_STEPS_PER_ENV_STEP
+        ),
     }
     spent: dict[str, list[float]] = {name: [] for name in candidates}
     for _ in range(trials):
@@ -263,7 +266,7 @@ def physics_batching(
             spent[name].append(run())
     env.close()
     env_steps = ticks * n_envs / TICKS_PER_FEEDBACK
-    loop_us = statistics.median(spent["loop of mj_step over MjData, per tick"]) / env_steps * 1e6
+    loop_us = statistics.median(spent[baseline]) / env_steps * 1e6
     rows = []
     for name, times in spent.items():
         us = statistics.median(times) / env_steps * 1e6
