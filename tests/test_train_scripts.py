@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from xgo_gym.errors import XgoError
 from xgo_gym.evaluation import statistics, suite
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -151,6 +152,13 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
     assert set(data["summary"]["pushes"]) == {"baseline", "tiny"}
     assert len(data["episodes"]["nominal"]["tiny"]) == 2
     assert (out / "report.md").read_text().startswith(f"Suite {suite.SUITE_VERSION} ")
+    # The paired differences are those of the saved episodes, seed by seed.
+    tilts = {
+        name: [e["tilt_rms_deg"] for e in data["episodes"]["pushes"][name]] for name in ("tiny", "baseline")
+    }
+    paired = statistics.paired_difference(tilts["tiny"], tilts["baseline"])
+    assert f"| pushes | tilt_rms_deg | {paired['mean']:+.3f} [" in result.stdout
+    assert "| pushes | fell |" not in result.stdout.split("Paired on the same episodes")[1]
     for png in ("metrics.png", "trajectory_nominal.png"):
         assert (out / png).stat().st_size > 5000
 
@@ -278,6 +286,20 @@ def test_the_baseline_passes_the_command_straight_through():
 def test_wilson_interval(successes, n, low, high):
     lo, hi = statistics.wilson_interval(successes, n)
     assert lo == pytest.approx(low, abs=1e-3) and hi == pytest.approx(high, abs=1e-3)
+
+
+def test_a_paired_difference_cancels_the_spread_between_episodes():
+    reference = [4.0, 5.0, 6.0, float("nan"), 3.0]
+    candidate = [3.9, 4.9, 5.9, 4.0, float("nan")]  # 0.1 faster on every course both finished
+    d = statistics.paired_difference(candidate, reference)
+    assert d["n"] == 3 and d["mean"] == pytest.approx(-0.1) and d["high"] - d["low"] < 1e-9
+    separate = (
+        statistics.summarize(candidate, "time_to_goal_s"),
+        statistics.summarize(reference, "time_to_goal_s"),
+    )
+    assert separate[0]["high"] > separate[1]["low"]  # the separate intervals overlap
+    with pytest.raises(XgoError, match="same episodes"):
+        statistics.paired_difference([1.0], [1.0, 2.0])
 
 
 def test_settle_time_counts_until_the_pitch_stays_calm():
@@ -415,6 +437,7 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     (run,) = tmp_path.iterdir()
     report = (run / "eval" / "report.md").read_text()
     assert "| nominal | tilt_rms_deg |" in report and "| latency |" in report
+    assert "Paired on the same episodes" not in report  # one episode per family: no pairs to compare
     # The main job films its task's pushes episode, policy beside baseline, and links it.
     assert (run / "eval" / "video_pushes.mp4").stat().st_size > 10_000
     assert "[pushes](video_pushes.mp4)" in report

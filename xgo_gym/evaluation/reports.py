@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from xgo_gym.evaluation.statistics import PROPORTIONS, paired_difference
 from xgo_gym.evaluation.suite import METRICS, PERIOD
 
 
@@ -37,6 +38,44 @@ def markdown_table(results: dict) -> str:
                 continue
             lines.append(f"| {family} | {metric} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def paired_table(results: dict, reference: str = "baseline") -> str:
+    """Each other policy minus ``reference`` on the same episodes (seeds): the mean difference of
+    every metric that is not a rate, with its 95 % interval and the number of pairs; empty if
+    there is no other policy or no metric has two pairs."""
+    detail = results["episodes_detail"]
+    families = list(detail)
+    others = [name for name in detail[families[0]] if name != reference]
+    if reference not in detail[families[0]] or not others:
+        return ""
+    lines = [
+        f"Paired on the same episodes ({', '.join(others)} minus {reference}; n: pairs where both are defined):",
+        "",
+        "| family | metric | " + " | ".join(others) + " |",
+        "|---|---|" + "---|" * len(others),
+    ]
+    for family in families:
+        by_seed = {name: {e.seed: e.metrics for e in runs} for name, runs in detail[family].items()}
+        seeds = sorted(by_seed[reference])
+        for metric in summarized_metrics(results):
+            if metric in PROPORTIONS:
+                continue
+            cells = []
+            for name in others:
+                d = paired_difference(
+                    [by_seed[name][seed][metric] for seed in seeds],
+                    [by_seed[reference][seed][metric] for seed in seeds],
+                )
+                cells.append(
+                    "-"
+                    if d["n"] < 2
+                    else f"{d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}] (n {d['n']})"
+                )
+            if all(c == "-" for c in cells):
+                continue
+            lines.append(f"| {family} | {metric} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) if len(lines) > 4 else ""  # no metric with two pairs: no table
 
 
 def plot(results: dict, out: Path) -> list[Path]:
@@ -138,9 +177,13 @@ def plot_courses(results: dict, out: Path, per_family: int = 3) -> Path:
 
 
 def write_outputs(results: dict, out: Path) -> str:
-    """report.md, results.json and the plots; returns the markdown."""
+    """report.md (the table, then the paired differences), results.json and the plots; returns the
+    markdown."""
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(results)
+    paired = paired_table(results)
+    if paired:
+        table += "\n\n" + paired
     (out / "report.md").write_text(table + "\n")
     serializable = {k: v for k, v in results.items() if k != "episodes_detail"}
     serializable["episodes"] = {

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from xgo_gym.errors import ParameterError
+
 #: Metrics that are rates of an event per episode (0 or 1 each), with a Wilson interval.
 PROPORTIONS = ("fell", "success")
 
@@ -34,3 +36,16 @@ def summarize(values: list[float], metric: str) -> dict[str, float]:
         half = 1.96 * float(np.std(finite, ddof=1)) / math.sqrt(n) if n > 1 else float("nan")
         low, high = mean - half, mean + half
     return {"mean": mean, "low": low, "high": high, "n": n}
+
+
+def paired_difference(candidate: list[float], reference: list[float]) -> dict[str, float]:
+    """Mean and 95 % interval (normal approximation) of ``candidate[i] - reference[i]`` over the
+    episodes where both are defined: the same seeds, so the same courses, pushes and robots. The
+    spread between episodes (a long course against a short one) cancels, which makes it a much
+    sharper comparison than two separate intervals."""
+    if len(candidate) != len(reference):
+        raise ParameterError(
+            f"paired values need the same episodes, got {len(candidate)} and {len(reference)}"
+        )
+    differences = [a - b for a, b in zip(candidate, reference) if not (math.isnan(a) or math.isnan(b))]
+    return summarize(differences, "difference")
