@@ -64,7 +64,8 @@ def main() -> None:
         )
         physics_us = next(row["physics_us"] for row in rows if row["env_id"] == ENV_ID)
         vec_steps = 4 * args.steps  # per trial: the vector rows measure N envs at once
-        vec_rows = vec_env_throughput(ENV_ID, SIZES, vec_steps, max(3, args.trials // 3), physics_us)
+        longer_trials = max(3, args.trials // 3)  # fewer, as each is longer
+        vec_rows = vec_env_throughput(ENV_ID, SIZES, vec_steps, longer_trials, physics_us)
         print(
             f"{ENV_ID} as an SB3 vector env (WorkerVecEnv, {vec_steps} env-steps per trial, medians), "
             f"against the same physics bound ({physics_us:.1f} µs):\n\n"
@@ -72,7 +73,7 @@ def main() -> None:
             + "\n\n'two processes': the envs shared between this process and one worker process.\n"
         )
         batch_ticks = 5 * args.steps
-        batching = physics_batching(ENV_ID, BATCH_SIZE, batch_ticks, max(3, args.trials // 3))
+        batching = physics_batching(ENV_ID, BATCH_SIZE, batch_ticks, longer_trials)
         print(
             f"Stepping the physics of {BATCH_SIZE} robots for a batched simulator, one firmware tick "
             f"({SUBSTEPS} mj_steps) at a time, {batch_ticks} ticks per trial, medians:\n\n"
