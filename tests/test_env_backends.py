@@ -1,5 +1,6 @@
 """The environment on its two backends: rendering on the simulator, a whole episode over a serial port."""
 
+import copy
 import os
 import subprocess
 import sys
@@ -10,6 +11,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from test_serve import served
+
+from xgo_gym.errors import XgoError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,6 +51,8 @@ def test_whole_episode_over_a_serial_port_against_the_served_simulator():
         env = gym.make("XGO/RiderVelocitySerial-v0", port=device, max_episode_steps=60)
         obs, info = env.reset(seed=0)
         assert "x_position" not in info  # no simulator truth through a serial port
+        with pytest.raises(XgoError, match="cannot be copied"):
+            copy.deepcopy(env)  # two copies would drive one robot
         steps, done = 0, False
         while not done:
             obs, reward, terminated, truncated, info = env.step(np.array([0.3, 0.0, 0.0], dtype=np.float32))

@@ -1,6 +1,8 @@
 """Suite-wide properties of every registered environment, in the style of dm_control's suite tests."""
 
+import copy
 import math
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -69,6 +71,24 @@ def test_seeded_rollouts_are_bit_identical(env_id):
     assert len(a[0]) == len(b[0])
     assert all(np.array_equal(x, y) for x, y in zip(a[0], b[0]))
     assert a[1] == b[1]
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(
+    "copy_env", [copy.deepcopy, lambda env: pickle.loads(pickle.dumps(env))], ids=["deepcopy", "pickle"]
+)
+def test_a_copy_mid_episode_continues_exactly_as_the_original(env_id, copy_env):
+    # As Gymnasium's MuJoCo envs: a planner or a checkpoint copies the whole simulation.
+    env = gym.make(env_id, render_mode="rgb_array")
+    rollout(env, seed=4, steps=25)
+    env.render()  # a renderer (a GL context) is not copied: the copy opens its own
+    twin = copy_env(env)
+    actions = np.random.default_rng(1).uniform(-1, 1, (40, 3)).astype(np.float32)
+    for action in actions:
+        ours, theirs = env.step(action), twin.step(action)
+        assert np.array_equal(ours[0], theirs[0])
+        assert ours[1:4] == theirs[1:4]
+    assert np.array_equal(env.render(), twin.render())
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

@@ -151,6 +151,11 @@ class SimBackend:
         self._push_impulse: tuple[float, float] | None = None
         self._start = (0.0, 0.0, 0.0)
 
+    def __getstate__(self) -> dict:
+        # A copy (deepcopy, pickle) takes the simulation's whole state; it opens a renderer or
+        # viewer of its own when it first renders (a GL context does not copy).
+        return {**self.__dict__, "_renderer": None, "_viewer": None}
+
     def open(self) -> Rider:
         """Create the virtual Rider (speaking the profile's wire format) and a client over a SimLink."""
         if self.rider is None:
@@ -272,6 +277,14 @@ class SerialBackend:
         self.ready_timeout = ready_timeout
         self.profile = profile
         self.rider: Rider | None = None
+
+    def __getstate__(self) -> dict:
+        if self.rider is not None:
+            raise XgoError(
+                f"an env on the serial port {self.port!r} cannot be copied or pickled while the port "
+                "is open: two copies would drive one robot (close() it, or copy a simulated env)"
+            )
+        return dict(self.__dict__)
 
     def open(self) -> Rider:
         """Open the port (exclusively) and create the client; sends nothing."""

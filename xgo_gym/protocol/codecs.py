@@ -184,6 +184,14 @@ class Float32LE(Codec):
         object.__setattr__(self, "_scales", scales)
         object.__setattr__(self, "_struct", struct.Struct(f"<{self.count}f"))
 
+    # A Struct does not pickle: an env holding this codec is copied (deepcopy, pickle) without it.
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_struct"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        object.__setattr__(self, "_struct", struct.Struct(f"<{self.count}f"))
+
     @property
     def size(self) -> int:  # type: ignore[override]
         return 4 * self.count

@@ -152,6 +152,10 @@ class FeedbackLayout:
         self._frame_head = HEADER + bytes((length, self.frame_type, self.addr))
         self._frame_sum = length + self.frame_type + self.addr
 
+    def __reduce__(self):
+        # Rebuilt from its description: the compiled struct and selector do not pickle.
+        return FeedbackLayout, (self.fields, self.frame_type, self.addr, self.byte_order)
+
     def __eq__(self, other: object) -> bool:
         return isinstance(other, FeedbackLayout) and self.to_dict() == other.to_dict()
 

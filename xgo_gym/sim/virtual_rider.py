@@ -188,6 +188,12 @@ class VirtualRider:
 
     # ------------------------------------------------------------------ set-up
 
+    def __setstate__(self, state: dict) -> None:
+        # A copy (deepcopy, pickle) has MjData of its own: the cached view of the controls must
+        # point into it, not into a detached array.
+        self.__dict__.update(state)
+        self._ctrl = self._data.ctrl
+
     @property
     def latency(self) -> float:
         """Host-to-board latency, s: a write takes effect this long after it arrives."""
