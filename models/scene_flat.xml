@@ -1,7 +1,11 @@
 <!-- The XGO Rider on a flat floor. -->
 <mujoco model="xgo_rider_flat">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast"/>
+  <!-- island off: one robot is one island, so looking for islands only costs time;
+       midphase off: a few primitive geoms need no bounding-volume tree. The results are the same. -->
+  <option timestep="0.002" integrator="implicitfast">
+    <flag island="disable" midphase="disable"/>
+  </option>
   <visual>
     <global offwidth="640" offheight="480"/>
   </visual>

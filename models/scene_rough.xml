@@ -2,7 +2,11 @@
      scene's seed when the virtual Rider loads it (xgo_gym.sim.model). -->
 <mujoco model="xgo_rider_rough">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast"/>
+  <!-- island off: one robot is one island, so looking for islands only costs time;
+       the height field keeps its midphase. The results are the same. -->
+  <option timestep="0.002" integrator="implicitfast">
+    <flag island="disable"/>
+  </option>
   <visual>
     <global offwidth="640" offheight="480"/>
   </visual>

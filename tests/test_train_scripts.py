@@ -566,12 +566,16 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     assert rows[0][3].strip() == "" and all(float(row[4]) > 0 for row in rows[1:])
     assert re.search(r"rider / Hopper-v5: \d+\.\d\d", text)
     batching = [
-        line.split("|")[1:-1] for line in text.splitlines() if "mujoco.rollout" in line or "loop of" in line
+        line.split("|")[1:-1]
+        for line in text.splitlines()
+        if line.startswith(("| mujoco.rollout", "| mujoco.batch", "| loop of"))
     ]
     assert [row[0].split(",")[0].strip() for row in batching] == [
         "loop of mj_step over MjData",
         "mujoco.rollout per tick",
         "mujoco.rollout per tick",
+        "mujoco.batch per tick",
+        "mujoco.batch per tick",
         "mujoco.rollout per env step (open loop)",
     ]
     assert float(batching[0][2]) == 1.0 and all(float(row[1]) > 0 for row in batching)

@@ -6,7 +6,7 @@ model's raw physics for the same simulated time (``substeps x mj_step`` from the
 then Hopper-v5 with a fixed action as a familiar reference. Then the balance task's vector env
 (``xgo_gym.vec_env.WorkerVecEnv``) with N envs in this process and shared with one worker process;
 the ways a batched simulator could step the physics of 16 robots (a loop over ``MjData``,
-``mujoco.rollout`` with one thread and with every core);
+``mujoco.rollout`` and ``mujoco.batch``, each with one thread and with every core);
 PPO with the balance task's hyperparameters on both the rider and Hopper-v5; the memory an env
 costs. All figures come from one run.
 

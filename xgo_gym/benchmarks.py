@@ -200,11 +200,13 @@ def physics_batching(
 
     The firmware closes its loop every tick (``SUBSTEPS`` mj_steps): it reads the sensors and sets
     the motors before the next. So the candidates step N states one tick at a time: a loop of
-    ``mj_step`` over N ``MjData``, and ``mujoco.rollout`` over the N states with one thread and with
-    ``threads`` (default: every core; a persistent pool). For reference, a rollout of a whole env
-    step at once, which only an open-loop controller could use.
+    ``mj_step`` over N ``MjData``; ``mujoco.rollout`` over the N states with one thread and with
+    ``threads`` (default: every core; a persistent pool); and ``mujoco.batch`` (MuJoCo's many
+    simulations of one model on a thread pool, bit-identical to the loop, with live arrays of the
+    controls and sensors) with one thread and with ``threads``. For reference, a rollout of a
+    whole env step at once, which only an open-loop controller could use.
     """
-    from mujoco import rollout
+    from mujoco import batch, rollout
 
     env = gym.make(env_id)
     env.reset(seed=0)
@@ -250,12 +252,29 @@ def physics_batching(
         rollout.shutdown_persistent_pool()
         return spent
 
+    def batched(nthread: int) -> float:
+        simulations = batch.Batch(model, nsim=n_envs, nthread=nthread)
+        state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(model, source, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        simulations.state[:] = state
+        ctrl, sensordata = simulations.bind("ctrl"), simulations.bind("sensordata")
+        control = np.array(source.ctrl)
+        simulations.step(nstep=SUBSTEPS)  # starts the threads
+        started = time.perf_counter()
+        for _ in range(ticks):
+            ctrl[:] = control
+            simulations.step(nstep=SUBSTEPS)
+            sensordata.tolist()
+        return time.perf_counter() - started
+
     every_core = f"{threads} thread{'s' if threads > 1 else ''}"
     baseline = "loop of mj_step over MjData, per tick"
     candidates = {
         baseline: loop,
         "mujoco.rollout per tick, 1 thread": lambda: rolled(1, SUBSTEPS),
         f"mujoco.rollout per tick, {every_core}": lambda: rolled(threads, SUBSTEPS),
+        "mujoco.batch per tick, 1 thread": lambda: batched(1),
+        f"mujoco.batch per tick, {every_core}": lambda: batched(threads),
         f"mujoco.rollout per env step (open loop), {every_core}": lambda: rolled(
             threads, PHYSICS_STEPS_PER_ENV_STEP
         ),

@@ -20,10 +20,12 @@ the calling process as itself, instead of a broken pipe.
 
 This is not yet the batched simulator of DESIGN.md's "Scale" (the firmware vectorized over N): each
 env is still a whole scalar env, and the shares run side by side on the cores. For that simulator,
-``train/bench_env.py`` measures how to step N physics states between two firmware ticks: a
-``mujoco.rollout`` over them with one thread is about as fast as a loop of ``mj_step``, and with a
-thread per core it is slower (a tick of 16 robots is too little work to share out), so the cores
-stay the shares' (``docs/measurements/bench_env.md``).
+``train/bench_env.py`` measures how to step N physics states between two firmware ticks
+(``docs/measurements/bench_env.md``): a ``mujoco.rollout`` over them with one thread is about as
+fast as a loop of ``mj_step``, and with a thread per core it is slower, even with a persistent
+pool; ``mujoco.batch`` (MuJoCo's many simulations of one model on a thread pool, bit-identical to
+the loop) with a thread per core steps the tick nearly twice as fast as the loop. That simulator's
+physics would go through ``mujoco.batch``.
 """
 
 from __future__ import annotations
