@@ -23,11 +23,12 @@ def _field(name, type_, scale, unit=""):
 
 
 INT16_BIG_ENDIAN = _profile(
-    "int16 big-endian stream",
+    "int16 big-endian stream at 100 frames/s",
     {
         "frame_type": 0x12,
         "addr": 0x08,
         "byte_order": ">",
+        "rate_hz": 100.0,
         "fields": [
             _field("battery", "B", 1.0, "%"),
             _field("status", "B", 1.0),

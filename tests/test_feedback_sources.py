@@ -1,5 +1,6 @@
 """Feedback sources (stream, polled, auto), observation sets, and the errors at reset."""
 
+import copy
 import time
 import warnings
 
@@ -16,7 +17,7 @@ from xgo_gym.link.serial_link import SerialLink
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS
 from xgo_gym.protocol.profile import RobotProfile
-from xgo_gym.rider import FeedbackFallbackWarning, Rider
+from xgo_gym.rider import FeedbackFallbackWarning, FeedbackRateWarning, Rider
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 
@@ -42,6 +43,19 @@ class DeadLink(Link):
     @property
     def is_open(self) -> bool:
         return True
+
+
+class MisbaudedLink(DeadLink):
+    """A port whose robot talks at another baud rate: every read brings bytes, none a valid frame
+    (what a UART makes of a line at the wrong speed)."""
+
+    def __init__(self, seed: int = 0) -> None:
+        super().__init__()
+        self.rng = np.random.default_rng(seed)
+
+    def read(self, timeout: float) -> bytes:
+        self.now += 0.01
+        return bytes(self.rng.integers(0, 256, 12, dtype=np.uint8).tobytes().replace(b"\x55", b"\x54"))
 
 
 def rider_for(board_profile, client_profile=None, **link_options):
@@ -78,6 +92,59 @@ def test_polled_feedback_arrives_every_20_ms_in_two_spanning_reads():
     # The bytes of each poll are kept, and decode to the same values.
     decoded = rider.profile.decode_feedback(rider.latest_feedback_bytes)
     assert decoded.pitch == feedback.pitch and decoded.gyro_z == feedback.gyro_z
+
+
+def _streaming_at(rate_hz: float) -> dict:
+    profile = copy.deepcopy(ROBOTS["default"])
+    profile["stream"]["rate_hz"] = rate_hz
+    return profile
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 200.0, 60.0])
+def test_a_faster_stream_is_paced_to_a_packet_every_20_ms(rate_hz):
+    board, rider = rider_for(_streaming_at(rate_hz), wire_time=True)
+    frames = []
+    rider.frame_listener = lambda frame, t: frames.append(t)
+    assert rider.start_feedback("stream").source == "stream"
+    times = []
+    for _ in range(100):
+        assert rider.next_feedback() is not None
+        times.append(rider.latest_feedback_time)
+    steps = np.diff(times)
+    # A step every 20 ms on average, each within a board tick (4 ms) of it but for a stream whose
+    # frames are further apart than the pacing's 5 ms tolerance (60 Hz: 16.7 ms).
+    assert np.mean(steps) == pytest.approx(0.02, abs=0.0005)
+    if rate_hz >= 100:
+        assert steps == pytest.approx(0.02, abs=0.0041)
+    # The frames in between were received (and passed over), and each step got the newest one.
+    assert len(frames) == pytest.approx(rate_hz * (times[-1] - frames[0]), abs=2)
+    assert set(times) <= set(frames)
+
+
+def test_pacing_starts_again_when_the_clock_is_set_back():
+    board, rider = rider_for(_streaming_at(100.0))
+    rider.start_feedback("stream")
+    for _ in range(50):
+        rider.next_feedback()
+    board.reset()  # simulated time starts again at 0, the stream stays on
+    board.feedback_enabled = True
+    assert rider.next_feedback() is not None and rider.latest_feedback_time < 0.02
+    times = [rider.latest_feedback_time]
+    for _ in range(10):
+        assert rider.next_feedback() is not None
+        times.append(rider.latest_feedback_time)
+    assert np.diff(times) == pytest.approx(0.02, abs=0.0041)
+
+
+def test_a_slower_stream_warns_that_steps_take_longer():
+    board, rider = rider_for(_streaming_at(25.0))
+    with pytest.warns(FeedbackRateWarning, match="streams 25 frames per second"):
+        rider.start_feedback("stream")
+    times = [rider.latest_feedback_time]
+    for _ in range(20):
+        assert rider.next_feedback() is not None
+        times.append(rider.latest_feedback_time)
+    assert np.diff(times) == pytest.approx(0.04, abs=1e-9)  # every frame is a step's
 
 
 def test_a_poll_that_times_out_keeps_the_bytes_of_the_packet_still_current():
@@ -138,6 +205,17 @@ def test_stream_errors_tell_the_three_failures_apart(board, link, message):
     assert time.monotonic() - started < 1.0
 
 
+@pytest.mark.parametrize("feedback", ["stream", "polled", "auto"])
+def test_bytes_that_form_no_frame_point_at_the_baud_rate(feedback):
+    rider = Rider(MisbaudedLink())
+    started = time.monotonic()
+    with pytest.raises(
+        FeedbackError, match="not one valid frame among them: the line probably runs at another baud"
+    ):
+        rider.start_feedback(feedback)
+    assert time.monotonic() - started < 1.0
+
+
 def test_a_dead_port_is_a_clear_error_in_every_mode():
     for source in ("stream", "polled", "auto"):
         with pytest.raises(FeedbackError, match="no bytes at all"):
@@ -175,7 +253,15 @@ def test_the_documented_set_runs_on_a_robot_without_a_stream(feedback):
     assert np.isfinite(info["odometer"]) and np.isfinite(info["reward_drift"])
 
 
-@pytest.mark.parametrize("name", [n for n, p in ROBOTS.items() if p["stream"] and n != "partial_stream"])
+# Robots that stream every field at the default's 50 Hz sample the same instants as the default.
+ALIKE = [
+    n
+    for n, p in ROBOTS.items()
+    if p["stream"] and n != "partial_stream" and p["stream"].get("rate_hz", 50.0) == 50.0
+]
+
+
+@pytest.mark.parametrize("name", ALIKE)
 def test_the_same_seeded_episode_is_observed_alike_through_every_profile(name):
     def episode(profile):
         env = gym.make("XGO/RiderBalance-v0", robot_profile=profile, randomize=False)

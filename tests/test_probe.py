@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from robots import ROBOTS
-from test_feedback_sources import DeadLink
+from test_feedback_sources import DeadLink, MisbaudedLink
 from test_serve import served
 
 from xgo_gym import probe as probing
+from xgo_gym.errors import ProbeError
 from xgo_gym.hardware import load_recording
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
@@ -52,6 +53,8 @@ def assert_recovered(probed: RobotProfile, true: RobotProfile) -> None:
         return
     assert (probed.stream.frame_type, probed.stream.addr) == (true.stream.frame_type, true.stream.addr)
     assert probed.stream.byte_order == true.stream.byte_order
+    # Exact in simulated time, and 100.0 for 100 over a pty in real time (3 runs, 2026-12-13).
+    assert probed.stream.rate_hz == pytest.approx(true.stream.rate_hz, abs=0.2)
     assert probed.stream.payload_size == true.stream.payload_size
     got, want = offsets(probed.stream), offsets(true.stream)
     assert {n for n in got if not n.startswith("_")} == set(want)
@@ -110,7 +113,7 @@ def test_the_read_only_probe_moves_nothing_and_reports_the_stream():
 
 def test_probe_where_nothing_answers_is_a_clear_error_within_a_second():
     started = time.monotonic()
-    with pytest.raises(probing.ProbeError, match="nothing answers.*port, the power switch and the baud"):
+    with pytest.raises(ProbeError, match="nothing answers.*port, the power switch and the baud"):
         probing.probe(Rider(DeadLink()), move=True)
     assert time.monotonic() - started < 1.0
 
@@ -178,6 +181,11 @@ def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):
     assert_recovered(RobotProfile.load(out), true)
     report = json.loads((tmp_path / "robot.probe.json").read_text())
     assert report["read_only"]["stream"]["stream"]["len"] == 40
+
+
+def test_a_probe_of_a_robot_at_another_baud_rate_says_so():
+    with pytest.raises(ProbeError, match="nothing answers on this port.*another baud rate"):
+        probing.probe(Rider(MisbaudedLink()), move=False)
 
 
 def test_probe_command_on_a_silent_port_says_so(tmp_path):

@@ -101,3 +101,8 @@ class CalibrationError(XgoError):
 
 class FeedbackFallbackWarning(UserWarning):
     """``feedback="auto"`` found no usable stream and fell back to polling (the message says why)."""
+
+
+class FeedbackRateWarning(UserWarning):
+    """The robot streams feedback more slowly than one packet per 20 ms step (the message says how
+    fast): each step then waits for a packet, and a policy runs slower than it was trained to."""

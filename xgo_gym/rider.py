@@ -32,6 +32,7 @@ from xgo_gym.counters import Counters
 from xgo_gym.errors import (
     FeedbackError,
     FeedbackFallbackWarning,
+    FeedbackRateWarning,
     LinkError,
     ProtocolError,
     ReadTimeoutError,
@@ -69,8 +70,11 @@ from xgo_gym.protocol.registers import (
     Register,
 )
 
-#: The board streams feedback at 50 Hz.
+#: One control step: the client delivers a feedback packet every 20 ms, as the board streams
+#: them (a faster stream is paced down to it: see :meth:`Rider.next_feedback`).
 FEEDBACK_PERIOD = 0.02
+#: How early a stream packet may arrive and still be the next step's, s.
+PACING_TOLERANCE = FEEDBACK_PERIOD / 4
 #: Default safety caps of the client, below the protocol's 1.5 m/s and 360 deg/s.
 SPEED_LIMIT = 1.0
 YAW_RATE_LIMIT = math.pi
@@ -175,6 +179,7 @@ class Rider:
         """Drops decoded feedback that no robot could report (see :class:`PlausibilityCheck`)."""
         self._span_reads: bool | None = None
         self._last_poll_start = -math.inf
+        self._step_due: float | None = None
         self._reply_log: list[bytes] | None = None
 
     @classmethod
@@ -472,8 +477,9 @@ class Rider:
 
         Raises:
             FeedbackError: nothing usable arrives; the message tells "no bytes at all" (port,
-                power, baud) from "frames that match no layout" (run ``xgo-gym probe``) from
-                "replies to reads but no stream" (use ``feedback="polled"``).
+                power, baud) from "bytes but no valid frame" (the baud rate) from "frames that
+                match no layout" (run ``xgo-gym probe``) from "replies to reads but no stream"
+                (use ``feedback="polled"``).
         """
         if source not in FEEDBACK_SOURCES:
             raise FeedbackError(
@@ -486,6 +492,8 @@ class Rider:
             if self.feedback_source == "stream":
                 missing = frozenset(DOCUMENTED_FIELDS) - self.profile.streamed_fields
                 self._completion = registers_for(missing)
+                self._step_due = self.latest_feedback_time + FEEDBACK_PERIOD
+                self._warn_if_slow()
                 return FeedbackStart(
                     "stream", "frames of the profile's layout arrive", self._completion, seen
                 )
@@ -560,24 +568,51 @@ class Rider:
                 "the robot replies to reads but sends no stream after 0x08 = 1: use feedback='polled' "
                 "(or feedback='auto')"
             )
-        return "no bytes at all from the robot: check the port, the power switch and the baud rate (115200)"
+        return self.silence_diagnosis()
+
+    def silence_diagnosis(self) -> str:
+        """Why nothing usable has come from the robot: no bytes at all (port, power, baud rate), or
+        bytes that form no valid frame (most likely a baud rate other than the robot's)."""
+        counters = self.parser.counters
+        baud = getattr(self.link, "baudrate", DEFAULT_BAUDRATE)
+        if counters.bytes_fed and not counters.frames_ok:
+            return (
+                f"{counters.bytes_fed} bytes arrived from the robot but not one valid frame among them: "
+                f"the line probably runs at another baud rate than this port's {baud} (the Rider's "
+                f"default is {DEFAULT_BAUDRATE}; try the robot's with --baud / baudrate=), or another "
+                "device is on this port"
+            )
+        rate = (
+            str(baud)
+            if baud == DEFAULT_BAUDRATE
+            else f"this port's {baud}; the Rider's default is {DEFAULT_BAUDRATE}"
+        )
+        return f"no bytes at all from the robot: check the port, the power switch and the baud rate ({rate})"
 
     def next_feedback(self, timeout: float = 2.5 * FEEDBACK_PERIOD) -> Feedback | None:
         """The next feedback packet from the started source; ``None`` if none arrives in ``timeout``.
 
-        Streamed: waits for the next frame (and reads the registers that complete it). Polled:
-        waits until 20 ms after the previous poll began, then reads the documented registers.
-        Before :meth:`start_feedback`, it waits for a stream frame of the profile's layout.
+        Streamed: waits for the next step's frame (and reads the registers that complete it). The
+        steps keep a 20 ms grid: a frame that arrives more than :data:`PACING_TOLERANCE` before
+        its step's time is passed over for a later one, so that a robot streaming faster than 50 Hz
+        still gives a packet every 20 ms (the newest), as on the robots a policy trained on; a
+        frame late by more than a step moves the grid to it. At 50 Hz every frame is a step's.
+        Polled: waits until 20 ms after the previous poll began, then reads the documented
+        registers. Before :meth:`start_feedback`, it waits for a stream frame of the profile's
+        layout.
         """
         if self.feedback_source == "polled":
             return self._next_polled(timeout)
         deadline = self.link.clock() + timeout
-        seen = self.counters.feedback_frames
-        while self.counters.feedback_frames == seen:
-            remaining = deadline - self.link.clock()
-            if remaining <= 0:
-                return None
-            self._take_in(remaining)
+        while True:
+            seen = self.counters.feedback_frames
+            while self.counters.feedback_frames == seen:
+                remaining = deadline - self.link.clock()
+                if remaining <= 0:
+                    return None
+                self._take_in(remaining)
+            if self._is_due(self.latest_feedback_time):
+                break
         if self._completion:
             with self._logging_replies(self.latest_feedback_frame.encode()) as replies:
                 try:
@@ -587,6 +622,32 @@ class Rider:
             fill_from_registers(self.latest_feedback, completion)
             self._feedback_bytes = b"".join(replies)
         return self.latest_feedback
+
+    def _is_due(self, arrival: float) -> bool:
+        """Whether a stream frame received at ``arrival`` is the next step's (and if so, the grid
+        moves on a step)."""
+        due = self._step_due
+        # On a clock that runs forward a frame is never more than a step early: earlier still, the
+        # clock was set back (a simulated board's reset). That frame, or one late by more than a
+        # step, starts the grid again.
+        on_grid = (
+            due is not None and due - FEEDBACK_PERIOD - PACING_TOLERANCE <= arrival <= due + FEEDBACK_PERIOD
+        )
+        if on_grid and arrival < due - PACING_TOLERANCE:
+            return False
+        self._step_due = (due if on_grid else arrival) + FEEDBACK_PERIOD
+        return True
+
+    def _warn_if_slow(self) -> None:
+        rate = self.layout.rate_hz
+        if rate < 0.9 / FEEDBACK_PERIOD:
+            warnings.warn(
+                f"the robot profile says this robot streams {rate:g} frames per second, fewer than the "
+                f"{1 / FEEDBACK_PERIOD:g} a step of {FEEDBACK_PERIOD * 1000:g} ms needs: each step waits "
+                "for a frame, so a policy runs slower here than it was trained to (or use feedback='polled')",
+                FeedbackRateWarning,
+                stacklevel=3,
+            )
 
     def _next_polled(self, timeout: float) -> Feedback | None:
         link = self.link

@@ -140,7 +140,10 @@ def format_report(report: dict[str, Any]) -> str:
         if stream.get("value", "layout") is None:
             lines.append("stream layout: none (the robot streams nothing): use feedback='polled'")
         else:
-            lines.append(f"stream layout [{stream['confidence']}], byte order {stream['byte_order']!r}:")
+            lines.append(
+                f"stream layout [{stream['confidence']}], byte order {stream['byte_order']!r}, "
+                f"{stream['rate_hz']:g} frames/s ({stream['rate_evidence']}):"
+            )
             for name, f in sorted(stream["fields"].items(), key=lambda kv: kv[1]["offset"]):
                 lines.append(
                     f"  {f['offset']:3d} {f['type']} {name:18s} x {f['scale']:.6g} ({f['unit'] or 'fitted'}) "

@@ -309,6 +309,10 @@ class _Assignment:
     evidence: str
 
 
+#: A pause between two stream frames longer than this is not counted in the stream's rate, s.
+STREAM_GAP = 0.1
+
+
 class StreamInference:
     """Infers a stream layout from recorded payloads and what explains them (see the module docstring)."""
 
@@ -375,9 +379,14 @@ class StreamInference:
             covered.update(range(a.candidate.offset, a.candidate.offset + a.candidate.size))
             position = a.candidate.offset + a.candidate.size
         fields.extend(LayoutField(f"_byte_{i}", "B") for i in range(position, self.length))
-        layout = FeedbackLayout(fields, frame_type=self.frame_type, addr=self.addr, byte_order=byte_order)
+        rate, rate_evidence = self.rate()
+        layout = FeedbackLayout(
+            fields, frame_type=self.frame_type, addr=self.addr, byte_order=byte_order, rate_hz=rate
+        )
         evidence = {
             "byte_order": byte_order,
+            "rate_hz": rate,
+            "rate_evidence": rate_evidence,
             "fields": {
                 a.name: {
                     "offset": a.candidate.offset,
@@ -393,6 +402,15 @@ class StreamInference:
             "unexplained_bytes": [i for i in range(self.length) if i not in covered],
         }
         return layout, evidence
+
+    def rate(self) -> tuple[float, str]:
+        """Frames per second of the stream (0.1 Hz): frames over the time they span, leaving out
+        any gap longer than :data:`STREAM_GAP` (a pause of the stream, frames lost in a burst).
+        Frame times are when the host read them, so frames read together count by their number."""
+        intervals = np.diff(self.t)
+        kept = intervals[intervals <= STREAM_GAP]
+        rate = round(len(kept) / float(np.sum(kept)), 1)
+        return rate, f"{len(kept) + 1} frames over {float(np.sum(kept)):.2f} s"
 
     # The order matters: the most distinctive signals claim their bytes first, constants last;
     # within a sensor the axis that the motions move most (gravity, for the accelerometer) fixes

@@ -27,9 +27,7 @@ def read_only(rider: Rider, profile: RobotProfile, latency_reads: int = 50) -> d
     try:
         firmware = rider.read("firmware")
     except ReadTimeoutError as exc:
-        raise ProbeError(
-            f"nothing answers on this port: {exc}. Check the port, the power switch and the baud rate (115200)"
-        ) from None
+        raise ProbeError(f"nothing answers on this port ({exc}): {rider.silence_diagnosis()}") from None
     report: dict[str, Any] = {"firmware": firmware}
     registers = {}
     for reg in REGISTERS:

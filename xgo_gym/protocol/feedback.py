@@ -2,8 +2,9 @@
 
 Two sources fill the same :class:`Feedback` value:
 
-* the **automatic stream** (register 0x08 = 1): one frame every 20 ms. The vendor does not publish
-  its layout for the Rider, so the project declares one, :data:`DEFAULT_LAYOUT`, in the default
+* the **automatic stream** (register 0x08 = 1): 50 frames per second, the vendor document says
+  (:data:`DOCUMENTED_STREAM_RATE`; a layout's ``rate_hz`` holds a robot's own). The vendor does
+  not publish its layout for the Rider, so the project declares one, :data:`DEFAULT_LAYOUT`, in the default
   robot profile (the virtual board emits it, the client decodes it). **It is an assumption until
   captured on a real robot**: ``xgo-gym probe`` infers a robot's layout and writes it into that
   robot's profile (:mod:`xgo_gym.protocol.profile`), in the format of
@@ -29,6 +30,10 @@ from xgo_gym.profiles import read_shipped_profile
 from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
 
 NAN = float("nan")
+#: Frames per second of the 0x08 stream, as the vendor document gives it ("at a frequency of 50Hz").
+DOCUMENTED_STREAM_RATE = 50.0
+#: The stream rates a layout may declare, frames per second.
+STREAM_RATE_RANGE = (1.0, 1000.0)
 
 
 @dataclass(slots=True)
@@ -104,6 +109,8 @@ class FeedbackLayout:
         frame_type: TYPE byte of feedback frames.
         addr: ADDR byte of feedback frames.
         byte_order: ``"<"`` little-endian or ``">"`` big-endian.
+        rate_hz: frames per second the robot streams (what ``xgo-gym probe`` measured; the virtual
+            board streams at it).
     """
 
     def __init__(
@@ -112,6 +119,7 @@ class FeedbackLayout:
         frame_type: int = FrameType.READ_REPLY,
         addr: int = 0x08,
         byte_order: str = "<",
+        rate_hz: float = DOCUMENTED_STREAM_RATE,
     ) -> None:
         self.fields = tuple(fields)
         for field in self.fields:
@@ -128,9 +136,15 @@ class FeedbackLayout:
             raise ProtocolError("a layout names each field once")
         if byte_order not in "<>" or len(byte_order) != 1:
             raise ProtocolError("byte_order must be '<' or '>'")
+        low, high = STREAM_RATE_RANGE
+        if not is_finite_number(rate_hz) or not low <= rate_hz <= high:
+            raise ProtocolError(
+                f"a layout's rate_hz must be {low:g}..{high:g} frames per second, got {rate_hz!r}"
+            )
         self.frame_type = int(frame_type)
         self.addr = int(addr)
         self.byte_order = byte_order
+        self.rate_hz = float(rate_hz)
         self._struct = struct.Struct(byte_order + "".join(f.type for f in self.fields))
         if not 1 <= self._struct.size <= MAX_PAYLOAD_LENGTH:
             raise ProtocolError(f"a layout's payload must be 1..{MAX_PAYLOAD_LENGTH} bytes")
@@ -154,7 +168,7 @@ class FeedbackLayout:
 
     def __reduce__(self):
         # Rebuilt from its description: the compiled struct and selector do not pickle.
-        return FeedbackLayout, (self.fields, self.frame_type, self.addr, self.byte_order)
+        return FeedbackLayout, (self.fields, self.frame_type, self.addr, self.byte_order, self.rate_hz)
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, FeedbackLayout) and self.to_dict() == other.to_dict()
@@ -164,7 +178,10 @@ class FeedbackLayout:
 
     def __repr__(self) -> str:
         names = ", ".join(f"{f.name}:{f.type}" for f in self.fields)
-        return f"FeedbackLayout(TYPE 0x{self.frame_type:02X}, ADDR 0x{self.addr:02X}, {self.byte_order}, [{names}])"
+        return (
+            f"FeedbackLayout(TYPE 0x{self.frame_type:02X}, ADDR 0x{self.addr:02X}, {self.byte_order}, "
+            f"{self.rate_hz:g} Hz, [{names}])"
+        )
 
     @property
     def payload_size(self) -> int:
@@ -215,6 +232,7 @@ class FeedbackLayout:
             "frame_type": self.frame_type,
             "addr": self.addr,
             "byte_order": self.byte_order,
+            "rate_hz": self.rate_hz,
             "fields": [
                 {"name": f.name, "type": f.type, "scale": f.scale, "wire_unit": f.wire_unit}
                 for f in self.fields
@@ -229,7 +247,7 @@ class FeedbackLayout:
         """
         if not isinstance(data, Mapping):
             raise ProtocolError(f"a feedback layout must be a JSON object, got {type(data).__name__}")
-        unknown = set(data) - {"frame_type", "addr", "byte_order", "fields"}
+        unknown = set(data) - {"frame_type", "addr", "byte_order", "rate_hz", "fields"}
         if unknown:
             raise ProtocolError(f"unknown key {sorted(unknown)[0]!r} in a feedback layout")
         for key in ("frame_type", "addr"):
@@ -260,6 +278,7 @@ class FeedbackLayout:
             frame_type=data.get("frame_type", FrameType.READ_REPLY),
             addr=data.get("addr", 0x08),
             byte_order=data.get("byte_order", "<"),
+            rate_hz=data.get("rate_hz", DOCUMENTED_STREAM_RATE),
         )
 
     @classmethod

@@ -5,7 +5,8 @@ of its IMU registers. A :class:`RobotProfile` holds all of it::
 
     {
      "name": "my Rider",
-     "stream": {"frame_type": 18, "addr": 8, "byte_order": "<", "fields": [...]},  or null
+     "stream": {"frame_type": 18, "addr": 8, "byte_order": "<", "rate_hz": 50.0, "fields": [...]},
+                                    or null; rate_hz (frames per second) may be left out: 50
      "speed_sign": 1,               +1: a byte above 0x80 on 0x30 drives forward (the IMU's +x)
      "yaw_rate_sign": 1,            +1: a byte above 0x80 on 0x32 turns left (+z, up)
      "imu_order": "accel_gyro",     which triple of 0x65's six floats comes first

@@ -16,8 +16,9 @@ What the emulated firmware does, register by register:
 * 0x04 calibration and 0x05 firmware update are acknowledged as documented (0x05 answers a frame
   whose payload is 0x55) and otherwise change nothing: the emulation has no servos to zero and no
   flash to write.
-* Reads of 0x62-0x68 come from the simulated IMU; 0x08 = 1 streams feedback every 20 ms of
-  simulated time in the robot profile's stream layout (nothing, for a profile without a stream).
+* Reads of 0x62-0x68 come from the simulated IMU; 0x08 = 1 streams feedback in the robot profile's
+  stream layout at its ``rate_hz`` (50 frames per second of simulated time by default; a frame
+  goes out at the first tick at or after its time), nothing for a profile without a stream.
 * The robot profile (:class:`~xgo_gym.protocol.profile.RobotProfile`) decides the wire only:
   the stream layout, the set-point signs, the IMU's units and order, the int16 attitude scale.
   The physics is the same for every profile.
@@ -166,6 +167,10 @@ class VirtualRider:
         self.profile = resolve_profile(profile)
         self.registers = self.profile.registers
         self.layout = self.profile.stream
+        # Ticks from one stream frame to the next (5.0 at 50 Hz; fractional for other rates).
+        self._ticks_per_frame = (
+            math.inf if self.layout is None else 1.0 / (self.layout.rate_hz * self.physics.tick_time)
+        )
         self._speed_step = self.registers["speed"].codec.step
         self._yaw_rate_step = self.registers["yaw_rate"].codec.step
         self.counters = BoardCounters()
@@ -272,6 +277,7 @@ class VirtualRider:
         self._periodic_started = 0.0
         self._stand_up_started = 0.0
         self._ticks = 0
+        self._next_frame_tick = self._ticks_per_frame
         self._yaw_offset = 0.0
         self._odometer_offset = 0.0
         self.physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -286,6 +292,7 @@ class VirtualRider:
         self.physics.data.time = 0.0
         self.time = 0.0
         self._ticks = 0
+        self._next_frame_tick = self._ticks_per_frame
         self._sample()
         self.output.clear()
 
@@ -483,8 +490,11 @@ class VirtualRider:
             )
         self.time = self._data.time
         self._ticks += 1
-        if self.feedback_enabled and self._ticks % TICKS_PER_FEEDBACK == 0:
-            self._send_feedback()
+        if self._ticks >= self._next_frame_tick - 1e-9:
+            # The stream keeps its time whether it is on or not, as a board's timer would.
+            self._next_frame_tick += self._ticks_per_frame
+            if self.feedback_enabled:
+                self._send_feedback()
 
     def tracked_setpoints(self, speed: float, yaw_rate: float) -> tuple[float, float]:
         """What the firmware tracks for a speed and yaw-rate command: both scaled down together
