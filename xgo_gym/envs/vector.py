@@ -24,8 +24,8 @@ env is still a whole scalar env, and the shares run side by side on the cores. F
 (``docs/measurements/bench_env.md``): a ``mujoco.rollout`` over them with one thread is about as
 fast as a loop of ``mj_step``, and with a thread per core it is slower, even with a persistent
 pool; ``mujoco.batch`` (MuJoCo's many simulations of one model on a thread pool, bit-identical to
-the loop) with a thread per core steps the tick nearly twice as fast as the loop. That simulator's
-physics would go through ``mujoco.batch``.
+the loop) is the one that gains from a thread per core. That simulator's physics would go through
+``mujoco.batch``.
 """
 
 from __future__ import annotations
