@@ -26,6 +26,7 @@ class DeadLink(Link):
 
     def __init__(self) -> None:
         self.now = 0.0
+        self._open = True
 
     def write(self, frame: bytes) -> None:
         pass
@@ -38,11 +39,11 @@ class DeadLink(Link):
         return self.now
 
     def close(self) -> None:
-        pass
+        self._open = False
 
     @property
     def is_open(self) -> bool:
-        return True
+        return self._open
 
 
 class MisbaudedLink(DeadLink):

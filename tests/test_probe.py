@@ -188,6 +188,22 @@ def test_a_probe_of_a_robot_at_another_baud_rate_says_so():
         probing.probe(Rider(MisbaudedLink()), move=False)
 
 
+def test_the_probe_finds_the_baud_rate_the_robot_answers_at():
+    opened, riders = [], []
+
+    def open_rider(rate):
+        opened.append(rate)
+        link = SimLink(VirtualRider(seed=0)) if rate == 460800 else MisbaudedLink()
+        riders.append(Rider(link))
+        return riders[-1]
+
+    found = probing.find_baudrate(open_rider)
+    assert opened == list(probing.COMMON_BAUDRATES[:3]) and found is riders[-1]
+    assert [r.link.is_open for r in riders] == [False, False, True]  # the others were closed again
+    with pytest.raises(ProbeError, match=r"at 115200, 230400, .* 9600 baud \(at 115200: .* another baud rate"):
+        probing.find_baudrate(lambda rate: Rider(MisbaudedLink()))
+
+
 def test_probe_command_on_a_silent_port_says_so(tmp_path):
     import os
     import pty
@@ -224,6 +240,7 @@ def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(n
             sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", device,
             "--yes", "--episodes", "1", "--steps", "25", "--out", str(tmp_path / "rec"),
             "--robot-profile", str(probed), "--feedback", "auto",
+            "--baud", "230400",  # a pty carries bytes at any setting: this checks that it reaches the port
         ]  # fmt: skip
         if documented:
             command += ["--observation-set", "documented"]
@@ -231,6 +248,7 @@ def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(n
     assert result.returncode == 0, result.stdout + result.stderr
     recording = load_recording(tmp_path / "rec" / "episode_000.npz")
     meta = recording["metadata"]
+    assert meta["baudrate"] == 230400
     assert meta["feedback_source"] == ("polled" if true.stream is None else "stream")
     assert meta["robot_profile"]["stream"] == (
         None if true.stream is None else report["profile"].stream.to_dict()

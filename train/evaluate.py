@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from xgo_gym.cli import rerun_arguments
+from xgo_gym.cli import baud_argument, rerun_arguments
 from xgo_gym.errors import RunFolderError
 from xgo_gym.evaluation.hardware_run import capped, run_hardware  # noqa: F401 - public through the script too
 from xgo_gym.evaluation.reports import markdown_table, plot, write_outputs  # noqa: F401
@@ -52,6 +52,7 @@ from xgo_gym.evaluation.suite import (  # noqa: F401
     wins,
 )
 from xgo_gym.evaluation.videos import family_videos, link_videos
+from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.runs import load_run, load_run_policy, read_run_config, run_env_kwargs  # noqa: F401
 
 
@@ -100,6 +101,12 @@ def _main(argv: list[str] | None) -> dict:
     parser.add_argument("--policy", default=None, help="an exported policy file (train/export.py)")
     parser.add_argument("--backend", default="sim", choices=("sim", "serial"), help="serial: a real robot")
     parser.add_argument("--port", default=None, help="serial device or pyserial URL (--backend serial)")
+    parser.add_argument(
+        "--baud",
+        type=baud_argument,
+        default=DEFAULT_BAUDRATE,
+        help="hardware: line speed (xgo-gym probe finds it)",
+    )
     parser.add_argument("--yes", action="store_true", help="do not ask the operator to confirm")
     parser.add_argument("--max-speed", type=float, default=0.3, help="hardware speed cap, m/s")
     parser.add_argument("--max-yaw-rate", type=float, default=1.0, help="hardware yaw-rate cap, rad/s")

@@ -58,7 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         "Writes the profile (with evidence and a confidence per item) and prints a report.",
     )
     probe.add_argument("--port", required=True, help="serial device or pyserial URL")
-    probe.add_argument("--baud", type=baud_argument, default=DEFAULT_BAUDRATE, help="line speed")
+    probe.add_argument(
+        "--baud",
+        type=baud_argument,
+        default=None,
+        help=f"line speed (default: {DEFAULT_BAUDRATE}, and if nothing answers, the common rates in turn)",
+    )
     probe.add_argument("--out", default="robot.json", help="where to write the inferred profile")
     probe.add_argument("--move", action="store_true", help="run the capped motions and infer the profile")
     probe.add_argument("--yes", action="store_true", help="do not ask before moving the robot")

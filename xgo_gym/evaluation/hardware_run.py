@@ -17,6 +17,7 @@ from xgo_gym.evaluation.suite import (
     run_episode,
     telemetry_logger,
 )
+from xgo_gym.link.base import DEFAULT_BAUDRATE
 
 
 def capped(policy: Policy, env: gym.Env, max_speed: float, max_yaw_rate: float) -> Policy:
@@ -53,7 +54,8 @@ def run_hardware(
     from xgo_gym.errors import XgoError
     from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight
 
-    options = {"robot_profile": args.robot_profile, "feedback": args.feedback}
+    baudrate = getattr(args, "baud", DEFAULT_BAUDRATE)
+    options = {"robot_profile": args.robot_profile, "feedback": args.feedback, "baudrate": baudrate}
     if observation_set:
         options["observation_set"] = observation_set
     env = gym.make(serial_id(env_id), port=args.port, max_episode_steps=args.steps, **options)
@@ -87,6 +89,7 @@ def run_hardware(
                 "env_id": env_id,
                 "policy": policy_name,
                 "port": args.port,
+                "baudrate": rider.link.baudrate,
                 "preflight": state,
                 "suite": SUITE_VERSION,
                 "observation_set": unwrapped.observation_set,

@@ -43,7 +43,7 @@ import numpy as np
 from xgo_gym.errors import ProbeError, XgoError
 from xgo_gym.probe.inference import StreamInference, infer_profile, snap  # noqa: F401 - the public API
 from xgo_gym.probe.motions import MOTIONS, ProbeRecording, neutral, run_motions  # noqa: F401
-from xgo_gym.probe.readonly import listen_to_stream, read_only  # noqa: F401
+from xgo_gym.probe.readonly import COMMON_BAUDRATES, find_baudrate, listen_to_stream, read_only  # noqa: F401
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import Rider
@@ -174,7 +174,16 @@ def main(args) -> int:
         answer = input(f"{question} The robot will move. [yes/no] ")
         return answer.strip().lower() in ("y", "yes")
 
-    rider = Rider.open(args.port, args.baud, profile=base)
+    if args.baud is None:
+        rider = find_baudrate(lambda rate: Rider.open(args.port, rate, profile=base))
+        baud = rider.link.baudrate
+        if baud != COMMON_BAUDRATES[0]:
+            print(
+                f"the robot answers at {baud} baud, not {COMMON_BAUDRATES[0]}: pass --baud {baud} to the "
+                f"scripts and baudrate={baud} to gym.make and Rider.open"
+            )
+    else:
+        rider = Rider.open(args.port, args.baud, profile=base)
     started = time.monotonic()
     report: dict[str, Any] = {}
     telemetry = None
@@ -199,6 +208,7 @@ def main(args) -> int:
         if telemetry is not None:
             telemetry.close()
         if report:
+            report["baudrate"] = rider.link.baudrate
             report["seconds"] = round(time.monotonic() - started, 1)
             report_path.write_text(json.dumps(report, indent=1, default=_plain) + "\n")
     print(format_report(report))

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from xgo_gym.errors import ProbeError, ReadTimeoutError
+from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.probe.motions import LISTEN
 from xgo_gym.protocol.frames import OVERHEAD
 from xgo_gym.protocol.profile import RobotProfile
@@ -17,6 +19,40 @@ from xgo_gym.protocol.registers import (
     Access,
 )
 from xgo_gym.rider import Rider
+
+#: Line speeds the probe tries, in this order, when it is not told one: the Rider's default first,
+#: then the common UART rates.
+COMMON_BAUDRATES = (DEFAULT_BAUDRATE, 230400, 460800, 921600, 1000000, 500000, 57600, 38400, 19200, 9600)
+
+
+# ---------------------------------------------------------------- the line speed
+
+
+def answers_at_all(rider: Rider) -> bool:
+    """Whether the robot answers a read of its firmware string (two attempts)."""
+    firmware = BY_NAME["firmware"]
+    try:
+        rider.read_raw(firmware.address, firmware.size, retries=1)
+    except ReadTimeoutError:
+        return False
+    return True
+
+
+def find_baudrate(open_rider: Callable[[int], Rider], rates: tuple[int, ...] = COMMON_BAUDRATES) -> Rider:
+    """A client at the first of ``rates`` at which the robot answers a read (reads only: nothing
+    moves). ``open_rider(rate)`` opens the port at ``rate``; each rate that gets no answer is closed
+    again. :class:`ProbeError` if none does, with what the first rate saw."""
+    first_diagnosis = None
+    for rate in rates:
+        rider = open_rider(rate)
+        if answers_at_all(rider):
+            return rider
+        first_diagnosis = first_diagnosis or rider.silence_diagnosis()
+        rider.close()
+    raise ProbeError(
+        f"nothing answers on this port at {', '.join(map(str, rates))} baud (at {rates[0]}: {first_diagnosis})"
+    )
+
 
 # ---------------------------------------------------------------- the read-only part
 
