@@ -200,7 +200,9 @@ def test_the_probe_finds_the_baud_rate_the_robot_answers_at():
     found = probing.find_baudrate(open_rider)
     assert opened == list(probing.COMMON_BAUDRATES[:3]) and found is riders[-1]
     assert [r.link.is_open for r in riders] == [False, False, True]  # the others were closed again
-    with pytest.raises(ProbeError, match=r"at 115200, 230400, .* 9600 baud \(at 115200: .* another baud rate"):
+    with pytest.raises(
+        ProbeError, match=r"at 115200, 230400, .* 9600 baud \(at 115200: .* another baud rate"
+    ):
         probing.find_baudrate(lambda rate: Rider(MisbaudedLink()))
 
 
