@@ -62,6 +62,14 @@ def _long_stream():
         (_broken(stream={"fields": [{"name": "pitch", "type": "d"}]}), "'stream'.*type must be one of"),
         (_broken(stream={"fields": []}), "'stream'.*non-empty"),
         (_broken(stream=_long_stream()), "'stream'.*payload must be 1..120 bytes"),
+        (
+            _broken(stream={**read_shipped_profile()["stream"], "rate_hz": 0}),
+            "'stream'.*rate_hz must be 1..1000",
+        ),
+        (
+            _broken(stream={**read_shipped_profile()["stream"], "rate_hz": "50"}),
+            "'stream'.*rate_hz must be 1..1000",
+        ),
         ([1, 2], "must be a JSON object"),
     ],
 )
