@@ -116,8 +116,9 @@ def log_recording(telemetry, recording: ProbeRecording, profile: RobotProfile) -
 def format_report(report: dict[str, Any]) -> str:
     """A short human-readable report."""
     ro = report["read_only"]
+    line = f" at {report['baudrate']} baud" if "baudrate" in report else ""
     lines = [
-        f"firmware {ro['firmware']!r}, battery {ro['battery']} %, status 0x{ro['status']:02X}",
+        f"firmware {ro['firmware']!r}{line}, battery {ro['battery']} %, status 0x{ro['status']:02X}",
         f"read round trip: p50 {ro['read_latency_ms']['p50']} ms, p99 {ro['read_latency_ms']['p99']} ms "
         f"({ro['read_latency_ms']['reads']} reads); spanning reads {'answered' if ro['span_reads'] else 'not answered'}",
     ]
