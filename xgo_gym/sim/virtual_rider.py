@@ -18,7 +18,8 @@ What the emulated firmware does, register by register:
   flash to write.
 * Reads of 0x62-0x68 come from the simulated IMU; 0x08 = 1 streams feedback in the robot profile's
   stream layout at its ``rate_hz`` (50 frames per second of simulated time by default; a frame
-  goes out at the first tick at or after its time), nothing for a profile without a stream.
+  goes out at the first tick at or after its time, so at most one per 4 ms tick), nothing for a
+  profile without a stream.
 * The robot profile (:class:`~xgo_gym.protocol.profile.RobotProfile`) decides the wire only:
   the stream layout, the set-point signs, the IMU's units and order, the int16 attitude scale.
   The physics is the same for every profile.
