@@ -148,7 +148,6 @@ def serve(
     server = PtyServer(board, baudrate)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
-    print(server.device, file=out, flush=True)
     window = telemetry = None
     try:
         if rerun or rerun_spawn:
@@ -159,6 +158,9 @@ def serve(
             import mujoco.viewer
 
             window = mujoco.viewer.launch_passive(board.physics.model, board.physics.data)
+        # The path only once the board is about to answer: a client that opens the port as soon as
+        # it reads it (a test, a script) must not send into a board still starting its recorder.
+        print(server.device, file=out, flush=True)
         server.run(viewer=window, telemetry=telemetry)
     finally:
         if window is not None:
