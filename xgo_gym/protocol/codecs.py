@@ -184,13 +184,13 @@ class Float32LE(Codec):
         object.__setattr__(self, "_scales", scales)
         object.__setattr__(self, "_struct", struct.Struct(f"<{self.count}f"))
 
-    # A Struct does not pickle: an env holding this codec is copied (deepcopy, pickle) without it.
+    # A Struct does not pickle: a copy (deepcopy, pickle) derives it again, as __post_init__ does.
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "_struct"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_scales", "_struct")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        object.__setattr__(self, "_struct", struct.Struct(f"<{self.count}f"))
+        self.__post_init__()
 
     @property
     def size(self) -> int:  # type: ignore[override]
