@@ -498,7 +498,7 @@ class Rider:
                     "stream", "frames of the profile's layout arrive", self._completion, seen
                 )
             self.set_feedback(False)
-            answers = self._answers_reads()
+            answers = self.answers_reads()
             reason = self._diagnose(seen, answers)
             if source == "stream" or not answers:
                 raise FeedbackError(reason)
@@ -511,7 +511,7 @@ class Rider:
                 "the robot profile says this robot streams nothing (\"stream\": null): use feedback='polled'"
             )
         self.set_feedback(False)
-        if not self._answers_reads():
+        if not self.answers_reads():
             raise FeedbackError(self._diagnose({}, answers_reads=False))
         reason = "the profile declares no stream" if source == "auto" else "polled feedback was asked for"
         return self._start_polling(reason, {})
@@ -544,9 +544,12 @@ class Rider:
         elapsed = max(self.link.clock() - started, 1e-9)
         return {key: count / elapsed for key, count in others.items()}
 
-    def _answers_reads(self) -> bool:
+    def answers_reads(self, retries: int | None = None) -> bool:
+        """Whether the robot answers a read (of its status); ``retries`` overrides
+        :attr:`read_retries`."""
+        status = self.register("status")
         try:
-            self.read("status")
+            status.decode(self.read_raw(status.address, status.size, retries=retries))
         except ReadTimeoutError:
             return False
         return True

@@ -28,16 +28,6 @@ COMMON_BAUDRATES = (DEFAULT_BAUDRATE, 230400, 460800, 921600, 1000000, 500000, 5
 # ---------------------------------------------------------------- the line speed
 
 
-def answers_at_all(rider: Rider) -> bool:
-    """Whether the robot answers a read of its firmware string (two attempts)."""
-    firmware = BY_NAME["firmware"]
-    try:
-        rider.read_raw(firmware.address, firmware.size, retries=1)
-    except ReadTimeoutError:
-        return False
-    return True
-
-
 def find_baudrate(open_rider: Callable[[int], Rider], rates: tuple[int, ...] = COMMON_BAUDRATES) -> Rider:
     """A client at the first of ``rates`` at which the robot answers a read (reads only: nothing
     moves). ``open_rider(rate)`` opens the port at ``rate``; each rate that gets no answer is closed
@@ -45,7 +35,7 @@ def find_baudrate(open_rider: Callable[[int], Rider], rates: tuple[int, ...] = C
     first_diagnosis = None
     for rate in rates:
         rider = open_rider(rate)
-        if answers_at_all(rider):
+        if rider.answers_reads(retries=1):
             return rider
         first_diagnosis = first_diagnosis or rider.silence_diagnosis()
         rider.close()
