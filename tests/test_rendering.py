@@ -90,6 +90,26 @@ def test_rendering_after_mujoco_chose_glfw_says_what_to_set():
     assert "set MUJOCO_GL=egl before importing mujoco" in result.stdout
 
 
+def test_a_window_on_a_headless_machine_is_a_render_error_not_an_abort():
+    # Without a display, GLFW aborts the whole process inside MuJoCo's viewer. A "human" env draws
+    # from its reset on, and Gymnasium's check_env tries every render mode of the metadata.
+    result = run_python(
+        "import time, gymnasium as gym, xgo_gym\n"
+        "from gymnasium.utils.env_checker import check_env\n"
+        "env = gym.make('XGO/RiderBalance-v0', render_mode='human')\n"
+        "started = time.monotonic()\n"
+        "for attempt in (lambda: env.reset(seed=0), lambda: check_env(gym.make('XGO/RiderVelocity-v0').unwrapped)):\n"
+        "    try:\n        attempt()\n    except xgo_gym.RenderError as exc:\n        print(exc)\n"
+        "print(f'{time.monotonic() - started:.1f}')\n",
+        headless_env(),
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    *messages, seconds = result.stdout.splitlines()
+    assert len(messages) == 2 and all("this machine has no display" in m for m in messages)
+    assert "render_mode='rgb_array'" in messages[0]
+    assert float(seconds) < 10.0
+
+
 def test_a_caption_writes_light_text_over_the_top_left_only():
     frame = np.full((240, 320, 3), 90, dtype=np.uint8)
     out = caption(frame, ["policy   t  1.00 s", "speed +0.10 m/s"], alert="push 0.20 N s")

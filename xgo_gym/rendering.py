@@ -5,7 +5,8 @@ unset, it uses GLFW, which needs a display. :func:`select_gl_platform` runs when
 imported (before it imports MuJoCo): with ``MUJOCO_GL`` unset and no display, it selects EGL, or
 OSMesa where EGL's library is missing. A ``MUJOCO_GL`` the user set always wins. If rendering still
 cannot start, :func:`renderer` raises one :class:`~xgo_gym.errors.RenderError` that names the
-Debian packages to install. (A script that imports ``mujoco`` before ``xgo_gym`` has fixed the
+Debian packages to install; :func:`viewer` (``render_mode="human"``, ``xgo-gym serve --viewer``)
+raises one where there is no display for its window, instead of GLFW aborting the process. (A script that imports ``mujoco`` before ``xgo_gym`` has fixed the
 platform already: set ``MUJOCO_GL=egl`` yourself there.)
 """
 
@@ -89,3 +90,25 @@ def renderer(model, width: int, height: int):
             f"MuJoCo cannot render here (MUJOCO_GL {chosen}: {str(exc).strip() or type(exc).__name__}); "
             f"on a headless Debian or Ubuntu machine install {DEBIAN_PACKAGES}"
         ) from None
+
+
+def viewer(model, data, environ: Mapping[str, str] = os.environ, system: str | None = None):
+    """MuJoCo's passive viewer window on ``model`` and ``data``, or a :class:`RenderError` where it
+    cannot open one.
+
+    On Linux without a display, GLFW's failure inside ``launch_passive`` aborts the whole process
+    (a C assertion, not a Python exception): a headless machine asking for ``render_mode="human"``,
+    as Gymnasium's ``check_env`` does for every mode in the metadata, would lose everything.
+    """
+    if (system or platform.system()) == "Linux" and not _has_display(environ):
+        raise RenderError(
+            "render_mode='human' opens a window, and this machine has no display (DISPLAY and "
+            "WAYLAND_DISPLAY are unset): use render_mode='rgb_array' for frames, or run where a "
+            "display is"
+        )
+    import mujoco.viewer
+
+    try:
+        return mujoco.viewer.launch_passive(model, data)
+    except Exception as exc:  # a display that refuses the window, macOS outside mjpython
+        raise RenderError(f"MuJoCo's viewer cannot open a window here: {exc}") from None

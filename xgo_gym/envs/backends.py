@@ -21,7 +21,7 @@ from xgo_gym.link.faults import FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import RiderStatus
-from xgo_gym.rendering import renderer
+from xgo_gym.rendering import renderer, viewer
 from xgo_gym.rider import Rider
 from xgo_gym.sim import SCENES
 from xgo_gym.sim.parameters import NOMINAL, apply_parameters, check_parameters
@@ -232,9 +232,7 @@ class SimBackend:
             return self._renderer.render()
         if mode == "human":
             if self._viewer is None:
-                import mujoco.viewer
-
-                self._viewer = mujoco.viewer.launch_passive(physics.model, physics.data)
+                self._viewer = viewer(physics.model, physics.data)
             self._viewer.sync()
             return None
         raise XgoError(f"unknown render mode {mode!r}")

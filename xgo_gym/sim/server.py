@@ -17,6 +17,7 @@ import time
 import tty
 from typing import TextIO
 
+from xgo_gym import rendering
 from xgo_gym.errors import XgoError
 from xgo_gym.link.base import BITS_PER_BYTE, DEFAULT_BAUDRATE
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
@@ -155,9 +156,7 @@ def serve(
 
             telemetry = Telemetry(rerun, spawn=rerun_spawn, application="xgo_gym serve")
         if viewer:
-            import mujoco.viewer
-
-            window = mujoco.viewer.launch_passive(board.physics.model, board.physics.data)
+            window = rendering.viewer(board.physics.model, board.physics.data)
         # The path only once the board is about to answer: a client that opens the port as soon as
         # it reads it (a test, a script) must not send into a board still starting its recorder.
         print(server.device, file=out, flush=True)
