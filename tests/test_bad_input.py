@@ -122,6 +122,17 @@ def test_bad_actions_send_neutral_and_raise(action, message):
     assert board.speed_setpoint == 0.0 and board.yaw_rate_setpoint == 0.0
 
 
+def test_a_step_before_reset_or_after_close_is_a_clear_error():
+    # Gymnasium's order check sits in a wrapper; the env itself, as SB3 and tools hold it, has none.
+    env = gym.make("XGO/RiderBalance-v0", disable_env_checker=True).unwrapped
+    with within_a_second(), pytest.raises(XgoError, match=r"call reset\(\) before step\(\)"):
+        env.step(np.zeros(3, dtype=np.float32))
+    env.reset(seed=0)
+    env.close()
+    with within_a_second(), pytest.raises(XgoError, match="or it is closed"):
+        env.step(np.zeros(3, dtype=np.float32))
+
+
 def test_a_policy_file_with_a_negative_variance_is_refused(tmp_path):
     policy = ExportedPolicy(
         [(np.zeros((3, 18)), np.zeros(3))], "tanh", False, np.zeros(18), -np.ones(18), 1e-8, 10.0,

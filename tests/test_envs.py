@@ -163,6 +163,14 @@ def test_simulator_truth_is_in_info_not_in_the_observation():
     assert "x_position" not in env.unwrapped.observation_structure
 
 
+def test_dt_is_the_simulated_time_of_a_step_and_the_render_rate():
+    env = gym.make("XGO/RiderWaypoints-v0")
+    _, info = env.reset(seed=0)
+    times = [info["sim_time"]] + [env.step(env.action_space.sample())[4]["sim_time"] for _ in range(10)]
+    assert np.allclose(np.diff(times), env.unwrapped.dt, rtol=0, atol=1e-9)
+    assert env.metadata["render_fps"] == round(1 / env.unwrapped.dt)
+
+
 def test_actions_are_clipped_and_rate_limited():
     env = gym.make("XGO/RiderVelocity-v0", randomize=False)
     env.reset(seed=0)

@@ -296,6 +296,12 @@ class RiderEnv(gym.Env):
         self._observes_previous_action = "previous_action" in self.observation_structure
 
     @property
+    def dt(self) -> float:
+        """The time between two steps, s: one feedback period, on either backend (as
+        ``MujocoEnv.dt``, for videos at the env's own rate and rewards integrated over time)."""
+        return FEEDBACK_PERIOD
+
+    @property
     def physics(self):
         """The virtual Rider's :class:`~xgo_gym.sim.physics.RiderPhysics` (simulation only; after
         :meth:`reset`): for benchmarks, tests and tools that need the model itself."""
@@ -341,6 +347,8 @@ class RiderEnv(gym.Env):
         return observation, info
 
     def step(self, action):
+        if self.rider is None:
+            raise XgoError("call reset() before step(): the env was never reset, or it is closed")
         applied, previous = self._applied_action(action)
         feedback, stale, pushed = self._exchange(applied)
         self._advance_goal(feedback)
