@@ -43,6 +43,13 @@ def test_preflight_refuses_a_flat_battery_a_fallen_robot_and_foreign_firmware(bo
     board = board_factory(Script(registers=registers))
     with Rider(SerialLink(board.device)) as rider:
         assert preflight(rider)["battery"] == 80
+    # A Rider whose version string is unlike the documented one: the operator lets it through.
+    board = board_factory(Script(registers={**registers, 0x07: b" XGO-R 2.0"}))
+    with Rider(SerialLink(board.device)) as rider:
+        with pytest.raises(PreflightError, match="pass --firmware-prefix '' to accept any firmware"):
+            preflight(rider)
+        assert preflight(rider, firmware_prefix="")["firmware"] == " XGO-R 2.0"
+        assert preflight(rider, firmware_prefix="XGO-R")["status"] == 1
 
 
 def test_watchdog_sends_neutral_when_the_loop_stalls(board_factory):
@@ -129,7 +136,14 @@ def test_hardware_evaluation_asks_for_confirmation(tmp_path):
             text=True,
             timeout=60,
         )
-    assert result.returncode == 1 and "not confirmed" in result.stdout
+        assert result.returncode == 1 and "not confirmed" in result.stdout
+        foreign = subprocess.run(
+            [*hardware_run(device, tmp_path, 1, 10), "--firmware-prefix", "M"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert foreign.returncode == 1 and "is not a Rider's (it should start with 'M')" in foreign.stderr
     assert not list(tmp_path.glob("*.npz"))
 
 
@@ -251,7 +265,9 @@ def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
             seed=0,
             yes=True,
             out=str(tmp_path),
+            baud=115200,
             min_battery=30,
+            firmware_prefix="R",
             max_speed=0.3,
             max_yaw_rate=1.0,
             watchdog=0.06,

@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from xgo_gym.cli import baud_argument, rerun_arguments
+from xgo_gym.cli import baud_argument, preflight_arguments, rerun_arguments
 from xgo_gym.errors import RunFolderError
 from xgo_gym.evaluation.hardware_run import capped, run_hardware  # noqa: F401 - public through the script too
 from xgo_gym.evaluation.reports import markdown_table, plot, write_outputs  # noqa: F401
@@ -110,7 +110,7 @@ def _main(argv: list[str] | None) -> dict:
     parser.add_argument("--yes", action="store_true", help="do not ask the operator to confirm")
     parser.add_argument("--max-speed", type=float, default=0.3, help="hardware speed cap, m/s")
     parser.add_argument("--max-yaw-rate", type=float, default=1.0, help="hardware yaw-rate cap, rad/s")
-    parser.add_argument("--min-battery", type=int, default=30, help="preflight battery threshold, %%")
+    preflight_arguments(parser)
     parser.add_argument(
         "--watchdog", type=float, default=0.06, help="neutral set-points after this loop stall, s"
     )

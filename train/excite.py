@@ -18,7 +18,7 @@ import signal
 from pathlib import Path
 
 from xgo_gym.calibration.excitation import run_excitation
-from xgo_gym.cli import baud_argument, rerun_arguments
+from xgo_gym.cli import baud_argument, preflight_arguments, rerun_arguments
 from xgo_gym.errors import XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.profile import resolve_profile
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--feedback", default="auto", choices=FEEDBACK_SOURCES, help="feedback source")
     parser.add_argument("--yes", action="store_true", help="do not ask the operator to confirm")
-    parser.add_argument("--min-battery", type=int, default=30, help="preflight battery threshold, %%")
+    preflight_arguments(parser)
     parser.add_argument(
         "--watchdog",
         type=float,
@@ -65,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
                 Path(args.out),
                 feedback=args.feedback,
                 min_battery=args.min_battery,
+                firmware_prefix=args.firmware_prefix,
                 watchdog=args.watchdog,
                 confirm=None if args.yes else ask,
                 metadata={"port": args.port},

@@ -16,6 +16,19 @@ def rerun_arguments(parser) -> None:
     )
 
 
+def preflight_arguments(parser) -> None:
+    """``--min-battery`` and ``--firmware-prefix``: what :func:`~xgo_gym.hardware.preflight` checks
+    before anything moves."""
+    from xgo_gym.hardware import RIDER_FIRMWARE_PREFIX
+
+    parser.add_argument("--min-battery", type=int, default=30, help="preflight battery threshold, %%")
+    parser.add_argument(
+        "--firmware-prefix",
+        default=RIDER_FIRMWARE_PREFIX,
+        help="preflight: how the firmware version must start (default %(default)r, a Rider's; '' accepts any)",
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``xgo-gym`` console script."""
     parser = argparse.ArgumentParser(prog="xgo-gym", description="XGO Rider tools")

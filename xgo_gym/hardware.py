@@ -28,12 +28,25 @@ from xgo_gym.errors import PreflightError, XgoError
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
 
+#: How a Rider's firmware version string starts (the vendor's library tells its robots apart by
+#: the first letter: ``R`` Rider, ``M`` and ``L`` its two dogs).
+RIDER_FIRMWARE_PREFIX = "R"
 
-def preflight(rider: Rider, min_battery: int = 30) -> dict[str, Any]:
-    """Read firmware, battery and status; raise :class:`PreflightError` unless all are fine."""
+
+def preflight(
+    rider: Rider, min_battery: int = 30, firmware_prefix: str = RIDER_FIRMWARE_PREFIX
+) -> dict[str, Any]:
+    """Read firmware, battery and status; raise :class:`PreflightError` unless all are fine.
+
+    ``firmware_prefix`` is what the firmware string must start with (``""``: any firmware, for a
+    Rider whose version string is unlike the documented ``R-1.2.3``).
+    """
     firmware = rider.read_firmware()
-    if not firmware.startswith("R"):
-        raise PreflightError(f"firmware {firmware!r} is not a Rider's (it should start with 'R')")
+    if not firmware.strip().startswith(firmware_prefix):
+        raise PreflightError(
+            f"firmware {firmware!r} is not a Rider's (it should start with {firmware_prefix!r}); "
+            "if this robot is a Rider all the same, pass --firmware-prefix '' to accept any firmware"
+        )
     battery = rider.read_battery()
     if battery < min_battery:
         raise PreflightError(

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.errors import FeedbackError, XgoError
+from xgo_gym.hardware import RIDER_FIRMWARE_PREFIX
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
 
@@ -149,6 +150,7 @@ def run_excitation(
     *,
     feedback: str = "auto",
     min_battery: int = 30,
+    firmware_prefix: str = RIDER_FIRMWARE_PREFIX,
     watchdog: float | None = 3 * FEEDBACK_PERIOD,
     confirm: Callable[[str], bool] | None = None,
     metadata: dict[str, Any] | None = None,
@@ -157,7 +159,8 @@ def run_excitation(
     """Run the sequence on the robot behind ``rider`` and record it into ``out``; returns the
     recording's path (``None`` if the operator did not confirm: nothing was sent).
 
-    The hardware evaluation's safety: a preflight (firmware, battery, balancing), the operator's
+    The hardware evaluation's safety: a preflight (firmware starting with ``firmware_prefix``,
+    battery, balancing), the operator's
     confirmation (``confirm(question)``; ``None``: confirmed), a watchdog that sends neutral
     set-points when the loop stalls for ``watchdog`` s of wall time (``None``: none, for a robot
     in simulated time), and neutral set-points on every exit (Ctrl-C included). An interrupted
@@ -166,7 +169,7 @@ def run_excitation(
     """
     from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight
 
-    state = preflight(rider, min_battery)
+    state = preflight(rider, min_battery, firmware_prefix)
     if confirm is not None and not confirm(
         f"run the {sum(s.seconds for s in SEGMENTS):g} s excitation sequence (<= {MAX_SPEED} m/s, "
         f"<= {MAX_YAW_RATE} rad/s) on the robot?"

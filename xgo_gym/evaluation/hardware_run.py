@@ -17,7 +17,6 @@ from xgo_gym.evaluation.suite import (
     run_episode,
     telemetry_logger,
 )
-from xgo_gym.link.base import DEFAULT_BAUDRATE
 
 
 def capped(policy: Policy, env: gym.Env, max_speed: float, max_yaw_rate: float) -> Policy:
@@ -54,8 +53,7 @@ def run_hardware(
     from xgo_gym.errors import XgoError
     from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight
 
-    baudrate = getattr(args, "baud", DEFAULT_BAUDRATE)
-    options = {"robot_profile": args.robot_profile, "feedback": args.feedback, "baudrate": baudrate}
+    options = {"robot_profile": args.robot_profile, "feedback": args.feedback, "baudrate": args.baud}
     if observation_set:
         options["observation_set"] = observation_set
     env = gym.make(serial_id(env_id), port=args.port, max_episode_steps=args.steps, **options)
@@ -73,7 +71,7 @@ def run_hardware(
     # SIGTERM stops the robot the same way Ctrl-C does.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
-        state = preflight(rider, args.min_battery)
+        state = preflight(rider, args.min_battery, args.firmware_prefix)
         print(f"preflight: firmware {state['firmware']}, battery {state['battery']} %, balancing")
         if not args.yes:
             answer = input(
