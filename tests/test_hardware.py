@@ -12,6 +12,7 @@ import pytest
 from fakes import Script
 from test_serve import served, served_in_thread, wait_until
 
+from xgo_gym.errors import ReadTimeoutError
 from xgo_gym.hardware import EpisodeRecorder, LoopTimer, PreflightError, Watchdog, load_recording, preflight
 from xgo_gym.link import SerialLink
 from xgo_gym.rider import Rider
@@ -50,6 +51,11 @@ def test_preflight_refuses_a_flat_battery_a_fallen_robot_and_foreign_firmware(bo
             preflight(rider)
         assert preflight(rider, firmware_prefix="")["firmware"] == " XGO-R 2.0"
         assert preflight(rider, firmware_prefix="XGO-R")["status"] == 1
+    board = board_factory(Script(registers={k: v for k, v in registers.items() if k != 0x07}))
+    with Rider(SerialLink(board.device)) as rider:
+        with pytest.raises(ReadTimeoutError, match="at 0x07"):
+            preflight(rider)
+        assert preflight(rider, firmware_prefix="")["firmware"] is None
 
 
 def test_watchdog_sends_neutral_when_the_loop_stalls(board_factory):

@@ -118,6 +118,22 @@ def test_probe_where_nothing_answers_is_a_clear_error_within_a_second():
     assert time.monotonic() - started < 1.0
 
 
+class _NoVersionLink(SimLink):
+    """A robot that answers every read but one of its firmware version (0x07)."""
+
+    def write(self, frame):
+        if (frame[3], frame[4]) != (0x02, 0x07):
+            super().write(frame)
+
+
+def test_a_robot_that_does_not_say_its_firmware_is_probed_all_the_same():
+    board = VirtualRider(seed=0)
+    report = probing.probe(Rider(_NoVersionLink(board, wire_time=True)), move=True)
+    assert report["read_only"]["firmware"] is None and "interrupted" not in report
+    assert_recovered(report["profile"], board.profile)
+    assert probing.format_report(report).startswith("firmware unreadable (0x07 does not answer), battery")
+
+
 class _InterruptingLink(SimLink):
     """A link whose host is interrupted (Ctrl-C) once the robot has been moving for ``after`` s."""
 

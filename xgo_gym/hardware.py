@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from xgo_gym.errors import PreflightError, XgoError
+from xgo_gym.errors import PreflightError, ReadTimeoutError, XgoError
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
 
@@ -39,10 +39,16 @@ def preflight(
     """Read firmware, battery and status; raise :class:`PreflightError` unless all are fine.
 
     ``firmware_prefix`` is what the firmware string must start with (``""``: any firmware, for a
-    Rider whose version string is unlike the documented ``R-1.2.3``).
+    Rider whose version string is unlike the documented ``R-1.2.3`` or that does not answer a read
+    of it; the firmware is then ``None``).
     """
-    firmware = rider.read_firmware()
-    if not firmware.strip().startswith(firmware_prefix):
+    try:
+        firmware = rider.read_firmware()
+    except ReadTimeoutError:
+        if firmware_prefix:
+            raise
+        firmware = None  # any firmware, even one that does not say which it is
+    if firmware is not None and not firmware.strip().startswith(firmware_prefix):
         raise PreflightError(
             f"firmware {firmware!r} is not a Rider's (it should start with {firmware_prefix!r}); "
             "if this robot is a Rider all the same, pass --firmware-prefix '' to accept any firmware"

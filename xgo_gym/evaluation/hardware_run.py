@@ -72,7 +72,9 @@ def run_hardware(
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         state = preflight(rider, args.min_battery, args.firmware_prefix)
-        print(f"preflight: firmware {state['firmware']}, battery {state['battery']} %, balancing")
+        print(
+            f"preflight: firmware {state['firmware'] or 'unreadable'}, battery {state['battery']} %, balancing"
+        )
         if not args.yes:
             answer = input(
                 f"run {args.episodes} episode(s) of {policy_name} on the robot at {args.port}? [yes/no] "

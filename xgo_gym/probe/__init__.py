@@ -79,7 +79,7 @@ def probe(
     ):
         report["interrupted"] = "not confirmed: nothing moved"
         return report
-    recording = ProbeRecording(firmware=report["read_only"]["firmware"])
+    recording = ProbeRecording(firmware=report["read_only"]["firmware"] or "unreadable")
     try:
         run_motions(rider, recording, stream is not None)
     except KeyboardInterrupt:
@@ -118,7 +118,8 @@ def format_report(report: dict[str, Any]) -> str:
     ro = report["read_only"]
     line = f" at {report['baudrate']} baud" if "baudrate" in report else ""
     lines = [
-        f"firmware {ro['firmware']!r}{line}, battery {ro['battery']} %, status 0x{ro['status']:02X}",
+        f"firmware {'unreadable (0x07 does not answer)' if ro['firmware'] is None else repr(ro['firmware'])}"
+        f"{line}, battery {ro['battery']} %, status 0x{ro['status']:02X}",
         f"read round trip: p50 {ro['read_latency_ms']['p50']} ms, p99 {ro['read_latency_ms']['p99']} ms "
         f"({ro['read_latency_ms']['reads']} reads); spanning reads {'answered' if ro['span_reads'] else 'not answered'}",
     ]

@@ -48,12 +48,15 @@ def find_baudrate(open_rider: Callable[[int], Rider], rates: tuple[int, ...] = C
 
 
 def read_only(rider: Rider, profile: RobotProfile, latency_reads: int = 50) -> dict[str, Any]:
-    """Firmware, battery, status, every readable register, read latency, and the stream."""
+    """Firmware (``None`` if 0x07 does not answer), battery, status, every readable register, read
+    latency, and the stream."""
     link = rider.link
     try:
         firmware = rider.read("firmware")
     except ReadTimeoutError as exc:
-        raise ProbeError(f"nothing answers on this port ({exc}): {rider.silence_diagnosis()}") from None
+        if not rider.answers_reads():
+            raise ProbeError(f"nothing answers on this port ({exc}): {rider.silence_diagnosis()}") from None
+        firmware = None  # a robot that answers reads, but not of its version
     report: dict[str, Any] = {"firmware": firmware}
     registers = {}
     for reg in REGISTERS:
