@@ -134,6 +134,38 @@ def test_a_robot_that_does_not_say_its_firmware_is_probed_all_the_same():
     assert probing.format_report(report).startswith("firmware unreadable (0x07 does not answer), battery")
 
 
+class _EchoingLink(SimLink):
+    """A line that brings back every byte the host sends, before the board's (a half-duplex
+    adapter's loopback)."""
+
+    def __init__(self, board, **options):
+        super().__init__(board, **options)
+        self.echo = b""
+
+    def write(self, frame):
+        super().write(frame)
+        self.echo += bytes(frame)
+
+    def read(self, timeout):
+        echo, self.echo = self.echo, b""
+        return echo + super().read(timeout)
+
+
+def test_a_line_that_echoes_the_hosts_frames_is_probed_and_streams_all_the_same():
+    board = VirtualRider(seed=0)
+    rider = Rider(_EchoingLink(board, wire_time=True))
+    report = probing.probe(rider, move=True)
+    assert_recovered(report["profile"], board.profile)
+    echoed = [g for g in report["read_only"]["stream"]["groups"] if g["echo"]]
+    assert echoed and all(g["type"] == "0x00" for g in echoed)
+    assert report["read_only"]["stream"]["stream"]["type"] == "0x12"
+    assert "the line echoes what it sends" in probing.format_report(report)
+    rider = Rider(rider.link, profile=report["profile"])
+    assert rider.start_feedback("auto").source == "stream"
+    times = [rider.next_feedback() and board.time for _ in range(10)]
+    assert np.allclose(np.diff(times), 0.02, atol=1e-6)
+
+
 class _InterruptingLink(SimLink):
     """A link whose host is interrupted (Ctrl-C) once the robot has been moving for ``after`` s."""
 

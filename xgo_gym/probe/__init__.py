@@ -129,7 +129,13 @@ def format_report(report: dict[str, Any]) -> str:
     for g in groups:
         lines.append(
             f"stream: TYPE {g['type']} ADDR {g['addr']} LEN {g['len']} at {g['frames_per_s']} frames/s"
-            + (" (matches the profile)" if g["matches_profile"] else " (does NOT match the profile)")
+            + (
+                " (this host's own frame type: the line echoes what it sends, a half-duplex adapter?)"
+                if g["echo"]
+                else " (matches the profile)"
+                if g["matches_profile"]
+                else " (does NOT match the profile)"
+            )
         )
     if "interrupted" in report:
         lines.append(f"motions: {report['interrupted']}")

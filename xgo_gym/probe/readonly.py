@@ -11,7 +11,7 @@ import numpy as np
 from xgo_gym.errors import ProbeError, ReadTimeoutError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.probe.motions import LISTEN
-from xgo_gym.protocol.frames import OVERHEAD
+from xgo_gym.protocol.frames import OVERHEAD, WRITE_TYPES, FrameType
 from xgo_gym.protocol.profile import RobotProfile
 from xgo_gym.protocol.registers import (
     BY_NAME,
@@ -23,6 +23,10 @@ from xgo_gym.rider import Rider
 #: Line speeds the probe tries, in this order, when it is not told one: the Rider's default first,
 #: then the common UART rates.
 COMMON_BAUDRATES = (DEFAULT_BAUDRATE, 230400, 460800, 921600, 1000000, 500000, 57600, 38400, 19200, 9600)
+
+
+#: Frame types only a host sends.
+HOST_FRAME_TYPES = frozenset((*WRITE_TYPES, FrameType.READ))
 
 
 # ---------------------------------------------------------------- the line speed
@@ -110,8 +114,12 @@ def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LIST
             "frames_per_s": round(count / elapsed, 1),
             "matches_profile": profile.stream is not None
             and (t, a, n) == (profile.stream.frame_type, profile.stream.addr, profile.stream.payload_size),
+            # A board answers and streams; writes and read requests are the host's own frames,
+            # which only a line that echoes (a half-duplex adapter's loopback) brings back.
+            "echo": t in HOST_FRAME_TYPES,
         }
         for (t, a, n), count in seen.most_common()
     ]
-    stream = groups[0] if groups and groups[0]["frames_per_s"] >= 10 else None
+    board_groups = [g for g in groups if not g["echo"]]
+    stream = board_groups[0] if board_groups and board_groups[0]["frames_per_s"] >= 10 else None
     return {"groups": groups, "stream": stream}
