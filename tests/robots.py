@@ -78,7 +78,7 @@ REORDERED_OTHER_ADDRESS = _profile(
 )
 
 IMU_IN_G_AND_RAD = _profile(
-    "IMU in g and rad/s, gyro first in 0x65",
+    "IMU in g and rad/s, gyro first in 0x65, obeys TYPE 0x00 writes only",
     {
         "frame_type": 0x12,
         "addr": 0x08,
@@ -105,6 +105,7 @@ IMU_IN_G_AND_RAD = _profile(
     imu_order="gyro_accel",
     imu_accel_scale=G,
     imu_gyro_scale=1.0,
+    write_types=[0],
 )
 
 REVERSED_SPEED = _profile(
@@ -114,7 +115,13 @@ REVERSED_SPEED = _profile(
     attitude_int16_scale=0.1 * DEG,
 )
 
-REVERSED_YAW = _profile("reversed yaw-rate sign", read_shipped_profile()["stream"], yaw_rate_sign=-1)
+#: Obeys only the vendor library's write TYPE: the client's documented 0x00 goes unheard.
+REVERSED_YAW = _profile(
+    "reversed yaw-rate sign, obeys TYPE 0x01 writes only",
+    read_shipped_profile()["stream"],
+    yaw_rate_sign=-1,
+    write_types=[1],
+)
 
 NO_STREAM = _profile("no stream at all", None)
 

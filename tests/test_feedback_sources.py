@@ -11,7 +11,7 @@ from fakes import Script
 from robots import NO_STREAM, PARTIAL_STREAM, REORDERED_OTHER_ADDRESS, ROBOTS
 
 import xgo_gym  # noqa: F401
-from xgo_gym.errors import FeedbackError
+from xgo_gym.errors import FeedbackError, WriteTypeWarning
 from xgo_gym.link.base import Link
 from xgo_gym.link.serial_link import SerialLink
 from xgo_gym.link.sim_link import SimLink
@@ -63,6 +63,40 @@ def rider_for(board_profile, client_profile=None, **link_options):
     board = VirtualRider(seed=0, profile=RobotProfile.from_dict(board_profile) if board_profile else None)
     client = RobotProfile.from_dict(client_profile) if client_profile else board.profile
     return board, Rider(SimLink(board, **link_options), profile=client)
+
+
+@pytest.mark.parametrize("obeyed, sent_first", [([1], [0, 1]), ([0], [1, 0])])
+def test_a_robot_deaf_to_one_write_type_is_spoken_to_in_the_other(obeyed, sent_first):
+    # Unprobed: the client's profile assumes both TYPEs and sends the other one first.
+    board_profile = {**copy.deepcopy(ROBOTS["default"]), "write_types": obeyed}
+    board, rider = rider_for(board_profile, {**ROBOTS["default"], "write_types": sent_first})
+    with pytest.warns(
+        WriteTypeWarning, match=f"written as TYPE 0x0{obeyed[0]}, not 0x0{sent_first[0]}"
+    ) as caught:
+        start = rider.start_feedback("auto")
+    assert f'"write_types": [{obeyed[0]}] in the robot profile' in str(caught[0].message)
+    assert start.source == "stream" and rider.write_type == obeyed[0]
+    ignored = board.counters.frames_ignored
+    rider.set_speed(0.5)
+    rider.wait(0.2)
+    assert board.speed_setpoint == pytest.approx(0.5, abs=0.02) and board.counters.frames_ignored == ignored
+    rider.stop()
+    rider.wait(0.05)
+    assert board.speed_setpoint == 0.0
+
+
+def test_a_robot_that_obeys_both_write_types_keeps_the_profiles_first():
+    board, rider = rider_for(None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", WriteTypeWarning)
+        assert rider.start_feedback("stream").source == "stream"
+    assert rider.write_type == 0 and board.counters.frames_ignored == 0
+    assert rider.obeys_write_type(0) and rider.obeys_write_type(1)
+    deaf = rider_for({**copy.deepcopy(ROBOTS["default"]), "write_types": [1]}, ROBOTS["default"])[1]
+    deaf.use_write_type(1)
+    deaf.start_feedback("stream")
+    assert not deaf.obeys_write_type(0) and deaf.obeys_write_type(1)
+    assert deaf.counters.feedback_frames > 0 and deaf.next_feedback() is not None
 
 
 def test_a_partial_stream_is_completed_by_polling_the_registers_that_hold_the_rest():

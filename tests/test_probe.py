@@ -1,5 +1,6 @@
 """``xgo-gym probe`` against virtual Riders that differ from the default in every assumed way."""
 
+import copy
 import json
 import math
 import re
@@ -44,7 +45,7 @@ def offsets(layout):
 
 def assert_recovered(probed: RobotProfile, true: RobotProfile) -> None:
     """The probed profile is the true one: every field, offset, type, byte order, sign and unit."""
-    for key in ("speed_sign", "yaw_rate_sign", "imu_order"):
+    for key in ("speed_sign", "yaw_rate_sign", "imu_order", "write_types"):
         assert getattr(probed, key) == getattr(true, key), key
     for key in ("imu_accel_scale", "imu_gyro_scale", "attitude_int16_scale"):
         assert getattr(probed, key) == pytest.approx(getattr(true, key), rel=1e-9), key
@@ -116,6 +117,19 @@ def test_probe_where_nothing_answers_is_a_clear_error_within_a_second():
     with pytest.raises(ProbeError, match="nothing answers.*port, the power switch and the baud"):
         probing.probe(Rider(DeadLink()), move=True)
     assert time.monotonic() - started < 1.0
+
+
+def test_a_streamless_robot_deaf_to_the_documented_write_type_is_found_out_by_its_turn():
+    true = RobotProfile.from_dict({**copy.deepcopy(ROBOTS["no_stream"]), "write_types": [1]})
+    report, board = probe_in_process(true)
+    assert_recovered(report["profile"], true)
+    evidence = report["evidence"]["write_types"]
+    assert (
+        evidence["confidence"] == "high"
+        and "only when written as TYPE 0x01, not 0x00" in evidence["evidence"]
+    )
+    assert "writes: unknown (not tested: no stream to switch off and on)" in probing.format_report(report)
+    assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
 
 
 class _NoVersionLink(SimLink):

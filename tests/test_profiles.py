@@ -128,7 +128,8 @@ def test_a_profile_changes_the_wire_not_the_physics(name):
 
     def motion(client_profile):
         board = VirtualRider(seed=0, profile=profile)
-        rider = Rider(SimLink(board), profile=client_profile)
+        # The board's write TYPE either way: this is about signs.
+        rider = Rider(SimLink(board), profile=client_profile, write_type=profile.write_types[0])
         rider.set_speed(0.3)
         rider.set_yaw_rate(1.0)
         board.run(1.0)

@@ -33,6 +33,7 @@ from xgo_gym.errors import (
     RobotNotReadyError,
     SimulationError,
     TaskFileError,
+    WriteTypeWarning,
     XgoError,
 )
 
@@ -52,6 +53,7 @@ __all__ = [
     "FeedbackError",
     "FeedbackFallbackWarning",
     "FeedbackRateWarning",
+    "WriteTypeWarning",
     "LinkClosedError",
     "LinkDisconnectedError",
     "LinkError",

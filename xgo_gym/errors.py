@@ -106,3 +106,8 @@ class FeedbackFallbackWarning(UserWarning):
 class FeedbackRateWarning(UserWarning):
     """The robot streams feedback more slowly than one packet per 20 ms step (the message says how
     fast): each step then waits for a packet, and a policy runs slower than it was trained to."""
+
+
+class WriteTypeWarning(UserWarning):
+    """The robot obeyed writes of the other TYPE (0x00 or 0x01) than its profile's first, and the
+    client switched to it (the message says which, and what to put in the profile)."""

@@ -37,6 +37,7 @@ from xgo_gym.errors import (
     ProtocolError,
     ReadTimeoutError,
     RegisterError,
+    WriteTypeWarning,
 )
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
@@ -122,7 +123,8 @@ class Rider:
         profile: the robot's profile (a :class:`RobotProfile`, a JSON path or plain data; default
             the shipped one): stream layout, set-point signs, IMU units.
         read_retries: extra attempts after a read gets no valid reply.
-        write_type: TYPE byte of writes, 0x00 (documented) or 0x01 (the vendor's Rider library).
+        write_type: TYPE byte of writes, 0x00 (documented) or 0x01 (the vendor's Rider library);
+            default the first of the profile's ``write_types``.
         speed_limit: largest forward speed the client will send, m/s (protocol: 1.5).
         yaw_rate_limit: largest yaw rate the client will send, rad/s (protocol: 2 pi).
     """
@@ -133,7 +135,7 @@ class Rider:
         *,
         profile: RobotProfile | str | Path | dict | None = None,
         read_retries: int = 2,
-        write_type: int = FrameType.WRITE,
+        write_type: int | None = None,
         speed_limit: float = SPEED_LIMIT,
         yaw_rate_limit: float = YAW_RATE_LIMIT,
     ) -> None:
@@ -145,7 +147,7 @@ class Rider:
                 f"{MAX_YAW_RATE:.3f} rad/s), got {speed_limit!r} and {yaw_rate_limit!r}"
             )
         self.limits = {"speed": speed_limit, "yaw_rate": yaw_rate_limit}
-        if write_type not in WRITE_TYPES:
+        if write_type is not None and write_type not in WRITE_TYPES:
             raise ProtocolError(f"write_type must be 0x00 or 0x01, got {write_type!r}")
         if not isinstance(read_retries, int) or read_retries < 0:
             raise ValueError(f"read_retries must be a non-negative integer, got {read_retries!r}")
@@ -155,14 +157,9 @@ class Rider:
         self.layout = self.profile.stream
         """The stream layout of the profile (``None``: the robot streams nothing)."""
         self.read_retries = read_retries
-        self.write_type = int(write_type)
         self.parser = FrameParser()
         self.counters = RiderCounters()
-        # Every frame a one-byte set-point write can be, built once: writes are the hot path.
-        self._setpoint_frames = {
-            name: tuple(encode_write(BY_NAME[name].address, bytes((b,)), self.write_type) for b in range(256))
-            for name in ("speed", "yaw_rate", "height", "roll")
-        }
+        self.use_write_type(self.profile.write_types[0] if write_type is None else write_type)
         self.latest_feedback: Feedback | None = None
         """The most recent feedback packet, or None before the first."""
         self.latest_feedback_time: float | None = None
@@ -215,6 +212,15 @@ class Rider:
             self._set_point(reg.name, value)  # the safety caps hold for generic writes too
         else:
             self._write(reg, value)
+
+    def use_write_type(self, write_type: int) -> None:
+        """Send every write from now on with TYPE ``write_type`` (0x00 or 0x01)."""
+        self.write_type = int(write_type)
+        # Every frame a one-byte set-point write can be, built once: writes are the hot path.
+        self._setpoint_frames = {
+            name: tuple(encode_write(BY_NAME[name].address, bytes((b,)), self.write_type) for b in range(256))
+            for name in ("speed", "yaw_rate", "height", "roll")
+        }
 
     def _write(self, reg: Register, value: Any) -> None:
         self.write_raw(reg.address, reg.encode(value))
@@ -488,7 +494,7 @@ class Rider:
         self.feedback_source = None
         self.plausibility = PlausibilityCheck(self.profile.streamed_fields)
         if source in ("stream", "auto") and self.layout is not None:
-            seen = self._wait_for_stream(wait)
+            seen = self._start_stream(wait)
             if self.feedback_source == "stream":
                 missing = frozenset(DOCUMENTED_FIELDS) - self.profile.streamed_fields
                 self._completion = registers_for(missing)
@@ -523,12 +529,92 @@ class Rider:
         self._last_poll_start = -math.inf
         return FeedbackStart("polled", reason, (), seen)
 
+    def _start_stream(self, wait: float) -> dict[str, float]:
+        """:meth:`_wait_for_stream`; if nothing at all arrives, the same with the other write TYPE,
+        kept only if the robot obeys it (:meth:`obeys_write_type`): a robot whose firmware takes
+        only one of the two TYPEs must not stay deaf to every write of an unprobed profile."""
+        seen = self._wait_for_stream(wait)
+        if self.feedback_source == "stream" or seen or not self.answers_reads(retries=0):
+            return seen
+        original = self.write_type
+        other = next(t for t in WRITE_TYPES if t != original)
+        self.use_write_type(other)
+        seen = self._wait_for_stream(wait)
+        if self.feedback_source != "stream" or not self.obeys_write_type(other, wait):
+            # Silent either way, or a stream that was only slow to follow the first TYPE's switch.
+            self.use_write_type(original)
+            return seen
+        warnings.warn(
+            f"the robot started its stream only when 0x08 = 1 was written as TYPE 0x{other:02X}, not "
+            f'0x{original:02X}: every write now goes as TYPE 0x{other:02X} (put "write_types": '
+            f"[{other}] in the robot profile; xgo-gym probe writes it)",
+            WriteTypeWarning,
+            stacklevel=3,
+        )
+        return seen
+
+    def obeys_write_type(
+        self,
+        write_type: int,
+        wait: float = STREAM_DETECT_TIME,
+        is_stream_frame: Callable[[Frame], bool] | None = None,
+    ) -> bool:
+        """Whether the robot obeys writes of TYPE ``write_type``, tested on its running stream: the
+        stream is switched off with that TYPE (it must fall silent within ``wait`` s) and on again
+        (a frame must arrive within ``wait``). The stream runs afterwards either way, and the
+        client's own :attr:`write_type` is unchanged. ``is_stream_frame`` tells the stream's
+        frames (default: those of the profile's layout; the probe, which has no layout yet,
+        passes its own)."""
+        if is_stream_frame is None:
+            layout = self.layout
+            if layout is None:
+                raise FeedbackError("the write test needs a stream, and the robot profile declares none")
+
+            def is_stream_frame(frame: Frame) -> bool:
+                return layout.matches(frame.type, frame.addr, frame.payload)
+
+        arrived = 0
+        listener = self.frame_listener
+
+        def count(frame: Frame, t: float) -> None:
+            nonlocal arrived
+            arrived += is_stream_frame(frame)
+            if listener is not None:
+                listener(frame, t)
+
+        kept = self.write_type
+        self.use_write_type(write_type)
+        self.frame_listener = count
+        try:
+            self.set_feedback(False)
+            self.wait(wait)  # frames already on their way, and the firmware's own latency
+            before = arrived
+            self.wait(wait)
+            if arrived != before:
+                return False
+            self.set_feedback(True)
+            deadline = self.link.clock() + wait
+            while arrived == before and (remaining := deadline - self.link.clock()) > 0:
+                self._take_in(remaining)
+            return arrived != before
+        finally:
+            self.frame_listener = listener
+            self.use_write_type(kept)
+
     def _wait_for_stream(self, wait: float) -> dict[str, float]:
         """Switch the stream on, wait for a frame of the layout; the frames that came instead."""
+        self.set_feedback(True)
+        arrived, others = self._await_feedback_frame(wait)
+        if arrived:
+            self.feedback_source = "stream"
+        return others
+
+    def _await_feedback_frame(self, wait: float) -> tuple[bool, dict[str, float]]:
+        """Whether a frame of the layout arrives within ``wait`` s, and the rate of every other
+        kind of frame that came meanwhile."""
         others: Counter[str] = Counter()
         started = self.link.clock()
         before = self.counters.feedback_frames
-        self.set_feedback(True)
         deadline = started + wait
         while self.counters.feedback_frames == before:
             remaining = deadline - self.link.clock()
@@ -539,10 +625,8 @@ class Rider:
                 others[
                     f"TYPE 0x{frame.type:02X} ADDR 0x{frame.addr:02X} LEN {len(frame.payload) + OVERHEAD}"
                 ] += 1
-        if self.counters.feedback_frames > before:
-            self.feedback_source = "stream"
         elapsed = max(self.link.clock() - started, 1e-9)
-        return {key: count / elapsed for key, count in others.items()}
+        return self.counters.feedback_frames > before, {key: n / elapsed for key, n in others.items()}
 
     def answers_reads(self, retries: int | None = None) -> bool:
         """Whether the robot answers a read (of its status); ``retries`` overrides

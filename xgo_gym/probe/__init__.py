@@ -79,7 +79,10 @@ def probe(
     ):
         report["interrupted"] = "not confirmed: nothing moved"
         return report
-    recording = ProbeRecording(firmware=report["read_only"]["firmware"] or "unreadable")
+    recording = ProbeRecording(
+        firmware=report["read_only"]["firmware"] or "unreadable",
+        write_types=report["read_only"]["stream"]["write_types"],
+    )
     try:
         run_motions(rider, recording, stream is not None)
     except KeyboardInterrupt:
@@ -137,12 +140,18 @@ def format_report(report: dict[str, Any]) -> str:
                 else " (does NOT match the profile)"
             )
         )
+    write_types = ro["stream"]["write_types"]
+    obeyed = write_types["value"]
+    lines.append(
+        f"writes: {'TYPE ' + ' and '.join(f'0x{t:02X}' for t in obeyed) if obeyed else 'unknown'} "
+        f"({write_types['evidence']})"
+    )
     if "interrupted" in report:
         lines.append(f"motions: {report['interrupted']}")
     if "evidence" in report:
         for key, item in report["evidence"].items():
-            if key == "stream":
-                continue
+            if key == "stream" or (key == "write_types" and item["evidence"] == write_types["evidence"]):
+                continue  # printed above
             lines.append(f"{key}: {item['value']} [{item['confidence']}] {item['evidence']}")
         stream = report["evidence"]["stream"]
         if stream.get("value", "layout") is None:

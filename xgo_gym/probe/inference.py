@@ -728,6 +728,11 @@ def infer_profile(
     int16 = infer_int16_scale(polled)
     items: dict[str, Item] = {**{k: v for k, v in imu.items() if not k.startswith("_")}, **signs}
     items["attitude_int16_scale"] = int16
+    tested = recording.write_types
+    if tested.get("value"):
+        items["write_types"] = Item(tested["value"], "high", tested["evidence"])
+    elif tested:
+        items["write_types"] = Item(None, "unsettled", f"{tested['evidence']}: the starting profile's kept")
     evidence: dict[str, Any] = {k: v.as_dict() for k, v in items.items()}
     layout = None
     if stream is None:

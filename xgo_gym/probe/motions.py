@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from xgo_gym.errors import ProbeError, ReadTimeoutError, XgoError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
-from xgo_gym.protocol.frames import Frame
+from xgo_gym.protocol.frames import WRITE_TYPES, Frame
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEG,
@@ -32,6 +36,8 @@ HIGH_BYTE = 0xF0
 HOLD = 1.5
 SETTLE = 1.0
 STILL = 1.0
+#: Least turn that shows the turn's write was obeyed (it turns 85 deg when it is), rad.
+TURN_CHECK = 20.0 * DEG
 #: How often the registers are polled during the motions, s.
 POLL_PERIOD = 0.02
 #: How long the read-only stream check listens, s.
@@ -81,6 +87,8 @@ class ProbeRecording:
     commands: list[tuple[float, str, int]] = field(default_factory=list)
     phases: list[tuple[str, float, float]] = field(default_factory=list)
     firmware: str = "?"
+    write_types: dict[str, Any] = field(default_factory=dict)
+    """The read-only part's write test: ``value`` (the TYPEs obeyed, or None) and ``evidence``."""
 
 
 def _send(rider: Rider, recording: ProbeRecording, register: str, byte: int) -> None:
@@ -120,6 +128,68 @@ def _ramp(
         _record_for(rider, recording, duration / steps)
 
 
+def _run_motion(rider: Rider, recording: ProbeRecording, motion: Motion) -> tuple[float, float]:
+    """One motion and its settling, recorded; the start and end times of the motion itself."""
+    start = rider.link.clock()
+    if motion.ramp:
+        _ramp(rider, recording, motion, NEUTRAL_BYTE, motion.byte, HOLD)
+    else:
+        _send(rider, recording, motion.register, motion.byte)
+        _record_for(rider, recording, HOLD)
+    middle = rider.link.clock()
+    if motion.ramp:
+        _ramp(rider, recording, motion, motion.byte, NEUTRAL_BYTE, SETTLE)
+    else:
+        _send(rider, recording, motion.register, NEUTRAL_BYTE)
+        _record_for(rider, recording, SETTLE)
+    return start, middle
+
+
+def _yaw_turned(recording: ProbeRecording, start: float, end: float) -> float:
+    """How far the yaw register (its documented degrees) moved from where it was at ``start``,
+    at most, until ``end``; rad."""
+    yaws = [
+        struct.unpack("<f", values["yaw_angle"])[0] * DEG
+        for t, values in recording.polls
+        if start <= t <= end and "yaw_angle" in values
+    ]
+    if len(yaws) < 2:
+        return 0.0
+    yaw = np.unwrap(yaws)
+    return float(np.max(np.abs(yaw - yaw[0])))
+
+
+def _check_writes_by_the_turn(
+    rider: Rider, recording: ProbeRecording, turn: Motion, start: float, middle: float
+) -> tuple[float, float]:
+    """For a robot whose stream could not test the write TYPEs: the turn must turn it. If it did
+    not, the turn is tried again as the other TYPE, which the client keeps if the robot turned."""
+    if _yaw_turned(recording, start, rider.link.clock()) >= TURN_CHECK:
+        assumed = [int(t) for t in rider.profile.write_types if t != rider.write_type]
+        recording.write_types = {
+            "value": [rider.write_type, *assumed],
+            "evidence": f"the robot turned on 0x32 written as TYPE 0x{rider.write_type:02X}; the other TYPE "
+            "untested (no stream to test it on), as the starting profile assumes",
+        }
+        return start, middle
+    first = rider.write_type
+    rider.use_write_type(next(int(t) for t in WRITE_TYPES if t != first))
+    start, middle = _run_motion(rider, recording, turn)
+    if _yaw_turned(recording, start, rider.link.clock()) >= TURN_CHECK:
+        recording.write_types = {
+            "value": [rider.write_type],
+            "evidence": f"the robot turned on 0x32 only when written as TYPE 0x{rider.write_type:02X}, "
+            f"not 0x{first:02X}",
+        }
+    else:
+        rider.use_write_type(first)
+        recording.write_types = {
+            "value": None,
+            "evidence": "the robot turned on 0x32 written as neither TYPE",
+        }
+    return start, middle
+
+
 def run_motions(rider: Rider, recording: ProbeRecording, stream_on: bool) -> None:
     """The capped motion plan, recorded; neutral set-points after each motion and on any exit."""
     rider.frame_listener = lambda frame, t: recording.frames.append((t, frame))
@@ -131,18 +201,9 @@ def run_motions(rider: Rider, recording: ProbeRecording, stream_on: bool) -> Non
         _record_for(rider, recording, STILL)
         recording.phases.append(("still", start, rider.link.clock()))
         for motion in MOTIONS:
-            start = rider.link.clock()
-            if motion.ramp:
-                _ramp(rider, recording, motion, NEUTRAL_BYTE, motion.byte, HOLD)
-            else:
-                _send(rider, recording, motion.register, motion.byte)
-                _record_for(rider, recording, HOLD)
-            middle = rider.link.clock()
-            if motion.ramp:
-                _ramp(rider, recording, motion, motion.byte, NEUTRAL_BYTE, SETTLE)
-            else:
-                _send(rider, recording, motion.register, NEUTRAL_BYTE)
-                _record_for(rider, recording, SETTLE)
+            start, middle = _run_motion(rider, recording, motion)
+            if motion is MOTIONS[0] and not recording.write_types.get("value"):
+                start, middle = _check_writes_by_the_turn(rider, recording, motion, start, middle)
             recording.phases.append((motion.name, start, middle))
             recording.phases.append((motion.name + " settle", middle, rider.link.clock()))
     finally:

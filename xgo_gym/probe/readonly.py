@@ -25,6 +25,8 @@ from xgo_gym.rider import Rider
 COMMON_BAUDRATES = (DEFAULT_BAUDRATE, 230400, 460800, 921600, 1000000, 500000, 57600, 38400, 19200, 9600)
 
 
+#: How long the write test waits for the stream to fall silent, and to come back, s.
+WRITE_TEST = 0.3
 #: Frame types only a host sends.
 HOST_FRAME_TYPES = frozenset((*WRITE_TYPES, FrameType.READ))
 
@@ -94,7 +96,36 @@ def _check_span_reads(rider: Rider) -> bool:
 
 
 def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LISTEN) -> dict[str, Any]:
-    """Switch 0x08 on for ``duration`` s: which frames arrive, how often, whether they match."""
+    """Switch 0x08 on for ``duration`` s: which frames arrive, how often, whether they match; and
+    which write TYPEs the robot obeys, tested on its stream.
+
+    A robot that sends nothing after 0x08 = 1 written as the client's TYPE is asked again with
+    the other TYPE (firmware that takes only one of the two would otherwise look streamless).
+    The client writes with the first TYPE obeyed from then on.
+    """
+    original = rider.write_type
+    try:
+        groups, stream = _listen(rider, profile, duration)
+        if not any(not g["echo"] for g in groups):
+            rider.use_write_type(_other_write_type(original))
+            groups, stream = _listen(rider, profile, duration)
+            if stream is None:
+                rider.use_write_type(original)
+        write_types = _test_write_types(rider, stream)
+        if write_types["value"]:
+            rider.use_write_type(write_types["value"][0])
+    finally:
+        rider.set_feedback(False)
+        rider.wait(0.05)
+    return {"groups": groups, "stream": stream, "write_types": write_types}
+
+
+def _other_write_type(write_type: int) -> int:
+    return next(int(t) for t in WRITE_TYPES if t != write_type)
+
+
+def _listen(rider: Rider, profile: RobotProfile, duration: float) -> tuple[list[dict[str, Any]], dict | None]:
+    """0x08 = 1 as the client's write TYPE, then ``duration`` s of listening (the stream stays on)."""
     seen: Counter[tuple[int, int, int]] = Counter()
     rider.frame_listener = lambda frame, t: seen.update([(frame.type, frame.addr, len(frame.payload))])
     try:
@@ -104,8 +135,6 @@ def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LIST
         elapsed = rider.link.clock() - started
     finally:
         rider.frame_listener = None
-        rider.set_feedback(False)
-        rider.wait(0.05)
     groups = [
         {
             "type": f"0x{t:02X}",
@@ -122,4 +151,26 @@ def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LIST
     ]
     board_groups = [g for g in groups if not g["echo"]]
     stream = board_groups[0] if board_groups and board_groups[0]["frames_per_s"] >= 10 else None
-    return {"groups": groups, "stream": stream}
+    return groups, stream
+
+
+def _test_write_types(rider: Rider, stream: dict | None) -> dict[str, Any]:
+    """The write TYPEs the stream follows (switched off and on again with each), the client's first."""
+    if stream is None:
+        return {"value": None, "evidence": "not tested: no stream to switch off and on"}
+    key = (int(stream["type"], 16), int(stream["addr"], 16), stream["len"] - OVERHEAD)
+
+    def is_stream_frame(frame) -> bool:
+        return (frame.type, frame.addr, len(frame.payload)) == key
+
+    first = rider.write_type
+    obeyed = [
+        t for t in (first, _other_write_type(first)) if rider.obeys_write_type(t, WRITE_TEST, is_stream_frame)
+    ]
+    if not obeyed:
+        return {"value": None, "evidence": "the stream follows 0x08 written as neither TYPE (always on?)"}
+    shown = " and ".join(f"0x{t:02X}" for t in obeyed)
+    return {
+        "value": obeyed,
+        "evidence": f"the stream stopped and started again on 0x08 written as TYPE {shown}",
+    }

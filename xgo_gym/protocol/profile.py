@@ -13,6 +13,8 @@ of its IMU registers. A :class:`RobotProfile` holds all of it::
      "imu_accel_scale": 1.0,        wire value x scale = m/s^2
      "imu_gyro_scale": 0.01745...,  wire value x scale = rad/s
      "attitude_int16_scale": ...,   int16 count of 0x66-0x68 x scale = rad
+     "write_types": [0, 1],         optional ([0, 1]): the write TYPEs the robot obeys; the client
+                                    sends the first (0x00 documented, 0x01 the vendor's library)
      "evidence": {...}              optional: what ``xgo-gym probe`` saw, per item (ignored here)
     }
 
@@ -37,7 +39,7 @@ from xgo_gym.errors import ProfileError, ProtocolError
 from xgo_gym.files import read_user_file
 from xgo_gym.profiles import DEFAULT_PROFILE_NAME, read_shipped_profile, shipped_profile_path
 from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS, Feedback, FeedbackLayout, fill_from_registers
-from xgo_gym.protocol.frames import FrameType
+from xgo_gym.protocol.frames import WRITE_TYPES, FrameType
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.registers import IMU_ORDERS, REGISTERS, Access, Register, robot_dependent_registers
 
@@ -51,9 +53,14 @@ PROFILE_KEYS = (
     "imu_accel_scale",
     "imu_gyro_scale",
     "attitude_int16_scale",
+    "write_types",
     "evidence",
 )
-_REQUIRED = PROFILE_KEYS[1:-1]
+#: Optional keys: older profile files, written before they existed, load with the defaults.
+_OPTIONAL = ("name", "write_types", "evidence")
+_REQUIRED = tuple(key for key in PROFILE_KEYS if key not in _OPTIONAL)
+#: Write TYPEs a robot obeys when its profile does not say: both, the documented one sent.
+DEFAULT_WRITE_TYPES = (FrameType.WRITE, FrameType.WRITE_ALT)
 
 
 @dataclass(frozen=True)
@@ -68,6 +75,8 @@ class RobotProfile:
         imu_accel_scale: accelerometer wire value times this is m/s^2.
         imu_gyro_scale: gyroscope wire value times this is rad/s.
         attitude_int16_scale: an int16 attitude count times this is rad.
+        write_types: the TYPEs of write frame the robot obeys (0x00, 0x01 or both); the client
+            sends the first. The virtual board impersonating the robot ignores the others.
         name: a description.
         evidence: what the probe measured, per item (kept, not interpreted).
     """
@@ -79,6 +88,7 @@ class RobotProfile:
     imu_accel_scale: float = 1.0
     imu_gyro_scale: float = math.pi / 180.0
     attitude_int16_scale: float = 0.01 * math.pi / 180.0
+    write_types: tuple[int, ...] = DEFAULT_WRITE_TYPES
     name: str = ""
     evidence: dict[str, Any] = field(default_factory=dict, compare=False)
 
@@ -160,6 +170,7 @@ class RobotProfile:
             "imu_accel_scale": self.imu_accel_scale,
             "imu_gyro_scale": self.imu_gyro_scale,
             "attitude_int16_scale": self.attitude_int16_scale,
+            "write_types": [int(t) for t in self.write_types],
         }
         if self.evidence:
             data["evidence"] = self.evidence
@@ -187,6 +198,17 @@ class RobotProfile:
             value = data[key]
             if not is_finite_number(value) or value <= 0:
                 raise ProfileError(f"{source}: {key!r} must be a positive number, got {value!r}")
+        write_types = data.get("write_types", [int(t) for t in DEFAULT_WRITE_TYPES])
+        if (
+            not isinstance(write_types, list)
+            or not write_types
+            or any(not isinstance(t, int) or isinstance(t, bool) or t not in WRITE_TYPES for t in write_types)
+            or len(set(write_types)) != len(write_types)
+        ):
+            raise ProfileError(
+                f"{source}: 'write_types' must list 0 (TYPE 0x00), 1 (TYPE 0x01) or both, each once, "
+                f"the one to send first; got {write_types!r}"
+            )
         name = data.get("name", "")
         if not isinstance(name, str):
             raise ProfileError(f"{source}: 'name' must be a string, got {name!r}")
@@ -207,6 +229,7 @@ class RobotProfile:
             imu_accel_scale=float(data["imu_accel_scale"]),
             imu_gyro_scale=float(data["imu_gyro_scale"]),
             attitude_int16_scale=float(data["attitude_int16_scale"]),
+            write_types=tuple(FrameType(t) for t in write_types),
             name=name,
             evidence=dict(evidence),
         )

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from xgo_gym.counters import Counters
 from xgo_gym.errors import ProtocolError
-from xgo_gym.protocol.frames import MAX_PAYLOAD_LENGTH, WRITE_TYPES, FrameType, encode_frame
+from xgo_gym.protocol.frames import MAX_PAYLOAD_LENGTH, FrameType, encode_frame
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.profile import RobotProfile
 from xgo_gym.protocol.registers import BY_NAME, Access
@@ -65,6 +65,8 @@ class RegisterFile:
         counters: BoardCounters,
     ) -> None:
         self._by_address = profile.registers_by_address
+        self.write_types = frozenset(profile.write_types)
+        """The write TYPEs this board obeys (a write frame of another TYPE is ignored)."""
         self._handlers = handlers
         self._read_sensor = read_sensor
         self.counters = counters
@@ -89,7 +91,7 @@ class RegisterFile:
         """Bytes from the host at simulated time ``now``: act on every complete frame."""
         for frame in self.parser.feed(data):
             self.counters.frames_received += 1
-            if frame.type in WRITE_TYPES:
+            if frame.type in self.write_types:
                 if self.latency > 0.0:
                     self._delayed_writes.append((now + self.latency, frame.addr, frame.payload))
                 else:
