@@ -125,6 +125,18 @@ REVERSED_YAW = _profile(
 
 NO_STREAM = _profile("no stream at all", None)
 
+#: Framed as the one public XGO stream parser (the Mini2 dog's) reads its stream: no LEN, TYPE,
+#: ADDR or checksum around the payload.
+BARE_FRAMES = _profile(
+    "bare stream frames (55 00, payload, 00 AA)",
+    {
+        key: value
+        for key, value in read_shipped_profile()["stream"].items()
+        if key not in ("frame_type", "addr")
+    }
+    | {"framing": "bare"},
+)
+
 #: Like the one public XGO stream parser (the Mini2 dog's): battery, legs, attitude and
 #: acceleration only; no status, gyro, wheels or odometer.
 PARTIAL_STREAM = _profile(
@@ -155,5 +167,6 @@ ROBOTS = {
     "reversed_speed": REVERSED_SPEED,
     "reversed_yaw": REVERSED_YAW,
     "no_stream": NO_STREAM,
+    "bare_frames": BARE_FRAMES,
     "partial_stream": PARTIAL_STREAM,
 }

@@ -2,6 +2,7 @@
 
 import json
 import math
+import pickle
 import struct
 
 import pytest
@@ -15,7 +16,7 @@ from xgo_gym.protocol.feedback import (
     LayoutField,
     feedback_from_registers,
 )
-from xgo_gym.protocol.frames import FrameType, encode_frame
+from xgo_gym.protocol.frames import BARE, FrameType, encode_frame
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.registers import DEG
 
@@ -92,6 +93,25 @@ def test_captured_layout_loads_from_json(tmp_path):
     assert fb.odometer == pytest.approx(-1.5)
     assert math.isnan(fb.pitch)  # not in the captured layout
     assert FeedbackLayout.from_dict(layout.to_dict()).to_dict() == layout.to_dict()
+
+
+def test_a_layout_of_bare_frames_round_trips_and_has_no_type_or_address():
+    data = {
+        "framing": "bare",
+        "byte_order": ">",
+        "fields": [{"name": "battery", "type": "B"}, {"name": "roll", "type": "h", "scale": 0.01 * DEG}],
+    }
+    layout = FeedbackLayout.from_dict(data)
+    assert layout.frame_size == 3 + 4 and layout.bare_payload_size == 3 and layout.frame_type == BARE
+    assert FeedbackLayout.from_dict(layout.to_dict()) == layout and "frame_type" not in layout.to_dict()
+    frame = layout.encode_frame(tuple(getattr(Feedback(battery=80, roll=0.2), n) for n in FEEDBACK_FIELDS))
+    assert frame[:2] == b"\x55\x00" and frame[-2:] == b"\x00\xaa" and len(frame) == 7
+    assert layout.decode(frame[2:-2]).roll == pytest.approx(0.2, abs=0.01 * DEG)
+    assert pickle.loads(pickle.dumps(layout)) == layout and "bare frames of 7 bytes" in repr(layout)
+    with pytest.raises(ProtocolError, match="has no 'frame_type' or 'addr'"):
+        FeedbackLayout.from_dict({**data, "frame_type": 0x12})
+    with pytest.raises(ProtocolError, match="framing must be one of framed, bare"):
+        FeedbackLayout.from_dict({**data, "framing": "raw"})
 
 
 @pytest.mark.parametrize(

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from xgo_gym.protocol.frames import MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, Frame, encode_frame
+from xgo_gym.protocol.frames import BARE, MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, Frame, encode_frame
 from xgo_gym.protocol.parser import FrameParser
 
 A = encode_frame(0x00, 0x30, b"\xff")
@@ -225,3 +225,30 @@ def test_frames_behind_broken_frames_are_recovered(pieces, trailing_garbage, spl
     assert all(any(g == s for s in recovered) for g in got if g in sent)
     lost = len(sent) - sum(1 for g in got if g in sent)
     assert lost <= len(spurious) * (MAX_FRAME_LENGTH // MIN_FRAME_LENGTH + 1)
+
+
+# ---------------------------------------------------------------- bare frames (55 00 payload 00 AA)
+
+BARE_PAYLOAD = bytes((0x5F, 0x01)) + bytes(range(40, 60))
+BARE_FRAME = Frame(BARE, BARE, BARE_PAYLOAD)
+BARE_BYTES = b"\x55\x00" + BARE_PAYLOAD + b"\x00\xaa"
+
+
+@pytest.mark.parametrize("chunk", [10_000, 1, 3, 7])
+def test_bare_frames_of_the_given_size_come_out_among_framed_ones(chunk):
+    parser = FrameParser(bare_payload_size=len(BARE_PAYLOAD))
+    stream = BARE_BYTES + B + b"\x13\x37" + BARE_BYTES + A + BARE_BYTES
+    frames = feed_in_chunks(parser, stream, chunk)
+    assert frames == [BARE_FRAME, FRAME_B, BARE_FRAME, FRAME_A, BARE_FRAME]
+    assert parser.counters.frames_ok == 5 and parser.counters.bytes_discarded == 2
+    assert BARE_FRAME.encode() == BARE_BYTES
+
+
+def test_a_bare_frame_with_a_bad_tail_is_dropped_and_the_next_one_kept():
+    parser = FrameParser(bare_payload_size=len(BARE_PAYLOAD))
+    broken = BARE_BYTES[:-1] + b"\xab"
+    assert parser.feed(broken + C + BARE_BYTES) == [FRAME_C, BARE_FRAME]
+    # Without a bare size they are noise, as before.
+    assert FrameParser().feed(BARE_BYTES + C + BARE_BYTES) == [FRAME_C]
+    with pytest.raises(ValueError, match="bare_payload_size"):
+        FrameParser(bare_payload_size=0)

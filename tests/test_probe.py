@@ -20,6 +20,7 @@ from xgo_gym import probe as probing
 from xgo_gym.errors import ProbeError
 from xgo_gym.hardware import load_recording
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.probe.readonly import find_bare_frames
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import REGISTERS, Access
 from xgo_gym.rider import Rider
@@ -359,3 +360,12 @@ def test_a_whole_episode_on_a_stream_less_robot_with_its_probed_profile(tmp_path
     assert env.unwrapped.feedback_source == "polled"
     assert steps == 1000 and not terminated and info["end_reason"] == "time limit"
     assert stale <= 10  # measured 0 here; a loaded machine may miss a deadline now and then
+
+
+def test_the_size_of_bare_frames_is_found_among_noise_and_nothing_in_noise_alone():
+    rng = np.random.default_rng(0)
+    frame = b"\x55\x00" + bytes(range(1, 41)) + b"\x00\xaa"  # the Mini2 dog's 45-byte size, less one
+    stream = rng.bytes(7) + frame * 20 + rng.bytes(5)
+    assert find_bare_frames(stream) == 40
+    assert find_bare_frames(frame * 3) is None  # too few to call it a stream
+    assert find_bare_frames(rng.bytes(5000)) is None

@@ -157,7 +157,7 @@ class Rider:
         self.layout = self.profile.stream
         """The stream layout of the profile (``None``: the robot streams nothing)."""
         self.read_retries = read_retries
-        self.parser = FrameParser()
+        self.parser = FrameParser(bare_payload_size=self.layout.bare_payload_size if self.layout else None)
         self.counters = RiderCounters()
         self.use_write_type(self.profile.write_types[0] if write_type is None else write_type)
         self.latest_feedback: Feedback | None = None
@@ -169,6 +169,8 @@ class Rider:
         self._feedback_bytes: bytes | None = None
         self.frame_listener: Callable[[Frame, float], None] | None = None
         """Called with every valid frame received and its :meth:`Link.clock` time (probe, logs)."""
+        self.byte_listener: Callable[[bytes], None] | None = None
+        """Called with every chunk of bytes read, valid or not (the probe, finding a framing)."""
         self.feedback_source: str | None = None
         """``"stream"`` or ``"polled"`` after :meth:`start_feedback`; ``None`` before."""
         self._completion: tuple[str, ...] = ()
@@ -212,6 +214,14 @@ class Rider:
             self._set_point(reg.name, value)  # the safety caps hold for generic writes too
         else:
             self._write(reg, value)
+
+    def take_bare_frames(self, payload_size: int) -> None:
+        """Parse bare frames of ``payload_size`` bytes from now on (``55 00 | payload | 00 AA``,
+        :data:`~xgo_gym.protocol.frames.BARE`), besides framed ones: for the probe, which finds
+        how a stream is framed before it knows its layout."""
+        counters = self.parser.counters
+        self.parser = FrameParser(bare_payload_size=payload_size)
+        self.parser.counters = counters
 
     def use_write_type(self, write_type: int) -> None:
         """Send every write from now on with TYPE ``write_type`` (0x00 or 0x01)."""
@@ -639,11 +649,7 @@ class Rider:
         return True
 
     def _diagnose(self, seen: dict[str, float], answers_reads: bool) -> str:
-        expected = (
-            f"TYPE 0x{self.layout.frame_type:02X} ADDR 0x{self.layout.addr:02X} LEN {self.layout.frame_size}"
-            if self.layout is not None
-            else "none"
-        )
+        expected = self.layout.describe_frames() if self.layout is not None else "none"
         if seen:
             arrived = ", ".join(f"{key} at {rate:.0f}/s" for key, rate in sorted(seen.items()))
             return (
@@ -787,7 +793,10 @@ class Rider:
         others = []
         layout = self.layout
         listener = self.frame_listener
-        for frame in self.parser.feed(self.link.read(timeout)):
+        data = self.link.read(timeout)
+        if self.byte_listener is not None:
+            self.byte_listener(data)
+        for frame in self.parser.feed(data):
             if listener is not None:
                 listener(frame, self.link.clock())
             if layout is not None and layout.matches(frame.type, frame.addr, frame.payload):

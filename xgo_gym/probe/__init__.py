@@ -130,8 +130,13 @@ def format_report(report: dict[str, Any]) -> str:
     if not groups:
         lines.append("stream: nothing arrived after 0x08 = 1")
     for g in groups:
+        frames = (
+            f"bare frames of {g['len']} bytes (55 00, payload, 00 AA: no LEN, TYPE, ADDR or checksum)"
+            if g["framing"] == "bare"
+            else f"TYPE {g['type']} ADDR {g['addr']} LEN {g['len']}"
+        )
         lines.append(
-            f"stream: TYPE {g['type']} ADDR {g['addr']} LEN {g['len']} at {g['frames_per_s']} frames/s"
+            f"stream: {frames} at {g['frames_per_s']} frames/s"
             + (
                 " (this host's own frame type: the line echoes what it sends, a half-duplex adapter?)"
                 if g["echo"]

@@ -12,9 +12,9 @@ import numpy as np
 
 from xgo_gym.errors import ProbeError
 from xgo_gym.probe.motions import POLLED, SETTLE, SPEED_LSB, YAW_RATE_LSB, ProbeRecording
+from xgo_gym.probe.readonly import stream_key
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import FeedbackLayout, LayoutField
-from xgo_gym.protocol.frames import OVERHEAD
 from xgo_gym.protocol.profile import RobotProfile
 from xgo_gym.protocol.registers import (
     DEG,
@@ -319,8 +319,8 @@ class StreamInference:
     def __init__(
         self, recording: ProbeRecording, stream: dict[str, Any], polled: _Polled, imu: dict[str, Item]
     ):
-        frame_type, addr, length = int(stream["type"], 16), int(stream["addr"], 16), stream["len"] - OVERHEAD
-        self.frame_type, self.addr = frame_type, addr
+        frame_type, addr, length = stream_key(stream)
+        self.frame_type, self.addr, self.framing = frame_type, addr, stream["framing"]
         frames = [
             (t, f)
             for t, f in recording.frames
@@ -381,7 +381,12 @@ class StreamInference:
         fields.extend(LayoutField(f"_byte_{i}", "B") for i in range(position, self.length))
         rate, rate_evidence = self.rate()
         layout = FeedbackLayout(
-            fields, frame_type=self.frame_type, addr=self.addr, byte_order=byte_order, rate_hz=rate
+            fields,
+            frame_type=self.frame_type,
+            addr=self.addr,
+            byte_order=byte_order,
+            rate_hz=rate,
+            framing=self.framing,
         )
         evidence = {
             "byte_order": byte_order,

@@ -11,7 +11,17 @@ import numpy as np
 from xgo_gym.errors import ProbeError, ReadTimeoutError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.probe.motions import LISTEN
-from xgo_gym.protocol.frames import OVERHEAD, WRITE_TYPES, FrameType
+from xgo_gym.protocol.frames import (
+    BARE,
+    BARE_OVERHEAD,
+    HEADER,
+    MAX_PAYLOAD_LENGTH,
+    OVERHEAD,
+    TAIL,
+    WRITE_TYPES,
+    FrameType,
+)
+from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.profile import RobotProfile
 from xgo_gym.protocol.registers import (
     BY_NAME,
@@ -105,10 +115,10 @@ def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LIST
     """
     original = rider.write_type
     try:
-        groups, stream = _listen(rider, profile, duration)
+        groups, stream = _listen_for_frames(rider, profile, duration)
         if not any(not g["echo"] for g in groups):
             rider.use_write_type(_other_write_type(original))
-            groups, stream = _listen(rider, profile, duration)
+            groups, stream = _listen_for_frames(rider, profile, duration)
             if stream is None:
                 rider.use_write_type(original)
         write_types = _test_write_types(rider, stream)
@@ -124,22 +134,85 @@ def _other_write_type(write_type: int) -> int:
     return next(int(t) for t in WRITE_TYPES if t != write_type)
 
 
-def _listen(rider: Rider, profile: RobotProfile, duration: float) -> tuple[list[dict[str, Any]], dict | None]:
-    """0x08 = 1 as the client's write TYPE, then ``duration`` s of listening (the stream stays on)."""
+def _listen_for_frames(
+    rider: Rider, profile: RobotProfile, duration: float
+) -> tuple[list[dict[str, Any]], dict | None]:
+    """:func:`_listen`; if bytes arrived but formed no frame, they are searched for bare frames
+    (:func:`find_bare_frames`): found, the same bytes are parsed as such, and so is everything
+    the client receives from then on."""
+    groups, stream, raw, elapsed = _listen(rider, profile, duration)
+    if stream is not None or any(not g["echo"] for g in groups):
+        return groups, stream
+    payload_size = find_bare_frames(raw)
+    if payload_size is None:
+        return groups, stream
+    rider.take_bare_frames(payload_size)
+    seen = Counter(
+        (f.type, f.addr, len(f.payload)) for f in FrameParser(bare_payload_size=payload_size).feed(raw)
+    )
+    return _groups(seen, elapsed, profile)
+
+
+def find_bare_frames(data: bytes, min_frames: int = 5) -> int | None:
+    """The payload size of the bare frames (``55 00 | payload | 00 AA``) that follow one another
+    in ``data``, if at least ``min_frames`` do; else ``None``. The size that chains the most
+    headers into back-to-back frames wins."""
+    headers = []
+    position = data.find(HEADER)
+    while position >= 0:
+        headers.append(position)
+        position = data.find(HEADER, position + 1)
+    starts = set(headers)
+    best, best_count = None, min_frames - 1
+    for size in range(1, MAX_PAYLOAD_LENGTH + 1):
+        span = size + BARE_OVERHEAD
+        count = sum(
+            1
+            for p in headers
+            if data[p + span - 2 : p + span] == TAIL and (p + span in starts or p + span == len(data))
+        )
+        if count > best_count:
+            best, best_count = size, count
+    return best
+
+
+def stream_key(stream: dict[str, Any]) -> tuple[int, int, int]:
+    """(TYPE, ADDR, payload size) of the frames of a stream the probe heard (a group of
+    :func:`listen_to_stream`)."""
+    if stream["framing"] == "bare":
+        return BARE, BARE, stream["len"] - BARE_OVERHEAD
+    return int(stream["type"], 16), int(stream["addr"], 16), stream["len"] - OVERHEAD
+
+
+def _listen(
+    rider: Rider, profile: RobotProfile, duration: float
+) -> tuple[list[dict[str, Any]], dict | None, bytes, float]:
+    """0x08 = 1 as the client's write TYPE, then ``duration`` s of listening (the stream stays
+    on): the groups of frames heard, the stream among them, the raw bytes, the time listened."""
     seen: Counter[tuple[int, int, int]] = Counter()
+    raw = bytearray()
     rider.frame_listener = lambda frame, t: seen.update([(frame.type, frame.addr, len(frame.payload))])
+    rider.byte_listener = raw.extend
     try:
         rider.set_feedback(True)
         started = rider.link.clock()
         rider.wait(duration)
         elapsed = rider.link.clock() - started
     finally:
-        rider.frame_listener = None
+        rider.frame_listener = rider.byte_listener = None
+    return (*_groups(seen, elapsed, profile), bytes(raw), elapsed)
+
+
+def _groups(
+    seen: Counter[tuple[int, int, int]], elapsed: float, profile: RobotProfile
+) -> tuple[list[dict[str, Any]], dict | None]:
+    """The frames heard, by (TYPE, ADDR, payload size), and the stream among them (or None)."""
     groups = [
         {
-            "type": f"0x{t:02X}",
-            "addr": f"0x{a:02X}",
-            "len": n + OVERHEAD,
+            "framing": "bare" if t == BARE else "framed",
+            "type": "none" if t == BARE else f"0x{t:02X}",
+            "addr": "none" if t == BARE else f"0x{a:02X}",
+            "len": n + (BARE_OVERHEAD if t == BARE else OVERHEAD),
             "frames_per_s": round(count / elapsed, 1),
             "matches_profile": profile.stream is not None
             and (t, a, n) == (profile.stream.frame_type, profile.stream.addr, profile.stream.payload_size),
@@ -158,7 +231,7 @@ def _test_write_types(rider: Rider, stream: dict | None) -> dict[str, Any]:
     """The write TYPEs the stream follows (switched off and on again with each), the client's first."""
     if stream is None:
         return {"value": None, "evidence": "not tested: no stream to switch off and on"}
-    key = (int(stream["type"], 16), int(stream["addr"], 16), stream["len"] - OVERHEAD)
+    key = stream_key(stream)
 
     def is_stream_frame(frame) -> bool:
         return (frame.type, frame.addr, len(frame.payload)) == key

@@ -27,13 +27,16 @@ from xgo_gym.checks import is_finite_number
 from xgo_gym.errors import ProtocolError
 from xgo_gym.files import read_user_json
 from xgo_gym.profiles import read_shipped_profile
-from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
+from xgo_gym.protocol.frames import BARE, BARE_OVERHEAD, HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
 
 NAN = float("nan")
 #: Frames per second of the 0x08 stream, as the vendor document gives it ("at a frequency of 50Hz").
 DOCUMENTED_STREAM_RATE = 50.0
 #: The stream rates a layout may declare, frames per second.
 STREAM_RATE_RANGE = (1.0, 1000.0)
+#: How a stream frame is framed: ``"framed"``, as every other frame (``55 00 LEN TYPE ADDR ... CHK
+#: 00 AA``), or ``"bare"``: ``55 00 | payload | 00 AA`` (see :data:`~xgo_gym.protocol.frames.BARE`).
+FRAMINGS = ("framed", "bare")
 
 
 @dataclass(slots=True)
@@ -111,6 +114,8 @@ class FeedbackLayout:
         byte_order: ``"<"`` little-endian or ``">"`` big-endian.
         rate_hz: frames per second the robot streams (what ``xgo-gym probe`` measured; the virtual
             board streams at it).
+        framing: ``"framed"`` or ``"bare"`` (:data:`FRAMINGS`); a bare frame has no TYPE or ADDR
+            (both are :data:`~xgo_gym.protocol.frames.BARE`).
     """
 
     def __init__(
@@ -120,6 +125,7 @@ class FeedbackLayout:
         addr: int = 0x08,
         byte_order: str = "<",
         rate_hz: float = DOCUMENTED_STREAM_RATE,
+        framing: str = "framed",
     ) -> None:
         self.fields = tuple(fields)
         for field in self.fields:
@@ -141,8 +147,12 @@ class FeedbackLayout:
             raise ProtocolError(
                 f"a layout's rate_hz must be {low:g}..{high:g} frames per second, got {rate_hz!r}"
             )
-        self.frame_type = int(frame_type)
-        self.addr = int(addr)
+        if framing not in FRAMINGS:
+            raise ProtocolError(f"a layout's framing must be one of {', '.join(FRAMINGS)}, got {framing!r}")
+        self.framing = framing
+        bare = framing == "bare"
+        self.frame_type = BARE if bare else int(frame_type)
+        self.addr = BARE if bare else int(addr)
         self.byte_order = byte_order
         self.rate_hz = float(rate_hz)
         self._struct = struct.Struct(byte_order + "".join(f.type for f in self.fields))
@@ -163,12 +173,14 @@ class FeedbackLayout:
         self._inverse_scales = tuple(1.0 / f.scale for f in self.fields)
         self._integer_positions = tuple(i for i, f in enumerate(self.fields) if f.type != "f")
         length = self._struct.size + OVERHEAD
-        self._frame_head = HEADER + bytes((length, self.frame_type, self.addr))
-        self._frame_sum = length + self.frame_type + self.addr
+        self._frame_head = HEADER if bare else HEADER + bytes((length, self.frame_type, self.addr))
+        self._frame_sum = None if bare else length + self.frame_type + self.addr
 
     def __reduce__(self):
         # Rebuilt from its description: the compiled struct and selector do not pickle.
-        return FeedbackLayout, (self.fields, self.frame_type, self.addr, self.byte_order, self.rate_hz)
+        return FeedbackLayout, (
+            self.fields, self.frame_type, self.addr, self.byte_order, self.rate_hz, self.framing
+        )  # fmt: skip
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, FeedbackLayout) and self.to_dict() == other.to_dict()
@@ -178,10 +190,13 @@ class FeedbackLayout:
 
     def __repr__(self) -> str:
         names = ", ".join(f"{f.name}:{f.type}" for f in self.fields)
-        return (
-            f"FeedbackLayout(TYPE 0x{self.frame_type:02X}, ADDR 0x{self.addr:02X}, {self.byte_order}, "
-            f"{self.rate_hz:g} Hz, [{names}])"
-        )
+        return f"FeedbackLayout({self.describe_frames()}, {self.byte_order}, {self.rate_hz:g} Hz, [{names}])"
+
+    def describe_frames(self) -> str:
+        """How the frames look on the wire, for messages: ``TYPE 0x12 ADDR 0x08 LEN 66``."""
+        if self.framing == "bare":
+            return f"bare frames of {self.frame_size} bytes (55 00, {self.payload_size} payload bytes, 00 AA)"
+        return f"TYPE 0x{self.frame_type:02X} ADDR 0x{self.addr:02X} LEN {self.frame_size}"
 
     @property
     def payload_size(self) -> int:
@@ -191,7 +206,12 @@ class FeedbackLayout:
     @property
     def frame_size(self) -> int:
         """Bytes of one whole feedback frame on the wire."""
-        return self._struct.size + OVERHEAD
+        return self._struct.size + (BARE_OVERHEAD if self.framing == "bare" else OVERHEAD)
+
+    @property
+    def bare_payload_size(self) -> int | None:
+        """The payload size a parser must take bare frames of (``None``: the frames are framed)."""
+        return self._struct.size if self.framing == "bare" else None
 
     def matches(self, frame_type: int, addr: int, payload: bytes) -> bool:
         """Whether a frame is a feedback frame of this layout."""
@@ -223,14 +243,20 @@ class FeedbackLayout:
     def encode_frame(self, values: tuple[float, ...]) -> bytes:
         """A whole feedback frame for values in :data:`FEEDBACK_FIELDS` order."""
         payload = self.encode_values(values)
+        if self._frame_sum is None:
+            return b"".join((self._frame_head, payload, TAIL))
         checksum = 255 - ((self._frame_sum + sum(payload)) & 0xFF)
         return b"".join((self._frame_head, payload, bytes((checksum,)), TAIL))
 
     def to_dict(self) -> dict[str, Any]:
         """The layout as plain data (the JSON format of :meth:`from_dict`)."""
+        frame = (
+            {"framing": "bare"}
+            if self.framing == "bare"
+            else {"frame_type": self.frame_type, "addr": self.addr}
+        )
         return {
-            "frame_type": self.frame_type,
-            "addr": self.addr,
+            **frame,
             "byte_order": self.byte_order,
             "rate_hz": self.rate_hz,
             "fields": [
@@ -247,9 +273,14 @@ class FeedbackLayout:
         """
         if not isinstance(data, Mapping):
             raise ProtocolError(f"a feedback layout must be a JSON object, got {type(data).__name__}")
-        unknown = set(data) - {"frame_type", "addr", "byte_order", "rate_hz", "fields"}
+        unknown = set(data) - {"frame_type", "addr", "byte_order", "rate_hz", "framing", "fields"}
         if unknown:
             raise ProtocolError(f"unknown key {sorted(unknown)[0]!r} in a feedback layout")
+        framing = data.get("framing", "framed")
+        if framing == "bare" and ("frame_type" in data or "addr" in data):
+            raise ProtocolError(
+                "a layout of bare frames has no 'frame_type' or 'addr': its frames carry neither"
+            )
         for key in ("frame_type", "addr"):
             value = data.get(key, 0)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
@@ -279,6 +310,7 @@ class FeedbackLayout:
             addr=data.get("addr", 0x08),
             byte_order=data.get("byte_order", "<"),
             rate_hz=data.get("rate_hz", DOCUMENTED_STREAM_RATE),
+            framing=framing,
         )
 
     @classmethod

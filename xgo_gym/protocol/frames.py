@@ -46,6 +46,13 @@ class FrameType(IntEnum):
 
 WRITE_TYPES = frozenset({FrameType.WRITE, FrameType.WRITE_ALT})
 
+#: TYPE and ADDR of a bare frame, ``55 00 | payload | 00 AA`` with no LEN, TYPE, ADDR or checksum:
+#: how the one public XGO stream parser (the Mini2 dog's) reads the 0x08 stream, so a Rider's may
+#: be framed so too. Not a byte: no framed frame has it.
+BARE = -1
+#: Bytes of a bare frame that are not payload: header and tail.
+BARE_OVERHEAD = 4
+
 
 @dataclass(frozen=True, slots=True)
 class Frame:
@@ -57,6 +64,8 @@ class Frame:
 
     def encode(self) -> bytes:
         """The frame's bytes on the wire."""
+        if self.type == BARE:
+            return HEADER + self.payload + TAIL
         return encode_frame(self.type, self.addr, self.payload)
 
 

@@ -7,6 +7,11 @@ byte and hunts again for ``55 00``: a corrupted frame never swallows the good fr
 is the failure of the vendor's parser and of the older MAVLink parsers. A frame cut short is given
 up as soon as a complete valid frame is found inside its claimed length, so a truncated frame does
 not delay the reply behind it until LEN more bytes happen to arrive.
+
+Told a bare payload size, it also takes bare frames of that size (``55 00 | payload | 00 AA``,
+:data:`~xgo_gym.protocol.frames.BARE`): where a header starts no valid framed frame, a bare one
+ends in the tail exactly that many bytes on. With no checksum to check, only the tail (and the
+plausibility check downstream) tells a bare frame from noise.
 """
 
 from __future__ import annotations
@@ -14,7 +19,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from xgo_gym.counters import Counters
-from xgo_gym.protocol.frames import HEADER, MAX_FRAME_LENGTH, MIN_FRAME_LENGTH, TAIL, Frame, checksum
+from xgo_gym.protocol.frames import (
+    BARE,
+    BARE_OVERHEAD,
+    HEADER,
+    MAX_FRAME_LENGTH,
+    MAX_PAYLOAD_LENGTH,
+    MIN_FRAME_LENGTH,
+    TAIL,
+    Frame,
+    checksum,
+)
 
 
 @dataclass(slots=True)
@@ -38,6 +53,7 @@ class FrameParser:
     Args:
         max_frame_length: the longest LEN accepted; longer LEN bytes are treated as corruption.
             Memory held between calls is bounded by this number.
+        bare_payload_size: also take bare frames with this many payload bytes (``None``: none).
 
     Example:
         >>> parser = FrameParser()
@@ -47,10 +63,15 @@ class FrameParser:
         1
     """
 
-    def __init__(self, max_frame_length: int = MAX_FRAME_LENGTH) -> None:
+    def __init__(
+        self, max_frame_length: int = MAX_FRAME_LENGTH, bare_payload_size: int | None = None
+    ) -> None:
         if not MIN_FRAME_LENGTH <= max_frame_length <= 255:
             raise ValueError(f"max_frame_length must be in {MIN_FRAME_LENGTH}..255")
+        if bare_payload_size is not None and not 1 <= bare_payload_size <= MAX_PAYLOAD_LENGTH:
+            raise ValueError(f"bare_payload_size must be in 1..{MAX_PAYLOAD_LENGTH}")
         self.max_frame_length = max_frame_length
+        self.bare_payload_size = bare_payload_size
         self.counters = ParserCounters()
         self._buffer = bytearray()
 
@@ -75,6 +96,7 @@ class FrameParser:
             if data[:2] == HEADER and frame_defect(data, 0, len(data), max_length) is None:
                 counters.frames_ok += 1
                 return [Frame(data[3], data[4], bytes(data[5:-3]))]
+        bare = self.bare_payload_size
         buf += data
         frames: list[Frame] = []
         start = 0  # consumed prefix, deleted once at the end: one memmove per call
@@ -90,6 +112,15 @@ class FrameParser:
             counters.bytes_discarded += found - start
             start = found
             defect = frame_defect(buf, start, end, max_length)
+            if defect is not None and bare is not None:
+                bare_stop = start + bare + BARE_OVERHEAD
+                if bare_stop > end:
+                    defect = INCOMPLETE  # it may still end as a bare frame
+                elif buf[bare_stop - 2 : bare_stop] == TAIL:
+                    frames.append(Frame(BARE, BARE, bytes(buf[start + 2 : bare_stop - 2])))
+                    counters.frames_ok += 1
+                    start = bare_stop
+                    continue
             if defect is INCOMPLETE:
                 # A frame cut short on the line would hold every frame behind it until LEN bytes
                 # have arrived. If a complete valid frame already starts inside it, the cut
@@ -116,9 +147,14 @@ class FrameParser:
     def _next_valid_frame(self, start: int, end: int) -> int:
         """Index of the first complete, valid frame in ``buffer[start:end]``, or -1."""
         buf = self._buffer
+        bare = self.bare_payload_size
         while (start := buf.find(HEADER, start, end)) >= 0:
             if frame_defect(buf, start, end, self.max_frame_length) is None:
                 return start
+            if bare is not None and start + bare + BARE_OVERHEAD <= end:
+                stop = start + bare + BARE_OVERHEAD
+                if buf[stop - 2 : stop] == TAIL:
+                    return start
             start += 1
         return -1
 

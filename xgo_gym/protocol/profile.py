@@ -6,7 +6,9 @@ of its IMU registers. A :class:`RobotProfile` holds all of it::
     {
      "name": "my Rider",
      "stream": {"frame_type": 18, "addr": 8, "byte_order": "<", "rate_hz": 50.0, "fields": [...]},
-                                    or null; rate_hz (frames per second) may be left out: 50
+                                    or null; rate_hz (frames per second) may be left out: 50;
+                                    "framing": "bare" for 55 00 | payload | 00 AA frames (then
+                                    no frame_type or addr)
      "speed_sign": 1,               +1: a byte above 0x80 on 0x30 drives forward (the IMU's +x)
      "yaw_rate_sign": 1,            +1: a byte above 0x80 on 0x32 turns left (+z, up)
      "imu_order": "accel_gyro",     which triple of 0x65's six floats comes first
@@ -145,7 +147,8 @@ class RobotProfile:
         layout and/or read replies of documented registers (a span reply holds several)."""
         feedback = Feedback()
         values: dict[str, Any] = {}
-        for frame in FrameParser().feed(data):
+        bare = self.stream.bare_payload_size if self.stream is not None else None
+        for frame in FrameParser(bare_payload_size=bare).feed(data):
             if self.stream is not None and self.stream.matches(frame.type, frame.addr, frame.payload):
                 decoded = self.stream.decode(frame.payload)
                 for name in self.streamed_fields:
