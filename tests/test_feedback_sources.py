@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from fakes import Script
-from robots import NO_STREAM, PARTIAL_STREAM, REORDERED_OTHER_ADDRESS, ROBOTS
+from robots import BARE_FRAMES, NO_STREAM, PARTIAL_STREAM, REORDERED_OTHER_ADDRESS, ROBOTS
 
 import xgo_gym  # noqa: F401
 from xgo_gym.errors import FeedbackError, WriteTypeWarning
@@ -83,6 +83,22 @@ def test_a_robot_deaf_to_one_write_type_is_spoken_to_in_the_other(obeyed, sent_f
     rider.stop()
     rider.wait(0.05)
     assert board.speed_setpoint == 0.0
+
+
+def test_a_stream_framed_otherwise_than_the_profile_says_is_named_as_such():
+    board, rider = rider_for(BARE_FRAMES, ROBOTS["default"])
+    with pytest.raises(
+        FeedbackError, match=r"bytes arrived that form no frame the profile expects \(TYPE 0x12"
+    ):
+        rider.start_feedback("stream")
+    board, rider = rider_for(BARE_FRAMES, ROBOTS["default"])
+    with pytest.warns(
+        FeedbackFallbackWarning, match=r"framed otherwise \(bare frames, say\): run `xgo-gym probe"
+    ):
+        assert rider.start_feedback("auto").source == "polled"
+    # With the robot's own profile, its bare frames are its feedback.
+    board, rider = rider_for(BARE_FRAMES)
+    assert rider.start_feedback("stream").source == "stream" and rider.next_feedback() is not None
 
 
 def test_a_robot_that_obeys_both_write_types_keeps_the_profiles_first():

@@ -84,6 +84,9 @@ _NEUTRAL = bytes((NEUTRAL_BYTE,))
 FEEDBACK_SOURCES = ("stream", "polled", "auto")
 #: How long ``auto`` (and a stream start) waits for frames that match the profile's layout, s.
 STREAM_DETECT_TIME = 0.3
+#: Bytes in no frame, after 0x08 = 1, that tell a stream framed otherwise from line noise (a
+#: 50 Hz stream of 10-byte frames sends 150 in :data:`STREAM_DETECT_TIME`).
+UNFRAMED_STREAM_BYTES = 100
 
 
 @dataclass
@@ -504,6 +507,7 @@ class Rider:
         self.feedback_source = None
         self.plausibility = PlausibilityCheck(self.profile.streamed_fields)
         if source in ("stream", "auto") and self.layout is not None:
+            discarded = self.parser.counters.bytes_discarded
             seen = self._start_stream(wait)
             if self.feedback_source == "stream":
                 missing = frozenset(DOCUMENTED_FIELDS) - self.profile.streamed_fields
@@ -515,7 +519,7 @@ class Rider:
                 )
             self.set_feedback(False)
             answers = self.answers_reads()
-            reason = self._diagnose(seen, answers)
+            reason = self._diagnose(seen, answers, self.parser.counters.bytes_discarded - discarded)
             if source == "stream" or not answers:
                 raise FeedbackError(reason)
             warnings.warn(
@@ -648,13 +652,19 @@ class Rider:
             return False
         return True
 
-    def _diagnose(self, seen: dict[str, float], answers_reads: bool) -> str:
+    def _diagnose(self, seen: dict[str, float], answers_reads: bool, unframed_bytes: int = 0) -> str:
         expected = self.layout.describe_frames() if self.layout is not None else "none"
         if seen:
             arrived = ", ".join(f"{key} at {rate:.0f}/s" for key, rate in sorted(seen.items()))
             return (
                 f"frames arrive that match no layout of the robot profile ({arrived}; the profile "
                 f"expects {expected}): run `xgo-gym probe --port PORT --out robot.json` and pass that profile"
+            )
+        if answers_reads and unframed_bytes >= UNFRAMED_STREAM_BYTES:
+            return (
+                f"the robot replies to reads, but after 0x08 = 1 {unframed_bytes} bytes arrived that form no "
+                f"frame the profile expects ({expected}): its stream is framed otherwise (bare frames, say): "
+                "run `xgo-gym probe --port PORT --out robot.json` and pass that profile, or use feedback='polled'"
             )
         if answers_reads:
             return (
