@@ -152,7 +152,7 @@ def test_the_plausibility_check_rejects_impossible_feedback_but_follows_real_ste
     assert check.accept(packet(), 0.00)
     assert not check.accept(packet(pitch=float("nan")), 0.02)
     assert not check.accept(packet(pitch=4.0), 0.04)  # beyond pi
-    assert not check.accept(packet(status=7), 0.06)  # not a documented status
+    assert not check.accept(packet(battery=-1.0), 0.06)  # not a byte
     assert not check.accept(packet(gyro_z=1e25), 0.08)  # a flipped exponent bit
     assert check.accept(packet(yaw=-3.1), 0.10)  # +pi and -pi are neighbours
     assert not check.accept(packet(yaw=-3.1, pitch=0.9), 0.12)  # 0.9 rad in 20 ms: faster than any gyro
@@ -160,6 +160,8 @@ def test_the_plausibility_check_rejects_impossible_feedback_but_follows_real_ste
     # A genuine step (set-origin zeroes yaw and odometer): rejected once, then followed.
     assert not check.accept(packet(yaw=0.0, odometer=0.0), 0.16)
     assert check.accept(packet(yaw=0.0, odometer=0.0), 0.18)
+    # An undocumented status and the battery register's initial 0xFF are a robot's, not garbage.
+    assert check.accept(packet(yaw=0.0, odometer=0.0, status=7, battery=255), 0.20)
     # Fields the source does not deliver are not checked.
     assert PlausibilityCheck(frozenset({"pitch"})).accept(Feedback(pitch=0.1), 0.0)
 

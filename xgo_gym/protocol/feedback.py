@@ -377,8 +377,11 @@ def feedback_from_registers(values: Mapping[str, Any]) -> Feedback:
 #: Physically possible values of each field, SI (the 8-bit checksum lets about one corrupted frame
 #: in a thousand through; most such frames hold a value no Rider can report).
 PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
-    "battery": (0.0, 100.0),
-    "status": (0.0, 1.0),  # the documented values: 0 fallen, 1 balancing
+    # Whole bytes: the vendor's table gives 0xFF as the battery register's initial value (not yet
+    # measured), and documents status 0 (fallen) and 1 (balancing) only. A real robot's other
+    # values are its own, not garbage: dropping every frame that held one would starve the client.
+    "battery": (0.0, 255.0),
+    "status": (0.0, 255.0),
     "left_leg": (-2 * math.pi, 2 * math.pi),
     "right_leg": (-2 * math.pi, 2 * math.pi),
     # rad/s: the hub motors stop at 42 (400 rpm) but a fallen robot's free wheels run on (the
