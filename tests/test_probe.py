@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from robots import ROBOTS
 from test_feedback_sources import DeadLink, MisbaudedLink
-from test_serve import served
+from test_serve import served, served_in_thread
 
 from xgo_gym import probe as probing
 from xgo_gym.errors import ProbeError
@@ -325,6 +325,27 @@ def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(n
             continue
         truth = true.decode_feedback(raw)
         np.testing.assert_allclose(observation[:8], [getattr(truth, f) for f in fields], rtol=1e-6, atol=1e-6)
+
+
+def test_an_unprobed_hardware_evaluation_of_a_robot_that_takes_only_type_0x01_writes(tmp_path):
+    """The shipped profile (which sends 0x00) against a served robot deaf to it: the client finds
+    the other TYPE at the first reset, and from then on the robot takes every write."""
+    true = RobotProfile.from_dict({**ROBOTS["default"], "write_types": [1]})
+    with served_in_thread(profile=true) as (device, board, _):
+        command = [
+            sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", device,
+            "--yes", "--episodes", "1", "--steps", "25", "--out", str(tmp_path / "rec"),
+        ]  # fmt: skip
+        result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+        ignored, applied = board.counters.frames_ignored, board.counters.writes_applied
+    assert result.returncode == 0, result.stdout + result.stderr
+    # Ignored (4 measured): the reset's stop (two writes), set-origin and first 0x08 = 1.
+    assert ignored <= 5 and applied >= 3 * 25
+    assert "WriteTypeWarning: the robot started its stream only when 0x08 = 1 was written as TYPE 0x01" in (
+        result.stderr
+    )
+    meta = load_recording(tmp_path / "rec" / "episode_000.npz")["metadata"]
+    assert meta["feedback_source"] == "stream" and meta["steps"] == 25
 
 
 def test_a_whole_episode_on_a_stream_less_robot_with_its_probed_profile(tmp_path):
