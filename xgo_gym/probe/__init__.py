@@ -2,7 +2,16 @@
 
 Without ``--move`` the probe only reads: firmware, battery, status, every readable register, the
 read round-trip latency, and the 0x08 stream (frames per second, TYPE, ADDR, LEN, whether they
-match the current profile). With ``--move`` it runs :data:`MOTIONS` -- short capped set-point steps
+match the current profile). Its only writes switch that stream, and they settle two things on it:
+
+* the framing: bytes that form no frame are searched for bare frames (``55 00 | payload | 00 AA``,
+  :func:`~xgo_gym.probe.readonly.find_bare_frames`), which the client then parses;
+* the write TYPEs the robot obeys: 0x08 = 1 goes again as the other TYPE when the first brings
+  nothing, and on the stream each TYPE must switch it off and on again
+  (:meth:`~xgo_gym.rider.Rider.obeys_write_type`). A robot that streams nothing is tested by the
+  first motion instead: the turn must turn it, else it goes again as the other TYPE.
+
+With ``--move`` it runs :data:`MOTIONS` -- short capped set-point steps
 (at most 0.15 m/s and 60 deg/s, 1.5 s each, neutral after each and on every exit, Ctrl-C included)
 -- while it records every stream frame and polls the documented registers, and then **infers**:
 
