@@ -57,6 +57,7 @@ from xgo_gym.protocol.frames import (
     FrameType,
     encode_read_request,
     encode_write,
+    other_write_type,
 )
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
@@ -551,7 +552,7 @@ class Rider:
         if self.feedback_source == "stream" or seen or not self.answers_reads(retries=0):
             return seen
         original = self.write_type
-        other = next(t for t in WRITE_TYPES if t != original)
+        other = other_write_type(original)
         self.use_write_type(other)
         seen = self._wait_for_stream(wait)
         if self.feedback_source != "stream" or not self.obeys_write_type(other, wait):

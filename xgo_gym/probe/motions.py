@@ -10,7 +10,7 @@ import numpy as np
 
 from xgo_gym.errors import ProbeError, ReadTimeoutError, XgoError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
-from xgo_gym.protocol.frames import WRITE_TYPES, Frame
+from xgo_gym.protocol.frames import Frame, other_write_type
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEG,
@@ -173,7 +173,7 @@ def _check_writes_by_the_turn(
         }
         return start, middle
     first = rider.write_type
-    rider.use_write_type(next(int(t) for t in WRITE_TYPES if t != first))
+    rider.use_write_type(other_write_type(first))
     start, middle = _run_motion(rider, recording, turn)
     if _yaw_turned(recording, start, rider.link.clock()) >= TURN_CHECK:
         recording.write_types = {

@@ -20,6 +20,7 @@ from xgo_gym.protocol.frames import (
     TAIL,
     WRITE_TYPES,
     FrameType,
+    other_write_type,
 )
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.profile import RobotProfile
@@ -117,7 +118,7 @@ def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LIST
     try:
         groups, stream = _listen_for_frames(rider, profile, duration)
         if not any(not g["echo"] for g in groups):
-            rider.use_write_type(_other_write_type(original))
+            rider.use_write_type(other_write_type(original))
             groups, stream = _listen_for_frames(rider, profile, duration)
             if stream is None:
                 rider.use_write_type(original)
@@ -128,10 +129,6 @@ def listen_to_stream(rider: Rider, profile: RobotProfile, duration: float = LIST
         rider.set_feedback(False)
         rider.wait(0.05)
     return {"groups": groups, "stream": stream, "write_types": write_types}
-
-
-def _other_write_type(write_type: int) -> int:
-    return next(int(t) for t in WRITE_TYPES if t != write_type)
 
 
 def _listen_for_frames(
@@ -238,7 +235,7 @@ def _test_write_types(rider: Rider, stream: dict | None) -> dict[str, Any]:
 
     first = rider.write_type
     obeyed = [
-        t for t in (first, _other_write_type(first)) if rider.obeys_write_type(t, WRITE_TEST, is_stream_frame)
+        t for t in (first, other_write_type(first)) if rider.obeys_write_type(t, WRITE_TEST, is_stream_frame)
     ]
     if not obeyed:
         return {"value": None, "evidence": "the stream follows 0x08 written as neither TYPE (always on?)"}

@@ -46,6 +46,12 @@ class FrameType(IntEnum):
 
 WRITE_TYPES = frozenset({FrameType.WRITE, FrameType.WRITE_ALT})
 
+
+def other_write_type(write_type: int) -> int:
+    """The write TYPE that is not ``write_type`` (0x00 for 0x01, and 0x01 for 0x00)."""
+    return int(FrameType.WRITE_ALT if write_type == FrameType.WRITE else FrameType.WRITE)
+
+
 #: TYPE and ADDR of a bare frame, ``55 00 | payload | 00 AA`` with no LEN, TYPE, ADDR or checksum:
 #: how the one public XGO stream parser (the Mini2 dog's) reads the 0x08 stream, so a Rider's may
 #: be framed so too. Not a byte: no framed frame has it.
