@@ -345,7 +345,7 @@ def test_an_unprobed_hardware_evaluation_of_a_robot_that_takes_only_type_0x01_wr
         result.stderr
     )
     meta = load_recording(tmp_path / "rec" / "episode_000.npz")["metadata"]
-    assert meta["feedback_source"] == "stream" and meta["steps"] == 25
+    assert meta["feedback_source"] == "stream" and meta["steps"] == 25 and meta["write_type"] == 1
 
 
 def test_a_whole_episode_on_a_stream_less_robot_with_its_probed_profile(tmp_path):

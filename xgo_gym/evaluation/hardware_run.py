@@ -188,6 +188,7 @@ def _hardware_episode(env, act, index: int, args, recorder, watchdog, telemetry,
         {
             "seed": args.seed + index,
             "feedback_source": unwrapped.feedback_source,
+            "write_type": rider.write_type,  # the profile's first, or the one the client fell back to
             "end_reason": episode.end_reason,
             "metrics": episode.metrics,
             "timing": timing,
