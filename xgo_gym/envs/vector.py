@@ -22,7 +22,7 @@ This is not yet the batched simulator of DESIGN.md's "Scale" (the firmware vecto
 env is still a whole scalar env, and the shares run side by side on the cores. For that simulator,
 ``train/bench_env.py`` measures how to step N physics states between two firmware ticks
 (``docs/measurements/bench_env.md``): a ``mujoco.rollout`` over them with one thread is about as
-fast as a loop of ``mj_step``, and with a thread per core it is slower, even with a persistent
+fast as a loop of ``mj_step``, and with a thread per core it is no faster, even with a persistent
 pool; ``mujoco.batch`` (MuJoCo's many simulations of one model on a thread pool, bit-identical to
 the loop) is the one that gains from a thread per core. That simulator's physics would go through
 ``mujoco.batch``.
