@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.errors import FeedbackError, XgoError
-from xgo_gym.hardware import RIDER_FIRMWARE_PREFIX
+from xgo_gym.hardware import RIDER_FIRMWARE_PREFIX, EpisodeRecorder, Watchdog, preflight
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
 
@@ -167,8 +167,6 @@ def run_excitation(
     run still writes what it recorded. ``telemetry`` (a :class:`~xgo_gym.telemetry.Telemetry`)
     also gets every step: the feedback and the set-points sent.
     """
-    from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight
-
     state = preflight(rider, min_battery, firmware_prefix)
     if confirm is not None and not confirm(
         f"run the {sum(s.seconds for s in SEGMENTS):g} s excitation sequence (<= {MAX_SPEED} m/s, "

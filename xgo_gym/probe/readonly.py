@@ -36,8 +36,6 @@ from xgo_gym.rider import Rider
 COMMON_BAUDRATES = (DEFAULT_BAUDRATE, 230400, 460800, 921600, 1000000, 500000, 57600, 38400, 19200, 9600)
 
 
-#: How long the write test waits for the stream to fall silent, and to come back, s.
-WRITE_TEST = 0.3
 #: Frame types only a host sends.
 HOST_FRAME_TYPES = frozenset((*WRITE_TYPES, FrameType.READ))
 
@@ -235,7 +233,9 @@ def _test_write_types(rider: Rider, stream: dict | None) -> dict[str, Any]:
 
     first = rider.write_type
     obeyed = [
-        t for t in (first, other_write_type(first)) if rider.obeys_write_type(t, WRITE_TEST, is_stream_frame)
+        t
+        for t in (first, other_write_type(first))
+        if rider.obeys_write_type(t, is_stream_frame=is_stream_frame)
     ]
     if not obeyed:
         return {"value": None, "evidence": "the stream follows 0x08 written as neither TYPE (always on?)"}

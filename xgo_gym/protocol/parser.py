@@ -113,14 +113,15 @@ class FrameParser:
             start = found
             defect = frame_defect(buf, start, end, max_length)
             if defect is not None and bare is not None:
-                bare_stop = start + bare + BARE_OVERHEAD
-                if bare_stop > end:
-                    defect = INCOMPLETE  # it may still end as a bare frame
-                elif buf[bare_stop - 2 : bare_stop] == TAIL:
-                    frames.append(Frame(BARE, BARE, bytes(buf[start + 2 : bare_stop - 2])))
+                bare_defect = bare_frame_defect(buf, start, end, bare)
+                if bare_defect is None:
+                    stop = start + bare + BARE_OVERHEAD
+                    frames.append(Frame(BARE, BARE, bytes(buf[start + 2 : stop - 2])))
                     counters.frames_ok += 1
-                    start = bare_stop
+                    start = stop
                     continue
+                if bare_defect is INCOMPLETE:
+                    defect = INCOMPLETE  # it may still end as a bare frame
             if defect is INCOMPLETE:
                 # A frame cut short on the line would hold every frame behind it until LEN bytes
                 # have arrived. If a complete valid frame already starts inside it, the cut
@@ -151,10 +152,8 @@ class FrameParser:
         while (start := buf.find(HEADER, start, end)) >= 0:
             if frame_defect(buf, start, end, self.max_frame_length) is None:
                 return start
-            if bare is not None and start + bare + BARE_OVERHEAD <= end:
-                stop = start + bare + BARE_OVERHEAD
-                if buf[stop - 2 : stop] == TAIL:
-                    return start
+            if bare is not None and bare_frame_defect(buf, start, end, bare) is None:
+                return start
             start += 1
         return -1
 
@@ -181,3 +180,13 @@ def frame_defect(buf, start: int, end: int, max_length: int = MAX_FRAME_LENGTH) 
     if buf[stop - 3] != checksum(length, buf[start + 3], buf[start + 4], buf[start + 5 : stop - 3]):
         return "bad_checksum"
     return None
+
+
+def bare_frame_defect(buf, start: int, end: int, payload_size: int) -> str | None:
+    """:func:`frame_defect` for a bare frame of ``payload_size`` bytes whose header starts at
+    ``buf[start]``: ``None`` if it ends in the tail, :data:`INCOMPLETE` if it is not all there,
+    else ``"bad_tail"``."""
+    stop = start + payload_size + BARE_OVERHEAD
+    if stop > end:
+        return INCOMPLETE
+    return None if buf[stop - 2 : stop] == TAIL else "bad_tail"
