@@ -559,11 +559,18 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
         and "(commit " in text
     )
     assert "| XGO/RiderBalance-v0 |" in text and "| Hopper-v5 |" in text
-    # The vector env in one and two processes at each size, PPO on both envs, memory.
+    # The vector env one by one, batched (one thread, every core), in two processes at each size,
+    # each cell "µs (× bound)"; PPO on both envs, memory.
     rows = [line.split("|")[1:-1] for line in text.splitlines() if re.match(r"\| (1|4|16|64) \|", line)]
     assert [int(row[0]) for row in rows] == [1, 4, 16, 64]
-    assert all(float(row[1]) > 0 and 0 < float(row[2]) < 2 for row in rows)
-    assert rows[0][3].strip() == "" and all(float(row[4]) > 0 for row in rows[1:])
+    cell = re.compile(r"^ (\d+\.\d) \((\d+\.\d\d)\) $")
+    for row in rows:
+        for value in row[1:4] + (row[4:5] if row is not rows[0] else []):
+            us, ratio = map(float, cell.match(value).groups())
+            assert us > 0 and 0.2 < ratio < 20
+    assert (
+        rows[0][4].strip() == "" and rows[0][5].strip() == "" and all(float(row[5]) > 0 for row in rows[1:])
+    )
     assert re.search(r"rider / Hopper-v5: \d+\.\d\d", text)
     batching = [
         line.split("|")[1:-1]
@@ -580,7 +587,7 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     ]
     assert float(batching[0][2]) == 1.0 and all(float(row[1]) > 0 for row in batching)
     assert re.search(r"no messages between them, give \d+\.\d\dx one such process", text)
-    assert re.search(r"Memory: \d+\.\d MiB", text)
+    assert re.search(r"Memory: \d+\.\d MiB .* env, \d+\.\d MiB per env of a batch", text)
 
 
 def test_hyperparameter_files_hold_only_keys_the_algorithms_or_rl_zoo3_know():

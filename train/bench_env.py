@@ -70,7 +70,10 @@ def main() -> None:
             f"{ENV_ID} as an SB3 vector env (WorkerVecEnv, {vec_steps} env-steps per trial, medians), "
             f"against the same physics bound ({physics_us:.1f} µs):\n\n"
             + vec_env_table(vec_rows)
-            + "\n\n'two processes': the envs shared between this process and one worker process.\n"
+            + "\n\n'one by one': each env steps by itself (batched=False); 'batched': the envs step as a "
+            "batch (xgo_gym.envs.batched), with one physics thread or a thread per core; 'two processes': "
+            "batched in this process and one worker process, a thread each. '× bound': cost / physics "
+            "bound (aim <= 1.15 batched at 16 envs); two processes over one batched process (aim >= 1.8).\n"
         )
         batch_ticks = 5 * args.steps
         batching = physics_batching(ENV_ID, BATCH_SIZE, batch_ticks, longer_trials)
@@ -96,7 +99,8 @@ def main() -> None:
             f"rider / Hopper-v5: {rider_fps / hopper_fps:.2f} (aim >= 1).\n"
         )
         print(
-            f"Memory: {memory_per_env(ENV_ID):.1f} MiB of resident memory per {ENV_ID} env (16 made and reset)."
+            f"Memory: {memory_per_env(ENV_ID):.1f} MiB of resident memory per {ENV_ID} env, "
+            f"{memory_per_env(ENV_ID, batched=True):.1f} MiB per env of a batch (16 made, reset and stepped)."
         )
 
 

@@ -107,24 +107,35 @@ def time_vec_env(envs, steps: int) -> float:
     return (time.perf_counter() - started) / (steps * envs.num_envs)
 
 
+#: The vector env layouts :func:`vec_env_throughput` compares: WorkerVecEnv's options for each.
+VEC_LAYOUTS = {
+    "one by one": {"workers": 0, "batched": False},
+    "batched, 1 thread": {"workers": 0, "threads": 1},
+    "batched, every core": {"workers": 0},
+    "two processes": {"workers": 1},
+}
+
+
 def vec_env_throughput(
     env_id: str, sizes: tuple[int, ...], steps: int, trials: int, physics_us: float
 ) -> list[dict]:
-    """Per number of envs N: µs per env-step of :class:`~xgo_gym.vec_env.WorkerVecEnv` with every
-    env in this process and with one worker process beside it (2 processes), each against the
-    physics bound ``physics_us``; the two alternate, trial by trial, and each figure is a median."""
+    """Per number of envs N: µs per env-step of :class:`~xgo_gym.vec_env.WorkerVecEnv` in each of
+    :data:`VEC_LAYOUTS` (the envs stepped one by one in this process; batched in this process with
+    one physics thread and with a thread per core; batched in this process and one worker, a
+    thread each), against the physics bound ``physics_us``. The layouts alternate, trial by trial;
+    each figure is a median."""
     from stable_baselines3.common.env_util import make_vec_env
 
     from xgo_gym.vec_env import WorkerVecEnv
 
     rows = []
     for n in sizes:
-        layouts = {"one process": 0} | ({"two processes": 1} if n > 1 else {})
+        layouts = {name: options for name, options in VEC_LAYOUTS.items() if n > 1 or not options["workers"]}
         envs = {
             name: make_vec_env(
-                f"xgo_gym:{env_id}", n_envs=n, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": w}
+                f"xgo_gym:{env_id}", n_envs=n, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs=options
             )
-            for name, w in layouts.items()
+            for name, options in layouts.items()
         }
         costs: dict[str, list[float]] = {name: [] for name in envs}
         for vec in envs.values():
@@ -136,17 +147,12 @@ def vec_env_throughput(
                 costs[name].append(time_vec_env(vec, per_trial))
         for vec in envs.values():
             vec.close()
-        one = statistics.median(costs["one process"])
-        two = statistics.median(costs["two processes"]) if "two processes" in costs else float("nan")
-        rows.append(
-            {
-                "n_envs": n,
-                "one_process_us": one * 1e6,
-                "one_process_of_bound": physics_us / (one * 1e6),
-                "two_processes_us": two * 1e6,
-                "scaling": one / two,
-            }
-        )
+        us = {name: statistics.median(values) * 1e6 for name, values in costs.items()}
+        row = {"n_envs": n, "physics_us": physics_us}
+        for name in VEC_LAYOUTS:
+            row[name] = us.get(name, float("nan"))
+        row["scaling"] = row["batched, 1 thread"] / row["two processes"]
+        rows.append(row)
     return rows
 
 
@@ -301,17 +307,20 @@ def physics_batching_table(rows: list[dict]) -> str:
 
 
 def vec_env_table(rows: list[dict]) -> str:
-    """The rows of :func:`vec_env_throughput` as a markdown table."""
+    """The rows of :func:`vec_env_throughput` as a markdown table: µs per env-step and its ratio
+    to the physics bound for each layout, and two processes' throughput over one (1 thread)."""
+    header = " | ".join(f"{name}: µs (× bound)" for name in VEC_LAYOUTS)
     lines = [
-        "| envs | one process: µs per env-step | of bound | two processes: µs per env-step | two / one process |",
-        "|---|---|---|---|---|",
+        f"| envs | {header} | two processes / batched, 1 thread |",
+        "|---" * (len(VEC_LAYOUTS) + 2) + "|",
     ]
     for row in rows:
-        two = "" if np.isnan(row["two_processes_us"]) else f"{row['two_processes_us']:.1f}"
+        cells = [
+            "" if np.isnan(row[name]) else f"{row[name]:.1f} ({row[name] / row['physics_us']:.2f})"
+            for name in VEC_LAYOUTS
+        ]
         scaling = "" if np.isnan(row["scaling"]) else f"{row['scaling']:.2f}"
-        lines.append(
-            f"| {row['n_envs']} | {row['one_process_us']:.1f} | {row['one_process_of_bound']:.2f} | {two} | {scaling} |"
-        )
+        lines.append(f"| {row['n_envs']} | {' | '.join(cells)} | {scaling} |")
     return "\n".join(lines)
 
 
@@ -340,24 +349,37 @@ def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_en
     return fps
 
 
-def memory_per_env(env_id: str, n_envs: int = 16) -> float:
-    """Resident memory one more env costs, MiB: the growth of this process's RSS while ``n_envs``
-    envs are made and reset, divided by ``n_envs`` (the first env, which loads the libraries, is
-    made before the measurement)."""
+def _memory_growth(env_id: str, n_envs: int, batched: bool, results) -> None:
+    """One process of :func:`memory_per_env`: puts the RSS growth (MiB) while its envs are made."""
+    from xgo_gym.envs.vector import EnvMaker, make_group
 
     def rss_mib() -> float:
         with open("/proc/self/statm") as statm:
             return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
-    first = gym.make(env_id)
-    first.reset(seed=0)
+    first = make_group([EnvMaker(env_id, {})], batched)  # loads the libraries (and compiles)
+    first.reset([0], [None])
+    first.step_or_reset(np.zeros((1, 3)), [False])
     before = rss_mib()
-    envs = [gym.make(env_id) for _ in range(n_envs)]
-    for i, env in enumerate(envs):
-        env.reset(seed=i)
-    growth = rss_mib() - before
-    for env in [first, *envs]:
-        env.close()
+    group = make_group([EnvMaker(env_id, {}) for _ in range(n_envs)], batched)
+    group.reset(list(range(n_envs)), [None] * n_envs)
+    group.step_or_reset(np.zeros((n_envs, 3)), [False] * n_envs)
+    results.put(rss_mib() - before)
+
+
+def memory_per_env(env_id: str, n_envs: int = 16, batched: bool = False) -> float:
+    """Resident memory one more env costs, MiB: the growth of a fresh process's RSS while
+    ``n_envs`` envs are made and reset (and, ``batched``, made into one batch and stepped once),
+    divided by ``n_envs``. A fresh process, because a heap that has been used and freed (by PPO,
+    say) takes new envs without growing."""
+    import multiprocessing as mp
+
+    context = mp.get_context("spawn")
+    results = context.Queue()
+    process = context.Process(target=_memory_growth, args=(env_id, n_envs, batched, results))
+    process.start()
+    growth = results.get(timeout=600)
+    process.join()
     return growth / n_envs
 
 

@@ -30,6 +30,10 @@ class WorkerVecEnv(VecEnv):
         env_fns: one function per env, each returning a new env (as for SB3's vec envs).
         workers: worker processes besides the training process (default: one per spare core).
         start_method: multiprocessing start method (default: ``forkserver`` where there is one).
+        batched: step each process's envs as a batch where they allow it (:mod:`xgo_gym.envs.batched`:
+            the same results, faster); ``False`` steps them one by one.
+        threads: physics threads of the training process's batch (default: every core without
+            workers, else one).
     """
 
     def __init__(
@@ -37,8 +41,10 @@ class WorkerVecEnv(VecEnv):
         env_fns: list[Callable[[], gym.Env]],
         workers: int | None = None,
         start_method: str | None = None,
+        batched: bool = True,
+        threads: int | None = None,
     ) -> None:
-        self.shared = SharedEnvs(env_fns, workers, start_method)
+        self.shared = SharedEnvs(env_fns, workers, start_method, batched, threads)
         """The envs and their worker processes."""
         first = self.shared.local.envs[0]
         super().__init__(len(env_fns), first.observation_space, first.action_space)

@@ -192,14 +192,26 @@ class SimBackend:
 
     def disturb(self, rng: np.random.Generator) -> float:
         """Maybe push the robot (as randomized); returns the impulse applied, N s."""
-        if self._push_probability <= 0.0 or self._push_impulse is None:
+        push = self.draw_push(rng)
+        if push is None:
             return 0.0
-        if rng.random() >= self._push_probability:
-            return 0.0
+        impulse, impulse_x, impulse_y = push
+        self.board.physics.push(impulse_x, impulse_y)
+        return impulse
+
+    @property
+    def pushes(self) -> bool:
+        """Whether :meth:`disturb` may push the robot this episode (it draws from the generator)."""
+        return self._push_probability > 0.0 and self._push_impulse is not None
+
+    def draw_push(self, rng: np.random.Generator) -> tuple[float, float, float] | None:
+        """This step's push, as randomized: its impulse and the impulse's x and y (N s), or
+        ``None`` for none. :meth:`disturb` applies it; a batch of boards applies it itself."""
+        if not self.pushes or rng.random() >= self._push_probability:
+            return None
         impulse = _uniform(rng, self._push_impulse, 0.0)
         direction = float(rng.uniform(-math.pi, math.pi))
-        self.board.physics.push(impulse * math.cos(direction), impulse * math.sin(direction))
-        return impulse
+        return impulse, impulse * math.cos(direction), impulse * math.sin(direction)
 
     def fault_counters(self) -> dict[str, dict[str, int]] | None:
         """What the fault injection has done, if a fault profile is set."""

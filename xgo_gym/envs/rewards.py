@@ -4,6 +4,10 @@ Every term reads only :class:`RewardInputs`, which the environment builds from d
 the command and the actions, so that a reward means the same in simulation and on hardware.
 Tracking terms are multiplied by an uprightness gate, ``exp(-(tilt / upright_gate_sigma)^2)``, so
 that a policy earns nothing for tracking while falling over.
+
+A term computes with floats, or with numpy arrays of many envs' inputs (a batch of envs), given an
+``exp`` that works on them: the batch gives one that applies ``math.exp`` element by element, so
+that each env's term is the float the env alone computes.
 """
 
 from __future__ import annotations
@@ -49,14 +53,14 @@ def alive(r: RewardInputs) -> float:
     return 1.0
 
 
-def upright(r: RewardInputs, sigma: float) -> float:
+def upright(r: RewardInputs, sigma: float, exp=math.exp) -> float:
     """``exp(-(pitch^2 + roll^2) / sigma^2)``: 1 standing straight, falls off with tilt."""
-    return math.exp(-(r.pitch * r.pitch + r.roll * r.roll) / (sigma * sigma))
+    return exp(-(r.pitch * r.pitch + r.roll * r.roll) / (sigma * sigma))
 
 
-def hold_position(r: RewardInputs, sigma: float) -> float:
+def hold_position(r: RewardInputs, sigma: float, exp=math.exp) -> float:
     """Gated ``exp(-(odometer / sigma)^2)``: stay where the episode started."""
-    return r.upright_gate * math.exp(-(r.odometer * r.odometer) / (sigma * sigma))
+    return r.upright_gate * exp(-(r.odometer * r.odometer) / (sigma * sigma))
 
 
 def drift(r: RewardInputs) -> float:
@@ -64,16 +68,16 @@ def drift(r: RewardInputs) -> float:
     return -abs(r.odometer)
 
 
-def track_speed(r: RewardInputs, sigma: float) -> float:
+def track_speed(r: RewardInputs, sigma: float, exp=math.exp) -> float:
     """Gated ``exp(-((speed - command) / sigma)^2)``."""
     error = r.speed - r.command_speed
-    return r.upright_gate * math.exp(-(error * error) / (sigma * sigma))
+    return r.upright_gate * exp(-(error * error) / (sigma * sigma))
 
 
-def track_yaw_rate(r: RewardInputs, sigma: float) -> float:
+def track_yaw_rate(r: RewardInputs, sigma: float, exp=math.exp) -> float:
     """Gated ``exp(-((yaw rate - command) / sigma)^2)``."""
     error = r.yaw_rate - r.command_yaw_rate
-    return r.upright_gate * math.exp(-(error * error) / (sigma * sigma))
+    return r.upright_gate * exp(-(error * error) / (sigma * sigma))
 
 
 def action_rate(r: RewardInputs) -> float:
@@ -93,7 +97,7 @@ def time_taken(r: RewardInputs) -> float:
 
 def waypoint(r: RewardInputs) -> float:
     """The number of waypoints reached this step: a bonus for each."""
-    return float(r.waypoints_reached)
+    return r.waypoints_reached * 1.0
 
 
 REWARD_TERMS: dict[str, RewardFunction] = {

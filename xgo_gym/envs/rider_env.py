@@ -251,13 +251,16 @@ class RiderEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
 
         action = self.task.action
-        self._height_mid = 0.5 * (action.height_range[0] + action.height_range[1])
-        self._height_half = 0.5 * (action.height_range[1] - action.height_range[0])
+        self.height_mid = 0.5 * (action.height_range[0] + action.height_range[1])
+        """The body height set-point of action[2] = 0, m."""
+        self.height_half = 0.5 * (action.height_range[1] - action.height_range[0])
+        """How far action[2] = ±1 moves the height set-point from :attr:`height_mid`, m."""
         self._reward_terms = [
             (term.name, term.weight, REWARD_TERMS[term.name].function, term.params)
             for term in self.task.rewards
         ]
         self.rider = None
+        self._batched_result: tuple | None = None
         self.feedback_source: str | None = None
         """``"stream"`` or ``"polled"``: what ``feedback`` resolved to at the last reset."""
         self._previous_action = (0.0, 0.0, 0.0)
@@ -347,10 +350,18 @@ class RiderEnv(gym.Env):
         return observation, info
 
     def step(self, action):
+        result = self._batched_result
+        if result is not None:  # this step was made by a batch of envs (xgo_gym.envs.batched)
+            self._batched_result = None
+            return result
         if self.rider is None:
             raise XgoError("call reset() before step(): the env was never reset, or it is closed")
         applied, previous = self._applied_action(action)
-        feedback, stale, pushed = self._exchange(applied)
+        return self._complete_step(applied, previous, *self._exchange(applied))
+
+    def _complete_step(self, applied, previous, feedback: Feedback, stale: bool, pushed: float):
+        """The step after the exchange with the robot: goal, reward, observation, episode end, info
+        (also what a batch of envs runs for an env whose exchange it made)."""
         self._advance_goal(feedback)
         info: dict[str, Any] = {}
         reward_inputs = self._reward_inputs(feedback, applied, previous)
@@ -426,6 +437,11 @@ class RiderEnv(gym.Env):
             raise LinkDisconnectedError(
                 f"the link to the robot failed mid-episode ({exc}); neutral set-points were attempted"
             ) from exc
+        return self._received(feedback, pushed)
+
+    def _received(self, feedback: Feedback | None, pushed: float) -> tuple[Feedback, bool, float]:
+        """(feedback, stale, push impulse) from the packet the wait gave: none is a stale step, on
+        which the last packet stands."""
         if feedback is None:
             self._missing += 1
             return self._feedback, True, pushed
@@ -494,7 +510,7 @@ class RiderEnv(gym.Env):
         self._setpoints = (
             speed * spec.max_speed,
             yaw_rate * spec.max_yaw_rate,
-            self._height_mid + action[2] * self._height_half,
+            self.height_mid + action[2] * self.height_half,
         )
         rider.set_speed(self._setpoints[0])
         rider.set_yaw_rate(self._setpoints[1])

@@ -18,14 +18,16 @@ Unlike the vector envs they stand in for, the shares' infos are not deep-copied 
 fresh info dicts every step), and an exception in a worker (a NaN action, say) is raised again in
 the calling process as itself, instead of a broken pipe.
 
-This is not yet the batched simulator of DESIGN.md's "Scale" (the firmware vectorized over N): each
-env is still a whole scalar env, and the shares run side by side on the cores. For that simulator,
-``train/bench_env.py`` measures how to step N physics states between two firmware ticks
-(``docs/measurements/bench_env.md``): a ``mujoco.rollout`` over them with one thread is about as
-fast as a loop of ``mj_step``, and with a thread per core it is no faster, even with a persistent
-pool; ``mujoco.batch`` (MuJoCo's many simulations of one model on a thread pool, bit-identical to
-the loop) is the one that gains from a thread per core. That simulator's physics would go through
-``mujoco.batch``.
+Each process steps its share as a batch (:class:`~xgo_gym.envs.batched.BatchedEnvGroup`, the
+batched simulator of DESIGN.md's "Scale"): the firmware of its robots compiled over arrays, their
+physics in one ``mujoco.batch`` call per tick (with every core's threads when the process is alone,
+one thread when workers share the cores), the frames still bytes, the results bitwise those of the
+envs stepped one by one (``batched=False``). Why ``mujoco.batch``: ``train/bench_env.py`` measures
+the ways to step N physics states between two firmware ticks (``docs/measurements/bench_env.md``):
+a ``mujoco.rollout`` over them with one thread is about as fast as a loop of ``mj_step``, and with a
+thread per core it is no faster, even with a persistent pool; ``mujoco.batch`` (MuJoCo's many
+simulations of one model on a thread pool, bit-identical to the loop) is the one that gains from a
+thread per core.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ __all__ = [
     "SharedEnvs",
     "WorkerError",
     "default_workers",
+    "make_group",
     "make_task_vector_env",
     "make_vector_env",
     "process_context",
@@ -99,15 +102,15 @@ class EnvGroup:
 
     def step_and_reset(self, actions: np.ndarray):
         """SB3's step: each env steps with its action; a finished episode is reset at once."""
+        results = self._step_envs(actions, [True] * len(self.envs))
         observations, rewards, dones, infos, reset_infos = [], [], [], [], []
-        for env, action in zip(self.envs, actions):
-            observation, reward, terminated, truncated, info = env.step(action)
+        for i, (observation, reward, terminated, truncated, info) in enumerate(results):
             done = terminated or truncated
             info["TimeLimit.truncated"] = truncated and not terminated
             reset_info = None
             if done:
                 info["terminal_observation"] = observation
-                observation, reset_info = env.reset()
+                observation, reset_info = self._reset_env(i)
             observations.append(observation)
             rewards.append(reward)
             dones.append(done)
@@ -120,25 +123,27 @@ class EnvGroup:
     def step_or_reset(self, actions: np.ndarray, finished: Sequence[bool]):
         """Gymnasium's next-step autoreset: an env whose episode ``finished`` at the last step is
         reset (reward 0, neither terminated nor truncated), the others step."""
-        observations, rewards, terminations, truncations, infos = [], [], [], [], []
-        for env, action, reset in zip(self.envs, actions, finished):
+        results = self._step_envs(actions, [not reset for reset in finished])
+        for i, reset in enumerate(finished):
             if reset:
-                observation, info = env.reset()
-                reward, terminated, truncated = 0.0, False, False
-            else:
-                observation, reward, terminated, truncated, info = env.step(action)
-            observations.append(observation)
-            rewards.append(reward)
-            terminations.append(terminated)
-            truncations.append(truncated)
-            infos.append(info)
+                observation, info = self._reset_env(i)
+                results[i] = (observation, 0.0, False, False, info)
+        observations, rewards, terminations, truncations, infos = zip(*results)
         return (
             np.stack(observations),
             np.array(rewards, dtype=np.float64),
             np.array(terminations, dtype=bool),
             np.array(truncations, dtype=bool),
-            infos,
+            list(infos),
         )
+
+    def _step_envs(self, actions: np.ndarray, stepping: Sequence[bool]) -> list:
+        """Each ``stepping`` env's step result (``None`` for the others)."""
+        return [env.step(action) if step else None for env, action, step in zip(self.envs, actions, stepping)]
+
+    def _reset_env(self, i: int) -> tuple:
+        """Env ``i`` reset (no seed: its generator goes on), for an autoreset."""
+        return self.envs[i].reset()
 
     def reset(
         self, seeds: Sequence[int | None], options: Sequence[dict | None], local: Sequence[int] | None = None
@@ -177,7 +182,17 @@ def _spin_until_readable(connection, seconds: float) -> None:
             return
 
 
-def _serve(remote, parent_remote, env_fns: CloudpickleWrapper) -> None:
+def make_group(env_fns: Sequence[Callable[[], gym.Env]], batched: bool = True, threads: int = 1) -> EnvGroup:
+    """The envs of one process: a :class:`~xgo_gym.envs.batched.BatchedEnvGroup` (stepped as a batch
+    where they allow it, with ``threads`` physics threads), or one by one if not ``batched``."""
+    if not batched:
+        return EnvGroup(env_fns)
+    from xgo_gym.envs.batched import BatchedEnvGroup  # numba's import waits until a batch is made
+
+    return BatchedEnvGroup(env_fns, threads=threads)
+
+
+def _serve(remote, parent_remote, env_fns: CloudpickleWrapper, batched: bool = True) -> None:
     """A worker's loop: build its envs, then run the commands it is sent until told to close."""
     # Ctrl-C reaches the whole process group: the calling process decides what an interrupt means
     # (train.py saves, a sweep stops its trial) and closes its workers.
@@ -185,7 +200,7 @@ def _serve(remote, parent_remote, env_fns: CloudpickleWrapper) -> None:
     parent_remote.close()
     group = None
     try:
-        group = EnvGroup(env_fns.fn)
+        group = make_group(env_fns.fn, batched)
         remote.send(("ok", None))
         while True:
             _spin_until_readable(remote, SPIN_SECONDS)
@@ -231,6 +246,10 @@ class SharedEnvs:
             every env here.
         start_method: multiprocessing start method (default: ``forkserver`` where there is one,
             as SB3's ``SubprocVecEnv``: safe with torch's threads in the calling process).
+        batched: each process steps its share as a batch where the envs allow it
+            (:mod:`xgo_gym.envs.batched`: the same results, faster); ``False`` steps them one by one.
+        threads: physics threads of this process's batch (default: every core without workers,
+            else one: each process has a core).
     """
 
     def __init__(
@@ -238,6 +257,8 @@ class SharedEnvs:
         env_fns: Sequence[Callable[[], gym.Env]],
         workers: int | None = None,
         start_method: str | None = None,
+        batched: bool = True,
+        threads: int | None = None,
     ) -> None:
         n_envs = len(env_fns)
         if n_envs < 1:
@@ -256,10 +277,15 @@ class SharedEnvs:
         self._processes: list = []
         self._pending = False
         self.closed = False
+        self.batched = bool(batched)
         if workers:
             self._start([[env_fns[i] for i in share] for share in self.shares[1:]], start_method)
         try:
-            self.local = EnvGroup([env_fns[i] for i in self.shares[0]])
+            if threads is None:  # a process alone gives its physics every core; side by side, one each
+                threads = 1 if workers else (os.cpu_count() or 1)
+            if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+                raise XgoError(f"threads must be a positive integer, got {threads!r}")
+            self.local = make_group([env_fns[i] for i in self.shares[0]], self.batched, threads)
         except BaseException:
             self._stop_workers()
             raise
@@ -275,7 +301,7 @@ class SharedEnvs:
             remote, work_remote = context.Pipe()
             # daemon: a worker dies with the calling process, never outlives it
             process = context.Process(
-                target=_serve, args=(work_remote, remote, CloudpickleWrapper(fns)), daemon=True
+                target=_serve, args=(work_remote, remote, CloudpickleWrapper(fns), self.batched), daemon=True
             )
             process.start()
             work_remote.close()
@@ -411,6 +437,7 @@ class RiderVectorEnv(gym.vector.VectorEnv):
         env_fns: one function per env, each returning a new env.
         workers: worker processes besides this one (default: one per spare core).
         start_method: multiprocessing start method (default: ``forkserver`` where there is one).
+        batched: step each process's envs as a batch where they allow it (see :class:`SharedEnvs`).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -420,8 +447,9 @@ class RiderVectorEnv(gym.vector.VectorEnv):
         env_fns: Sequence[Callable[[], gym.Env]],
         workers: int | None = None,
         start_method: str | None = None,
+        batched: bool = True,
     ) -> None:
-        self.shared = SharedEnvs(env_fns, workers, start_method)
+        self.shared = SharedEnvs(env_fns, workers, start_method, batched)
         """The envs and their worker processes."""
         first = self.shared.local.envs[0]
         self.num_envs = len(env_fns)
@@ -555,17 +583,20 @@ class EnvMaker:
 
 
 def make_vector_env(
-    env_id: str, num_envs: int = 1, workers: int | None = None, **kwargs: Any
+    env_id: str, num_envs: int = 1, workers: int | None = None, batched: bool = True, **kwargs: Any
 ) -> RiderVectorEnv:
     """The vector entry point of ``env_id``: ``num_envs`` envs made with ``kwargs`` (as
-    ``gym.make(env_id, **kwargs)`` would), shared with ``workers`` worker processes."""
+    ``gym.make(env_id, **kwargs)`` would), shared with ``workers`` worker processes, each
+    process's share stepped as a batch unless ``batched=False``."""
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise XgoError(f"num_envs must be a positive integer, got {num_envs!r}")
-    return RiderVectorEnv([EnvMaker(env_id, dict(kwargs)) for _ in range(num_envs)], workers)
+    if not isinstance(batched, bool):
+        raise XgoError(f"batched must be True or False, got {batched!r}")
+    return RiderVectorEnv([EnvMaker(env_id, dict(kwargs)) for _ in range(num_envs)], workers, batched=batched)
 
 
 def make_task_vector_env(
-    num_envs: int = 1, *, task: str, workers: int | None = None, **kwargs: Any
+    num_envs: int = 1, *, task: str, workers: int | None = None, batched: bool = True, **kwargs: Any
 ) -> RiderVectorEnv:
     """The simulation ids' vector entry point: Gymnasium passes the id's ``task`` (or the one given
     to ``make_vec``) and the rest of the env options. The envs are made under the simulation id of
@@ -581,4 +612,4 @@ def make_task_vector_env(
                 f"the task {task!r} names the id {env_id!r}, which is not registered: make its envs with "
                 "vectorization_mode='sync', or register its id"
             )
-    return make_vector_env(env_id, num_envs, workers, task=task, **kwargs)
+    return make_vector_env(env_id, num_envs, workers, batched, task=task, **kwargs)

@@ -74,6 +74,7 @@ class RiderPhysics:
         self._ctrl_left_wheel = int(m.actuator("left_wheel").id)
         self._ctrl_right_wheel = int(m.actuator("right_wheel").id)
         self.wheel_actuators = (self._ctrl_left_wheel, self._ctrl_right_wheel)
+        self.leg_actuators = (self._ctrl_left_leg, self._ctrl_right_leg)
         self.chassis_id = int(m.body("chassis").id)
         self._body_ids = [int(m.body(n).id) for n in ("chassis", "left_leg", "right_leg")]
         self._wheel_ids = [int(m.body(n).id) for n in ("left_wheel", "right_wheel")]
@@ -207,9 +208,14 @@ class RiderPhysics:
 
     def push(self, impulse_x: float, impulse_y: float = 0.0) -> None:
         """Apply a horizontal impulse (N s) to the chassis, as an instant change of its velocity."""
+        change_x, change_y = self.velocity_change(impulse_x, impulse_y)
+        self.data.qvel[0] += change_x
+        self.data.qvel[1] += change_y
+
+    def velocity_change(self, impulse_x: float, impulse_y: float = 0.0) -> tuple[float, float]:
+        """The change of the chassis' velocity (x, y, m/s) that a horizontal impulse (N s) makes."""
         mass = float(self.model.body_mass.sum())
-        self.data.qvel[0] += impulse_x / mass
-        self.data.qvel[1] += impulse_y / mass
+        return impulse_x / mass, impulse_y / mass
 
     def set_external_wrench(
         self, force: tuple[float, float, float], torque: tuple[float, float, float]

@@ -42,7 +42,7 @@ from enum import Enum
 import mujoco
 import numpy as np
 
-from xgo_gym.errors import SimulationError
+from xgo_gym.errors import ProtocolError, SimulationError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.frames import FrameType
@@ -331,6 +331,27 @@ class VirtualRider:
     def _on_yaw_rate(self, addr: int, raw: bytes, value) -> None:
         self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step
         self._track_new_setpoints()
+
+    def setpoint_tables(self) -> dict[str, np.ndarray]:
+        """What a write of each byte 0..255 sets ``speed_setpoint``, ``yaw_rate_setpoint`` and
+        ``height_setpoint`` to (NaN where the register refuses the byte), through the register
+        file's decoding and the write handlers: a batch of boards looks set-points up here."""
+        tables = {}
+        for name in ("speed", "yaw_rate", "height"):
+            register, handler = self.registers[name], self._write_handlers[name]
+            saved = (self.speed_setpoint, self.yaw_rate_setpoint, self.height_setpoint, self.mode)
+            self.mode = Mode.FALLEN  # no tracking while the table is built
+            table = np.full(256, np.nan)
+            for byte in range(256):
+                raw = bytes((byte,))
+                try:
+                    handler(register.address, raw, register.decode(raw))
+                except ProtocolError:
+                    continue
+                table[byte] = getattr(self, f"{name}_setpoint")
+            self.speed_setpoint, self.yaw_rate_setpoint, self.height_setpoint, self.mode = saved
+            tables[name] = table
+        return tables
 
     def _track_new_setpoints(self) -> None:
         # Tracked from the next tick on (the slow loop would take them up to 20 ms later); while a

@@ -1,0 +1,271 @@
+"""Envs stepped as a batch (xgo_gym.envs.batched over xgo_gym.sim.board_batch): bitwise the envs
+they stand for, on every id and test robot, through resets, falls, pushes, latency, implausible
+frames, bad actions and attribute reads; and the batch's pieces against their scalar twins."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from robots import ROBOTS
+
+import xgo_gym
+from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
+from xgo_gym.envs.vector import EnvMaker
+from xgo_gym.errors import ActionError
+from xgo_gym.protocol import feedback as feedback_module
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
+from xgo_gym.protocol.frame_arrays import LayoutArrays, check_frames, encode_frames
+from xgo_gym.protocol.frames import encode_write
+from xgo_gym.protocol.profile import resolve_profile
+from xgo_gym.protocol.registers import BY_NAME
+from xgo_gym.sim.board_batch import BatchStateError, BoardBatch
+from xgo_gym.sim.parameters import apply_parameters
+from xgo_gym.sim.virtual_rider import Mode, VirtualRider
+
+ENV_IDS = xgo_gym.ENV_IDS
+#: Short episodes: the autoreset comes within a test.
+SHORT = {"max_episode_steps": 50}
+
+
+def _vector(env_id: str, n: int, batched: bool, **kwargs):
+    return gym.make_vec(
+        env_id, num_envs=n, vectorization_mode="vector_entry_point", workers=0, batched=batched, **kwargs
+    )
+
+
+def _same_infos(a: dict, b: dict) -> bool:
+    if a.keys() != b.keys():
+        return False
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, dict):
+            if not _same_infos(x, y):
+                return False
+        elif isinstance(x, np.ndarray) and x.dtype != object:
+            if x.dtype != y.dtype or not np.array_equal(x, y, equal_nan=True):
+                return False
+        elif not all(p == q for p, q in zip(x, y)):
+            return False
+    return True
+
+
+def _compare(env_id: str, n: int, steps: int, seed: int = 3, actions=None, **kwargs):
+    """Step the batched vector env and the one-by-one one side by side; both, for more checks."""
+    reference = _vector(env_id, n, batched=False, **kwargs)
+    batched = _vector(env_id, n, batched=True, **kwargs)
+    expected, got = reference.reset(seed=seed), batched.reset(seed=seed)
+    assert np.array_equal(expected[0], got[0]) and _same_infos(expected[1], got[1])
+    rng = np.random.default_rng(seed)
+    ends = 0
+    for step in range(steps):
+        action = rng.uniform(-1, 1, (n, 3)) if actions is None else actions(rng, step)
+        expected, got = reference.step(action), batched.step(action)
+        for k in range(4):
+            assert expected[k].dtype == got[k].dtype and np.array_equal(expected[k], got[k]), (step, k)
+        assert _same_infos(expected[4], got[4]), step
+        ends += int((expected[2] | expected[3]).sum())
+    return reference, batched, ends
+
+
+@pytest.mark.parametrize("n", [1, 4])
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id, n):
+    # The tasks' own randomization: payload, friction, gains, latency up to 40 ms, noise, pushes.
+    reference, batched, ends = _compare(env_id, n, 120, **SHORT)
+    group = batched.shared.local
+    assert isinstance(group, BatchedEnvGroup) and group.refusal is None and group.batch is not None
+    assert ends >= 2 * n  # every env went through the autoreset twice
+    reference.close(), batched.close()
+
+
+def test_falls_pushes_and_stale_neighbours_stay_bitwise():
+    # Pushes hard enough to topple the robot: falls, the fallen board, tilt terminations.
+    pushes = {"push_probability": 0.2, "push_impulse": [0.6, 0.9]}
+    reference, batched, ends = _compare("XGO/RiderBalance-v0", 4, 150, randomization=pushes)
+    assert ends >= 8
+    reference.close(), batched.close()
+
+
+@pytest.mark.parametrize("robot", sorted(ROBOTS))
+def test_every_test_robot_batches_or_says_why_not_and_stays_bitwise(robot):
+    profile = resolve_profile(ROBOTS[robot])
+    kwargs = {"robot_profile": profile, "observation_set": "documented", **SHORT}
+    if profile.stream is None:
+        kwargs["feedback"] = "polled"
+    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 60, **kwargs)
+    group = batched.shared.local
+    refusal = group.refusal
+    rate = profile.stream.rate_hz if profile.stream else None
+    if rate != 50.0 or profile.stream is None:
+        assert refusal is not None
+    elif frozenset(feedback_module.DOCUMENTED_FIELDS) - profile.streamed_fields:
+        assert refusal == "the stream leaves fields to be read from registers every step"
+    else:
+        assert refusal is None and group.batch is not None
+    reference.close(), batched.close()
+
+
+def test_implausible_frames_are_waited_past_by_each_env_itself(monkeypatch):
+    # A pitch rate limit no balancing robot keeps: frames are judged implausible now and then, and
+    # the client waits for the next one, as a lone env's client does.
+    monkeypatch.setitem(feedback_module.PLAUSIBLE_RATES, "pitch", 0.2)
+    reference, batched, _ = _compare("XGO/RiderBalance-v0", 3, 80)
+    counters = [env.unwrapped.rider.counters.implausible_feedback for env in reference.shared.local.envs]
+    assert sum(counters) >= 3
+    reference.close(), batched.close()
+
+
+def test_a_nan_action_raises_as_the_env_alone_raises_and_the_batch_goes_on():
+    batched = _vector("XGO/RiderBalance-v0", 3, batched=True)
+    batched.reset(seed=0)
+    batched.step(np.zeros((3, 3)))
+    bad = np.zeros((3, 3))
+    bad[1, 0] = math.nan
+    with pytest.raises(ActionError, match="neutral set-points were sent"):
+        batched.step(bad)
+    board = batched.shared.local.envs[1].unwrapped.backend.board
+    assert board.wire.memory[BY_NAME["speed"].address] == b"\x80"
+    batched.reset(seed=1)
+    observations, *_ = batched.step(np.zeros((3, 3)))
+    assert np.isfinite(observations).all() and batched.shared.local.batch is not None
+    batched.close()
+
+
+def test_reading_an_env_mid_episode_sees_where_the_batch_has_it():
+    reference, batched, _ = _compare("XGO/RiderVelocity-v0", 2, 20)
+    truth = batched.call("open_robot")  # anything that touches the envs: they get the batch's state
+    assert len(truth) == 2
+    times = [env.unwrapped.backend.truth()["sim_time"] for env in batched.shared.local.envs]
+    expected = [env.unwrapped.backend.truth()["sim_time"] for env in reference.shared.local.envs]
+    assert times == expected
+    rng = np.random.default_rng(5)
+    for _ in range(30):  # and the batch goes on from there, bitwise
+        action = rng.uniform(-1, 1, (2, 3))
+        a, b = reference.step(action), batched.step(action)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    reference.close(), batched.close()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "reason"),
+    [
+        ({"faults": {"drop": 0.01}}, "faults"),
+        ({"wire_time": True}, "wire-time"),
+        ({"feedback": "polled", "observation_set": "documented"}, "stream"),
+        ({"feedback_timeout": 0.01}, "stream"),
+    ],
+)
+def test_envs_the_batch_cannot_step_are_stepped_one_by_one(kwargs, reason):
+    envs = [gym.make("XGO/RiderBalance-v0", **kwargs) for _ in range(2)]
+    assert reason in batch_refusal(envs)
+    assert "changes the actions" in batch_refusal([gym.wrappers.ClipAction(gym.make("XGO/RiderBalance-v0"))])
+    group = BatchedEnvGroup([EnvMaker("XGO/RiderBalance-v0", kwargs)] * 2)
+    group.reset([0, 1], [None, None])
+    observations, *_ = group.step_or_reset(np.zeros((2, 3)), [False, False])
+    assert group.batch is None and observations.shape == (2, *group.envs[0].observation_space.shape)
+    group.close()
+
+
+# ---------------------------------------------------------------------- the batch's pieces
+
+
+def _boards():
+    """Boards in every state the batch steps: latencies (one longer than two steps), a fractional
+    servo delay, no noise, heading hold off, roll balance on with a roll set-point."""
+    boards = []
+    for k, (latency, servo_delay, noise) in enumerate(
+        [(0.0, 0.06, 1.0), (0.03, 0.05, 0.0), (0.05, 0.07, 2.0)]
+    ):
+        board = VirtualRider(seed=k)
+        apply_parameters(
+            board, {"latency": latency, "servo_delay": servo_delay, "sensor_noise_scale": noise}, k
+        )
+        board.reset(yaw=0.3 * k)
+        boards.append(board)
+    boards[1].receive(encode_write(BY_NAME["heading_hold"].address, b"\x00"))
+    boards[2].receive(encode_write(BY_NAME["roll_balance"].address, b"\x01"))
+    boards[2].receive(encode_write(BY_NAME["roll"].address, b"\xa0"))
+    boards[0].receive(encode_write(BY_NAME["feedback"].address, b"\x01"))
+    for board in boards:
+        board.feedback_enabled = True
+        board.run(0.1)  # the writes above land, whatever the latency
+        board.take_output()
+    return boards
+
+
+def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back():
+    boards = _boards()
+    twins = copy.deepcopy(boards)
+    batch = BoardBatch(boards)
+    rng = np.random.default_rng(0)
+    addresses = [BY_NAME[name].address for name in ("speed", "yaw_rate", "height")]
+    for period in range(150):
+        data = rng.integers(1, 256, (3, 3)).astype(np.uint8)
+        frames = np.stack([encode_frames(0, a, data[:, k : k + 1]) for k, a in enumerate(addresses)], axis=1)
+        batch.receive_setpoints(frames)
+        if period == 60:
+            batch.push(1, 1.5, 0.0)  # topples it: the fallen board's loop
+            twins[1].physics.push(1.5, 0.0)
+        out, sent = batch.run_feedback_period()
+        for i, twin in enumerate(twins):
+            for k in range(3):
+                twin.receive(frames[i, k].tobytes())
+            for _ in range(5):
+                twin.tick()
+            assert twin.take_output() == out[i].tobytes(), (period, i)
+    assert not batch.balancing[1] and twins[1].mode is Mode.FALLEN
+    for i, (board, twin) in enumerate(zip(boards, twins)):
+        batch.store(i)
+        assert board.time == twin.time and np.array_equal(board.physics.data.qpos, twin.physics.data.qpos)
+        assert board.feedback() == twin.feedback() and board.legs.position == twin.legs.position
+        assert list(board.wire._delayed_writes) == list(twin.wire._delayed_writes)
+        for _ in range(25):  # a stored board ticks on by itself exactly as its twin
+            board.tick(), twin.tick()
+        assert board.take_output() == twin.take_output()
+        assert board.battery.charge == twin.battery.charge and board.controller.k == twin.controller.k
+
+
+def test_a_board_the_batch_does_not_step_is_refused_at_load():
+    board = VirtualRider()
+    board.receive(encode_write(BY_NAME["action"].address, b"\x01"))  # a motion sequence
+    board.run(0.02)
+    with pytest.raises(BatchStateError, match="motion"):
+        BoardBatch([board])
+
+
+@pytest.mark.parametrize("robot", sorted(ROBOTS))
+def test_layout_arrays_are_the_layout_frame_for_frame(robot):
+    layout = resolve_profile(ROBOTS[robot]).stream
+    if layout is None:
+        pytest.skip("this robot streams nothing")
+    arrays = LayoutArrays(layout)
+    rng = np.random.default_rng(1)
+    values = rng.uniform(0.0, 1.0, (40, len(FEEDBACK_FIELDS)))  # within every type of every layout
+    values[:, :2] = rng.integers(0, 100, (40, 2))
+    frames = arrays.frames(values)
+    assert [f.tobytes() for f in frames] == [layout.encode_frame(tuple(v)) for v in values]
+    assert arrays.check(frames).all()
+    header, tail = (2, 2) if layout.framing == "bare" else (5, 3)
+    decoded = [layout.decode(f.tobytes()[header:-tail]) for f in frames]
+    expected = np.array([[getattr(fb, name) for name in FEEDBACK_FIELDS] for fb in decoded])
+    assert np.array_equal(arrays.values(frames), expected, equal_nan=True)
+    broken = frames.copy()
+    broken[3, -1] ^= 0xFF  # the tail
+    broken[5, header] ^= 0x01  # a payload bit: the checksum (bare frames have none)
+    assert arrays.check(broken).tolist() == [
+        i not in (3, 5) or (i == 5 and layout.framing == "bare") for i in range(40)
+    ]
+
+
+def test_frame_arrays_check_what_the_parser_checks():
+    data = np.arange(1, 9, dtype=np.uint8)[:, None]
+    frames = encode_frames(1, 0x30, data)
+    assert [f.tobytes() for f in frames] == [encode_write(0x30, bytes((b,)), 1) for b in range(1, 9)]
+    assert check_frames(frames, [0, 1], 0x30).all()
+    assert not check_frames(frames, [0], 0x30).any() and not check_frames(frames, [1], 0x32).any()
+    frames[2, 5] ^= 0x10
+    assert check_frames(frames, 1, 0x30).tolist() == [i != 2 for i in range(8)]

@@ -1,0 +1,640 @@
+"""Envs of one id stepped as a batch: the rider's envs' steps for N robots in numpy calls.
+
+:class:`BatchedEnvGroup` is what a process of the vector env (:mod:`xgo_gym.envs.vector`) steps
+when its envs allow it: the same interface as :class:`~xgo_gym.envs.vector.EnvGroup` and the same
+results, bit for bit, computed for all its envs at once:
+
+* the actions are checked, clipped and rate-limited, turned into set-points and encoded into the
+  three write frames each robot gets (:mod:`xgo_gym.protocol.frame_arrays`);
+* the boards take those frames and run a feedback period in a :class:`~xgo_gym.sim.board_batch.BoardBatch`
+  (the firmware over arrays, the physics in one ``mujoco.batch`` call per tick), pushes included;
+* the feedback frames are checked and decoded, and judged by the plausibility check, as the client
+  does;
+* for the :class:`~xgo_gym.envs.rider_env.RiderEnv` tasks (balance, velocity), the reward terms,
+  observation, episode end and info are computed over arrays too; a subclass (the waypoint task)
+  gets its own scalar ``_complete_step`` per env.
+
+Each env stays a whole env: it is reset, randomized, seeded, rendered and asked for attributes as
+itself, through its wrappers (``TimeLimit``, SB3's ``Monitor``, ...). Its step result, made by the
+batch, is handed to its own wrapper chain, so that every wrapper does what it does. The batch
+loads an env's state after each reset and gives it back whenever anything other than a batched
+step touches the env (:meth:`BatchedEnvGroup.call`, a reset); a step that leaves the common path
+(an implausible frame, an invalid action, a board in a state the batch does not step) is finished
+by the env's own objects from where the batch stands.
+
+Envs are batched when all of them are simulated rider envs of one task, profile and observation
+set, with stream feedback, no link faults, no wire-time model, no ``human`` render mode and no
+action wrapper (:func:`batch_refusal` says why not otherwise); the group then steps them one by
+one as ``EnvGroup`` does.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import astuple
+
+import gymnasium as gym
+import numpy as np
+
+from xgo_gym.envs.backends import SimBackend
+from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
+from xgo_gym.envs.rider_env import END_FALLEN, END_TILT, END_TIME_LIMIT, RiderEnv
+from xgo_gym.envs.vector import EnvGroup
+from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
+from xgo_gym.protocol.codecs import NEUTRAL_BYTE
+from xgo_gym.protocol.feedback import (
+    _CIRCULAR,
+    DOCUMENTED_FIELDS,
+    FEEDBACK_FIELDS,
+    PLAUSIBLE_RANGES,
+    PLAUSIBLE_RATES,
+    Feedback,
+)
+from xgo_gym.protocol.frame_arrays import encode_frames
+from xgo_gym.protocol.frames import WRITE_TYPES, Frame
+from xgo_gym.protocol.registers import BY_NAME
+from xgo_gym.rider import FEEDBACK_PERIOD, PACING_TOLERANCE
+from xgo_gym.sim.board_batch import SETPOINT_REGISTERS, BatchStateError, BoardBatch, exact
+from xgo_gym.sim.model import WHEEL_RADIUS
+
+__all__ = ["BatchedEnvGroup", "batch_refusal"]
+
+_FIELD = {name: i for i, name in enumerate(FEEDBACK_FIELDS)}
+_TRUTH_KEYS = (
+    "x_position", "y_position", "z_position", "forward_velocity", "forward_displacement", "heading",
+    "yaw_rate", "sim_time",
+)  # fmt: skip
+
+
+def batch_refusal(envs: Sequence[gym.Env]) -> str | None:
+    """Why these envs cannot be stepped as a batch, or ``None`` if they can."""
+    first = envs[0].unwrapped
+    for env in envs:
+        rider = env.unwrapped
+        if not isinstance(rider, RiderEnv):
+            return f"{type(rider).__name__} is not a rider env"
+        wrapper = env
+        while isinstance(wrapper, gym.Wrapper):
+            if isinstance(wrapper, gym.ActionWrapper):
+                return f"the wrapper {type(wrapper).__name__} changes the actions"
+            wrapper = wrapper.env
+        backend = rider.backend
+        if not isinstance(backend, SimBackend):
+            return "a real robot is stepped by itself"
+        if backend.faults is not None or backend.wire_time:
+            return "link faults and the wire-time model are byte by byte"
+        if rider.render_mode == "human":
+            return "a viewer follows one env"
+        if rider.feedback != "stream" or rider.feedback_timeout < FEEDBACK_PERIOD:
+            return "the batch takes the stream's frame of every feedback period"
+        same = (type(rider), rider.task.path, rider.robot_profile, rider.observation_set, backend.scene)
+        if same != (
+            type(first),
+            first.task.path,
+            first.robot_profile,
+            first.observation_set,
+            first.backend.scene,
+        ):
+            return "the envs differ in task, profile, observation set or scene"
+    profile = first.robot_profile
+    if profile.stream is None or abs(profile.stream.rate_hz * FEEDBACK_PERIOD - 1.0) > 1e-9:
+        return "the profile streams at another rate than one frame per step"
+    if frozenset(DOCUMENTED_FIELDS) - profile.streamed_fields:
+        return "the stream leaves fields to be read from registers every step"
+    return None
+
+
+class _SetpointFrames:
+    """The client's set-point writes over arrays: each robot's speed, yaw rate and height, encoded
+    by the profile's codecs within the client's safety caps, as write frames of its write TYPE."""
+
+    def __init__(self, client) -> None:
+        codecs = [client.registers[name].codec for name in SETPOINT_REGISTERS]
+        self.names = SETPOINT_REGISTERS
+        self.neutral = np.array([c.neutral for c in codecs])
+        self.step = np.array([c.step for c in codecs])
+        caps = np.array([client.limits.get(name, math.inf) for name in SETPOINT_REGISTERS])
+        self.low = np.maximum([c.minimum - c._tolerance for c in codecs], -caps)
+        self.high = np.minimum([c.maximum + c._tolerance for c in codecs], caps)
+        addresses = [BY_NAME[name].address for name in SETPOINT_REGISTERS]
+        every_byte = np.arange(256, dtype=np.uint8)[:, None]
+        # Every frame a write can be, by TYPE, register and byte (as Rider.use_write_type builds them).
+        self.table = {
+            write_type: np.stack([encode_frames(write_type, address, every_byte) for address in addresses])
+            for write_type in WRITE_TYPES
+        }
+        self._columns = np.arange(3)
+
+    def frames(self, setpoints: np.ndarray, write_types: list[int]) -> np.ndarray:
+        """``(n, 3, 9)`` write frames of ``(n, 3)`` set-points; a set-point the client would refuse
+        is a :class:`ProtocolError`."""
+        bad = ~((self.low <= setpoints) & (setpoints <= self.high))
+        if bad.any():
+            row, column = np.argwhere(bad)[0]
+            raise ProtocolError(f"{self.names[column]} set-point {setpoints[row, column]!r} cannot be sent")
+        byte = NEUTRAL_BYTE + np.floor((setpoints - self.neutral) / self.step + 0.5)
+        byte = np.minimum(255, np.maximum(1, byte)).astype(np.intp)
+        first = write_types[0]
+        if all(t == first for t in write_types):
+            return self.table[first][self._columns, byte]
+        frames = np.empty((len(setpoints), 3, 9), dtype=np.uint8)
+        for i, write_type in enumerate(write_types):
+            frames[i] = self.table[write_type][self._columns, byte[i]]
+        return frames
+
+
+class BatchedEnvGroup(EnvGroup):
+    """:class:`~xgo_gym.envs.vector.EnvGroup` over a batch (see the module's docstring).
+
+    Args:
+        env_fns: one function per env, each returning a new env.
+        threads: threads of the batch's physics (1 where other processes share the cores).
+    """
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], threads: int = 1) -> None:
+        super().__init__(env_fns)
+        self.threads = threads
+        self.refusal = batch_refusal(self.envs)
+        """Why the envs are stepped one by one (``None``: they are batched)."""
+        self.riders: list[RiderEnv] = [env.unwrapped for env in self.envs]
+        self.batch: BoardBatch | None = None
+        self._in_batch = np.zeros(len(self.envs), dtype=bool)
+        self._vectorized_task = self.refusal is None and type(self.riders[0]) is RiderEnv
+
+    # ------------------------------------------------------------------ EnvGroup's interface
+
+    def reset(self, seeds, options, local=None):
+        indices = range(len(self.envs)) if local is None else local
+        for i in indices:
+            self._to_scalar(i)
+        observations, infos = super().reset(seeds, options, local)
+        if self.refusal is None:
+            if self.batch is None and all(rider.rider is not None for rider in self.riders):
+                self._build_batch()
+            else:
+                for i in indices:
+                    self._to_batch(i)
+        return observations, infos
+
+    def _step_envs(self, actions: np.ndarray, stepping) -> list:
+        if self.batch is None:
+            return super()._step_envs(actions, stepping)
+        return self._step(actions, np.asarray(stepping, dtype=bool))
+
+    def _reset_env(self, i: int) -> tuple:
+        self._to_scalar(i)
+        observation, info = self.envs[i].reset()
+        self._to_batch(i)
+        return observation, info
+
+    def call(self, local, function):
+        for i in local:
+            self._to_scalar(i)
+        answers = super().call(local, function)
+        for i in local:
+            self._to_batch(i)
+        return answers
+
+    def close(self) -> None:
+        for i in range(len(self.envs)):
+            self._to_scalar(i)
+        super().close()
+
+    # ------------------------------------------------------------------ the batch's state
+
+    def _build_batch(self) -> None:
+        first = self.riders[0]
+        self.batch = BoardBatch([rider.backend.board for rider in self.riders], self.threads)
+        n = len(self.riders)
+        spec = first.task.action
+        self._max_change, self._deadzone = spec.max_change, spec.deadzone
+        self._scales = np.array([spec.max_speed, spec.max_yaw_rate])
+        self._height = (first.height_mid, first.height_half)
+        self._setpoint_frames = _SetpointFrames(first.rider)
+        layout = first.robot_profile.stream
+        streamed = first.robot_profile.streamed_fields
+        ranged = [f for f in FEEDBACK_FIELDS if f in streamed]
+        self._range_columns = [_FIELD[f] for f in ranged]
+        self._range_low = np.array([PLAUSIBLE_RANGES[f][0] for f in ranged])
+        self._range_high = np.array([PLAUSIBLE_RANGES[f][1] for f in ranged])
+        rated = [f for f in PLAUSIBLE_RATES if f in streamed]
+        self._rate_columns = [_FIELD[f] for f in rated]
+        self._rates = np.array([PLAUSIBLE_RATES[f] for f in rated])
+        self._circular = np.array([f in _CIRCULAR for f in rated])
+        self._frame_type, self._addr, self._frame_size = layout.frame_type, layout.addr, layout.frame_size
+        zeros = lambda *shape: np.zeros((n, *shape))  # noqa: E731 - local shorthand
+        self.previous_action, self.command = zeros(3), zeros(2)
+        self.command_steps_left = np.zeros(n, dtype=np.int64)
+        self.elapsed_steps = np.zeros(n, dtype=np.int64)
+        self.odometer_origin = zeros()
+        self.feedback = zeros(len(FEEDBACK_FIELDS))
+        """Each env's current packet (the last plausible one), in ``FEEDBACK_FIELDS`` order."""
+        self.accepted_time, self.accepted = zeros(), zeros(len(FEEDBACK_FIELDS))
+        self.has_accepted = np.zeros(n, dtype=bool)
+        self.rejected_time, self.rejected = zeros(), zeros(len(FEEDBACK_FIELDS))
+        self.has_rejected = np.zeros(n, dtype=bool)
+        self.last_frames = np.zeros((n, self._frame_size), dtype=np.uint8)
+        self.missing = np.zeros(n, dtype=np.int64)
+        self.step_due = zeros()
+        """When each env's client expects its next packet (``Rider._step_due``: the 20 ms grid)."""
+        self.has_step_due = np.zeros(n, dtype=bool)
+        self.start = zeros(3)
+        self.start_cos, self.start_sin = zeros(), zeros()
+        """Each env's starting pose (x, y, heading), for the displacement its info reports."""
+        self._writes = np.zeros(n, dtype=np.int64)
+        self._frames = np.zeros(n, dtype=np.int64)
+        self._reward_terms = [
+            (term.name, term.weight, REWARD_TERMS[term.name].function, term.params)
+            for term in first.task.rewards
+        ]
+        self._info_keys = (
+            (*("reward_" + name for name, *_ in self._reward_terms), *_TRUTH_KEYS),
+            ("speed", "odometer", "pitch", "roll", "yaw_rate"),
+        )
+        self._build_observation(first)
+        self._in_batch[:] = True
+        for i in range(n):
+            self._load_env(i)
+        for i in range(n):
+            try:
+                self.batch.load(i)
+            except BatchStateError:
+                self._in_batch[i] = False
+
+    def _build_observation(self, rider: RiderEnv) -> None:
+        from xgo_gym.envs.observations import observed_fields
+
+        fields = observed_fields(rider.observation_set)
+        self._observed = [_FIELD[f] for f in fields]
+        self._odometer_column = fields.index("odometer") if "odometer" in fields else None
+        self._observes_goal = rider._observes_goal
+        self._observes_previous_action = rider._observes_previous_action
+        self._obs_low, self._obs_high = rider._obs_low, rider._obs_high
+
+    def _load_env(self, i: int) -> None:
+        """Take env ``i``'s client state (and, for a vectorized task, its task state) into the arrays."""
+        rider = self.riders[i]
+        check = rider.rider.plausibility
+        self.previous_action[i] = rider._previous_action
+        self.feedback[i] = astuple(rider._feedback)
+        self.missing[i] = rider._missing
+        self.has_accepted[i] = check._accepted is not None
+        if check._accepted is not None:
+            self.accepted_time[i], accepted = check._accepted
+            self.accepted[i] = astuple(accepted)
+        self.has_rejected[i] = check._rejected is not None
+        if check._rejected is not None:
+            self.rejected_time[i], rejected = check._rejected
+            self.rejected[i] = astuple(rejected)
+        self._writes[i] = self._frames[i] = 0
+        client = rider.rider
+        self.has_step_due[i] = client._step_due is not None
+        self.step_due[i] = client._step_due or 0.0
+        if client.latest_feedback_frame is not None:
+            self.last_frames[i] = np.frombuffer(client.latest_feedback_frame.encode(), dtype=np.uint8)
+        if self._vectorized_task:
+            self.command[i] = rider._command
+            self.command_steps_left[i] = rider._command_steps_left
+            self.elapsed_steps[i] = rider._elapsed_steps
+            self.odometer_origin[i] = rider._odometer_origin
+            self.start[i] = rider.backend._start
+            self.start_cos[i], self.start_sin[i] = math.cos(self.start[i, 2]), math.sin(self.start[i, 2])
+
+    def _store_env(self, i: int) -> None:
+        """Give env ``i`` the state the arrays hold of it."""
+        rider = self.riders[i]
+        client = rider.rider
+        rider._previous_action = tuple(self.previous_action[i].tolist())
+        rider._feedback = Feedback(*self.feedback[i].tolist())
+        rider._missing = int(self.missing[i])
+        check = client.plausibility
+        check._accepted = (
+            (float(self.accepted_time[i]), Feedback(*self.accepted[i].tolist()))
+            if self.has_accepted[i]
+            else None
+        )
+        check._rejected = (
+            (float(self.rejected_time[i]), Feedback(*self.rejected[i].tolist()))
+            if self.has_rejected[i]
+            else None
+        )
+        if self.has_accepted[i]:
+            # The client's view of the last packet: when it came, its frame, the 20 ms grid.
+            client.latest_feedback = Feedback(*self.accepted[i].tolist())
+            client.latest_feedback_time = float(self.accepted_time[i])
+            payload = self.last_frames[i].tobytes()[5:-3]
+            client.latest_feedback_frame = Frame(self._frame_type, self._addr, payload)
+        client._step_due = float(self.step_due[i]) if self.has_step_due[i] else None
+        self._flush_counters(i)
+        if self._vectorized_task:
+            rider._command = tuple(self.command[i].tolist())
+            rider._command_steps_left = int(self.command_steps_left[i])
+            rider._elapsed_steps = int(self.elapsed_steps[i])
+
+    def _flush_counters(self, i: int) -> None:
+        client = self.riders[i].rider
+        frames = int(self._frames[i])
+        client.counters.writes += int(self._writes[i])
+        client.counters.feedback_frames += frames
+        client.parser.counters.frames_ok += frames
+        client.parser.counters.bytes_fed += frames * self._frame_size
+        self._writes[i] = self._frames[i] = 0
+
+    def _to_scalar(self, i: int) -> None:
+        """Env ``i``'s own objects take over its state from the batch."""
+        if self.batch is None or not self._in_batch[i]:
+            return
+        self.batch.store(i)
+        self._store_env(i)
+        self._in_batch[i] = False
+
+    def _to_batch(self, i: int) -> None:
+        """The batch takes env ``i``'s state over (it stays with the env if the batch cannot step it)."""
+        if self.batch is None or self._in_batch[i]:
+            return
+        try:
+            self.batch.load(i)
+        except BatchStateError:
+            return
+        self._load_env(i)
+        self._in_batch[i] = True
+
+    # ------------------------------------------------------------------ a batched step
+
+    def _step(self, actions: np.ndarray, stepping: np.ndarray) -> list:
+        """The step results (observation, reward, terminated, truncated, info) of the ``stepping``
+        envs, as their wrapper chains return them (``None`` for the others)."""
+        n = len(self.envs)
+        results: list = [None] * n
+        try:
+            values = np.asarray(actions, dtype=np.float64)
+            valid = values.shape == (n, 3) and bool(np.isfinite(values).all())
+        except (TypeError, ValueError):
+            valid = False
+        batched = stepping & self._in_batch
+        if not valid:
+            batched[:] = False  # each env raises its own ActionError, with neutral sent
+        by_themselves = np.flatnonzero(stepping & ~batched).tolist()
+        for i in by_themselves:
+            self._to_scalar(i)
+            results[i] = self.envs[i].step(actions[i])
+        if batched.any():
+            self._batched_step(actions, values, batched, results)
+        for i in by_themselves:  # after the batch's period: their own step has been taken
+            self._to_batch(i)
+        return results
+
+    def _batched_step(self, actions, values: np.ndarray, batched: np.ndarray, results: list) -> None:
+        """The step of the ``batched`` envs, into ``results``."""
+        batch = self.batch
+        previous = self.previous_action.copy()
+        applied = np.minimum(
+            np.maximum(np.clip(values, -1.0, 1.0), previous - self._max_change), previous + self._max_change
+        )
+        applied = np.where(batched[:, None], applied, previous)
+        setpoints = self._setpoints(applied)
+        try:
+            frames = self._setpoint_frames.frames(
+                setpoints, [rider.rider.write_type for rider in self.riders]
+            )
+        except ProtocolError:
+            # A set-point the client refuses: each env raises its own error, as itself.
+            for i in np.flatnonzero(batched).tolist():
+                self._to_scalar(i)
+                results[i] = self.envs[i].step(actions[i])
+                self._to_batch(i)
+            return
+        start = batch.time.copy()
+        batch.receive_setpoints(frames)
+        self._writes += 3 * batched
+        pushed = self._push(batched)
+        out, sent = batch.run_feedback_period()
+        arrival = batch.time
+        received = self._receive(out, sent & batched, arrival)
+        escaped = batched & ~received
+        common = batched & received
+        self.feedback[common] = self._decoded[common]
+        self.missing[common] = 0
+        if self._vectorized_task:
+            step_results = self._complete_steps(common, applied, previous, setpoints, pushed, arrival)
+        else:
+            step_results = self._scalar_tasks(common, applied, previous, setpoints, pushed)
+        for i, result in step_results:
+            rider = self.riders[i]
+            rider._batched_result = result
+            results[i] = self.envs[i].step(actions[i])
+        for i in np.flatnonzero(escaped).tolist():
+            results[i] = self._finish_by_itself(
+                i, actions[i], applied[i], previous[i], setpoints[i], out[i], sent[i], pushed[i], start[i]
+            )
+
+    def _setpoints(self, applied: np.ndarray) -> np.ndarray:
+        """``RiderEnv._send_action``'s set-points (speed, yaw rate, height) of the applied actions."""
+        motion = applied[:, :2]
+        zone = self._deadzone
+        if zone:
+            stretched = np.where(motion > zone, (motion - zone) / (1.0 - zone), 0.0)
+            motion = np.where(motion < -zone, (motion + zone) / (1.0 - zone), stretched)
+        mid, half = self._height
+        return np.column_stack([motion * self._scales, mid + applied[:, 2] * half])
+
+    def _push(self, batched: np.ndarray) -> np.ndarray:
+        """Each env's push of this step (``SimBackend.disturb``, drawn from the env's generator)."""
+        pushed = np.zeros(len(self.envs))
+        for i in np.flatnonzero(batched).tolist():
+            rider = self.riders[i]
+            backend = rider.backend
+            if backend.pushes:
+                push = backend.draw_push(rider.np_random)
+                if push is not None:
+                    pushed[i] = push[0]
+                    self.batch.push(i, push[1], push[2])
+        return pushed
+
+    def _receive(self, frames: np.ndarray, sent: np.ndarray, arrival: np.ndarray) -> np.ndarray:
+        """The client's parsing and plausibility check of each robot's frame: which envs have a new
+        packet (the others leave the common path). Decoded values are in ``self._decoded``."""
+        layout = self.batch.layout
+        valid = sent & layout.check(frames)
+        values = layout.values(frames)
+        ranged = values[:, self._range_columns]
+        plausible = valid & ((self._range_low <= ranged) & (ranged <= self._range_high)).all(axis=1)
+        # The 20 ms grid (Rider._is_due): a packet earlier than its step's time is passed over.
+        due = self.step_due
+        on_grid = self.has_step_due & (due - FEEDBACK_PERIOD - PACING_TOLERANCE <= arrival)
+        on_grid &= arrival <= due + FEEDBACK_PERIOD
+        early = on_grid & (arrival < due - PACING_TOLERANCE)
+        continues = self._continues(self.accepted_time, self.accepted, values, arrival)
+        accepted = plausible & (~self.has_accepted | continues)
+        if self.has_rejected.any():
+            retried = self._continues(self.rejected_time, self.rejected, values, arrival)
+            accepted |= plausible & self.has_rejected & retried
+        accepted &= ~early  # passed over: the client waits on for another (by itself)
+        self.step_due = np.where(accepted, np.where(on_grid, due, arrival) + FEEDBACK_PERIOD, due)
+        self.has_step_due |= accepted
+        self.accepted_time[accepted] = arrival[accepted]
+        self.accepted[accepted] = values[accepted]
+        self.has_accepted |= accepted
+        self.has_rejected &= ~accepted
+        self._frames += accepted
+        self.last_frames[accepted] = frames[accepted]
+        self._decoded = values
+        return accepted
+
+    def _continues(
+        self, then: np.ndarray, before: np.ndarray, values: np.ndarray, now: np.ndarray
+    ) -> np.ndarray:
+        """``PlausibilityCheck._continues`` over arrays."""
+        elapsed = np.maximum(now - then, 0.02)
+        columns = self._rate_columns
+        change = values[:, columns] - before[:, columns]
+        change = np.where(self._circular, np.remainder(change + math.pi, 2 * math.pi) - math.pi, change)
+        return ~(np.abs(change) > self._rates * elapsed[:, None]).any(axis=1)
+
+    def _finish_by_itself(
+        self, i: int, action, applied, previous, setpoints, frame, sent, pushed, start
+    ) -> tuple:
+        """Env ``i``'s step, from the batch's feedback period on, by its own objects: its client waits
+        on for a packet (the frame was implausible, or none came) as it would have."""
+        self._to_scalar(i)
+        rider = self.riders[i]
+        rider._setpoints = tuple(setpoints.tolist())
+        board = rider.backend.board
+        if sent:
+            board.wire.output += frame.tobytes()  # what the client reads next, as it would have
+        try:
+            feedback = rider.rider.next_feedback(start + rider.feedback_timeout - board.time)
+        except LinkError as exc:
+            rider._stop()
+            raise LinkDisconnectedError(
+                f"the link to the robot failed mid-episode ({exc}); neutral set-points were attempted"
+            ) from exc
+        exchanged = rider._received(feedback, float(pushed))
+        rider._batched_result = rider._complete_step(
+            tuple(applied.tolist()), tuple(previous.tolist()), *exchanged
+        )
+        result = self.envs[i].step(action)
+        self._to_batch(i)
+        return result
+
+    def _scalar_tasks(self, rows, applied, previous, setpoints, pushed) -> list:
+        """Each env's own ``_complete_step`` (a task whose goal the batch does not vectorize)."""
+        results = []
+        for i in np.flatnonzero(rows).tolist():
+            rider = self.riders[i]
+            self.batch.store_chassis(i)  # the env's info reports the simulator's truth
+            self._flush_counters(i)
+            rider._setpoints = tuple(setpoints[i].tolist())
+            feedback = Feedback(*self.feedback[i].tolist())
+            exchanged = rider._received(feedback, float(pushed[i]))
+            result = rider._complete_step(tuple(applied[i].tolist()), tuple(previous[i].tolist()), *exchanged)
+            self.previous_action[i] = rider._previous_action
+            results.append((i, result))
+        return results
+
+    def _complete_steps(self, rows, applied, previous, setpoints, pushed, arrival) -> list:
+        """``RiderEnv._complete_step`` over arrays: each env's (observation, reward, terminated,
+        truncated, info), for the ``rows``."""
+        first = self.riders[0]
+        task = first.task
+        indices = np.flatnonzero(rows)
+        fb = self.feedback
+        self.command_steps_left[rows] -= 1
+        for i in indices[self.command_steps_left[indices] <= 0].tolist():
+            rider = self.riders[i]
+            rider._sample_command()
+            self.command[i], self.command_steps_left[i] = rider._command, rider._command_steps_left
+        pitch, roll = fb[:, _FIELD["pitch"]], fb[:, _FIELD["roll"]]
+        tilt = np.maximum(np.abs(pitch), np.abs(roll))
+        sigma = task.upright_gate_sigma
+        odometer = fb[:, _FIELD["odometer"]] - self.odometer_origin
+        inputs = RewardInputs(
+            pitch=pitch,
+            roll=roll,
+            speed=WHEEL_RADIUS
+            * (
+                0.5 * (fb[:, _FIELD["left_wheel_speed"]] + fb[:, _FIELD["right_wheel_speed"]])
+                + fb[:, _FIELD["gyro_y"]]
+            ),
+            yaw_rate=fb[:, _FIELD["gyro_z"]],
+            odometer=odometer,
+            command_speed=self.command[:, 0],
+            command_yaw_rate=self.command[:, 1],
+            action=tuple(applied.T),
+            previous_action=tuple(previous.T),
+            upright_gate=exact(lambda t: math.exp(-((t / sigma) ** 2)), tilt),
+        )
+        n = len(fb)
+        reward = np.zeros(n)
+        numbers = []
+        for name, weight, function, params in self._reward_terms:
+            extra = {"exp": _exact_exp} if name in _EXP_TERMS else {}
+            value = weight * function(inputs, **params, **extra)
+            numbers.append(value if np.ndim(value) else np.full(n, value))
+            reward = reward + value
+        self.previous_action[rows] = applied[rows]
+        observation = self._observe(fb, applied)
+        fallen = fb[:, _FIELD["status"]] == 0
+        terminated = fallen | (tilt > task.max_tilt)
+        self.elapsed_steps[rows] += 1
+        truncated = ~terminated & (self.elapsed_steps >= task.max_episode_steps)
+        self._writes += 2 * (terminated & rows)  # the client's neutral set-points (RiderEnv._stop)
+        x, y, z, heading, forward, yaw_rate = self.batch.chassis_states()
+        x0, y0, _ = self.start.T
+        displacement = (x - x0) * self.start_cos + (y - y0) * self.start_sin
+        numbers += [x, y, z, forward, displacement, heading, yaw_rate, arrival]
+        head = list(zip(*(column.tolist() for column in numbers)))
+        tail = list(
+            zip(*(column.tolist() for column in (inputs.speed, odometer, pitch, roll, inputs.yaw_rate)))
+        )
+        commands, applied_list, setpoint_list = self.command.tolist(), applied.tolist(), setpoints.tolist()
+        rewards, pushes = reward.tolist(), pushed.tolist()
+        ended = (terminated | truncated).tolist()
+        head_keys, tail_keys = self._info_keys
+        results = []
+        for i in indices.tolist():
+            info = dict(zip(head_keys, head[i]))
+            info["stale"] = False
+            info["command"] = tuple(commands[i])
+            info["applied_action"] = tuple(applied_list[i])
+            info["setpoints"] = tuple(setpoint_list[i])
+            info.update(zip(tail_keys, tail[i]))
+            if pushes[i]:
+                info["push_impulse"] = pushes[i]
+            if ended[i]:
+                info["end_reason"] = (
+                    (END_FALLEN if fallen[i] else END_TILT) if terminated[i] else END_TIME_LIMIT
+                )
+                if truncated[i]:
+                    self._flush_counters(i)
+                    info["link"] = self.riders[i].rider.link_counters()
+            results.append((i, (observation[i], rewards[i], bool(terminated[i]), bool(truncated[i]), info)))
+        return results
+
+    def _observe(self, fb: np.ndarray, applied: np.ndarray) -> np.ndarray:
+        """``RiderEnv._observe`` over arrays."""
+        values = fb[:, self._observed]
+        if self._odometer_column is not None:
+            values[:, self._odometer_column] -= self.odometer_origin
+        parts = [values]
+        if self._observes_goal:
+            parts.append(self.command)
+        if self._observes_previous_action:
+            parts.append(applied)
+        observation = np.concatenate(parts, axis=1).astype(np.float32)
+        if np.isnan(observation).any():  # a field the source did not deliver
+            np.nan_to_num(observation, copy=False, nan=0.0)
+        np.maximum(observation, self._obs_low, out=observation)
+        return np.minimum(observation, self._obs_high, out=observation)
+
+
+def _exact_exp(values: np.ndarray) -> np.ndarray:
+    return exact(math.exp, values)
+
+
+#: The reward terms that take an ``exp`` (computed with the element-wise exact one in a batch).
+_EXP_TERMS = frozenset(
+    name for name, term in REWARD_TERMS.items() if "exp" in inspect.signature(term.function).parameters
+)
