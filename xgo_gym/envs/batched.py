@@ -39,11 +39,11 @@ import gymnasium as gym
 import numpy as np
 
 from xgo_gym.envs.backends import SimBackend
+from xgo_gym.envs.batch_kernels import receive_packets, setpoint_frames, task_arrays
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
 from xgo_gym.envs.rider_env import END_FALLEN, END_TILT, END_TIME_LIMIT, RiderEnv
 from xgo_gym.envs.vector import EnvGroup
 from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
-from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import (
     _CIRCULAR,
     DOCUMENTED_FIELDS,
@@ -52,7 +52,7 @@ from xgo_gym.protocol.feedback import (
     PLAUSIBLE_RATES,
     Feedback,
 )
-from xgo_gym.protocol.frame_arrays import encode_frames
+from xgo_gym.protocol.frame_arrays import encode_frames, layout_fields
 from xgo_gym.protocol.frames import WRITE_TYPES, Frame
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.rider import FEEDBACK_PERIOD, PACING_TOLERANCE
@@ -110,7 +110,8 @@ class _SetpointFrames:
     """The client's set-point writes over arrays: each robot's speed, yaw rate and height, encoded
     by the profile's codecs within the client's safety caps, as write frames of its write TYPE."""
 
-    def __init__(self, client) -> None:
+    def __init__(self, client, height_mid: float, height_half: float) -> None:
+        self.height_mid, self.height_half = height_mid, height_half
         codecs = [client.registers[name].codec for name in SETPOINT_REGISTERS]
         self.names = SETPOINT_REGISTERS
         self.neutral = np.array([c.neutral for c in codecs])
@@ -121,28 +122,27 @@ class _SetpointFrames:
         addresses = [BY_NAME[name].address for name in SETPOINT_REGISTERS]
         every_byte = np.arange(256, dtype=np.uint8)[:, None]
         # Every frame a write can be, by TYPE, register and byte (as Rider.use_write_type builds them).
-        self.table = {
-            write_type: np.stack([encode_frames(write_type, address, every_byte) for address in addresses])
-            for write_type in WRITE_TYPES
-        }
-        self._columns = np.arange(3)
+        self.types = sorted(WRITE_TYPES)
+        self.table = np.stack(
+            [np.stack([encode_frames(t, address, every_byte) for address in addresses]) for t in self.types]
+        )
 
-    def frames(self, setpoints: np.ndarray, write_types: list[int]) -> np.ndarray:
-        """``(n, 3, 9)`` write frames of ``(n, 3)`` set-points; a set-point the client would refuse
-        is a :class:`ProtocolError`."""
-        bad = ~((self.low <= setpoints) & (setpoints <= self.high))
-        if bad.any():
-            row, column = np.argwhere(bad)[0]
-            raise ProtocolError(f"{self.names[column]} set-point {setpoints[row, column]!r} cannot be sent")
-        byte = NEUTRAL_BYTE + np.floor((setpoints - self.neutral) / self.step + 0.5)
-        byte = np.minimum(255, np.maximum(1, byte)).astype(np.intp)
-        first = write_types[0]
-        if all(t == first for t in write_types):
-            return self.table[first][self._columns, byte]
-        frames = np.empty((len(setpoints), 3, 9), dtype=np.uint8)
-        for i, write_type in enumerate(write_types):
-            frames[i] = self.table[write_type][self._columns, byte[i]]
-        return frames
+    def frames(self, applied: np.ndarray, rows: np.ndarray, action, write_types: list[int]):
+        """The set-points ``(n, 3)`` of the applied actions (``RiderEnv._send_action``'s, with the
+        task's ``action`` table) and their ``(n, 3, 9)`` write frames; a set-point the client would
+        refuse is a :class:`ProtocolError`."""
+        n = len(applied)
+        setpoints = np.zeros((n, 3))
+        frames = np.zeros((n, 3, 9), dtype=np.uint8)
+        type_index = np.array([self.types.index(t) for t in write_types])
+        bad = setpoint_frames(
+            applied, rows, action.deadzone, action.max_speed, action.max_yaw_rate, self.height_mid,
+            self.height_half, self.neutral, self.step, self.low, self.high, self.table, type_index,
+            setpoints, frames,
+        )  # fmt: skip
+        if bad >= 0:
+            raise ProtocolError(f"set-points {setpoints[bad].tolist()} of env {bad} cannot all be sent")
+        return setpoints, frames
 
 
 class BatchedEnvGroup(EnvGroup):
@@ -209,21 +209,23 @@ class BatchedEnvGroup(EnvGroup):
         self.batch = BoardBatch([rider.backend.board for rider in self.riders], self.threads)
         n = len(self.riders)
         spec = first.task.action
-        self._max_change, self._deadzone = spec.max_change, spec.deadzone
-        self._scales = np.array([spec.max_speed, spec.max_yaw_rate])
-        self._height = (first.height_mid, first.height_half)
-        self._setpoint_frames = _SetpointFrames(first.rider)
+        self._action, self._max_change = spec, spec.max_change
+        self._setpoint_frames = _SetpointFrames(first.rider, first.height_mid, first.height_half)
         layout = first.robot_profile.stream
         streamed = first.robot_profile.streamed_fields
         ranged = [f for f in FEEDBACK_FIELDS if f in streamed]
-        self._range_columns = [_FIELD[f] for f in ranged]
+        self._range_columns = np.array([_FIELD[f] for f in ranged], dtype=np.int64)
         self._range_low = np.array([PLAUSIBLE_RANGES[f][0] for f in ranged])
         self._range_high = np.array([PLAUSIBLE_RANGES[f][1] for f in ranged])
         rated = [f for f in PLAUSIBLE_RATES if f in streamed]
-        self._rate_columns = [_FIELD[f] for f in rated]
+        self._rate_columns = np.array([_FIELD[f] for f in rated], dtype=np.int64)
         self._rates = np.array([PLAUSIBLE_RATES[f] for f in rated])
         self._circular = np.array([f in _CIRCULAR for f in rated])
         self._frame_type, self._addr, self._frame_size = layout.frame_type, layout.addr, layout.frame_size
+        offsets, codes, scales, columns = layout_fields(layout)
+        self._layout_fields = (offsets, codes, layout.byte_order == ">", scales, columns)
+        self._decoded = np.zeros((n, len(FEEDBACK_FIELDS)))
+        self._scratch = np.zeros(1, dtype=np.uint32)
         zeros = lambda *shape: np.zeros((n, *shape))  # noqa: E731 - local shorthand
         self.previous_action, self.command = zeros(3), zeros(2)
         self.command_steps_left = np.zeros(n, dtype=np.int64)
@@ -267,7 +269,11 @@ class BatchedEnvGroup(EnvGroup):
         from xgo_gym.envs.observations import observed_fields
 
         fields = observed_fields(rider.observation_set)
-        self._observed = [_FIELD[f] for f in fields]
+        self._observed = np.array([_FIELD[f] for f in fields], dtype=np.int64)
+        self._task_columns = (
+            _FIELD["status"], _FIELD["pitch"], _FIELD["roll"], _FIELD["odometer"],
+            np.array([_FIELD["left_wheel_speed"], _FIELD["right_wheel_speed"]]), _FIELD["gyro_y"], _FIELD["gyro_z"],
+        )  # fmt: skip
         self._odometer_column = fields.index("odometer") if "odometer" in fields else None
         self._observes_goal = rider._observes_goal
         self._observes_previous_action = rider._observes_previous_action
@@ -394,10 +400,9 @@ class BatchedEnvGroup(EnvGroup):
             np.maximum(np.clip(values, -1.0, 1.0), previous - self._max_change), previous + self._max_change
         )
         applied = np.where(batched[:, None], applied, previous)
-        setpoints = self._setpoints(applied)
         try:
-            frames = self._setpoint_frames.frames(
-                setpoints, [rider.rider.write_type for rider in self.riders]
+            setpoints, frames = self._setpoint_frames.frames(
+                applied, batched, self._action, [rider.rider.write_type for rider in self.riders]
             )
         except ProtocolError:
             # A set-point the client refuses: each env raises its own error, as itself.
@@ -430,16 +435,6 @@ class BatchedEnvGroup(EnvGroup):
                 i, actions[i], applied[i], previous[i], setpoints[i], out[i], sent[i], pushed[i], start[i]
             )
 
-    def _setpoints(self, applied: np.ndarray) -> np.ndarray:
-        """``RiderEnv._send_action``'s set-points (speed, yaw rate, height) of the applied actions."""
-        motion = applied[:, :2]
-        zone = self._deadzone
-        if zone:
-            stretched = np.where(motion > zone, (motion - zone) / (1.0 - zone), 0.0)
-            motion = np.where(motion < -zone, (motion + zone) / (1.0 - zone), stretched)
-        mid, half = self._height
-        return np.column_stack([motion * self._scales, mid + applied[:, 2] * half])
-
     def _push(self, batched: np.ndarray) -> np.ndarray:
         """Each env's push of this step (``SimBackend.disturb``, drawn from the env's generator)."""
         pushed = np.zeros(len(self.envs))
@@ -453,45 +448,18 @@ class BatchedEnvGroup(EnvGroup):
                     self.batch.push(i, push[1], push[2])
         return pushed
 
-    def _receive(self, frames: np.ndarray, sent: np.ndarray, arrival: np.ndarray) -> np.ndarray:
+    def _receive(self, frames: np.ndarray, expected: np.ndarray, arrival: np.ndarray) -> np.ndarray:
         """The client's parsing and plausibility check of each robot's frame: which envs have a new
         packet (the others leave the common path). Decoded values are in ``self._decoded``."""
-        layout = self.batch.layout
-        valid = sent & layout.check(frames)
-        values = layout.values(frames)
-        ranged = values[:, self._range_columns]
-        plausible = valid & ((self._range_low <= ranged) & (ranged <= self._range_high)).all(axis=1)
-        # The 20 ms grid (Rider._is_due): a packet earlier than its step's time is passed over.
-        due = self.step_due
-        on_grid = self.has_step_due & (due - FEEDBACK_PERIOD - PACING_TOLERANCE <= arrival)
-        on_grid &= arrival <= due + FEEDBACK_PERIOD
-        early = on_grid & (arrival < due - PACING_TOLERANCE)
-        continues = self._continues(self.accepted_time, self.accepted, values, arrival)
-        accepted = plausible & (~self.has_accepted | continues)
-        if self.has_rejected.any():
-            retried = self._continues(self.rejected_time, self.rejected, values, arrival)
-            accepted |= plausible & self.has_rejected & retried
-        accepted &= ~early  # passed over: the client waits on for another (by itself)
-        self.step_due = np.where(accepted, np.where(on_grid, due, arrival) + FEEDBACK_PERIOD, due)
-        self.has_step_due |= accepted
-        self.accepted_time[accepted] = arrival[accepted]
-        self.accepted[accepted] = values[accepted]
-        self.has_accepted |= accepted
-        self.has_rejected &= ~accepted
-        self._frames += accepted
-        self.last_frames[accepted] = frames[accepted]
-        self._decoded = values
-        return accepted
-
-    def _continues(
-        self, then: np.ndarray, before: np.ndarray, values: np.ndarray, now: np.ndarray
-    ) -> np.ndarray:
-        """``PlausibilityCheck._continues`` over arrays."""
-        elapsed = np.maximum(now - then, 0.02)
-        columns = self._rate_columns
-        change = values[:, columns] - before[:, columns]
-        change = np.where(self._circular, np.remainder(change + math.pi, 2 * math.pi) - math.pi, change)
-        return ~(np.abs(change) > self._rates * elapsed[:, None]).any(axis=1)
+        layout = self.riders[0].robot_profile.stream
+        return receive_packets(
+            frames, expected, layout.framing != "bare", max(layout.frame_type, 0), max(layout.addr, 0),
+            *self._layout_fields, self._decoded, self._range_columns,
+            self._range_low, self._range_high, self._rate_columns, self._rates, self._circular, arrival,
+            FEEDBACK_PERIOD, PACING_TOLERANCE, self.accepted_time, self.accepted, self.has_accepted,
+            self.rejected_time, self.rejected, self.has_rejected, self.step_due, self.has_step_due,
+            self.last_frames, self._frames, self._scratch,
+        )  # fmt: skip
 
     def _finish_by_itself(
         self, i: int, action, applied, previous, setpoints, frame, sent, pushed, start
@@ -539,25 +507,30 @@ class BatchedEnvGroup(EnvGroup):
         truncated, info), for the ``rows``."""
         first = self.riders[0]
         task = first.task
-        indices = np.flatnonzero(rows)
         fb = self.feedback
-        self.command_steps_left[rows] -= 1
-        for i in indices[self.command_steps_left[indices] <= 0].tolist():
+        steps_left = self.command_steps_left
+        steps_left -= rows
+        for i in np.flatnonzero(rows & (steps_left <= 0)).tolist():  # a new command (RiderEnv._advance_goal)
             rider = self.riders[i]
             rider._sample_command()
-            self.command[i], self.command_steps_left[i] = rider._command, rider._command_steps_left
-        pitch, roll = fb[:, _FIELD["pitch"]], fb[:, _FIELD["roll"]]
-        tilt = np.maximum(np.abs(pitch), np.abs(roll))
+            self.command[i], steps_left[i] = rider._command, rider._command_steps_left
+        n = len(fb)
+        observation = np.empty((n, len(self._obs_low)), dtype=np.float32)
+        reward_inputs, truth, ends = np.empty((n, 3)), np.empty((n, 13)), np.zeros((n, 3), dtype=np.bool_)
+        qpos, qvel = self.batch.chassis_positions()
+        task_arrays(
+            rows, fb, self.command, applied, self.previous_action, self.elapsed_steps,
+            task.max_episode_steps, self.odometer_origin, self.start, qpos, qvel, arrival,
+            self._observed, -1 if self._odometer_column is None else self._odometer_column,
+            self._observes_goal, self._observes_previous_action, self._obs_low, self._obs_high,
+            task.max_tilt, *self._task_columns, WHEEL_RADIUS, observation, reward_inputs, truth, ends,
+        )  # fmt: skip
+        tilt, speed, odometer = reward_inputs.T
         sigma = task.upright_gate_sigma
-        odometer = fb[:, _FIELD["odometer"]] - self.odometer_origin
         inputs = RewardInputs(
-            pitch=pitch,
-            roll=roll,
-            speed=WHEEL_RADIUS
-            * (
-                0.5 * (fb[:, _FIELD["left_wheel_speed"]] + fb[:, _FIELD["right_wheel_speed"]])
-                + fb[:, _FIELD["gyro_y"]]
-            ),
+            pitch=fb[:, _FIELD["pitch"]],
+            roll=fb[:, _FIELD["roll"]],
+            speed=speed,
             yaw_rate=fb[:, _FIELD["gyro_z"]],
             odometer=odometer,
             command_speed=self.command[:, 0],
@@ -566,7 +539,6 @@ class BatchedEnvGroup(EnvGroup):
             previous_action=tuple(previous.T),
             upright_gate=exact(lambda t: math.exp(-((t / sigma) ** 2)), tilt),
         )
-        n = len(fb)
         reward = np.zeros(n)
         numbers = []
         for name, weight, function, params in self._reward_terms:
@@ -574,27 +546,17 @@ class BatchedEnvGroup(EnvGroup):
             value = weight * function(inputs, **params, **extra)
             numbers.append(value if np.ndim(value) else np.full(n, value))
             reward = reward + value
-        self.previous_action[rows] = applied[rows]
-        observation = self._observe(fb, applied)
-        fallen = fb[:, _FIELD["status"]] == 0
-        terminated = fallen | (tilt > task.max_tilt)
-        self.elapsed_steps[rows] += 1
-        truncated = ~terminated & (self.elapsed_steps >= task.max_episode_steps)
-        self._writes += 2 * (terminated & rows)  # the client's neutral set-points (RiderEnv._stop)
-        x, y, z, heading, forward, yaw_rate = self.batch.chassis_states()
-        x0, y0, _ = self.start.T
-        displacement = (x - x0) * self.start_cos + (y - y0) * self.start_sin
-        numbers += [x, y, z, forward, displacement, heading, yaw_rate, arrival]
-        head = list(zip(*(column.tolist() for column in numbers)))
-        tail = list(
-            zip(*(column.tolist() for column in (inputs.speed, odometer, pitch, roll, inputs.yaw_rate)))
-        )
+        fallen, terminated, truncated = ends.T
+        self._writes += 2 * terminated  # the client's neutral set-points (RiderEnv._stop)
+        numbers.append(truth[:, :8])
+        head = np.column_stack(numbers).tolist()
+        tail = truth[:, 8:].tolist()
         commands, applied_list, setpoint_list = self.command.tolist(), applied.tolist(), setpoints.tolist()
         rewards, pushes = reward.tolist(), pushed.tolist()
         ended = (terminated | truncated).tolist()
         head_keys, tail_keys = self._info_keys
         results = []
-        for i in indices.tolist():
+        for i in np.flatnonzero(rows).tolist():
             info = dict(zip(head_keys, head[i]))
             info["stale"] = False
             info["command"] = tuple(commands[i])
@@ -612,22 +574,6 @@ class BatchedEnvGroup(EnvGroup):
                     info["link"] = self.riders[i].rider.link_counters()
             results.append((i, (observation[i], rewards[i], bool(terminated[i]), bool(truncated[i]), info)))
         return results
-
-    def _observe(self, fb: np.ndarray, applied: np.ndarray) -> np.ndarray:
-        """``RiderEnv._observe`` over arrays."""
-        values = fb[:, self._observed]
-        if self._odometer_column is not None:
-            values[:, self._odometer_column] -= self.odometer_origin
-        parts = [values]
-        if self._observes_goal:
-            parts.append(self.command)
-        if self._observes_previous_action:
-            parts.append(applied)
-        observation = np.concatenate(parts, axis=1).astype(np.float32)
-        if np.isnan(observation).any():  # a field the source did not deliver
-            np.nan_to_num(observation, copy=False, nan=0.0)
-        np.maximum(observation, self._obs_low, out=observation)
-        return np.minimum(observation, self._obs_high, out=observation)
 
 
 def _exact_exp(values: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ bytes out, and back, with the layout's own arithmetic (so that row ``i`` decodes
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, FeedbackLayout
@@ -24,8 +25,6 @@ __all__ = ["LayoutArrays", "check_frames", "encode_frames"]
 
 _HEADER = np.frombuffer(HEADER, dtype=np.uint8)
 _TAIL = np.frombuffer(TAIL, dtype=np.uint8)
-_INTEGER_RANGES = {t: (np.iinfo(np.dtype(t)).min, np.iinfo(np.dtype(t)).max) for t in "bBhHiI"}
-_NUMPY_TYPES = {"b": "i1", "B": "u1", "h": "i2", "H": "u2", "i": "i4", "I": "u4", "f": "f4"}
 
 
 def encode_frames(frame_type: int, addr: int, payloads: np.ndarray) -> np.ndarray:
@@ -62,6 +61,120 @@ def check_frames(frames: np.ndarray, frame_types, addresses) -> np.ndarray:
     return valid & (frames[..., -2] == TAIL[0]) & (frames[..., -1] == TAIL[1])
 
 
+#: Field type codes of :func:`layout_fields`, in struct's characters, and their sizes.
+FIELD_CODES = "bBhHiIf"
+_SIZES = np.array([1, 1, 2, 2, 4, 4, 4])
+_LOWS = np.array([-(2**7), 0, -(2**15), 0, -(2**31), 0, 0.0])
+_HIGHS = np.array([2**7 - 1, 2**8 - 1, 2**15 - 1, 2**16 - 1, 2**31 - 1, 2**32 - 1, 0.0])
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def layout_fields(layout: FeedbackLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A stream layout as arrays for the compiled codec: each field's byte offset in the payload,
+    type code (:data:`FIELD_CODES`), scale and ``FEEDBACK_FIELDS`` column (-1: a placeholder)."""
+    offsets, codes, scales, columns = [], [], [], []
+    offset = 0
+    for field in layout.fields:
+        code = FIELD_CODES.index(field.type)
+        offsets.append(offset)
+        codes.append(code)
+        scales.append(field.scale)
+        columns.append(FEEDBACK_FIELDS.index(field.name) if field.name in FEEDBACK_FIELDS else -1)
+        offset += int(_SIZES[code])
+    return np.array(offsets), np.array(codes), np.array(scales), np.array(columns)
+
+
+@njit(cache=True, inline="always")
+def read_field(frame, offset, code, big_endian, scratch):
+    """The number a field of type ``code`` holds at ``offset`` of ``frame``, as struct unpacks it."""
+    size = _SIZES[code]
+    bits = 0
+    for j in range(size):
+        bits = (bits << 8) | frame[offset + (j if big_endian else size - 1 - j)]
+    if code == 6:
+        scratch[0] = bits
+        return np.float64(scratch.view(np.float32)[0])
+    if code % 2 == 0 and bits >= 1 << (8 * size - 1):  # b, h, i: signed
+        bits -= 1 << (8 * size)
+    return np.float64(bits)
+
+
+@njit(cache=True, inline="always")
+def _write_field(frame, offset, code, big_endian, wire, scratch) -> bool:
+    """Store ``wire`` as struct packs it (integers rounded half to even, non-finite as 0); whether
+    it fits the type."""
+    size = _SIZES[code]
+    if code == 6:
+        if wire == wire and abs(wire) != np.inf and abs(wire) > _FLOAT32_MAX:
+            return False
+        bits = np.int64(np.float32(wire).view(np.uint32))
+    else:
+        value = np.rint(wire) if wire == wire and abs(wire) != np.inf else 0.0
+        if value < _LOWS[code] or value > _HIGHS[code]:
+            return False
+        bits = np.int64(value) & ((1 << (8 * size)) - 1)
+    for j in range(size):
+        frame[offset + (size - 1 - j if big_endian else j)] = (bits >> (8 * j)) & 0xFF
+    return True
+
+
+@njit(cache=True, inline="always")
+def frame_is_valid(frame, framed, frame_type, addr) -> bool:
+    """Whether ``frame`` is a whole frame of the layout: header and tail, and when framed LEN,
+    TYPE, ADDR and checksum, as the parser checks them."""
+    length = frame.shape[0]
+    if not (
+        frame[0] == 0x55 and frame[1] == 0x00 and frame[length - 2] == 0x00 and frame[length - 1] == 0xAA
+    ):
+        return False
+    if not framed:
+        return True
+    total = 0
+    for j in range(2, length - 3):
+        total += frame[j]
+    return (
+        frame[2] == length
+        and frame[3] == frame_type
+        and frame[4] == addr
+        and frame[length - 3] == 255 - (total & 0xFF)
+    )
+
+
+@njit(cache=True)
+def _encode(values, frames, framed, frame_type, addr, offsets, codes, big_endian, inverses, columns, scratch):
+    length = frames.shape[1]
+    header = 5 if framed else 2
+    for i in range(values.shape[0]):
+        frame = frames[i]
+        frame[0], frame[1], frame[length - 2], frame[length - 1] = 0x55, 0x00, 0x00, 0xAA
+        for k in range(offsets.shape[0]):
+            wire = values[i, columns[k]] * inverses[k] if columns[k] >= 0 else 0.0
+            if not _write_field(frame, header + offsets[k], codes[k], big_endian, wire, scratch):
+                return i
+        if framed:
+            frame[2], frame[3], frame[4] = length, frame_type, addr
+            total = 0
+            for j in range(2, length - 3):
+                total += frame[j]
+            frame[length - 3] = 255 - (total & 0xFF)
+    return -1
+
+
+@njit(cache=True)
+def _decode(frames, framed, frame_type, addr, offsets, codes, big_endian, scales, columns, values, scratch):
+    header = 5 if framed else 2
+    valid = np.zeros(frames.shape[0], dtype=np.bool_)
+    for i in range(frames.shape[0]):
+        values[i, :] = np.nan
+        valid[i] = frame_is_valid(frames[i], framed, frame_type, addr)
+        for k in range(offsets.shape[0]):
+            if columns[k] >= 0:
+                values[i, columns[k]] = (
+                    read_field(frames[i], header + offsets[k], codes[k], big_endian, scratch) * scales[k]
+                )
+    return valid
+
+
 class LayoutArrays:
     """A stream layout's frames for many robots: values to frame bytes and back, row by row.
 
@@ -71,93 +184,43 @@ class LayoutArrays:
 
     def __init__(self, layout: FeedbackLayout) -> None:
         self.layout = layout
-        order = layout.byte_order
-        self.dtype = np.dtype([(f"f{i}", order + _NUMPY_TYPES[f.type]) for i, f in enumerate(layout.fields)])
-        if self.dtype.itemsize != layout.payload_size:
-            raise ProtocolError(f"layout payload of {layout.payload_size} bytes has no numpy type")
-        self.bare = layout.framing == "bare"
         self.frame_size = layout.frame_size
-        position = {name: i for i, name in enumerate(FEEDBACK_FIELDS)}
-        # Runs of consecutive fields of one type, each copied as one (n, k) block.
-        runs: list = []
-        offset = 0
-        for f in layout.fields:
-            wire_type = np.dtype(order + _NUMPY_TYPES[f.type])
-            if runs and runs[-1][1] == f.type:
-                run = runs[-1]
-            else:
-                run = (offset, f.type, [], [], [])
-                runs.append(run)
-            run[2].append(position.get(f.name))
-            run[3].append(f.scale)
-            run[4].append(1.0 / f.scale)
-            offset += wire_type.itemsize
-        self._runs = [
-            (start, kind, np.dtype(order + _NUMPY_TYPES[kind]), columns, np.array(scales), np.array(inverses))
-            for start, kind, columns, scales, inverses in runs
-        ]
-        self._decoders = []
-        for start, _, wire_type, columns, scales, _ in self._runs:
-            kept = [k for k, column in enumerate(columns) if column is not None]
-            targets = [columns[k] for k in kept]
-            if targets == list(range(targets[0], targets[0] + len(targets))) if targets else False:
-                targets = slice(targets[0], targets[0] + len(targets))
-            if len(kept) == len(columns):
-                kept = slice(None)
-            self._decoders.append((start, wire_type, len(columns), scales, kept, targets))
-        decoded = {c for _, _, _, columns, _, _ in self._runs for c in columns if c is not None}
-        self._absent = [i for i in range(len(FEEDBACK_FIELDS)) if i not in decoded]
+        self.framed = layout.framing != "bare"
+        self.frame_type, self.addr = max(layout.frame_type, 0), max(layout.addr, 0)
+        self.offsets, self.codes, self.scales, self.columns = layout_fields(layout)
+        self.inverses = 1.0 / self.scales
+        self.big_endian = layout.byte_order == ">"
+        self._scratch = np.zeros(1, dtype=np.uint32)
 
     def frames(self, values: np.ndarray) -> np.ndarray:
         """Whole feedback frames ``(n, frame_size)`` for values ``(n, 16)`` in ``FEEDBACK_FIELDS``
         order: each field times its inverse scale, integers rounded half to even (non-finite as 0),
-        as :meth:`FeedbackLayout.encode_values`; out of an integer type's range is an error."""
-        n = len(values)
-        frames = np.zeros((n, self.frame_size), dtype=np.uint8)
-        header = 2 if self.bare else 5
-        for start, kind, wire_type, columns, _, inverses in self._runs:
-            wire = values[:, [0 if c is None else c for c in columns]] * inverses
-            if None in columns:
-                wire[:, [c is None for c in columns]] = 0.0
-            if kind != "f":
-                wire = np.where(np.isfinite(wire), np.rint(wire), 0.0)
-                low, high = _INTEGER_RANGES[kind]
-                if (wire < low).any() or (wire > high).any():
-                    raise ProtocolError(f"feedback value out of range for the layout's {kind!r} fields")
-            self._field_view(frames, header + start, wire_type, len(columns))[...] = wire
-        frames[:, :2] = _HEADER
-        frames[:, -2:] = _TAIL
-        if not self.bare:
-            layout = self.layout
-            frames[:, 2:5] = (self.frame_size, layout.frame_type, layout.addr)
-            total = self.frame_size + layout.frame_type + layout.addr
-            payload_sum = frames[:, 5:-3].sum(axis=1, dtype=np.int64)
-            frames[:, -3] = 255 - ((total + payload_sum) & 0xFF)
+        as :meth:`FeedbackLayout.encode_frame`; a value out of its type's range is an error."""
+        frames = np.empty((len(values), self.frame_size), dtype=np.uint8)
+        bad = _encode(
+            np.ascontiguousarray(values, dtype=np.float64), frames, self.framed, self.frame_type, self.addr,
+            self.offsets, self.codes, self.big_endian, self.inverses, self.columns, self._scratch,
+        )  # fmt: skip
+        if bad >= 0:
+            raise ProtocolError(
+                f"feedback value out of range for the layout: row {bad} {values[bad].tolist()}"
+            )
         return frames
-
-    @staticmethod
-    def _field_view(frames: np.ndarray, offset: int, wire_type: np.dtype, count: int) -> np.ndarray:
-        """``count`` fields of ``wire_type`` from byte ``offset`` of every frame (a strided view)."""
-        n, length = frames.shape
-        return np.ndarray((n, count), wire_type, frames, offset=offset, strides=(length, wire_type.itemsize))
 
     def check(self, frames: np.ndarray) -> np.ndarray:
         """Which rows are whole feedback frames of this layout."""
-        if self.bare:
-            return (frames[:, :2] == _HEADER).all(axis=1) & (frames[:, -2:] == _TAIL).all(axis=1)
-        return check_frames(frames, self.layout.frame_type, self.layout.addr)
+        return self.decode(frames)[1]
 
     def values(self, frames: np.ndarray) -> np.ndarray:
         """The values ``(n, 16)`` in ``FEEDBACK_FIELDS`` order held by feedback frames (NaN for the
         fields the layout does not carry), as :meth:`FeedbackLayout.decode` gives them."""
-        header = 2 if self.bare else 5
-        frames = np.ascontiguousarray(frames)
-        n = len(frames)
-        values = np.empty((n, len(FEEDBACK_FIELDS)))
-        for begin, wire_type, count, scales, kept, targets in self._decoders:
-            # The run's fields where they lie in the frames' bytes (a strided view, no copy).
-            values[:, targets] = (self._field_view(frames, header + begin, wire_type, count) * scales)[
-                :, kept
-            ]
-        values[:, self._absent] = np.nan
-        return values
+        return self.decode(frames)[0]
+
+    def decode(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`values` and :meth:`check` at once."""
+        values = np.empty((len(frames), len(FEEDBACK_FIELDS)))
+        valid = _decode(
+            np.ascontiguousarray(frames), self.framed, self.frame_type, self.addr, self.offsets, self.codes,
+            self.big_endian, self.scales, self.columns, values, self._scratch,
+        )  # fmt: skip
+        return values, valid

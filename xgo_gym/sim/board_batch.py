@@ -36,12 +36,12 @@ import numpy as np
 from mujoco import batch as mujoco_batch
 
 from xgo_gym.errors import SimulationError, XgoError
-from xgo_gym.protocol.frame_arrays import LayoutArrays, check_frames
+from xgo_gym.protocol.frame_arrays import LayoutArrays
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.sim.actuators import (
     MOTOR_NO_LOAD_SPEED,
 )
-from xgo_gym.sim.firmware_kernel import COLUMNS, firmware_tick
+from xgo_gym.sim.firmware_kernel import COLUMNS, firmware_tick, receive_setpoints
 from xgo_gym.sim.model import WHEEL_RADIUS
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.sensors import _BLOCK as NOISE_BLOCK
@@ -157,6 +157,8 @@ class BoardBatch:
         self._writes_applied = np.zeros(n, dtype=np.int64)
         self._feedback_sent = np.zeros(n, dtype=np.int64)
         self._rows = np.arange(n)
+        self._diverged = np.full(1, -1, dtype=np.int64)
+        self._state_arrays: tuple | None = None
         self._models_changed = True
         for i in range(n):
             self.load(i)
@@ -228,6 +230,7 @@ class BoardBatch:
             grown = np.zeros((self.n, size, 2))
             grown[:, : self.leg_queue.shape[1]] = self.leg_queue
             self.leg_queue = grown
+            self._state_arrays = None
         self.leg_queue[i, :size] = legs._queue
         self.leg_queue_size[i] = size
         self.leg_queue_index[i] = legs._index
@@ -292,6 +295,7 @@ class BoardBatch:
         valid[:, :size] = self.pending_valid[rows, order]
         self.pending_due, self.pending_bytes, self.pending_valid = due, data, valid
         self.pending_head[:] = 0
+        self._state_arrays = None
 
     def store(self, i: int) -> None:
         """Give board ``i`` the batch's state of it: it can then be read, or ticked by itself."""
@@ -372,16 +376,12 @@ class BoardBatch:
         (speed, yaw rate, height: :data:`SETPOINT_REGISTERS`), as they arrive now. Each is checked
         as the board's parser checks a frame (a write TYPE the board obeys, its register, the
         checksum); a valid one takes effect after the board's latency, an invalid one is ignored."""
-        valid = check_frames(frames, self._write_types, self._setpoint_addresses)
-        self._frames_received += valid.sum(axis=1)
-        self._reserve_pending(int(self.pending_count.max()) + 1)
-        size = self.pending_due.shape[1]
-        slot = (self.pending_head + self.pending_count) % size
-        rows = self._rows
-        self.pending_due[rows, slot] = self.time + self.latency
-        self.pending_bytes[rows, slot] = frames[:, :, 5]
-        self.pending_valid[rows, slot] = valid
-        self.pending_count += 1
+        if (self.pending_count >= self.pending_due.shape[1]).any():
+            self._reserve_pending(int(self.pending_count.max()) + 1)
+        receive_setpoints(
+            frames, self._write_types, self._setpoint_addresses, self.time, self.firmware, self.pending_due,
+            self.pending_bytes, self.pending_valid, self.pending_head, self.pending_count, self._frames_received,
+        )  # fmt: skip
 
     def push(self, i: int, impulse_x: float, impulse_y: float) -> None:
         """Push board ``i``'s chassis by a horizontal impulse (N s), as ``RiderPhysics.push``."""
@@ -399,7 +399,11 @@ class BoardBatch:
             self._models_changed = False
         self._refill_noise()
         for tick in range(TICKS_PER_FEEDBACK):
-            self._tick(slow=tick == 0, feedback=tick == TICKS_PER_FEEDBACK - 1)
+            self._firmware(
+                after_physics=tick > 0, firmware=True, slow=tick == 0, feedback=tick == TICKS_PER_FEEDBACK - 1
+            )
+            self._physics.step(nstep=SUBSTEPS)
+        self._firmware(after_physics=True, firmware=False, slow=False, feedback=False)
         sent = self.feedback_enabled.copy()
         self._feedback_sent += sent
         return self.layout.frames(self.values), sent
@@ -416,32 +420,35 @@ class BoardBatch:
             self.noise_index[i] = 0
             self.noise_end[i] = len(left) + NOISE_BLOCK
 
-    def _tick(self, slow: bool, feedback: bool) -> None:
-        """One 4 ms period of every board (``VirtualRider.tick``; ``slow``: the period's first, with
+    def _firmware(self, after_physics: bool, firmware: bool, slow: bool, feedback: bool) -> None:
+        """:func:`firmware_tick` on every board: the end of the last tick (``after_physics``), then
+        this tick's firmware up to the physics (``firmware``; ``slow``: the period's first tick, with
         the slow loop; ``feedback``: its last, whose feedback values land in ``self.values``)."""
-        firmware_tick(
-            slow, feedback, self.tick_time, self._period, self.time, self.firmware, self.gains,
-            self.gains_low, self.gains_slope, self.balancing, self.heading_hold, self.roll_balance,
-            self.sensors, self.noise_blocks, self.noise_index, self.noisy, self.noise, self._ctrl,
-            self._actuators, self.leg_queue, self.leg_queue_size, self.leg_queue_index, self.leg_early,
-            self.leg_late, self.leg_position, self.pending_due, self.pending_bytes, self.pending_valid,
-            self.pending_head, self.pending_count, self._tables, self.setpoint_bytes, self._writes_applied,
-            self.values,
-        )  # fmt: skip
-        before = self.time.copy()
-        self._physics.step(nstep=SUBSTEPS)
-        np.copyto(self.time, self._time)
-        if (self.time <= before).any():
-            i = int(np.flatnonzero(self.time <= before)[0])
+        diverged = self._diverged
+        if self._state_arrays is None:  # built once, again after a ring grows
+            self._state_arrays = (
+                self.tick_time, self._period, self.time, self.ticks, self._time, self._sensordata, self.sample,
+                diverged, self.firmware, self.gains, self.gains_low, self.gains_slope, self.balancing,
+                self.heading_hold, self.roll_balance, self.sensors, self.noise_blocks, self.noise_index,
+                self.noisy, self.noise, self._ctrl, self._actuators, self.leg_queue, self.leg_queue_size,
+                self.leg_queue_index, self.leg_early, self.leg_late, self.leg_position, self.pending_due,
+                self.pending_bytes, self.pending_valid, self.pending_head, self.pending_count, self._tables,
+                self.setpoint_bytes, self._writes_applied, self.values,
+            )  # fmt: skip
+        firmware_tick(after_physics, firmware, slow, feedback, *self._state_arrays)
+        if diverged[0] >= 0:
+            i = int(diverged[0])
+            diverged[0] = -1
             raise SimulationError(
-                f"the simulation of board {i} diverged at t = {before[i]:.3f} s and MuJoCo reset it: the "
+                f"the simulation of board {i} diverged at t = {self.time[i]:.3f} s and MuJoCo reset it: the "
                 "robot's physics is not physical (check randomized masses, payload, gains)"
             )
-        np.copyto(self.sample, self.sensors)
-        np.copyto(self.sensors, self._sensordata)
-        self.ticks += 1
 
     # ------------------------------------------------------------------ feedback and truth
+
+    def chassis_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every board's ``qpos`` and ``qvel`` (live views of the batch's state)."""
+        return self._qpos, self._qvel
 
     def chassis_states(self) -> tuple[np.ndarray, ...]:
         """``RiderPhysics.chassis_state`` of every board: x, y, z, heading, forward velocity, yaw rate."""

@@ -50,7 +50,7 @@ SPEED_COMMAND, YAW_RATE_COMMAND, TORQUE = _C["speed_command"], _C["yaw_rate_comm
 POSITION_REF, SPEED_REF, HEADING_REF = _C["position_ref"], _C["speed_ref"], _C["heading_ref"]
 YAW_RATE_REF, YAW_INTEGRAL, GAIN_SCALE = _C["yaw_rate_ref"], _C["yaw_integral"], _C["gain_scale"]
 MOTOR_STRENGTH, LEG_DIFFERENCE, CHARGE = _C["motor_strength"], _C["leg_difference"], _C["charge"]
-YAW_OFFSET, ODOMETER_OFFSET = _C["yaw_offset"], _C["odometer_offset"]
+YAW_OFFSET, ODOMETER_OFFSET, LATENCY = _C["yaw_offset"], _C["odometer_offset"], _C["latency"]
 MAX_ACCELERATION, MAX_YAW_ACCELERATION = _C["max_acceleration"], _C["max_yaw_acceleration"]
 MAX_POSITION_ERROR, HEADING_KP, HEADING_KD = _C["max_position_error"], _C["heading_kp"], _C["heading_kd"]
 YAW_RATE_KI, ROLL_KP, MAX_RIM_SPEED, LEG_FRACTION = (
@@ -115,16 +115,60 @@ def _command_legs(
 
 
 @njit(cache=True)
-def firmware_tick(
-    slow, feedback, dt, period, time, f, gains, gains_low, gains_slope, balancing, heading_hold,
-    roll_balance, sensors, noise_blocks, noise_index, noisy, noise, ctrl, actuators, leg_queue,
-    leg_queue_size, leg_queue_index, leg_early, leg_late, leg_position, pending_due, pending_bytes,
-    pending_valid, pending_head, pending_count, tables, setpoint_bytes, writes_applied, values,
+def receive_setpoints(
+    frames, write_types, addresses, time, f, pending_due, pending_bytes, pending_valid, pending_head,
+    pending_count, frames_received,
 ):  # fmt: skip
-    """Every board's firmware up to the physics of one tick (see the module's docstring)."""
+    """Each board's three set-point write frames ``(n, 3, 9)``, checked as the board's parser
+    checks a frame (header, LEN, a write TYPE the board obeys, the register, checksum, tail), queued
+    to take effect after the board's latency (invalid ones are kept as such, and ignored). The
+    rings of pending writes must have a free slot."""
+    slots = pending_due.shape[1]
+    for i in range(frames.shape[0]):
+        slot = (pending_head[i] + pending_count[i]) % slots
+        pending_due[i, slot] = time[i] + f[i, LATENCY]
+        for k in range(3):
+            frame = frames[i, k]
+            total = 0
+            for j in range(2, frame.shape[0] - 3):
+                total += frame[j]
+            kind_ok = False
+            for write_type in write_types:
+                kind_ok = kind_ok or frame[3] == write_type
+            valid = (
+                kind_ok and frame[0] == 0x55 and frame[1] == 0x00 and frame[2] == frame.shape[0]
+                and frame[4] == addresses[k] and frame[frame.shape[0] - 3] == 255 - (total & 0xFF)
+                and frame[frame.shape[0] - 2] == 0x00 and frame[frame.shape[0] - 1] == 0xAA
+            )  # fmt: skip
+            pending_bytes[i, slot, k] = frame[5]
+            pending_valid[i, slot, k] = valid
+            frames_received[i] += valid
+        pending_count[i] += 1
+
+
+@njit(cache=True)
+def firmware_tick(
+    after_physics, firmware, slow, feedback, dt, period, time, ticks, physics_time, physics_sensors,
+    sample, diverged, f, gains, gains_low, gains_slope, balancing, heading_hold, roll_balance,
+    sensors, noise_blocks, noise_index, noisy, noise, ctrl, actuators, leg_queue, leg_queue_size,
+    leg_queue_index, leg_early, leg_late, leg_position, pending_due, pending_bytes, pending_valid,
+    pending_head, pending_count, tables, setpoint_bytes, writes_applied, values,
+):  # fmt: skip
+    """Every board's end of the last tick (``after_physics``: its time and next sensor sample from
+    the physics, a divergence noted in ``diverged``), then its firmware up to the physics of this
+    tick (``firmware``; see the module's docstring)."""
     left_motor, right_motor, left_leg, right_leg = actuators[0], actuators[1], actuators[2], actuators[3]
     slots = pending_due.shape[1]
     for i in range(f.shape[0]):
+        if after_physics:
+            if physics_time[i] <= time[i] and diverged[0] < 0:
+                diverged[0] = i  # MuJoCo reset a simulation whose accelerations blew up
+            time[i] = physics_time[i]
+            sample[i, :] = sensors[i, :]
+            sensors[i, :] = physics_sensors[i, :]
+            ticks[i] += 1
+        if not firmware:
+            continue
         # Writes whose latency has passed (RegisterFile.apply_due_writes and the handlers).
         while pending_count[i] > 0:
             head = pending_head[i]

@@ -1,0 +1,185 @@
+"""The client's side of a batched step, compiled: what :class:`~xgo_gym.envs.batched.BatchedEnvGroup`
+runs once per step for all its envs, where numpy would need tens of calls on small arrays.
+
+* :func:`setpoint_frames`: ``RiderEnv._send_action`` and ``Rider._set_point`` for every env: the
+  applied actions' set-points, encoded by the profile's codecs within the client's safety caps,
+  as the write frames the client sends (looked up as it looks them up, by TYPE and byte).
+* :func:`receive_packets`: ``Rider._receive`` and ``next_feedback`` for every env's frame: the
+  frame checked (header, LEN, TYPE, ADDR, checksum, tail) and decoded field by field as the layout
+  decodes it, judged by ``PlausibilityCheck`` and placed on the client's 20 ms grid (``_is_due``).
+
+Statement for statement the scalar code's arithmetic (IEEE double, no fast-math), so that each
+env's packets and frames are the very bytes and floats it would have alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from xgo_gym.protocol.codecs import NEUTRAL_BYTE
+from xgo_gym.protocol.frame_arrays import frame_is_valid, read_field
+
+
+@njit(cache=True)
+def setpoint_frames(
+    applied, rows, deadzone, max_speed, max_yaw_rate, height_mid, height_half, neutral, step, low, high,
+    table, write_type_index, setpoints, frames,
+):  # fmt: skip
+    """Each row's set-points and its three write frames (``table[type, register, byte]``); the
+    first row with a set-point the client refuses, or -1."""
+    for i in range(applied.shape[0]):
+        if not rows[i]:
+            continue
+        speed, yaw_rate = applied[i, 0], applied[i, 1]
+        if deadzone:
+            speed = (speed - deadzone) / (1.0 - deadzone) if speed > deadzone else (
+                (speed + deadzone) / (1.0 - deadzone) if speed < -deadzone else 0.0
+            )  # fmt: skip
+            yaw_rate = (yaw_rate - deadzone) / (1.0 - deadzone) if yaw_rate > deadzone else (
+                (yaw_rate + deadzone) / (1.0 - deadzone) if yaw_rate < -deadzone else 0.0
+            )  # fmt: skip
+        setpoints[i, 0] = speed * max_speed
+        setpoints[i, 1] = yaw_rate * max_yaw_rate
+        setpoints[i, 2] = height_mid + applied[i, 2] * height_half
+        for k in range(3):
+            value = setpoints[i, k]
+            if not (low[k] <= value <= high[k]):
+                return i
+            byte = NEUTRAL_BYTE + math.floor((value - neutral[k]) / step[k] + 0.5)
+            byte = min(255, max(1, byte))
+            frames[i, k, :] = table[write_type_index[i], k, byte]
+    return -1
+
+
+@njit(cache=True, inline="always")
+def _continues(values, before, then, now, rate_columns, rates, circular):
+    """``PlausibilityCheck._continues``."""
+    elapsed = max(now - then, 0.02)
+    for k in range(rate_columns.shape[0]):
+        c = rate_columns[k]
+        change = values[c] - before[c]
+        if circular[k]:
+            change = (change + math.pi) % (2 * math.pi) - math.pi
+        if abs(change) > rates[k] * elapsed:
+            return False
+    return True
+
+
+@njit(cache=True)
+def receive_packets(
+    frames, expected, framed, frame_type, addr, offsets, codes, big_endian, scales, columns, values,
+    range_columns, range_low, range_high, rate_columns, rates, circular, arrival, period, tolerance,
+    accepted_time, accepted, has_accepted, rejected_time, rejected, has_rejected, step_due,
+    has_step_due, last_frames, new_packets, scratch,
+):  # fmt: skip
+    """Each ``expected`` row's frame, as the client takes it: ``values`` its decoded fields (NaN
+    left for those it lacks), and whether it is a new packet -- a valid frame of the layout,
+    plausible, on the grid. Only new packets change the client's state (the baseline, the grid);
+    the other rows are for each env to finish by itself from that state."""
+    header = 5 if framed else 2
+    ok = np.zeros(frames.shape[0], dtype=np.bool_)
+    for i in range(frames.shape[0]):
+        if not expected[i]:
+            continue
+        frame = frames[i]
+        valid = frame_is_valid(frame, framed, frame_type, addr)
+        if not valid:
+            continue
+        row = values[i]
+        row[:] = np.nan
+        for k in range(offsets.shape[0]):
+            if columns[k] >= 0:
+                row[columns[k]] = (
+                    read_field(frame, header + offsets[k], codes[k], big_endian, scratch) * scales[k]
+                )
+        plausible = True
+        for k in range(range_columns.shape[0]):
+            value = row[range_columns[k]]
+            if not (range_low[k] <= value <= range_high[k]):  # NaN fails too
+                plausible = False
+        if not plausible:
+            continue
+        now = arrival[i]
+        judged = not has_accepted[i] or _continues(
+            row, accepted[i], accepted_time[i], now, rate_columns, rates, circular
+        )
+        if not judged and has_rejected[i]:
+            judged = _continues(row, rejected[i], rejected_time[i], now, rate_columns, rates, circular)
+        if not judged:
+            continue
+        due = step_due[i]
+        on_grid = has_step_due[i] and due - period - tolerance <= now <= due + period
+        if on_grid and now < due - tolerance:
+            continue  # a packet early for its step is passed over
+        step_due[i] = (due if on_grid else now) + period
+        has_step_due[i] = True
+        accepted_time[i] = now
+        accepted[i, :] = row
+        has_accepted[i] = True
+        has_rejected[i] = False
+        last_frames[i, :] = frame
+        new_packets[i] += 1
+        ok[i] = True
+    return ok
+
+
+@njit(cache=True)
+def task_arrays(
+    rows, feedback, command, applied, previous_action, elapsed_steps, max_episode_steps, odometer_origin, start, qpos, qvel, arrival, observed, odometer_column,
+    observes_goal, observes_previous_action, low, high, max_tilt, status_column, pitch_column,
+    roll_column, odometer_field, wheel_columns, gyro_y_column, gyro_z_column, wheel_radius,
+    observations, reward_inputs, truth, ends,
+):  # fmt: skip
+    """``RiderEnv._complete_step``'s arithmetic for each row, after the goal has advanced: the
+    observation (``_observe``), the reward inputs (tilt, speed, odometer: ``_reward_inputs``, the
+    gate aside), the info's simulator truth (``SimBackend.truth``), the episode's end (fallen,
+    terminated, truncated at the task's limit) and the action that becomes the previous one."""
+    for i in range(rows.shape[0]):
+        if not rows[i]:
+            continue
+        fb = feedback[i]
+        odometer = fb[odometer_field] - odometer_origin[i]
+        k = 0
+        for column in observed:
+            observations[i, k] = fb[column] - odometer_origin[i] if k == odometer_column else fb[column]
+            k += 1
+        if observes_goal:
+            for j in range(command.shape[1]):
+                observations[i, k] = command[i, j]
+                k += 1
+        if observes_previous_action:
+            for j in range(3):
+                observations[i, k] = applied[i, j]
+                k += 1
+        for j in range(k):
+            value = observations[i, j]
+            if value != value:  # a field the source did not deliver
+                value = 0.0
+            observations[i, j] = min(max(value, low[j]), high[j])
+        pitch, roll = fb[pitch_column], fb[roll_column]
+        tilt = max(abs(pitch), abs(roll))
+        reward_inputs[i, 0] = tilt
+        speed = wheel_radius * (0.5 * (fb[wheel_columns[0]] + fb[wheel_columns[1]]) + fb[gyro_y_column])
+        reward_inputs[i, 1] = speed
+        reward_inputs[i, 2] = odometer
+        w, qx, qy, qz = qpos[i, 3], qpos[i, 4], qpos[i, 5], qpos[i, 6]
+        heading = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        x, y = qpos[i, 0], qpos[i, 1]
+        truth[i, 0], truth[i, 1], truth[i, 2] = x, y, qpos[i, 2]
+        truth[i, 3] = qvel[i, 0] * math.cos(heading) + qvel[i, 1] * math.sin(heading)
+        heading0 = start[i, 2]
+        truth[i, 4] = (x - start[i, 0]) * math.cos(heading0) + (y - start[i, 1]) * math.sin(heading0)
+        truth[i, 5] = heading
+        truth[i, 6] = qvel[i, 5]
+        truth[i, 7] = arrival[i]
+        truth[i, 8], truth[i, 9], truth[i, 10], truth[i, 11] = speed, odometer, pitch, roll
+        truth[i, 12] = fb[gyro_z_column]
+        fallen = fb[status_column] == 0
+        ends[i, 0] = fallen
+        ends[i, 1] = fallen or tilt > max_tilt
+        elapsed_steps[i] += 1
+        ends[i, 2] = not ends[i, 1] and elapsed_steps[i] >= max_episode_steps
+        previous_action[i, :] = applied[i, :]
