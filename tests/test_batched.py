@@ -14,7 +14,7 @@ from robots import ROBOTS
 
 import xgo_gym
 from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
-from xgo_gym.envs.vector import EnvMaker
+from xgo_gym.envs.vector import EnvGroup, EnvMaker
 from xgo_gym.errors import ActionError
 from xgo_gym.protocol import feedback as feedback_module
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
@@ -53,6 +53,17 @@ def _same_infos(a: dict, b: dict) -> bool:
     return True
 
 
+def _same(a, b) -> bool:
+    """Equal through dicts, lists and tuples, arrays bitwise (dtype too)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return type(a) is type(b) and a.dtype == b.dtype and np.array_equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
+    return a == b
+
+
 def _compare(env_id: str, n: int, steps: int, seed: int = 3, actions=None, **kwargs):
     """Step the batched vector env and the one-by-one one side by side; both, for more checks."""
     reference = _vector(env_id, n, batched=False, **kwargs)
@@ -71,15 +82,35 @@ def _compare(env_id: str, n: int, steps: int, seed: int = 3, actions=None, **kwa
     return reference, batched, ends
 
 
-@pytest.mark.parametrize("n", [1, 4])
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id, n):
+def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id):
     # The tasks' own randomization: payload, friction, gains, latency up to 40 ms, noise, pushes.
-    reference, batched, ends = _compare(env_id, n, 120, **SHORT)
+    reference, batched, ends = _compare(env_id, 4, 120, **SHORT)
     group = batched.shared.local
     assert isinstance(group, BatchedEnvGroup) and group.refusal is None and group.batch is not None
-    assert ends >= 2 * n  # every env went through the autoreset twice
+    assert ends >= 2 * 4  # every env went through the autoreset twice
     reference.close(), batched.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_a_batch_of_one_is_bitwise_the_env_alone(env_id):
+    # A vector env of one env steps it by itself (faster); a batch of one still is the env.
+    makers = [EnvMaker(env_id, SHORT)]
+    alone, batch = EnvGroup(makers), BatchedEnvGroup(makers)
+    assert np.array_equal(alone.reset([9], [None])[0][0], batch.reset([9], [None])[0][0])
+    assert batch.batch is not None and not isinstance(
+        _vector(env_id, 1, batched=True).shared.local, BatchedEnvGroup
+    )
+    rng = np.random.default_rng(9)
+    finished = [False]
+    for step in range(120):
+        action = rng.uniform(-1, 1, (1, 3))
+        expected, got = alone.step_or_reset(action, finished), batch.step_or_reset(action, finished)
+        for k in range(4):
+            assert np.array_equal(expected[k], got[k]), (step, k)
+        assert all(map(_same, expected[4], got[4])), step
+        finished = list(expected[2] | expected[3])
+    alone.close(), batch.close()
 
 
 def test_falls_pushes_and_stale_neighbours_stay_bitwise():

@@ -357,9 +357,9 @@ def _memory_growth(env_id: str, n_envs: int, batched: bool, results) -> None:
         with open("/proc/self/statm") as statm:
             return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
-    first = make_group([EnvMaker(env_id, {})], batched)  # loads the libraries (and compiles)
-    first.reset([0], [None])
-    first.step_or_reset(np.zeros((1, 3)), [False])
+    first = make_group([EnvMaker(env_id, {})] * 2, batched)  # loads the libraries (and compiles)
+    first.reset([0, 1], [None] * 2)
+    first.step_or_reset(np.zeros((2, 3)), [False] * 2)
     before = rss_mib()
     group = make_group([EnvMaker(env_id, {}) for _ in range(n_envs)], batched)
     group.reset(list(range(n_envs)), [None] * n_envs)

@@ -182,10 +182,15 @@ def _spin_until_readable(connection, seconds: float) -> None:
             return
 
 
+#: The fewest envs a process steps as a batch: one env steps faster by itself (bench_env.md).
+MIN_BATCH = 2
+
+
 def make_group(env_fns: Sequence[Callable[[], gym.Env]], batched: bool = True, threads: int = 1) -> EnvGroup:
     """The envs of one process: a :class:`~xgo_gym.envs.batched.BatchedEnvGroup` (stepped as a batch
-    where they allow it, with ``threads`` physics threads), or one by one if not ``batched``."""
-    if not batched:
+    where they allow it, with ``threads`` physics threads), or one by one if not ``batched`` or
+    fewer than :data:`MIN_BATCH`."""
+    if not batched or len(env_fns) < MIN_BATCH:
         return EnvGroup(env_fns)
     from xgo_gym.envs.batched import BatchedEnvGroup  # numba's import waits until a batch is made
 
