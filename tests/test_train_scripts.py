@@ -638,14 +638,21 @@ def test_the_readme_quotes_the_vector_env_figures_of_bench_env_md():
     bench = (ROOT / "docs" / "measurements" / "bench_env.md").read_text()
     text = " ".join((ROOT / "README.md").read_text().split())
     rows = {
-        int(r[0]): r
+        int(r[0]): [c.strip() for c in r]
         for r in (line.split("|")[1:-1] for line in bench.splitlines())
         if r and r[0].strip().isdigit()
     }
+
+    def cell(n: int, column: int) -> tuple[str, str]:  # "60.8 (0.91)": µs and × bound
+        return re.match(r"(\d+\.\d) \((\d+\.\d\d)\)", rows[n][column]).groups()
+
     ceiling = re.search(r"give (\d+\.\d\d)x one such process", bench).group(1)
     ppo = re.search(r"rider / Hopper-v5: (\d+\.\d\d)", bench).group(1)
+    us16, bound16 = cell(16, 3)
     assert (
-        f"two processes stepped the balance task's envs {float(rows[4][4]):.2f}× (4 envs) to "
-        f"{float(rows[64][4]):.2f}× (64 envs) as fast as one, against {ceiling}× for two processes"
+        f"16 envs batched in one process stepped at {us16} µs per env-step, {bound16}× the physics bound "
+        f"({cell(16, 1)[1]}× one by one), and 64 at {cell(64, 3)[1]}×; two processes stepped 16 envs "
+        f"{rows[16][5]}× and 64 envs {rows[64][5]}× as fast as one batched process with one physics thread, "
+        f"against {ceiling}× for two processes"
     ) in text
     assert f"trained at {ppo}× its speed on Hopper-v5" in text
