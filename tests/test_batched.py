@@ -113,6 +113,38 @@ def test_a_batch_of_one_is_bitwise_the_env_alone(env_id):
     alone.close(), batch.close()
 
 
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_the_suite_wide_properties_hold_over_a_batch(env_id):
+    # tests/test_envs.py's per-env properties, on the batched vector env's outputs.
+    envs = _vector(env_id, 3, batched=True, **SHORT)
+    observations, _ = envs.reset(seed=2)
+    rng = np.random.default_rng(2)
+    seen = [observations]
+    for _ in range(80):
+        observations, rewards, terminated, truncated, infos = envs.step(rng.uniform(-1, 1, (3, 3)))
+        assert observations.dtype == np.float32 and all(
+            map(envs.single_observation_space.contains, observations)
+        )
+        assert not np.shares_memory(observations, seen[-1])
+        stepped = infos.get("_stale", np.zeros(3, bool))  # an autoreset's info has no step keys
+        if stepped.any():
+            terms = [infos[key] for key in infos if key.startswith("reward_")]
+            total = np.zeros(3)
+            for value in terms:
+                total = total + value
+            assert len(terms) >= 3 and np.array_equal(total[stepped], rewards[stepped])
+        seen.append(observations)
+    spread = np.ptp(np.array(seen), axis=(0, 1))
+    allowed = (
+        envs.shared.local.envs[0].unwrapped.observation_structure.get("command")
+        if "Balance" in env_id
+        else None
+    )
+    constant = np.flatnonzero(spread == 0.0)
+    assert all(allowed is not None and allowed.start <= c < allowed.stop for c in constant)
+    envs.close()
+
+
 def test_falls_pushes_and_stale_neighbours_stay_bitwise():
     # Pushes hard enough to topple the robot: falls, the fallen board, tilt terminations.
     pushes = {"push_probability": 0.2, "push_impulse": [0.6, 0.9]}
@@ -164,6 +196,17 @@ def test_a_nan_action_raises_as_the_env_alone_raises_and_the_batch_goes_on():
     observations, *_ = batched.step(np.zeros((3, 3)))
     assert np.isfinite(observations).all() and batched.shared.local.batch is not None
     batched.close()
+
+
+def test_the_client_of_each_env_sees_the_packets_the_batch_took_for_it():
+    profile = resolve_profile(ROBOTS["bare_frames"])
+    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 30, robot_profile=profile)
+    batched.call("open_robot")  # the clients take over their state
+    for mine, theirs in zip(batched.shared.local.envs, reference.shared.local.envs):
+        a, b = mine.unwrapped.rider, theirs.unwrapped.rider
+        assert a.latest_feedback == b.latest_feedback and a.latest_feedback_time == b.latest_feedback_time
+        assert a.latest_feedback_bytes == b.latest_feedback_bytes and a.link_counters() == b.link_counters()
+    reference.close(), batched.close()
 
 
 def test_reading_an_env_mid_episode_sees_where_the_batch_has_it():

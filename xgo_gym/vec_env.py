@@ -1,7 +1,8 @@
 """A Stable-Baselines3 vector env of the rider: N envs shared between the training process and
 worker processes (:class:`~xgo_gym.envs.vector.SharedEnvs`, whose module says how and why).
 
-``train/train.py`` uses :class:`WorkerVecEnv` by default. An SB3 algorithm sees exactly what a
+``train/train.py`` uses :class:`WorkerVecEnv` by default, each process's envs stepped as one batch
+(:mod:`xgo_gym.envs.batched`; ``batched=False`` steps them one by one). An SB3 algorithm sees exactly what a
 ``DummyVecEnv`` of the same envs would give it: the same autoreset (``terminal_observation`` and
 ``TimeLimit.truncated`` in ``infos``, the reset's info in ``reset_infos``), float32 rewards, seeds
 that go to the same envs; a training run is the same run, bitwise (``tests/test_vec_env.py``). It

@@ -113,7 +113,6 @@ class _SetpointFrames:
     def __init__(self, client, height_mid: float, height_half: float) -> None:
         self.height_mid, self.height_half = height_mid, height_half
         codecs = [client.registers[name].codec for name in SETPOINT_REGISTERS]
-        self.names = SETPOINT_REGISTERS
         self.neutral = np.array([c.neutral for c in codecs])
         self.step = np.array([c.step for c in codecs])
         caps = np.array([client.limits.get(name, math.inf) for name in SETPOINT_REGISTERS])
@@ -222,6 +221,7 @@ class BatchedEnvGroup(EnvGroup):
         self._rates = np.array([PLAUSIBLE_RATES[f] for f in rated])
         self._circular = np.array([f in _CIRCULAR for f in rated])
         self._frame_type, self._addr, self._frame_size = layout.frame_type, layout.addr, layout.frame_size
+        self._frame_margins = (2, 2) if layout.framing == "bare" else (5, 3)
         offsets, codes, scales, columns = layout_fields(layout)
         self._layout_fields = (offsets, codes, layout.byte_order == ">", scales, columns)
         self._decoded = np.zeros((n, len(FEEDBACK_FIELDS)))
@@ -330,7 +330,8 @@ class BatchedEnvGroup(EnvGroup):
             # The client's view of the last packet: when it came, its frame, the 20 ms grid.
             client.latest_feedback = Feedback(*self.accepted[i].tolist())
             client.latest_feedback_time = float(self.accepted_time[i])
-            payload = self.last_frames[i].tobytes()[5:-3]
+            header, tail = self._frame_margins
+            payload = self.last_frames[i].tobytes()[header:-tail]
             client.latest_feedback_frame = Frame(self._frame_type, self._addr, payload)
         client._step_due = float(self.step_due[i]) if self.has_step_due[i] else None
         self._flush_counters(i)
@@ -380,6 +381,9 @@ class BatchedEnvGroup(EnvGroup):
         except (TypeError, ValueError):
             valid = False
         batched = stepping & self._in_batch
+        for i, rider in enumerate(self.riders):  # a listener on a client hears its own bytes: by itself
+            if rider.rider.frame_listener is not None or rider.rider.byte_listener is not None:
+                batched[i] = False
         if not valid:
             batched[:] = False  # each env raises its own ActionError, with neutral sent
         by_themselves = np.flatnonzero(stepping & ~batched).tolist()
