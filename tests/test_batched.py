@@ -224,6 +224,27 @@ def test_reading_an_env_mid_episode_sees_where_the_batch_has_it():
     reference.close(), batched.close()
 
 
+def test_a_batched_env_renders_what_the_env_one_by_one_renders():
+    options = {"render_mode": "rgb_array", "width": 64, "height": 48}
+    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 15, **options)
+    frames, expected = batched.render(), reference.render()
+    assert len(frames) == 2 and all(np.array_equal(a, b) for a, b in zip(frames, expected))
+    assert frames[0].shape == (48, 64, 3) and frames[0].std() > 0
+    reference.close(), batched.close()
+
+
+def test_an_env_made_unbatchable_by_set_attr_steps_by_itself_and_stays_bitwise():
+    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 5)
+    for envs in (reference, batched):
+        envs.set_attr("feedback_timeout", [0.05, 0.01])  # env 1 now times out before its frame
+    assert not batched.shared.local._in_batch[1] and batched.shared.local._in_batch[0]
+    for _ in range(5):
+        a, b = reference.step(np.zeros((2, 3))), batched.step(np.zeros((2, 3)))
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert b[4]["stale"][1]  # env 1's steps are stale, as they would be alone
+    reference.close(), batched.close()
+
+
 @pytest.mark.parametrize(
     ("kwargs", "reason"),
     [

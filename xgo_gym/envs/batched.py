@@ -361,6 +361,8 @@ class BatchedEnvGroup(EnvGroup):
         """The batch takes env ``i``'s state over (it stays with the env if the batch cannot step it)."""
         if self.batch is None or self._in_batch[i]:
             return
+        if batch_refusal([self.envs[i]]) is not None:  # a set_attr, say, made it one to step alone
+            return
         try:
             self.batch.load(i)
         except BatchStateError:

@@ -158,6 +158,9 @@ class BoardBatch:
         self._feedback_sent = np.zeros(n, dtype=np.int64)
         self._rows = np.arange(n)
         self._diverged = np.full(1, -1, dtype=np.int64)
+        self._tick_start = np.zeros_like(self._state)
+        self._stepped = np.zeros(n, dtype=bool)
+        """Which boards the batch has ticked since their load (their MjData is then behind)."""
         self._state_arrays: tuple | None = None
         self._models_changed = True
         for i in range(n):
@@ -176,6 +179,7 @@ class BoardBatch:
             raise BatchStateError(f"board {i} is between two feedback frames")
         physics = board.physics
         mujoco.mj_getState(physics.model, physics.data, self._state[i], _INTEGRATION)
+        self._stepped[i] = False
         if self._models[i] is not physics.model:
             self._models[i] = physics.model
         self._models_changed = True
@@ -302,11 +306,12 @@ class BoardBatch:
         board = self.boards[i]
         physics = board.physics
         model, data = physics.model, physics.data
-        row = np.ascontiguousarray(self._state[i])
-        mujoco.mj_setState(model, data, row, _INTEGRATION)
-        mujoco.mj_forward(model, data)  # positions for renderers and tools
-        mujoco.mj_setState(model, data, row, _INTEGRATION)  # whatever the forward pass touched
-        data.sensordata[:] = self.sensors[i]
+        if self._stepped[i]:
+            # The last tick again, from its start: the MjData then holds what mj_step leaves, derived
+            # fields one substep behind (what a renderer draws) included, as the board's own would.
+            mujoco.mj_setState(model, data, np.ascontiguousarray(self._tick_start[i]), _INTEGRATION)
+            mujoco.mj_step(model, data, SUBSTEPS)
+            self._stepped[i] = False
         board.time = float(self.time[i])
         board._ticks = int(self.ticks[i])
         board._next_frame_tick = float(board._ticks + TICKS_PER_FEEDBACK)
@@ -402,7 +407,9 @@ class BoardBatch:
             self._firmware(
                 after_physics=tick > 0, firmware=True, slow=tick == 0, feedback=tick == TICKS_PER_FEEDBACK - 1
             )
+            np.copyto(self._tick_start, self._state)  # for store(): the last tick's starting state
             self._physics.step(nstep=SUBSTEPS)
+        self._stepped[:] = True
         self._firmware(after_physics=True, firmware=False, slow=False, feedback=False)
         sent = self.feedback_enabled.copy()
         self._feedback_sent += sent
