@@ -18,7 +18,7 @@ from xgo_gym.envs.vector import EnvGroup, EnvMaker
 from xgo_gym.errors import ActionError
 from xgo_gym.protocol import feedback as feedback_module
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
-from xgo_gym.protocol.frame_arrays import LayoutArrays, check_frames, encode_frames
+from xgo_gym.protocol.frame_arrays import LayoutArrays, encode_frames
 from xgo_gym.protocol.frames import encode_write
 from xgo_gym.protocol.profile import resolve_profile
 from xgo_gym.protocol.registers import BY_NAME
@@ -356,11 +356,21 @@ def test_layout_arrays_are_the_layout_frame_for_frame(robot):
     ]
 
 
-def test_frame_arrays_check_what_the_parser_checks():
+def test_write_frames_are_encoded_as_the_client_and_checked_as_the_board_parses_them():
     data = np.arange(1, 9, dtype=np.uint8)[:, None]
     frames = encode_frames(1, 0x30, data)
     assert [f.tobytes() for f in frames] == [encode_write(0x30, bytes((b,)), 1) for b in range(1, 9)]
-    assert check_frames(frames, [0, 1], 0x30).all()
-    assert not check_frames(frames, [0], 0x30).any() and not check_frames(frames, [1], 0x32).any()
-    frames[2, 5] ^= 0x10
-    assert check_frames(frames, 1, 0x30).tolist() == [i != 2 for i in range(8)]
+    boards = [VirtualRider(seed=k) for k in range(3)]
+    batch = BoardBatch(boards)
+    writes = np.stack([encode_frames(0, BY_NAME[n].address, np.full((3, 1), 0xA0, np.uint8)) for n in
+                       ("speed", "yaw_rate", "height")], axis=1)  # fmt: skip
+    writes[1, 0, -3] ^= 0x01  # board 1's speed write: a bad checksum
+    writes[2, 1, 3] = 0x05  # board 2's yaw-rate write: a TYPE that is not a write
+    batch.receive_setpoints(writes)
+    batch.run_feedback_period()
+    for i in range(3):
+        batch.store(i)
+    speeds = [board.wire.memory[BY_NAME["speed"].address] for board in boards]
+    yaw_rates = [board.wire.memory[BY_NAME["yaw_rate"].address] for board in boards]
+    assert speeds == [b"\xa0", b"\x80", b"\xa0"] and yaw_rates == [b"\xa0", b"\xa0", b"\x80"]
+    assert [board.counters.frames_received for board in boards] == [3, 2, 2]

@@ -56,7 +56,7 @@ from xgo_gym.protocol.frame_arrays import encode_frames, layout_fields
 from xgo_gym.protocol.frames import WRITE_TYPES, Frame
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.rider import FEEDBACK_PERIOD, PACING_TOLERANCE
-from xgo_gym.sim.board_batch import SETPOINT_REGISTERS, BatchStateError, BoardBatch, exact
+from xgo_gym.sim.board_batch import SETPOINT_REGISTERS, BatchStateError, BoardBatch
 from xgo_gym.sim.model import WHEEL_RADIUS
 
 __all__ = ["BatchedEnvGroup", "batch_refusal"]
@@ -580,6 +580,12 @@ class BatchedEnvGroup(EnvGroup):
                     info["link"] = self.riders[i].rider.link_counters()
             results.append((i, (observation[i], rewards[i], bool(terminated[i]), bool(truncated[i]), info)))
         return results
+
+
+def exact(function, *arrays: np.ndarray) -> np.ndarray:
+    """``function`` (a ``math`` one) applied element by element: the very floats an env alone
+    computes, where numpy's vectorized kernel may differ in the last bit."""
+    return np.fromiter(map(function, *(a.tolist() for a in arrays)), dtype=np.float64, count=len(arrays[0]))
 
 
 def _exact_exp(values: np.ndarray) -> np.ndarray:

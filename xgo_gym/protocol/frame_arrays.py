@@ -21,7 +21,7 @@ from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, FeedbackLayout
 from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL
 
-__all__ = ["LayoutArrays", "check_frames", "encode_frames"]
+__all__ = ["LayoutArrays", "encode_frames", "frame_is_valid", "layout_fields", "read_field"]
 
 _HEADER = np.frombuffer(HEADER, dtype=np.uint8)
 _TAIL = np.frombuffer(TAIL, dtype=np.uint8)
@@ -41,24 +41,6 @@ def encode_frames(frame_type: int, addr: int, payloads: np.ndarray) -> np.ndarra
     frames[:, -3] = 255 - ((length + frame_type + addr + payloads.sum(axis=1, dtype=np.int64)) & 0xFF)
     frames[:, -2:] = _TAIL
     return frames
-
-
-def check_frames(frames: np.ndarray, frame_types, addresses) -> np.ndarray:
-    """Which of ``frames`` (``(..., length)`` bytes) are valid frames of one of ``frame_types`` at
-    ``addresses`` (a number, or one per frame): header, LEN, TYPE, ADDR, checksum and tail as the
-    parser checks them; a bool per frame."""
-    length = frames.shape[-1]
-    head_sum = frames[..., 2:-3].sum(axis=-1, dtype=np.int64)
-    kind = frames[..., 3]
-    if np.ndim(frame_types):
-        valid = np.zeros(kind.shape, dtype=bool)
-        for frame_type in np.asarray(frame_types).tolist():
-            valid |= kind == frame_type
-    else:
-        valid = kind == frame_types
-    valid &= (frames[..., 0] == HEADER[0]) & (frames[..., 1] == HEADER[1]) & (frames[..., 2] == length)
-    valid &= (frames[..., 4] == addresses) & (frames[..., -3] == 255 - (head_sum & 0xFF))
-    return valid & (frames[..., -2] == TAIL[0]) & (frames[..., -1] == TAIL[1])
 
 
 #: Field type codes of :func:`layout_fields`, in struct's characters, and their sizes.

@@ -47,7 +47,7 @@ from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.sensors import _BLOCK as NOISE_BLOCK
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, Mode, VirtualRider
 
-__all__ = ["SETPOINT_REGISTERS", "BatchStateError", "BoardBatch", "exact"]
+__all__ = ["SETPOINT_REGISTERS", "BatchStateError", "BoardBatch"]
 
 #: The registers a batch takes writes of, in the order the host sends them each step.
 SETPOINT_REGISTERS = ("speed", "yaw_rate", "height")
@@ -58,12 +58,6 @@ _TWO_PI = 2.0 * math.pi
 
 class BatchStateError(XgoError):
     """A board is in a state the batch does not step (it is stepped by itself instead)."""
-
-
-def exact(function, *arrays: np.ndarray) -> np.ndarray:
-    """``function`` (a ``math`` one) applied element by element: the very floats the scalar
-    firmware computes, where numpy's vectorized kernel may differ in the last bit."""
-    return np.fromiter(map(function, *(a.tolist() for a in arrays)), dtype=np.float64, count=len(arrays[0]))
 
 
 class BoardBatch:
@@ -456,11 +450,3 @@ class BoardBatch:
     def chassis_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """Every board's ``qpos`` and ``qvel`` (live views of the batch's state)."""
         return self._qpos, self._qvel
-
-    def chassis_states(self) -> tuple[np.ndarray, ...]:
-        """``RiderPhysics.chassis_state`` of every board: x, y, z, heading, forward velocity, yaw rate."""
-        qpos, qvel = self._qpos, self._qvel
-        w, qx, qy, qz = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
-        heading = exact(math.atan2, 2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        forward = qvel[:, 0] * exact(math.cos, heading) + qvel[:, 1] * exact(math.sin, heading)
-        return qpos[:, 0].copy(), qpos[:, 1].copy(), qpos[:, 2].copy(), heading, forward, qvel[:, 5].copy()
