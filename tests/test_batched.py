@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from robots import ROBOTS
+from test_vec_env import _same
 
 import xgo_gym
 from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
@@ -51,17 +52,6 @@ def _same_infos(a: dict, b: dict) -> bool:
         elif not all(p == q for p, q in zip(x, y)):
             return False
     return True
-
-
-def _same(a, b) -> bool:
-    """Equal through dicts, lists and tuples, arrays bitwise (dtype too)."""
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return type(a) is type(b) and a.dtype == b.dtype and np.array_equal(a, b)
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
-    return a == b
 
 
 def _compare(env_id: str, n: int, steps: int, seed: int = 3, actions=None, **kwargs):
