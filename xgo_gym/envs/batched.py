@@ -1,18 +1,20 @@
-"""Envs of one id stepped as a batch: the rider's envs' steps for N robots in numpy calls.
+"""Envs of one id stepped as a batch: the rider's envs' steps for N robots in a few compiled calls.
 
 :class:`BatchedEnvGroup` is what a process of the vector env (:mod:`xgo_gym.envs.vector`) steps
 when its envs allow it: the same interface as :class:`~xgo_gym.envs.vector.EnvGroup` and the same
 results, bit for bit, computed for all its envs at once:
 
 * the actions are checked, clipped and rate-limited, turned into set-points and encoded into the
-  three write frames each robot gets (:mod:`xgo_gym.protocol.frame_arrays`);
+  three write frames each robot gets (:func:`~xgo_gym.envs.batch_kernels.setpoint_frames`);
 * the boards take those frames and run a feedback period in a :class:`~xgo_gym.sim.board_batch.BoardBatch`
   (the firmware over arrays, the physics in one ``mujoco.batch`` call per tick), pushes included;
-* the feedback frames are checked and decoded, and judged by the plausibility check, as the client
-  does;
-* for the :class:`~xgo_gym.envs.rider_env.RiderEnv` tasks (balance, velocity), the reward terms,
-  observation, episode end and info are computed over arrays too; a subclass (the waypoint task)
-  gets its own scalar ``_complete_step`` per env.
+* the feedback frames are checked and decoded, judged by the plausibility check and placed on the
+  20 ms grid, as the client does (:func:`~xgo_gym.envs.batch_kernels.receive_packets`);
+* for the :class:`~xgo_gym.envs.rider_env.RiderEnv` tasks (balance, velocity), the observation,
+  reward inputs, truth and episode end are computed over arrays too
+  (:func:`~xgo_gym.envs.batch_kernels.task_arrays`), the reward terms by the task's own functions
+  on arrays, the infos one dict per env; a subclass (the waypoint task) gets its own scalar
+  ``_complete_step`` per env.
 
 Each env stays a whole env: it is reset, randomized, seeded, rendered and asked for attributes as
 itself, through its wrappers (``TimeLimit``, SB3's ``Monitor``, ...). Its step result, made by the
@@ -24,8 +26,9 @@ by the env's own objects from where the batch stands.
 
 Envs are batched when all of them are simulated rider envs of one task, profile and observation
 set, with stream feedback, no link faults, no wire-time model, no ``human`` render mode and no
-action wrapper (:func:`batch_refusal` says why not otherwise); the group then steps them one by
-one as ``EnvGroup`` does.
+action wrapper, a stream of one frame per step that carries every documented field
+(:func:`batch_refusal` says why not otherwise); the group then steps them one by one as
+``EnvGroup`` does.
 """
 
 from __future__ import annotations

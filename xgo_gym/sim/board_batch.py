@@ -1,13 +1,14 @@
-"""N virtual Riders stepped together: the emulated firmware over numpy arrays, the physics in one
-``mujoco.batch`` call per tick.
+"""N virtual Riders stepped together: the emulated firmware compiled over arrays of N boards, the
+physics in one ``mujoco.batch`` call per tick.
 
 :class:`BoardBatch` runs what :meth:`VirtualRider.tick <xgo_gym.sim.virtual_rider.VirtualRider.tick>`
 runs -- due writes, the 50 Hz slow loop, the 250 Hz balance loop, the physics, the feedback frame --
 for N boards at once, with no Python per robot in the tick: each quantity of the firmware is an
-array over the robots, each branch a mask. It takes bytes and gives bytes, as one board does: the
-host's set-point writes arrive as frames (:func:`~xgo_gym.protocol.frame_arrays.encode_frames`),
-are checked as the board's parser checks them and applied through the board's own set-point
-tables (:meth:`VirtualRider.setpoint_tables`), with its latency; feedback leaves as frames of the
+array over the robots (:data:`~xgo_gym.sim.firmware_kernel.COLUMNS`), and one compiled call per
+tick (:func:`~xgo_gym.sim.firmware_kernel.firmware_tick`) runs every board's firmware. It takes
+bytes and gives bytes, as one board does: the host's set-point writes arrive as frames, are checked
+as the board's parser checks them and applied through the board's own set-point tables
+(:meth:`VirtualRider.setpoint_tables`), with its latency; feedback leaves as frames of the
 profile's layout (:class:`~xgo_gym.protocol.frame_arrays.LayoutArrays`).
 
 The :class:`VirtualRider` objects stay what every other piece of code talks to. A board is reset,
@@ -19,10 +20,10 @@ rate and height, balancing or fallen. A board in any other state (standing up, a
 periodic posture, a stream rate other than one frame per five ticks) is refused at ``load`` with a
 :class:`BatchStateError`, for the caller to tick that board by itself.
 
-The arithmetic is the board's, operation for operation, and the transcendental functions are
-Python's ``math`` ones, applied element by element: numpy's own ``arcsin``, ``arctan2`` and ``tan``
-differ from them in the last bit on this project's machines (SIMD kernels), and a batch that is
-bitwise the scalar board can be tested as such. The physics is ``mujoco.batch``'s, bit-identical to
+The arithmetic is the board's, operation for operation, and the transcendental functions are the
+C library's, as Python's ``math`` calls them: numpy's own ``arcsin``, ``arctan2`` and ``tan`` differ
+from them in the last bit on this project's machines (SIMD kernels), and a batch that is bitwise
+the scalar board can be tested as such. The physics is ``mujoco.batch``'s, bit-identical to
 ``mj_step`` on one ``MjData`` at any thread count.
 """
 
