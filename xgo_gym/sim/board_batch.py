@@ -29,14 +29,13 @@ the scalar board can be tested as such. The physics is ``mujoco.batch``'s, bit-i
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 from mujoco import batch as mujoco_batch
 
-from xgo_gym.errors import SimulationError, XgoError
+from xgo_gym.errors import XgoError
 from xgo_gym.protocol.frame_arrays import LayoutArrays
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.sim.actuators import (
@@ -46,7 +45,7 @@ from xgo_gym.sim.firmware_kernel import COLUMNS, firmware_tick, receive_setpoint
 from xgo_gym.sim.model import WHEEL_RADIUS
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.sensors import _BLOCK as NOISE_BLOCK
-from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, Mode, VirtualRider
+from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, Mode, VirtualRider, divergence
 
 __all__ = ["SETPOINT_REGISTERS", "BatchStateError", "BoardBatch"]
 
@@ -54,7 +53,6 @@ __all__ = ["SETPOINT_REGISTERS", "BatchStateError", "BoardBatch"]
 SETPOINT_REGISTERS = ("speed", "yaw_rate", "height")
 _SETPOINT_ADDRESSES = tuple(BY_NAME[name].address for name in SETPOINT_REGISTERS)
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
-_TWO_PI = 2.0 * math.pi
 
 
 class BatchStateError(XgoError):
@@ -138,9 +136,7 @@ class BoardBatch:
         """Each board's noise rows still to come: ``noise_blocks[i, noise_index[i]:noise_end[i]]``."""
         self.noise_index = np.zeros(n, dtype=np.int64)
         self.noise_end = np.zeros(n, dtype=np.int64)
-        self.noise_scale = zeros(7)
         self.noisy = np.zeros(n, dtype=bool)
-        self._noise_rngs: list[np.random.Generator | None] = [None] * n
         # Writes waiting out the latency: a ring of (due time, three set-point bytes) per board.
         self.pending_due = zeros(1)
         self.pending_bytes = np.zeros((n, 1, 3), dtype=np.uint8)
@@ -175,9 +171,8 @@ class BoardBatch:
         physics = board.physics
         mujoco.mj_getState(physics.model, physics.data, self._state[i], _INTEGRATION)
         self._stepped[i] = False
-        if self._models[i] is not physics.model:
-            self._models[i] = physics.model
-        self._models_changed = True
+        self._models[i] = physics.model
+        self._models_changed = True  # mujoco.batch reads a model's edits only when it is set again
         self.sensors[i] = physics.data.sensordata
         self.sample[i] = board._sensors
         self.time[i] = board.time
@@ -242,12 +237,10 @@ class BoardBatch:
         stream = board.noise
         level = stream.level
         self.noisy[i] = level is not None
-        self._noise_rngs[i] = stream._rng
         self.noise_index[i] = 0
         self.noise_end[i] = 0
         if level is None:
             return
-        self.noise_scale[i] = [level.gyro] * 3 + [level.accel] * 3 + [level.attitude]
         left = stream._block[stream._index :]
         if len(left) > self.noise_blocks.shape[1] - NOISE_BLOCK:
             raise BatchStateError(f"board {i}'s noise stream holds more rows than a batch keeps")
@@ -339,8 +332,8 @@ class BoardBatch:
         legs.position = self.leg_position[i].tolist()
         physics.set_leg_targets(*legs.position)
         board._sensors = self.sample[i].tolist()
-        board._noise = self.noise[i].tolist() if self.noisy[i] else board._noise
         if self.noisy[i]:
+            board._noise = self.noise[i].tolist()
             board.noise._block = self.noise_blocks[i, self.noise_index[i] : self.noise_end[i]].tolist()
             board.noise._index = 0
         delayed = board.wire._delayed_writes
@@ -399,10 +392,10 @@ class BoardBatch:
             self._models_changed = False
         self._refill_noise()
         for tick in range(TICKS_PER_FEEDBACK):
-            self._firmware(
-                after_physics=tick > 0, firmware=True, slow=tick == 0, feedback=tick == TICKS_PER_FEEDBACK - 1
-            )
-            np.copyto(self._tick_start, self._state)  # for store(): the last tick's starting state
+            last = tick == TICKS_PER_FEEDBACK - 1
+            self._firmware(after_physics=tick > 0, firmware=True, slow=tick == 0, feedback=last)
+            if last:
+                np.copyto(self._tick_start, self._state)  # for store(): the last tick's starting state
             self._physics.step(nstep=SUBSTEPS)
         self._stepped[:] = True
         self._firmware(after_physics=True, firmware=False, slow=False, feedback=False)
@@ -417,8 +410,7 @@ class BoardBatch:
         for i in np.flatnonzero(running_out).tolist():
             left = self.noise_blocks[i, self.noise_index[i] : self.noise_end[i]].copy()
             self.noise_blocks[i, : len(left)] = left
-            draw = self._noise_rngs[i].standard_normal((NOISE_BLOCK, 7)) * self.noise_scale[i]
-            self.noise_blocks[i, len(left) : len(left) + NOISE_BLOCK] = draw
+            self.noise_blocks[i, len(left) : len(left) + NOISE_BLOCK] = self.boards[i].noise.draw_block()
             self.noise_index[i] = 0
             self.noise_end[i] = len(left) + NOISE_BLOCK
 
@@ -441,10 +433,7 @@ class BoardBatch:
         if diverged[0] >= 0:
             i = int(diverged[0])
             diverged[0] = -1
-            raise SimulationError(
-                f"the simulation of board {i} diverged at t = {self.time[i]:.3f} s and MuJoCo reset it: the "
-                "robot's physics is not physical (check randomized masses, payload, gains)"
-            )
+            raise divergence(f"of board {i}", float(self.time[i]))
 
     # ------------------------------------------------------------------ feedback and truth
 

@@ -28,11 +28,12 @@ from xgo_gym.sim.actuators import (
     BATTERY_CAPACITY,
     IDLE_CURRENT,
     LEG_SPEED,
-    MOTOR_NO_LOAD_SPEED,
     MOTOR_OFF_DRAG,
     MOTOR_PEAK_TORQUE,
     MOTOR_TORQUE_CONSTANT,
+    limit_motor_torque,
 )
+from xgo_gym.sim.controller import saturate_setpoints, wrap_angle
 from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.sim.virtual_rider import FALL_ANGLE
 
@@ -59,32 +60,19 @@ YAW_RATE_KI, ROLL_KP, MAX_RIM_SPEED, LEG_FRACTION = (
 #: The set-point columns a write of speed, yaw rate and height sets, in that order.
 _WRITTEN = np.array([SPEED_SETPOINT, YAW_RATE_SETPOINT, HEIGHT_SETPOINT])
 _HALF_TRACK = 0.5 * TRACK_WIDTH
-_TWO_PI = 2.0 * math.pi
 _BALANCING, _FALLEN = float(RiderStatus.BALANCING), float(RiderStatus.FALLEN)
 
 
-@njit(cache=True, inline="always")
-def _wrap(angle):
-    return (angle + math.pi) % _TWO_PI - math.pi
+# The scalar firmware's own helpers, compiled as they are.
+_wrap = njit(cache=True, inline="always")(wrap_angle)
+_saturate_setpoints = njit(cache=True, inline="always")(saturate_setpoints)
+_limit_motor_torque = njit(cache=True, inline="always")(limit_motor_torque)
 
 
 @njit(cache=True, inline="always")
 def _saturate(f, i, speed, yaw_rate):
-    """``tracked_setpoints``: both scaled down together to the wheels' reach."""
-    demand = abs(speed) + abs(yaw_rate) * _HALF_TRACK
-    limit = f[i, MAX_RIM_SPEED]
-    if demand <= limit:
-        return speed, yaw_rate
-    factor = limit / demand
-    return speed * factor, yaw_rate * factor
-
-
-@njit(cache=True, inline="always")
-def _limit_motor_torque(torque, wheel_speed, peak):
-    if torque * wheel_speed > 0.0:
-        speed = wheel_speed if wheel_speed > 0.0 else -wheel_speed
-        peak *= 1.0 - speed / MOTOR_NO_LOAD_SPEED if speed < MOTOR_NO_LOAD_SPEED else 0.0
-    return peak if torque > peak else -peak if torque < -peak else torque
+    """``VirtualRider.tracked_setpoints`` of board ``i``."""
+    return _saturate_setpoints(speed, yaw_rate, f[i, MAX_RIM_SPEED], _HALF_TRACK)
 
 
 @njit(cache=True, inline="always")

@@ -45,14 +45,20 @@ class NoiseStream:
         self._block: list[list[float]] = []
         self._index = 0
 
+    def draw_block(self) -> np.ndarray:
+        """The next :data:`_BLOCK` ticks' noise, ``(_BLOCK, 7)``, from the stream's generator (what
+        :meth:`next` serves next once its rows run out; a batch of boards draws it itself)."""
+        level = self.level
+        scale = np.array([level.gyro] * 3 + [level.accel] * 3 + [level.attitude])
+        return self._rng.standard_normal((_BLOCK, 7)) * scale
+
     def next(self) -> list[float] | tuple[float, ...]:
         """This tick's noise (:data:`NO_NOISE` without a level)."""
         level = self.level
         if level is None:
             return NO_NOISE
         if self._index >= len(self._block):
-            scale = np.array([level.gyro] * 3 + [level.accel] * 3 + [level.attitude])
-            self._block = (self._rng.standard_normal((_BLOCK, 7)) * scale).tolist()
+            self._block = self.draw_block().tolist()
             self._index = 0
         row = self._block[self._index]
         self._index += 1

@@ -106,6 +106,16 @@ _LEFT_WHEEL_SPEED = SENSOR_INDEX["left_wheel_speed"]
 _RIGHT_WHEEL_SPEED = SENSOR_INDEX["right_wheel_speed"]
 
 
+def divergence(which: str, time: float) -> SimulationError:
+    """The error of a simulation (``which``: whose, or ``""``) that MuJoCo reset at ``time`` because
+    its accelerations blew up: a link waiting on simulated time would otherwise wait forever."""
+    whose = f" {which}" if which else ""
+    return SimulationError(
+        f"the simulation{whose} diverged at t = {time:.3f} s and MuJoCo reset it: the robot's "
+        "physics is not physical (check randomized masses, payload, gains)"
+    )
+
+
 class Mode(Enum):
     """What the emulated firmware is doing with the motors."""
 
@@ -506,10 +516,7 @@ class VirtualRider:
         if self._data.time <= self.time:
             # MuJoCo resets the state (and its clock) when the accelerations blow up; a link
             # waiting on simulated time would then wait forever.
-            raise SimulationError(
-                f"the simulation diverged at t = {self.time:.3f} s and MuJoCo reset it: the robot's "
-                "physics is not physical (check randomized masses, payload, gains)"
-            )
+            raise divergence("", self.time)
         self.time = self._data.time
         self._ticks += 1
         if self._ticks >= self._next_frame_tick - 1e-9:
