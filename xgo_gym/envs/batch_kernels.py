@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
-from xgo_gym.protocol.frame_arrays import frame_is_valid, read_field
+from xgo_gym.protocol.frame_arrays import decode_fields, frame_is_valid
 
 
 @njit(cache=True)
@@ -89,12 +89,7 @@ def receive_packets(
         if not valid:
             continue
         row = values[i]
-        row[:] = np.nan
-        for k in range(offsets.shape[0]):
-            if columns[k] >= 0:
-                row[columns[k]] = (
-                    read_field(frame, header + offsets[k], codes[k], big_endian, scratch) * scales[k]
-                )
+        decode_fields(frame, header, offsets, codes, big_endian, scales, columns, row, scratch)
         plausible = True
         for k in range(range_columns.shape[0]):
             value = row[range_columns[k]]

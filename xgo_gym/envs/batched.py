@@ -33,6 +33,7 @@ action wrapper, a stream of one frame per step that carries every documented fie
 
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 from collections.abc import Callable, Sequence
@@ -43,7 +44,7 @@ import numpy as np
 
 from xgo_gym.envs.backends import SimBackend
 from xgo_gym.envs.batch_kernels import receive_packets, setpoint_frames, task_arrays
-from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
+from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs, upright_gate
 from xgo_gym.envs.rider_env import END_FALLEN, END_TILT, END_TIME_LIMIT, RiderEnv
 from xgo_gym.envs.vector import EnvGroup
 from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
@@ -55,7 +56,7 @@ from xgo_gym.protocol.feedback import (
     PLAUSIBLE_RATES,
     Feedback,
 )
-from xgo_gym.protocol.frame_arrays import encode_frames, layout_fields
+from xgo_gym.protocol.frame_arrays import encode_frames
 from xgo_gym.protocol.frames import WRITE_TYPES, Frame
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.rider import FEEDBACK_PERIOD, PACING_TOLERANCE
@@ -225,8 +226,6 @@ class BatchedEnvGroup(EnvGroup):
         self._circular = np.array([f in _CIRCULAR for f in rated])
         self._frame_type, self._addr, self._frame_size = layout.frame_type, layout.addr, layout.frame_size
         self._frame_margins = (2, 2) if layout.framing == "bare" else (5, 3)
-        offsets, codes, scales, columns = layout_fields(layout)
-        self._layout_fields = (offsets, codes, layout.byte_order == ">", scales, columns)
         self._decoded = np.zeros((n, len(FEEDBACK_FIELDS)))
         self._scratch = np.zeros(1, dtype=np.uint32)
         zeros = lambda *shape: np.zeros((n, *shape))  # noqa: E731 - local shorthand
@@ -246,14 +245,10 @@ class BatchedEnvGroup(EnvGroup):
         """When each env's client expects its next packet (``Rider._step_due``: the 20 ms grid)."""
         self.has_step_due = np.zeros(n, dtype=bool)
         self.start = zeros(3)
-        self.start_cos, self.start_sin = zeros(), zeros()
         """Each env's starting pose (x, y, heading), for the displacement its info reports."""
         self._writes = np.zeros(n, dtype=np.int64)
         self._frames = np.zeros(n, dtype=np.int64)
-        self._reward_terms = [
-            (term.name, term.weight, REWARD_TERMS[term.name].function, term.params)
-            for term in first.task.rewards
-        ]
+        self._reward_terms = first._reward_terms
         self._info_keys = (
             (*("reward_" + name for name, *_ in self._reward_terms), *_TRUTH_KEYS),
             ("speed", "odometer", "pitch", "roll", "yaw_rate"),
@@ -309,7 +304,6 @@ class BatchedEnvGroup(EnvGroup):
             self.elapsed_steps[i] = rider._elapsed_steps
             self.odometer_origin[i] = rider._odometer_origin
             self.start[i] = rider.backend._start
-            self.start_cos[i], self.start_sin[i] = math.cos(self.start[i, 2]), math.sin(self.start[i, 2])
 
     def _store_env(self, i: int) -> None:
         """Give env ``i`` the state the arrays hold of it."""
@@ -460,10 +454,10 @@ class BatchedEnvGroup(EnvGroup):
     def _receive(self, frames: np.ndarray, expected: np.ndarray, arrival: np.ndarray) -> np.ndarray:
         """The client's parsing and plausibility check of each robot's frame: which envs have a new
         packet (the others leave the common path). Decoded values are in ``self._decoded``."""
-        layout = self.riders[0].robot_profile.stream
+        wire = self.batch.layout  # the stream layout's descriptors, as the board encodes with them
         return receive_packets(
-            frames, expected, layout.framing != "bare", max(layout.frame_type, 0), max(layout.addr, 0),
-            *self._layout_fields, self._decoded, self._range_columns,
+            frames, expected, wire.framed, wire.frame_type, wire.addr, wire.offsets, wire.codes,
+            wire.big_endian, wire.scales, wire.columns, self._decoded, self._range_columns,
             self._range_low, self._range_high, self._rate_columns, self._rates, self._circular, arrival,
             FEEDBACK_PERIOD, PACING_TOLERANCE, self.accepted_time, self.accepted, self.has_accepted,
             self.rejected_time, self.rejected, self.has_rejected, self.step_due, self.has_step_due,
@@ -546,7 +540,7 @@ class BatchedEnvGroup(EnvGroup):
             command_yaw_rate=self.command[:, 1],
             action=tuple(applied.T),
             previous_action=tuple(previous.T),
-            upright_gate=exact(lambda t: math.exp(-((t / sigma) ** 2)), tilt),
+            upright_gate=exact(functools.partial(upright_gate, sigma=sigma), tilt),
         )
         reward = np.zeros(n)
         numbers = []

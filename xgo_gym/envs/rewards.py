@@ -48,6 +48,11 @@ class RewardFunction:
     params: tuple[str, ...]
 
 
+def upright_gate(tilt: float, sigma: float) -> float:
+    """``exp(-(tilt / sigma)^2)``: what tracking terms are multiplied by (:attr:`RewardInputs.upright_gate`)."""
+    return math.exp(-((tilt / sigma) ** 2))
+
+
 def alive(r: RewardInputs) -> float:
     """1 for every step the robot has not fallen."""
     return 1.0

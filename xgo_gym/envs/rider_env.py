@@ -14,7 +14,7 @@ from xgo_gym.calibration.fit_file import load_calibration
 from xgo_gym.checks import is_finite_number
 from xgo_gym.envs.backends import make_backend
 from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups, observed_fields
-from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
+from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs, upright_gate
 from xgo_gym.envs.tasks import Randomization, TaskSpec, load_task
 from xgo_gym.errors import ActionError, FeedbackError, LinkDisconnectedError, LinkError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
@@ -570,7 +570,7 @@ class RiderEnv(gym.Env):
             command_yaw_rate=self._command[1],
             action=action,
             previous_action=previous,
-            upright_gate=math.exp(-((tilt / sigma) ** 2)),
+            upright_gate=upright_gate(tilt, sigma),
         )
 
     def _observe(self, fb: Feedback) -> np.ndarray:

@@ -21,7 +21,7 @@ from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, FeedbackLayout
 from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL
 
-__all__ = ["LayoutArrays", "encode_frames", "frame_is_valid", "layout_fields", "read_field"]
+__all__ = ["LayoutArrays", "decode_fields", "encode_frames", "frame_is_valid", "layout_fields", "read_field"]
 
 _HEADER = np.frombuffer(HEADER, dtype=np.uint8)
 _TAIL = np.frombuffer(TAIL, dtype=np.uint8)
@@ -142,18 +142,25 @@ def _encode(values, frames, framed, frame_type, addr, offsets, codes, big_endian
     return -1
 
 
+@njit(cache=True, inline="always")
+def decode_fields(frame, header, offsets, codes, big_endian, scales, columns, row, scratch):
+    """``row`` (``FEEDBACK_FIELDS`` order) set to the values ``frame`` holds, as
+    :meth:`FeedbackLayout.decode` gives them: each field times its scale, NaN for those it lacks."""
+    row[:] = np.nan
+    for k in range(offsets.shape[0]):
+        if columns[k] >= 0:
+            row[columns[k]] = (
+                read_field(frame, header + offsets[k], codes[k], big_endian, scratch) * scales[k]
+            )
+
+
 @njit(cache=True)
 def _decode(frames, framed, frame_type, addr, offsets, codes, big_endian, scales, columns, values, scratch):
     header = 5 if framed else 2
     valid = np.zeros(frames.shape[0], dtype=np.bool_)
     for i in range(frames.shape[0]):
-        values[i, :] = np.nan
         valid[i] = frame_is_valid(frames[i], framed, frame_type, addr)
-        for k in range(offsets.shape[0]):
-            if columns[k] >= 0:
-                values[i, columns[k]] = (
-                    read_field(frames[i], header + offsets[k], codes[k], big_endian, scratch) * scales[k]
-                )
+        decode_fields(frames[i], header, offsets, codes, big_endian, scales, columns, values[i], scratch)
     return valid
 
 
