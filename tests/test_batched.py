@@ -364,3 +364,40 @@ def test_write_frames_are_encoded_as_the_client_and_checked_as_the_board_parses_
     yaw_rates = [board.wire.memory[BY_NAME["yaw_rate"].address] for board in boards]
     assert speeds == [b"\xa0", b"\x80", b"\xa0"] and yaw_rates == [b"\xa0", b"\xa0", b"\x80"]
     assert [board.counters.frames_received for board in boards] == [3, 2, 2]
+
+
+def test_the_compiled_reward_terms_are_the_terms_bit_for_bit():
+    """Every term of REWARD_TERMS, compiled in reward_terms, gives the scalar function's float."""
+    from xgo_gym.envs.batch_kernels import TERM_CODES, reward_terms
+    from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
+
+    assert set(TERM_CODES) == set(REWARD_TERMS)
+    rng = np.random.default_rng(0)
+    n, names = 200, list(REWARD_TERMS)
+    pitch, roll, speed, yaw_rate, odometer, gate = rng.normal(0.0, 0.3, (6, n))
+    command, applied, previous = (
+        rng.uniform(-1, 1, (n, 2)),
+        rng.uniform(-1, 1, (n, 3)),
+        rng.uniform(-1, 1, (n, 3)),
+    )
+    weights = rng.uniform(0.1, 3.0, len(names))
+    sigmas = np.array([0.25 if REWARD_TERMS[name].params else math.nan for name in names])
+    rows = np.ones(n, dtype=bool)
+    rows[7] = False
+    terms, reward = np.full((n, len(names)), -7.0), np.full(n, -7.0)
+    codes = np.array([TERM_CODES[name] for name in names])
+    reward_terms(rows, codes, weights, sigmas, pitch, roll, speed, yaw_rate, odometer, command, applied,
+                 previous, gate, terms, reward)  # fmt: skip
+    for i in range(n):
+        if i == 7:
+            assert reward[i] == -7.0 and (terms[i] == -7.0).all()  # a row not stepped is left alone
+            continue
+        r = RewardInputs(pitch[i], roll[i], speed[i], yaw_rate[i], odometer[i], command[i, 0], command[i, 1],
+                         tuple(applied[i].tolist()), tuple(previous[i].tolist()), gate[i])  # fmt: skip
+        expected = [w * REWARD_TERMS[name].function(r, *([0.25] if REWARD_TERMS[name].params else []))
+                    for name, w in zip(names, weights)]  # fmt: skip
+        assert terms[i].tolist() == expected
+        total = 0.0
+        for value in expected:
+            total += value
+        assert reward[i] == total

@@ -7,6 +7,9 @@ runs once per step for all its envs, where numpy would need tens of calls on sma
 * :func:`receive_packets`: ``Rider._receive`` and ``next_feedback`` for every env's frame: the
   frame checked (header, LEN, TYPE, ADDR, checksum, tail) and decoded field by field as the layout
   decodes it, judged by ``PlausibilityCheck`` and placed on the client's 20 ms grid (``_is_due``).
+* :func:`task_arrays`: ``RiderEnv._complete_step``'s observation, reward inputs, truth and end.
+* :func:`reward_terms`: the task's reward terms, the functions of :mod:`~xgo_gym.envs.rewards`
+  themselves compiled, and their weighted sum (``RiderEnv._reward``).
 
 Statement for statement the scalar code's arithmetic (IEEE double, no fast-math), so that each
 env's packets and frames are the very bytes and floats it would have alone.
@@ -14,33 +17,41 @@ env's packets and frames are the very bytes and floats it would have alone.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
+from xgo_gym.envs import rewards
+from xgo_gym.envs.rider_env import beyond_deadzone, limit_action
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.frame_arrays import decode_fields, frame_is_valid
+
+# The env's own scalar functions, compiled (a copy of their arithmetic could drift from them).
+_limit_action = njit(cache=True, inline="always")(limit_action)
+_beyond_deadzone = njit(cache=True, inline="always")(beyond_deadzone)
 
 
 @njit(cache=True)
 def setpoint_frames(
-    applied, rows, deadzone, max_speed, max_yaw_rate, height_mid, height_half, neutral, step, low, high,
-    table, write_type_index, setpoints, frames,
+    actions, previous, max_change, rows, deadzone, max_speed, max_yaw_rate, height_mid, height_half,
+    neutral, step, low, high, table, write_type_index, applied, setpoints, frames,
 ):  # fmt: skip
-    """Each row's set-points and its three write frames (``table[type, register, byte]``); the
-    first row with a set-point the client refuses, or -1."""
-    for i in range(applied.shape[0]):
+    """Each row's applied action (``RiderEnv._applied_action``: the action clipped to [-1, 1], then
+    within ``max_change`` of the ``previous`` one; the other rows keep theirs), its set-points and
+    its three write frames (``table[type, register, byte]``); the first row with a set-point the
+    client refuses, or -1."""
+    for i in range(actions.shape[0]):
         if not rows[i]:
+            applied[i, :] = previous[i, :]
             continue
+        for k in range(3):
+            applied[i, k] = _limit_action(actions[i, k], previous[i, k], max_change)
         speed, yaw_rate = applied[i, 0], applied[i, 1]
         if deadzone:
-            speed = (speed - deadzone) / (1.0 - deadzone) if speed > deadzone else (
-                (speed + deadzone) / (1.0 - deadzone) if speed < -deadzone else 0.0
-            )  # fmt: skip
-            yaw_rate = (yaw_rate - deadzone) / (1.0 - deadzone) if yaw_rate > deadzone else (
-                (yaw_rate + deadzone) / (1.0 - deadzone) if yaw_rate < -deadzone else 0.0
-            )  # fmt: skip
+            speed, yaw_rate = _beyond_deadzone(speed, deadzone), _beyond_deadzone(yaw_rate, deadzone)
         setpoints[i, 0] = speed * max_speed
         setpoints[i, 1] = yaw_rate * max_yaw_rate
         setpoints[i, 2] = height_mid + applied[i, 2] * height_half
@@ -73,12 +84,13 @@ def receive_packets(
     frames, expected, framed, frame_type, addr, offsets, codes, big_endian, scales, columns, values,
     range_columns, range_low, range_high, rate_columns, rates, circular, arrival, period, tolerance,
     accepted_time, accepted, has_accepted, rejected_time, rejected, has_rejected, step_due,
-    has_step_due, last_frames, new_packets, scratch,
+    has_step_due, last_frames, new_packets, feedback, missing, scratch,
 ):  # fmt: skip
     """Each ``expected`` row's frame, as the client takes it: ``values`` its decoded fields (NaN
     left for those it lacks), and whether it is a new packet -- a valid frame of the layout,
-    plausible, on the grid. Only new packets change the client's state (the baseline, the grid);
-    the other rows are for each env to finish by itself from that state."""
+    plausible, on the grid. Only new packets change the client's state (the baseline, the grid)
+    and the env's (its ``feedback``, no packet ``missing``: ``RiderEnv._received``); the other rows
+    are for each env to finish by itself from that state."""
     header = 5 if framed else 2
     ok = np.zeros(frames.shape[0], dtype=np.bool_)
     for i in range(frames.shape[0]):
@@ -117,6 +129,8 @@ def receive_packets(
         has_rejected[i] = False
         last_frames[i, :] = frame
         new_packets[i] += 1
+        feedback[i, :] = row
+        missing[i] = 0
         ok[i] = True
     return ok
 
@@ -178,3 +192,77 @@ def task_arrays(
         elapsed_steps[i] += 1
         ends[i, 2] = not ends[i, 1] and elapsed_steps[i] >= max_episode_steps
         previous_action[i, :] = applied[i, :]
+
+
+#: :class:`~xgo_gym.envs.rewards.RewardInputs` as the compiled terms read it (by attribute).
+_Inputs = namedtuple("_Inputs", [field.name for field in dataclasses.fields(rewards.RewardInputs)])
+
+#: The code of each reward term in :func:`reward_terms` (every term of ``REWARD_TERMS``).
+TERM_CODES = {name: code for code, name in enumerate(rewards.REWARD_TERMS)}
+_ALIVE, _UPRIGHT, _HOLD_POSITION, _DRIFT = (
+    TERM_CODES[n] for n in ("alive", "upright", "hold_position", "drift")
+)
+_TRACK_SPEED, _TRACK_YAW_RATE, _ACTION_RATE = (
+    TERM_CODES[n] for n in ("track_speed", "track_yaw_rate", "action_rate")
+)
+_PROGRESS, _WAYPOINT, _TIME = (TERM_CODES[n] for n in ("progress", "waypoint", "time"))
+_compiled = {
+    name: njit(cache=True, inline="always")(term.function) for name, term in rewards.REWARD_TERMS.items()
+}
+_alive, _upright, _hold_position = _compiled["alive"], _compiled["upright"], _compiled["hold_position"]
+_drift, _track_speed, _track_yaw_rate = (
+    _compiled["drift"],
+    _compiled["track_speed"],
+    _compiled["track_yaw_rate"],
+)
+_action_rate, _progress, _waypoint = _compiled["action_rate"], _compiled["progress"], _compiled["waypoint"]
+_time_taken = _compiled["time"]
+
+
+@njit(cache=True, inline="always")
+def _term(code, r, sigma):
+    """The term of ``code``, unweighted (``sigma`` for the terms that take one)."""
+    if code == _ALIVE:
+        return _alive(r)
+    if code == _UPRIGHT:
+        return _upright(r, sigma)
+    if code == _HOLD_POSITION:
+        return _hold_position(r, sigma)
+    if code == _DRIFT:
+        return _drift(r)
+    if code == _TRACK_SPEED:
+        return _track_speed(r, sigma)
+    if code == _TRACK_YAW_RATE:
+        return _track_yaw_rate(r, sigma)
+    if code == _ACTION_RATE:
+        return _action_rate(r)
+    if code == _PROGRESS:
+        return _progress(r)
+    if code == _WAYPOINT:
+        return _waypoint(r)
+    if code == _TIME:
+        return _time_taken(r)
+    return math.nan
+
+
+@njit(cache=True)
+def reward_terms(
+    rows, codes, weights, sigmas, pitch, roll, speed, yaw_rate, odometer, command, applied, previous,
+    upright_gate, terms, reward,
+):  # fmt: skip
+    """Each row's weighted reward terms (``terms[i, k]``, the task's k-th term with its weight and
+    sigma) and their sum, in the task's order (``RiderEnv._reward``)."""
+    for i in range(rows.shape[0]):
+        if not rows[i]:
+            continue
+        r = _Inputs(
+            pitch[i], roll[i], speed[i], yaw_rate[i], odometer[i], command[i, 0], command[i, 1],
+            (applied[i, 0], applied[i, 1], applied[i, 2]), (previous[i, 0], previous[i, 1], previous[i, 2]),
+            upright_gate[i], 0.0, 0,
+        )  # fmt: skip
+        total = 0.0
+        for k in range(codes.shape[0]):
+            value = weights[k] * _term(codes[k], r, sigmas[k])
+            terms[i, k] = value
+            total += value
+        reward[i] = total

@@ -34,7 +34,6 @@ action wrapper, a stream of one frame per step that carries every documented fie
 from __future__ import annotations
 
 import functools
-import inspect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import astuple
@@ -43,8 +42,8 @@ import gymnasium as gym
 import numpy as np
 
 from xgo_gym.envs.backends import SimBackend
-from xgo_gym.envs.batch_kernels import receive_packets, setpoint_frames, task_arrays
-from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs, upright_gate
+from xgo_gym.envs.batch_kernels import TERM_CODES, receive_packets, reward_terms, setpoint_frames, task_arrays
+from xgo_gym.envs.rewards import upright_gate
 from xgo_gym.envs.rider_env import END_FALLEN, END_TILT, END_TIME_LIMIT, RiderEnv
 from xgo_gym.envs.vector import EnvGroup
 from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
@@ -130,22 +129,25 @@ class _SetpointFrames:
             [np.stack([encode_frames(t, address, every_byte) for address in addresses]) for t in self.types]
         )
 
-    def frames(self, applied: np.ndarray, rows: np.ndarray, action, write_types: list[int]):
-        """The set-points ``(n, 3)`` of the applied actions (``RiderEnv._send_action``'s, with the
+    def frames(
+        self, actions: np.ndarray, previous: np.ndarray, rows: np.ndarray, action, write_types: list[int]
+    ):
+        """The applied actions ``(n, 3)`` of the ``rows`` (``RiderEnv._applied_action``'s: the others
+        keep their ``previous`` ones), their set-points (``RiderEnv._send_action``'s, with the
         task's ``action`` table) and their ``(n, 3, 9)`` write frames; a set-point the client would
         refuse is a :class:`ProtocolError`."""
-        n = len(applied)
-        setpoints = np.zeros((n, 3))
+        n = len(actions)
+        applied, setpoints = np.empty((n, 3)), np.zeros((n, 3))
         frames = np.zeros((n, 3, 9), dtype=np.uint8)
         type_index = np.array([self.types.index(t) for t in write_types])
         bad = setpoint_frames(
-            applied, rows, action.deadzone, action.max_speed, action.max_yaw_rate, self.height_mid,
-            self.height_half, self.neutral, self.step, self.low, self.high, self.table, type_index,
-            setpoints, frames,
+            actions, previous, action.max_change, rows, action.deadzone, action.max_speed,
+            action.max_yaw_rate, self.height_mid, self.height_half, self.neutral, self.step, self.low,
+            self.high, self.table, type_index, applied, setpoints, frames,
         )  # fmt: skip
         if bad >= 0:
             raise ProtocolError(f"set-points {setpoints[bad].tolist()} of env {bad} cannot all be sent")
-        return setpoints, frames
+        return applied, setpoints, frames
 
 
 class BatchedEnvGroup(EnvGroup):
@@ -212,7 +214,7 @@ class BatchedEnvGroup(EnvGroup):
         self.batch = BoardBatch([rider.backend.board for rider in self.riders], self.threads)
         n = len(self.riders)
         spec = first.task.action
-        self._action, self._max_change = spec, spec.max_change
+        self._action = spec
         self._setpoint_frames = _SetpointFrames(first.rider, first.height_mid, first.height_half)
         layout = first.robot_profile.stream
         streamed = first.robot_profile.streamed_fields
@@ -248,9 +250,15 @@ class BatchedEnvGroup(EnvGroup):
         """Each env's starting pose (x, y, heading), for the displacement its info reports."""
         self._writes = np.zeros(n, dtype=np.int64)
         self._frames = np.zeros(n, dtype=np.int64)
-        self._reward_terms = first._reward_terms
+        terms = first._reward_terms
+        self._term_codes = np.array([TERM_CODES[name] for name, *_ in terms], dtype=np.int64)
+        self._term_weights = np.array([weight for _, weight, *_ in terms], dtype=np.float64)
+        self._term_sigmas = np.array(
+            [params.get("sigma", math.nan) for *_, params in terms], dtype=np.float64
+        )
+        self._upright_gate = functools.partial(upright_gate, sigma=first.task.upright_gate_sigma)
         self._info_keys = (
-            (*("reward_" + name for name, *_ in self._reward_terms), *_TRUTH_KEYS),
+            (*("reward_" + name for name, *_ in terms), *_TRUTH_KEYS),
             ("speed", "odometer", "pitch", "roll", "yaw_rate"),
         )
         self._build_observation(first)
@@ -399,13 +407,9 @@ class BatchedEnvGroup(EnvGroup):
         """The step of the ``batched`` envs, into ``results``."""
         batch = self.batch
         previous = self.previous_action.copy()
-        applied = np.minimum(
-            np.maximum(np.clip(values, -1.0, 1.0), previous - self._max_change), previous + self._max_change
-        )
-        applied = np.where(batched[:, None], applied, previous)
         try:
-            setpoints, frames = self._setpoint_frames.frames(
-                applied, batched, self._action, [rider.rider.write_type for rider in self.riders]
+            applied, setpoints, frames = self._setpoint_frames.frames(
+                values, previous, batched, self._action, [rider.rider.write_type for rider in self.riders]
             )
         except ProtocolError:
             # A set-point the client refuses: each env raises its own error, as itself.
@@ -420,23 +424,20 @@ class BatchedEnvGroup(EnvGroup):
         pushed = self._push(batched)
         out, sent = batch.run_feedback_period()
         arrival = batch.time
-        received = self._receive(out, sent & batched, arrival)
-        escaped = batched & ~received
-        common = batched & received
-        self.feedback[common] = self._decoded[common]
-        self.missing[common] = 0
+        received = self._receive(out, sent & batched, arrival)  # the envs' new packets, taken
         if self._vectorized_task:
-            step_results = self._complete_steps(common, applied, previous, setpoints, pushed, arrival)
+            step_results = self._complete_steps(received, applied, previous, setpoints, pushed, arrival)
         else:
-            step_results = self._scalar_tasks(common, applied, previous, setpoints, pushed)
+            step_results = self._scalar_tasks(received, applied, previous, setpoints, pushed)
         for i, result in step_results:
-            rider = self.riders[i]
-            rider._batched_result = result
+            self.riders[i]._batched_result = result
             results[i] = self.envs[i].step(actions[i])
-        for i in np.flatnonzero(escaped).tolist():
-            results[i] = self._finish_by_itself(
-                i, actions[i], applied[i], previous[i], setpoints[i], out[i], sent[i], pushed[i], start[i]
-            )
+        escaped = batched & ~received
+        if escaped.any():
+            for i in np.flatnonzero(escaped).tolist():
+                results[i] = self._finish_by_itself(
+                    i, actions[i], applied[i], previous[i], setpoints[i], out[i], sent[i], pushed[i], start[i]
+                )
 
     def _push(self, batched: np.ndarray) -> np.ndarray:
         """Each env's push of this step (``SimBackend.disturb``, drawn from the env's generator)."""
@@ -453,7 +454,8 @@ class BatchedEnvGroup(EnvGroup):
 
     def _receive(self, frames: np.ndarray, expected: np.ndarray, arrival: np.ndarray) -> np.ndarray:
         """The client's parsing and plausibility check of each robot's frame: which envs have a new
-        packet (the others leave the common path). Decoded values are in ``self._decoded``."""
+        packet, now their ``feedback`` (the others leave the common path). Decoded values are in
+        ``self._decoded``."""
         wire = self.batch.layout  # the stream layout's descriptors, as the board encodes with them
         return receive_packets(
             frames, expected, wire.framed, wire.frame_type, wire.addr, wire.offsets, wire.codes,
@@ -461,7 +463,7 @@ class BatchedEnvGroup(EnvGroup):
             self._range_low, self._range_high, self._rate_columns, self._rates, self._circular, arrival,
             FEEDBACK_PERIOD, PACING_TOLERANCE, self.accepted_time, self.accepted, self.has_accepted,
             self.rejected_time, self.rejected, self.has_rejected, self.step_due, self.has_step_due,
-            self.last_frames, self._frames, self._scratch,
+            self.last_frames, self._frames, self.feedback, self.missing, self._scratch,
         )  # fmt: skip
 
     def _finish_by_itself(
@@ -519,7 +521,8 @@ class BatchedEnvGroup(EnvGroup):
             self.command[i], steps_left[i] = rider._command, rider._command_steps_left
         n = len(fb)
         observation = np.empty((n, len(self._obs_low)), dtype=np.float32)
-        reward_inputs, truth, ends = np.empty((n, 3)), np.empty((n, 13)), np.zeros((n, 3), dtype=np.bool_)
+        # zeros: the rows not stepped go through the reward terms too (an uninitialized one could overflow)
+        reward_inputs, truth, ends = np.zeros((n, 3)), np.zeros((n, 13)), np.zeros((n, 3), dtype=np.bool_)
         qpos, qvel = self.batch.chassis_positions()
         task_arrays(
             rows, fb, self.command, applied, self.previous_action, self.elapsed_steps,
@@ -529,30 +532,18 @@ class BatchedEnvGroup(EnvGroup):
             task.max_tilt, *self._task_columns, WHEEL_RADIUS, observation, reward_inputs, truth, ends,
         )  # fmt: skip
         tilt, speed, odometer = reward_inputs.T
-        sigma = task.upright_gate_sigma
-        inputs = RewardInputs(
-            pitch=fb[:, _FIELD["pitch"]],
-            roll=fb[:, _FIELD["roll"]],
-            speed=speed,
-            yaw_rate=fb[:, _FIELD["gyro_z"]],
-            odometer=odometer,
-            command_speed=self.command[:, 0],
-            command_yaw_rate=self.command[:, 1],
-            action=tuple(applied.T),
-            previous_action=tuple(previous.T),
-            upright_gate=exact(functools.partial(upright_gate, sigma=sigma), tilt),
-        )
+        terms = len(self._term_codes)
+        numbers = np.empty((n, terms + 8))  # the info's reward terms and truth, in key order
         reward = np.zeros(n)
-        numbers = []
-        for name, weight, function, params in self._reward_terms:
-            extra = {"exp": _exact_exp} if name in _EXP_TERMS else {}
-            value = weight * function(inputs, **params, **extra)
-            numbers.append(value if np.ndim(value) else np.full(n, value))
-            reward = reward + value
+        reward_terms(
+            rows, self._term_codes, self._term_weights, self._term_sigmas, fb[:, _FIELD["pitch"]],
+            fb[:, _FIELD["roll"]], speed, fb[:, _FIELD["gyro_z"]], odometer, self.command, applied, previous,
+            exact(self._upright_gate, tilt), numbers, reward,
+        )  # fmt: skip
+        numbers[:, terms:] = truth[:, :8]
         fallen, terminated, truncated = ends.T
         self._writes += 2 * terminated  # the client's neutral set-points (RiderEnv._stop)
-        numbers.append(truth[:, :8])
-        head = np.column_stack(numbers).tolist()
+        head = numbers.tolist()
         tail = truth[:, 8:].tolist()
         commands, applied_list, setpoint_list = self.command.tolist(), applied.tolist(), setpoints.tolist()
         rewards, pushes = reward.tolist(), pushed.tolist()
@@ -583,13 +574,3 @@ def exact(function, *arrays: np.ndarray) -> np.ndarray:
     """``function`` (a ``math`` one) applied element by element: the very floats an env alone
     computes, where numpy's vectorized kernel may differ in the last bit."""
     return np.fromiter(map(function, *(a.tolist() for a in arrays)), dtype=np.float64, count=len(arrays[0]))
-
-
-def _exact_exp(values: np.ndarray) -> np.ndarray:
-    return exact(math.exp, values)
-
-
-#: The reward terms that take an ``exp`` (computed with the element-wise exact one in a batch).
-_EXP_TERMS = frozenset(
-    name for name, term in REWARD_TERMS.items() if "exp" in inspect.signature(term.function).parameters
-)

@@ -5,9 +5,9 @@ the command and the actions, so that a reward means the same in simulation and o
 Tracking terms are multiplied by an uprightness gate, ``exp(-(tilt / upright_gate_sigma)^2)``, so
 that a policy earns nothing for tracking while falling over.
 
-A term computes with floats, or with numpy arrays of many envs' inputs (a batch of envs), given an
-``exp`` that works on them: the batch gives one that applies ``math.exp`` element by element, so
-that each env's term is the float the env alone computes.
+A term is plain arithmetic on floats (``math`` functions, no generators), so that a batch of envs
+computes it compiled (:func:`~xgo_gym.envs.batch_kernels.reward_terms`): each env's term is then
+the very float the env alone computes.
 """
 
 from __future__ import annotations
@@ -58,14 +58,14 @@ def alive(r: RewardInputs) -> float:
     return 1.0
 
 
-def upright(r: RewardInputs, sigma: float, exp=math.exp) -> float:
+def upright(r: RewardInputs, sigma: float) -> float:
     """``exp(-(pitch^2 + roll^2) / sigma^2)``: 1 standing straight, falls off with tilt."""
-    return exp(-(r.pitch * r.pitch + r.roll * r.roll) / (sigma * sigma))
+    return math.exp(-(r.pitch * r.pitch + r.roll * r.roll) / (sigma * sigma))
 
 
-def hold_position(r: RewardInputs, sigma: float, exp=math.exp) -> float:
+def hold_position(r: RewardInputs, sigma: float) -> float:
     """Gated ``exp(-(odometer / sigma)^2)``: stay where the episode started."""
-    return r.upright_gate * exp(-(r.odometer * r.odometer) / (sigma * sigma))
+    return r.upright_gate * math.exp(-(r.odometer * r.odometer) / (sigma * sigma))
 
 
 def drift(r: RewardInputs) -> float:
@@ -73,21 +73,24 @@ def drift(r: RewardInputs) -> float:
     return -abs(r.odometer)
 
 
-def track_speed(r: RewardInputs, sigma: float, exp=math.exp) -> float:
+def track_speed(r: RewardInputs, sigma: float) -> float:
     """Gated ``exp(-((speed - command) / sigma)^2)``."""
     error = r.speed - r.command_speed
-    return r.upright_gate * exp(-(error * error) / (sigma * sigma))
+    return r.upright_gate * math.exp(-(error * error) / (sigma * sigma))
 
 
-def track_yaw_rate(r: RewardInputs, sigma: float, exp=math.exp) -> float:
+def track_yaw_rate(r: RewardInputs, sigma: float) -> float:
     """Gated ``exp(-((yaw rate - command) / sigma)^2)``."""
     error = r.yaw_rate - r.command_yaw_rate
-    return r.upright_gate * exp(-(error * error) / (sigma * sigma))
+    return r.upright_gate * math.exp(-(error * error) / (sigma * sigma))
 
 
 def action_rate(r: RewardInputs) -> float:
     """``-|action - previous action|^2``: a penalty on jerky set-points."""
-    return -sum((a - b) * (a - b) for a, b in zip(r.action, r.previous_action))
+    total = 0.0
+    for a, b in zip(r.action, r.previous_action):
+        total += (a - b) * (a - b)
+    return -total
 
 
 def progress(r: RewardInputs) -> float:

@@ -29,14 +29,14 @@ END_TILT = "tilt limit"
 END_TIME_LIMIT = "time limit"
 
 
-def _limit(action: float, previous: float, max_change: float) -> float:
+def limit_action(action: float, previous: float, max_change: float) -> float:
     """``action`` clipped to [-1, 1], then to within ``max_change`` of ``previous``."""
     a = 1.0 if action > 1.0 else -1.0 if action < -1.0 else action
     low, high = previous - max_change, previous + max_change
     return high if a > high else low if a < low else a
 
 
-def _beyond_deadzone(action: float, zone: float) -> float:
+def beyond_deadzone(action: float, zone: float) -> float:
     """``action`` with [-zone, zone] sent as neutral and the rest stretched back over [-1, 1]."""
     if action > zone:
         return (action - zone) / (1.0 - zone)
@@ -424,7 +424,7 @@ class RiderEnv(gym.Env):
             raise ActionError(f"action must be finite, got {values}: neutral set-points were sent")
         limit = self.task.action.max_change
         previous = self._previous_action
-        return tuple(_limit(a, p, limit) for a, p in zip(values, previous)), previous
+        return tuple(limit_action(a, p, limit) for a, p in zip(values, previous)), previous
 
     def _exchange(self, applied) -> tuple[Feedback, bool, float]:
         """Send the set-points, maybe push, wait for feedback: (feedback, stale, push impulse)."""
@@ -504,8 +504,8 @@ class RiderEnv(gym.Env):
         speed, yaw_rate = action[0], action[1]
         if spec.deadzone:
             speed, yaw_rate = (
-                _beyond_deadzone(speed, spec.deadzone),
-                _beyond_deadzone(yaw_rate, spec.deadzone),
+                beyond_deadzone(speed, spec.deadzone),
+                beyond_deadzone(yaw_rate, spec.deadzone),
             )
         self._setpoints = (
             speed * spec.max_speed,
