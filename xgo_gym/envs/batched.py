@@ -393,7 +393,7 @@ class BatchedEnvGroup(EnvGroup):
                 batched[i] = False
         if not valid:
             batched[:] = False  # each env raises its own ActionError, with neutral sent
-        by_themselves = np.flatnonzero(stepping & ~batched).tolist()
+        by_themselves = [] if batched.all() else np.flatnonzero(stepping & ~batched).tolist()
         for i in by_themselves:
             self._to_scalar(i)
             results[i] = self.envs[i].step(actions[i])
@@ -515,10 +515,13 @@ class BatchedEnvGroup(EnvGroup):
         fb = self.feedback
         steps_left = self.command_steps_left
         steps_left -= rows
-        for i in np.flatnonzero(rows & (steps_left <= 0)).tolist():  # a new command (RiderEnv._advance_goal)
-            rider = self.riders[i]
-            rider._sample_command()
-            self.command[i], steps_left[i] = rider._command, rider._command_steps_left
+        if (steps_left <= 0).any():
+            for i in np.flatnonzero(
+                rows & (steps_left <= 0)
+            ).tolist():  # a new command (RiderEnv._advance_goal)
+                rider = self.riders[i]
+                rider._sample_command()
+                self.command[i], steps_left[i] = rider._command, rider._command_steps_left
         n = len(fb)
         observation = np.empty((n, len(self._obs_low)), dtype=np.float32)
         # zeros: the rows not stepped go through the reward terms too (an uninitialized one could overflow)

@@ -154,6 +154,8 @@ class BoardBatch:
         """Which boards the batch has ticked since their load (their MjData is then behind)."""
         self._state_arrays: tuple | None = None
         self._models_changed = True
+        self._periods_of_noise = 0
+        """Periods every noisy board has rows for, beyond the next one (no refill needed till then)."""
         for i in range(n):
             self.load(i)
 
@@ -237,6 +239,7 @@ class BoardBatch:
         stream = board.noise
         level = stream.level
         self.noisy[i] = level is not None
+        self._periods_of_noise = 0
         self.noise_index[i] = 0
         self.noise_end[i] = 0
         if level is None:
@@ -406,6 +409,9 @@ class BoardBatch:
     def _refill_noise(self) -> None:
         """Give every board whose noise runs out within this period its NoiseStream's next block,
         after the rows it has left (the rows come in the order the stream would give them)."""
+        if self._periods_of_noise > 0:  # a period takes a row per tick at most
+            self._periods_of_noise -= 1
+            return
         running_out = self.noisy & (self.noise_end - self.noise_index < TICKS_PER_FEEDBACK)
         for i in np.flatnonzero(running_out).tolist():
             left = self.noise_blocks[i, self.noise_index[i] : self.noise_end[i]].copy()
@@ -413,6 +419,8 @@ class BoardBatch:
             self.noise_blocks[i, len(left) : len(left) + NOISE_BLOCK] = self.boards[i].noise.draw_block()
             self.noise_index[i] = 0
             self.noise_end[i] = len(left) + NOISE_BLOCK
+        rows_left = (self.noise_end - self.noise_index)[self.noisy]
+        self._periods_of_noise = int(rows_left.min()) // TICKS_PER_FEEDBACK - 1 if len(rows_left) else 0
 
     def _firmware(self, after_physics: bool, firmware: bool, slow: bool, feedback: bool) -> None:
         """:func:`firmware_tick` on every board: the end of the last tick (``after_physics``), then
