@@ -299,15 +299,26 @@ def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
         gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(foreign))
 
 
-def test_make_vec_defaults_to_the_vector_entry_point_with_one_worker_per_spare_core():
-    envs = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, render_mode="rgb_array")
+def test_make_vec_defaults_to_one_batch_here_or_else_a_worker_per_spare_core():
+    batch = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3)
+    try:  # envs that batch: all in this process, the physics on every core
+        assert isinstance(batch.unwrapped, RiderVectorEnv) and batch.unwrapped.shared.workers == 0
+        assert batch.unwrapped.shared.local.threads == (os.cpu_count() or 1)
+    finally:
+        batch.close()
+    unbatched = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, wire_time=True)
+    try:  # byte by byte (BatchedEnvGroup.refusal): shared with the spare cores' workers
+        assert unbatched.unwrapped.shared.workers == default_workers(3)
+    finally:
+        unbatched.close()
+    envs = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, render_mode="rgb_array", batched=False)
     try:
         assert isinstance(envs.unwrapped, RiderVectorEnv)
         assert envs.unwrapped.shared.workers == default_workers(3)
         envs.reset(seed=0)
         assert envs.get_attr("render_mode") == ("rgb_array",) * 3
         assert [spec.id for spec in envs.call("spec")] == ["XGO/RiderVelocity-v0"] * 3
-        envs.set_attr("tag", ["zero", "one", "two"])  # envs 1 and 2 live in the worker
+        envs.set_attr("tag", ["zero", "one", "two"])  # on 2 cores, envs 1 and 2 live in the worker
         assert envs.get_attr("tag") == ("zero", "one", "two")
         envs.set_attr("tag", "all")
         assert envs.get_attr("tag") == ("all",) * 3

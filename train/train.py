@@ -53,8 +53,8 @@ def parse_args(argv: list[str] | None = None) -> TrainSettings:
         "--vec-env",
         default=defaults.vec_env,
         choices=sorted(VEC_ENVS),
-        help="vector env class (as rl-zoo3's option): workers (default) shares the envs between this "
-        "process and one worker per spare core; dummy and subproc are SB3's",
+        help="vector env class (as rl-zoo3's option): workers (default) steps envs that batch as one batch "
+        "in this process, others shared with a worker per spare core; dummy and subproc are SB3's",
     )
     p.add_argument("--eval-freq", type=int, default=defaults.eval_freq, help="env steps between evaluations")
     p.add_argument(

@@ -97,9 +97,9 @@ def load_hyperparams(path: str | Path, env_id: str) -> dict[str, Any]:
 
 
 def make_env(env_id: str, n_envs: int, seed: int, vec_env: str = "workers", **env_kwargs: Any) -> VecEnv:
-    """Vectorized envs: ``workers`` (:class:`~xgo_gym.vec_env.WorkerVecEnv`, one worker process per
-    spare core), or SB3's ``dummy`` and ``subproc``; ``module:id`` lets worker processes import
-    xgo_gym themselves."""
+    """Vectorized envs: ``workers`` (:class:`~xgo_gym.vec_env.WorkerVecEnv`: envs that batch as one
+    batch in this process, others shared with a worker process per spare core), or SB3's ``dummy``
+    and ``subproc``; ``module:id`` lets worker processes import xgo_gym themselves."""
     if vec_env not in VEC_ENVS:
         raise RunFolderError(f"unknown vec_env {vec_env!r}; known: {', '.join(VEC_ENVS)}")
     return make_vec_env(

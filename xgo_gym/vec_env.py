@@ -29,7 +29,8 @@ class WorkerVecEnv(VecEnv):
 
     Args:
         env_fns: one function per env, each returning a new env (as for SB3's vec envs).
-        workers: worker processes besides the training process (default: one per spare core).
+        workers: worker processes besides the training process (default: none for envs that
+            batch, else one per spare core: :class:`SharedEnvs`).
         start_method: multiprocessing start method (default: ``forkserver`` where there is one).
         batched: step each process's envs as a batch where they allow it (:mod:`xgo_gym.envs.batched`:
             the same results, faster); ``False`` steps them one by one.

@@ -41,7 +41,7 @@ def register_envs() -> list[str]:
                 entry_point=entry_point,
                 kwargs={"task": spec.name},
                 max_episode_steps=spec.max_episode_steps,
-                # gym.make_vec: the envs shared between this process and a worker per spare core
+                # gym.make_vec: one batch in this process (or shared with a worker per spare core)
                 vector_entry_point=VECTOR_ENTRY_POINT,
             )
             gym.register(

@@ -5,9 +5,12 @@ Gymnasium's sync vector env steps every env in the calling process (one core), i
 each env a process of its own, which on a 2-core machine costs more in messages (one round trip per
 env per step) than the second core gives (SB3's two vector envs are the same two designs). Here the
 N envs are split into shares (:class:`SharedEnvs`): the calling process steps the first share
-itself while each worker process (one per spare core, by default) steps another, and one message
-per worker carries a step's actions out and its results back. The worker's wake-up, ~0.2 ms on
-this project's virtual machines, is hidden behind the calling process's own share.
+itself while each worker process steps another, and one message per worker carries a step's
+actions out and its results back. The worker's wake-up, ~0.2 ms on this project's virtual
+machines, is hidden behind the calling process's own share. By default envs that batch (below)
+are not shared at all: one process steps them as one batch, its physics on a thread per core,
+which ``bench_env.md`` measures faster than a batch per process (those pay the messages and each
+batch's fixed cost once per process); envs stepped one by one get a worker per spare core.
 
 ``gym.make_vec("XGO/RiderBalance-v0", num_envs=8)`` (the vector entry point is the default mode
 for these ids; ``workers=`` sets the worker processes) gives what Gymnasium's ``SyncVectorEnv``
@@ -83,8 +86,9 @@ def process_context(start_method: str | None = None):
 
 
 def default_workers(n_envs: int) -> int:
-    """Worker processes for ``n_envs`` envs: one per core besides the calling process's own, and
-    fewer than the envs (the calling process keeps a share)."""
+    """Worker processes for ``n_envs`` envs stepped one by one: one per core besides the calling
+    process's own, and fewer than the envs (the calling process keeps a share). Envs that batch
+    need none (:class:`SharedEnvs`)."""
     return max(0, min(n_envs - 1, (os.cpu_count() or 1) - 1))
 
 
@@ -197,6 +201,24 @@ def make_group(env_fns: Sequence[Callable[[], gym.Env]], batched: bool = True, t
     return BatchedEnvGroup(env_fns, threads=threads)
 
 
+def _batch_here(env_fns: Sequence[Callable[[], gym.Env]], threads: int) -> EnvGroup | None:
+    """All the envs as one batch in this process, or ``None`` (nothing made is kept) if they are
+    not envs a batch steps (the first one says so for most: another env, a real robot, ...)."""
+    if len(env_fns) < MIN_BATCH:
+        return None
+    from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
+
+    first = env_fns[0]()
+    if batch_refusal([first]) is not None:
+        first.close()
+        return None
+    group = BatchedEnvGroup([lambda: first, *env_fns[1:]], threads=threads)
+    if group.refusal is not None:
+        group.close()
+        return None
+    return group
+
+
 def _serve(remote, parent_remote, env_fns: CloudpickleWrapper, batched: bool = True) -> None:
     """A worker's loop: build its envs, then run the commands it is sent until told to close."""
     # Ctrl-C reaches the whole process group: the calling process decides what an interrupt means
@@ -247,8 +269,10 @@ class SharedEnvs:
     Args:
         env_fns: one function per env, each returning a new env (sent to the workers with
             cloudpickle).
-        workers: worker processes besides this one (default: :func:`default_workers`); 0 runs
-            every env here.
+        workers: worker processes besides this one; 0 runs every env here. By default none for
+            envs that batch (one process steps them all, its physics on a thread per core: faster
+            than a batch per process, which pays the messages and each batch's fixed cost), else
+            :func:`default_workers`.
         start_method: multiprocessing start method (default: ``forkserver`` where there is one,
             as SB3's ``SubprocVecEnv``: safe with torch's threads in the calling process).
         batched: each process steps its share as a batch where the envs allow it
@@ -268,7 +292,12 @@ class SharedEnvs:
         n_envs = len(env_fns)
         if n_envs < 1:
             raise XgoError("a vector env needs at least one env function")
-        workers = default_workers(n_envs) if workers is None else workers
+        if isinstance(threads, bool) or not (threads is None or isinstance(threads, int) and threads >= 1):
+            raise XgoError(f"threads must be a positive integer, got {threads!r}")
+        self.local: EnvGroup | None = None
+        if workers is None:
+            self.local = _batch_here(env_fns, threads or os.cpu_count() or 1) if batched else None
+            workers = 0 if self.local is not None else default_workers(n_envs)
         if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers < n_envs:
             raise XgoError(
                 f"workers must be an integer in 0..{n_envs - 1} (each worker and this process need "
@@ -285,15 +314,14 @@ class SharedEnvs:
         self.batched = bool(batched)
         if workers:
             self._start([[env_fns[i] for i in share] for share in self.shares[1:]], start_method)
-        try:
-            if threads is None:  # a process alone gives its physics every core; side by side, one each
-                threads = 1 if workers else (os.cpu_count() or 1)
-            if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-                raise XgoError(f"threads must be a positive integer, got {threads!r}")
-            self.local = make_group([env_fns[i] for i in self.shares[0]], self.batched, threads)
-        except BaseException:
-            self._stop_workers()
-            raise
+        if self.local is None:
+            try:
+                if threads is None:  # a process alone gives its physics every core; side by side, one each
+                    threads = 1 if workers else (os.cpu_count() or 1)
+                self.local = make_group([env_fns[i] for i in self.shares[0]], self.batched, threads)
+            except BaseException:
+                self._stop_workers()
+                raise
 
     @property
     def processes(self) -> list:
@@ -440,7 +468,8 @@ class RiderVectorEnv(gym.vector.VectorEnv):
 
     Args:
         env_fns: one function per env, each returning a new env.
-        workers: worker processes besides this one (default: one per spare core).
+        workers: worker processes besides this one (default: none for envs that batch, else one
+            per spare core: :class:`SharedEnvs`).
         start_method: multiprocessing start method (default: ``forkserver`` where there is one).
         batched: step each process's envs as a batch where they allow it (see :class:`SharedEnvs`).
     """
