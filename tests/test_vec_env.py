@@ -16,7 +16,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from test_serve import wait_until
 
-from xgo_gym.envs.vector import RiderVectorEnv
+from xgo_gym.envs.vector import EnvMaker, RiderVectorEnv, SharedEnvs
 from xgo_gym.errors import ActionError, XgoError
 from xgo_gym.vec_env import WorkerError, WorkerVecEnv, default_workers
 
@@ -311,6 +311,11 @@ def test_make_vec_defaults_to_one_batch_here_or_else_a_worker_per_spare_core():
         assert unbatched.unwrapped.shared.workers == default_workers(3)
     finally:
         unbatched.close()
+    mixed = SharedEnvs([EnvMaker("XGO/RiderBalance-v0", {}), EnvMaker("XGO/RiderVelocity-v0", {})])
+    try:  # a batch is one task: envs of two are shared too
+        assert mixed.workers == default_workers(2)
+    finally:
+        mixed.close()
     envs = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, render_mode="rgb_array", batched=False)
     try:
         assert isinstance(envs.unwrapped, RiderVectorEnv)
