@@ -13,8 +13,8 @@ results, bit for bit, computed for all its envs at once:
 * for the :class:`~xgo_gym.envs.rider_env.RiderEnv` tasks (balance, velocity), the observation,
   reward inputs, truth and episode end are computed over arrays too
   (:func:`~xgo_gym.envs.batch_kernels.task_arrays`), the reward terms by the task's own functions
-  on arrays, the infos one dict per env; a subclass (the waypoint task) gets its own scalar
-  ``_complete_step`` per env.
+  compiled (:func:`~xgo_gym.envs.batch_kernels.reward_terms`), the infos one dict per env; a
+  subclass (the waypoint task) gets its own scalar ``_complete_step`` per env.
 
 Each env stays a whole env: it is reset, randomized, seeded, rendered and asked for attributes as
 itself, through its wrappers (``TimeLimit``, SB3's ``Monitor``, ...). Its step result, made by the
