@@ -515,16 +515,15 @@ class BatchedEnvGroup(EnvGroup):
         fb = self.feedback
         steps_left = self.command_steps_left
         steps_left -= rows
-        if (steps_left <= 0).any():
-            for i in np.flatnonzero(
-                rows & (steps_left <= 0)
-            ).tolist():  # a new command (RiderEnv._advance_goal)
+        due = rows & (steps_left <= 0)  # a new command (RiderEnv._advance_goal)
+        if due.any():
+            for i in np.flatnonzero(due).tolist():
                 rider = self.riders[i]
                 rider._sample_command()
                 self.command[i], steps_left[i] = rider._command, rider._command_steps_left
         n = len(fb)
         observation = np.empty((n, len(self._obs_low)), dtype=np.float32)
-        # zeros: the rows not stepped go through the reward terms too (an uninitialized one could overflow)
+        # zeros: the gate below is taken of every row's tilt (an uninitialized one could overflow it)
         reward_inputs, truth, ends = np.zeros((n, 3)), np.zeros((n, 13)), np.zeros((n, 3), dtype=np.bool_)
         qpos, qvel = self.batch.chassis_positions()
         task_arrays(

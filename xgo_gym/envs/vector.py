@@ -10,7 +10,8 @@ actions out and its results back. The worker's wake-up, ~0.2 ms on this project'
 machines, is hidden behind the calling process's own share. By default envs that batch (below)
 are not shared at all: one process steps them as one batch, its physics on a thread per core,
 which ``bench_env.md`` measures faster than a batch per process up to 16 envs and about as fast
-at 64 (those pay the messages and each batch's fixed cost once per process); envs stepped one by one get a worker per spare core.
+at 64 (those pay the messages and each batch's fixed cost once per process); envs stepped one by
+one get a worker per spare core.
 
 ``gym.make_vec("XGO/RiderBalance-v0", num_envs=8)`` (the vector entry point is the default mode
 for these ids; ``workers=`` sets the worker processes) gives what Gymnasium's ``SyncVectorEnv``
@@ -272,8 +273,7 @@ class SharedEnvs:
         workers: worker processes besides this one; 0 runs every env here. By default none for
             envs that batch (one process steps them all, its physics on a thread per core: up to 16
             envs faster than a batch per process, which pays the messages and each batch's fixed
-            cost), else
-            :func:`default_workers`.
+            cost), else :func:`default_workers`.
         start_method: multiprocessing start method (default: ``forkserver`` where there is one,
             as SB3's ``SubprocVecEnv``: safe with torch's threads in the calling process).
         batched: each process steps its share as a batch where the envs allow it
