@@ -30,6 +30,7 @@ def term(task: dict, name: str, r: RewardInputs) -> float:
 def test_the_task_files_numbers_are_the_ones_computed_by_hand_below():
     assert BALANCE["upright"].params == {"sigma": 0.15} and BALANCE["drift"].weight == 10.0
     assert BALANCE["hold_position"].params == {"sigma": 0.25} and BALANCE["action_rate"].weight == 0.1
+    assert BALANCE["action_magnitude"].weight == 3.0
     assert VELOCITY["track_speed"].params == {"sigma": 0.15} and VELOCITY["track_speed"].weight == 1.5
     assert VELOCITY["track_yaw_rate"].params == {"sigma": 0.4} and VELOCITY["track_yaw_rate"].weight == 0.8
 
@@ -51,6 +52,12 @@ def test_each_term_by_hand():
     assert term(VELOCITY, "track_yaw_rate", r) == pytest.approx(0.364661, abs=1e-6)
     # action_rate: -0.5 * ((0.25)^2 + (0.1)^2 + 0) = -0.5 * 0.0725 = -0.03625
     assert term(VELOCITY, "action_rate", r) == pytest.approx(-0.03625)
+    # action_magnitude, unweighted: -(0.5^2 + 0^2 + (-0.25)^2) = -0.3125, away from neutral either way.
+    magnitude = REWARD_TERMS["action_magnitude"].function
+    assert magnitude(r) == pytest.approx(-0.3125)
+    assert term(BALANCE, "action_magnitude", r) == pytest.approx(-0.9375)  # weight 3
+    assert magnitude(inputs(action=(-0.5, 0.0, 0.25))) == pytest.approx(-0.3125)
+    assert magnitude(inputs(action=(0.0, 0.0, 0.0))) == 0.0
 
 
 WAYPOINTS = {t.name: t for t in load_task("rider_waypoints_v0").rewards}

@@ -417,16 +417,26 @@ def test_a_documented_set_policy_balances_on_a_served_robot_without_a_stream(tmp
 
 
 def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
+    # A task file given with --task is what the run trains on, and it keeps a copy.
+    task = tmp_path / "my_balance.toml"
+    task.write_text(
+        (ROOT / "envs" / "rider_balance_v0.toml")
+        .read_text()
+        .replace("alive = { weight = 0.5 }", "alive = { weight = 0.4 }")
+    )
+    assert "alive = { weight = 0.4 }" in task.read_text()
     result = subprocess.run(
         [
             sys.executable,
             str(ROOT / "train" / "main_job.py"),
+            "--task",
+            str(task),
             "--total-timesteps",
             "2048",
             "--episodes",
             "1",
             "--runs-dir",
-            str(tmp_path),
+            str(tmp_path / "runs"),
             "--no-progress-bar",
         ],
         cwd=tmp_path,
@@ -434,7 +444,8 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
         text=True,
         timeout=600,
     )
-    (run,) = tmp_path.iterdir()
+    (run,) = (tmp_path / "runs").iterdir()
+    assert (run / "task.toml").read_text() == task.read_text()
     report = (run / "eval" / "report.md").read_text()
     assert "| nominal | tilt_rms_deg |" in report and "| latency |" in report
     assert "Paired on the same episodes" not in report  # one episode per family: no pairs to compare

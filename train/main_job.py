@@ -33,6 +33,11 @@ def main() -> int:
     """Train, evaluate, print; 0 if the policy is worth deploying (:func:`judge`), else 1."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-id", default="XGO/RiderBalance-v0")
+    parser.add_argument(
+        "--task",
+        default=None,
+        help="a task file (TOML) instead of the env id's own (train.py's --task); the evaluation uses it too",
+    )
     parser.add_argument("--algo", default="ppo", choices=sorted(algorithms()))
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
@@ -55,6 +60,7 @@ def main() -> int:
         env_id=args.env_id,
         algo=args.algo,
         seed=args.seed,
+        task=args.task,
         total_timesteps=args.total_timesteps,
         runs_dir=args.runs_dir,
         progress_bar=not args.no_progress_bar,

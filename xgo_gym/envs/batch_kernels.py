@@ -205,6 +205,7 @@ _ALIVE, _UPRIGHT, _HOLD_POSITION, _DRIFT = (
 _TRACK_SPEED, _TRACK_YAW_RATE, _ACTION_RATE = (
     TERM_CODES[n] for n in ("track_speed", "track_yaw_rate", "action_rate")
 )
+_ACTION_MAGNITUDE = TERM_CODES["action_magnitude"]
 _PROGRESS, _WAYPOINT, _TIME = (TERM_CODES[n] for n in ("progress", "waypoint", "time"))
 _compiled = {
     name: njit(cache=True, inline="always")(term.function) for name, term in rewards.REWARD_TERMS.items()
@@ -216,7 +217,7 @@ _drift, _track_speed, _track_yaw_rate = (
     _compiled["track_yaw_rate"],
 )
 _action_rate, _progress, _waypoint = _compiled["action_rate"], _compiled["progress"], _compiled["waypoint"]
-_time_taken = _compiled["time"]
+_action_magnitude, _time_taken = _compiled["action_magnitude"], _compiled["time"]
 
 
 @njit(cache=True, inline="always")
@@ -236,6 +237,8 @@ def _term(code, r, sigma):
         return _track_yaw_rate(r, sigma)
     if code == _ACTION_RATE:
         return _action_rate(r)
+    if code == _ACTION_MAGNITUDE:
+        return _action_magnitude(r)
     if code == _PROGRESS:
         return _progress(r)
     if code == _WAYPOINT:

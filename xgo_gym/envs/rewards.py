@@ -93,6 +93,15 @@ def action_rate(r: RewardInputs) -> float:
     return -total
 
 
+def action_magnitude(r: RewardInputs) -> float:
+    """``-|action|^2``: a penalty on set-points away from neutral, which leaves the robot to the
+    firmware's own balance wherever the policy cannot do better."""
+    total = 0.0
+    for a in r.action:
+        total += a * a
+    return -total
+
+
 def progress(r: RewardInputs) -> float:
     """Metres gained this step towards the current waypoint (negative going away)."""
     return r.progress
@@ -116,6 +125,7 @@ REWARD_TERMS: dict[str, RewardFunction] = {
     "track_speed": RewardFunction(track_speed, ("sigma",)),
     "track_yaw_rate": RewardFunction(track_yaw_rate, ("sigma",)),
     "action_rate": RewardFunction(action_rate, ()),
+    "action_magnitude": RewardFunction(action_magnitude, ()),
     "progress": RewardFunction(progress, ()),
     "waypoint": RewardFunction(waypoint, ()),
     "time": RewardFunction(time_taken, ()),

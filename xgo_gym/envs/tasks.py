@@ -31,8 +31,9 @@ scripted baseline (:class:`~xgo_gym.evaluation.pursuit.PursuitGains`), as ``trai
 chose them. A waypoint task's command ranges must be zero: its goal is the course.
 
 ``[rewards]``: ``upright_gate_sigma`` (rad), then one table per term, ``name = { weight = w, ... }``
-with the term's parameters. Weights are >= 0: a penalty term (``drift``, ``action_rate``, ``time``) is
-negative by itself, so a negative weight would turn it into a reward. ``sigma`` is > 0.
+with the term's parameters. Weights are >= 0: a penalty term (``drift``, ``action_rate``,
+``action_magnitude``, ``time``) is negative by itself, so a negative weight would turn it into a
+reward. ``sigma`` is > 0.
 
 ``[randomization]`` (read into a :class:`Randomization`): ranges ``[lo, hi]`` (or one number)
 drawn uniformly at every reset (``body_mass_scale``,
