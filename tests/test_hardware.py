@@ -172,9 +172,10 @@ def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
         )
         # Three set-point writes a step (and 7 to start): 27 steps of driving, the run under way.
         wait_until(lambda: board.counters.writes_applied > 90, deadline=30, what="27 steps of driving")
+        assert process.poll() is None, "the run ended before Ctrl-C:\n" + "".join(process.communicate())
         process.send_signal(signal.SIGINT)
         out, err = process.communicate(timeout=30)
-        assert process.returncode == 130, err
+        assert process.returncode == 130, out + err
         assert "interrupted" in out
         data = load_recording(tmp_path / "rec" / "episode_000.npz")
         assert 20 < len(data["observation"]) < 5000

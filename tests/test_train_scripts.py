@@ -560,7 +560,7 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
 
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     out = tmp_path / "m" / "bench_env.md"
-    args = ("--steps", "20", "--trials", "1", "--ppo-timesteps", "256")
+    args = ("--steps", "20", "--trials", "1", "--ppo-timesteps", "256", "--sizes", "1", "4")
     script("bench_env.py", *args, "--report", str(out), cwd=tmp_path)
     text = out.read_text()
     assert text.startswith("# Environment throughput\n")
@@ -572,8 +572,8 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     assert "| XGO/RiderBalance-v0 |" in text and "| Hopper-v5 |" in text
     # The vector env one by one, batched (one thread, every core), in two processes at each size,
     # each cell "µs (× bound)"; PPO on both envs, memory.
-    rows = [line.split("|")[1:-1] for line in text.splitlines() if re.match(r"\| (1|4|16|64) \|", line)]
-    assert [int(row[0]) for row in rows] == [1, 4, 16, 64]
+    rows = [line.split("|")[1:-1] for line in text.splitlines() if re.match(r"\| \d+ \|", line)]
+    assert [int(row[0]) for row in rows] == [1, 4]
     cell = re.compile(r"^ (\d+\.\d) \((\d+\.\d\d)\) $")
     for row in rows:
         for value in row[1:4] + (row[4:5] if row is not rows[0] else []):

@@ -11,7 +11,7 @@ the ways the batch could step the physics of 16 robots (a loop over ``MjData``,
 PPO with the balance task's hyperparameters on both the rider and Hopper-v5; the memory an env
 costs. All figures come from one run.
 
-    python train/bench_env.py [--steps 250] [--trials 9] [--ppo-timesteps 16384] [--report docs/measurements/bench_env.md]
+    python train/bench_env.py [--steps 250] [--trials 9] [--ppo-timesteps 16384] [--sizes 1 4 16 64] [--report docs/measurements/bench_env.md]
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from xgo_gym.training import load_hyperparams
 
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
 ENV_ID = "XGO/RiderBalance-v0"
-#: Numbers of envs in the vector env rows.
+#: Numbers of envs in the vector env rows, unless --sizes says otherwise.
 SIZES = (1, 4, 16, 64)
 #: Robots in the physics-batching rows.
 BATCH_SIZE = 16
@@ -51,10 +51,13 @@ def main() -> None:
     )
     parser.add_argument("--trials", type=int, default=9)
     parser.add_argument("--ppo-timesteps", type=int, default=16_384, help="frames of each PPO speed run")
+    parser.add_argument(
+        "--sizes", type=int, nargs="+", default=SIZES, metavar="N", help="numbers of envs in the vector env rows"
+    )
     add_report_argument(parser)
     args = parser.parse_args()
-    if args.steps < 1 or args.trials < 1 or args.ppo_timesteps < 1:
-        parser.error("--steps, --trials and --ppo-timesteps must be at least 1")
+    if min(args.steps, args.trials, args.ppo_timesteps, *args.sizes) < 1:
+        parser.error("--steps, --trials, --ppo-timesteps and --sizes must be at least 1")
     with recorded_output(args.report, "Environment throughput", markdown=True):
         rows = env_throughput(args.steps, args.trials)
         print(
@@ -66,7 +69,7 @@ def main() -> None:
         physics_us = next(row["physics_us"] for row in rows if row["env_id"] == ENV_ID)
         vec_steps = 4 * args.steps  # per trial: the vector rows measure N envs at once
         longer_trials = max(3, args.trials // 3)  # fewer, as each is longer
-        vec_rows = vec_env_throughput(ENV_ID, SIZES, vec_steps, longer_trials, physics_us)
+        vec_rows = vec_env_throughput(ENV_ID, args.sizes, vec_steps, longer_trials, physics_us)
         print(
             f"{ENV_ID} as an SB3 vector env (WorkerVecEnv, {vec_steps} env-steps per trial, medians), "
             f"against the same physics bound ({physics_us:.1f} µs):\n\n"
