@@ -52,7 +52,12 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=9)
     parser.add_argument("--ppo-timesteps", type=int, default=16_384, help="frames of each PPO speed run")
     parser.add_argument(
-        "--sizes", type=int, nargs="+", default=SIZES, metavar="N", help="numbers of envs in the vector env rows"
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=SIZES,
+        metavar="N",
+        help="numbers of envs in the vector env rows",
     )
     add_report_argument(parser)
     args = parser.parse_args()
