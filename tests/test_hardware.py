@@ -155,17 +155,25 @@ def test_hardware_evaluation_asks_for_confirmation(tmp_path):
 
 def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
     with served_in_thread() as (device, board, _):
+        # Started with SIGINT ignored, as a background job inherits it (`cmd &` in a script, and
+        # so under some CI runners): the run must stop on SIGINT all the same.
         process = subprocess.Popen(
-            hardware_run(
-                device,
-                tmp_path / "rec",
-                1,
-                5000,
-                "--max-speed",
-                "0.3",
-                "--policy",
-                str(write_driving_policy(tmp_path)),
-            ),
+            [
+                "sh",
+                "-c",
+                'trap "" INT; exec "$@"',
+                "sh",
+                *hardware_run(
+                    device,
+                    tmp_path / "rec",
+                    1,
+                    5000,
+                    "--max-speed",
+                    "0.3",
+                    "--policy",
+                    str(write_driving_policy(tmp_path)),
+                ),
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

@@ -14,12 +14,12 @@ with the robot profile; run it three or four times for a fit and a held-out chec
 from __future__ import annotations
 
 import argparse
-import signal
 from pathlib import Path
 
 from xgo_gym.calibration.excitation import run_excitation
 from xgo_gym.cli import baud_argument, preflight_arguments, rerun_arguments
 from xgo_gym.errors import XgoError
+from xgo_gym.hardware import stop_on_signals
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.profile import resolve_profile
 from xgo_gym.rider import FEEDBACK_PERIOD, FEEDBACK_SOURCES, Rider
@@ -50,8 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     rerun_arguments(parser)
     args = parser.parse_args(argv)
-    # SIGTERM stops the robot the way Ctrl-C does.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    stop_on_signals()
     telemetry = None
     try:
         if args.rerun or args.rerun_spawn:

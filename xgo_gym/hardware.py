@@ -4,6 +4,7 @@ Nothing here knows whether the link is a real port: the same tools run against t
 virtual Rider, which is how they are tested.
 
 * :func:`preflight` checks firmware, battery and status before anything moves.
+* :func:`stop_on_signals` makes Ctrl-C and SIGTERM stop a run the same way.
 * :class:`Watchdog` sends neutral set-points whenever the control loop misses its deadline.
 * :class:`LoopTimer` measures the achieved rate, overruns and jitter.
 * :class:`EpisodeRecorder` writes each episode (timestamps, raw feedback frames, observations,
@@ -31,6 +32,19 @@ from xgo_gym.rider import FEEDBACK_PERIOD, Rider
 #: How a Rider's firmware version string starts (the vendor's library tells its robots apart by
 #: the first letter: ``R`` Rider, ``M`` and ``L`` its two dogs).
 RIDER_FIRMWARE_PREFIX = "R"
+
+
+def stop_on_signals() -> None:
+    """Make SIGINT (Ctrl-C) and SIGTERM raise ``KeyboardInterrupt`` in the main thread, so that a
+    script's ``except KeyboardInterrupt`` sends neutral set-points whichever signal stops it.
+
+    SIGINT is set too, not only SIGTERM: a process started in the background (``cmd &`` in a
+    script, nohup) inherits SIGINT ignored, and would drive on through ``kill -INT``.
+    """
+    import signal
+
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, signal.default_int_handler)
 
 
 def preflight(

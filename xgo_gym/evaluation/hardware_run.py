@@ -47,11 +47,9 @@ def run_hardware(
     The environment observes what the policy was trained to observe (``observation_set``); a robot
     whose feedback cannot provide it is refused at the first reset, before anything moves.
     """
-    import signal
-
     from xgo_gym.envs import serial_id
     from xgo_gym.errors import XgoError
-    from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight
+    from xgo_gym.hardware import EpisodeRecorder, Watchdog, preflight, stop_on_signals
 
     options = {"robot_profile": args.robot_profile, "feedback": args.feedback, "baudrate": args.baud}
     if observation_set:
@@ -68,8 +66,7 @@ def run_hardware(
     rider = unwrapped.open_robot()
     watchdog = recorder = None
     end_reason = "interrupted"
-    # SIGTERM stops the robot the same way Ctrl-C does.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    stop_on_signals()
     try:
         state = preflight(rider, args.min_battery, args.firmware_prefix)
         print(

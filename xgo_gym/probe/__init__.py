@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.errors import ProbeError, XgoError
+from xgo_gym.hardware import stop_on_signals
 from xgo_gym.probe.inference import StreamInference, infer_profile, snap  # noqa: F401 - the public API
 from xgo_gym.probe.motions import MOTIONS, ProbeRecording, neutral, run_motions  # noqa: F401
 from xgo_gym.probe.readonly import COMMON_BAUDRATES, find_baudrate, listen_to_stream, read_only  # noqa: F401
@@ -222,6 +223,7 @@ def main(args) -> int:
         from xgo_gym.telemetry import Telemetry
 
         telemetry = Telemetry(args.rerun, spawn=args.rerun_spawn, application="xgo_gym probe")
+    stop_on_signals()
     try:
         report = probe(rider, move=args.move, base=base, confirm=ask, telemetry=telemetry)
     except KeyboardInterrupt:
