@@ -39,7 +39,7 @@ def stop_on_signals() -> None:
     script's ``except KeyboardInterrupt`` sends neutral set-points whichever signal stops it.
 
     SIGINT is set too, not only SIGTERM: a process started in the background (``cmd &`` in a
-    script, nohup) inherits SIGINT ignored, and would drive on through ``kill -INT``.
+    non-interactive shell) inherits SIGINT ignored, and would drive on through ``kill -INT``.
     """
     import signal
 
