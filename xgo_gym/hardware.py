@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import threading
 import time
 import zipfile
@@ -41,8 +42,6 @@ def stop_on_signals() -> None:
     SIGINT is set too, not only SIGTERM: a process started in the background (``cmd &`` in a
     non-interactive shell) inherits SIGINT ignored, and would drive on through ``kill -INT``.
     """
-    import signal
-
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, signal.default_int_handler)
 
