@@ -484,9 +484,10 @@ def test_the_readme_states_the_deployment_criteria_of_the_suite():
     assert (
         f"on the {', '.join(criteria.hold[:-1])} and {criteria.hold[-1]} families no more falls than the baseline "
         f"and at most {tolerance['tilt_rms_deg']:g}° more tilt RMS, {tolerance['drift_m'] * 1000:g} mm more drift "
-        f"and {tolerance['yaw_rate_rmse']:g} rad/s more yaw-rate RMSE; on {' and '.join(criteria.better)} less drift"
+        f"and {tolerance['yaw_rate_rmse']:g} rad/s more yaw-rate RMSE; on {' and '.join(criteria.better)} less drift, "
+        "judged on the same episodes: the 95 % interval of the paired difference"
     ) in text
-    assert tolerance["fell"] == 0 and set(criteria.better.values()) == {"drift_m"}
+    assert tolerance["fell"] == 0 and set(criteria.better.values()) == {"drift_m"} and criteria.paired
 
 
 def test_the_readme_states_the_waypoint_criteria_and_families_of_the_suite():
@@ -507,30 +508,59 @@ def test_the_readme_states_the_waypoint_criteria_and_families_of_the_suite():
     assert family["latency"] == [0.0, 0.04]
 
 
+def _paired_results(values: dict, env_id: str = "XGO/RiderBalance-v0") -> dict:
+    """Suite results from per-episode values: family -> policy name -> metric -> one value per seed."""
+    summary, detail = {}, {}
+    for family, by_name in values.items():
+        for name, metrics in by_name.items():
+            summary.setdefault(family, {})[name] = {m: statistics.summarize(v, m) for m, v in metrics.items()}
+            detail.setdefault(family, {})[name] = [
+                suite.Episode(family, suite.FIRST_SEED + i, {m: float(v[i]) for m, v in metrics.items()}, {})
+                for i in range(len(next(iter(metrics.values()))))
+            ]
+    return {"env_id": env_id, "summary": summary, "episodes_detail": detail}
+
+
 def test_a_policy_is_worth_deploying_only_if_no_worse_where_the_firmware_does_well_and_better_elsewhere():
-    calm = {
-        "fell": (0, 0, 0.16),
-        "tilt_rms_deg": (0.10, 0.1, 0.1),
-        "drift_m": (0.0, 0, 0),
-        "yaw_rate_rmse": (0.01, 0, 0.02),
-    }
-    carried_off = {**calm, "drift_m": (0.18, 0.13, 0.23)}
-    baseline = {f: (carried_off if f in ("pushes", "slopes") else calm) for f in suite.FAMILIES}
-    creeping_back = {**calm, "drift_m": (0.05, 0.03, 0.07)}
-    good = {f: (creeping_back if f in ("pushes", "slopes") else calm) for f in suite.FAMILIES}
-    deployable, lines = suite.judge(_summary(good, baseline), "policy")
+    rng = np.random.default_rng(0)
+    n = 20
+
+    def calm(tilt=0.10):
+        return {"fell": [0.0] * n, "tilt_rms_deg": tilt + 0.002 * rng.standard_normal(n), "drift_m": [0.0004] * n,
+                "yaw_rate_rmse": [0.01] * n}  # fmt: skip
+
+    carried_off = {f: rng.uniform(0.05, 0.35, n) for f in ("pushes", "slopes")}  # hard and soft pushes
+
+    def results(policy_drift, **policy_families):
+        values = {}
+        for family in suite.COMMAND_FAMILIES:
+            baseline, policy = calm(), policy_families.get(family, calm())
+            if family in carried_off:
+                baseline = {**baseline, "drift_m": carried_off[family]}
+                policy = {**policy, "drift_m": policy_drift(carried_off[family])}
+            values[family] = {"policy": policy, "baseline": baseline}
+        return _paired_results(values)
+
+    # A quarter less drift on every episode: the separate intervals overlap, the paired one is clear of 0.
+    good = results(lambda drift: 0.75 * drift)
+    pushes = good["summary"]["pushes"]
+    assert pushes["policy"]["drift_m"]["high"] > pushes["baseline"]["drift_m"]["low"]
+    deployable, lines = suite.judge(good, "policy")
     assert deployable and all(x.startswith("PASS") for x in lines) and len(lines) == 14
+    assert lines[-2].startswith("PASS pushes drift_m: paired difference -0.05")
+    assert "(n 20) below 0 (separate intervals [0.12" in lines[-2]
     # Worse on flat ground than the tolerance (0.05 deg of tilt): not deployable, and it says where.
-    wobbly = {**good, "nominal": {**calm, "tilt_rms_deg": (0.16, 0.15, 0.17)}}
-    deployable, lines = suite.judge(_summary(wobbly, baseline), "policy")
+    wobbly = results(lambda drift: 0.75 * drift, nominal=calm(tilt=0.16))
+    deployable, lines = suite.judge(wobbly, "policy")
     assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
         "FAIL nominal tilt_rms_deg"
     ]
-    # Within the tolerance but no better on slopes (overlapping intervals): not deployable.
-    no_gain = {**good, "slopes": {**calm, "drift_m": (0.15, 0.10, 0.20)}}
-    deployable, lines = suite.judge(_summary(no_gain, baseline), "policy")
+    # Less drift on average, by luck of the episodes: the paired interval holds 0, not deployable.
+    lucky = results(lambda drift: drift - 0.01 + 0.08 * rng.standard_normal(n))
+    deployable, lines = suite.judge(lucky, "policy")
     assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
-        "FAIL slopes drift_m"
+        "FAIL pushes drift_m",
+        "FAIL slopes drift_m",
     ]
 
 

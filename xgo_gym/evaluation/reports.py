@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from xgo_gym.evaluation.statistics import PROPORTIONS, paired_difference
-from xgo_gym.evaluation.suite import METRICS, PERIOD
+from xgo_gym.evaluation.statistics import PROPORTIONS
+from xgo_gym.evaluation.suite import METRICS, PERIOD, paired_metric
 
 
 def summarized_metrics(results: dict) -> list[str]:
@@ -56,17 +56,12 @@ def paired_table(results: dict, reference: str = "baseline") -> str:
         "|---|---|" + "---|" * len(others),
     ]
     for family in families:
-        by_seed = {name: {e.seed: e.metrics for e in runs} for name, runs in detail[family].items()}
-        seeds = sorted(by_seed[reference])
         for metric in summarized_metrics(results):
             if metric in PROPORTIONS:
                 continue
             cells = []
             for name in others:
-                d = paired_difference(
-                    [by_seed[name][seed][metric] for seed in seeds],
-                    [by_seed[reference][seed][metric] for seed in seeds],
-                )
+                d = paired_metric(results, family, metric, name, reference)
                 cells.append(
                     "-"
                     if d["n"] < 2

@@ -34,7 +34,7 @@ import numpy as np
 import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.envs import WAYPOINTS_ENTRY_POINT
 from xgo_gym.evaluation.pursuit import PursuitGains, pursuit_action
-from xgo_gym.evaluation.statistics import summarize
+from xgo_gym.evaluation.statistics import paired_difference, summarize
 
 #: Scenario families, versioned: change a family, bump the version.
 SUITE_VERSION = "v2"
@@ -417,7 +417,11 @@ class DeploymentCriteria:
     tolerances: dict[str, float]
     """metric -> how much the policy's mean may exceed the baseline's there, in the metric's units."""
     better: dict[str, str]
-    """family -> the metric the policy must win there with non-overlapping 95 % intervals."""
+    """family -> the metric the policy must win there: with non-overlapping 95 % intervals, or,
+    if :attr:`paired`, with the 95 % interval of its paired difference wholly on the better side of 0."""
+    paired: bool = False
+    """Judge :attr:`better` on the same episodes (:func:`paired_metric`): the spread between episodes
+    cancels (a hard push against a soft one), which two separate intervals of 20 episodes keep."""
 
 
 #: Deployment criteria by env id. An id without any is judged by :func:`wins` alone (better
@@ -428,6 +432,7 @@ DEPLOYMENT_CRITERIA: dict[str, DeploymentCriteria] = {
         hold=("nominal", "payload", "latency"),
         tolerances={"fell": 0.0, "tilt_rms_deg": 0.05, "drift_m": 0.005, "yaw_rate_rmse": 0.02},
         better={"pushes": "drift_m", "slopes": "drift_m"},
+        paired=True,
     ),
     # Waypoints: at least the tuned pursuit's success, and faster.
     "XGO/RiderWaypoints-v0": DeploymentCriteria(
@@ -458,13 +463,29 @@ def judge(results: dict, candidate: str, reference: str = "baseline") -> tuple[b
             lines.append(f"{'PASS' if ok else 'FAIL'} {family} {metric}: {claim}")
     for family, metric in criteria.better.items():
         a, b = summary[family][candidate][metric], summary[family][reference][metric]
-        ok = _better(a, b, metric)
+        side = "below" if metric in LOWER_IS_BETTER else "above"
+        ours, theirs = f"[{a['low']:.4g}, {a['high']:.4g}]", f"{reference} [{b['low']:.4g}, {b['high']:.4g}]"
+        if criteria.paired:
+            d = paired_metric(results, family, metric, candidate, reference)
+            ok = d["n"] >= 2 and (d["high"] < 0 if metric in LOWER_IS_BETTER else d["low"] > 0)
+            claim = (
+                f"paired difference {d['mean']:+.4g} [{d['low']:+.4g}, {d['high']:+.4g}] (n {d['n']}) "
+                f"{side} 0 (separate intervals {ours} and {theirs})"
+            )
+        else:
+            ok, claim = _better(a, b, metric), f"{ours} {side} {theirs}"
         passed &= ok
-        lines.append(
-            f"{'PASS' if ok else 'FAIL'} {family} {metric}: [{a['low']:.4g}, {a['high']:.4g}] "
-            f"{'below' if metric in LOWER_IS_BETTER else 'above'} {reference} [{b['low']:.4g}, {b['high']:.4g}]"
-        )
+        lines.append(f"{'PASS' if ok else 'FAIL'} {family} {metric}: {claim}")
     return passed, lines
+
+
+def paired_metric(results: dict, family: str, metric: str, candidate: str, reference: str) -> dict:
+    """``candidate`` minus ``reference`` on ``metric`` over the family's episodes, paired by seed
+    (:func:`~xgo_gym.evaluation.statistics.paired_difference`)."""
+    detail = results["episodes_detail"][family]
+    by_seed = {name: {e.seed: e.metrics[metric] for e in detail[name]} for name in (candidate, reference)}
+    seeds = sorted(by_seed[reference])
+    return paired_difference([by_seed[candidate][s] for s in seeds], [by_seed[reference][s] for s in seeds])
 
 
 def verdict(results: dict, candidate: str, reference: str = "baseline") -> str:
