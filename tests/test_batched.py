@@ -82,17 +82,6 @@ def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id):
     reference.close(), batched.close()
 
 
-def test_a_task_with_action_smoothing_stays_bitwise(tmp_path):
-    from xgo_gym.data import task_folder
-
-    task = tmp_path / "smoothed.toml"
-    source = (task_folder() / "rider_balance_v0.toml").read_text()
-    task.write_text(source.replace("[action]\n", "[action]\nsmoothing = 0.6\n"))
-    reference, batched, ends = _compare("XGO/RiderBalance-v0", 4, 60, task=str(task), **SHORT)
-    assert batched.shared.local.batch is not None and ends >= 4
-    reference.close(), batched.close()
-
-
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_a_batch_of_one_is_bitwise_the_env_alone(env_id):
     # A vector env of one env steps it by itself (faster); a batch of one still is the env.

@@ -199,26 +199,6 @@ def test_the_balance_deadzone_sends_neutral_and_stretches_the_rest():
     assert np.mean(speeds[150:]) == pytest.approx(0.153, abs=0.006)
 
 
-def test_action_smoothing_low_passes_before_the_rate_limit(tmp_path):
-    from xgo_gym.data import task_folder
-
-    source = (task_folder() / "rider_balance_v0.toml").read_text()
-    task = tmp_path / "smoothed.toml"
-    task.write_text(source.replace("[action]\n", "[action]\nsmoothing = 0.75\n"))
-    env = gym.make("XGO/RiderBalance-v0", task=str(task), randomize=False)
-    env.reset(seed=0)
-    assert env.unwrapped.task.action.smoothing == 0.75
-    applied = [env.step(np.array([0.4, -0.4, 1.0], dtype=np.float32))[4]["applied_action"] for _ in range(3)]
-    assert applied[0] == pytest.approx((0.1, -0.1, 0.25))  # a quarter of the way; height capped at 0.25
-    assert applied[1] == pytest.approx((0.175, -0.175, 0.4375))
-    assert applied[2][0] == pytest.approx(0.175 + 0.25 * (0.4 - 0.175))
-    # The first step's 0.1 * 0.3 m/s beyond the deadzone of 0.08 is sent; jitter of +-0.16 is not.
-    env.reset(seed=0)
-    for sign in (1, -1) * 10:
-        info = env.step(np.array([0.16 * sign, 0.0, 0.0], dtype=np.float32))[4]
-        assert info["setpoints"][0] == 0.0
-
-
 @pytest.mark.parametrize("bad", [[math.nan, 0, 0], [0, math.inf, 0], [0, 0, -math.inf]])
 def test_non_finite_action_sends_neutral_then_raises(bad):
     env = gym.make("XGO/RiderVelocity-v0", randomize=False)

@@ -36,11 +36,11 @@ _beyond_deadzone = njit(cache=True, inline="always")(beyond_deadzone)
 
 @njit(cache=True)
 def setpoint_frames(
-    actions, previous, max_change, smoothing, rows, deadzone, max_speed, max_yaw_rate, height_mid, height_half,
+    actions, previous, max_change, rows, deadzone, max_speed, max_yaw_rate, height_mid, height_half,
     neutral, step, low, high, table, write_type_index, applied, setpoints, frames,
 ):  # fmt: skip
     """Each row's applied action (``RiderEnv._applied_action``: the action clipped to [-1, 1], then
-    low-passed by ``smoothing``, then within ``max_change`` of the ``previous`` one; the other rows keep theirs), its set-points and
+    within ``max_change`` of the ``previous`` one; the other rows keep theirs), its set-points and
     its three write frames (``table[type, register, byte]``); the first row with a set-point the
     client refuses, or -1."""
     for i in range(actions.shape[0]):
@@ -48,7 +48,7 @@ def setpoint_frames(
             applied[i, :] = previous[i, :]
             continue
         for k in range(3):
-            applied[i, k] = _limit_action(actions[i, k], previous[i, k], max_change, smoothing)
+            applied[i, k] = _limit_action(actions[i, k], previous[i, k], max_change)
         speed, yaw_rate = applied[i, 0], applied[i, 1]
         if deadzone:
             speed, yaw_rate = _beyond_deadzone(speed, deadzone), _beyond_deadzone(yaw_rate, deadzone)

@@ -141,7 +141,7 @@ class _SetpointFrames:
         frames = np.zeros((n, 3, 9), dtype=np.uint8)
         type_index = np.array([self.types.index(t) for t in write_types])
         bad = setpoint_frames(
-            actions, previous, action.max_change, action.smoothing, rows, action.deadzone, action.max_speed,
+            actions, previous, action.max_change, rows, action.deadzone, action.max_speed,
             action.max_yaw_rate, self.height_mid, self.height_half, self.neutral, self.step, self.low,
             self.high, self.table, type_index, applied, setpoints, frames,
         )  # fmt: skip

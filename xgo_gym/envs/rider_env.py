@@ -29,12 +29,9 @@ END_TILT = "tilt limit"
 END_TIME_LIMIT = "time limit"
 
 
-def limit_action(action: float, previous: float, max_change: float, smoothing: float = 0.0) -> float:
-    """``action`` clipped to [-1, 1], low-passed (``previous`` keeps the weight ``smoothing``), then
-    to within ``max_change`` of ``previous``."""
+def limit_action(action: float, previous: float, max_change: float) -> float:
+    """``action`` clipped to [-1, 1], then to within ``max_change`` of ``previous``."""
     a = 1.0 if action > 1.0 else -1.0 if action < -1.0 else action
-    if smoothing:
-        a = previous + (1.0 - smoothing) * (a - previous)
     low, high = previous - max_change, previous + max_change
     return high if a > high else low if a < low else a
 
@@ -426,9 +423,9 @@ class RiderEnv(gym.Env):
         if not math.isfinite(total) or total != total:
             self._stop()
             raise ActionError(f"action must be finite, got {values}: neutral set-points were sent")
-        limit, smoothing = self.task.action.max_change, self.task.action.smoothing
+        limit = self.task.action.max_change
         previous = self._previous_action
-        return tuple(limit_action(a, p, limit, smoothing) for a, p in zip(values, previous)), previous
+        return tuple(limit_action(a, p, limit) for a, p in zip(values, previous)), previous
 
     def _exchange(self, applied) -> tuple[Feedback, bool, float]:
         """Send the set-points, maybe push, wait for feedback: (feedback, stale, push impulse)."""

@@ -11,9 +11,7 @@ named functions of :mod:`xgo_gym.envs.rewards`. The keys, all required unless a 
 ``max_change`` (largest change of any action component per step, in action units), ``deadzone``
 (optional, default 0: speed and yaw-rate actions within ``±deadzone`` send the neutral set-point,
 the rest of [-1, 1] is stretched over the whole set-point range, so that a policy can ask for
-exactly nothing, which the firmware turns into holding its place and heading), ``smoothing``
-(optional, default 0: a first-order low-pass on the action, the previous applied action keeping
-this weight, so that a policy's step-to-step jitter on sensor noise stays inside the deadzone).
+exactly nothing, which the firmware turns into holding its place and heading).
 
 ``[command]``: ``speed_range`` and ``yaw_rate_range`` ([lo, hi] in m/s and rad/s, drawn
 uniformly), ``resample_seconds`` ([lo, hi]: how long each command holds).
@@ -71,8 +69,6 @@ else:  # pragma: no cover - Python 3.10
 
 #: The widest action deadzone a task may declare: beyond, most of the action range would do nothing.
 MAX_DEADZONE = 0.5
-#: The heaviest action smoothing a task may declare: beyond, an action takes over a second to tell.
-MAX_SMOOTHING = 0.95
 #: Each randomization entry and the physically meaningful bounds of its values (units as in the
 #: task files): the robot's parameters (:data:`~xgo_gym.sim.parameters.PARAMETERS`), then the
 #: episode's conditions. Generous, but they keep the simulation physical: beyond them MuJoCo diverges.
@@ -168,7 +164,6 @@ class ActionSpec:
     height_range: tuple[float, float]
     max_change: float
     deadzone: float = 0.0
-    smoothing: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -323,7 +318,6 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
         height_range=action.span("height_range", *HEIGHT_RANGE),
         max_change=action.number("max_change", 1e-6, 2.0),
         deadzone=action.number("deadzone", 0.0, MAX_DEADZONE, default=0.0),
-        smoothing=action.number("smoothing", 0.0, MAX_SMOOTHING, default=0.0),
     )
     action.done()
 
