@@ -69,6 +69,35 @@ def test_train_writes_a_complete_run_folder(ppo_run):
     assert norm == json.loads((ppo_run / "best" / "normalization.json").read_text())
 
 
+def test_the_evaluation_callback_meets_every_checkpoint_with_the_same_episodes(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from xgo_gym.training import SeededEvalCallback, make_env
+
+    def two_evaluations(callback_class, *args) -> list:
+        """The returns of two evaluations of one unchanged model, pushes and payloads drawn."""
+        env = VecNormalize(make_env("XGO/RiderBalance-v0", 1, 0, "dummy", max_episode_steps=100))
+        eval_env = make_env("XGO/RiderBalance-v0", 1, 7, "dummy", max_episode_steps=100)
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
+        model = PPO("MlpPolicy", env, n_steps=64, seed=0, device="cpu")
+        model.set_logger(configure(None, []))
+        callback = callback_class(
+            eval_env, *args, n_eval_episodes=2, eval_freq=1, log_path=str(tmp_path), verbose=0
+        )
+        callback.init_callback(model)
+        callback.on_step(), callback.on_step()
+        env.close(), eval_env.close()
+        return callback.evaluations_results
+
+    first, second = two_evaluations(SeededEvalCallback, 7)
+    assert first == second
+    first, second = two_evaluations(EvalCallback)  # SB3's own draws new episodes each time
+    assert first != second
+
+
 def test_a_best_model_without_its_normalization_is_passed_over_for_the_final_one(ppo_run, tmp_path):
     import shutil
 
@@ -425,12 +454,19 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
         .replace("alive = { weight = 0.5 }", "alive = { weight = 0.4 }")
     )
     assert "alive = { weight = 0.4 }" in task.read_text()
+    # So is a hyperparameter file given with --hyperparams.
+    hyperparams = tmp_path / "my_ppo.yml"
+    hyperparams.write_text(
+        (ROOT / "train" / "hyperparams" / "ppo.yml").read_text().replace("n_steps: 256", "n_steps: 128", 1)
+    )
     result = subprocess.run(
         [
             sys.executable,
             str(ROOT / "train" / "main_job.py"),
             "--task",
             str(task),
+            "--hyperparams",
+            str(hyperparams),
             "--total-timesteps",
             "2048",
             "--episodes",
@@ -446,6 +482,7 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     )
     (run,) = (tmp_path / "runs").iterdir()
     assert (run / "task.toml").read_text() == task.read_text()
+    assert json.loads((run / "config.json").read_text())["hyperparams"]["n_steps"] == 128
     report = (run / "eval" / "report.md").read_text()
     assert "| nominal | tilt_rms_deg |" in report and "| latency |" in report
     assert "Paired on the same episodes" not in report  # one episode per family: no pairs to compare

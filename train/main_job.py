@@ -39,6 +39,11 @@ def main() -> int:
         help="a task file (TOML) instead of the env id's own (train.py's --task); the evaluation uses it too",
     )
     parser.add_argument("--algo", default="ppo", choices=sorted(algorithms()))
+    parser.add_argument(
+        "--hyperparams",
+        default=None,
+        help="a YAML file instead of hyperparams/<algo>.yml (train.py's --hyperparams)",
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
         "--total-timesteps", type=int, default=None, help="default: the hyperparameter file's"
@@ -61,13 +66,15 @@ def main() -> int:
         algo=args.algo,
         seed=args.seed,
         task=args.task,
+        hyperparams=args.hyperparams,
         total_timesteps=args.total_timesteps,
         runs_dir=args.runs_dir,
         progress_bar=not args.no_progress_bar,
     )
     started = time.perf_counter()
     try:
-        run_dir = train(settings, load_hyperparams(HYPERPARAMS_DIR / f"{args.algo}.yml", args.env_id))
+        hyperparams = load_hyperparams(args.hyperparams or HYPERPARAMS_DIR / f"{args.algo}.yml", args.env_id)
+        run_dir = train(settings, hyperparams)
         policies = {"baseline": None, run_dir.name: load_run_policy(run_dir)}
         config = read_run_config(run_dir)
     except XgoError as exc:

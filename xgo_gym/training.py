@@ -137,6 +137,23 @@ class SaveBestNormalization(BaseCallback):
         return True
 
 
+class SeededEvalCallback(EvalCallback):
+    """An :class:`EvalCallback` that meets every checkpoint with the same episodes: its env is
+    seeded with ``episode_seed`` before each evaluation, so the best model is chosen by the policy,
+    not by the draw. Unseeded, each evaluation drew new pushes, slopes and robots, whose spread (the
+    mean of 5 episodes' returns ranged from 837 to 2302 over one balance run) chose a 'best' model
+    all but untrained, at 150k steps of 1M, for one seed in four (README: the main job)."""
+
+    def __init__(self, eval_env, episode_seed: int, **kwargs) -> None:
+        super().__init__(eval_env, **kwargs)
+        self.episode_seed = episode_seed
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.eval_env.seed(self.episode_seed)  # used at evaluate_policy's first reset
+        return super()._on_step()
+
+
 def latest_checkpoint(run_dir: Path) -> tuple[Path, Path]:
     """The newest checkpoint of a run and its normalization file."""
     checkpoints = sorted(
@@ -259,8 +276,9 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
         norm_reward=True,
         gamma=algo_kwargs.get("gamma", 0.99),
     )
+    eval_seed = settings.seed + 10_000  # apart from the suite's episodes (evaluation.suite.FIRST_SEED)
     eval_env = VecNormalize(
-        make_env(settings.env_id, 1, settings.seed + 10_000, "dummy", **kwargs),
+        make_env(settings.env_id, 1, eval_seed, "dummy", **kwargs),
         training=False,
         norm_reward=False,
     )
@@ -268,8 +286,9 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
     model.set_logger(configure(str(run_dir / "tb"), ["csv", "tensorboard"]))
 
     every = max(1, settings.checkpoint_freq // n_envs)
-    evaluation = EvalCallback(
+    evaluation = SeededEvalCallback(
         eval_env,
+        eval_seed,
         n_eval_episodes=settings.eval_episodes,
         eval_freq=max(1, settings.eval_freq // n_envs),
         best_model_save_path=str(run_dir / "best"),
