@@ -188,7 +188,7 @@ def test_the_balance_deadzone_sends_neutral_and_stretches_the_rest():
     assert spec.deadzone == 0.08
     _, _, _, _, info = env.step(np.array([0.07, -0.075, 0.2], dtype=np.float32))
     assert info["setpoints"][:2] == (0.0, 0.0) and info["setpoints"][2] > 0.090
-    for _ in range(4):  # rate-limited to 0.25 per step
+    for _ in range(round(1.0 / spec.max_change)):  # rate-limited to max_change per step
         _, _, _, _, info = env.step(np.array([0.54, -1.0, 0.0], dtype=np.float32))
     speed, yaw_rate, _ = info["setpoints"]
     assert speed == pytest.approx(0.5 * spec.max_speed) and yaw_rate == pytest.approx(-spec.max_yaw_rate)

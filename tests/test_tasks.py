@@ -101,6 +101,9 @@ def test_the_env_docstring_action_numbers_match_the_task_files():
 
     balance, velocity = load_task("rider_balance_v0").action, load_task("rider_velocity_v0").action
     section = " ".join(RiderEnv.__doc__.split("## Action Space")[1].split("## Observation Space")[0].split())
-    assert f"at most `action.max_change` per step ({balance.max_change:g})" in section
-    assert balance.max_change == velocity.max_change
+    assert (
+        f"at most `action.max_change` per step ({balance.max_change:g} balance, {velocity.max_change:g} velocity)"
+        in section
+    )
+    assert load_task("rider_waypoints_v0").action.max_change == velocity.max_change
     assert f"`±action.deadzone` ({balance.deadzone:g} balance, {velocity.deadzone:g} velocity)" in section
