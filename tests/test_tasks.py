@@ -1,5 +1,7 @@
 """The task catalogue: every file loads, and malformed task files are clear errors."""
 
+from pathlib import Path
+
 import pytest
 
 from xgo_gym.envs.tasks import TaskFileError, load_task, parse_task, task_files, tomllib
@@ -106,4 +108,9 @@ def test_the_env_docstring_action_numbers_match_the_task_files():
         in section
     )
     assert load_task("rider_waypoints_v0").action.max_change == velocity.max_change
+    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    assert (
+        f"rate-limited to {balance.max_change:g} per step (balance) or {velocity.max_change:g} (velocity"
+        in readme
+    )
     assert f"`±action.deadzone` ({balance.deadzone:g} balance, {velocity.deadzone:g} velocity)" in section
