@@ -7,8 +7,8 @@
 Exits with status 1 unless the trained policy is worth deploying by its task's deployment criteria
 (:data:`xgo_gym.evaluation.suite.DEPLOYMENT_CRITERIA`; balance: no worse than the baseline beyond
 stated tolerances on the nominal, payload and latency families, and better on drift under pushes
-and on slopes, paired episode by episode). An id without criteria must beat the baseline on some metric with non-overlapping
-95 % intervals: a policy file alone is not a result.
+and on slopes, paired episode by episode). An id without criteria must beat the baseline on some
+metric with non-overlapping 95 % intervals: a policy file alone is not a result.
 """
 
 from __future__ import annotations

@@ -65,9 +65,10 @@ class RiderEnv(gym.Env):
     ## Action Space
 
     `Box(-1, 1, (3,), float32)`, each step clipped to the box, then rate-limited to change by at
-    most `action.max_change` per step (0.1 balance, 0.25 velocity); speed and yaw rate within `±action.deadzone` (0.08
-    balance, 0 velocity) are sent as neutral and the rest of the range is stretched over the whole
-    set-point range; then the protocol quantizes (one LSB is 11.8 mm/s, 2.8 °/s, 0.24 mm):
+    most `action.max_change` per step (0.1 balance, 0.25 velocity); speed and yaw rate within
+    `±action.deadzone` (0.08 balance, 0 velocity) are sent as neutral and the rest of the range is
+    stretched over the whole set-point range; then the protocol quantizes (one LSB is 11.8 mm/s,
+    2.8 °/s, 0.24 mm):
 
     | index | set-point | register | at -1 | at +1 |
     |---|---|---|---|---|
