@@ -4,12 +4,14 @@ Each test drives the emulated board with the project's own Rider client over a S
 command is encoded, parsed and decoded exactly as it would be for a real robot.
 """
 
+import numpy as np
 import pytest
 
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 from xgo_gym.sim import fidelity
+from xgo_gym.sim.model import LEG_TRAVEL
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 
@@ -146,3 +148,30 @@ def test_same_seed_same_run():
         return run(rider, 1.0, lambda fb: (fb.pitch, fb.odometer))
 
     assert trajectory() == trajectory()
+
+
+def test_boards_of_one_model_share_the_controller_design_and_others_get_their_own():
+    from xgo_gym.sim import controller
+
+    controller._lqr_gains.cache_clear()
+    first = VirtualRider("flat", seed=1)
+    second = VirtualRider("flat", seed=2)
+    designed = controller._lqr_gains.cache_info()
+    assert (designed.misses, designed.hits) == (2, 2)  # each board: both ends of the leg travel
+    assert second._k_low == first._k_low and second._k_slope == first._k_slope
+    first.physics.stand(LEG_TRAVEL)  # the pose of the second design
+    params = first.physics.pendulum_parameters()
+    weights = first.gains
+    q = np.diag([weights.q_position, weights.q_pitch, weights.q_velocity, weights.q_pitch_rate])
+    ad, bd = controller.discretize(*controller.pendulum_matrices(params), first.tick_time)
+    uncached = controller.dlqr(ad, bd, q, np.array([[weights.r_torque]]))[0].tolist()
+    high = [low + slope * LEG_TRAVEL for low, slope in zip(first._k_low, first._k_slope)]
+    assert uncached == pytest.approx(
+        high, rel=1e-12
+    )  # the design, not the same bits: low + slope * travel rounds
+
+    heavier_pitch = VirtualRider("flat", seed=1)
+    heavier_pitch.gains.q_pitch *= 2.0
+    heavier_pitch.design_controller()
+    assert controller._lqr_gains.cache_info().misses == 4
+    assert heavier_pitch._k_low != first._k_low

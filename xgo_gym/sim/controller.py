@@ -20,8 +20,9 @@ Everything per tick works on plain floats: this runs 250 times per simulated sec
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import numpy as np
 
@@ -166,11 +167,21 @@ def dlqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarr
 
 
 def lqr_gains(params: PendulumParameters, gains: ControllerGains, dt: float) -> tuple[float, ...]:
-    """The four feedback gains for ``[x error, theta, v error, theta_dot]``."""
-    a, b = pendulum_matrices(params)
+    """The four feedback gains for ``[x error, theta, v error, theta_dot]``.
+
+    Remembered by their inputs: the Riccati iteration takes ~35 ms (about 2,000 iterations at a
+    4 ms period), and every board of a vector env of one model designs the same two controllers.
+    """
+    weights = (gains.q_position, gains.q_pitch, gains.q_velocity, gains.q_pitch_rate, gains.r_torque)
+    return _lqr_gains(astuple(params), weights, dt)
+
+
+@functools.lru_cache(maxsize=256)
+def _lqr_gains(params: tuple[float, ...], weights: tuple[float, ...], dt: float) -> tuple[float, ...]:
+    a, b = pendulum_matrices(PendulumParameters(*params))
     ad, bd = discretize(a, b, dt)
-    q = np.diag([gains.q_position, gains.q_pitch, gains.q_velocity, gains.q_pitch_rate])
-    k = dlqr(ad, bd, q, np.array([[gains.r_torque]]))
+    *q, r = weights
+    k = dlqr(ad, bd, np.diag(q), np.array([[r]]))
     return tuple(float(v) for v in k[0])
 
 
