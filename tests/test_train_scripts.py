@@ -627,7 +627,7 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
 
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     out = tmp_path / "m" / "bench_env.md"
-    args = ("--steps", "20", "--trials", "1", "--ppo-timesteps", "256", "--sizes", "1", "4")
+    args = ("--steps", "20", "--trials", "1", "--ppo-timesteps", "256", "--ppo-trials", "2", "--sizes", "1", "4")
     script("bench_env.py", *args, "--report", str(out), cwd=tmp_path)
     text = out.read_text()
     assert text.startswith("# Environment throughput\n")
@@ -649,7 +649,7 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     assert (
         rows[0][4].strip() == "" and rows[0][5].strip() == "" and all(float(row[5]) > 0 for row in rows[1:])
     )
-    assert re.search(r"rider / Hopper-v5: \d+\.\d\d", text)
+    assert re.search(r"rider / Hopper-v5: \d+\.\d\d \(aim >= 1; run by run: \d+\.\d\d, \d+\.\d\d\)", text)
     batching = [
         line.split("|")[1:-1]
         for line in text.splitlines()

@@ -8,15 +8,16 @@ then Hopper-v5 with a fixed action as a familiar reference. Then the balance tas
 (with one physics thread and with a thread per core), and batched in this process and one worker;
 the ways the batch could step the physics of 16 robots (a loop over ``MjData``,
 ``mujoco.rollout`` and ``mujoco.batch``, each with one thread and with every core);
-PPO with the balance task's hyperparameters on both the rider and Hopper-v5; the memory an env
-costs. All figures come from one run.
+PPO with the balance task's hyperparameters on the rider and on Hopper-v5, in alternating runs; the
+memory an env costs. All figures come from one run.
 
-    python train/bench_env.py [--steps 250] [--trials 9] [--ppo-timesteps 16384] [--sizes 1 4 16 64] [--report docs/measurements/bench_env.md]
+    python train/bench_env.py [--steps 250] [--trials 9] [--ppo-timesteps 16384] [--ppo-trials 3] [--sizes 1 4 16 64] [--report docs/measurements/bench_env.md]
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 from pathlib import Path
 
 from xgo_gym.benchmarks import (
@@ -51,6 +52,7 @@ def main() -> None:
     )
     parser.add_argument("--trials", type=int, default=9)
     parser.add_argument("--ppo-timesteps", type=int, default=16_384, help="frames of each PPO speed run")
+    parser.add_argument("--ppo-trials", type=int, default=3, help="PPO speed runs on each env")
     parser.add_argument(
         "--sizes",
         type=int,
@@ -61,8 +63,8 @@ def main() -> None:
     )
     add_report_argument(parser)
     args = parser.parse_args()
-    if min(args.steps, args.trials, args.ppo_timesteps, *args.sizes) < 1:
-        parser.error("--steps, --trials, --ppo-timesteps and --sizes must be at least 1")
+    if min(args.steps, args.trials, args.ppo_timesteps, args.ppo_trials, *args.sizes) < 1:
+        parser.error("--steps, --trials, --ppo-timesteps, --ppo-trials and --sizes must be at least 1")
     with recorded_output(args.report, "Environment throughput", markdown=True):
         rows = env_throughput(args.steps, args.trials)
         print(
@@ -98,14 +100,18 @@ def main() -> None:
             f"the same time with no messages between them, give {ceiling:.2f}x one such process.\n"
         )
         hyperparams = load_hyperparams(HYPERPARAMS, ENV_ID)
-        rider_fps = ppo_frames_per_second(ENV_ID, args.ppo_timesteps, hyperparams)
-        hopper_fps = ppo_frames_per_second("Hopper-v5", args.ppo_timesteps, hyperparams)
+        runs = {ENV_ID: [], "Hopper-v5": []}
+        for _ in range(args.ppo_trials):  # alternating, so that a slow spell of the machine hits both
+            for env_id, fps in runs.items():
+                fps.append(ppo_frames_per_second(env_id, args.ppo_timesteps, hyperparams))
+        rider_fps, hopper_fps = (statistics.median(fps) for fps in runs.values())
+        each = ", ".join(f"{r / h:.2f}" for r, h in zip(*runs.values()))
         print(
             f"PPO with {ENV_ID}'s hyperparameters ({hyperparams['n_envs']} envs, WorkerVecEnv, one torch "
-            f"thread), {args.ppo_timesteps} frames each:\n\n"
+            f"thread), {args.ppo_trials} alternating runs of {args.ppo_timesteps} frames each, medians:\n\n"
             "| env | frames/s |\n|---|---|\n"
             f"| {ENV_ID} | {rider_fps:.0f} |\n| Hopper-v5 | {hopper_fps:.0f} |\n\n"
-            f"rider / Hopper-v5: {rider_fps / hopper_fps:.2f} (aim >= 1).\n"
+            f"rider / Hopper-v5: {rider_fps / hopper_fps:.2f} (aim >= 1; run by run: {each}).\n"
         )
         print(
             f"Memory: {memory_per_env(ENV_ID):.1f} MiB of resident memory per {ENV_ID} env, "
