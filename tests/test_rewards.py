@@ -29,7 +29,7 @@ def term(task: dict, name: str, r: RewardInputs) -> float:
 
 def test_the_task_files_numbers_are_the_ones_computed_by_hand_below():
     assert BALANCE["upright"].params == {"sigma": 0.15} and BALANCE["drift"].weight == 10.0
-    assert BALANCE["hold_position"].params == {"sigma": 0.25} and BALANCE["action_rate"].weight == 0.1
+    assert BALANCE["hold_position"].params == {"sigma": 0.25} and BALANCE["action_rate"].weight == 1.0
     assert BALANCE["action_magnitude"].weight == 3.0
     assert VELOCITY["track_speed"].params == {"sigma": 0.15} and VELOCITY["track_speed"].weight == 1.5
     assert VELOCITY["track_yaw_rate"].params == {"sigma": 0.4} and VELOCITY["track_yaw_rate"].weight == 0.8

@@ -125,7 +125,7 @@ class RiderEnv(gym.Env):
     | `drift` | -\|odometer\| (m) | 10.0 | - |
     | `track_speed` | gate · exp(-((v - v_cmd) / σ)²) | - | 1.5 (σ 0.15) |
     | `track_yaw_rate` | gate · exp(-((ω - ω_cmd) / σ)²) | 0.3 (σ 0.5) | 0.8 (σ 0.4) |
-    | `action_rate` | -‖a - a_prev‖² | 0.1 | 0.5 |
+    | `action_rate` | -‖a - a_prev‖² | 1.0 | 0.5 |
     | `action_magnitude` | -‖a‖² | 3.0 | - |
 
     ## Starting State
