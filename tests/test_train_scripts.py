@@ -625,9 +625,34 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
     assert not deployable
 
 
+def test_stolen_fraction_is_the_hosts_share_of_the_cpu_time_since(monkeypatch):
+    from xgo_gym import benchmarks
+
+    monkeypatch.setattr(benchmarks, "cpu_times", lambda: (130, 1300))
+    assert benchmarks.stolen_fraction((100, 1000)) == pytest.approx(0.1)
+    assert benchmarks.stolen_fraction(None) is None
+    assert benchmarks.stolen_fraction((130, 1300)) is None  # no time has passed
+    monkeypatch.undo()
+    if sys.platform == "linux":
+        stolen, total = benchmarks.cpu_times()
+        assert 0 <= stolen <= total
+
+
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     out = tmp_path / "m" / "bench_env.md"
-    args = ("--steps", "20", "--trials", "1", "--ppo-timesteps", "256", "--ppo-trials", "2", "--sizes", "1", "4")
+    args = (
+        "--steps",
+        "20",
+        "--trials",
+        "1",
+        "--ppo-timesteps",
+        "256",
+        "--ppo-trials",
+        "2",
+        "--sizes",
+        "1",
+        "4",
+    )
     script("bench_env.py", *args, "--report", str(out), cwd=tmp_path)
     text = out.read_text()
     assert text.startswith("# Environment throughput\n")
@@ -649,7 +674,14 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     assert (
         rows[0][4].strip() == "" and rows[0][5].strip() == "" and all(float(row[5]) > 0 for row in rows[1:])
     )
-    assert re.search(r"rider / Hopper-v5: \d+\.\d\d \(aim >= 1; run by run: \d+\.\d\d, \d+\.\d\d\)", text)
+    ppo = re.search(
+        r"rider / Hopper-v5: (\d+\.\d\d), the median of the runs' ratios \(aim >= 1; run by run: (\d+\.\d\d), (\d+\.\d\d)\)",
+        text,
+    )
+    # each printed to 0.01: the median of two, and the mean of their printed values, within 0.01
+    assert ppo and float(ppo[1]) == pytest.approx((float(ppo[2]) + float(ppo[3])) / 2, abs=0.0101)
+    if sys.platform == "linux":
+        assert re.search(r"took \d+\.\d% of its CPU time during the run \(steal", text)
     batching = [
         line.split("|")[1:-1]
         for line in text.splitlines()

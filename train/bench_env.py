@@ -22,6 +22,7 @@ from pathlib import Path
 
 from xgo_gym.benchmarks import (
     add_report_argument,
+    cpu_times,
     env_throughput,
     independent_scaling,
     memory_per_env,
@@ -29,6 +30,7 @@ from xgo_gym.benchmarks import (
     physics_batching_table,
     ppo_frames_per_second,
     recorded_output,
+    stolen_fraction,
     throughput_table,
     vec_env_table,
     vec_env_throughput,
@@ -65,6 +67,7 @@ def main() -> None:
     args = parser.parse_args()
     if min(args.steps, args.trials, args.ppo_timesteps, args.ppo_trials, *args.sizes) < 1:
         parser.error("--steps, --trials, --ppo-timesteps, --ppo-trials and --sizes must be at least 1")
+    started = cpu_times()
     with recorded_output(args.report, "Environment throughput", markdown=True):
         rows = env_throughput(args.steps, args.trials)
         print(
@@ -105,18 +108,26 @@ def main() -> None:
             for env_id, fps in runs.items():
                 fps.append(ppo_frames_per_second(env_id, args.ppo_timesteps, hyperparams))
         rider_fps, hopper_fps = (statistics.median(fps) for fps in runs.values())
-        each = ", ".join(f"{r / h:.2f}" for r, h in zip(*runs.values()))
+        ratios = [r / h for r, h in zip(*runs.values())]  # each pair ran back to back
+        each = ", ".join(f"{ratio:.2f}" for ratio in ratios)
         print(
             f"PPO with {ENV_ID}'s hyperparameters ({hyperparams['n_envs']} envs, WorkerVecEnv, one torch "
             f"thread), {args.ppo_trials} alternating runs of {args.ppo_timesteps} frames each, medians:\n\n"
             "| env | frames/s |\n|---|---|\n"
             f"| {ENV_ID} | {rider_fps:.0f} |\n| Hopper-v5 | {hopper_fps:.0f} |\n\n"
-            f"rider / Hopper-v5: {rider_fps / hopper_fps:.2f} (aim >= 1; run by run: {each}).\n"
+            f"rider / Hopper-v5: {statistics.median(ratios):.2f}, the median of the runs' ratios "
+            f"(aim >= 1; run by run: {each}).\n"
         )
         print(
             f"Memory: {memory_per_env(ENV_ID):.1f} MiB of resident memory per {ENV_ID} env, "
             f"{memory_per_env(ENV_ID, batched=True):.1f} MiB per env of a batch (16 made, reset and stepped)."
         )
+        stolen = stolen_fraction(started)
+        if stolen is not None:
+            print(
+                f"\nThe host of this virtual machine took {stolen:.1%} of its CPU time during the run "
+                "(steal, /proc/stat): the more it took, the noisier the figures above."
+            )
 
 
 if __name__ == "__main__":

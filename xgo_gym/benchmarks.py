@@ -416,6 +416,26 @@ def add_report_argument(parser) -> None:
     )
 
 
+def cpu_times() -> tuple[int, int] | None:
+    """This machine's CPU time so far as (stolen, total) clock ticks, from Linux's ``/proc/stat``
+    (``None`` elsewhere). Stolen time is what the host of a virtual machine ran elsewhere while
+    this one wanted the CPU: a benchmark that ran with much of it measured a slower machine."""
+    try:
+        with open("/proc/stat") as stat:
+            ticks = [int(v) for v in stat.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (ticks[7], sum(ticks[:8])) if len(ticks) >= 8 else None
+
+
+def stolen_fraction(since: tuple[int, int] | None) -> float | None:
+    """The fraction of CPU time stolen by the host since ``since`` (:func:`cpu_times`)."""
+    now = cpu_times()
+    if since is None or now is None or now[1] <= since[1]:
+        return None
+    return (now[0] - since[0]) / (now[1] - since[1])
+
+
 def measurement_header(title: str, argv: list[str] | None = None) -> str:
     """The stamp a measurement file starts with: what, when, by which command, where."""
     argv = sys.argv if argv is None else argv
