@@ -640,19 +640,7 @@ def test_stolen_fraction_is_the_hosts_share_of_the_cpu_time_since(monkeypatch):
 
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     out = tmp_path / "m" / "bench_env.md"
-    args = (
-        "--steps",
-        "20",
-        "--trials",
-        "1",
-        "--ppo-timesteps",
-        "256",
-        "--ppo-trials",
-        "2",
-        "--sizes",
-        "1",
-        "4",
-    )
+    args = tuple("--steps 20 --trials 1 --ppo-timesteps 256 --ppo-trials 2 --sizes 1 4".split())
     script("bench_env.py", *args, "--report", str(out), cwd=tmp_path)
     text = out.read_text()
     assert text.startswith("# Environment throughput\n")

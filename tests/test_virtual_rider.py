@@ -166,9 +166,8 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     ad, bd = controller.discretize(*controller.pendulum_matrices(params), first.tick_time)
     uncached = controller.dlqr(ad, bd, q, np.array([[weights.r_torque]]))[0].tolist()
     high = [low + slope * LEG_TRAVEL for low, slope in zip(first._k_low, first._k_slope)]
-    assert uncached == pytest.approx(
-        high, rel=1e-12
-    )  # the design, not the same bits: low + slope * travel rounds
+    # The same design, within the rounding of low + slope * travel.
+    assert uncached == pytest.approx(high, rel=1e-12)
 
     heavier_pitch = VirtualRider("flat", seed=1)
     heavier_pitch.gains.q_pitch *= 2.0
