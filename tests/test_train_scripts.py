@@ -259,6 +259,39 @@ def test_tune_pursuit_ranks_grid_points_and_prints_the_gains_for_the_task_file(t
     assert bad.returncode != 0 and "--grid.spin must be a number in [0, 20]" in bad.stderr
 
 
+def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_path):
+    out, plot = tmp_path / "headroom.md", tmp_path / "paths.png"
+    result = script(
+        "waypoint_headroom.py",
+        *("--episodes", "2", "--generations", "2", "--population", "4", "--sigma", "0.15", "--workers", "1"),
+        *("--report", str(out), "--plot", str(plot)),
+        cwd=tmp_path,
+    )
+    report = out.read_text()
+    rows = [line.split(" | ") for line in report.splitlines() if line.startswith("| 100")]
+    # The pursuit's times are the physics' own; the search's depend on CMA-ES's draws. Measured
+    # (2 generations of 4): seed 1000 4.583 -> 4.553 s, seed 1001 no better in 9 rollouts.
+    assert [(r[0], r[1]) for r in rows] == [("| 1000", "4.583"), ("| 1001", "4.082")]
+    assert all(0.98 <= float(r[3]) <= 1.0 for r in rows)
+    assert "% faster on average" in report and "interval is ±0.49 s" in report
+    assert "paths:" in result.stdout
+    assert plot.stat().st_size > 20_000
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "train" / "waypoint_headroom.py"), "--env-id", "XGO/RiderBalance-v0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "not a waypoint task" in bad.stderr
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "train" / "waypoint_headroom.py"), "--population", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "population >= 2" in bad.stderr
+
+
 def test_the_suite_gives_the_same_results_in_worker_processes(ppo_run):
     from xgo_gym.runs import load_run_policy
 

@@ -167,3 +167,49 @@ def test_the_env_docstring_states_the_task_files_numbers():
     action, velocity = task.action, load_task("rider_velocity_v0").action
     assert (action.max_speed, action.max_yaw_rate) == (velocity.max_speed, velocity.max_yaw_rate)
     assert f"(±{action.max_speed:.1f} m/s, ±{action.max_yaw_rate:.1f} rad/s at ±1)" in text
+
+
+def _nominal_waypoints():
+    from xgo_gym.evaluation.suite import family_env
+
+    env = family_env("XGO/RiderWaypoints-v0", "nominal", 1000)
+    env.reset(seed=0)
+    return env, PursuitGains(**env.unwrapped.task.waypoints.pursuit)
+
+
+def test_the_corrected_pursuit_with_no_correction_is_the_pursuit_to_within_a_step():
+    from xgo_gym.evaluation.headroom import corrected_rollout
+    from xgo_gym.evaluation.suite import pursuit_policy, run_episode
+
+    env, gains = _nominal_waypoints()
+    smooth, reached = corrected_rollout(env, gains, 1000, np.zeros((2, 3)), 0.3)
+    counted = run_episode(env, pursuit_policy(env, gains), 1000, "nominal").metrics["time_to_goal_s"]
+    # The smooth time ends where the robot crossed the reach radius, inside the last step.
+    assert reached and counted - 0.02 <= smooth < counted
+    # A correction that holds the speed action at 0 (the pursuit's +1 plus -1) never gets there.
+    stalled, reached = corrected_rollout(env, gains, 1000, np.tile([-1.0, 0.0, 0.0], (2, 1)), 0.3)
+    assert not reached and stalled > env.spec.max_episode_steps * 0.02 + 5.0
+    env.close()
+
+
+def test_a_search_for_one_course_finds_a_faster_correction_that_replays_exactly():
+    from xgo_gym.evaluation.headroom import Search, corrected_rollout, optimize_course
+
+    env, gains = _nominal_waypoints()
+    found = optimize_course(env, gains, 1000, Search(generations=3, population=4, sigma=0.15))
+    # Measured: 4.583 s -> 4.553 s in these 13 rollouts; 45 generations of 16 reach 4.487 s.
+    assert found.rollouts == 13 and found.correction.shape == (24, 3)
+    assert 0.98 * found.pursuit_s < found.optimized_s < found.pursuit_s
+    replayed, reached = corrected_rollout(env, gains, 1000, found.correction, 0.3)
+    assert reached and replayed == found.optimized_s
+    env.close()
+
+
+def test_a_search_with_a_meaningless_budget_is_refused():
+    from xgo_gym.errors import ParameterError
+    from xgo_gym.evaluation.headroom import Search
+
+    with pytest.raises(ParameterError, match="population >= 2"):
+        Search(population=1)
+    with pytest.raises(ParameterError, match="sigma > 0"):
+        Search(sigma=float("nan"))

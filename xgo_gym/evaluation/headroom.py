@@ -1,0 +1,149 @@
+"""How much faster than the waypoint task's tuned pursuit a controller could drive a course it
+knows in advance: the room a learned policy has to beat the baseline.
+
+The *corrected pursuit* is the tuned pursuit (:mod:`.pursuit`) plus an open-loop correction of its
+speed, yaw rate and height actions, linear between knots every ``knot_seconds``. CMA-ES
+(:mod:`cmaes`) chooses the knots of one course (one seed of a family: its course, robot, noise and
+pushes, every rollout the same) to minimize the time to the last waypoint. The time of a rollout
+is smooth in the knots: the step at which the robot comes within the reach radius of the last
+waypoint, plus the fraction of that step it took to cross the radius; a rollout that does not get
+there scores the time limit plus a penalty per waypoint missed.
+
+The optimized time is *achieved*, so it shows room that exists: no less than the pursuit's time
+over it. It is not a bound on what any controller could do (a search finds a good correction, not
+the best), but a policy that sees only the next two waypoints and must drive every course with one
+set of weights will not find more than a search made for each course on its own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from xgo_gym.errors import ParameterError
+from xgo_gym.evaluation.pursuit import PursuitGains
+from xgo_gym.evaluation.suite import PERIOD, Policy, pursuit_policy
+
+#: The actions corrected: speed, yaw rate, height.
+ACTIONS = 3
+#: Each failed waypoint's penalty in a rollout's score, s.
+MISSED_WAYPOINT_PENALTY = 5.0
+
+
+@dataclass
+class CourseHeadroom:
+    """One course's pursuit time and the corrected pursuit's best, s (smooth times, see the module)."""
+
+    seed: int
+    pursuit_s: float
+    optimized_s: float
+    rollouts: int
+    correction: np.ndarray
+    """The best correction, shape ``(knots, 3)``: added to the pursuit's speed and yaw-rate actions,
+    and the height action itself (the pursuit holds it at 0)."""
+
+    @property
+    def ratio(self) -> float:
+        return self.optimized_s / self.pursuit_s
+
+
+def corrected_pursuit(
+    env: gym.Env, gains: PursuitGains, correction: np.ndarray, knot_seconds: float
+) -> Policy:
+    """The pursuit plus ``correction`` (``(knots, 3)``, linear between knots, the last held) for one
+    episode of ``env``, from its reset: the policy counts its own steps, so make one per episode."""
+    pursue = pursuit_policy(env, gains)
+    last_knot = len(correction) - 1
+    steps = 0
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        nonlocal steps
+        position = min(steps * PERIOD / knot_seconds, last_knot)
+        steps += 1
+        knot = min(int(position), max(last_knot - 1, 0))
+        weight = position - knot
+        offset = correction[knot] * (1.0 - weight) + correction[min(knot + 1, last_knot)] * weight
+        action = pursue(obs).astype(np.float64)
+        action[2] = 0.0
+        return np.clip(action + offset, -1.0, 1.0).astype(np.float32)
+
+    return act
+
+
+def corrected_rollout(
+    env: gym.Env, gains: PursuitGains, seed: int, correction: np.ndarray, knot_seconds: float
+) -> tuple[float, bool]:
+    """Episode ``seed`` of ``env`` (a waypoint task) driven by :func:`corrected_pursuit`: its smooth
+    time to the goal (the module docstring), and whether it got there."""
+    act = corrected_pursuit(env, gains, correction, knot_seconds)
+    obs, _ = env.reset(seed=seed)
+    unwrapped = env.unwrapped
+    radius, count = unwrapped.task.waypoints.reach_radius, len(unwrapped.course)
+    before = math.inf  # the distance to the last waypoint a step ago, once it is the current one
+    step = 0
+    while True:
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        step += 1
+        distance = info["distance_to_waypoint"]
+        if info["goal_reached"]:
+            crossed = (before - radius) / (before - distance) if math.isfinite(before) else 1.0
+            return (step - 1 + min(1.0, max(0.0, crossed))) * PERIOD, True
+        if terminated or truncated:
+            missed = count - info["waypoint_index"]
+            limit = env.spec.max_episode_steps * PERIOD
+            return limit + MISSED_WAYPOINT_PENALTY * missed + distance, False
+        before = distance if info["waypoint_index"] == count - 1 else math.inf
+
+
+@dataclass(frozen=True)
+class Search:
+    """The search made for each course (the defaults: ``train/waypoint_headroom.py``'s)."""
+
+    knot_seconds: float = 0.3
+    """Time between the correction's knots, s."""
+    generations: int = 60
+    population: int = 20
+    """Rollouts per generation."""
+    sigma: float = 0.25
+    """CMA-ES's initial step, in action units (each action spans [-1, 1])."""
+
+    def __post_init__(self) -> None:
+        if not (self.knot_seconds > 0 and self.generations >= 1 and self.population >= 2 and self.sigma > 0):
+            raise ParameterError(
+                "a search needs knot_seconds > 0, generations >= 1, population >= 2 and sigma > 0, got "
+                f"{self.knot_seconds}, {self.generations}, {self.population}, {self.sigma}"
+            )
+
+
+def optimize_course(
+    env: gym.Env, gains: PursuitGains, seed: int, search: Search = Search()
+) -> CourseHeadroom:
+    """CMA-ES over the correction of episode ``seed`` (the module docstring): knots over 1.5 times
+    the pursuit's own time, started at no correction."""
+    from cmaes import CMA
+
+    knot = search.knot_seconds
+    pursuit_s, reached = corrected_rollout(env, gains, seed, np.zeros((2, ACTIONS)), knot)
+    horizon = 1.5 * (pursuit_s if reached else env.spec.max_episode_steps * PERIOD)
+    knots = int(math.ceil(horizon / knot)) + 1
+    best_s, best = pursuit_s, np.zeros((knots, ACTIONS))
+    cma = CMA(
+        mean=np.zeros(knots * ACTIONS),
+        sigma=search.sigma,
+        bounds=np.tile([-1.0, 1.0], (knots * ACTIONS, 1)),
+        seed=seed,
+        population_size=search.population,
+    )
+    for _ in range(search.generations):
+        told = []
+        for _ in range(cma.population_size):
+            x = cma.ask()
+            time_s, _ = corrected_rollout(env, gains, seed, x.reshape(knots, ACTIONS), knot)
+            told.append((x, time_s))
+            if time_s < best_s:
+                best_s, best = time_s, x.reshape(knots, ACTIONS).copy()
+        cma.tell(told)
+    return CourseHeadroom(seed, pursuit_s, best_s, 1 + search.generations * search.population, best)
