@@ -683,6 +683,8 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
         and "(commit " in text
     )
     assert "| XGO/RiderBalance-v0 |" in text and "| Hopper-v5 |" in text
+    hopper = next(line.split("|")[1:-1] for line in text.splitlines() if line.startswith("| Hopper-v5 |"))
+    assert 0.25 < float(hopper[4]) < 1.0 and hopper[5].strip() == "1.00"  # its own bound: 0.56 measured
     # The vector env one by one, batched (one thread, every core), in two processes at each size,
     # each cell "µs (× bound)"; PPO on both envs, memory.
     rows = [line.split("|")[1:-1] for line in text.splitlines() if re.match(r"\| \d+ \|", line)]

@@ -3,7 +3,7 @@ vector envs one by one, batched and in two processes, PPO's training speed on th
 
 For each registered id, alternating trials of (a) env steps with a fixed action and (b) the same
 model's raw physics for the same simulated time (``substeps x mj_step`` from the env's own state),
-then Hopper-v5 with a fixed action as a familiar reference. Then the balance task's vector env
+then Hopper-v5 with a fixed action as a familiar reference, against its own physics in the same way. Then the balance task's vector env
 (``xgo_gym.vec_env.WorkerVecEnv``) with N envs in this process, stepped one by one and as a batch
 (with one physics thread and with a thread per core), and batched in this process and one worker;
 the ways the batch could step the physics of 16 robots (a loop over ``MjData``,
@@ -73,7 +73,8 @@ def main() -> None:
         print(
             f"{args.trials} trials of {args.steps} steps, medians; one env step is 20 ms simulated.\n\n"
             + throughput_table(rows)
-            + "\n\n'of bound': physics-only cost / env cost (aim >= 0.7); "
+            + "\n\n'of bound': physics-only cost / env cost (aim >= 0.7; Hopper-v5's against its own "
+            "physics, its frame_skip of MuJoCo steps); "
             "'vs Hopper-v5': Hopper cost / env cost (aim >= 1).\n"
         )
         physics_us = next(row["physics_us"] for row in rows if row["env_id"] == ENV_ID)

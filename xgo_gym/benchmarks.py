@@ -42,12 +42,19 @@ def time_env(env: gym.Env, action: np.ndarray, steps: int) -> float:
     return spent / steps
 
 
-def time_physics(model: mujoco.MjModel, source: mujoco.MjData, scratch: mujoco.MjData, steps: int) -> float:
-    """Seconds per env step of raw physics, from a copy of the env's current state."""
+def time_physics(
+    model: mujoco.MjModel,
+    source: mujoco.MjData,
+    scratch: mujoco.MjData,
+    steps: int,
+    physics_steps: int = PHYSICS_STEPS_PER_ENV_STEP,
+) -> float:
+    """Seconds per env step of raw physics (``physics_steps`` MuJoCo steps), from a copy of the
+    env's current state."""
     mujoco.mj_copyData(scratch, model, source)
     started = time.perf_counter()
     for _ in range(steps):
-        mujoco.mj_step(model, scratch, PHYSICS_STEPS_PER_ENV_STEP)
+        mujoco.mj_step(model, scratch, physics_steps)
     return (time.perf_counter() - started) / steps
 
 
@@ -55,13 +62,20 @@ def env_throughput(steps: int, trials: int, env_ids=xgo_gym.ENV_IDS) -> list[dic
     """Per id: µs per step, the physics bound, the fraction of it, and speed relative to Hopper-v5.
 
     Env and physics trials alternate, so a burst of load on the shared machine hits both alike;
-    each figure is the median over ``trials``. The last row is Hopper-v5 itself.
+    each figure is the median over ``trials``. The last row is Hopper-v5 itself, against its own
+    bound (``frame_skip`` MuJoCo steps): how near a Gymnasium env in Python gets to its physics.
     """
     hopper = gym.make("Hopper-v5")
     hopper.reset(seed=0)
     hopper_action = np.zeros(hopper.action_space.shape, dtype=np.float32)
-    hopper_cost = statistics.median(time_env(hopper, hopper_action, steps) for _ in range(trials))
+    model, data = hopper.unwrapped.model, hopper.unwrapped.data
+    scratch, frame_skip = mujoco.MjData(model), hopper.unwrapped.frame_skip
+    hopper_costs, hopper_bounds = [], []
+    for _ in range(trials):
+        hopper_bounds.append(time_physics(model, data, scratch, steps, frame_skip))
+        hopper_costs.append(time_env(hopper, hopper_action, steps))
     hopper.close()
+    hopper_cost, hopper_bound = statistics.median(hopper_costs), statistics.median(hopper_bounds)
     rows = []
     for env_id in env_ids:
         env = gym.make(env_id)
@@ -90,8 +104,8 @@ def env_throughput(steps: int, trials: int, env_ids=xgo_gym.ENV_IDS) -> list[dic
             "env_id": "Hopper-v5",
             "us_per_step": hopper_cost * 1e6,
             "steps_per_s": 1 / hopper_cost,
-            "physics_us": float("nan"),
-            "of_bound": float("nan"),
+            "physics_us": hopper_bound * 1e6,
+            "of_bound": hopper_bound / hopper_cost,
             "vs_hopper": 1.0,
         }
     )
