@@ -789,3 +789,37 @@ def test_the_readme_quotes_the_vector_env_figures_of_bench_env_md():
         f"against {ceiling}× for two processes"
     ) in text
     assert f"trained at {ppo}× its speed on Hopper-v5" in text
+    hopper = re.search(r"\| Hopper-v5 \| [\d.]+ \| \d+ \| [\d.]+ \| (\d\.\d\d) \|", bench).group(1)
+    assert (
+        f"Hopper-v5 itself, measured against its own physics in the same run, gets {hopper} of its bound"
+        in text
+    )
+
+
+def test_the_readme_quotes_the_waypoint_headroom_of_its_measurement_file():
+    """The README's case that the pursuit leaves a policy too little room is the committed file's."""
+    headroom = (ROOT / "docs" / "measurements" / "waypoint_headroom.md").read_text()
+    text = " ".join((ROOT / "README.md").read_text().split())
+    generations, population = re.search(r"CMA-ES \((\d+) generations of (\d+) rollouts", headroom).groups()
+    found, low, high = re.search(
+        r"is (\d+\.\d) % faster on average \(from (\d+\.\d) to (\d+\.\d) %\)", headroom
+    ).groups()
+    pursuit, optimized = re.search(
+        r"pursuit (\S+ \[\S+, \S+\]) s, optimized (\S+ \[\S+, \S+\]) s", headroom
+    ).groups()
+    episodes, needed_s, needed = re.search(
+        r"With (\d+) episodes .* needs a mean (\S+) s \((\S+) %\)", headroom
+    ).groups()
+    assert f"CMA-ES, {generations} generations of {population} rollouts of the course" in text
+    assert (
+        f"the pursuit is {found} % faster on average (from {low} to {high} %): {optimized} s against {pursuit} s"
+        in text
+    )
+    assert (
+        f"intervals over {episodes} episodes need a mean {needed_s} s ({needed} %) below the pursuit's"
+        in text
+    )
+    assert round(float(needed) / float(found)) == 3 and "three times what the search found" in text
+    # The courses for which intervals as wide as the search's gain would just not overlap.
+    courses = int(episodes) * (float(needed) / float(found)) ** 2
+    assert f"about {round(courses, -2):.0f} courses for {found} %" in text
