@@ -276,20 +276,17 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
     assert "% faster on average" in report and "interval is ±0.49 s" in report
     assert "paths:" in result.stdout
     assert plot.stat().st_size > 20_000
-    bad = subprocess.run(
-        [sys.executable, str(ROOT / "train" / "waypoint_headroom.py"), "--env-id", "XGO/RiderBalance-v0"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert bad.returncode == 2 and "not a waypoint task" in bad.stderr
-    bad = subprocess.run(
-        [sys.executable, str(ROOT / "train" / "waypoint_headroom.py"), "--population", "1"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert bad.returncode == 2 and "population >= 2" in bad.stderr
+    for args, message in (
+        (("--env-id", "XGO/RiderBalance-v0"), "not a waypoint task"),
+        (("--population", "1"), "population >= 2"),
+    ):
+        bad = subprocess.run(
+            [sys.executable, str(ROOT / "train" / "waypoint_headroom.py"), *args],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert bad.returncode == 2 and message in bad.stderr
 
 
 def test_the_suite_gives_the_same_results_in_worker_processes(ppo_run):
