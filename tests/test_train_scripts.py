@@ -289,6 +289,38 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
         assert bad.returncode == 2 and message in bad.stderr
 
 
+def test_waypoint_headroom_leaves_a_course_the_pursuit_did_not_finish_out_of_the_mean(capsys):
+    import argparse
+
+    from xgo_gym.evaluation.headroom import CourseHeadroom
+
+    sys.path.insert(0, str(ROOT / "train"))
+    try:
+        import waypoint_headroom
+    finally:
+        sys.path.remove(str(ROOT / "train"))
+
+    def course(seed, pursuit, optimized, finished=True):
+        found = CourseHeadroom(seed, pursuit, optimized, finished, True, 1201, np.zeros((2, 3)))
+        times = {"pursuit": pursuit if finished else float("nan"), "optimized": optimized}
+        episodes = {n: suite.Episode("waypoints", seed, {"time_to_goal_s": t}, {}) for n, t in times.items()}
+        return {"found": found, "episodes": episodes}
+
+    args = argparse.Namespace(
+        episodes=3, env_id="XGO/RiderWaypoints-v0", family="waypoints", generations=60, population=20,
+        sigma=0.25, knot_seconds=0.3,
+    )  # fmt: skip
+    courses = [course(1000, 4.0, 3.9), course(1001, 4.4, 4.2), course(1002, 35.8, 4.266, finished=False)]
+    waypoint_headroom._print_report(args, courses, elapsed=1.0)
+    report = capsys.readouterr().out
+    assert "| 1002 | did not finish | 4.266 | nan |" in report
+    # (2.5 % + 4.5 %) / 2 over the two courses both finished, not 1 - 4.266 / 35.8 in the mean.
+    assert "3.5 % faster on average (from 2.5 to 4.5 %) over the 2 courses both finished" in report
+    assert (
+        "The pursuit did not finish course 1002; optimized for that course, it finished in 4.266 s." in report
+    )
+
+
 def test_the_suite_gives_the_same_results_in_worker_processes(ppo_run):
     from xgo_gym.runs import load_run_policy
 

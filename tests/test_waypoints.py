@@ -213,3 +213,11 @@ def test_a_search_with_a_meaningless_budget_is_refused():
         Search(population=1)
     with pytest.raises(ParameterError, match="sigma > 0"):
         Search(sigma=float("nan"))
+
+
+def test_a_course_the_pursuit_does_not_finish_has_no_ratio():
+    from xgo_gym.evaluation.headroom import CourseHeadroom
+
+    failed = CourseHeadroom(1012, 35.8, 4.27, False, True, 1201, np.zeros((2, 3)))
+    assert math.isnan(failed.ratio)
+    assert CourseHeadroom(1000, 4.0, 3.9, True, True, 1201, np.zeros((2, 3))).ratio == pytest.approx(0.975)

@@ -121,22 +121,33 @@ def _print_report(args, courses: list[dict], elapsed: float) -> None:
     for course, result in zip(found, courses):
         times = [result["episodes"][n].metrics["time_to_goal_s"] for n in ("pursuit", "optimized")]
         print(
-            f"| {course.seed} | {course.pursuit_s:.3f} | {course.optimized_s:.3f} | {course.ratio:.3f} | "
+            f"| {course.seed} | {_time(course.pursuit_s, course.pursuit_reached)} | "
+            f"{_time(course.optimized_s, course.optimized_reached)} | {course.ratio:.3f} | "
             f"{times[0]:.2f} / {times[1]:.2f} |"
         )
-    ratios = np.array([c.ratio for c in found])
+    ratios = np.array([c.ratio for c in found if not np.isnan(c.ratio)])
     pursuit = summarize(
         [r["episodes"]["pursuit"].metrics["time_to_goal_s"] for r in courses], "time_to_goal_s"
     )
     optimized = [r["episodes"]["optimized"].metrics["time_to_goal_s"] for r in courses]
     optimized = summarize(optimized, "time_to_goal_s")
     half = (pursuit["high"] - pursuit["low"]) / 2
+    if len(ratios):
+        print(
+            f"\nOptimized for its course, the pursuit is {100 * (1 - ratios.mean()):.1f} % faster on average "
+            f"(from {100 * (1 - ratios.max()):.1f} to {100 * (1 - ratios.min()):.1f} %) over the {len(ratios)} "
+            "courses both finished."
+        )
+    for course in found:
+        if not course.pursuit_reached:
+            print(
+                f"The pursuit did not finish course {course.seed}; optimized for that course, it finished in "
+                f"{course.optimized_s:.3f} s."
+                if course.optimized_reached
+                else f"The pursuit did not finish course {course.seed}, nor did any correction found for it."
+            )
     print(
-        f"\nOptimized for its course, the pursuit is {100 * (1 - ratios.mean()):.1f} % faster on average "
-        f"(from {100 * (1 - ratios.max()):.1f} to {100 * (1 - ratios.min()):.1f} %)."
-    )
-    print(
-        f"Time to goal by the suite's count of steps: pursuit {pursuit['mean']:.2f} "
+        f"Time to goal by the suite's count of steps, over the courses each finished: pursuit {pursuit['mean']:.2f} "
         f"[{pursuit['low']:.2f}, {pursuit['high']:.2f}] s, optimized {optimized['mean']:.2f} "
         f"[{optimized['low']:.2f}, {optimized['high']:.2f}] s."
     )
@@ -145,6 +156,10 @@ def _print_report(args, courses: list[dict], elapsed: float) -> None:
         f"same width that does not overlap it needs a mean {2 * half:.2f} s "
         f"({100 * 2 * half / pursuit['mean']:.1f} %) below the pursuit's."
     )
+
+
+def _time(seconds: float, reached: bool) -> str:
+    return f"{seconds:.3f}" if reached else "did not finish"
 
 
 def _plot(args, courses: list[dict]) -> None:

@@ -40,6 +40,9 @@ class CourseHeadroom:
     seed: int
     pursuit_s: float
     optimized_s: float
+    pursuit_reached: bool
+    optimized_reached: bool
+    """Whether each got to the goal (a time is a failed rollout's score otherwise)."""
     rollouts: int
     correction: np.ndarray
     """The best correction, shape ``(knots, 3)``: added to the pursuit's speed and yaw-rate actions,
@@ -47,7 +50,9 @@ class CourseHeadroom:
 
     @property
     def ratio(self) -> float:
-        return self.optimized_s / self.pursuit_s
+        """Optimized over pursuit time; NaN unless both got to the goal."""
+        both = self.pursuit_reached and self.optimized_reached
+        return self.optimized_s / self.pursuit_s if both else math.nan
 
 
 def corrected_pursuit(
@@ -129,7 +134,7 @@ def optimize_course(
     pursuit_s, reached = corrected_rollout(env, gains, seed, np.zeros((2, ACTIONS)), knot)
     horizon = 1.5 * (pursuit_s if reached else env.spec.max_episode_steps * PERIOD)
     knots = int(math.ceil(horizon / knot)) + 1
-    best_s, best = pursuit_s, np.zeros((knots, ACTIONS))
+    best_s, best, best_reached = pursuit_s, np.zeros((knots, ACTIONS)), reached
     cma = CMA(
         mean=np.zeros(knots * ACTIONS),
         sigma=search.sigma,
@@ -141,9 +146,10 @@ def optimize_course(
         told = []
         for _ in range(cma.population_size):
             x = cma.ask()
-            time_s, _ = corrected_rollout(env, gains, seed, x.reshape(knots, ACTIONS), knot)
+            time_s, got_there = corrected_rollout(env, gains, seed, x.reshape(knots, ACTIONS), knot)
             told.append((x, time_s))
             if time_s < best_s:
-                best_s, best = time_s, x.reshape(knots, ACTIONS).copy()
+                best_s, best, best_reached = time_s, x.reshape(knots, ACTIONS).copy(), got_there
         cma.tell(told)
-    return CourseHeadroom(seed, pursuit_s, best_s, 1 + search.generations * search.population, best)
+    rollouts = 1 + search.generations * search.population
+    return CourseHeadroom(seed, pursuit_s, best_s, reached, best_reached, rollouts, best)
