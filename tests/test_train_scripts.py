@@ -852,3 +852,21 @@ def test_the_readme_quotes_the_waypoint_headroom_of_its_measurement_file():
     # The courses for which intervals as wide as the search's gain would just not overlap.
     courses = int(episodes) * (float(needed) / float(found)) ** 2
     assert f"about {round(courses, -2):.0f} courses for {found} %" in text
+    # The same search on the family the criterion judges, where the pursuit missed a course.
+    family = (ROOT / "docs" / "measurements" / "waypoint_headroom_waypoints.md").read_text()
+    w_found, w_low, w_high, w_n = re.search(
+        r"is (\S+) % faster on average \(from (\S+) to (\S+) %\) over the (\d+)", family
+    ).groups()
+    unfinished, seconds = re.search(
+        r"did not finish course (\d+); optimized for that course, it finished in (\S+) s", family
+    ).groups()
+    w_needed_s, w_needed = re.search(r"needs a mean (\S+) s \((\S+) %\)", family).groups()
+    assert (
+        "family `waypoints`" in family
+        and (
+            f"search finds {w_found} % (from {w_low} to {w_high} %) over the {w_n} courses both finished, and finishes the one the "
+            f"pursuit did not (course {unfinished}, in {seconds} s). Non-overlapping intervals there need {w_needed_s} s "
+            f"({w_needed} %)"
+        )
+        in text
+    )

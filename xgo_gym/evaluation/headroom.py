@@ -9,10 +9,10 @@ is smooth in the knots: the step at which the robot comes within the reach radiu
 waypoint, plus the fraction of that step it took to cross the radius; a rollout that does not get
 there scores the time limit plus a penalty per waypoint missed.
 
-The optimized time is *achieved*, so it shows room that exists: no less than the pursuit's time
-over it. It is not a bound on what any controller could do (a search finds a good correction, not
-the best), but a policy that sees only the next two waypoints and must drive every course with one
-set of weights will not find more than a search made for each course on its own.
+The optimized time is *achieved*, so it shows room that exists. It is not a bound on what any
+controller could do: a search finds a good correction, not the best one. But it knows the course,
+the robot and every noise draw, where a policy sees the next two waypoints and must drive every
+course with one set of weights.
 """
 
 from __future__ import annotations
