@@ -3,9 +3,10 @@ vector envs one by one, batched and in two processes, PPO's training speed on th
 
 For each registered id, alternating trials of (a) env steps with a fixed action and (b) the same
 model's raw physics for the same simulated time (``substeps x mj_step`` from the env's own state),
-then Hopper-v5 with a fixed action as a familiar reference, against its own physics in the same way. Then the balance task's vector env
-(``xgo_gym.vec_env.WorkerVecEnv``) with N envs in this process, stepped one by one and as a batch
-(with one physics thread and with a thread per core), and batched in this process and one worker;
+then Hopper-v5 with a fixed action as a familiar reference, against its own physics in the same
+way. Then the balance task's vector env (``xgo_gym.vec_env.WorkerVecEnv``) with N envs in this
+process, stepped one by one and as a batch (with one physics thread and with a thread per core),
+and batched in this process and one worker;
 the ways the batch could step the physics of 16 robots (a loop over ``MjData``,
 ``mujoco.rollout`` and ``mujoco.batch``, each with one thread and with every core);
 PPO with the balance task's hyperparameters on the rider and on Hopper-v5, in alternating runs; the

@@ -43,7 +43,6 @@ from xgo_gym.evaluation.suite import (
 def _course(job: tuple) -> dict:
     env_id, family, seed, search = job
     env = family_env(env_id, family, episode_steps(env_id))
-    env.reset(seed=seed)
     gains = PursuitGains(**env.unwrapped.task.waypoints.pursuit)
     found = optimize_course(env, gains, seed, search)
     knot = search.knot_seconds
@@ -126,11 +125,10 @@ def _print_report(args, courses: list[dict], elapsed: float) -> None:
             f"{times[0]:.2f} / {times[1]:.2f} |"
         )
     ratios = np.array([c.ratio for c in found if not np.isnan(c.ratio)])
-    pursuit = summarize(
-        [r["episodes"]["pursuit"].metrics["time_to_goal_s"] for r in courses], "time_to_goal_s"
+    pursuit, optimized = (
+        summarize([r["episodes"][name].metrics["time_to_goal_s"] for r in courses], "time_to_goal_s")
+        for name in ("pursuit", "optimized")
     )
-    optimized = [r["episodes"]["optimized"].metrics["time_to_goal_s"] for r in courses]
-    optimized = summarize(optimized, "time_to_goal_s")
     half = (pursuit["high"] - pursuit["low"]) / 2
     if len(ratios):
         print(
@@ -170,8 +168,7 @@ def _plot(args, courses: list[dict]) -> None:
         },
     }
     args.plot.parent.mkdir(parents=True, exist_ok=True)
-    written = plot_courses(results, args.plot.parent, per_family=min(3, len(courses)))
-    written.replace(args.plot)
+    plot_courses(results, args.plot.parent, per_family=min(3, len(courses)), filename=args.plot.name)
     print(f"paths: {args.plot}")
 
 

@@ -71,9 +71,7 @@ def corrected_pursuit(
         knot = min(int(position), max(last_knot - 1, 0))
         weight = position - knot
         offset = correction[knot] * (1.0 - weight) + correction[min(knot + 1, last_knot)] * weight
-        action = pursue(obs).astype(np.float64)
-        action[2] = 0.0
-        return np.clip(action + offset, -1.0, 1.0).astype(np.float32)
+        return np.clip(pursue(obs).astype(np.float64) + offset, -1.0, 1.0).astype(np.float32)
 
     return act
 

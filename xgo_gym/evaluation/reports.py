@@ -135,9 +135,9 @@ def plot(results: dict, out: Path) -> list[Path]:
     return [bars, trajectory]
 
 
-def plot_courses(results: dict, out: Path, per_family: int = 3) -> Path:
+def plot_courses(results: dict, out: Path, per_family: int = 3, filename: str = "courses.png") -> Path:
     """A waypoint task's first ``per_family`` courses of each family, each policy's path on them
-    (odometry frame, as the robot dead-reckoned it); ``courses.png``."""
+    (odometry frame, as the robot dead-reckoned it); ``out / filename``."""
     import matplotlib.pyplot as plt
 
     detail = results["episodes_detail"]
@@ -165,7 +165,7 @@ def plot_courses(results: dict, out: Path, per_family: int = 3) -> Path:
         f"{results['env_id']}: paths by dead reckoning (x forward, y left at the start, m)", fontsize=10
     )
     fig.tight_layout()
-    path = out / "courses.png"
+    path = out / filename
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
