@@ -83,6 +83,17 @@ def test_a_diverging_simulation_raises_instead_of_spinning(tmp_path, monkeypatch
         ({"observation_set": "everything"}, "observation_set must be one of"),
         ({"feedback": "telepathy"}, "feedback must be one of"),
         ({"randomization": [1, 2]}, "randomization must be a table of ranges"),
+        (
+            {"render_mode": "rgb_array", "width": 0},
+            "render width must be a whole number of pixels from 1 to 640",
+        ),
+        ({"render_mode": "rgb_array", "height": -1}, "render height must be .* from 1 to 480"),
+        ({"width": 2.5}, "render width must be a whole number"),
+        ({"width": 641}, "from 1 to 640 .the scene's offscreen buffer., got 641"),
+        (
+            {"render_mode": "rgb_array", "camera": "overhead"},
+            "unknown camera 'overhead'; the flat scene has follow",
+        ),
     ],
 )
 def test_wrong_env_arguments_fail_at_make(kwargs, message):

@@ -2,12 +2,13 @@
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
 from robots import ROBOTS
 
-from xgo_gym.errors import ProfileError
+from xgo_gym.errors import ProfileError, ProfileFormatWarning
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.profiles import read_shipped_profile, shipped_profile_path
 from xgo_gym.protocol import registers
@@ -147,3 +148,25 @@ def test_a_profile_changes_the_wire_not_the_physics(name):
     flipped = 0 if name == "reversed_speed" else 1
     assert wrong[flipped] == pytest.approx(-reference[flipped], abs=0.1)
     assert reference[flipped] * wrong[flipped] < 0
+
+
+def first_format(profile: dict) -> dict:
+    """``profile`` as the format first published held it: no key added since."""
+    return {key: value for key, value in profile.items() if key not in ("imu_order", "write_types", "name")}
+
+
+def test_a_profile_of_the_first_format_loads_with_the_stated_defaults_and_a_warning_naming_each_key():
+    old = first_format(ROBOTS["reversed_speed"])
+    with pytest.warns(ProfileFormatWarning) as caught:
+        profile = RobotProfile.from_dict(old, source="old.json")
+    message = str(caught[0].message)
+    assert "old.json was written before" in message
+    assert "'imu_order' (loaded as 'accel_gyro')" in message and "'write_types' (loaded as [0, 1])" in message
+    assert (profile.imu_order, profile.write_types, profile.speed_sign) == ("accel_gyro", (0, 1), -1)
+    # A key of the first format is still required, and names itself.
+    with pytest.raises(ProfileError, match="missing key 'imu_gyro_scale'"):
+        RobotProfile.from_dict({k: v for k, v in old.items() if k != "imu_gyro_scale"})
+    # Saved again, the file is of the current format and loads without a warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert RobotProfile.from_dict(profile.to_dict()) == profile

@@ -1,5 +1,6 @@
 """``xgo-gym serve``: the virtual Rider on a pty, for any serial client, in real time."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -9,7 +10,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from robots import ROBOTS
 
+from xgo_gym.errors import ProfileFormatWarning
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 from xgo_gym.sim.server import PtyServer
@@ -142,3 +145,21 @@ def test_the_vendors_xgolib_drives_the_simulator():
         finally:
             robot.rider_turn(0)
             robot.ser.close()
+
+
+def test_serve_takes_a_profile_of_the_first_published_format(tmp_path):
+    # No imu_order or write_types: the keys added since load with their stated defaults.
+    old = {k: v for k, v in ROBOTS["reversed_speed"].items() if k not in ("imu_order", "write_types")}
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(old))
+    with served("--profile", str(path)) as (device, process):
+        with (
+            pytest.warns(ProfileFormatWarning, match="'imu_order'"),
+            Rider.open(device, profile=path) as rider,
+        ):
+            assert rider.read_firmware().startswith("R")
+            rider.set_feedback(True)
+            assert until(rider, lambda fb: fb.status == 1, deadline=5.0)
+        process.send_signal(signal.SIGINT)
+        process.wait(timeout=10)
+        assert "written before the profile format had 'imu_order'" in process.stderr.read()

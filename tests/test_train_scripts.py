@@ -558,6 +558,11 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     assert any(" slopes drift_m: " in x for x in criteria)
     failed = any(x.startswith("- FAIL") for x in criteria)
     assert ("Not worth deploying" in result.stdout) == failed
+    # Not on a terminal, the evaluation says how far it has come, pair by pair.
+    assert (
+        "evaluated nominal / baseline (" in result.stdout
+        and "(10 of 10 pairs, 1 episodes each)" in result.stdout
+    )
     assert result.returncode == (1 if failed else 0), result.stderr[-2000:]
 
 
@@ -870,3 +875,27 @@ def test_the_readme_quotes_the_waypoint_headroom_of_its_measurement_file():
         )
         in text
     )
+
+
+def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds():
+    import io
+
+    from stable_baselines3 import PPO
+
+    from xgo_gym.training import ProgressLines
+
+    class Clock:  # ten seconds pass at every step of training
+        now = 0.0
+
+        def __call__(self):
+            self.now += 10.0
+            return self.now
+
+    out = io.StringIO()
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(192, callback=ProgressLines(192, every=30.0, stream=out, clock=Clock()))
+    lines = out.getvalue().splitlines()
+    # 192 steps of 10 s: a line every third step.
+    assert 60 <= len(lines) <= 64, lines[:3]
+    assert lines[0].startswith("training: 3/192 steps (2 %), 0.1 steps/s, 30 s elapsed, about 31.5 min left")
+    assert lines[0].endswith("best evaluation none yet")

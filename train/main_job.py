@@ -31,6 +31,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
 def main() -> int:
     """Train, evaluate, print; 0 if the policy is worth deploying (:func:`judge`), else 1."""
+    sys.stdout.reconfigure(line_buffering=True)  # into a log file too, each line as it comes
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-id", default="XGO/RiderBalance-v0")
     parser.add_argument(
@@ -80,7 +81,10 @@ def main() -> int:
     except XgoError as exc:
         raise SystemExit(str(exc)) from None
     trained = time.perf_counter() - started
-    results = evaluate(args.env_id, policies, args.episodes, env_kwargs=run_env_kwargs(config))
+    print(f"evaluating the policy and the baseline, {args.episodes} episodes per family", flush=True)
+    results = evaluate(
+        args.env_id, policies, args.episodes, env_kwargs=run_env_kwargs(config), progress=print
+    )
     deployable, judgement = judge(results, run_dir.name)
     out = run_dir / "eval"
     table = write_outputs(results, out)

@@ -26,6 +26,7 @@ For the robot, export weights and ``normalization.json`` instead.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from xgo_gym.envs.observations import OBSERVATION_SETS
@@ -95,6 +96,7 @@ def parse_args(argv: list[str] | None = None) -> TrainSettings:
 
 def main(argv: list[str] | None = None) -> Path:
     """Train; returns the run folder (bad input: a one-line exit)."""
+    sys.stdout.reconfigure(line_buffering=True)  # into a log file too, each line as it comes
     settings = parse_args(argv)
     try:
         hyperparams = None

@@ -111,3 +111,8 @@ class FeedbackRateWarning(UserWarning):
 class WriteTypeWarning(UserWarning):
     """The robot obeyed writes of the other TYPE (0x00 or 0x01) than its profile's first, and the
     client switched to it (the message says which, and what to put in the profile)."""
+
+
+class ProfileFormatWarning(UserWarning):
+    """A robot profile file was written before a key of the current format existed; it was loaded
+    with that key's stated default (the message names the key and the value)."""

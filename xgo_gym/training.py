@@ -137,6 +137,50 @@ class SaveBestNormalization(BaseCallback):
         return True
 
 
+class ProgressLines(BaseCallback):
+    """Progress for a run that is not on a terminal (a log file, CI), where a progress bar shows
+    nothing until the end: a line at most every ``every`` seconds, flushed, with the steps done,
+    the speed, the time left and the best evaluation so far.
+
+    Args:
+        total: the steps this run trains.
+        evaluation: the run's evaluation callback (its ``best_mean_reward``), or ``None``.
+        every: seconds between lines.
+        stream: where the lines go (default: standard output).
+        clock: seconds, monotonic (tests pass their own).
+    """
+
+    def __init__(self, total: int, evaluation=None, every: float = 30.0, stream=None, clock=time.monotonic):
+        super().__init__()
+        self.total, self.evaluation, self.every = int(total), evaluation, float(every)
+        self.stream, self.clock = stream, clock
+
+    def _on_training_start(self) -> None:
+        self._started = self._last = self.clock()
+        self._first_step = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        now = self.clock()
+        if now - self._last >= self.every:
+            self._last = now
+            print(self.line(now), file=self.stream or sys.stdout, flush=True)
+        return True
+
+    def line(self, now: float) -> str:
+        """The progress line at ``now``."""
+        done = self.num_timesteps - self._first_step
+        elapsed = max(now - self._started, 1e-9)
+        rate = done / elapsed
+        left = (self.total - done) / rate if rate > 0 else float("inf")
+        best = getattr(self.evaluation, "best_mean_reward", -np.inf)
+        best_text = f"{best:.1f}" if np.isfinite(best) else "none yet"
+        eta = f"{left / 60:.1f} min" if np.isfinite(left) else "unknown"
+        return (
+            f"training: {done}/{self.total} steps ({100 * done / max(self.total, 1):.0f} %), "
+            f"{rate:.3g} steps/s, {elapsed:.0f} s elapsed, about {eta} left, best evaluation {best_text}"
+        )
+
+
 class SeededEvalCallback(EvalCallback):
     """An :class:`EvalCallback` that meets every checkpoint with the same episodes: its env is
     seeded with ``episode_seed`` before each evaluation, so the best model is chosen by the policy,
@@ -300,6 +344,8 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
     )
     started = time.time()
     remaining = max(0, total - model.num_timesteps)
+    # A bar on a terminal; elsewhere (a log file, CI) a bar shows nothing until the end: lines.
+    bar = settings.progress_bar and sys.stdout.isatty()
     model.learn(
         remaining,
         callback=CallbackList(
@@ -307,9 +353,10 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
                 CheckpointCallback(every, str(run_dir / "checkpoints"), name_prefix="model"),
                 SaveNormalization(every, run_dir / "checkpoints"),
                 evaluation,
+                *([] if bar else [ProgressLines(remaining, evaluation)]),
             ]
         ),
-        progress_bar=settings.progress_bar,
+        progress_bar=bar,
         reset_num_timesteps=not settings.resume,
     )
     elapsed = time.time() - started

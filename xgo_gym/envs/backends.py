@@ -9,13 +9,14 @@ builds one by name (:data:`BACKENDS`), and :class:`Backend` is all the environme
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from typing import Any, Protocol
 
 import numpy as np
 
 from xgo_gym.envs.tasks import Randomization
-from xgo_gym.errors import RobotNotReadyError, XgoError
+from xgo_gym.errors import RenderError, RobotNotReadyError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.link.faults import FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
@@ -24,6 +25,7 @@ from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rendering import renderer, viewer
 from xgo_gym.rider import Rider
 from xgo_gym.sim import SCENES
+from xgo_gym.sim.model import scene_cameras
 from xgo_gym.sim.parameters import NOMINAL, apply_parameters, check_parameters
 from xgo_gym.sim.virtual_rider import VirtualRider
 
@@ -76,6 +78,7 @@ def make_backend(
     if name == "sim":
         if scene not in SCENES:
             raise XgoError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+        check_render_options(scene, render_size, camera)
         try:
             fault_profile = FaultProfile.from_dict(faults) if faults else None
         except (TypeError, ValueError) as exc:
@@ -98,6 +101,20 @@ def make_backend(
             raise XgoError('render_mode needs backend="sim": a real robot is filmed, not rendered')
         return SerialBackend(port, baudrate, ready_timeout, profile=profile)
     raise XgoError(f"backend must be one of {', '.join(BACKENDS)}, got {name!r}")
+
+
+def check_render_options(scene: str, render_size: Any, camera: Any) -> None:
+    """A :class:`RenderError` at once for a frame size or camera the scene cannot render, rather
+    than an empty frame or MuJoCo's error at the first ``render()``."""
+    cameras, (max_width, max_height) = scene_cameras(scene)
+    for name, value, limit in zip(("width", "height"), render_size, (max_width, max_height)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 1 <= value <= limit:
+            raise RenderError(
+                f"render {name} must be a whole number of pixels from 1 to {limit} (the scene's "
+                f"offscreen buffer), got {value!r}"
+            )
+    if camera not in cameras:
+        raise RenderError(f"unknown camera {camera!r}; the {scene} scene has {', '.join(cameras)}")
 
 
 def _uniform(rng: np.random.Generator, span: tuple[float, float] | None, nominal: float) -> float:

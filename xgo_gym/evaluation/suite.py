@@ -295,6 +295,7 @@ def evaluate(
     env_kwargs: dict | None = None,
     telemetry=None,
     workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Run every policy on every family; returns summaries and episodes.
 
@@ -305,6 +306,7 @@ def evaluate(
     ``workers`` processes evaluate the (family, policy) pairs side by side (default: one per
     core; 1 evaluates here, and so does any run with telemetry or a policy that does not pickle).
     Every episode is seeded by its own number, so the results are the same either way.
+    ``progress`` is called with a line as each (family, policy) pair is done.
     """
     steps = steps or episode_steps(env_id)
     families = tuple(families or families_of(env_id))
@@ -316,12 +318,24 @@ def evaluate(
         "seed": seed,
     }
     pairs = [(family, name) for family in families for name in policies]
+    done = 0
+
+    def finished(family: str, name: str) -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(f"evaluated {family} / {name} ({done} of {len(pairs)} pairs, {episodes} episodes each)")
+
     workers = min(len(pairs), os.cpu_count() or 1) if workers is None else workers
     shipped = _shippable(policies) if telemetry is None and workers > 1 and len(pairs) > 1 else None
     if shipped is not None:
-        runs = _evaluate_in_processes(env_id, shipped, pairs, episodes, steps, seed, env_kwargs, workers)
+        runs = _evaluate_in_processes(
+            env_id, shipped, pairs, episodes, steps, seed, env_kwargs, workers, finished
+        )
     else:
-        runs = _evaluate_here(env_id, policies, families, episodes, steps, seed, env_kwargs, telemetry)
+        runs = _evaluate_here(
+            env_id, policies, families, episodes, steps, seed, env_kwargs, telemetry, finished
+        )
     results["summary"] = {}
     results["episodes_detail"] = {}
     for family, name in pairs:
@@ -333,7 +347,9 @@ def evaluate(
     return results
 
 
-def _evaluate_here(env_id, policies, families, episodes, steps, seed, env_kwargs, telemetry) -> dict:
+def _evaluate_here(
+    env_id, policies, families, episodes, steps, seed, env_kwargs, telemetry, finished
+) -> dict:
     """(family, policy name) -> episodes, one family's env at a time, in this process."""
     runs = {}
     for family in families:
@@ -341,6 +357,7 @@ def _evaluate_here(env_id, policies, families, episodes, steps, seed, env_kwargs
         env = family_env(env_id, family, steps, env_kwargs, **rendering)
         for name, policy in policies.items():
             runs[family, name] = _pair_episodes(env, family, name, policy, episodes, seed, telemetry)
+            finished(family, name)
         env.close()
     return runs
 
@@ -391,9 +408,11 @@ def _evaluate_pair(env_id, family, name, policy_bytes, episodes, steps, seed, en
         env.close()
 
 
-def _evaluate_in_processes(env_id, shipped, pairs, episodes, steps, seed, env_kwargs, workers) -> dict:
+def _evaluate_in_processes(
+    env_id, shipped, pairs, episodes, steps, seed, env_kwargs, workers, finished
+) -> dict:
     """(family, policy name) -> episodes, the pairs spread over ``workers`` processes."""
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     from xgo_gym.envs.vector import process_context
 
@@ -404,6 +423,9 @@ def _evaluate_in_processes(env_id, shipped, pairs, episodes, steps, seed, env_kw
             )
             for family, name in pairs
         }
+        pair_of = {future: pair for pair, future in futures.items()}
+        for future in as_completed(pair_of):
+            finished(*pair_of[future])
         return {pair: future.result() for pair, future in futures.items()}
 
 

@@ -20,6 +20,12 @@ of its IMU registers. A :class:`RobotProfile` holds all of it::
      "evidence": {...}              optional: what ``xgo-gym probe`` saw, per item (ignored here)
     }
 
+Across format changes a profile keeps loading. The keys of the first published format (``stream``,
+the two signs, the IMU scales and the int16 attitude scale) are required; a key added later
+(:data:`ADDED_KEYS`: ``imu_order``, ``write_types``) is optional, and a file written before it
+existed loads with the value stated there and a :class:`~xgo_gym.errors.ProfileFormatWarning`
+that names the key. ``name`` and ``evidence`` only describe, and are optional.
+
 ``stream`` uses :meth:`FeedbackLayout.to_dict`'s format, or ``null`` for a robot that streams
 nothing. The shipped default (``xgo_gym/profiles/rider_default.json``) is the project's own
 assumption; ``xgo-gym probe`` writes a profile for a real robot. The client, both environment
@@ -31,13 +37,14 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from xgo_gym.checks import is_finite_number
-from xgo_gym.errors import ProfileError, ProtocolError
+from xgo_gym.errors import ProfileError, ProfileFormatWarning, ProtocolError
 from xgo_gym.files import read_user_file
 from xgo_gym.profiles import DEFAULT_PROFILE_NAME, read_shipped_profile, shipped_profile_path
 from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS, Feedback, FeedbackLayout, fill_from_registers
@@ -45,7 +52,7 @@ from xgo_gym.protocol.frames import WRITE_TYPES, FrameType
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.registers import IMU_ORDERS, REGISTERS, Access, Register, robot_dependent_registers
 
-#: Keys a profile file may hold; all but ``name`` and ``evidence`` are required.
+#: Keys a profile file may hold.
 PROFILE_KEYS = (
     "name",
     "stream",
@@ -58,11 +65,24 @@ PROFILE_KEYS = (
     "write_types",
     "evidence",
 )
-#: Optional keys: older profile files, written before they existed, load with the defaults.
-_OPTIONAL = ("name", "write_types", "evidence")
-_REQUIRED = tuple(key for key in PROFILE_KEYS if key not in _OPTIONAL)
 #: Write TYPEs a robot obeys when its profile does not say: both, the documented one sent.
 DEFAULT_WRITE_TYPES = (FrameType.WRITE, FrameType.WRITE_ALT)
+#: The keys of the format first published: every profile file holds them.
+_REQUIRED = (
+    "stream",
+    "speed_sign",
+    "yaw_rate_sign",
+    "imu_accel_scale",
+    "imu_gyro_scale",
+    "attitude_int16_scale",
+)
+#: The rule across format changes: a key added after the first format is optional, and a file
+#: written before it existed loads with the value below (what the project assumed when the file
+#: was written), with a :class:`ProfileFormatWarning` that names the key.
+ADDED_KEYS: dict[str, Any] = {
+    "imu_order": "accel_gyro",
+    "write_types": [int(t) for t in DEFAULT_WRITE_TYPES],
+}
 
 
 @dataclass(frozen=True)
@@ -190,6 +210,16 @@ class RobotProfile:
         missing = [key for key in _REQUIRED if key not in data]
         if missing:
             raise ProfileError(f"{source}: missing key {missing[0]!r}")
+        absent = {key: value for key, value in ADDED_KEYS.items() if key not in data}
+        if absent:
+            warnings.warn(
+                f"{source} was written before the profile format had "
+                + ", ".join(f"{key!r} (loaded as {value!r})" for key, value in absent.items())
+                + ": check that this robot matches, and save the profile again to keep the value",
+                ProfileFormatWarning,
+                stacklevel=2,
+            )
+            data = {**data, **absent}
         for key in ("speed_sign", "yaw_rate_sign"):
             if data[key] not in (1, -1) or isinstance(data[key], bool):
                 raise ProfileError(f"{source}: {key!r} must be 1 or -1, got {data[key]!r}")
@@ -201,7 +231,7 @@ class RobotProfile:
             value = data[key]
             if not is_finite_number(value) or value <= 0:
                 raise ProfileError(f"{source}: {key!r} must be a positive number, got {value!r}")
-        write_types = data.get("write_types", [int(t) for t in DEFAULT_WRITE_TYPES])
+        write_types = data["write_types"]
         if (
             not isinstance(write_types, list)
             or not write_types

@@ -6,6 +6,7 @@ package so that they are found from any working directory.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import mujoco
@@ -56,6 +57,14 @@ def load_model(scene: str = "flat", seed: int | None = 0) -> mujoco.MjModel:
     if model.nhfield:
         fill_rough_ground(model, seed)
     return model
+
+
+@functools.cache
+def scene_cameras(scene: str) -> tuple[tuple[str, ...], tuple[int, int]]:
+    """The cameras a scene can render from, and its offscreen buffer's (width, height)."""
+    model = load_model(scene, seed=0)
+    names = tuple(model.camera(i).name for i in range(model.ncam))
+    return names, (int(model.vis.global_.offwidth), int(model.vis.global_.offheight))
 
 
 def fill_rough_ground(model: mujoco.MjModel, seed: int | None) -> None:
