@@ -159,8 +159,14 @@ PARTIAL_STREAM = _profile(
     },
 )
 
+#: The stock firmware R-1.1.6, as its manufacturer published it: a bare 45-byte stream (battery,
+#: legs, attitude, acceleration, odometry x and y), 0x65 = acceleration then attitude, reads that
+#: never span.
+STOCK = read_shipped_profile("rider_stock")
+
 ROBOTS = {
     "default": read_shipped_profile(),
+    "stock": STOCK,
     "int16_big_endian": INT16_BIG_ENDIAN,
     "reordered_other_address": REORDERED_OTHER_ADDRESS,
     "imu_in_g_and_rad": IMU_IN_G_AND_RAD,

@@ -146,7 +146,9 @@ def test_falls_pushes_and_stale_neighbours_stay_bitwise():
 @pytest.mark.parametrize("robot", sorted(ROBOTS))
 def test_every_test_robot_batches_or_says_why_not_and_stays_bitwise(robot):
     profile = resolve_profile(ROBOTS[robot])
-    kwargs = {"robot_profile": profile, "observation_set": "documented", **SHORT}
+    # The set each robot can feed: the stock robot has no gyroscope for the documented set.
+    observation_set = "stock" if robot == "stock" else "documented"
+    kwargs = {"robot_profile": profile, "observation_set": observation_set, **SHORT}
     if profile.stream is None:
         kwargs["feedback"] = "polled"
     reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 60, **kwargs)
@@ -155,7 +157,7 @@ def test_every_test_robot_batches_or_says_why_not_and_stays_bitwise(robot):
     rate = profile.stream.rate_hz if profile.stream else None
     if rate != 50.0 or profile.stream is None:
         assert refusal is not None
-    elif frozenset(feedback_module.DOCUMENTED_FIELDS) - profile.streamed_fields:
+    elif profile.documented_fields - profile.streamed_fields:
         assert refusal == "the stream leaves fields to be read from registers every step"
     else:
         assert refusal is None and group.batch is not None

@@ -15,6 +15,7 @@ from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups
 from xgo_gym.envs.rider_env import RiderEnv
 from xgo_gym.envs.tasks import Randomization
 from xgo_gym.errors import XgoError
+from xgo_gym.profiles import shipped_profile_path
 
 ENV_IDS = xgo_gym.ENV_IDS
 
@@ -146,10 +147,12 @@ def test_observation_elements_are_not_constant(env_id):
 
 @pytest.mark.parametrize("observation_set", list(OBSERVATION_SETS))
 def test_observation_structure_covers_the_vector(observation_set):
-    env = RiderEnv(observation_set=observation_set)
+    # The stock set needs a robot that streams the stock odometry.
+    profile = shipped_profile_path("rider_stock") if observation_set == "stock" else None
+    env = RiderEnv(observation_set=observation_set, robot_profile=profile)
     total = sum(group.size for group in observation_groups(observation_set))
     assert env.observation_space.shape == (total,)
-    assert total == {"stream": 18, "documented": 13}[observation_set]
+    assert total == {"stream": 18, "documented": 13, "stock": 15}[observation_set]
     covered = sorted(i for s in env.observation_structure.values() for i in range(s.start, s.stop))
     assert covered == list(range(total))
 

@@ -11,6 +11,7 @@ from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.feedback import (
     DEFAULT_LAYOUT,
     FEEDBACK_FIELDS,
+    ODOMETRY_FIELDS,
     Feedback,
     FeedbackLayout,
     LayoutField,
@@ -42,8 +43,8 @@ def sample_feedback() -> Feedback:
     )
 
 
-def test_default_layout_covers_every_feedback_field():
-    assert [f.name for f in DEFAULT_LAYOUT.fields] == list(FEEDBACK_FIELDS)
+def test_default_layout_covers_every_feedback_field_but_the_stock_odometry():
+    assert [f.name for f in DEFAULT_LAYOUT.fields] == [f for f in FEEDBACK_FIELDS if f not in ODOMETRY_FIELDS]
     assert DEFAULT_LAYOUT.payload_size == 58
     assert DEFAULT_LAYOUT.frame_size == 66
 
@@ -55,7 +56,7 @@ def test_default_layout_round_trips_through_a_frame():
     assert DEFAULT_LAYOUT.matches(parsed.type, parsed.addr, parsed.payload)
     decoded = DEFAULT_LAYOUT.decode(parsed.payload)
     for name in FEEDBACK_FIELDS:
-        assert getattr(decoded, name) == pytest.approx(getattr(fb, name), rel=1e-6), name
+        assert getattr(decoded, name) == pytest.approx(getattr(fb, name), rel=1e-6, nan_ok=True), name
     assert not decoded.fallen
 
 

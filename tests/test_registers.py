@@ -54,8 +54,12 @@ VENDOR_TABLE = {
 }
 
 
-def test_table_covers_the_vendor_document_and_roll():
-    assert set(BY_ADDRESS) == VENDOR_TABLE | {0x36}
+#: What the stock firmware R-1.1.6 adds to the vendor's table: odometry (0x0B), forward and turn limits.
+STOCK_ADDITIONS = {0x0B, 0xA0, 0xA1}
+
+
+def test_table_covers_the_vendor_document_roll_and_the_stock_additions():
+    assert set(BY_ADDRESS) == VENDOR_TABLE | {0x36} | STOCK_ADDITIONS
     assert len(BY_NAME) == len(REGISTERS) == len(BY_ADDRESS)
 
 
@@ -147,6 +151,9 @@ SAMPLES = {
     "pitch_angle": -1.25 * DEG,
     "yaw_angle": 179.0 * DEG,
     "imu": (0.125, -0.25, 9.75, 0.5 * DEG, -2.0 * DEG, 90.0 * DEG),
+    "odometry": (12.5, -3.25, 45.0 * DEG, 1024.0),
+    "max_forward": 128,
+    "max_turn": 255,
     "roll_angle_int16": 12.34 * DEG,
     "pitch_angle_int16": -5.0 * DEG,
     "yaw_angle_int16": 179.99 * DEG,
@@ -236,6 +243,7 @@ def test_access_of_every_register_is_read_or_write():
         "pitch_angle",
         "yaw_angle",
         "imu",
+        "odometry",
         "roll_angle_int16",
         "pitch_angle_int16",
         "yaw_angle_int16",

@@ -30,6 +30,7 @@ import argparse
 from pathlib import Path
 
 from xgo_gym.cli import baud_argument, preflight_arguments, rerun_arguments
+from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import RunFolderError
 from xgo_gym.evaluation.hardware_run import capped, run_hardware  # noqa: F401 - public through the script too
 from xgo_gym.evaluation.reports import markdown_table, plot, write_outputs  # noqa: F401
@@ -120,7 +121,7 @@ def _main(argv: list[str] | None) -> dict:
     parser.add_argument(
         "--observation-set",
         default=None,
-        choices=("stream", "documented"),
+        choices=tuple(OBSERVATION_SETS),
         help="what the baseline observes (a trained policy observes what it was trained on)",
     )
     parser.add_argument(

@@ -42,7 +42,6 @@ from xgo_gym.errors import (
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import (
-    DOCUMENTED_FIELDS,
     POLLED_REGISTERS,
     Feedback,
     PlausibilityCheck,
@@ -481,7 +480,10 @@ class Rider:
         board that answers spanning reads (0x01-0x02 and 0x62-0x65, 72 bytes, about 6 ms of line
         time at 115200 baud), six otherwise.
         """
-        return feedback_from_registers(self.read_many(POLLED_REGISTERS, retries=retries))
+        names = POLLED_REGISTERS
+        if self.profile.imu_order == "accel_attitude":  # 0x65 holds the attitude: one read, not four
+            names = tuple(n for n in names if n not in ("roll_angle", "pitch_angle", "yaw_angle"))
+        return feedback_from_registers(self.read_many(names, retries=retries), self.profile.imu_order)
 
     # ------------------------------------------------------------------ feedback
 
@@ -511,7 +513,7 @@ class Rider:
             discarded = self.parser.counters.bytes_discarded
             seen = self._start_stream(wait)
             if self.feedback_source == "stream":
-                missing = frozenset(DOCUMENTED_FIELDS) - self.profile.streamed_fields
+                missing = self.profile.documented_fields - self.profile.streamed_fields
                 self._completion = registers_for(missing)
                 self._step_due = self.latest_feedback_time + FEEDBACK_PERIOD
                 self._warn_if_slow()
@@ -723,7 +725,7 @@ class Rider:
                     completion = self.read_many(self._completion, retries=0)
                 except ReadTimeoutError:
                     return None
-            fill_from_registers(self.latest_feedback, completion)
+            fill_from_registers(self.latest_feedback, completion, self.profile.imu_order)
             self._feedback_bytes = b"".join(replies)
         return self.latest_feedback
 

@@ -49,8 +49,8 @@ from xgo_gym.envs.vector import EnvGroup
 from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
 from xgo_gym.protocol.feedback import (
     _CIRCULAR,
-    DOCUMENTED_FIELDS,
     FEEDBACK_FIELDS,
+    ODOMETRY_FIELDS,
     PLAUSIBLE_RANGES,
     PLAUSIBLE_RATES,
     Feedback,
@@ -104,8 +104,10 @@ def batch_refusal(envs: Sequence[gym.Env]) -> str | None:
     profile = first.robot_profile
     if profile.stream is None or abs(profile.stream.rate_hz * FEEDBACK_PERIOD - 1.0) > 1e-9:
         return "the profile streams at another rate than one frame per step"
-    if frozenset(DOCUMENTED_FIELDS) - profile.streamed_fields:
+    if profile.documented_fields - profile.streamed_fields:
         return "the stream leaves fields to be read from registers every step"
+    if profile.streamed_fields & set(ODOMETRY_FIELDS):
+        return "the batch does not compute the stock odometry the stream carries"
     return None
 
 

@@ -13,15 +13,23 @@ from gymnasium import spaces
 from xgo_gym.calibration.fit_file import load_calibration
 from xgo_gym.checks import is_finite_number
 from xgo_gym.envs.backends import make_backend
-from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups, observed_fields
+from xgo_gym.envs.estimators import StockMotionEstimator
+from xgo_gym.envs.observations import (
+    OBSERVATION_SETS,
+    host_estimates,
+    needed_fields,
+    observation_groups,
+    observed_fields,
+)
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs, upright_gate
 from xgo_gym.envs.tasks import Randomization, TaskSpec, load_task
 from xgo_gym.errors import ActionError, FeedbackError, LinkDisconnectedError, LinkError, XgoError
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
+from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rider import FEEDBACK_PERIOD, FEEDBACK_SOURCES
-from xgo_gym.sim.model import rolled
+from xgo_gym.sim.model import WHEEL_RADIUS, rolled
 
 #: Why an episode ended, as ``info["end_reason"]`` says it.
 END_FALLEN = "fallen"
@@ -274,12 +282,14 @@ class RiderEnv(gym.Env):
 
     def _check_observable(self, source: str) -> None:
         provided = self.robot_profile.provided_fields(source)
-        missing = [f for f in observed_fields(self.observation_set) if f not in provided]
+        missing = [f for f in needed_fields(self.observation_set) if f not in provided]
         if missing:
+            usable = [name for name in OBSERVATION_SETS if all(f in provided for f in needed_fields(name))]
+            advice = f"use observation_set={usable[0]!r}" if usable else "no observation set fits this robot"
             raise FeedbackError(
                 f"observation field {missing[0]!r} (observation set {self.observation_set!r}) is not provided "
                 f"by feedback source {source!r} with robot profile {self.robot_profile.name or 'given'!r}: "
-                f"use observation_set='documented', or a robot whose stream carries it"
+                f"{advice}, or a robot whose stream carries it"
             )
 
     def _build_observation_table(self) -> None:
@@ -297,6 +307,8 @@ class RiderEnv(gym.Env):
         getter = attrgetter(*fields)
         self._feedback_values = getter if len(fields) > 1 else (lambda fb: (getter(fb),))
         self._odometer_index = fields.index("odometer") if "odometer" in fields else None
+        self._host_estimates = host_estimates(self.observation_set)
+        self._estimator = StockMotionEstimator(WHEEL_RADIUS) if self._host_estimates else None
         self._observes_goal = self.goal_group in self.observation_structure
         self._observes_previous_action = "previous_action" in self.observation_structure
 
@@ -344,6 +356,9 @@ class RiderEnv(gym.Env):
             )
         self._odometer_origin = feedback.odometer if math.isfinite(feedback.odometer) else 0.0
         self._feedback = feedback
+        if self._estimator is not None:
+            self._estimator.reset()
+            self._estimate(feedback)
         self._start_goal(feedback)
         observation = self._observe(feedback)
         info = {**self.backend.truth(), "command": self._command, "feedback_source": self.feedback_source}
@@ -449,7 +464,12 @@ class RiderEnv(gym.Env):
             return self._feedback, True, pushed
         self._missing = 0
         self._feedback = feedback
+        if self._estimator is not None:
+            self._estimate(feedback)
         return feedback, False, pushed
+
+    def _estimate(self, fb: Feedback) -> None:
+        self._estimator.update(fb.pitch, fb.yaw, fb.odom_x, fb.odom_y, self.rider.latest_feedback_time)
 
     def _reward(self, inputs: RewardInputs, info: dict[str, Any]) -> float:
         reward = 0.0
@@ -462,7 +482,9 @@ class RiderEnv(gym.Env):
     def _episode_end(self, feedback: Feedback, info: dict[str, Any]) -> tuple[bool, bool]:
         """(terminated, truncated); a fall, a tilt beyond the limit and a deaf line send neutral."""
         tilt = max(abs(feedback.pitch), abs(feedback.roll))
-        terminated = bool(feedback.fallen or tilt > self.task.max_tilt)
+        mode = feedback.status
+        stopped = mode == mode and mode != RiderMode.BALANCING  # NaN: a source that reports no mode
+        terminated = bool(stopped or tilt > self.task.max_tilt)
         truncated = False
         self._elapsed_steps += 1
         if self._missing > self.max_missing_packets:
@@ -471,7 +493,12 @@ class RiderEnv(gym.Env):
             info["end_reason"] = f"no feedback for {self._missing} consecutive steps"
         elif terminated:
             self._stop()  # a robot that has fallen or tilted too far gets no more speed
-            info["end_reason"] = END_FALLEN if feedback.fallen else END_TILT
+            if feedback.fallen:
+                info["end_reason"] = END_FALLEN
+            elif stopped:  # the firmware stopped balancing for a reason of its own
+                info["end_reason"] = f"the robot left balancing: {RiderMode.describe(mode)}"
+            else:
+                info["end_reason"] = END_TILT
         elif self._elapsed_steps >= self.task.max_episode_steps:
             # The task file's own limit: a task= file with a shorter episode than its id's is kept
             # (gym.make's TimeLimit, from the registration, can only cut an episode shorter).
@@ -554,6 +581,11 @@ class RiderEnv(gym.Env):
         sigma = self.task.upright_gate_sigma
         speed = rolled(fb.left_wheel_speed, fb.right_wheel_speed, fb.gyro_y)
         odometer = fb.odometer - self._odometer_origin
+        yaw_rate = fb.gyro_z
+        if yaw_rate != yaw_rate:  # no gyroscope: the simulator's truth, or what the host computes
+            yaw_rate = self.backend.truth().get("yaw_rate", math.nan)
+            if yaw_rate != yaw_rate and self._estimator is not None:
+                yaw_rate = self._estimator.yaw_rate
         if speed != speed or odometer != odometer:
             # A source without wheels or odometer (polled feedback): the simulator's truth stands
             # in for rewards; a real robot has none, and those terms are then NaN.
@@ -562,11 +594,14 @@ class RiderEnv(gym.Env):
                 speed = truth.get("forward_velocity", math.nan)
             if odometer != odometer:
                 odometer = truth.get("forward_displacement", math.nan)
+            if self._estimator is not None:  # a real robot: what the host computes from the stream
+                speed = self._estimator.speed if speed != speed else speed
+                odometer = self._estimator.displacement if odometer != odometer else odometer
         return RewardInputs(
             pitch=fb.pitch,
             roll=fb.roll,
             speed=speed,
-            yaw_rate=fb.gyro_z,
+            yaw_rate=yaw_rate,
             odometer=odometer,
             command_speed=self._command[0],
             command_yaw_rate=self._command[1],
@@ -579,6 +614,8 @@ class RiderEnv(gym.Env):
         values = list(self._feedback_values(fb))
         if self._odometer_index is not None:
             values[self._odometer_index] -= self._odometer_origin
+        if self._estimator is not None:
+            values += [getattr(self._estimator, name) for name in self._host_estimates]
         if self._observes_goal:
             values += self._goal()
         if self._observes_previous_action:

@@ -44,6 +44,8 @@ FIELD_UNITS: dict[str, dict[str, float]] = {
     **{name: _RATE_UNITS for name in ("gyro_x", "gyro_y", "gyro_z", "left_wheel_speed", "right_wheel_speed")},
     **{name: _ACCEL_UNITS for name in ("accel_x", "accel_y", "accel_z")},
     "odometer": _LENGTH_UNITS,
+    # The stock odometry's own units (protocol.feedback.ODOMETRY_FIELDS), as 0x0B reads them.
+    **{name: {"stock odometry units": 1.0} for name in ("odom_x", "odom_y")},
 }
 
 #: How many times the error of the best candidate elsewhere in the frame must exceed the chosen
@@ -83,7 +85,7 @@ class _Polled:
     """The polled register samples as arrays."""
 
     def __init__(self, recording: ProbeRecording) -> None:
-        polls = [(t, v) for t, v in recording.polls if len(v) == len(POLLED)]
+        polls = [(t, v) for t, v in recording.polls if all(name in v for name in POLLED)]
         if len(polls) < 20:
             raise ProbeError(
                 f"only {len(polls)} complete register polls were recorded: too few to infer anything"
@@ -99,6 +101,24 @@ class _Polled:
             )
         self.angles = angles
         self.imu_wire = np.array([struct.unpack("<6f", v["imu"]) for _, v in polls])
+        # 0x0B, where the robot answers it (the stock firmware's odometry): x and y.
+        answered = [(t, v["odometry"]) for t, v in polls if "odometry" in v]
+        self.odometry = None
+        if len(answered) >= 20 and len(answered) >= len(polls) // 2:
+            self.odometry_t = np.array([t for t, _ in answered])
+            self.odometry = np.array([struct.unpack("<4f", raw)[:2] for _, raw in answered])
+
+    def triples(self, order: str) -> tuple[np.ndarray, np.ndarray]:
+        """0x65's accelerometer and gyroscope triples in wire units, for ``order``; where 0x65 holds
+        the attitude instead (``"accel_attitude"``), the gyroscope is the polled attitude's rate of
+        change, rad/s (its scale is then 1)."""
+        wire = self.imu_wire
+        if order == "accel_attitude":
+            rates = [np.gradient(np.unwrap(self.angles[name]), self.t) for name in ("roll", "pitch", "yaw")]
+            return wire[:, :3], np.stack(rates, axis=1)
+        if order == "accel_gyro":
+            return wire[:, :3], wire[:, 3:]
+        return wire[:, 3:], wire[:, :3]
 
 
 def _phase(recording: ProbeRecording, name: str) -> tuple[float, float]:
@@ -144,7 +164,15 @@ def infer_imu(polled: _Polled, recording: ProbeRecording) -> dict[str, Item]:
     norm_second = float(np.linalg.norm(second.mean(axis=0)))
     accel_first = norm_first > norm_second
     order = "accel_gyro" if accel_first else "gyro_accel"
-    gyro_wire = polled.imu_wire[:, 3:] if accel_first else polled.imu_wire[:, :3]
+    # The stock firmware puts the attitude, in degrees, where a gyroscope would be: the second
+    # triple then reads what 0x62-0x64 read, at every poll.
+    attitude_deg = np.stack([polled.angles[n] / DEG for n in ("roll", "pitch", "yaw")], axis=1)
+    attitude_residual = float(np.median(np.abs(polled.imu_wire[:, 3:] - attitude_deg)))
+    attitude_spread = float(np.std(attitude_deg))
+    holds_attitude = accel_first and attitude_residual < 0.05 and attitude_spread > 0.5
+    if holds_attitude:
+        order = "accel_attitude"
+    gyro_wire = polled.triples(order)[1]
     gravity_wire = max(norm_first, norm_second)
     ratio = max(norm_first, norm_second) / max(min(norm_first, norm_second), 1e-9)
     items = {
@@ -152,7 +180,10 @@ def infer_imu(polled: _Polled, recording: ProbeRecording) -> dict[str, Item]:
             order,
             "high" if ratio > 20 else "medium" if ratio > 3 else "low",
             f"at rest the {'first' if accel_first else 'second'} triple of 0x65 has magnitude "
-            f"{gravity_wire:.4g} (gravity), the other {min(norm_first, norm_second):.3g}",
+            f"{gravity_wire:.4g} (gravity), the other {min(norm_first, norm_second):.3g}; the second "
+            f"triple differs from the attitude registers 0x62-0x64 (deg) by {attitude_residual:.3g} "
+            f"(median; the attitude spans {attitude_spread:.3g} deg): "
+            + ("it is the attitude, and 0x65 holds no gyroscope" if holds_attitude else "not the attitude"),
         )
     }
     accel_scale, unit = snap(GRAVITY / gravity_wire, _ACCEL_UNITS, REGISTER_TOLERANCE)
@@ -162,6 +193,9 @@ def infer_imu(polled: _Polled, recording: ProbeRecording) -> dict[str, Item]:
         f"gravity reads {gravity_wire:.4g} wire units at rest -> {GRAVITY / gravity_wire:.5g} m/s^2 per unit"
         + (f", snapped to {unit}" if unit else ", no round unit within 2 %"),
     )
+    if holds_attitude:
+        items["imu_gyro_scale"] = Item(None, "unsettled", "0x65 holds no gyroscope: no scale to infer")
+        return items
     turn = _phase(recording, "turn")
     window = (turn[0], turn[1] + SETTLE)
     inside = _mask(polled.t, window)
@@ -192,9 +226,7 @@ def infer_imu(polled: _Polled, recording: ProbeRecording) -> dict[str, Item]:
 
 def infer_signs(polled: _Polled, recording: ProbeRecording, imu: dict[str, Item]) -> dict[str, Item]:
     """Set-point signs: forward = toward the IMU's +x, left = +z about the IMU's up axis."""
-    order = imu["imu_order"].value
-    accel_wire = polled.imu_wire[:, :3] if order == "accel_gyro" else polled.imu_wire[:, 3:]
-    gyro_wire = polled.imu_wire[:, 3:] if order == "accel_gyro" else polled.imu_wire[:, :3]
+    accel_wire, gyro_wire = polled.triples(imu["imu_order"].value)
     still = _mask(polled.t, _phase(recording, "still"))
     up = 1.0 if accel_wire[still, 2].mean() > 0 else -1.0
     items: dict[str, Item] = {}
@@ -338,9 +370,10 @@ class StreamInference:
         order = imu["imu_order"].value
         accel_scale = imu["imu_accel_scale"].value or 1.0
         gyro_scale = (imu["imu_gyro_scale"].value or DEG) * imu.get("_gyro_sign", Item(1, "", "")).value
-        wire = polled.imu_wire
-        accel = (wire[:, :3] if order == "accel_gyro" else wire[:, 3:]) * accel_scale
-        gyro = (wire[:, 3:] if order == "accel_gyro" else wire[:, :3]) * gyro_scale
+        accel_wire, gyro_wire = polled.triples(order)
+        accel = accel_wire * accel_scale
+        gyro = gyro_wire * (1.0 if order == "accel_attitude" else gyro_scale)
+        no_gyro = order == "accel_attitude"
         self.references = {
             "battery": polled.battery,
             "status": polled.status,
@@ -348,8 +381,11 @@ class StreamInference:
             "pitch": polled.angles["pitch"],
             "yaw": polled.angles["yaw"],
             **{f"accel_{a}": accel[:, k] for k, a in enumerate("xyz")},
-            **{f"gyro_{a}": gyro[:, k] for k, a in enumerate("xyz")},
+            **({} if no_gyro else {f"gyro_{a}": gyro[:, k] for k, a in enumerate("xyz")}),
         }
+        if polled.odometry is not None:  # at the polls' instants, as every other reference
+            for k, name in enumerate(("odom_x", "odom_y")):
+                self.references[name] = np.interp(polled.t, polled.odometry_t, polled.odometry[:, k])
         self.gyro = gyro
 
     def _at_polls(self, values: np.ndarray) -> np.ndarray:
@@ -421,7 +457,7 @@ class StreamInference:
     # within a sensor the axis that the motions move most (gravity, for the accelerometer) fixes
     # the unit of the other two when they have the same type (0.01 m/s^2 and mg are 2 % apart).
     _REGISTER_ORDER = ("yaw", "roll", "pitch", "gyro_z", "gyro_x", "gyro_y", "accel_z", "accel_y",
-                       "accel_x", "battery", "status")  # fmt: skip
+                       "accel_x", "odom_x", "odom_y", "battery", "status")  # fmt: skip
     _UNIT_LEADERS = {"roll": "yaw", "pitch": "yaw", "gyro_x": "gyro_z", "gyro_y": "gyro_z",
                      "accel_x": "accel_z", "accel_y": "accel_z"}  # fmt: skip
 
@@ -438,6 +474,8 @@ class StreamInference:
 
         by_name: dict[str, _Assignment] = {}
         for name in self._REGISTER_ORDER:
+            if name not in self.references:  # a robot without a gyroscope
+                continue
             leader = by_name.get(self._UNIT_LEADERS.get(name, ""))
             choice = self._best_register_fit(name, [c for c in candidates if free(c)], leader)
             if choice is not None:
@@ -733,6 +771,13 @@ def infer_profile(
     int16 = infer_int16_scale(polled)
     items: dict[str, Item] = {**{k: v for k, v in imu.items() if not k.startswith("_")}, **signs}
     items["attitude_int16_scale"] = int16
+    if recording.span_reads is not None:
+        items["read_replies"] = Item(
+            "spanning" if recording.span_reads else "fixed",
+            "high",
+            "a read of adjacent registers was answered with "
+            + ("all of them" if recording.span_reads else "the first register's bytes only"),
+        )
     tested = recording.write_types
     if tested.get("value"):
         items["write_types"] = Item(tested["value"], "high", tested["evidence"])

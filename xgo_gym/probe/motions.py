@@ -89,6 +89,10 @@ class ProbeRecording:
     firmware: str = "?"
     write_types: dict[str, Any] = field(default_factory=dict)
     """The read-only part's write test: ``value`` (the TYPEs obeyed, or None) and ``evidence``."""
+    reads_odometry: bool | None = None
+    """Whether the robot answers reads of 0x0B (None: not tried yet)."""
+    span_reads: bool | None = None
+    """Whether the robot answered reads that span adjacent registers (None: none was tried)."""
 
 
 def _send(rider: Rider, recording: ProbeRecording, register: str, byte: int) -> None:
@@ -112,6 +116,16 @@ def _record_for(rider: Rider, recording: ProbeRecording, duration: float, names=
             values = rider.read_many_raw(names, retries=0)
         except ReadTimeoutError:
             values = None
+        recording.span_reads = rider.span_reads
+        if values is not None and recording.reads_odometry is not False:
+            # 0x0B, the stock firmware's odometry: polled while the robot answers it.
+            try:
+                values["odometry"] = rider.read_raw(
+                    BY_NAME["odometry"].address, BY_NAME["odometry"].size, retries=0
+                )
+                recording.reads_odometry = True
+            except ReadTimeoutError:
+                recording.reads_odometry = False if recording.reads_odometry is None else True
         if values is not None:
             recording.polls.append((link.clock(), values))
             if values.get("status") == bytes((RiderStatus.FALLEN,)):

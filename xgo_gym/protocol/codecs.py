@@ -212,16 +212,20 @@ class Float32LE(Codec):
 
 
 class ImuCodec(Float32LE):
-    """The six IMU floats of 0x65: the value is always (accel xyz, gyro xyz) in SI units.
+    """The six IMU floats of 0x65: the value is always the accelerometer's xyz, then the other
+    triple (the gyroscope's xyz, or roll, pitch and yaw for ``"accel_attitude"``), in SI units.
 
     Args:
         scale: the six wire-to-SI scales, in wire order.
-        order: ``"accel_gyro"`` (the wire carries the accelerometer first) or ``"gyro_accel"``.
+        order: ``"accel_gyro"`` (the wire carries the accelerometer first), ``"gyro_accel"`` or
+            ``"accel_attitude"`` (the stock firmware's: accelerometer, then attitude in degrees).
     """
 
     def __init__(self, scale: tuple[float, ...], order: str = "accel_gyro") -> None:
-        if order not in ("accel_gyro", "gyro_accel"):
-            raise ValueError(f"IMU order must be 'accel_gyro' or 'gyro_accel', got {order!r}")
+        if order not in ("accel_gyro", "gyro_accel", "accel_attitude"):
+            raise ValueError(
+                f"IMU order must be 'accel_gyro', 'gyro_accel' or 'accel_attitude', got {order!r}"
+            )
         super().__init__(6, tuple(scale), "m/s^2, rad/s")
         object.__setattr__(self, "order", order)
 

@@ -69,6 +69,14 @@ class Feedback:
     gyro_z: float = NAN
     odometer: float = NAN
     """Distance travelled forward since the last set-origin (0x06), m."""
+    odom_x: float = NAN
+    """The stock firmware's odometry x (stream and 0x0B), in its own units: see :data:`ODOMETRY_FIELDS`."""
+    odom_y: float = NAN
+    """The stock firmware's odometry y (stream and 0x0B)."""
+    heading: float = NAN
+    """The stock firmware's odometry heading (0x0B), rad: the yaw its odometry last used."""
+    distance: float = NAN
+    """The stock firmware's odometry distance (0x0B), in its own units."""
 
     @property
     def fallen(self) -> bool:
@@ -81,6 +89,13 @@ class Feedback:
 
 
 FEEDBACK_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Feedback))
+#: The stock firmware's odometry (R-1.1.6): each control tick of ``dt`` ms it adds
+#: ``dt * s * cos(yaw) / 1000`` to x (``sin`` for y) and ``dt * s / 1000`` to the distance, where
+#: ``s`` is half the sum of wheel 21's encoder position (ticks, 1024 a turn) and wheel 11's speed
+#: register (mm/s), and ``yaw`` is the fused yaw *in degrees* handed to ``cos`` and ``sin`` as if it
+#: were radians. The values are what the wire carries, reproduced, not a position: the firmware's
+#: own source calls them protocol-compatible only. A host that needs motion differences them.
+ODOMETRY_FIELDS: tuple[str, ...] = ("odom_x", "odom_y", "heading", "distance")
 
 #: struct format characters a layout may use.
 _FIELD_TYPES = frozenset("bBhHiIf")
@@ -344,8 +359,12 @@ def registers_for(fields_: set[str] | frozenset[str] | tuple[str, ...]) -> tuple
     return tuple(name for name in POLLED_REGISTERS if name in wanted)
 
 
-def fill_from_registers(feedback: Feedback, values: Mapping[str, Any]) -> Feedback:
-    """Set the fields of ``feedback`` held by the decoded registers in ``values``; returns it."""
+def fill_from_registers(
+    feedback: Feedback, values: Mapping[str, Any], imu_order: str = "accel_gyro"
+) -> Feedback:
+    """Set the fields of ``feedback`` held by the decoded registers in ``values``; returns it.
+    ``imu_order`` says what 0x65's second triple is: a gyroscope, or (``"accel_attitude"``) the
+    attitude, which then fills roll, pitch and yaw where no attitude register was read."""
     if "battery" in values:
         feedback.battery = float(values["battery"])
     if "status" in values:
@@ -357,21 +376,23 @@ def fill_from_registers(feedback: Feedback, values: Mapping[str, Any]) -> Feedba
     if "yaw_angle" in values:
         feedback.yaw = values["yaw_angle"]
     if "imu" in values:
-        (
-            feedback.accel_x,
-            feedback.accel_y,
-            feedback.accel_z,
-            feedback.gyro_x,
-            feedback.gyro_y,
-            feedback.gyro_z,
-        ) = values["imu"]
+        imu = values["imu"]
+        feedback.accel_x, feedback.accel_y, feedback.accel_z = imu[:3]
+        if imu_order != "accel_attitude":
+            feedback.gyro_x, feedback.gyro_y, feedback.gyro_z = imu[3:]
+        else:
+            for name, value in zip(("roll_angle", "pitch_angle", "yaw_angle"), imu[3:]):
+                if name not in values:
+                    setattr(feedback, name.partition("_")[0], value)
+    if "odometry" in values:
+        feedback.odom_x, feedback.odom_y, feedback.heading, feedback.distance = values["odometry"]
     return feedback
 
 
-def feedback_from_registers(values: Mapping[str, Any]) -> Feedback:
+def feedback_from_registers(values: Mapping[str, Any], imu_order: str = "accel_gyro") -> Feedback:
     """A :class:`Feedback` from decoded register values (keys of :data:`POLLED_REGISTERS`);
     fields no given register holds are NaN."""
-    return fill_from_registers(Feedback(), values)
+    return fill_from_registers(Feedback(), values, imu_order)
 
 
 #: Physically possible values of each field, SI (the 8-bit checksum lets about one corrupted frame
@@ -398,6 +419,12 @@ PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
     "gyro_y": (-35.0, 35.0),
     "gyro_z": (-35.0, 35.0),
     "odometer": (-1e4, 1e4),
+    # The stock odometry integrates an encoder position over time: it grows without bound, and
+    # float32 keeps it finite. Its heading is the fused yaw, unwrapped.
+    "odom_x": (-3e38, 3e38),
+    "odom_y": (-3e38, 3e38),
+    "heading": (-1e6, 1e6),
+    "distance": (-3e38, 3e38),
 }
 #: The fastest each field can change, per second: attitude at the gyroscope's range, legs at twice
 #: the servos' 10.5 rad/s, the odometer at twice the top speed.

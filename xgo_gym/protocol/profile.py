@@ -11,18 +11,21 @@ of its IMU registers. A :class:`RobotProfile` holds all of it::
                                     no frame_type or addr)
      "speed_sign": 1,               +1: a byte above 0x80 on 0x30 drives forward (the IMU's +x)
      "yaw_rate_sign": 1,            +1: a byte above 0x80 on 0x32 turns left (+z, up)
-     "imu_order": "accel_gyro",     which triple of 0x65's six floats comes first
+     "imu_order": "accel_gyro",     what 0x65's six floats hold: "accel_gyro", "gyro_accel", or
+                                    "accel_attitude" (accelerometer, then roll, pitch, yaw in deg)
      "imu_accel_scale": 1.0,        wire value x scale = m/s^2
      "imu_gyro_scale": 0.01745...,  wire value x scale = rad/s
      "attitude_int16_scale": ...,   int16 count of 0x66-0x68 x scale = rad
-     "write_types": [0, 1],         optional ([0, 1]): the write TYPEs the robot obeys; the client
-                                    sends the first (0x00 documented, 0x01 the vendor's library)
+     "write_types": [0, 1],         the write TYPEs the robot obeys; the client sends the first
+                                    (0x00 documented, 0x01 the vendor's library)
+     "read_replies": "fixed",       "fixed": each read answers its own register, unreadable
+                                    addresses get no reply; "spanning": reads continue onwards
      "evidence": {...}              optional: what ``xgo-gym probe`` saw, per item (ignored here)
     }
 
 Across format changes a profile keeps loading. The keys of the first published format (``stream``,
 the two signs, the IMU scales and the int16 attitude scale) are required; a key added later
-(:data:`ADDED_KEYS`: ``imu_order``, ``write_types``) is optional, and a file written before it
+(:data:`ADDED_KEYS`: ``imu_order``, ``write_types``, ``read_replies``) is optional, and a file written before it
 existed loads with the value stated there and a :class:`~xgo_gym.errors.ProfileFormatWarning`
 that names the key. ``name`` and ``evidence`` only describe, and are optional.
 
@@ -63,6 +66,7 @@ PROFILE_KEYS = (
     "imu_gyro_scale",
     "attitude_int16_scale",
     "write_types",
+    "read_replies",
     "evidence",
 )
 #: Write TYPEs a robot obeys when its profile does not say: both, the documented one sent.
@@ -82,7 +86,12 @@ _REQUIRED = (
 ADDED_KEYS: dict[str, Any] = {
     "imu_order": "accel_gyro",
     "write_types": [int(t) for t in DEFAULT_WRITE_TYPES],
+    "read_replies": "spanning",
 }
+#: How a robot answers reads: ``"fixed"``, each address its own register's bytes whatever count
+#: was asked, and no reply at all for an address it cannot read (the stock firmware R-1.1.6);
+#: ``"spanning"``, as many bytes as asked, continuing through the registers that follow.
+READ_REPLIES = ("fixed", "spanning")
 
 
 @dataclass(frozen=True)
@@ -99,6 +108,8 @@ class RobotProfile:
         attitude_int16_scale: an int16 attitude count times this is rad.
         write_types: the TYPEs of write frame the robot obeys (0x00, 0x01 or both); the client
             sends the first. The virtual board impersonating the robot ignores the others.
+        read_replies: ``"fixed"`` or ``"spanning"`` (:data:`READ_REPLIES`): how the robot answers
+            a read, and whether it answers one of an address it cannot read.
         name: a description.
         evidence: what the probe measured, per item (kept, not interpreted).
     """
@@ -111,6 +122,7 @@ class RobotProfile:
     imu_gyro_scale: float = math.pi / 180.0
     attitude_int16_scale: float = 0.01 * math.pi / 180.0
     write_types: tuple[int, ...] = DEFAULT_WRITE_TYPES
+    read_replies: str = "spanning"
     name: str = ""
     evidence: dict[str, Any] = field(default_factory=dict, compare=False)
 
@@ -142,10 +154,17 @@ class RobotProfile:
         """The feedback fields a source delivers: ``"polled"`` the documented registers' fields,
         ``"stream"`` the stream's fields completed by polling the documented registers."""
         if source == "polled":
-            return frozenset(DOCUMENTED_FIELDS)
+            return self.documented_fields
         if source == "stream":
-            return self.streamed_fields | frozenset(DOCUMENTED_FIELDS)
+            return self.streamed_fields | self.documented_fields
         raise ProfileError(f'feedback source must be "stream" or "polled", got {source!r}')
+
+    @property
+    def documented_fields(self) -> frozenset[str]:
+        """The fields this robot's documented read registers hold: no gyroscope where 0x65 holds
+        the attitude instead (``imu_order`` ``"accel_attitude"``)."""
+        gyro = {"gyro_x", "gyro_y", "gyro_z"} if self.imu_order == "accel_attitude" else set()
+        return frozenset(DOCUMENTED_FIELDS) - gyro
 
     def split_reply(self, addr: int, payload: bytes) -> dict[str, bytes]:
         """A read reply's payload, register by register: a reply to a read that spanned adjacent
@@ -178,7 +197,7 @@ class RobotProfile:
                 for name, chunk in self.split_reply(frame.addr, frame.payload).items():
                     if self.registers[name].access is Access.READ:
                         values[name] = self.registers[name].decode(chunk)
-        return fill_from_registers(feedback, values)
+        return fill_from_registers(feedback, values, self.imu_order)
 
     # ------------------------------------------------------------------ plain data
 
@@ -194,6 +213,7 @@ class RobotProfile:
             "imu_gyro_scale": self.imu_gyro_scale,
             "attitude_int16_scale": self.attitude_int16_scale,
             "write_types": [int(t) for t in self.write_types],
+            "read_replies": self.read_replies,
         }
         if self.evidence:
             data["evidence"] = self.evidence
@@ -242,6 +262,10 @@ class RobotProfile:
                 f"{source}: 'write_types' must list 0 (TYPE 0x00), 1 (TYPE 0x01) or both, each once, "
                 f"the one to send first; got {write_types!r}"
             )
+        if data["read_replies"] not in READ_REPLIES:
+            raise ProfileError(
+                f"{source}: 'read_replies' must be one of {list(READ_REPLIES)}, got {data['read_replies']!r}"
+            )
         name = data.get("name", "")
         if not isinstance(name, str):
             raise ProfileError(f"{source}: 'name' must be a string, got {name!r}")
@@ -263,6 +287,7 @@ class RobotProfile:
             imu_gyro_scale=float(data["imu_gyro_scale"]),
             attitude_int16_scale=float(data["attitude_int16_scale"]),
             write_types=tuple(FrameType(t) for t in write_types),
+            read_replies=data["read_replies"],
             name=name,
             evidence=dict(evidence),
         )

@@ -59,8 +59,10 @@ IMU_ORDER: str = _DEFAULT["imu_order"]
 IMU_ACCEL_SCALE: float = _DEFAULT["imu_accel_scale"]
 IMU_GYRO_SCALE: float = _DEFAULT["imu_gyro_scale"]
 ATTITUDE_INT16_SCALE: float = _DEFAULT["attitude_int16_scale"]
-#: The two orders in which the six floats of 0x65 may come.
-IMU_ORDERS = ("accel_gyro", "gyro_accel")
+#: What the six floats of 0x65 hold, and in which order: accelerometer then gyroscope, the
+#: reverse, or (the stock firmware R-1.1.6) accelerometer then attitude (roll, pitch, yaw in
+#: degrees), with no gyroscope at all.
+IMU_ORDERS = ("accel_gyro", "gyro_accel", "accel_attitude")
 
 #: Action ids of register 0x3E and what they do.
 ACTIONS = {
@@ -84,11 +86,33 @@ class Access(Enum):
     WRITE = "write"
 
 
-class RiderStatus(IntEnum):
-    """Known values of register 0x02 (working status); other values are undocumented."""
+class RiderMode(IntEnum):
+    """The values of register 0x02 (the firmware's mode), as the stock firmware R-1.1.6 sets them.
+    A mode with bit 7 set only yields to a forced change (a stop, a re-arm)."""
 
-    FALLEN = 0x00
-    BALANCING = 0x01
+    FALLEN = 0
+    """Tilted over or fallen (stock: pitch beyond +28/-34 deg with |roll| > 60 deg, or a runaway)."""
+    BALANCING = 1
+    LOW_BATTERY = 250
+    ACTUATOR_FAULT = 251
+    CONTROL_FAULT = 252
+    WAITING_UPRIGHT = 253
+    """Waiting for an upright start: after power-on, until the IMU is calibrated."""
+    MANUAL_STOP = 254
+    CALIBRATION = 255
+    """Leg calibration (0x04 = 1): torque released."""
+
+    @classmethod
+    def describe(cls, value: float) -> str:
+        """``value`` as a message names it: ``"mode 253 (waiting upright)"``, or unknown."""
+        try:
+            return f"mode {int(value)} ({cls(int(value)).name.lower().replace('_', ' ')})"
+        except ValueError:
+            return f"mode {value!r}, which no firmware documents"
+
+
+#: The former name of :class:`RiderMode` (FALLEN and BALANCING were all that was known).
+RiderStatus = RiderMode
 
 
 class PerformanceMode(IntEnum):
@@ -160,7 +184,11 @@ def robot_dependent_registers(
     int16 attitude scale. The IMU register's value is always accelerometer xyz then gyroscope xyz
     in SI units; ``imu_order`` says in which order the wire carries the two triples."""
     accel, gyro = (imu_accel_scale,) * 3, (imu_gyro_scale,) * 3
-    imu_scales = accel + gyro if imu_order == "accel_gyro" else gyro + accel
+    imu_scales = {
+        "accel_gyro": accel + gyro,
+        "gyro_accel": gyro + accel,
+        "accel_attitude": accel + (DEG,) * 3,
+    }[imu_order]
     int16 = Int16BE(attitude_int16_scale, "rad")
     return (
         Register(
@@ -184,7 +212,7 @@ def robot_dependent_registers(
             "imu",
             _R,
             ImuCodec(imu_scales, imu_order),
-            "accelerometer xyz and gyroscope xyz, six float32 LE",
+            "accelerometer xyz, then gyroscope xyz or attitude (imu_order), six float32 LE",
         ),
         Register(0x66, "roll_angle_int16", _R, int16, "roll, int16 BE"),
         Register(0x67, "pitch_angle_int16", _R, int16, "pitch, int16 BE"),
@@ -196,7 +224,7 @@ _DEPENDENT = {r.name: r for r in robot_dependent_registers()}
 
 REGISTERS: tuple[Register, ...] = (
     Register(0x01, "battery", _R, UInt8(0, 100, "%"), "battery level, 0-100 %", b"\xff"),
-    Register(0x02, "status", _R, UInt8(), "working status, 0x00 fallen", b"\x01"),
+    Register(0x02, "status", _R, UInt8(), "the firmware's mode (RiderMode): 1 balancing, 0 fallen", b"\x01"),
     Register(
         0x03, "performance_mode", _W, Choice((0, 1, 2)), "0 normal, 1/2 cycle built-in motions", b"\x00"
     ),
@@ -210,6 +238,13 @@ REGISTERS: tuple[Register, ...] = (
     Register(0x07, "firmware", _R, FixedAscii(10), "firmware version, e.g. 'R-1.2.3'"),
     Register(0x08, "feedback", _W, OnOff(), "automatic data feedback at 50 Hz", b"\x00"),
     Register(0x0A, "heading_hold", _W, OnOff(), "static steering ring: keep the heading", b"\x01"),
+    Register(
+        0x0B,
+        "odometry",
+        _R,
+        Float32LE(4, (1.0, 1.0, DEG, 1.0), "odometry units, rad"),
+        "odometry x, y, heading (deg on the wire), distance: four float32 LE (stock R-1.1.6)",
+    ),
     Register(
         0x13,
         "bluetooth_name",
@@ -238,6 +273,10 @@ REGISTERS: tuple[Register, ...] = (
     Register(0x6A, "led_2", _W, Rgb(), "LED 2 (rear left) colour", b"\x00\x00\x00"),
     Register(0x6B, "led_3", _W, Rgb(), "LED 3 (rear right) colour", b"\x00\x00\x00"),
     Register(0x6C, "led_4", _W, Rgb(), "LED 4 (front right) colour", b"\x00\x00\x00"),
+    Register(
+        0xA0, "max_forward", _W, UInt8(), "forward limit: byte / 255 of the full range (stock)", b"\xff"
+    ),
+    Register(0xA1, "max_turn", _W, UInt8(), "turn limit: byte / 255 of the full range (stock)", b"\xff"),
     Register(
         0x82, "periodic_height", _W, UInt8(), "0 stop, 1-255 slowest to fastest height bobbing", b"\x00"
     ),

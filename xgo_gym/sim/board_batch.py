@@ -36,6 +36,7 @@ import numpy as np
 from mujoco import batch as mujoco_batch
 
 from xgo_gym.errors import XgoError
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS
 from xgo_gym.protocol.frame_arrays import LayoutArrays
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.sim.actuators import (
@@ -82,6 +83,11 @@ class BoardBatch:
                 )
             if board.layout != first.layout or board.tick_time != first.tick_time:
                 raise BatchStateError("the boards of a batch share one stream layout and tick")
+            odometry = set(ODOMETRY_FIELDS) & {f.name for f in board.layout.fields}
+            if odometry:
+                raise BatchStateError(
+                    f"a batch does not compute the stock odometry, and this board's stream carries {sorted(odometry)}"
+                )
         n = self.n = len(self.boards)
         self.layout = LayoutArrays(first.layout)
         self.tick_time = first.tick_time
@@ -107,7 +113,7 @@ class BoardBatch:
         """The last tick's sample (``VirtualRider._sensors``: what reads and set-origin use)."""
         self.noise = zeros(7)
         """This tick's IMU noise per board."""
-        self.values = zeros(16)
+        self.values = zeros(len(FEEDBACK_FIELDS))
         """The feedback values of the last feedback period's end, a row per board."""
         self.time = zeros()
         self.ticks = np.zeros(n, dtype=np.int64)
@@ -164,8 +170,10 @@ class BoardBatch:
     def load(self, i: int) -> None:
         """Take board ``i``'s whole state (after its reset, or after it was stepped by itself)."""
         board = self.boards[i]
-        if board.mode is Mode.STANDING_UP or board.motion is not None:
-            raise BatchStateError(f"board {i} is {'standing up' if board.motion is None else 'in a motion'}")
+        if board.mode in (Mode.STANDING_UP, Mode.WAITING_UPRIGHT) or board.motion is not None:
+            raise BatchStateError(
+                f"board {i} is {board.mode.value if board.motion is None else 'in a motion'}"
+            )
         if board.periodic_roll_level or board.periodic_height_level:
             raise BatchStateError(f"board {i} runs a periodic posture")
         if board._ticks % TICKS_PER_FEEDBACK or board._next_frame_tick != board._ticks + TICKS_PER_FEEDBACK:

@@ -9,9 +9,11 @@ gives it a handler per register and a sensor reader.
   next address; malformed frames, unknown addresses and invalid values are counted and ignored.
 * A write takes effect :attr:`RegisterFile.latency` seconds after it arrives (the firmware applies
   due writes at the start of each tick); reads are answered at once.
-* A read answers ``count`` bytes from its first address on, continuing through the registers that
-  follow (as the vendor document describes reads); a count no larger than the first register
-  gets that register's own bytes.
+* How a read is answered is the profile's ``read_replies``: ``"fixed"`` (the stock firmware),
+  the address's own register, whatever count was asked, and nothing at all for an address that
+  is not a readable register; ``"spanning"``, ``count`` bytes from the first address on,
+  continuing through the registers that follow (as the vendor document describes reads; a count
+  no larger than the first register gets that register's own bytes).
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ class RegisterFile:
         counters: BoardCounters,
     ) -> None:
         self._by_address = profile.registers_by_address
+        self._fixed_reads = profile.read_replies == "fixed"
         self.write_types = frozenset(profile.write_types)
         """The write TYPEs this board obeys (a write frame of another TYPE is ignored)."""
         self._handlers = handlers
@@ -153,10 +156,12 @@ class RegisterFile:
 
     def _read(self, addr: int, count: int) -> None:
         reg = self._by_address.get(addr)
-        if reg is None:
+        if reg is None or (self._fixed_reads and reg.access is not Access.READ):
             self.counters.reads_rejected += 1
             return
         data = self._register_bytes(reg)
+        if self._fixed_reads:
+            count = 0
         next_address = addr + 1
         while len(data) < count:
             following = self._by_address.get(next_address)

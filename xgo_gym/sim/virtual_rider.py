@@ -11,7 +11,12 @@ What the emulated firmware does, register by register:
 * 0x0A heading hold (on at power-up), 0x61 roll balance, 0x39 periodic roll, 0x82 periodic height.
 * 0x3E actions 1-6 as timed motion sequences (:mod:`.motions`); 255 restores the default posture
   and stands a fallen robot up. 0x03 performance modes 1 and 2 cycle through the actions.
-* 0x06 zeroes heading and odometer; 0x02 status (0x00 fallen); 0x01 battery, draining with time and
+* 0x0B odometry as the stock firmware R-1.1.6 computes it, quirks kept (see
+  :data:`~xgo_gym.protocol.feedback.ODOMETRY_FIELDS`), each tick; 0xA0 / 0xA1 scale the forward
+  and turn set-points' range by byte / 255 (the stock limits).
+* 0x02 the mode (:class:`~xgo_gym.protocol.registers.RiderMode`): 1 balancing, 0 fallen (and while
+  standing up), 253 while waiting for an upright start (:meth:`VirtualRider.wait_upright`).
+* 0x06 zeroes heading and odometer; 0x01 battery, draining with time and
   motor effort; 0x07 firmware string; 0x69-0x6C LEDs (shown on the model); 0x13 Bluetooth name.
 * 0x04 calibration and 0x05 firmware update are acknowledged as documented (0x05 answers a frame
   whose payload is 0x55) and otherwise change nothing: the emulation has no servos to zero and no
@@ -55,7 +60,7 @@ from xgo_gym.protocol.registers import (
     HEIGHT_RANGE,
     LED_ADDRESSES,
     Access,
-    RiderStatus,
+    RiderMode,
 )
 from xgo_gym.sim.actuators import (
     MOTOR_NO_LOAD_SPEED,
@@ -122,6 +127,19 @@ class Mode(Enum):
     BALANCING = "balancing"
     FALLEN = "fallen"
     STANDING_UP = "standing up"
+    WAITING_UPRIGHT = "waiting for an upright start"
+    """After power-on, until the IMU is calibrated: held upright (the controller keeps it there,
+    as the hand that holds a real one would), set-points ignored, mode 253 reported."""
+
+
+#: Encoder ticks per wheel turn (the stock firmware's servos).
+ENCODER_TICKS_PER_TURN = 1024
+#: What the stock wheel-speed register reads per unit of true speed: 0.275, a bench measurement
+#: (wheels rolled by hand: encoders 0.878 m, the register's integral 0.242 m). Only the stock
+#: odometry uses the register on the wire.
+WHEEL_SPEED_REGISTER_RATIO = 0.275
+#: The stock wheel-speed register's low-pass: new = 0.75 old + 0.25 raw, each tick.
+WHEEL_SPEED_REGISTER_SMOOTHING = 0.75
 
 
 @dataclass
@@ -192,6 +210,7 @@ class VirtualRider:
         self.legs = LegServoBus(0.0)
         """The leg servos behind the servo bus (delay, then slew)."""
         self.battery = Battery(battery)
+        self._odometry_ms = self.physics.tick_time * 1000.0
         self.motor_strength = float(motor_strength)
         """Scales the hub motors' torque, constant and limit (a weaker or stronger robot)."""
         self.servo_delay = servo_delay
@@ -281,6 +300,12 @@ class VirtualRider:
         self.periodic_height_level = 0
         self.motion: _ActiveMotion | None = None
         self.mode = Mode.BALANCING
+        self._upright_at = 0.0
+        self.forward_limit = self.turn_limit = 1.0
+        """The 0xA0 / 0xA1 limits: the fraction of the set-point range the firmware obeys."""
+        self.odometry = [0.0, 0.0, 0.0, 0.0]
+        """0x0B: the stock odometry's x, y, heading (rad) and distance."""
+        self._speed_register = 0.0
         if battery is not None:
             self.battery.charge = float(battery)
         self.leg_difference = 0.0
@@ -305,6 +330,8 @@ class VirtualRider:
         self._ticks = 0
         self._next_frame_tick = self._ticks_per_frame
         self._sample()
+        self.odometry = [0.0, 0.0, 0.0, 0.0]  # powered on here: the settling was not driving
+        self._speed_register = 0.0
         self.output.clear()
 
     # ------------------------------------------------------------------ bytes in, bytes out
@@ -327,7 +354,12 @@ class VirtualRider:
         if name == "firmware":
             return codec.encode(self.firmware)
         if name == "imu":
-            return codec.encode(self._measure().imu)
+            now = self._measure()
+            if self.profile.imu_order == "accel_attitude":
+                return codec.encode(now.imu[:3] + self._attitude())
+            return codec.encode(now.imu)
+        if name == "odometry":
+            return codec.encode(tuple(self.odometry))
         roll, pitch, yaw = self._attitude()
         return codec.encode({"roll": roll, "pitch": pitch, "yaw": yaw}[name.partition("_angle")[0]])
 
@@ -335,12 +367,20 @@ class VirtualRider:
     # built in __init__ from the names: _on_<register name>, _on_led for the four LEDs).
 
     def _on_speed(self, addr: int, raw: bytes, value) -> None:
-        self.speed_setpoint = _deadband(raw[0]) * self._speed_step
+        self.speed_setpoint = _deadband(raw[0]) * self._speed_step * self.forward_limit
         self._track_new_setpoints()
 
     def _on_yaw_rate(self, addr: int, raw: bytes, value) -> None:
-        self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step
+        self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step * self.turn_limit
         self._track_new_setpoints()
+
+    def _on_max_forward(self, addr: int, raw: bytes, value) -> None:
+        self.forward_limit = value / 255.0
+        self._on_speed(0x30, self.memory.get(0x30, b"\x80"), None)
+
+    def _on_max_turn(self, addr: int, raw: bytes, value) -> None:
+        self.turn_limit = value / 255.0
+        self._on_yaw_rate(0x32, self.memory.get(0x32, b"\x80"), None)
 
     def setpoint_tables(self) -> dict[str, np.ndarray]:
         """What a write of each byte 0..255 sets ``speed_setpoint``, ``yaw_rate_setpoint`` and
@@ -439,8 +479,18 @@ class VirtualRider:
 
     @property
     def status(self) -> int:
-        """Register 0x02: 1 while balancing, 0 when fallen (and while standing up)."""
-        return RiderStatus.BALANCING if self.mode is Mode.BALANCING else RiderStatus.FALLEN
+        """Register 0x02: 1 while balancing, 253 while waiting for an upright start, 0 when fallen
+        (and while standing up)."""
+        if self.mode is Mode.BALANCING:
+            return RiderMode.BALANCING
+        return RiderMode.WAITING_UPRIGHT if self.mode is Mode.WAITING_UPRIGHT else RiderMode.FALLEN
+
+    def wait_upright(self, seconds: float) -> None:
+        """Power-on as the stock firmware does it: mode 253 for ``seconds`` (its IMU calibration),
+        set-points ignored, then balancing."""
+        self.mode = Mode.WAITING_UPRIGHT
+        self._upright_at = self.time + float(seconds)
+        self._speed_command = self._yaw_rate_command = 0.0
 
     @property
     def battery_percent(self) -> int:
@@ -504,7 +554,7 @@ class VirtualRider:
         if self._ticks % TICKS_PER_FEEDBACK == 0:
             self._slow_loop()
         mode = self.mode
-        if mode is Mode.BALANCING:
+        if mode is Mode.BALANCING or mode is Mode.WAITING_UPRIGHT:
             self._balance(sensors, noise)
         elif mode is Mode.STANDING_UP:
             self._stand_up()
@@ -519,11 +569,35 @@ class VirtualRider:
             raise divergence("", self.time)
         self.time = self._data.time
         self._ticks += 1
+        self._update_odometry(sensors)
         if self._ticks >= self._next_frame_tick - 1e-9:
             # The stream keeps its time whether it is on or not, as a board's timer would.
             self._next_frame_tick += self._ticks_per_frame
             if self.feedback_enabled:
                 self._send_feedback()
+
+    def _update_odometry(self, sensors: list[float]) -> None:
+        # The stock arithmetic, quirks kept (protocol.feedback.ODOMETRY_FIELDS): wheel 11 is the
+        # left wheel, wheel 21 the right one, mounted mirrored, so that its raw encoder counts
+        # down as the robot drives forward (the firmware flips only its speed's sign).
+        rim_speed_mm = sensors[12] * WHEEL_RADIUS * 1000.0
+        smoothing = WHEEL_SPEED_REGISTER_SMOOTHING
+        self._speed_register = smoothing * self._speed_register + (1.0 - smoothing) * (
+            WHEEL_SPEED_REGISTER_RATIO * rim_speed_mm
+        )
+        encoder21 = -round(sensors[11] * (ENCODER_TICKS_PER_TURN / (2.0 * math.pi)))
+        increment = self._odometry_ms * 0.5 * (encoder21 + self._speed_register)
+        yaw_deg = wrap_angle(self._yaw_now(sensors) - self._yaw_offset) / DEG
+        odometry = self.odometry
+        odometry[0] += increment * math.cos(yaw_deg) / 1000.0  # degrees handed to cos, as stock does
+        odometry[1] += increment * math.sin(yaw_deg) / 1000.0
+        odometry[2] = yaw_deg * DEG
+        odometry[3] += increment / 1000.0
+
+    @staticmethod
+    def _yaw_now(sensors: list[float]) -> float:
+        qw, qx, qy, qz = sensors[6:10]
+        return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
     def tracked_setpoints(self, speed: float, yaw_rate: float) -> tuple[float, float]:
         """What the firmware tracks for a speed and yaw-rate command: both scaled down together
@@ -536,6 +610,10 @@ class VirtualRider:
         period = self.tick_time * TICKS_PER_FEEDBACK
         now = self._measure()
         self._drain_battery(period)
+        if self.mode is Mode.WAITING_UPRIGHT:
+            if self.time < self._upright_at - 1e-9:
+                return
+            self.mode = Mode.BALANCING
         if self.mode is Mode.BALANCING and (abs(now.pitch) > FALL_ANGLE or abs(now.roll) > FALL_ANGLE):
             self.mode = Mode.FALLEN
         if self.mode is Mode.FALLEN:
@@ -661,6 +739,7 @@ class VirtualRider:
             wrap_angle(now.raw_yaw - self._yaw_offset),
             *now.imu,
             now.position - self._odometer_offset,
+            *self.odometry,
         )
 
     def feedback(self) -> Feedback:
