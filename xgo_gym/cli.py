@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from xgo_gym.link.base import DEFAULT_BAUDRATE
@@ -27,6 +28,17 @@ def preflight_arguments(parser) -> None:
         default=RIDER_FIRMWARE_PREFIX,
         help="preflight: how the firmware version must start (default %(default)r, a Rider's; '' accepts any)",
     )
+
+
+def non_negative_seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds, 0 or more."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, 0 or more, got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,6 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     serve.add_argument(
         "--calibration", default=None, help="fit.json (train/calibrate.py): serve the fitted robot"
+    )
+    serve.add_argument(
+        "--upright-wait",
+        type=non_negative_seconds,
+        default=0.0,
+        metavar="SECONDS",
+        help="power on as the stock firmware does: mode 253 (waiting for an upright start) this long",
     )
     rerun_arguments(serve)
     probe = commands.add_parser(
@@ -102,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                 calibration=args.calibration,
                 rerun=args.rerun,
                 rerun_spawn=args.rerun_spawn,
+                upright_wait=args.upright_wait,
             )
         if args.command == "probe":
             from xgo_gym.probe import main as run_probe

@@ -21,7 +21,7 @@ from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.link.faults import FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
-from xgo_gym.protocol.registers import RiderStatus
+from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rendering import renderer, viewer
 from xgo_gym.rider import Rider
 from xgo_gym.sim import SCENES
@@ -325,13 +325,23 @@ class SerialBackend:
         rider.stop()
         deadline = time.monotonic() + self.ready_timeout
         while True:
-            status = rider.read_status()
-            if status == RiderStatus.BALANCING:
+            mode = rider.read_status()
+            if mode == RiderMode.BALANCING:
                 break
-            if time.monotonic() > deadline:
+            if mode not in _MODES_TO_WAIT_OUT:  # a fault, a stop, calibration: nothing to wait for
                 raise RobotNotReadyError(
-                    f"the robot on {self.port} reports status 0x{status:02X}, not balancing, after "
-                    f"{self.ready_timeout:g} s: stand it up (by hand, or action 255) and reset again"
+                    f"the robot on {self.port} reports {RiderMode.describe(mode)}, not balancing: "
+                    "clear that on the robot (a fault, a stop, a calibration or a low battery) and reset again"
+                )
+            if time.monotonic() > deadline:
+                advice = (
+                    "hold it upright and still until it starts"
+                    if mode == RiderMode.WAITING_UPRIGHT
+                    else "stand it up (by hand, or action 255)"
+                )
+                raise RobotNotReadyError(
+                    f"the robot on {self.port} still reports {RiderMode.describe(mode)}, not balancing, "
+                    f"after {self.ready_timeout:g} s: {advice} and reset again"
                 )
             time.sleep(0.1)
         rider.set_origin()
@@ -362,6 +372,10 @@ class SerialBackend:
                 self.rider.close()
                 self.rider = None
 
+
+#: The modes a reset waits out: a stock robot's start (it waits for an upright, still robot), and a
+#: fall (somebody stands it up).
+_MODES_TO_WAIT_OUT = (RiderMode.WAITING_UPRIGHT, RiderMode.FALLEN)
 
 #: The backends by name.
 BACKENDS: dict[str, type] = {"sim": SimBackend, "serial": SerialBackend}

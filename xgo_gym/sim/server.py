@@ -126,6 +126,7 @@ def serve(
     calibration: str | None = None,
     rerun: str | None = None,
     rerun_spawn: bool = False,
+    upright_wait: float = 0.0,
 ) -> int:
     """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM.
 
@@ -135,6 +136,8 @@ def serve(
     ``parameters`` (``--set``: names and units of the task files' ``[randomization]``) set
     single values on top -- a robot whose physics a fit does not know. ``rerun`` (a ``.rrd``
     path) and ``rerun_spawn`` record the board's telemetry (:mod:`xgo_gym.telemetry`).
+    ``upright_wait`` (s) powers the board on as the stock firmware does: in mode 253, waiting for
+    an upright start, that long before it balances.
     """
     from xgo_gym.calibration.fit_file import load_calibration
     from xgo_gym.sim.parameters import apply_parameters, check_parameters
@@ -146,6 +149,8 @@ def serve(
     board = VirtualRider(scene, seed, profile=resolve_profile(profile))
     apply_parameters(board, values, noise_seed=seed)
     board.reset()
+    if upright_wait > 0:
+        board.wait_upright(upright_wait)
     server = PtyServer(board, baudrate)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
