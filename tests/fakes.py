@@ -14,9 +14,10 @@ import time
 import tty
 from dataclasses import dataclass, field
 
-from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, Feedback
+from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.frames import WRITE_TYPES, FrameType, encode_frame, encode_read_reply
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.profile import RICH_PROFILE
 
 
 @dataclass
@@ -60,8 +61,8 @@ class FakeBoard:
                     self._handle(os.read(self.master, 4096))
                 if self.script.stream_feedback is not None and time.monotonic() >= next_feedback:
                     next_feedback += 0.02
-                    payload = DEFAULT_LAYOUT.encode(self.script.stream_feedback)
-                    self._send(encode_frame(DEFAULT_LAYOUT.frame_type, DEFAULT_LAYOUT.addr, payload))
+                    payload = RICH_PROFILE.stream.encode(self.script.stream_feedback)
+                    self._send(encode_frame(RICH_PROFILE.stream.frame_type, RICH_PROFILE.stream.addr, payload))
             except OSError:
                 return
 

@@ -1,4 +1,4 @@
-"""Robot profiles that differ from the shipped default in every assumed way, for the virtual Rider
+"""Robot profiles that differ from the shipped default (the stock firmware's) in every assumed way, for the virtual Rider
 to impersonate: each is a robot the project's tools must handle without knowing it beforehand."""
 
 from __future__ import annotations
@@ -12,8 +12,15 @@ DEG = math.pi / 180.0
 G = 9.80665
 
 
+#: The layout the project declared before the stock firmware was published (an invention: a framed
+#: 66-byte stream with status, wheel speeds, gyroscope and odometer, spanning reads), shipped as the
+#: rich simulation profile: a robot that differs from the stock one in nearly every way, and the
+#: base of the test robots below.
+INVENTED = read_shipped_profile("rider_rich")
+
+
 def _profile(name: str, stream, **changes):
-    data = copy.deepcopy(read_shipped_profile())
+    data = copy.deepcopy(INVENTED)
     data.update(name=name, stream=stream, **changes)
     return data
 
@@ -110,7 +117,7 @@ IMU_IN_G_AND_RAD = _profile(
 
 REVERSED_SPEED = _profile(
     "reversed speed sign, int16 attitude in 0.1 deg",
-    read_shipped_profile()["stream"],
+    INVENTED["stream"],
     speed_sign=-1,
     attitude_int16_scale=0.1 * DEG,
 )
@@ -118,7 +125,7 @@ REVERSED_SPEED = _profile(
 #: Obeys only the vendor library's write TYPE: the client's documented 0x00 goes unheard.
 REVERSED_YAW = _profile(
     "reversed yaw-rate sign, obeys TYPE 0x01 writes only",
-    read_shipped_profile()["stream"],
+    INVENTED["stream"],
     yaw_rate_sign=-1,
     write_types=[1],
 )
@@ -129,11 +136,7 @@ NO_STREAM = _profile("no stream at all", None)
 #: ADDR or checksum around the payload.
 BARE_FRAMES = _profile(
     "bare stream frames (55 00, payload, 00 AA)",
-    {
-        key: value
-        for key, value in read_shipped_profile()["stream"].items()
-        if key not in ("frame_type", "addr")
-    }
+    {key: value for key, value in INVENTED["stream"].items() if key not in ("frame_type", "addr")}
     | {"framing": "bare"},
 )
 
@@ -162,11 +165,11 @@ PARTIAL_STREAM = _profile(
 #: The stock firmware R-1.1.6, as its manufacturer published it: a bare 45-byte stream (battery,
 #: legs, attitude, acceleration, odometry x and y), 0x65 = acceleration then attitude, reads that
 #: never span.
-STOCK = read_shipped_profile("rider_stock")
+STOCK = read_shipped_profile()
 
 ROBOTS = {
-    "default": read_shipped_profile(),
     "stock": STOCK,
+    "invented": INVENTED,
     "int16_big_endian": INT16_BIG_ENDIAN,
     "reordered_other_address": REORDERED_OTHER_ADDRESS,
     "imu_in_g_and_rad": IMU_IN_G_AND_RAD,

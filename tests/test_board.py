@@ -1,4 +1,6 @@
-"""The emulated driver board, register by register, through bytes and through the client."""
+"""The emulated driver board, register by register, through bytes and through the client, on the
+rich simulation stream (status, wheels and gyroscope on every packet; the stock robot on the wire is
+tests/test_stock.py's)."""
 
 import math
 
@@ -7,9 +9,9 @@ import numpy as np
 import pytest
 
 from xgo_gym.link.sim_link import SimLink
-from xgo_gym.protocol.feedback import DEFAULT_LAYOUT
 from xgo_gym.protocol.frames import FrameType, encode_frame, encode_read_request, encode_write
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 from xgo_gym.sim.motions import ACTION_MOTIONS
@@ -18,12 +20,12 @@ from xgo_gym.sim.virtual_rider import FIRMWARE_VERSION, VirtualRider
 
 @pytest.fixture
 def board():
-    return VirtualRider("flat", seed=1)
+    return VirtualRider("flat", seed=1, profile=RICH_PROFILE)
 
 
 @pytest.fixture
 def rider(board):
-    return Rider(SimLink(board))
+    return Rider(SimLink(board), profile=RICH_PROFILE)
 
 
 def replies(board: VirtualRider):
@@ -90,7 +92,7 @@ def test_feedback_streams_at_fifty_hertz_of_simulated_time(board):
     board.run(1.0)
     frames = replies(board)
     assert len(frames) == 50
-    assert all(DEFAULT_LAYOUT.matches(f.type, f.addr, f.payload) for f in frames)
+    assert all(RICH_PROFILE.stream.matches(f.type, f.addr, f.payload) for f in frames)
     board.receive(encode_write(0x08, b"\x00"))
     board.run(0.2)
     assert replies(board) == []
@@ -111,9 +113,9 @@ def test_set_origin_zeroes_heading_and_odometer(board, rider):
 
 
 def test_battery_drains_faster_under_effort(board):
-    idle = VirtualRider("flat", seed=1, battery=1.0)
+    idle = VirtualRider("flat", seed=1, profile=RICH_PROFILE, battery=1.0)
     idle.run(30.0)
-    driving = VirtualRider("flat", seed=1, battery=1.0)
+    driving = VirtualRider("flat", seed=1, profile=RICH_PROFILE, battery=1.0)
     driving.receive(encode_write(0x30, b"\xff"))
     driving.run(30.0)
     assert driving.charge < idle.charge < 1.0
@@ -159,10 +161,10 @@ def test_roll_setpoint_leans_the_body(board, rider):
 
 
 def test_roll_balance_levels_the_body_on_a_side_slope():
-    board = VirtualRider("slope", seed=1)
+    board = VirtualRider("slope", seed=1, profile=RICH_PROFILE)
     # On the ramp, turned sideways: the ramp rises to the robot's right.
     board.reset(x=1.5, yaw=math.pi / 2)
-    rider = Rider(SimLink(board))
+    rider = Rider(SimLink(board), profile=RICH_PROFILE)
     rider.set_feedback(True)
     for _ in range(50):
         rider.next_feedback()
@@ -229,7 +231,7 @@ def test_calibration_firmware_update_and_name_are_acknowledged_and_harmless(boar
 
 
 def test_wire_time_model_delays_replies_by_their_line_time():
-    board = VirtualRider("flat", seed=1)
+    board = VirtualRider("flat", seed=1, profile=RICH_PROFILE)
     link = SimLink(board, wire_time=True)
     rider = Rider(link)
     started = board.time
@@ -239,9 +241,9 @@ def test_wire_time_model_delays_replies_by_their_line_time():
 
 
 def test_command_latency_delays_a_write_to_the_tick_and_not_a_read():
-    board = VirtualRider("flat", seed=1)
+    board = VirtualRider("flat", seed=1, profile=RICH_PROFILE)
     board.latency = 0.104  # not a whole number of 20 ms slow-loop periods
-    rider = Rider(SimLink(board))
+    rider = Rider(SimLink(board), profile=RICH_PROFILE)
     rider.set_speed(0.5)
     assert rider.read_battery() == board.battery_percent  # answered at once
     board.run(0.104 - board.time)

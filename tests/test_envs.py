@@ -15,7 +15,7 @@ from xgo_gym.envs.observations import OBSERVATION_SETS, observation_groups
 from xgo_gym.envs.rider_env import RiderEnv
 from xgo_gym.envs.tasks import Randomization
 from xgo_gym.errors import XgoError
-from xgo_gym.profiles import shipped_profile_path
+from xgo_gym.protocol.profile import RICH_PROFILE
 
 ENV_IDS = xgo_gym.ENV_IDS
 
@@ -148,7 +148,7 @@ def test_observation_elements_are_not_constant(env_id):
 @pytest.mark.parametrize("observation_set", list(OBSERVATION_SETS))
 def test_observation_structure_covers_the_vector(observation_set):
     # The stock set needs a robot that streams the stock odometry.
-    profile = shipped_profile_path("rider_stock") if observation_set == "stock" else None
+    profile = None if observation_set == "stock" else RICH_PROFILE  # the default robot is the stock one
     env = RiderEnv(observation_set=observation_set, robot_profile=profile)
     total = sum(group.size for group in observation_groups(observation_set))
     assert env.observation_space.shape == (total,)
@@ -169,9 +169,17 @@ def test_simulator_truth_is_in_info_not_in_the_observation():
 def test_dt_is_the_simulated_time_of_a_step_and_the_render_rate():
     env = gym.make("XGO/RiderWaypoints-v0")
     _, info = env.reset(seed=0)
-    times = [info["sim_time"]] + [env.step(env.action_space.sample())[4]["sim_time"] for _ in range(10)]
-    assert np.allclose(np.diff(times), env.unwrapped.dt, rtol=0, atol=1e-9)
-    assert env.metadata["render_fps"] == round(1 / env.unwrapped.dt)
+    times = [info["sim_time"]] + [env.step(env.action_space.sample())[4]["sim_time"] for _ in range(47)]
+    # The stock stream, 47 packets a second: steps of 20 or 24 ms (whole 4 ms ticks) in turn.
+    assert set(np.round(np.diff(times), 6)) == {0.02, 0.024}
+    assert np.mean(np.diff(times)) == pytest.approx(env.unwrapped.dt, rel=0.02)
+    assert env.unwrapped.dt == pytest.approx(1 / 47) and env.metadata["render_fps"] == 47
+    # The rich simulation stream comes at 50 a second: every step is 20 ms.
+    rich = gym.make("XGO/RiderWaypoints-v0", robot_profile=RICH_PROFILE, observation_set="stream")
+    _, info = rich.reset(seed=0)
+    times = [info["sim_time"]] + [rich.step(rich.action_space.sample())[4]["sim_time"] for _ in range(10)]
+    assert np.allclose(np.diff(times), rich.unwrapped.dt, rtol=0, atol=1e-9)
+    assert rich.metadata["render_fps"] == round(1 / rich.unwrapped.dt) == 50
 
 
 def test_actions_are_clipped_and_rate_limited():
@@ -269,7 +277,7 @@ def test_bad_arguments_are_clear_errors(kwargs, message):
 def test_gymnasium_vector_env_steps(mode):
     envs = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, vectorization_mode=mode)
     obs, _ = envs.reset(seed=1)
-    assert obs.shape == (2, 18)
+    assert obs.shape == (2, 15)
     for _ in range(10):
         obs, rewards, *_ = envs.step(envs.action_space.sample())
     assert rewards.shape == (2,) and not np.array_equal(obs[0], obs[1])
@@ -285,5 +293,5 @@ def test_sb3_subproc_vec_env_steps():
     obs = envs.reset()
     for _ in range(10):
         obs, rewards, dones, infos = envs.step(np.zeros((2, 3), dtype=np.float32))
-    assert obs.shape == (2, 18) and rewards.shape == (2,)
+    assert obs.shape == (2, 15) and rewards.shape == (2,)
     envs.close()

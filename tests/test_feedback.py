@@ -19,7 +19,11 @@ from xgo_gym.protocol.feedback import (
 )
 from xgo_gym.protocol.frames import BARE, FrameType, encode_frame
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
+
+#: The rich simulation stream: every field but the stock odometry, framed, checksummed.
+RICH_LAYOUT = RICH_PROFILE.stream
 
 
 def sample_feedback() -> Feedback:
@@ -43,18 +47,25 @@ def sample_feedback() -> Feedback:
     )
 
 
-def test_default_layout_covers_every_feedback_field_but_the_stock_odometry():
-    assert [f.name for f in DEFAULT_LAYOUT.fields] == [f for f in FEEDBACK_FIELDS if f not in ODOMETRY_FIELDS]
-    assert DEFAULT_LAYOUT.payload_size == 58
-    assert DEFAULT_LAYOUT.frame_size == 66
+def test_the_default_layout_is_the_stock_bare_45_byte_packet():
+    assert [f.name for f in DEFAULT_LAYOUT.fields] == [
+        "battery", "left_leg", "right_leg", "roll", "pitch", "yaw", "accel_x", "accel_y", "accel_z", "odom_x", "odom_y"
+    ]  # fmt: skip
+    assert (DEFAULT_LAYOUT.framing, DEFAULT_LAYOUT.frame_size, DEFAULT_LAYOUT.rate_hz) == ("bare", 45, 47.0)
 
 
-def test_default_layout_round_trips_through_a_frame():
+def test_the_rich_layout_covers_every_feedback_field_but_the_stock_odometry():
+    assert [f.name for f in RICH_LAYOUT.fields] == [f for f in FEEDBACK_FIELDS if f not in ODOMETRY_FIELDS]
+    assert RICH_LAYOUT.payload_size == 58
+    assert RICH_LAYOUT.frame_size == 66
+
+
+def test_the_rich_layout_round_trips_through_a_frame():
     fb = sample_feedback()
-    frame = encode_frame(DEFAULT_LAYOUT.frame_type, DEFAULT_LAYOUT.addr, DEFAULT_LAYOUT.encode(fb))
+    frame = encode_frame(RICH_LAYOUT.frame_type, RICH_LAYOUT.addr, RICH_LAYOUT.encode(fb))
     (parsed,) = FrameParser().feed(frame)
-    assert DEFAULT_LAYOUT.matches(parsed.type, parsed.addr, parsed.payload)
-    decoded = DEFAULT_LAYOUT.decode(parsed.payload)
+    assert RICH_LAYOUT.matches(parsed.type, parsed.addr, parsed.payload)
+    decoded = RICH_LAYOUT.decode(parsed.payload)
     for name in FEEDBACK_FIELDS:
         assert getattr(decoded, name) == pytest.approx(getattr(fb, name), rel=1e-6, nan_ok=True), name
     assert not decoded.fallen
@@ -62,13 +73,13 @@ def test_default_layout_round_trips_through_a_frame():
 
 def test_feedback_frames_use_type_0x12_at_write_only_address_0x08():
     # No read reply can ever carry ADDR 0x08: that register is write-only.
-    assert DEFAULT_LAYOUT.frame_type == FrameType.READ_REPLY
-    assert DEFAULT_LAYOUT.addr == 0x08
-    assert not DEFAULT_LAYOUT.matches(FrameType.READ_REPLY, 0x08, b"\x00" * 10)
+    assert RICH_LAYOUT.frame_type == FrameType.READ_REPLY
+    assert RICH_LAYOUT.addr == 0x08
+    assert not RICH_LAYOUT.matches(FrameType.READ_REPLY, 0x08, b"\x00" * 10)
 
 
 def test_angles_travel_in_degrees():
-    payload = DEFAULT_LAYOUT.encode(Feedback(battery=0, status=0, pitch=math.pi / 2))
+    payload = RICH_LAYOUT.encode(Feedback(battery=0, status=0, pitch=math.pi / 2))
     pitch_offset = 2 + 4 * 5  # battery, status, then legs, wheels, roll
     assert struct.unpack_from("<f", payload, pitch_offset)[0] == pytest.approx(90.0)
 

@@ -68,8 +68,8 @@ def rider_for(board_profile, client_profile=None, **link_options):
 @pytest.mark.parametrize("obeyed, sent_first", [([1], [0, 1]), ([0], [1, 0])])
 def test_a_robot_deaf_to_one_write_type_is_spoken_to_in_the_other(obeyed, sent_first):
     # Unprobed: the client's profile assumes both TYPEs and sends the other one first.
-    board_profile = {**copy.deepcopy(ROBOTS["default"]), "write_types": obeyed}
-    board, rider = rider_for(board_profile, {**ROBOTS["default"], "write_types": sent_first})
+    board_profile = {**copy.deepcopy(ROBOTS["invented"]), "write_types": obeyed}
+    board, rider = rider_for(board_profile, {**ROBOTS["invented"], "write_types": sent_first})
     with pytest.warns(
         WriteTypeWarning, match=f"written as TYPE 0x0{obeyed[0]}, not 0x0{sent_first[0]}"
     ) as caught:
@@ -86,12 +86,12 @@ def test_a_robot_deaf_to_one_write_type_is_spoken_to_in_the_other(obeyed, sent_f
 
 
 def test_a_stream_framed_otherwise_than_the_profile_says_is_named_as_such():
-    board, rider = rider_for(BARE_FRAMES, ROBOTS["default"])
+    board, rider = rider_for(BARE_FRAMES, ROBOTS["invented"])
     with pytest.raises(
         FeedbackError, match=r"bytes arrived that form no frame the profile expects \(TYPE 0x12"
     ):
         rider.start_feedback("stream")
-    board, rider = rider_for(BARE_FRAMES, ROBOTS["default"])
+    board, rider = rider_for(BARE_FRAMES, ROBOTS["invented"])
     with pytest.warns(
         FeedbackFallbackWarning, match=r"framed otherwise \(bare frames, say\): run `xgo-gym probe"
     ):
@@ -108,7 +108,7 @@ def test_a_robot_that_obeys_both_write_types_keeps_the_profiles_first():
         assert rider.start_feedback("stream").source == "stream"
     assert rider.write_type == 0 and board.counters.frames_ignored == 0
     assert rider.obeys_write_type(0) and rider.obeys_write_type(1)
-    deaf = rider_for({**copy.deepcopy(ROBOTS["default"]), "write_types": [1]}, ROBOTS["default"])[1]
+    deaf = rider_for({**copy.deepcopy(ROBOTS["invented"]), "write_types": [1]}, ROBOTS["invented"])[1]
     deaf.use_write_type(1)
     deaf.start_feedback("stream")
     assert not deaf.obeys_write_type(0) and deaf.obeys_write_type(1)
@@ -146,7 +146,7 @@ def test_polled_feedback_arrives_every_20_ms_in_two_spanning_reads():
 
 
 def _streaming_at(rate_hz: float) -> dict:
-    profile = copy.deepcopy(ROBOTS["default"])
+    profile = copy.deepcopy(ROBOTS["invented"])
     profile["stream"]["rate_hz"] = rate_hz
     return profile
 
@@ -230,7 +230,7 @@ def test_auto_takes_the_stream_when_it_matches_the_profile():
 
 
 def test_auto_falls_back_to_polling_and_says_what_arrived():
-    _, rider = rider_for(REORDERED_OTHER_ADDRESS, client_profile=ROBOTS["default"])
+    _, rider = rider_for(REORDERED_OTHER_ADDRESS, client_profile=ROBOTS["invented"])
     with pytest.warns(FeedbackFallbackWarning, match=r"TYPE 0x15 ADDR 0x80 LEN 66 at 5\d/s.*xgo-gym probe"):
         start = rider.start_feedback("auto")
     assert start.source == "polled"
@@ -249,7 +249,7 @@ def test_stream_errors_tell_the_three_failures_apart(board, link, message):
     if link is DeadLink:
         rider = Rider(DeadLink())
     else:
-        _, rider = rider_for(board, client_profile=ROBOTS["default"])
+        _, rider = rider_for(board, client_profile=ROBOTS["invented"])
     started = time.monotonic()
     with pytest.raises(FeedbackError, match=message):
         rider.start_feedback("stream")

@@ -110,7 +110,7 @@ def test_probe_recovers_every_robot_profile(name):
     # The robot was left standing and neutral.
     assert board.status == 1
     assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
-    assert "matches the profile" in probing.format_report(report) or name != "default"
+    assert "matches the profile" in probing.format_report(report) or name != "stock"
 
 
 def test_the_read_only_probe_moves_nothing_and_reports_the_stream():
@@ -354,7 +354,7 @@ def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(n
 def test_an_unprobed_hardware_evaluation_of_a_robot_that_takes_only_type_0x01_writes(tmp_path):
     """The shipped profile (which sends 0x00) against a served robot deaf to it: the client finds
     the other TYPE at the first reset, and from then on the robot takes every write."""
-    true = RobotProfile.from_dict({**ROBOTS["default"], "write_types": [1]})
+    true = RobotProfile.from_dict({**ROBOTS["invented"], "write_types": [1]})
     with served_in_thread(profile=true) as (device, board, _):
         command = [
             sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", device,

@@ -25,7 +25,9 @@ def test_the_default_profile_is_the_shipped_file_and_the_registers_follow_it():
     assert RobotProfile.from_dict(data) == DEFAULT_PROFILE
     assert DEFAULT_PROFILE.stream == DEFAULT_LAYOUT
     assert (registers.SPEED_SIGN, registers.YAW_RATE_SIGN) == (data["speed_sign"], data["yaw_rate_sign"])
-    assert registers.ATTITUDE_INT16_SCALE == data["attitude_int16_scale"] == pytest.approx(0.01 * DEG)
+    # The stock firmware truncates the attitude to whole degrees in 0x66-0x68.
+    assert registers.ATTITUDE_INT16_SCALE == data["attitude_int16_scale"] == pytest.approx(DEG)
+    assert (DEFAULT_PROFILE.imu_order, DEFAULT_PROFILE.read_replies) == ("accel_attitude", "fixed")
     assert DEFAULT_PROFILE.registers["speed"].codec == registers.SPEED_CODEC
     # Round trip through a file.
     assert RobotProfile.from_dict(json.loads(json.dumps(DEFAULT_PROFILE.to_dict()))) == DEFAULT_PROFILE

@@ -154,9 +154,9 @@ SAMPLES = {
     "odometry": (12.5, -3.25, 45.0 * DEG, 1024.0),
     "max_forward": 128,
     "max_turn": 255,
-    "roll_angle_int16": 12.34 * DEG,
+    "roll_angle_int16": 12.0 * DEG,  # the stock registers hold whole degrees
     "pitch_angle_int16": -5.0 * DEG,
-    "yaw_angle_int16": 179.99 * DEG,
+    "yaw_angle_int16": 179.0 * DEG,
     "led_1": (255, 0, 0),
     "led_2": (0, 255, 0),
     "led_3": (0, 0, 255),
@@ -185,8 +185,8 @@ def test_floats_are_little_endian_degrees():
     assert register("yaw_angle").decode(bytes.fromhex("0000b442")) == pytest.approx(90 * DEG)
 
 
-def test_int16_attitude_is_big_endian():
-    assert register("roll_angle_int16").codec.encode(1.0 * DEG) == (100).to_bytes(2, "big")
+def test_int16_attitude_is_big_endian_whole_degrees():
+    assert register("roll_angle_int16").codec.encode(-3.0 * DEG) == (-3).to_bytes(2, "big", signed=True)
 
 
 def test_firmware_string_is_nul_padded():

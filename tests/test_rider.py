@@ -10,6 +10,7 @@ from xgo_gym.errors import ProtocolError, ReadTimeoutError, RegisterError
 from xgo_gym.link import SerialLink
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.frames import FrameType, encode_read_reply
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 
@@ -25,7 +26,9 @@ REGISTERS = {
 
 
 def make_rider(board, **kwargs) -> Rider:
-    # A short margin keeps the timeout tests quick; a pty answers in well under 20 ms.
+    # A short margin keeps the timeout tests quick; a pty answers in well under 20 ms. The scripted
+    # board streams the rich layout and answers spanning reads.
+    kwargs.setdefault("profile", RICH_PROFILE)
     return Rider(SerialLink(board.device, response_margin=0.05), **kwargs)
 
 

@@ -695,7 +695,16 @@ class Rider:
         )
         return f"no bytes at all from the robot: check the port, the power switch and the baud rate ({rate})"
 
-    def next_feedback(self, timeout: float = 2.5 * FEEDBACK_PERIOD) -> Feedback | None:
+    @property
+    def packet_period(self) -> float:
+        """The time between two feedback packets, s: a step (20 ms), or the stream's own period
+        where it streams more slowly (a stock robot's 47 a second)."""
+        layout = self.layout
+        if layout is None or self.feedback_source == "polled":
+            return FEEDBACK_PERIOD
+        return max(FEEDBACK_PERIOD, 1.0 / layout.rate_hz)
+
+    def next_feedback(self, timeout: float | None = None) -> Feedback | None:
         """The next feedback packet from the started source; ``None`` if none arrives in ``timeout``.
 
         Streamed: waits for the next step's frame (and reads the registers that complete it). The
@@ -705,8 +714,10 @@ class Rider:
         frame late by more than a step moves the grid to it. At 50 Hz every frame is a step's.
         Polled: waits until 20 ms after the previous poll began, then reads the documented
         registers. Before :meth:`start_feedback`, it waits for a stream frame of the profile's
-        layout.
+        layout. ``timeout`` defaults to two and a half :attr:`packet_period`.
         """
+        if timeout is None:
+            timeout = 2.5 * self.packet_period
         if self.feedback_source == "polled":
             return self._next_polled(timeout)
         deadline = self.link.clock() + timeout

@@ -111,7 +111,7 @@ def drive(
     on_step: Callable[[int, Feedback | None, np.ndarray], None] | None = None,
     *,
     rows: np.ndarray | None = None,
-    timeout: float = 2.5 * FEEDBACK_PERIOD,
+    timeout: float | None = None,
 ) -> np.ndarray:
     """Send set-point row ``k`` right after feedback packet ``k``; returns the packets as rows
     (into ``rows`` if given, so that what came before an exception is kept). ``on_step(k, packet,

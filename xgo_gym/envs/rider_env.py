@@ -169,7 +169,7 @@ class RiderEnv(gym.Env):
     | `randomize` | bool | True | False: the deterministic evaluation mode, nominal physics, no pushes, no initial perturbation |
     | `randomization` | dict | None | overrides of the task's `[randomization]` entries |
     | `wire_time` | bool | False | simulation charges each byte its 115200-baud line time |
-    | `feedback_timeout` | float | 0.05 | s to wait for a feedback packet before the step is stale |
+    | `feedback_timeout` | float | 2.5 packets | s to wait for a feedback packet before the step is stale (0.053 for the stock stream's 47 a second, 0.05 at 50) |
     | `max_missing_packets` | int | 10 | consecutive stale steps that end the episode |
     | `ready_timeout` | float | 10.0 | s a hardware reset waits for the robot to balance |
     | `render_mode` | str | None | `"rgb_array"` (headless: see `xgo_gym.rendering`) or `"human"` (viewer) |
@@ -200,7 +200,7 @@ class RiderEnv(gym.Env):
         randomize: bool = True,
         randomization: dict[str, Any] | None = None,
         wire_time: bool = False,
-        feedback_timeout: float = 2.5 * FEEDBACK_PERIOD,
+        feedback_timeout: float | None = None,
         max_missing_packets: int = 10,
         ready_timeout: float = 10.0,
         render_mode: str | None = None,
@@ -218,6 +218,13 @@ class RiderEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise XgoError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
+        self.robot_profile = resolve_profile(robot_profile)
+        rate = self.robot_profile.stream.rate_hz if self.robot_profile.stream is not None else math.inf
+        self._packet_period = max(FEEDBACK_PERIOD, 1.0 / rate)
+        # Videos play at the robot's own pace (47 a second for a stock robot).
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self._packet_period))}
+        if feedback_timeout is None:  # two and a half packets of this robot's stream, or of steps
+            feedback_timeout = 2.5 * self._packet_period
         self.feedback_timeout = _positive("feedback_timeout", feedback_timeout)
         if (
             isinstance(max_missing_packets, bool)
@@ -226,7 +233,6 @@ class RiderEnv(gym.Env):
         ):
             raise XgoError(f"max_missing_packets must be a non-negative integer, got {max_missing_packets!r}")
         self.max_missing_packets = max_missing_packets
-        self.robot_profile = resolve_profile(robot_profile)
         self.feedback = feedback if feedback is not None else ("stream" if backend == "sim" else "auto")
         if self.feedback not in FEEDBACK_SOURCES:
             raise FeedbackError(
@@ -308,15 +314,20 @@ class RiderEnv(gym.Env):
         self._feedback_values = getter if len(fields) > 1 else (lambda fb: (getter(fb),))
         self._odometer_index = fields.index("odometer") if "odometer" in fields else None
         self._host_estimates = host_estimates(self.observation_set)
-        self._estimator = StockMotionEstimator(WHEEL_RADIUS) if self._host_estimates else None
+        streams_odometry = {"odom_x", "odom_y"} <= self.robot_profile.streamed_fields
+        self._estimator = (
+            StockMotionEstimator(WHEEL_RADIUS) if self._host_estimates or streams_odometry else None
+        )
         self._observes_goal = self.goal_group in self.observation_structure
         self._observes_previous_action = "previous_action" in self.observation_structure
 
     @property
     def dt(self) -> float:
-        """The time between two steps, s: one feedback period, on either backend (as
-        ``MujocoEnv.dt``, for videos at the env's own rate and rewards integrated over time)."""
-        return FEEDBACK_PERIOD
+        """The time between two steps, s, on either backend (as ``MujocoEnv.dt``, for videos at the
+        env's own rate and rewards integrated over time): a step waits for the robot's next packet,
+        so this is 20 ms, or the stream's own mean period where it streams more slowly (a stock
+        robot's 1/47 s, whose steps take 20 or 24 ms of the virtual Rider's 4 ms ticks in turn)."""
+        return self._packet_period
 
     @property
     def physics(self):
@@ -471,6 +482,13 @@ class RiderEnv(gym.Env):
     def _estimate(self, fb: Feedback) -> None:
         self._estimator.update(fb.pitch, fb.yaw, fb.odom_x, fb.odom_y, self.rider.latest_feedback_time)
 
+    def odometer_reading(self, fb: Feedback) -> float:
+        """The distance rolled forward, m: the robot's odometer where it reports one, else what the
+        host computes from a stock robot's odometry (:mod:`~xgo_gym.envs.estimators`), since reset."""
+        if fb.odometer == fb.odometer or self._estimator is None:
+            return fb.odometer
+        return self._estimator.displacement
+
     def _reward(self, inputs: RewardInputs, info: dict[str, Any]) -> float:
         reward = 0.0
         for name, weight, function, params in self._reward_terms:
@@ -516,7 +534,7 @@ class RiderEnv(gym.Env):
         info["odometer"] = inputs.odometer
         info["pitch"] = feedback.pitch
         info["roll"] = feedback.roll
-        info["yaw_rate"] = feedback.gyro_z
+        info["yaw_rate"] = inputs.yaw_rate
         if pushed:
             info["push_impulse"] = pushed
         if stale or truncated:

@@ -18,9 +18,11 @@ uniformly), ``resample_seconds`` ([lo, hi]: how long each command holds).
 
 ``[termination]``: ``max_tilt`` (rad of pitch or roll beyond which the episode ends).
 
-``[observation]`` (optional): ``set``, the observation set the policy sees, ``"stream"`` (default,
-every field of the default stream) or ``"documented"`` (only what documented registers hold: what
-polled feedback provides on a robot without a stream); see :mod:`xgo_gym.envs.observations`.
+``[observation]`` (optional): ``set``, the observation set the policy sees: ``"stock"`` (default:
+what a stock robot streams, with the pitch rate and the forward motion computed on the host),
+``"stream"`` (every field of the invented rich stream: gyroscope, wheel speeds; simulation and
+robots that send them) or ``"documented"`` (only what documented registers hold: what polled
+feedback provides on a robot without a stream); see :mod:`xgo_gym.envs.observations`.
 
 ``[waypoints]`` (optional; makes the task a waypoint task, :mod:`xgo_gym.envs.waypoints`): ``count``
 (waypoints per course), ``segment_length`` ([m, m], drawn uniformly for each leg), ``turn_deg``
@@ -210,7 +212,7 @@ class TaskSpec:
     rewards: tuple[RewardTerm, ...]
     randomization: Randomization
     path: str = ""
-    observation_set: str = "stream"
+    observation_set: str = "stock"
     waypoints: WaypointSpec | None = None
     """A waypoint task's courses; None for a command-tracking task."""
 
@@ -356,7 +358,7 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
     randomization = Randomization.from_mapping(top.take("randomization", {}), f"{path}: randomization")
 
     observation = _Reader(top.take("observation", {}), "observation", path)
-    observation_set = observation.take("set", "stream")
+    observation_set = observation.take("set", "stock")
     if observation_set not in OBSERVATION_SETS:
         raise TaskFileError(
             f"{path}: observation.set must be one of {', '.join(OBSERVATION_SETS)}, got {observation_set!r}"

@@ -14,8 +14,10 @@ from xgo_gym.protocol.feedback import Feedback
 
 #: ``info["end_reason"]`` of an episode that reached its last waypoint.
 END_GOAL = "goal reached"
-#: The feedback fields dead reckoning needs.
+#: The feedback fields dead reckoning needs: an odometer and the yaw, or (a stock robot) the
+#: stock odometry, whose increments the host turns into distance (RiderEnv.odometer_reading).
 RECKONING_FIELDS = ("odometer", "yaw")
+STOCK_RECKONING_FIELDS = ("odom_x", "odom_y", "yaw")
 
 
 class RiderWaypointsEnv(RiderEnv):
@@ -32,8 +34,10 @@ class RiderWaypointsEnv(RiderEnv):
     forward, y left, m): `waypoints.count` legs (4), each `waypoints.segment_length` long (0.6 to
     1.2 m) and turning `waypoints.turn_deg` (0 to 90°) left or right from the last, the first from
     the robot's heading. Where the robot is comes from dead reckoning over its own odometer and
-    yaw readings (:class:`~xgo_gym.envs.waypoints.DeadReckoning`), as on a real robot; a feedback
-    source without both is a `FeedbackError`.
+    yaw readings (:class:`~xgo_gym.envs.waypoints.DeadReckoning`), as on a real robot; on a stock
+    robot, which reports no odometer, from the distance the host computes from its odometry
+    (:meth:`RiderEnv.odometer_reading`) and its yaw. A feedback source with neither is a
+    `FeedbackError`.
 
     ## Observation Space
 
@@ -86,6 +90,8 @@ class RiderWaypointsEnv(RiderEnv):
         super()._check_observable(source)
         provided = self.robot_profile.provided_fields(source)
         missing = [f for f in RECKONING_FIELDS if f not in provided]
+        if missing and all(f in provided for f in STOCK_RECKONING_FIELDS):
+            missing = []
         if missing:
             raise FeedbackError(
                 f"the waypoint task dead-reckons from odometer and yaw, and feedback source {source!r} "
@@ -102,7 +108,7 @@ class RiderWaypointsEnv(RiderEnv):
 
     def _start_goal(self, feedback: Feedback) -> None:
         self.course = draw_course(self.task.waypoints, self.np_random)
-        self.reckoning = DeadReckoning(feedback.odometer, feedback.yaw)
+        self.reckoning = DeadReckoning(self.odometer_reading(feedback), feedback.yaw)
         self.waypoint_index = 0
         self._course_length = course_length(self.course)
 
@@ -113,7 +119,7 @@ class RiderWaypointsEnv(RiderEnv):
             return
         target = self.course[self.waypoint_index]
         before = reckoning.distance_to(target)
-        reckoning.update(feedback.odometer, feedback.yaw)
+        reckoning.update(self.odometer_reading(feedback), feedback.yaw)
         self._progress = before - reckoning.distance_to(target)
         while not self.goal_reached and reckoning.distance_to(self.course[self.waypoint_index]) <= radius:
             self.waypoint_index += 1

@@ -1,8 +1,10 @@
 """Robot profiles shipped with the project, as JSON files (see :mod:`xgo_gym.protocol.profile`).
 
-``rider_default.json`` holds every per-robot assumption the project makes until a robot has been
-probed (``xgo-gym probe``): the 0x08 stream layout, the set-point signs, the IMU units and the int16
-attitude scale. It is the one place those numbers are stated.
+``rider_default.json`` is the stock firmware R-1.1.6 as its manufacturer published it: what a
+robot out of the box puts on the wire until it has been probed (``xgo-gym probe``): the bare 0x08
+stream (battery, legs, attitude, acceleration, odometry x and y; 45 bytes, about 47 a second),
+0x65 holding acceleration then attitude, reads that never span, the set-point signs and the int16
+attitude registers in whole degrees. It is the one place those numbers are stated.
 """
 
 from __future__ import annotations

@@ -319,6 +319,15 @@ DEFAULT_PROFILE = RobotProfile.from_dict(
 )
 
 
+#: A rich stream for simulation and for robots that send more than the stock firmware: status,
+#: legs, wheel speeds, attitude, accelerometer, gyroscope and odometer (the layout the project
+#: declared before the stock firmware was published; no robot is known to send it). The
+#: ``"stream"`` observation set needs it, or a robot profile like it.
+RICH_PROFILE = RobotProfile.from_dict(
+    read_shipped_profile("rider_rich"), source=str(shipped_profile_path("rider_rich"))
+)
+
+
 def resolve_profile(profile: RobotProfile | Mapping[str, Any] | str | Path | None) -> RobotProfile:
     """A profile from what a user passes: ``None`` (the default), a path, plain data or a profile."""
     if profile is None:

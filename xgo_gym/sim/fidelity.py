@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
@@ -24,12 +25,13 @@ SEED = 3
 def _board(slope_deg: float = 0.0, payload: float = 0.0) -> tuple[VirtualRider, Rider]:
     """A fresh board on the flat scene (tilted by ``slope_deg``, carrying ``payload`` kg) and a
     client without the default safety caps, its stream on."""
-    board = VirtualRider("flat", seed=SEED)
+    # The rich stream: the figures need the status, wheel speeds and gyroscope on every packet.
+    board = VirtualRider("flat", seed=SEED, profile=RICH_PROFILE)
     if slope_deg or payload:
         board.physics.set_slope(math.radians(slope_deg), heading=0.0)
         board.physics.set_mass(scale=1.0, payload=payload, com_offset_x=0.0)
         board.reset()
-    rider = Rider(SimLink(board), speed_limit=MAX_SPEED, yaw_rate_limit=MAX_YAW_RATE)
+    rider = Rider(SimLink(board), profile=RICH_PROFILE, speed_limit=MAX_SPEED, yaw_rate_limit=MAX_YAW_RATE)
     rider.set_feedback(True)
     return board, rider
 
