@@ -62,7 +62,9 @@ class FakeBoard:
                 if self.script.stream_feedback is not None and time.monotonic() >= next_feedback:
                     next_feedback += 0.02
                     payload = RICH_PROFILE.stream.encode(self.script.stream_feedback)
-                    self._send(encode_frame(RICH_PROFILE.stream.frame_type, RICH_PROFILE.stream.addr, payload))
+                    self._send(
+                        encode_frame(RICH_PROFILE.stream.frame_type, RICH_PROFILE.stream.addr, payload)
+                    )
             except OSError:
                 return
 

@@ -141,18 +141,28 @@ def test_a_stock_robot_in_simulation_runs_the_stock_set_with_finite_rewards():
     env.close()
 
 
-def test_the_estimator_differences_the_stream_and_restarts_after_a_gap():
-    estimator = StockMotionEstimator(0.0275)
-    # The odometry as the stock firmware builds it, at 47 packets a second: yaw 0, s = 200.
+def test_the_estimator_differences_the_odometry_and_restarts_after_a_gap():
+    estimator = StockMotionEstimator(0.0275, 0.098)
+    # The distance as the stock firmware builds it, at 47 packets a second: s = 200 (still).
     for k in range(20):
-        estimator.update(0.001 * k, 0.0, 200.0 * k / 47.0, 0.0, k / 47.0)
+        estimator.update(0.001 * k, 0.0, 200.0 * k / 47.0, k / 47.0)
     assert estimator.pitch_rate == pytest.approx(0.047, rel=0.05)
-    # s constant: no motion.
-    assert estimator.displacement == pytest.approx(0.0, abs=1e-12) and estimator.speed == pytest.approx(
-        0.0, abs=1e-9
-    )
-    estimator.update(0.0, 0.0, 0.0, 0.0, 20.0)  # a gap of seconds: start again
-    assert estimator.pitch_rate == 0.0
+    assert estimator.displacement == pytest.approx(0.0, abs=1e-12)
+    assert estimator.speed == pytest.approx(0.0, abs=1e-9)
+    # Then a wheel turn a second forward: the right encoder counts down 1024 ticks a second, the
+    # left wheel's speed register reads 0.275 of the rim speed in mm/s. s is half their sum; the
+    # distance adds its mean over each interval (its value at the interval's middle).
+    turn = 2 * math.pi * 0.0275  # m
+    register = 0.275 * 1000.0 * turn
+    distance = 200.0 * 19 / 47.0
+    for k in range(20, 67):
+        middle = (k - 19.5) / 47.0
+        distance += 0.5 * (400.0 - 1024.0 * middle + register) / 47.0
+        estimator.update(0.0, 0.0, distance, k / 47.0)
+    assert estimator.speed == pytest.approx(turn, rel=0.02)
+    assert estimator.displacement == pytest.approx(turn, rel=0.02)  # after 47 intervals: 1 s
+    estimator.update(0.0, 0.0, 0.0, 20.0)  # a gap of seconds: start again
+    assert estimator.pitch_rate == 0.0 and estimator.displacement == 0.0
 
 
 @pytest.mark.parametrize(

@@ -5,12 +5,13 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from robots import NO_STREAM
 
 import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.envs.tasks import WaypointSpec, load_task, parse_task
 from xgo_gym.envs.waypoints import DeadReckoning, course_length, draw_course
 from xgo_gym.envs.waypoints_env import END_GOAL
-from xgo_gym.errors import FeedbackError, TaskFileError
+from xgo_gym.errors import TaskFileError
 from xgo_gym.evaluation.pursuit import PursuitGains, carrot, pursuit_action
 from xgo_gym.evaluation.suite import baseline_policy
 
@@ -115,14 +116,27 @@ def test_dead_reckoning_matches_the_simulator_within_a_percent_of_the_path():
         dx, dy = info["x_position"] - x0, info["y_position"] - y0
         true_x, true_y = math.cos(h0) * dx + math.sin(h0) * dy, -math.sin(h0) * dx + math.cos(h0) * dy
         x, y, _ = info["odometry_pose"]
-        # Measured: at most 0.9 % of the distance rolled over six randomized courses.
+        # Measured: at most 0.84 % of the distance rolled over six randomized courses (seeds 0-5),
+        # reckoned from the stock odometry's distance and the yaw.
         assert math.hypot(true_x - x, true_y - y) <= 0.015 * info["path_length"]
     env.close()
 
 
-def test_a_feedback_source_without_odometer_cannot_run_the_waypoint_task():
-    with pytest.raises(FeedbackError, match="dead-reckons from odometer and yaw"):
-        gym.make(ENV_ID, feedback="polled", observation_set="documented")
+def test_a_robot_without_an_odometer_reckons_from_the_odometry_register():
+    # Polled, no stream at all: the distance comes from 0x0B after each poll, as on a stock robot.
+    env = gym.make(ENV_ID, robot_profile=NO_STREAM, feedback="polled", observation_set="documented")
+    act = baseline_policy(env)
+    obs, info = env.reset(seed=1)
+    x0, y0, h0 = info["x_position"], info["y_position"], info["heading"]
+    for _ in range(120):
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        assert not (terminated or truncated)
+    dx, dy = info["x_position"] - x0, info["y_position"] - y0
+    true_x, true_y = math.cos(h0) * dx + math.sin(h0) * dy, -math.sin(h0) * dx + math.cos(h0) * dy
+    x, y, _ = info["odometry_pose"]
+    assert info["path_length"] > 1.0
+    assert math.hypot(true_x - x, true_y - y) <= 0.015 * info["path_length"]
+    env.close()
 
 
 def test_waypoint_task_files_are_validated():

@@ -177,6 +177,7 @@ class Rider:
         self.feedback_source: str | None = None
         """``"stream"`` or ``"polled"`` after :meth:`start_feedback`; ``None`` before."""
         self._completion: tuple[str, ...] = ()
+        self._polled_also: tuple[str, ...] = ()
         self.plausibility = PlausibilityCheck(self.profile.streamed_fields)
         """Drops decoded feedback that no robot could report (see :class:`PlausibilityCheck`)."""
         self._span_reads: bool | None = None
@@ -473,26 +474,29 @@ class Rider:
         """Accelerometer xyz (m/s^2) then gyroscope xyz (rad/s)."""
         return self.read("imu")
 
-    def read_feedback_polled(self, *, retries: int | None = None) -> Feedback:
+    def read_feedback_polled(self, *, retries: int | None = None, also: tuple[str, ...] = ()) -> Feedback:
         """A :class:`Feedback` built from documented read registers only.
 
         Fields no documented register holds (legs, wheels, odometer) are NaN. Two round trips on a
         board that answers spanning reads (0x01-0x02 and 0x62-0x65, 72 bytes, about 6 ms of line
         time at 115200 baud), six otherwise.
         """
-        names = POLLED_REGISTERS
+        names = POLLED_REGISTERS + tuple(r for r in registers_for(also) if r not in POLLED_REGISTERS)
         if self.profile.imu_order == "accel_attitude":  # 0x65 holds the attitude: one read, not four
             names = tuple(n for n in names if n not in ("roll_angle", "pitch_angle", "yaw_angle"))
         return feedback_from_registers(self.read_many(names, retries=retries), self.profile.imu_order)
 
     # ------------------------------------------------------------------ feedback
 
-    def start_feedback(self, source: str = "stream", wait: float = STREAM_DETECT_TIME) -> FeedbackStart:
+    def start_feedback(
+        self, source: str = "stream", wait: float = STREAM_DETECT_TIME, also: tuple[str, ...] = ()
+    ) -> FeedbackStart:
         """Choose and start the feedback source; :meth:`next_feedback` then delivers from it.
 
         * ``"stream"``: switch the 0x08 stream on and wait up to ``wait`` s for a frame of the
           profile's layout. Fields the layout lacks but a documented register holds are read
-          after every stream frame (:attr:`FeedbackStart.completed_by`).
+          after every stream frame (:attr:`FeedbackStart.completed_by`), and so are the fields
+          ``also`` names that the stream lacks (the stock odometry of 0x0B, say).
         * ``"polled"``: switch the stream off and read the documented registers every 20 ms.
         * ``"auto"``: the stream if frames of the profile's layout arrive within ``wait``, else
           polled, with one :class:`FeedbackFallbackWarning` that says what arrived instead.
@@ -513,7 +517,7 @@ class Rider:
             discarded = self.parser.counters.bytes_discarded
             seen = self._start_stream(wait)
             if self.feedback_source == "stream":
-                missing = self.profile.documented_fields - self.profile.streamed_fields
+                missing = (self.profile.documented_fields | set(also)) - self.profile.streamed_fields
                 self._completion = registers_for(missing)
                 self._step_due = self.latest_feedback_time + FEEDBACK_PERIOD
                 self._warn_if_slow()
@@ -528,7 +532,7 @@ class Rider:
             warnings.warn(
                 f"feedback='auto' falls back to polling: {reason}", FeedbackFallbackWarning, stacklevel=2
             )
-            return self._start_polling(reason, seen)
+            return self._start_polling(reason, seen, also)
         if source == "stream":
             raise FeedbackError(
                 "the robot profile says this robot streams nothing (\"stream\": null): use feedback='polled'"
@@ -537,10 +541,13 @@ class Rider:
         if not self.answers_reads():
             raise FeedbackError(self._diagnose({}, answers_reads=False))
         reason = "the profile declares no stream" if source == "auto" else "polled feedback was asked for"
-        return self._start_polling(reason, {})
+        return self._start_polling(reason, {}, also)
 
-    def _start_polling(self, reason: str, seen: dict[str, float]) -> FeedbackStart:
+    def _start_polling(
+        self, reason: str, seen: dict[str, float], also: tuple[str, ...] = ()
+    ) -> FeedbackStart:
         self.feedback_source = "polled"
+        self._polled_also = tuple(also)
         self.plausibility = PlausibilityCheck(self.profile.provided_fields("polled"))
         self._completion = ()
         self._last_poll_start = -math.inf
@@ -772,7 +779,7 @@ class Rider:
         self._last_poll_start = link.clock()
         with self._logging_replies() as replies:
             try:
-                feedback = self.read_feedback_polled(retries=0)
+                feedback = self.read_feedback_polled(retries=0, also=self._polled_also)
             except ReadTimeoutError:
                 return None
         if not self.plausibility.accept(feedback, link.clock()):

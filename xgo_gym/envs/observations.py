@@ -74,8 +74,8 @@ OBSERVATION_SETS: dict[str, tuple[str, ...]] = {
     "documented": ("pitch", "roll", "gyro", "accel", "command", "previous_action"),
     "stock": ("pitch", "roll", "accel", "legs", "pitch_rate", "motion", "command", "previous_action"),
 }
-#: The feedback fields the host's estimates are computed from.
-HOST_INPUTS = ("pitch", "yaw", "odom_x", "odom_y")
+#: The feedback fields the host's estimates are computed from (the distance: 0x0B, read after each packet).
+HOST_INPUTS = ("pitch", "yaw", "distance")
 
 
 def observation_groups(set_name: str, goal: str = "command") -> tuple[ObservationGroup, ...]:

@@ -29,7 +29,7 @@ from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rider import FEEDBACK_PERIOD, FEEDBACK_SOURCES
-from xgo_gym.sim.model import WHEEL_RADIUS, rolled
+from xgo_gym.sim.model import TRACK_WIDTH, WHEEL_RADIUS, rolled
 
 #: Why an episode ended, as ``info["end_reason"]`` says it.
 END_FALLEN = "fallen"
@@ -187,6 +187,8 @@ class RiderEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": int(round(1 / FEEDBACK_PERIOD))}
+    #: Whether the task dead-reckons from the distance rolled (the waypoint task does).
+    reckons = False
     #: The observation group of the task's goal (:data:`~xgo_gym.envs.observations.GOAL_GROUPS`).
     goal_group = "command"
 
@@ -314,9 +316,13 @@ class RiderEnv(gym.Env):
         self._feedback_values = getter if len(fields) > 1 else (lambda fb: (getter(fb),))
         self._odometer_index = fields.index("odometer") if "odometer" in fields else None
         self._host_estimates = host_estimates(self.observation_set)
-        streams_odometry = {"odom_x", "odom_y"} <= self.robot_profile.streamed_fields
+        # The host's estimates: for the observation, or for the distance a task reckons with on a
+        # robot that streams no odometer.
+        reckons_without_odometer = self.reckons and "odometer" not in self.robot_profile.streamed_fields
         self._estimator = (
-            StockMotionEstimator(WHEEL_RADIUS) if self._host_estimates or streams_odometry else None
+            StockMotionEstimator(WHEEL_RADIUS, TRACK_WIDTH)
+            if self._host_estimates or reckons_without_odometer
+            else None
         )
         self._observes_goal = self.goal_group in self.observation_structure
         self._observes_previous_action = "previous_action" in self.observation_structure
@@ -420,7 +426,7 @@ class RiderEnv(gym.Env):
         """Start the feedback source (``auto`` is resolved once, at the first reset); the first packet."""
         rider = self.rider
         source = self.feedback_source or self.feedback
-        start = rider.start_feedback(source)
+        start = rider.start_feedback(source, also=("distance",) if self._estimator is not None else ())
         if self.feedback_source is None:
             self.feedback_source = start.source
             self._check_observable(start.source)
@@ -480,7 +486,7 @@ class RiderEnv(gym.Env):
         return feedback, False, pushed
 
     def _estimate(self, fb: Feedback) -> None:
-        self._estimator.update(fb.pitch, fb.yaw, fb.odom_x, fb.odom_y, self.rider.latest_feedback_time)
+        self._estimator.update(fb.pitch, fb.yaw, fb.distance, self.rider.latest_feedback_time)
 
     def odometer_reading(self, fb: Feedback) -> float:
         """The distance rolled forward, m: the robot's odometer where it reports one, else what the

@@ -17,7 +17,7 @@ END_GOAL = "goal reached"
 #: The feedback fields dead reckoning needs: an odometer and the yaw, or (a stock robot) the
 #: stock odometry, whose increments the host turns into distance (RiderEnv.odometer_reading).
 RECKONING_FIELDS = ("odometer", "yaw")
-STOCK_RECKONING_FIELDS = ("odom_x", "odom_y", "yaw")
+STOCK_RECKONING_FIELDS = ("distance", "yaw")
 
 
 class RiderWaypointsEnv(RiderEnv):
@@ -68,6 +68,7 @@ class RiderWaypointsEnv(RiderEnv):
     """
 
     goal_group = "waypoints"
+    reckons = True
 
     def __init__(self, task: str = "rider_waypoints_v0", **kwargs: Any) -> None:
         super().__init__(task, **kwargs)

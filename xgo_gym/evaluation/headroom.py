@@ -25,7 +25,7 @@ import numpy as np
 
 from xgo_gym.errors import ParameterError
 from xgo_gym.evaluation.pursuit import PursuitGains
-from xgo_gym.evaluation.suite import PERIOD, Policy, pursuit_policy
+from xgo_gym.evaluation.suite import Policy, pursuit_policy
 
 #: The actions corrected: speed, yaw rate, height.
 ACTIONS = 3
@@ -61,12 +61,13 @@ def corrected_pursuit(
     """The pursuit plus ``correction`` (``(knots, 3)``, linear between knots, the last held) for one
     episode of ``env``, from its reset: the policy counts its own steps, so make one per episode."""
     pursue = pursuit_policy(env, gains)
+    period = env.unwrapped.dt
     last_knot = len(correction) - 1
     steps = 0
 
     def act(obs: np.ndarray) -> np.ndarray:
         nonlocal steps
-        position = min(steps * PERIOD / knot_seconds, last_knot)
+        position = min(steps * period / knot_seconds, last_knot)
         steps += 1
         knot = min(int(position), max(last_knot - 1, 0))
         weight = position - knot
@@ -84,7 +85,7 @@ def corrected_rollout(
     act = corrected_pursuit(env, gains, correction, knot_seconds)
     obs, _ = env.reset(seed=seed)
     unwrapped = env.unwrapped
-    radius, count = unwrapped.task.waypoints.reach_radius, len(unwrapped.course)
+    radius, count, period = unwrapped.task.waypoints.reach_radius, len(unwrapped.course), unwrapped.dt
     before = math.inf  # the distance to the last waypoint a step ago, once it is the current one
     step = 0
     while True:
@@ -93,10 +94,10 @@ def corrected_rollout(
         distance = info["distance_to_waypoint"]
         if info["goal_reached"]:
             crossed = (before - radius) / (before - distance) if math.isfinite(before) else 1.0
-            return (step - 1 + min(1.0, max(0.0, crossed))) * PERIOD, True
+            return (step - 1 + min(1.0, max(0.0, crossed))) * period, True
         if terminated or truncated:
             missed = count - info["waypoint_index"]
-            limit = env.spec.max_episode_steps * PERIOD
+            limit = env.spec.max_episode_steps * period
             return limit + MISSED_WAYPOINT_PENALTY * missed + distance, False
         before = distance if info["waypoint_index"] == count - 1 else math.inf
 
@@ -130,7 +131,7 @@ def optimize_course(
 
     knot = search.knot_seconds
     pursuit_s, reached = corrected_rollout(env, gains, seed, np.zeros((2, ACTIONS)), knot)
-    horizon = 1.5 * (pursuit_s if reached else env.spec.max_episode_steps * PERIOD)
+    horizon = 1.5 * (pursuit_s if reached else env.spec.max_episode_steps * env.unwrapped.dt)
     knots = int(math.ceil(horizon / knot)) + 1
     best_s, best, best_reached = pursuit_s, np.zeros((knots, ACTIONS)), reached
     cma = CMA(

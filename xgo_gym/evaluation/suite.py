@@ -203,8 +203,8 @@ def run_episode(
         "yaw_rate_rmse": float(
             np.sqrt(np.mean((np.array(series["yaw_rate"]) - series["command_yaw_rate"]) ** 2))
         ),
-        "settle_time_s": settle_time(pitch, pushes),
-        **_course_metrics(info, step, pitch, roll, course is not None),
+        "settle_time_s": settle_time(pitch, pushes, period=env.unwrapped.dt),
+        **_course_metrics(info, step * env.unwrapped.dt, pitch, roll, course is not None),
     }
     return Episode(
         family,
@@ -216,32 +216,37 @@ def run_episode(
     )
 
 
-def _course_metrics(info: dict, steps: int, pitch: np.ndarray, roll: np.ndarray, on_course: bool) -> dict:
+def _course_metrics(info: dict, seconds: float, pitch: np.ndarray, roll: np.ndarray, on_course: bool) -> dict:
     """The waypoint metrics of an episode (NaN for a command task)."""
     if not on_course:
         return {m: math.nan for m in ("success", "time_to_goal_s", "path_length_ratio", "max_tilt_deg")}
     success = bool(info["goal_reached"])
     return {
         "success": float(success),
-        "time_to_goal_s": steps * PERIOD if success else math.nan,
+        "time_to_goal_s": seconds if success else math.nan,
         "path_length_ratio": info["path_length"] / info["course_length"] if success else math.nan,
         "max_tilt_deg": math.degrees(float(np.max(np.maximum(np.abs(pitch), np.abs(roll))))),
     }
 
 
 def settle_time(
-    pitch: np.ndarray, pushes: list[int], threshold: float = math.radians(2.0), hold: int = 12
+    pitch: np.ndarray,
+    pushes: list[int],
+    threshold: float = math.radians(2.0),
+    hold: int = 12,
+    period: float = PERIOD,
 ) -> float:
-    """Mean time from each push until |pitch| stays under ``threshold`` for ``hold`` steps; NaN without pushes."""
+    """Mean time from each push until |pitch| stays under ``threshold`` for ``hold`` steps of
+    ``period`` s; NaN without pushes."""
     times = []
     calm = np.abs(pitch) < threshold
     for start in pushes:
         for i in range(start, len(pitch) - hold + 1):
             if calm[i : i + hold].all():
-                times.append((i - start) * PERIOD)
+                times.append((i - start) * period)
                 break
         else:
-            times.append((len(pitch) - start) * PERIOD)  # never settled before the end
+            times.append((len(pitch) - start) * period)  # never settled before the end
     return float(np.mean(times)) if times else float("nan")
 
 

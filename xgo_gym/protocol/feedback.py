@@ -96,6 +96,9 @@ FEEDBACK_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Feedback))
 #: were radians. The values are what the wire carries, reproduced, not a position: the firmware's
 #: own source calls them protocol-compatible only. A host that needs motion differences them.
 ODOMETRY_FIELDS: tuple[str, ...] = ("odom_x", "odom_y", "heading", "distance")
+#: What the stock wheel-speed register reads per unit of true speed: 0.275, a bench measurement
+#: (wheels rolled by hand: the encoders said 0.878 m, the register's integral 0.242 m).
+STOCK_SPEED_REGISTER_RATIO = 0.275
 
 #: struct format characters a layout may use.
 _FIELD_TYPES = frozenset("bBhHiIf")
@@ -349,14 +352,27 @@ FIELD_REGISTERS: dict[str, str] = {
     **{name: "imu" for name in ("accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z")},
 }
 DOCUMENTED_FIELDS: tuple[str, ...] = tuple(FIELD_REGISTERS)
+#: The stock odometry's register (0x0B): read only for a caller that asks for its fields
+#: (:meth:`~xgo_gym.rider.Rider.start_feedback`'s ``also``), not with every poll.
+FIELD_REGISTERS.update({name: "odometry" for name in ODOMETRY_FIELDS})
 #: The documented read registers that polled mode uses, in address order.
 POLLED_REGISTERS: tuple[str, ...] = ("battery", "status", "roll_angle", "pitch_angle", "yaw_angle", "imu")
+#: Every register :func:`registers_for` may name, in address order.
+_REGISTER_ORDER: tuple[str, ...] = (
+    "battery",
+    "status",
+    "odometry",
+    "roll_angle",
+    "pitch_angle",
+    "yaw_angle",
+    "imu",
+)
 
 
 def registers_for(fields_: set[str] | frozenset[str] | tuple[str, ...]) -> tuple[str, ...]:
     """The documented registers that hold ``fields_``, in address order."""
     wanted = {FIELD_REGISTERS[f] for f in fields_ if f in FIELD_REGISTERS}
-    return tuple(name for name in POLLED_REGISTERS if name in wanted)
+    return tuple(name for name in _REGISTER_ORDER if name in wanted)
 
 
 def fill_from_registers(

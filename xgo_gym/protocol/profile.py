@@ -50,7 +50,13 @@ from xgo_gym.checks import is_finite_number
 from xgo_gym.errors import ProfileError, ProfileFormatWarning, ProtocolError
 from xgo_gym.files import read_user_file
 from xgo_gym.profiles import DEFAULT_PROFILE_NAME, read_shipped_profile, shipped_profile_path
-from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS, Feedback, FeedbackLayout, fill_from_registers
+from xgo_gym.protocol.feedback import (
+    DOCUMENTED_FIELDS,
+    ODOMETRY_FIELDS,
+    Feedback,
+    FeedbackLayout,
+    fill_from_registers,
+)
 from xgo_gym.protocol.frames import WRITE_TYPES, FrameType
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.registers import IMU_ORDERS, REGISTERS, Access, Register, robot_dependent_registers
@@ -153,10 +159,11 @@ class RobotProfile:
     def provided_fields(self, source: str) -> frozenset[str]:
         """The feedback fields a source delivers: ``"polled"`` the documented registers' fields,
         ``"stream"`` the stream's fields completed by polling the documented registers."""
+        # 0x0B's odometry is in every robot's table: a caller that needs it reads it (Rider's ``also``).
         if source == "polled":
-            return self.documented_fields
+            return self.documented_fields | frozenset(ODOMETRY_FIELDS)
         if source == "stream":
-            return self.streamed_fields | self.documented_fields
+            return self.streamed_fields | self.documented_fields | frozenset(ODOMETRY_FIELDS)
         raise ProfileError(f'feedback source must be "stream" or "polled", got {source!r}')
 
     @property

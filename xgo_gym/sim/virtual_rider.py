@@ -49,7 +49,7 @@ import numpy as np
 
 from xgo_gym.errors import ProtocolError, SimulationError
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
-from xgo_gym.protocol.feedback import Feedback
+from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO, Feedback
 from xgo_gym.protocol.frames import FrameType
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
@@ -134,10 +134,6 @@ class Mode(Enum):
 
 #: Encoder ticks per wheel turn (the stock firmware's servos).
 ENCODER_TICKS_PER_TURN = 1024
-#: What the stock wheel-speed register reads per unit of true speed: 0.275, a bench measurement
-#: (wheels rolled by hand: encoders 0.878 m, the register's integral 0.242 m). Only the stock
-#: odometry uses the register on the wire.
-WHEEL_SPEED_REGISTER_RATIO = 0.275
 #: The stock wheel-speed register's low-pass: new = 0.75 old + 0.25 raw, each tick.
 WHEEL_SPEED_REGISTER_SMOOTHING = 0.75
 
@@ -583,7 +579,7 @@ class VirtualRider:
         rim_speed_mm = sensors[12] * WHEEL_RADIUS * 1000.0
         smoothing = WHEEL_SPEED_REGISTER_SMOOTHING
         self._speed_register = smoothing * self._speed_register + (1.0 - smoothing) * (
-            WHEEL_SPEED_REGISTER_RATIO * rim_speed_mm
+            STOCK_SPEED_REGISTER_RATIO * rim_speed_mm
         )
         encoder21 = -round(sensors[11] * (ENCODER_TICKS_PER_TURN / (2.0 * math.pi)))
         increment = self._odometry_ms * 0.5 * (encoder21 + self._speed_register)
