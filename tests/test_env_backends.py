@@ -61,7 +61,7 @@ def test_whole_episode_over_a_serial_port_against_the_served_simulator():
             steps += 1
             done = terminated or truncated
         assert truncated and not terminated and steps == 60
-        assert obs[env.unwrapped.observation_structure["odometer"]][0] > 0.05  # it drove
+        assert obs[env.unwrapped.observation_structure["motion"]][0] > 0.05  # it drove (displacement, m)
         env.close()
 
 
@@ -117,7 +117,7 @@ def test_pip_install_then_gym_make_from_another_directory(tmp_path):
     )
     assert result.returncode == 0, result.stderr
     installed_from, shape = result.stdout.split()
-    assert installed_from.startswith(str(target)) and shape == "(18,)"
+    assert installed_from.startswith(str(target)) and shape == "(15,)"
 
 
 def test_the_package_runs_from_a_checkout_that_was_never_installed(tmp_path):

@@ -277,15 +277,20 @@ def test_a_dead_port_is_a_clear_error_in_every_mode():
 
 
 def test_an_observation_the_source_cannot_provide_is_an_error_at_make():
-    with pytest.raises(FeedbackError, match=r"'left_wheel_speed'.*feedback source 'polled'"):
+    # The stock robot's legs are in its stream alone; polled, no set fits it (0x65 has no gyroscope).
+    with pytest.raises(FeedbackError, match=r"'left_leg'.*feedback source 'polled'.*no observation set fits"):
         gym.make("XGO/RiderBalance-v0", feedback="polled")
     with pytest.raises(FeedbackError, match=r"'left_wheel_speed'.*feedback source 'stream'"):
-        gym.make("XGO/RiderBalance-v0", robot_profile=PARTIAL_STREAM, feedback="stream")
+        gym.make(
+            "XGO/RiderBalance-v0", robot_profile=PARTIAL_STREAM, feedback="stream", observation_set="stream"
+        )
 
 
 def test_an_auto_source_is_checked_at_reset():
     env = gym.make("XGO/RiderBalance-v0", robot_profile=NO_STREAM, feedback="auto")
-    with pytest.raises(FeedbackError, match=r"'left_wheel_speed'.*feedback source 'polled'"):
+    with pytest.raises(
+        FeedbackError, match=r"'left_leg'.*feedback source 'polled'.*use observation_set='documented'"
+    ):
         env.reset(seed=0)
 
 
@@ -304,25 +309,27 @@ def test_the_documented_set_runs_on_a_robot_without_a_stream(feedback):
     assert np.isfinite(info["odometer"]) and np.isfinite(info["reward_drift"])
 
 
-# Robots that stream every field at the default's 50 Hz sample the same instants as the default.
+# Robots that stream every field at the rich stream's 50 Hz sample the same instants as it does.
 ALIKE = [
     n
     for n, p in ROBOTS.items()
-    if p["stream"] and n != "partial_stream" and p["stream"].get("rate_hz", 50.0) == 50.0
+    if p["stream"] and n not in ("partial_stream", "stock") and p["stream"].get("rate_hz", 50.0) == 50.0
 ]
 
 
 @pytest.mark.parametrize("name", ALIKE)
 def test_the_same_seeded_episode_is_observed_alike_through_every_profile(name):
     def episode(profile):
-        env = gym.make("XGO/RiderBalance-v0", robot_profile=profile, randomize=False)
+        env = gym.make(
+            "XGO/RiderBalance-v0", robot_profile=profile, randomize=False, observation_set="stream"
+        )
         observations = [env.reset(seed=3)[0]]
         for i in range(60):
             action = np.array([0.5 if i < 30 else -0.5, 0.3, 0.0], dtype=np.float32)
             observations.append(env.step(action)[0])
         return np.array(observations), env.unwrapped.observation_structure
 
-    reference, structure = episode(None)
+    reference, structure = episode(ROBOTS["invented"])
     other, _ = episode(ROBOTS[name])
     for group, part in structure.items():
         # Within the coarsest wire step of the test profiles (0.01 units or 0.01 deg).

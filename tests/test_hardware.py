@@ -99,7 +99,7 @@ def test_recordings_round_trip(tmp_path):
 
 
 def test_hardware_evaluation_records_every_episode(tmp_path):
-    with served("--seed", "3") as (device, _):
+    with served_in_thread(seed=3) as (device, board, _):
         result = subprocess.run(
             hardware_run(device, tmp_path, 2, 40),
             capture_output=True,
@@ -107,16 +107,16 @@ def test_hardware_evaluation_records_every_episode(tmp_path):
             timeout=120,
         )
         # The end of the run left neutral set-points in the board's memory.
-        rider = Rider(SerialLink(device))
-        assert rider.read_raw(0x30, 1) == b"\x80" and rider.read_raw(0x32, 1) == b"\x80"
-        rider.close()
+        assert board.memory[0x30] == b"\x80" and board.memory[0x32] == b"\x80"
     assert result.returncode == 0, result.stderr
     assert "preflight: firmware R-SIM-1.0" in result.stdout and "Hz" in result.stdout
     for episode in range(2):
         data = load_recording(tmp_path / f"episode_{episode:03d}.npz")
-        assert data["observation"].shape == (40, 18)
+        assert data["observation"].shape == (40, 15)
         frames = [f for f in data["raw_frames"] if f]  # a stale step has no frame of its own
-        assert len(frames) >= 30 and all(f[:2] == b"\x55\x00" and len(f) == 66 for f in frames)
+        # The stock packet (45 bytes), and the replies that complete it: the mode (0x02, 9 bytes)
+        # and the odometry (0x0B, 24 bytes).
+        assert len(frames) >= 30 and all(f[:2] == b"\x55\x00" and len(f) == 45 + 9 + 24 for f in frames)
         meta = data["metadata"]
         assert meta["timing"]["steps"] == 40 and "frames_ok" in meta["link"]
 
@@ -187,11 +187,9 @@ def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
         assert "interrupted" in out
         data = load_recording(tmp_path / "rec" / "episode_000.npz")
         assert 20 < len(data["observation"]) < 5000
-        # The robot was left on neutral set-points (the virtual board answers reads of its
-        # set-point memory; a new client that sends nothing asks).
-        rider = Rider(SerialLink(device))
-        assert rider.read_raw(0x30, 1) == b"\x80" and rider.read_raw(0x32, 1) == b"\x80"
-        rider.close()
+        # The robot was left on neutral set-points (the board's memory: a stock robot answers no
+        # read of a set-point register).
+        assert board.memory[0x30] == b"\x80" and board.memory[0x32] == b"\x80"
 
 
 def write_driving_policy(folder: Path) -> Path:
@@ -199,16 +197,16 @@ def write_driving_policy(folder: Path) -> Path:
     from xgo_gym.deploy import ExportedPolicy
 
     policy = ExportedPolicy(
-        [(np.zeros((3, 18)), np.array([5.0, 0.0, 0.0]))],
+        [(np.zeros((3, 15)), np.array([5.0, 0.0, 0.0]))],
         "tanh",
         False,
-        np.zeros(18),
-        np.ones(18),
+        np.zeros(15),
+        np.ones(15),
         0.0,
         10.0,
         -np.ones(3),
         np.ones(3),
-        {"env_id": "XGO/RiderBalance-v0"},
+        {"env_id": "XGO/RiderBalance-v0", "observation_set": "stock"},
     )
     path = folder / "drive.json"
     policy.save(path)
@@ -216,7 +214,9 @@ def write_driving_policy(folder: Path) -> Path:
 
 
 def test_replay_reruns_a_recording_in_simulation(tmp_path):
-    recorder = EpisodeRecorder(tmp_path, {"env_id": "XGO/RiderBalance-v0", "seed": 0})
+    recorder = EpisodeRecorder(
+        tmp_path, {"env_id": "XGO/RiderBalance-v0", "seed": 0, "observation_set": "stock"}
+    )
     import gymnasium as gym
 
     env = gym.make("XGO/RiderBalance-v0", randomize=False)
@@ -243,6 +243,8 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
     assert result.returncode == 0, result.stderr
     # Replaying a simulated recording in the same deterministic simulation matches it closely.
     odometer = float(result.stdout.split("RMS difference, odometer (m): ")[1].split()[0])
+    # Measured 0.0047 m: the recorded side is what the host computed from the stock odometry,
+    # the simulated side the simulator's truth.
     assert odometer < 0.01
     assert (tmp_path / "r.png").stat().st_size > 5000
     # The video: the replay's frames on the left, the signal plot with a moving red cursor on the right.

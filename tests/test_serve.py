@@ -13,6 +13,7 @@ import pytest
 from robots import ROBOTS
 
 from xgo_gym.errors import ProfileFormatWarning
+from xgo_gym.profiles import shipped_profile_path
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 from xgo_gym.sim.server import PtyServer
@@ -96,8 +97,10 @@ def poll_until(read, condition, deadline: float):
 
 
 def test_plain_client_writes_setpoints_and_reads_attitude():
-    with served("--seed", "4") as (device, _):
-        with Rider.open(device) as rider:
+    # The rich simulation stream: the odometer and wheel speeds on every packet.
+    rich = str(shipped_profile_path("rider_rich"))
+    with served("--seed", "4", "--profile", rich) as (device, _):
+        with Rider.open(device, profile=rich) as rider:
             assert rider.read_firmware().startswith("R")
             rider.set_feedback(True)
             rider.set_speed(0.3)
@@ -107,7 +110,7 @@ def test_plain_client_writes_setpoints_and_reads_attitude():
             assert abs(roll) < 5 * DEG and abs(pitch) < 15 * DEG
             assert abs(feedback.left_wheel_speed) > 5.0  # 0.3 m/s on 27.5 mm wheels is 11 rad/s
         # The context manager's exit sent neutral: a new client finds it slowing to a stop.
-        with Rider.open(device) as rider:
+        with Rider.open(device, profile=rich) as rider:
             rider.set_feedback(True)
             until(rider, lambda fb: abs(fb.left_wheel_speed) < 2.0, deadline=5.0)
 

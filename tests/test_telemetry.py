@@ -16,16 +16,18 @@ from xgo_gym.sim.virtual_rider import VirtualRider
 from xgo_gym.telemetry import Telemetry, read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
+#: What a stock robot's packets hold (its stream, and the mode and odometry read after each).
 FEEDBACK_SERIES = (
     "pitch",
     "roll",
     "yaw",
-    "gyro/x",
-    "gyro/y",
-    "gyro/z",
-    "wheel_speed/left",
-    "wheel_speed/right",
-    "odometer",
+    "accel/x",
+    "accel/y",
+    "accel/z",
+    "leg/left",
+    "leg/right",
+    "odometry/distance",
+    "mode",
     "battery",
 )
 

@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 import xgo_gym  # noqa: F401 - registers the environments
+from xgo_gym.envs.observations import observation_groups
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.videos import FRAME_SIZE, write_video
 from xgo_gym.hardware import load_recording
@@ -69,21 +70,40 @@ def replay_video(frames: list[np.ndarray], fig, ax, t: np.ndarray, path: Path) -
     out = []
     for i, frame in enumerate(frames):
         panel = plot.copy()
-        panel[:, max(0, columns[i] - 1) : columns[i] + 1] = (220, 40, 40)
+        # Four pixels wide: the video's chroma is sampled at half resolution, which fades a
+        # narrower line into its white neighbours.
+        panel[:, max(0, columns[i] - 2) : columns[i] + 2] = (220, 40, 40)
         out.append(np.concatenate([frame, panel], axis=1))
     return write_video(out, path)
 
 
 def recorded_motion(recording: dict, profile: RobotProfile) -> dict[str, np.ndarray]:
     """Pitch, odometer (from the episode's first packet) and speed, decoded from the recorded bytes
-    with the recording's robot profile (NaN where its feedback had no such field)."""
+    with the recording's robot profile (NaN where its feedback had no such field); a stock robot's
+    displacement and speed are what the env computed on it (:func:`observed_motion`)."""
     packets = [profile.decode_feedback(raw) for raw in recording["raw_frames"]]
     pitch = np.array([p.pitch for p in packets])
     odometer = np.array([p.odometer for p in packets])
     speed = np.array([rolled(p.left_wheel_speed, p.right_wheel_speed, p.gyro_y) for p in packets])
+    if not np.isfinite(odometer).any():  # a stock robot: what the env computed from its odometry
+        odometer, speed = observed_motion(recording)
     finite = odometer[np.isfinite(odometer)]
     origin = finite[0] if finite.size else 0.0
     return {"pitch (deg)": np.degrees(pitch), "odometer (m)": odometer - origin, "speed (m/s)": speed}
+
+
+def observed_motion(recording: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement and speed as the env computed them on the robot, from its packets' times (the
+    ``motion`` group of a stock observation set's vector, :mod:`xgo_gym.envs.estimators`); NaN for
+    a set without it."""
+    observations = np.asarray(recording["observation"], dtype=float)
+    name = recording["metadata"].get("observation_set", "stream")
+    start = 0
+    for group in observation_groups(name):
+        if group.name == "motion":
+            return observations[:, start], observations[:, start + 1]
+        start += group.size
+    return np.full(len(observations), np.nan), np.full(len(observations), np.nan)
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:

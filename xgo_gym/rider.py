@@ -548,7 +548,7 @@ class Rider:
     ) -> FeedbackStart:
         self.feedback_source = "polled"
         self._polled_also = tuple(also)
-        self.plausibility = PlausibilityCheck(self.profile.provided_fields("polled"))
+        self.plausibility = PlausibilityCheck(self.profile.documented_fields | set(also))
         self._completion = ()
         self._last_poll_start = -math.inf
         return FeedbackStart("polled", reason, (), seen)

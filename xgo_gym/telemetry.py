@@ -36,6 +36,13 @@ _FEEDBACK_SERIES = (
     ("feedback/wheel_speed/left", "left_wheel_speed", float),
     ("feedback/wheel_speed/right", "right_wheel_speed", float),
     ("feedback/odometer", "odometer", float),
+    ("feedback/accel/x", "accel_x", float),
+    ("feedback/accel/y", "accel_y", float),
+    ("feedback/accel/z", "accel_z", float),
+    ("feedback/leg/left", "left_leg", math.degrees),
+    ("feedback/leg/right", "right_leg", math.degrees),
+    ("feedback/odometry/distance", "distance", float),
+    ("feedback/mode", "status", float),
     ("feedback/battery", "battery", float),
 )
 
