@@ -18,10 +18,10 @@ from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
 from xgo_gym.envs.vector import EnvGroup, EnvMaker
 from xgo_gym.errors import ActionError
 from xgo_gym.protocol import feedback as feedback_module
-from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS
 from xgo_gym.protocol.frame_arrays import LayoutArrays, encode_frames
 from xgo_gym.protocol.frames import encode_write
-from xgo_gym.protocol.profile import resolve_profile
+from xgo_gym.protocol.profile import RICH_PROFILE, resolve_profile
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.sim.board_batch import BatchStateError, BoardBatch
 from xgo_gym.sim.parameters import apply_parameters
@@ -32,7 +32,13 @@ ENV_IDS = xgo_gym.ENV_IDS
 SHORT = {"max_episode_steps": 50}
 
 
+#: What a batch steps: the rich simulation stream, one frame per step (the stock robot's 47 a
+#: second do not batch; the batch's refusal of it is tested below).
+RICH = {"robot_profile": RICH_PROFILE, "observation_set": "stream"}
+
+
 def _vector(env_id: str, n: int, batched: bool, **kwargs):
+    kwargs = {**RICH, **kwargs}
     return gym.make_vec(
         env_id, num_envs=n, vectorization_mode="vector_entry_point", workers=0, batched=batched, **kwargs
     )
@@ -85,7 +91,7 @@ def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_a_batch_of_one_is_bitwise_the_env_alone(env_id):
     # A vector env of one env steps it by itself (faster); a batch of one still is the env.
-    makers = [EnvMaker(env_id, SHORT)]
+    makers = [EnvMaker(env_id, {**SHORT, **RICH})]
     alone, batch = EnvGroup(makers), BatchedEnvGroup(makers)
     assert np.array_equal(alone.reset([9], [None])[0][0], batch.reset([9], [None])[0][0])
     assert batch.batch is not None and not isinstance(
@@ -196,7 +202,12 @@ def test_the_client_of_each_env_sees_the_packets_the_batch_took_for_it():
     batched.call("open_robot")  # the clients take over their state
     for mine, theirs in zip(batched.shared.local.envs, reference.shared.local.envs):
         a, b = mine.unwrapped.rider, theirs.unwrapped.rider
-        assert a.latest_feedback == b.latest_feedback and a.latest_feedback_time == b.latest_feedback_time
+        same = np.array_equal(
+            list(a.latest_feedback.as_dict().values()),
+            list(b.latest_feedback.as_dict().values()),
+            equal_nan=True,
+        )
+        assert same and a.latest_feedback_time == b.latest_feedback_time
         assert a.latest_feedback_bytes == b.latest_feedback_bytes and a.link_counters() == b.link_counters()
     reference.close(), batched.close()
 
@@ -240,10 +251,11 @@ def test_an_env_made_unbatchable_by_set_attr_steps_by_itself_and_stays_bitwise()
 @pytest.mark.parametrize(
     ("kwargs", "reason"),
     [
-        ({"faults": {"drop": 0.01}}, "faults"),
-        ({"wire_time": True}, "wire-time"),
-        ({"feedback": "polled", "observation_set": "documented"}, "stream"),
-        ({"feedback_timeout": 0.01}, "stream"),
+        ({"faults": {"drop": 0.01}, **RICH}, "faults"),
+        ({"wire_time": True, **RICH}, "wire-time"),
+        ({"feedback": "polled", "robot_profile": RICH_PROFILE, "observation_set": "documented"}, "stream"),
+        ({"feedback_timeout": 0.01, **RICH}, "stream"),
+        ({}, "another rate than one frame per step"),  # the stock robot's 47 a second
     ],
 )
 def test_envs_the_batch_cannot_step_are_stepped_one_by_one(kwargs, reason):
@@ -267,7 +279,7 @@ def _boards():
     for k, (latency, servo_delay, noise) in enumerate(
         [(0.0, 0.06, 1.0), (0.03, 0.05, 0.0), (0.05, 0.07, 2.0)]
     ):
-        board = VirtualRider(seed=k)
+        board = VirtualRider(seed=k, profile=RICH_PROFILE)
         apply_parameters(
             board, {"latency": latency, "servo_delay": servo_delay, "sensor_noise_scale": noise}, k
         )
@@ -308,7 +320,10 @@ def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back():
     for i, (board, twin) in enumerate(zip(boards, twins)):
         batch.store(i)
         assert board.time == twin.time and np.array_equal(board.physics.data.qpos, twin.physics.data.qpos)
-        assert board.feedback() == twin.feedback() and board.legs.position == twin.legs.position
+        # All but the stock odometry (0x0B), which the batch does not keep: it refuses a stream that carries it.
+        mine, theirs = board.feedback().as_dict(), twin.feedback().as_dict()
+        assert all(mine[f] == theirs[f] for f in FEEDBACK_FIELDS if f not in ODOMETRY_FIELDS)
+        assert board.legs.position == twin.legs.position
         assert list(board.wire._delayed_writes) == list(twin.wire._delayed_writes)
         for _ in range(25):  # a stored board ticks on by itself exactly as its twin
             board.tick(), twin.tick()
@@ -317,7 +332,7 @@ def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back():
 
 
 def test_a_board_the_batch_does_not_step_is_refused_at_load():
-    board = VirtualRider()
+    board = VirtualRider(profile=RICH_PROFILE)
     board.receive(encode_write(BY_NAME["action"].address, b"\x01"))  # a motion sequence
     board.run(0.02)
     with pytest.raises(BatchStateError, match="motion"):
@@ -352,7 +367,7 @@ def test_write_frames_are_encoded_as_the_client_and_checked_as_the_board_parses_
     data = np.arange(1, 9, dtype=np.uint8)[:, None]
     frames = encode_frames(1, 0x30, data)
     assert [f.tobytes() for f in frames] == [encode_write(0x30, bytes((b,)), 1) for b in range(1, 9)]
-    boards = [VirtualRider(seed=k) for k in range(3)]
+    boards = [VirtualRider(seed=k, profile=RICH_PROFILE) for k in range(3)]
     batch = BoardBatch(boards)
     writes = np.stack([encode_frames(0, BY_NAME[n].address, np.full((3, 1), 0xA0, np.uint8)) for n in
                        ("speed", "yaw_rate", "height")], axis=1)  # fmt: skip

@@ -18,6 +18,7 @@ from test_serve import wait_until
 
 from xgo_gym.envs.vector import EnvMaker, RiderVectorEnv, SharedEnvs
 from xgo_gym.errors import ActionError, XgoError
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.vec_env import WorkerError, WorkerVecEnv, default_workers
 
 ENV = "xgo_gym:XGO/RiderBalance-v0"
@@ -300,14 +301,17 @@ def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
 
 
 def test_make_vec_defaults_to_one_batch_here_or_else_a_worker_per_spare_core():
-    batch = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3)
+    # The rich simulation stream batches; the stock robot's 47 packets a second do not (below).
+    batch = gym.make_vec(
+        "XGO/RiderVelocity-v0", num_envs=3, robot_profile=RICH_PROFILE, observation_set="stream"
+    )
     try:  # envs that batch: all in this process, the physics on every core
         assert isinstance(batch.unwrapped, RiderVectorEnv) and batch.unwrapped.shared.workers == 0
         assert batch.unwrapped.shared.local.threads == (os.cpu_count() or 1)
     finally:
         batch.close()
-    unbatched = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, wire_time=True)
-    try:  # byte by byte (BatchedEnvGroup.refusal): shared with the spare cores' workers
+    unbatched = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3)
+    try:  # refused by the batch (BatchedEnvGroup.refusal): shared with the spare cores' workers
         assert unbatched.unwrapped.shared.workers == default_workers(3)
     finally:
         unbatched.close()
@@ -349,6 +353,6 @@ def test_a_bad_vector_request_is_a_clear_error():
         actions[1, 2] = np.inf
         with pytest.raises(ActionError):
             envs.step(actions)
-        assert envs.step(np.zeros((2, 3), dtype=np.float32))[0].shape == (2, 18)
+        assert envs.step(np.zeros((2, 3), dtype=np.float32))[0].shape == (2, 15)
     finally:
         envs.close()

@@ -68,6 +68,9 @@ class BoardBatch:
             one frame per :data:`~xgo_gym.sim.virtual_rider.TICKS_PER_FEEDBACK` ticks, the same
             stream layout and model structure for all).
         threads: threads of the physics (``mujoco.batch``): 1 where other processes share the cores.
+
+    The batch does not keep the stock odometry (0x0B): a board it stepped answers a read of it
+    with the values it had when the batch took it, and a stream that carries it is refused.
     """
 
     def __init__(self, boards: Sequence[VirtualRider], threads: int = 1) -> None:
