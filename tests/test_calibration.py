@@ -21,6 +21,7 @@ from xgo_gym.calibration.fitting import fit, smooth
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.rider import Rider
 from xgo_gym.sim.parameters import PARAMETERS, apply_parameters, check_parameters, parse_assignments
 from xgo_gym.sim.virtual_rider import VirtualRider
@@ -119,13 +120,15 @@ def test_the_compared_signals_keep_the_dynamics_and_lose_the_white_noise():
 
 def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_path):
     good = record_hidden(tmp_path / "good", [], seeds=[0])[0]
-    reversed_profile = json.loads((ROOT / "xgo_gym/profiles/rider_default.json").read_text())
+    reversed_profile = json.loads((ROOT / "xgo_gym/profiles/rider_rich.json").read_text())
     reversed_profile["speed_sign"] = -reversed_profile["speed_sign"]
     other = record_hidden(tmp_path / "other", [], seeds=[1], profile=reversed_profile)[0]
     with pytest.raises(RecordingError, match="another robot profile"):
         fit([load_excitation(good), load_excitation(other)], workers=1)
-    board = VirtualRider("flat", seed=2)
-    polled = run_excitation(Rider(SimLink(board)), tmp_path / "polled", feedback="polled", watchdog=None)
+    board = VirtualRider("flat", seed=2, profile=RICH_PROFILE)
+    polled = run_excitation(
+        Rider(SimLink(board), profile=RICH_PROFILE), tmp_path / "polled", feedback="polled", watchdog=None
+    )
     with pytest.raises(RecordingError, match=r"observes pitch, pitch_rate, yaw_rate \(polled feedback\)"):
         fit([load_excitation(good), load_excitation(polled)], workers=1)
     with pytest.raises(RecordingError, match="no such recording"):
@@ -251,13 +254,13 @@ def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypat
     export_dataset.main(["--sim-episodes", "2", "--steps", "30", "--dataset-id", "xgo/test-sim-v0"])
     dataset = minari.load_dataset("xgo/test-sim-v0")
     episode = next(dataset.iterate_episodes())
-    assert dataset.total_episodes == 2 and episode.observations.shape == (31, 18)
+    assert dataset.total_episodes == 2 and episode.observations.shape == (31, 15)  # the stock set
     assert episode.actions.shape == (30, 3) and episode.truncations[-1]
 
     from xgo_gym.hardware import EpisodeRecorder
 
     recorder = EpisodeRecorder(
-        tmp_path / "hw", {"env_id": "XGO/RiderBalance-v0", "observation_set": "stream"}
+        tmp_path / "hw", {"env_id": "XGO/RiderBalance-v0", "observation_set": "stock"}
     )
     env = gym.make("XGO/RiderBalance-v0", max_episode_steps=20)
     env.reset(seed=0)
@@ -268,7 +271,7 @@ def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypat
     path = recorder.finish({"end_reason": "time limit"})
     export_dataset.main(["--recordings", str(path), "--dataset-id", "xgo/test-hardware-v0"])
     episode = next(minari.load_dataset("xgo/test-hardware-v0").iterate_episodes())
-    assert episode.observations.shape == (20, 18) and episode.actions.shape == (19, 3)
+    assert episode.observations.shape == (20, 15) and episode.actions.shape == (19, 3)
     with pytest.raises(SystemExit, match="not a hardware-evaluation episode"):
         export_dataset.main(
             ["--recordings", str(record_hidden(tmp_path, [], seeds=[0])[0]), "--dataset-id", "xgo/x-v0"]

@@ -185,7 +185,7 @@ class _EchoingLink(SimLink):
 
 
 def test_a_line_that_echoes_the_hosts_frames_is_probed_and_streams_all_the_same():
-    board = VirtualRider(seed=0)
+    board = VirtualRider(seed=0, profile=RobotProfile.from_dict(ROBOTS["invented"]))  # a framed stream
     rider = Rider(_EchoingLink(board, wire_time=True))
     report = probing.probe(rider, move=True)
     assert_recovered(report["profile"], board.profile)
@@ -354,7 +354,7 @@ def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(n
 def test_an_unprobed_hardware_evaluation_of_a_robot_that_takes_only_type_0x01_writes(tmp_path):
     """The shipped profile (which sends 0x00) against a served robot deaf to it: the client finds
     the other TYPE at the first reset, and from then on the robot takes every write."""
-    true = RobotProfile.from_dict({**ROBOTS["invented"], "write_types": [1]})
+    true = RobotProfile.from_dict({**ROBOTS["stock"], "write_types": [1]})
     with served_in_thread(profile=true) as (device, board, _):
         command = [
             sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", device,

@@ -15,6 +15,7 @@ from xgo_gym.errors import LinkDisconnectedError, XgoError
 from xgo_gym.link import SerialLink
 from xgo_gym.link.faults import FaultInjector, FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 from xgo_gym.sim.virtual_rider import VirtualRider
@@ -75,7 +76,13 @@ def test_faulty_link_disconnects_and_delays():
 
 
 def test_env_keeps_stepping_with_one_percent_of_bytes_corrupted():
-    env = gym.make("XGO/RiderVelocity-v0", faults={"flip": 0.01, "seed": 1})
+    # The rich framed stream, whose checksum turns corrupted frames into stale steps.
+    env = gym.make(
+        "XGO/RiderVelocity-v0",
+        faults={"flip": 0.01, "seed": 1},
+        robot_profile=RICH_PROFILE,
+        observation_set="stream",
+    )
     env.reset(seed=0)
     stale = 0
     for _ in range(500):
@@ -126,21 +133,40 @@ def test_bad_fault_arguments(kwargs, message):
         RiderEnv(**kwargs)
 
 
-def test_soak_of_twenty_thousand_frames():
+def test_soak_of_twenty_thousand_frames_of_the_rich_framed_stream():
     import soak
 
-    figures = soak.soak(20_000, FaultProfile(drop=0.002, flip=0.002, duplicate=0.001, burst=0.0005, seed=5))
+    faults = FaultProfile(drop=0.002, flip=0.002, duplicate=0.001, burst=0.0005, seed=5)
+    figures = soak.soak(20_000, faults, robot=RICH_PROFILE)
     assert figures["ok"], figures["checks"]
     assert figures["untouched_recovered"] == figures["frames_untouched"] > 12_000
-    # Measured on this seed: 15 corrupted frames through the checksum, 5 of them caught as implausible.
+    # Measured on this seed: 15 corrupted frames through the checksum, 6 of them caught as implausible.
     assert figures["spurious_frames"] <= 30 and figures["spurious_caught_by_plausibility"] >= 3
     assert figures["sent_frames_rejected_by_plausibility"] == 0
 
 
-def test_the_plausibility_check_rejects_impossible_feedback_but_follows_real_steps():
-    from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback, PlausibilityCheck
+def test_soak_of_twenty_thousand_frames_of_the_stock_stream_without_a_checksum():
+    import soak
 
-    check = PlausibilityCheck(frozenset(FEEDBACK_FIELDS))
+    faults = FaultProfile(drop=0.002, flip=0.002, duplicate=0.001, burst=0.0005, seed=5)
+    figures = soak.soak(20_000, faults)
+    assert figures["stream"].startswith("bare frames of 45 bytes")
+    checks = {name: passed for name, passed in figures["checks"].items() if "plausibility" not in name}
+    assert all(checks.values()), checks
+    # Measured on this seed, at twice the default fault rates: of 4394 frames hit, 1436 pass the
+    # framing (there is no checksum), 201 of them caught as implausible, 491 of the rest further from
+    # the sent frame than a sensor's resolution; two sent frames rejected (after two plausible
+    # corrupted ones in a row). The aim, 1 in 10^3 through, is far from met: see soak.md.
+    hit, through = figures["frames_hit"], figures["spurious_frames"]
+    assert 0.25 < through / hit < 0.4 and figures["spurious_caught_by_plausibility"] >= 100
+    assert figures["spurious_accepted_harmful"] < 0.2 * hit
+    assert figures["sent_frames_rejected_by_plausibility"] <= 4
+
+
+def test_the_plausibility_check_rejects_impossible_feedback_but_follows_real_steps():
+    from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS, Feedback, PlausibilityCheck
+
+    check = PlausibilityCheck(frozenset(FEEDBACK_FIELDS) - set(ODOMETRY_FIELDS))
 
     def packet(**changes):
         values = dict(battery=90, status=1, left_leg=0.5, right_leg=0.5, left_wheel_speed=0, right_wheel_speed=0,
@@ -160,8 +186,17 @@ def test_the_plausibility_check_rejects_impossible_feedback_but_follows_real_ste
     # A genuine step (set-origin zeroes yaw and odometer): rejected once, then followed.
     assert not check.accept(packet(yaw=0.0, odometer=0.0), 0.16)
     assert check.accept(packet(yaw=0.0, odometer=0.0), 0.18)
-    # An undocumented status and the battery register's initial 0xFF are a robot's, not garbage.
-    assert check.accept(packet(yaw=0.0, odometer=0.0, status=7, battery=255), 0.20)
+    # An undocumented status is a robot's, not garbage; the battery moves a percent at a time, and
+    # any other step of it is taken only once a second packet confirms it.
+    assert check.accept(packet(yaw=0.0, odometer=0.0, status=7, battery=89), 0.20)
+    assert not check.accept(packet(yaw=0.0, odometer=0.0, status=7, battery=255), 0.22)
+    assert check.accept(packet(yaw=0.0, odometer=0.0, status=7, battery=255), 0.24)
+    # The battery register's initial 0xFF is a robot's too: a stream may start with it.
+    assert PlausibilityCheck(frozenset({"battery"})).accept(Feedback(battery=255), 0.0)
+    # A plausible packet that the next one does not continue from, where the one before it does,
+    # was the odd one out: the next is taken (the baseline goes back two packets, no further).
+    assert check.accept(packet(yaw=0.0, pitch=0.5, odometer=0.0, status=7, battery=255), 0.26)
+    assert check.accept(packet(yaw=0.0, pitch=0.0, odometer=0.0, status=7, battery=255), 0.28)
     # Fields the source does not deliver are not checked.
     assert PlausibilityCheck(frozenset({"pitch"})).accept(Feedback(pitch=0.1), 0.0)
 

@@ -114,7 +114,7 @@ def test_a_best_model_without_its_normalization_is_passed_over_for_the_final_one
     config = json.loads((ppo_run / "config.json").read_text())
     assert config["args"]["env_id"] == "XGO/RiderBalance-v0" and config["hyperparams"]["n_envs"] == 8
     normalization = json.loads((ppo_run / "normalization.json").read_text())
-    assert len(normalization["obs_mean"]) == 18 and normalization["count"] > 1000
+    assert len(normalization["obs_mean"]) == 15 and normalization["count"] > 1000  # the stock set
 
 
 def test_resume_continues_from_the_last_checkpoint(ppo_run):
@@ -270,10 +270,10 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
     report = out.read_text()
     rows = [line.split(" | ") for line in report.splitlines() if line.startswith("| 100")]
     # The pursuit's times are the physics' own; the search's depend on CMA-ES's draws. Measured
-    # (2 generations of 4): seed 1000 4.583 -> 4.553 s, seed 1001 no better in 9 rollouts.
-    assert [(r[0], r[1]) for r in rows] == [("| 1000", "4.583"), ("| 1001", "4.082")]
+    # (2 generations of 4): seed 1000 4.586 s, seed 1001 4.080 s on the stock robot.
+    assert [(r[0], r[1]) for r in rows] == [("| 1000", "4.586"), ("| 1001", "4.080")]
     assert all(0.98 <= float(r[3]) <= 1.0 for r in rows)
-    assert "% faster on average" in report and "interval is ±0.49 s" in report
+    assert "% faster on average" in report and "interval is ±0.50 s" in report
     assert "paths:" in result.stdout
     assert plot.stat().st_size > 20_000
     for args, message in (
@@ -503,7 +503,8 @@ def test_a_documented_set_policy_balances_on_a_served_robot_without_a_stream(tmp
     assert meta["feedback_source"] == "polled" and meta["observation_set"] == "documented"
     assert meta["end_reason"] == "time limit" and meta["metrics"]["fell"] == 0.0 and meta["steps"] == 150
     assert refused.returncode == 1
-    assert "'left_wheel_speed'" in refused.stderr and "feedback source 'polled'" in refused.stderr
+    # The default (stock) set's legs are in the stream alone.
+    assert "'left_leg'" in refused.stderr and "feedback source 'polled'" in refused.stderr
     assert "Traceback" not in refused.stderr
 
 

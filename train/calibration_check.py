@@ -24,6 +24,7 @@ from xgo_gym.calibration.excitation import run_excitation
 from xgo_gym.calibration.fitting import DEFAULT_FIT, FitResult, fit
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.rider import Rider
 from xgo_gym.sim.parameters import NOMINAL, apply_parameters, parse_assignments
 from xgo_gym.sim.virtual_rider import VirtualRider
@@ -60,6 +61,9 @@ HIDDEN_ROBOTS: dict[str, list[str]] = {
 def record_hidden(folder: Path, assignments: list[str], seeds=range(4), **board_options) -> list[Path]:
     """Excitation runs of the robot ``assignments`` describe, one per noise seed."""
     paths = []
+    # The rich simulation stream: the fit's parameter set was chosen for its pitch, pitch rate and
+    # yaw rate (a stock robot streams the pitch alone; its own parameter set is still to come).
+    board_options.setdefault("profile", RICH_PROFILE)
     for seed in seeds:
         board = VirtualRider("flat", seed=seed, **board_options)
         apply_parameters(board, parse_assignments(assignments), noise_seed=seed)

@@ -449,13 +449,17 @@ PLAUSIBLE_RATES: dict[str, float] = {
 }  # fmt: skip
 
 
+#: The most a field can change from one packet to the next, whatever the time between them: the
+#: battery's state of charge moves a percent at a time (a flipped bit of it moves 2 or more).
+PLAUSIBLE_STEPS: dict[str, float] = {"battery": 1.0}
+
 _CIRCULAR = frozenset({"roll", "yaw"})
 
 
 class PlausibilityCheck:
     """Rejects decoded feedback that no robot could report: a value out of its physical range
-    (:data:`PLAUSIBLE_RANGES`, NaN included for the fields a source delivers) or a jump faster than
-    :data:`PLAUSIBLE_RATES` since the last accepted packet. A genuine step (the set-origin register
+    (:data:`PLAUSIBLE_RANGES`, NaN included for the fields a source delivers), a jump faster than
+    :data:`PLAUSIBLE_RATES` since the last accepted packet, or larger than :data:`PLAUSIBLE_STEPS`. A genuine step (the set-origin register
     zeroes yaw and odometer) is accepted from its second packet on: two consecutive packets that
     agree with each other start a new baseline, which a lone corrupted frame never does.
 
@@ -466,27 +470,39 @@ class PlausibilityCheck:
     def __init__(self, fields: frozenset[str] | set[str] | tuple[str, ...]) -> None:
         self._ranges = tuple((name, *PLAUSIBLE_RANGES[name]) for name in FEEDBACK_FIELDS if name in fields)
         self._rates = tuple((name, PLAUSIBLE_RATES[name]) for name in PLAUSIBLE_RATES if name in fields)
+        self._steps = tuple((name, PLAUSIBLE_STEPS[name]) for name in PLAUSIBLE_STEPS if name in fields)
         self.reset()
 
     def reset(self) -> None:
         """Forget the baseline (after a set-origin, a new episode, a new source)."""
         self._accepted: tuple[float, Feedback] | None = None
+        self._before: tuple[float, Feedback] | None = None
+        """The packet accepted before :attr:`_accepted`, if nothing was rejected between them."""
         self._rejected: tuple[float, Feedback] | None = None
+        self._gap = False  # a packet was rejected since the last accepted one
 
     def accept(self, feedback: Feedback, time: float) -> bool:
         """Whether ``feedback``, received at ``time`` (s), is plausible; updates the baseline."""
         for name, low, high in self._ranges:
             value = getattr(feedback, name)
             if not low <= value <= high:  # NaN fails too
+                self._gap = True
                 return False
-        if self._accepted is None or self._continues(self._accepted, feedback, time):
-            self._accepted, self._rejected = (time, feedback), None
-            return True
-        if self._rejected is not None and self._continues(self._rejected, feedback, time):
-            self._accepted, self._rejected = (time, feedback), None
-            return True
-        self._rejected = (time, feedback)
-        return False
+        accepted, before, rejected = self._accepted, self._before, self._rejected
+        if accepted is None or self._continues(accepted, feedback, time):
+            # Two steps back, no further: the last packet, if it came right after the one before.
+            self._before = None if self._gap else accepted
+        elif before is not None and self._continues(before, feedback, time):
+            # The last packet looked plausible but this one continues from the one before it: the
+            # last was the odd one out (a corrupted packet), and must not make this one look wrong.
+            pass
+        elif rejected is not None and self._continues(rejected, feedback, time):
+            self._before = None  # a genuine step: a new baseline
+        else:
+            self._rejected, self._gap = (time, feedback), True
+            return False
+        self._accepted, self._rejected, self._gap = (time, feedback), None, False
+        return True
 
     def _continues(self, earlier: tuple[float, Feedback], feedback: Feedback, time: float) -> bool:
         then, before = earlier
@@ -496,5 +512,8 @@ class PlausibilityCheck:
             if name in _CIRCULAR:  # +pi and -pi are the same attitude
                 change = (change + math.pi) % (2 * math.pi) - math.pi
             if abs(change) > rate * elapsed:
+                return False
+        for name, step in self._steps:
+            if abs(getattr(feedback, name) - getattr(before, name)) > step:
                 return False
         return True
