@@ -259,9 +259,7 @@ def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypat
 
     from xgo_gym.hardware import EpisodeRecorder
 
-    recorder = EpisodeRecorder(
-        tmp_path / "hw", {"env_id": "XGO/RiderBalance-v0", "observation_set": "stock"}
-    )
+    recorder = EpisodeRecorder(tmp_path / "hw", {"env_id": "XGO/RiderBalance-v0", "observation_set": "stock"})
     env = gym.make("XGO/RiderBalance-v0", max_episode_steps=20)
     env.reset(seed=0)
     recorder.start()

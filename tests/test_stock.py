@@ -226,3 +226,20 @@ def test_a_reset_that_outlasts_the_stock_start_names_the_mode(tmp_path):
         ):
             env.reset(seed=0)
         env.close()
+
+
+def test_the_probe_waits_out_the_stock_start_before_it_moves():
+    import xgo_gym.probe as probing
+
+    board = VirtualRider("flat", seed=0, profile=PROFILE)
+    board.wait_upright(1.0)
+    rider = Rider(SimLink(board, wire_time=True))  # on simulated time: the wait takes no wall time
+    report = probing.probe(rider, move=True)
+    assert report["read_only"]["status"] == RiderMode.BALANCING and "profile" in report
+    assert report["profile"].imu_order == "accel_attitude"
+    board = VirtualRider("flat", seed=0, profile=PROFILE)
+    board.wait_upright(30.0)  # never calibrated within the probe's 10 s
+    with pytest.raises(
+        xgo_gym.errors.ProbeError, match=r"mode 253 \(waiting upright\) for 10 s: hold the robot upright"
+    ):
+        probing.probe(Rider(SimLink(board)), move=True)

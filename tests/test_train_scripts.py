@@ -900,3 +900,44 @@ def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds
     assert 60 <= len(lines) <= 64, lines[:3]
     assert lines[0].startswith("training: 3/192 steps (2 %), 0.1 steps/s, 30 s elapsed, about 31.5 min left")
     assert lines[0].endswith("best evaluation none yet")
+
+
+def test_first_contact_with_a_stock_robot_probe_env_and_the_trained_policy(ppo_run, tmp_path):
+    """The path the README's first contact walks, over a real pty against the virtual Rider served as
+    a stock robot (waiting upright at power-on): the probe writes its profile, the serial env runs
+    the default observations, and the hardware evaluation runs a policy trained with the defaults."""
+    import gymnasium as gym
+    from robots import STOCK
+    from test_serve import served
+
+    from xgo_gym.hardware import load_recording
+    from xgo_gym.protocol.profile import RobotProfile
+
+    profile = tmp_path / "robot.json"
+    with served("--upright-wait", "1.0", "--seed", "2") as (device, _):
+        probe = subprocess.run(
+            [sys.executable, "-m", "xgo_gym", "probe", "--port", device, "--move", "--yes", "--out", str(profile)],
+            capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+        assert probe.returncode == 0, probe.stdout + probe.stderr
+        probed, stock = RobotProfile.load(profile), RobotProfile.from_dict(STOCK)
+        assert probed.stream.to_dict()["fields"] == stock.stream.to_dict()["fields"]
+        assert (probed.imu_order, probed.read_replies) == ("accel_attitude", "fixed")
+        env = gym.make("XGO/RiderBalance-v0", backend="serial", port=device, robot_profile=str(profile))
+        obs, info = env.reset(seed=0)
+        assert obs.shape == (15,) and info["feedback_source"] == "stream"
+        for _ in range(10):
+            obs, reward, terminated, _, info = env.step(np.zeros(3, dtype=np.float32))
+            assert np.isfinite(reward) and not terminated
+        env.close()
+        evaluation = subprocess.run(
+            [
+                sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", device,
+                "--yes", "--episodes", "1", "--steps", "40", "--robot-profile", str(profile),
+                "--run", str(ppo_run), "--out", str(tmp_path / "rec"),
+            ],
+            capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+    assert evaluation.returncode == 0, evaluation.stdout + evaluation.stderr
+    meta = load_recording(tmp_path / "rec" / "episode_000.npz")["metadata"]
+    assert meta["observation_set"] == "stock" and meta["feedback_source"] == "stream" and meta["steps"] == 40

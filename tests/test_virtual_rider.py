@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 from xgo_gym.sim import fidelity
@@ -17,12 +18,12 @@ from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 @pytest.fixture
 def board():
-    return VirtualRider("flat", seed=3)
+    return VirtualRider("flat", seed=3, profile=RICH_PROFILE)
 
 
 @pytest.fixture
 def rider(board):
-    client = Rider(SimLink(board))
+    client = Rider(SimLink(board), profile=RICH_PROFILE)
     client.set_feedback(True)
     return client
 
@@ -130,8 +131,8 @@ def test_big_push_falls_and_action_255_stands_up(board, rider):
 
 @pytest.mark.parametrize("scene", ["flat", "slope", "rough"])
 def test_every_scene_loads_and_balances(scene):
-    board = VirtualRider(scene, seed=5)
-    rider = Rider(SimLink(board))
+    board = VirtualRider(scene, seed=5, profile=RICH_PROFILE)
+    rider = Rider(SimLink(board), profile=RICH_PROFILE)
     rider.set_feedback(True)
     rider.set_speed(0.3)
     statuses = run(rider, 4.0, lambda fb: fb.status)
@@ -141,8 +142,8 @@ def test_every_scene_loads_and_balances(scene):
 
 def test_same_seed_same_run():
     def trajectory():
-        board = VirtualRider("rough", seed=9)
-        rider = Rider(SimLink(board))
+        board = VirtualRider("rough", seed=9, profile=RICH_PROFILE)
+        rider = Rider(SimLink(board), profile=RICH_PROFILE)
         rider.set_feedback(True)
         rider.set_speed(0.2)
         return run(rider, 1.0, lambda fb: (fb.pitch, fb.odometer))
@@ -154,8 +155,8 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     from xgo_gym.sim import controller
 
     controller._lqr_gains.cache_clear()
-    first = VirtualRider("flat", seed=1)
-    second = VirtualRider("flat", seed=2)
+    first = VirtualRider("flat", seed=1, profile=RICH_PROFILE)
+    second = VirtualRider("flat", seed=2, profile=RICH_PROFILE)
     designed = controller._lqr_gains.cache_info()
     assert (designed.misses, designed.hits) == (2, 2)  # each board: both ends of the leg travel
     assert second._k_low == first._k_low and second._k_slope == first._k_slope
@@ -169,7 +170,7 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     # The same design, within the rounding of low + slope * travel.
     assert uncached == pytest.approx(high, rel=1e-12)
 
-    heavier_pitch = VirtualRider("flat", seed=1)
+    heavier_pitch = VirtualRider("flat", seed=1, profile=RICH_PROFILE)
     heavier_pitch.gains.q_pitch *= 2.0
     heavier_pitch.design_controller()
     assert controller._lqr_gains.cache_info().misses == 4

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from xgo_gym.benchmarks import add_report_argument, recorded_output
+from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.reports import write_outputs
 from xgo_gym.evaluation.suite import FIRST_SEED, episode_steps, evaluate, families_of, judge, verdict
@@ -47,6 +48,17 @@ def main() -> int:
     )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
+        "--robot-profile",
+        default=None,
+        help="the robot profile trained and evaluated on (train.py's --robot-profile; default: the stock robot)",
+    )
+    parser.add_argument(
+        "--observation-set",
+        default=None,
+        choices=tuple(OBSERVATION_SETS),
+        help="what the policy observes (train.py's --observation-set; default: the task's)",
+    )
+    parser.add_argument(
         "--total-timesteps", type=int, default=None, help="default: the hyperparameter file's"
     )
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes per family")
@@ -71,6 +83,8 @@ def main() -> int:
         total_timesteps=args.total_timesteps,
         runs_dir=args.runs_dir,
         progress_bar=not args.no_progress_bar,
+        robot_profile=args.robot_profile,
+        observation_set=args.observation_set,
     )
     started = time.perf_counter()
     try:

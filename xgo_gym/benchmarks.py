@@ -23,6 +23,7 @@ import numpy as np
 
 import xgo_gym
 from xgo_gym.data import checkout_git
+from xgo_gym.profiles import shipped_profile_path
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK
 
@@ -58,6 +59,11 @@ def time_physics(
     return (time.perf_counter() - started) / steps
 
 
+#: The options the rider envs are measured with: the rich simulation stream, one frame per step,
+#: which the batch steps (the stock robot's 47 a second are stepped one env at a time for now).
+RIDER_OPTIONS: dict = {"robot_profile": str(shipped_profile_path("rider_rich")), "observation_set": "stream"}
+
+
 def env_throughput(steps: int, trials: int, env_ids=xgo_gym.ENV_IDS) -> list[dict]:
     """Per id: µs per step, the physics bound, the fraction of it, and speed relative to Hopper-v5.
 
@@ -78,7 +84,7 @@ def env_throughput(steps: int, trials: int, env_ids=xgo_gym.ENV_IDS) -> list[dic
     hopper_cost, hopper_bound = statistics.median(hopper_costs), statistics.median(hopper_bounds)
     rows = []
     for env_id in env_ids:
-        env = gym.make(env_id)
+        env = gym.make(env_id, **RIDER_OPTIONS)
         env.reset(seed=0)
         physics = env.unwrapped.physics
         scratch = mujoco.MjData(physics.model)
@@ -147,7 +153,12 @@ def vec_env_throughput(
         layouts = {name: options for name, options in VEC_LAYOUTS.items() if n > 1 or not options["workers"]}
         envs = {
             name: make_vec_env(
-                f"xgo_gym:{env_id}", n_envs=n, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs=options
+                f"xgo_gym:{env_id}",
+                n_envs=n,
+                seed=0,
+                vec_env_cls=WorkerVecEnv,
+                vec_env_kwargs=options,
+                env_kwargs=RIDER_OPTIONS,
             )
             for name, options in layouts.items()
         }
@@ -175,7 +186,7 @@ def _step_envs_alone(env_id: str, n_envs: int, steps: int, start, results) -> No
     common start; puts its seconds per env-step."""
     from xgo_gym.envs.vector import EnvGroup, EnvMaker
 
-    group = EnvGroup([EnvMaker(env_id, {}) for _ in range(n_envs)])
+    group = EnvGroup([EnvMaker(env_id, RIDER_OPTIONS) for _ in range(n_envs)])
     group.reset(list(range(n_envs)), [None] * n_envs)
     space = group.envs[0].action_space
     actions = np.zeros((n_envs, *space.shape), dtype=space.dtype)
@@ -228,7 +239,7 @@ def physics_batching(
     """
     from mujoco import batch, rollout
 
-    env = gym.make(env_id)
+    env = gym.make(env_id, **RIDER_OPTIONS)
     env.reset(seed=0)
     model, source = env.unwrapped.physics.model, env.unwrapped.physics.data
     threads = threads or os.cpu_count() or 1
@@ -352,7 +363,11 @@ def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_en
     kwargs = {k: v for k, v in hyperparams.items() if k not in RUN_KEYS}
     module = "xgo_gym:" if env_id in xgo_gym.ENV_IDS else ""
     envs = make_vec_env(
-        f"{module}{env_id}", n_envs=int(hyperparams["n_envs"]), seed=0, vec_env_cls=VEC_ENVS[vec_env]
+        f"{module}{env_id}",
+        n_envs=int(hyperparams["n_envs"]),
+        seed=0,
+        vec_env_cls=VEC_ENVS[vec_env],
+        env_kwargs=RIDER_OPTIONS if module else None,
     )
     envs = VecNormalize(envs) if hyperparams.get("normalize", True) else envs
     model = PPO(hyperparams["policy"], envs, seed=0, device="cpu", verbose=0, **kwargs)
@@ -371,11 +386,11 @@ def _memory_growth(env_id: str, n_envs: int, batched: bool, results) -> None:
         with open("/proc/self/statm") as statm:
             return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
-    first = make_group([EnvMaker(env_id, {})] * 2, batched)  # loads the libraries (and compiles)
+    first = make_group([EnvMaker(env_id, RIDER_OPTIONS)] * 2, batched)  # loads the libraries (and compiles)
     first.reset([0, 1], [None] * 2)
     first.step_or_reset(np.zeros((2, 3)), [False] * 2)
     before = rss_mib()
-    group = make_group([EnvMaker(env_id, {}) for _ in range(n_envs)], batched)
+    group = make_group([EnvMaker(env_id, RIDER_OPTIONS) for _ in range(n_envs)], batched)
     group.reset(list(range(n_envs)), [None] * n_envs)
     group.step_or_reset(np.zeros((n_envs, 3)), [False] * n_envs)
     results.put(rss_mib() - before)

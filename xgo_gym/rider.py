@@ -69,6 +69,7 @@ from xgo_gym.protocol.registers import (
     MAX_YAW_RATE,
     Access,
     Register,
+    RiderMode,
 )
 
 #: One control step: the client delivers a feedback packet every 20 ms, as the board streams
@@ -461,6 +462,19 @@ class Rider:
     def read_status(self) -> int:
         """Working status byte (see :class:`~xgo_gym.protocol.registers.RiderStatus`)."""
         return self.read("status")
+
+    def wait_for_balancing(
+        self, timeout: float, wait_out: tuple[int, ...] = (RiderMode.WAITING_UPRIGHT,)
+    ) -> int:
+        """Read the mode (0x02) every 0.1 s of link time while it is one of ``wait_out`` (the stock
+        start, 253, by default), for at most ``timeout`` s; returns the last mode read (1 once the
+        robot balances). Stream feedback keeps arriving meanwhile."""
+        deadline = self.link.clock() + timeout
+        while True:
+            mode = self.read_status()
+            if mode not in wait_out or self.link.clock() >= deadline:
+                return mode
+            self.wait(min(0.1, max(0.0, deadline - self.link.clock())))
 
     def read_firmware(self) -> str:
         """Firmware version string, e.g. ``'R-1.2.3'``."""

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import time
 from typing import Any, Protocol
 
 import numpy as np
@@ -323,27 +322,23 @@ class SerialBackend:
         """No teleporting: stop, wait until the robot balances, zero heading and odometer."""
         rider = self.rider
         rider.stop()
-        deadline = time.monotonic() + self.ready_timeout
-        while True:
-            mode = rider.read_status()
-            if mode == RiderMode.BALANCING:
-                break
-            if mode not in _MODES_TO_WAIT_OUT:  # a fault, a stop, calibration: nothing to wait for
-                raise RobotNotReadyError(
-                    f"the robot on {self.port} reports {RiderMode.describe(mode)}, not balancing: "
-                    "clear that on the robot (a fault, a stop, a calibration or a low battery) and reset again"
-                )
-            if time.monotonic() > deadline:
-                advice = (
-                    "hold it upright and still until it starts"
-                    if mode == RiderMode.WAITING_UPRIGHT
-                    else "stand it up (by hand, or action 255)"
-                )
-                raise RobotNotReadyError(
-                    f"the robot on {self.port} still reports {RiderMode.describe(mode)}, not balancing, "
-                    f"after {self.ready_timeout:g} s: {advice} and reset again"
-                )
-            time.sleep(0.1)
+        mode = rider.wait_for_balancing(self.ready_timeout, _MODES_TO_WAIT_OUT)
+        if mode not in _MODES_TO_WAIT_OUT and mode != RiderMode.BALANCING:
+            # A fault, a stop, a calibration: nothing to wait for.
+            raise RobotNotReadyError(
+                f"the robot on {self.port} reports {RiderMode.describe(mode)}, not balancing: "
+                "clear that on the robot (a fault, a stop, a calibration or a low battery) and reset again"
+            )
+        if mode != RiderMode.BALANCING:
+            advice = (
+                "hold it upright and still until it starts"
+                if mode == RiderMode.WAITING_UPRIGHT
+                else "stand it up (by hand, or action 255)"
+            )
+            raise RobotNotReadyError(
+                f"the robot on {self.port} still reports {RiderMode.describe(mode)}, not balancing, "
+                f"after {self.ready_timeout:g} s: {advice} and reset again"
+            )
         rider.set_origin()
 
     def disturb(self, rng: np.random.Generator) -> float:

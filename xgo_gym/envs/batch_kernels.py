@@ -66,7 +66,7 @@ def setpoint_frames(
 
 
 @njit(cache=True, inline="always")
-def _continues(values, before, then, now, rate_columns, rates, circular):
+def _continues(values, before, then, now, rate_columns, rates, circular, step_columns, steps):
     """``PlausibilityCheck._continues``."""
     elapsed = max(now - then, 0.02)
     for k in range(rate_columns.shape[0]):
@@ -76,15 +76,20 @@ def _continues(values, before, then, now, rate_columns, rates, circular):
             change = (change + math.pi) % (2 * math.pi) - math.pi
         if abs(change) > rates[k] * elapsed:
             return False
+    for k in range(step_columns.shape[0]):
+        c = step_columns[k]
+        if abs(values[c] - before[c]) > steps[k]:
+            return False
     return True
 
 
 @njit(cache=True)
 def receive_packets(
     frames, expected, framed, frame_type, addr, offsets, codes, big_endian, scales, columns, values,
-    range_columns, range_low, range_high, rate_columns, rates, circular, arrival, period, tolerance,
-    accepted_time, accepted, has_accepted, rejected_time, rejected, has_rejected, step_due,
-    has_step_due, last_frames, new_packets, feedback, missing, scratch,
+    range_columns, range_low, range_high, rate_columns, rates, circular, step_columns, steps, arrival,
+    period, tolerance, accepted_time, accepted, has_accepted, before_time, before, has_before, gap,
+    rejected_time, rejected, has_rejected, step_due, has_step_due, last_frames, new_packets, feedback,
+    missing, scratch,
 ):  # fmt: skip
     """Each ``expected`` row's frame, as the client takes it: ``values`` its decoded fields (NaN
     left for those it lacks), and whether it is a new packet -- a valid frame of the layout,
@@ -110,12 +115,21 @@ def receive_packets(
         if not plausible:
             continue
         now = arrival[i]
-        judged = not has_accepted[i] or _continues(
-            row, accepted[i], accepted_time[i], now, rate_columns, rates, circular
-        )
-        if not judged and has_rejected[i]:
-            judged = _continues(row, rejected[i], rejected_time[i], now, rate_columns, rates, circular)
-        if not judged:
+        # PlausibilityCheck.accept: against the last accepted packet, the one before it, the rejected.
+        judged = 0
+        if not has_accepted[i] or _continues(
+            row, accepted[i], accepted_time[i], now, rate_columns, rates, circular, step_columns, steps
+        ):
+            judged = 1
+        elif has_before[i] and _continues(
+            row, before[i], before_time[i], now, rate_columns, rates, circular, step_columns, steps
+        ):
+            judged = 2
+        elif has_rejected[i] and _continues(
+            row, rejected[i], rejected_time[i], now, rate_columns, rates, circular, step_columns, steps
+        ):
+            judged = 3
+        if judged == 0:
             continue
         due = step_due[i]
         on_grid = has_step_due[i] and due - period - tolerance <= now <= due + period
@@ -123,10 +137,17 @@ def receive_packets(
             continue  # a packet early for its step is passed over
         step_due[i] = (due if on_grid else now) + period
         has_step_due[i] = True
+        if judged == 1:
+            has_before[i] = has_accepted[i] and not gap[i]
+            before_time[i] = accepted_time[i]
+            before[i, :] = accepted[i, :]
+        elif judged == 3:
+            has_before[i] = False
         accepted_time[i] = now
         accepted[i, :] = row
         has_accepted[i] = True
         has_rejected[i] = False
+        gap[i] = False
         last_frames[i, :] = frame
         new_packets[i] += 1
         feedback[i, :] = row

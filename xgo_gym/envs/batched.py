@@ -53,6 +53,7 @@ from xgo_gym.protocol.feedback import (
     ODOMETRY_FIELDS,
     PLAUSIBLE_RANGES,
     PLAUSIBLE_RATES,
+    PLAUSIBLE_STEPS,
     Feedback,
 )
 from xgo_gym.protocol.frame_arrays import encode_frames
@@ -228,6 +229,9 @@ class BatchedEnvGroup(EnvGroup):
         self._rate_columns = np.array([_FIELD[f] for f in rated], dtype=np.int64)
         self._rates = np.array([PLAUSIBLE_RATES[f] for f in rated])
         self._circular = np.array([f in _CIRCULAR for f in rated])
+        stepped = [f for f in PLAUSIBLE_STEPS if f in streamed]
+        self._step_columns = np.array([_FIELD[f] for f in stepped], dtype=np.int64)
+        self._steps = np.array([PLAUSIBLE_STEPS[f] for f in stepped])
         self._frame_type, self._addr, self._frame_size = layout.frame_type, layout.addr, layout.frame_size
         self._frame_margins = (2, 2) if layout.framing == "bare" else (5, 3)
         self._decoded = np.zeros((n, len(FEEDBACK_FIELDS)))
@@ -241,6 +245,9 @@ class BatchedEnvGroup(EnvGroup):
         """Each env's current packet (the last plausible one), in ``FEEDBACK_FIELDS`` order."""
         self.accepted_time, self.accepted = zeros(), zeros(len(FEEDBACK_FIELDS))
         self.has_accepted = np.zeros(n, dtype=bool)
+        self.before_time, self.before = zeros(), zeros(len(FEEDBACK_FIELDS))
+        self.has_before = np.zeros(n, dtype=bool)
+        self.gap = np.zeros(n, dtype=bool)
         self.rejected_time, self.rejected = zeros(), zeros(len(FEEDBACK_FIELDS))
         self.has_rejected = np.zeros(n, dtype=bool)
         self.last_frames = np.zeros((n, self._frame_size), dtype=np.uint8)
@@ -302,6 +309,11 @@ class BatchedEnvGroup(EnvGroup):
         if check._rejected is not None:
             self.rejected_time[i], rejected = check._rejected
             self.rejected[i] = astuple(rejected)
+        self.has_before[i] = check._before is not None
+        if check._before is not None:
+            self.before_time[i], before = check._before
+            self.before[i] = astuple(before)
+        self.gap[i] = check._gap
         self._writes[i] = self._frames[i] = 0
         client = rider.rider
         self.has_step_due[i] = client._step_due is not None
@@ -333,6 +345,10 @@ class BatchedEnvGroup(EnvGroup):
             if self.has_rejected[i]
             else None
         )
+        check._before = (
+            (float(self.before_time[i]), Feedback(*self.before[i].tolist())) if self.has_before[i] else None
+        )
+        check._gap = bool(self.gap[i])
         if self.has_accepted[i]:
             # The client's view of the last packet: when it came, its frame, the 20 ms grid.
             client.latest_feedback = Feedback(*self.accepted[i].tolist())
@@ -462,9 +478,11 @@ class BatchedEnvGroup(EnvGroup):
         return receive_packets(
             frames, expected, wire.framed, wire.frame_type, wire.addr, wire.offsets, wire.codes,
             wire.big_endian, wire.scales, wire.columns, self._decoded, self._range_columns,
-            self._range_low, self._range_high, self._rate_columns, self._rates, self._circular, arrival,
-            FEEDBACK_PERIOD, PACING_TOLERANCE, self.accepted_time, self.accepted, self.has_accepted,
-            self.rejected_time, self.rejected, self.has_rejected, self.step_due, self.has_step_due,
+            self._range_low, self._range_high, self._rate_columns, self._rates, self._circular,
+            self._step_columns, self._steps, arrival, FEEDBACK_PERIOD, PACING_TOLERANCE,
+            self.accepted_time, self.accepted, self.has_accepted, self.before_time, self.before,
+            self.has_before, self.gap, self.rejected_time, self.rejected, self.has_rejected,
+            self.step_due, self.has_step_due,
             self.last_frames, self._frames, self.feedback, self.missing, self._scratch,
         )  # fmt: skip
 

@@ -507,7 +507,9 @@ class RiderEnv(gym.Env):
         """(terminated, truncated); a fall, a tilt beyond the limit and a deaf line send neutral."""
         tilt = max(abs(feedback.pitch), abs(feedback.roll))
         mode = feedback.status
-        stopped = mode == mode and mode != RiderMode.BALANCING  # NaN: a source that reports no mode
+        # A documented mode but balancing: the firmware stopped. A value no firmware documents
+        # (a corrupted byte that passed the checksum, most likely) ends nothing; NaN: no mode read.
+        stopped = mode in _STOPPED_MODES
         terminated = bool(stopped or tilt > self.task.max_tilt)
         truncated = False
         self._elapsed_steps += 1
@@ -650,6 +652,10 @@ class RiderEnv(gym.Env):
             np.nan_to_num(obs, copy=False, nan=0.0)
         np.clip(obs, self._obs_low, self._obs_high, out=obs)
         return obs
+
+
+#: The documented modes in which the firmware does not balance.
+_STOPPED_MODES = frozenset(float(m) for m in RiderMode if m != RiderMode.BALANCING)
 
 
 def _positive(name: str, value: Any) -> float:

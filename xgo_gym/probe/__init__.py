@@ -55,8 +55,11 @@ from xgo_gym.probe.inference import StreamInference, infer_profile, snap  # noqa
 from xgo_gym.probe.motions import MOTIONS, ProbeRecording, neutral, run_motions  # noqa: F401
 from xgo_gym.probe.readonly import COMMON_BAUDRATES, find_baudrate, listen_to_stream, read_only  # noqa: F401
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
-from xgo_gym.protocol.registers import RiderStatus
+from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rider import Rider
+
+#: How long ``--move`` waits for a robot in mode 253 (waiting for an upright start) to balance, s.
+UPRIGHT_START_TIMEOUT = 10.0
 
 
 def probe(
@@ -80,10 +83,16 @@ def probe(
     stream = report["read_only"]["stream"]["stream"]
     if not move:
         return report
-    if report["read_only"]["status"] != RiderStatus.BALANCING:
-        raise ProbeError(
-            f"status 0x{report['read_only']['status']:02X}: the robot is not balancing; stand it up before --move"
-        )
+    mode = report["read_only"]["status"]
+    if mode == RiderMode.WAITING_UPRIGHT:  # a stock robot's start: it balances once its IMU is calibrated
+        mode = report["read_only"]["status"] = rider.wait_for_balancing(UPRIGHT_START_TIMEOUT)
+        if mode == RiderMode.WAITING_UPRIGHT:
+            raise ProbeError(
+                f"{RiderMode.describe(mode)} for {UPRIGHT_START_TIMEOUT:g} s: hold the robot upright and "
+                "still until it balances, then probe again"
+            )
+    if mode != RiderMode.BALANCING:
+        raise ProbeError(f"{RiderMode.describe(mode)}: the robot is not balancing; stand it up before --move")
     if confirm is not None and not confirm(
         "run the probe's motions (turn, roll, height, forward/back nudges, <= 0.15 m/s, <= 60 deg/s)?"
     ):

@@ -2,15 +2,16 @@
 
 Two sources fill the same :class:`Feedback` value:
 
-* the **automatic stream** (register 0x08 = 1): 50 frames per second, the vendor document says
-  (:data:`DOCUMENTED_STREAM_RATE`; a layout's ``rate_hz`` holds a robot's own). The vendor does
-  not publish its layout for the Rider, so the project declares one, :data:`DEFAULT_LAYOUT`, in the default
-  robot profile (the virtual board emits it, the client decodes it). **It is an assumption until
-  captured on a real robot**: ``xgo-gym probe`` infers a robot's layout and writes it into that
-  robot's profile (:mod:`xgo_gym.protocol.profile`), in the format of
+* the **automatic stream** (register 0x08 = 1): a layout's ``rate_hz`` holds a robot's own rate
+  (the vendor document says 50 frames a second, :data:`DOCUMENTED_STREAM_RATE`). The default
+  robot profile's layout, :data:`DEFAULT_LAYOUT`, is the stock firmware R-1.1.6's bare 45-byte
+  packet (battery, legs, attitude, acceleration, the stock odometry's x and y; about 47 a second;
+  the virtual board emits it, the client decodes it). ``xgo-gym probe`` infers a robot's layout
+  and writes it into that robot's profile (:mod:`xgo_gym.protocol.profile`), in the format of
   :meth:`FeedbackLayout.from_dict`.
 * **polled reads** of documented registers only (:data:`POLLED_REGISTERS`): battery, status,
-  attitude and IMU. Fields that no documented register holds (legs, wheels, odometer) stay NaN.
+  attitude and IMU (and 0x0B's odometry for a caller that asks). Fields that no documented register
+  holds (legs, wheels, odometer) stay NaN.
 """
 
 from __future__ import annotations
@@ -337,8 +338,8 @@ class FeedbackLayout:
         return cls.from_dict(read_user_json(path, ProtocolError, "feedback layout file"))
 
 
-#: The stream layout of the shipped default profile: 58 payload bytes, a 66-byte frame, ~3.3 kB/s
-#: at 50 Hz (29 % of a 115200-baud link). Assumed, not captured: see the module docstring.
+#: The stream layout of the shipped default profile, the stock firmware's: 41 payload bytes in a
+#: 45-byte bare frame, about 2.1 kB/s at 47 a second (18 % of a 115200-baud link).
 DEFAULT_LAYOUT = FeedbackLayout.from_dict(read_shipped_profile()["stream"])
 
 #: Each feedback field that a documented read register holds, and that register: what polled

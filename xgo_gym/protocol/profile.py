@@ -1,7 +1,8 @@
 """Robot profiles: every per-robot assumption about the wire, in one JSON file.
 
-Nobody has published what a real Rider streams, nor the signs of its set-point bytes or the units
-of its IMU registers. A :class:`RobotProfile` holds all of it::
+What a robot puts on the wire differs from firmware to firmware: the stream's layout, framing and
+rate, the signs of the set-point bytes, what 0x65 holds and in which units, whether reads span. A
+:class:`RobotProfile` holds all of it::
 
     {
      "name": "my Rider",
@@ -30,8 +31,9 @@ existed loads with the value stated there and a :class:`~xgo_gym.errors.ProfileF
 that names the key. ``name`` and ``evidence`` only describe, and are optional.
 
 ``stream`` uses :meth:`FeedbackLayout.to_dict`'s format, or ``null`` for a robot that streams
-nothing. The shipped default (``xgo_gym/profiles/rider_default.json``) is the project's own
-assumption; ``xgo-gym probe`` writes a profile for a real robot. The client, both environment
+nothing. The shipped default (``xgo_gym/profiles/rider_default.json``) is the stock firmware
+R-1.1.6, as its manufacturer published it; ``rider_rich.json`` is a richer stream for simulation
+(:data:`RICH_PROFILE`); ``xgo-gym probe`` writes a profile for a real robot. The client, both environment
 backends, the hardware tools and the virtual board take a profile, so the simulator can play any
 robot and every path is tested against robots that differ from the default.
 """

@@ -21,10 +21,13 @@ What the emulated firmware does, register by register:
 * 0x04 calibration and 0x05 firmware update are acknowledged as documented (0x05 answers a frame
   whose payload is 0x55) and otherwise change nothing: the emulation has no servos to zero and no
   flash to write.
-* Reads of 0x62-0x68 come from the simulated IMU; 0x08 = 1 streams feedback in the robot profile's
-  stream layout at its ``rate_hz`` (50 frames per second of simulated time by default; a frame
-  goes out at the first tick at or after its time, so at most one per 4 ms tick), nothing for a
-  profile without a stream.
+* Reads of 0x62-0x68 come from the simulated IMU (0x65's second triple is the attitude, in
+  degrees, for a profile whose ``imu_order`` is ``"accel_attitude"``, as on a stock robot); 0x08 = 1
+  streams feedback in the robot profile's stream layout at its ``rate_hz`` (47 frames per second
+  of simulated time for the stock robot; a frame goes out at the first tick at or after its time,
+  so at most one per 4 ms tick: 20 or 24 ms apart in turn at 47), nothing for a profile without a
+  stream. Reads are answered as the profile's ``read_replies`` says (a stock robot: each address
+  its own register, nothing for an address it cannot read).
 * The robot profile (:class:`~xgo_gym.protocol.profile.RobotProfile`) decides the wire only:
   the stream layout, the set-point signs, the IMU's units and order, the int16 attitude scale.
   The physics is the same for every profile.
