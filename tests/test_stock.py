@@ -6,6 +6,7 @@ that stand in for the gyroscope and the wheels; and bad input about all of it.""
 import math
 import struct
 import time
+from contextlib import contextmanager
 
 import gymnasium as gym
 import numpy as np
@@ -184,19 +185,30 @@ def test_a_stock_robot_refuses_the_sets_it_cannot_feed_and_names_the_one_it_can(
         gym.make("XGO/RiderBalance-v0", robot_profile=PROFILE, observation_set="documented")
 
 
-def test_over_a_pty_the_serial_env_waits_out_the_stock_start_and_runs_the_stock_set(tmp_path):
+@contextmanager
+def served_stock_env(tmp_path, upright_wait: str, ready_timeout: float):
+    """The serial env against the virtual Rider served as a stock robot on a pty, powered on in mode
+    253 for ``upright_wait`` s."""
     from test_serve import served
 
     profile = PROFILE.save(tmp_path / "stock.json")
-    with served("--profile", str(profile), "--upright-wait", "1.5") as (device, _):
+    with served("--profile", str(profile), "--upright-wait", upright_wait) as (device, _):
         env = gym.make(
             "XGO/RiderBalance-v0",
             backend="serial",
             port=device,
             robot_profile=str(profile),
             observation_set="stock",
-            ready_timeout=5.0,
+            ready_timeout=ready_timeout,
         )
+        try:
+            yield env
+        finally:
+            env.close()
+
+
+def test_over_a_pty_the_serial_env_waits_out_the_stock_start_and_runs_the_stock_set(tmp_path):
+    with served_stock_env(tmp_path, "1.5", ready_timeout=5.0) as env:
         started = time.monotonic()
         obs, info = env.reset(seed=0)
         # Mode 253 for 1.5 s of the board's time, which a pty serves in real time.
@@ -205,27 +217,14 @@ def test_over_a_pty_the_serial_env_waits_out_the_stock_start_and_runs_the_stock_
         for _ in range(25):
             obs, reward, terminated, truncated, info = env.step(np.zeros(3, dtype=np.float32))
             assert np.isfinite(reward) and not terminated
-        env.close()
 
 
 def test_a_reset_that_outlasts_the_stock_start_names_the_mode(tmp_path):
-    from test_serve import served
-
-    profile = PROFILE.save(tmp_path / "stock.json")
-    with served("--profile", str(profile), "--upright-wait", "30") as (device, _):
-        env = gym.make(
-            "XGO/RiderBalance-v0",
-            backend="serial",
-            port=device,
-            robot_profile=str(profile),
-            observation_set="stock",
-            ready_timeout=0.5,
-        )
+    with served_stock_env(tmp_path, "30", ready_timeout=0.5) as env:
         with pytest.raises(
             xgo_gym.errors.RobotNotReadyError, match=r"still reports mode 253 \(waiting upright\)"
         ):
             env.reset(seed=0)
-        env.close()
 
 
 def test_the_probe_waits_out_the_stock_start_before_it_moves():
