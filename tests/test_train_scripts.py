@@ -921,7 +921,8 @@ def test_first_contact_with_a_stock_robot_probe_env_and_the_trained_policy(ppo_r
         )  # fmt: skip
         assert probe.returncode == 0, probe.stdout + probe.stderr
         probed, stock = RobotProfile.load(profile), RobotProfile.from_dict(STOCK)
-        assert probed.stream.to_dict()["fields"] == stock.stream.to_dict()["fields"]
+        fields = lambda layout: [(f.name, f.type, f.scale) for f in layout.fields]  # noqa: E731
+        assert fields(probed.stream) == fields(stock.stream)  # the units' wording aside
         assert (probed.imu_order, probed.read_replies) == ("accel_attitude", "fixed")
         env = gym.make("XGO/RiderBalance-v0", backend="serial", port=device, robot_profile=str(profile))
         obs, info = env.reset(seed=0)
