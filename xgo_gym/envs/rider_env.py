@@ -91,26 +91,28 @@ class RiderEnv(gym.Env):
 
     ## Observation Space
 
-    `Box(float32, (18,))` for the `"stream"` observation set (the default), `Box(float32, (13,))`
-    for `"documented"` (pitch, roll, gyroscope, accelerometer, command, previous action: what the
-    documented registers hold, so what a robot without a stream provides); the table of groups is
-    `xgo_gym/envs/observations.py`. Built only from what the robot reports (decoded feedback), the
-    task's command and the previous (rate-limited) action; values are clipped into the bounds below.
-    `env.unwrapped.observation_structure` maps names to slices. A field that the feedback source
-    cannot provide is a `FeedbackError` at `make` (or, for `feedback="auto"`, at the first `reset`),
-    never a silent zero.
+    `Box(float32, (15,))` for the `"stock"` observation set (the default: what a stock robot,
+    firmware R-1.1.6, sends, and what the host computes from it, :mod:`xgo_gym.envs.estimators`),
+    `Box(float32, (18,))` for `"stream"` (gyroscope, wheel speeds and odometer too: a robot, or the
+    simulation profile `rider_rich.json`, that streams them) and `Box(float32, (13,))` for
+    `"documented"` (pitch, roll, gyroscope, accelerometer, command, previous action: what the
+    documented registers hold on a robot whose 0x65 has a gyroscope); the table of groups is
+    `xgo_gym/envs/observations.py`. Built only from what the robot reports (decoded feedback and
+    the host's estimates from it), the task's command and the previous (rate-limited) action;
+    values are clipped into the bounds below. `env.unwrapped.observation_structure` maps names to
+    slices. A field that the feedback source cannot provide is a `FeedbackError` at `make` (or,
+    for `feedback="auto"`, at the first `reset`), never a silent zero.
 
-    | slice (stream set) | name | unit | bounds |
+    | slice (stock set) | name | unit | bounds |
     |---|---|---|---|
     | 0 | pitch (positive leaning forward) | rad | ±π/2 |
     | 1 | roll (positive left side up) | rad | ±π/2 |
-    | 2:5 | gyroscope x, y, z | rad/s | ±35 |
-    | 5:8 | accelerometer x, y, z | m/s² | ±80 |
-    | 8:10 | wheel speeds left, right (forward positive) | rad/s | ±80 |
-    | 10:12 | leg servo angles left, right | rad | ±2 |
-    | 12 | odometer since reset | m | ±50 |
-    | 13:15 | command: forward speed, yaw rate | m/s, rad/s | ±10 |
-    | 15:18 | previous action | - | ±1 |
+    | 2:5 | accelerometer x, y, z | m/s² | ±80 |
+    | 5:7 | leg servo angles left, right | rad | ±2 |
+    | 7 | pitch rate, the host's difference of the pitch | rad/s | ±35 |
+    | 8:10 | displacement since reset and speed, from the stock odometry's distance | m, m/s | ±50 |
+    | 10:12 | command: forward speed, yaw rate | m/s, rad/s | ±10 |
+    | 12:15 | previous action | - | ±1 |
 
     Simulator-only truth (position, true velocity) is in `info`, never in the observation.
 
@@ -121,8 +123,9 @@ class RiderEnv(gym.Env):
     an uprightness gate `exp(-(tilt / upright_gate_sigma)²)`. Speed is measured as the robot
     measures it: wheel radius × (mean wheel speed + pitch rate).
 
-    A feedback source without wheels or odometer (polled) has the simulator's truth stand in for
-    those two inputs in simulation; on a real robot the terms that need them are NaN. The weights
+    A feedback source without wheels, odometer or gyroscope (a stock robot, or polled feedback) has
+    the simulator's truth stand in for those inputs in simulation; on a real robot the host's
+    estimates do where the env computes them (the stock set), and the terms are NaN otherwise. The weights
     below are the task files' (a test keeps them equal).
 
     | term | value | balance weight | velocity weight |
@@ -183,7 +186,9 @@ class RiderEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial release.
+    * v0: initial release. Since 2026-12-21 the default robot profile is the stock firmware's and
+      the default observation set `"stock"` (15 values, was the 18 of `"stream"`); the ids move to
+      v1 with the stock dynamics.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": int(round(1 / FEEDBACK_PERIOD))}
