@@ -23,7 +23,7 @@ fresh info dicts every step), and an exception in a worker (a NaN action, say) i
 the calling process as itself, instead of a broken pipe.
 
 Each process steps its share as a batch (:class:`~xgo_gym.envs.batched.BatchedEnvGroup`, the
-batched simulator of DESIGN.md's "Scale"): the firmware of its robots compiled over arrays, their
+batched simulator: N virtual Riders per call): the firmware of its robots compiled over arrays, their
 physics in one ``mujoco.batch`` call per tick (with every core's threads when the process is alone,
 one thread when workers share the cores), the frames still bytes, the results bitwise those of the
 envs stepped one by one (``batched=False``). Why ``mujoco.batch``: ``train/bench_env.py`` measures

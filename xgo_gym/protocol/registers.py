@@ -7,9 +7,10 @@ the virtual board decodes with it, so the two cannot drift apart.
 Each register is its own size: a read of an address returns that register's bytes. Values are SI
 on the Python side (m, m/s, rad, rad/s); the codecs convert to the robot's degrees and millimetres.
 
-Assumptions that only a real robot can settle are named constants here (see ``RIDER.md``, "Open
-questions"): the signs of the speed and yaw-rate bytes, the units of the IMU floats and the scale of
-the int16 attitude registers.
+What differs from robot to robot is taken from the shipped default robot profile (the stock
+firmware R-1.1.6's, :mod:`xgo_gym.profiles`): the signs of the speed and yaw-rate bytes, what 0x65
+holds and in which units, and the scale of the int16 attitude registers; the README's "First
+contact" section tabulates the stock registers.
 """
 
 from __future__ import annotations
