@@ -91,7 +91,7 @@ def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
     assert result.converged, result.message
     truth = {n: hidden.get(n, PARAMETERS[n].nominal) for n in result.names}
     error = {n: result.values[n] - truth[n] for n in result.names}
-    # Bounds from the figures of `python train/calibration_check.py` (README, "Calibrating the
+    # Bounds from the figures of `python train/calibration_check.py` (docs/calibration.md, "Calibrating the
     # simulator"): the issue's targets where they are met, about twice the worst error seen else.
     assert abs(error["latency"]) <= 0.010
     assert abs(error["com_offset_x"]) <= 0.0002

@@ -108,7 +108,7 @@ def test_the_env_docstring_action_numbers_match_the_task_files():
         in section
     )
     assert load_task("rider_waypoints_v0").action.max_change == velocity.max_change
-    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    readme = " ".join((Path(__file__).parents[1] / "docs" / "environments.md").read_text().split())
     assert (
         f"rate-limited to {balance.max_change:g} per step (balance) or {velocity.max_change:g} (velocity"
         in readme

@@ -583,9 +583,9 @@ def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v0
     }
 
 
-def test_the_readme_states_the_deployment_criteria_of_the_suite():
+def test_the_results_state_the_deployment_criteria_of_the_suite():
     criteria = suite.DEPLOYMENT_CRITERIA["XGO/RiderBalance-v0"]
-    text = " ".join((ROOT / "README.md").read_text().split())
+    text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     tolerance = criteria.tolerances
     assert (
         f"on the {', '.join(criteria.hold[:-1])} and {criteria.hold[-1]} families no more falls than the baseline "
@@ -596,9 +596,9 @@ def test_the_readme_states_the_deployment_criteria_of_the_suite():
     assert tolerance["fell"] == 0 and set(criteria.better.values()) == {"drift_m"} and criteria.paired
 
 
-def test_the_readme_states_the_waypoint_criteria_and_families_of_the_suite():
+def test_the_results_state_the_waypoint_criteria_and_families_of_the_suite():
     criteria = suite.DEPLOYMENT_CRITERIA["XGO/RiderWaypoints-v0"]
-    text = " ".join((ROOT / "README.md").read_text().split())
+    text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     assert criteria.hold == suite.WAYPOINT_FAMILIES and criteria.tolerances == {"success": 0.0, "fell": 0.0}
     assert criteria.better == {"waypoints": "time_to_goal_s"}
     assert (
@@ -802,10 +802,10 @@ def test_train_refuses_a_bad_hyperparameter_file_in_one_line(tmp_path, content, 
     assert result.returncode == 1 and message in result.stderr and "Traceback" not in result.stderr
 
 
-def test_the_readme_quotes_the_vector_env_figures_of_bench_env_md():
-    """The README's vector-env figures are those of the committed measurement file."""
-    bench = (ROOT / "docs" / "measurements" / "bench_env.md").read_text()
-    text = " ".join((ROOT / "README.md").read_text().split())
+def test_the_env_docs_quote_the_vector_env_figures_of_bench_env_md():
+    """docs/environments.md's vector-env figures are those of the committed measurement file."""
+    bench = (ROOT / "docs" / "results" / "bench_env.md").read_text()
+    text = " ".join((ROOT / "docs" / "environments.md").read_text().split())
     rows = {
         int(r[0]): [c.strip() for c in r]
         for r in (line.split("|")[1:-1] for line in bench.splitlines())
@@ -832,10 +832,10 @@ def test_the_readme_quotes_the_vector_env_figures_of_bench_env_md():
     )
 
 
-def test_the_readme_quotes_the_waypoint_headroom_of_its_measurement_file():
-    """The README's case that the pursuit leaves a policy too little room is the committed file's."""
-    headroom = (ROOT / "docs" / "measurements" / "waypoint_headroom.md").read_text()
-    text = " ".join((ROOT / "README.md").read_text().split())
+def test_the_results_quote_the_waypoint_headroom_of_its_measurement_file():
+    """docs/results' case that the pursuit leaves a policy too little room is the committed file's."""
+    headroom = (ROOT / "docs" / "results" / "waypoint_headroom.md").read_text()
+    text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     generations, population = re.search(r"CMA-ES \((\d+) generations of (\d+) rollouts", headroom).groups()
     found, low, high = re.search(
         r"is (\d+\.\d) % faster on average \(from (\d+\.\d) to (\d+\.\d) %\)", headroom
@@ -860,7 +860,7 @@ def test_the_readme_quotes_the_waypoint_headroom_of_its_measurement_file():
     courses = int(episodes) * (float(needed) / float(found)) ** 2
     assert f"about {round(courses, -2):.0f} courses for {found} %" in text
     # The same search on the family the criterion judges, where the pursuit missed a course.
-    family = (ROOT / "docs" / "measurements" / "waypoint_headroom_waypoints.md").read_text()
+    family = (ROOT / "docs" / "results" / "waypoint_headroom_waypoints.md").read_text()
     w_found, w_low, w_high, w_n = re.search(
         r"is (\S+) % faster on average \(from (\S+) to (\S+) %\) over the (\d+)", family
     ).groups()
@@ -904,7 +904,7 @@ def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds
 
 
 def test_first_contact_with_a_stock_robot_probe_env_and_the_trained_policy(ppo_run, tmp_path):
-    """The path the README's first contact walks, over a real pty against the virtual Rider served as
+    """The path docs/hardware.md's first contact walks, over a real pty against the virtual Rider served as
     a stock robot (waiting upright at power-on): the probe writes its profile, the serial env runs
     the default observations, and the hardware evaluation runs a policy trained with the defaults."""
 

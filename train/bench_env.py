@@ -12,7 +12,7 @@ the ways the batch could step the physics of 16 robots (a loop over ``MjData``,
 PPO with the balance task's hyperparameters on the rider and on Hopper-v5, in alternating runs; the
 memory an env costs. All figures come from one run.
 
-    python train/bench_env.py [--steps 250] [--trials 9] [--ppo-timesteps 16384] [--ppo-trials 3] [--sizes 1 4 16 64] [--report docs/measurements/bench_env.md]
+    python train/bench_env.py [--steps 250] [--trials 9] [--ppo-timesteps 16384] [--ppo-trials 3] [--sizes 1 4 16 64] [--report docs/results/bench_env.md]
 """
 
 from __future__ import annotations

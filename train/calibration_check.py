@@ -1,4 +1,4 @@
-# How well the calibration recovers robots it does not know: the figures the README quotes.
+# How well the calibration recovers robots it does not know: the figures docs/calibration.md quotes.
 """Fit three hidden robots from in-process excitation runs and print what the fit recovers.
 
     python train/calibration_check.py [--out DIR]

@@ -1,4 +1,4 @@
-# Print the virtual Rider's fidelity figures (what the README quotes), measured in simulated time.
+# Print the virtual Rider's fidelity figures (what docs/virtual-rider.md quotes), measured in simulated time.
 """The virtual Rider's fidelity figures, through the real client path, in simulated time.
 
     python train/fidelity.py

@@ -1,7 +1,7 @@
 # Choose the waypoint task's scripted baseline: a grid search over the pure-pursuit gains.
 """Grid-search the pure-pursuit baseline's gains on the waypoint task's training distribution.
 
-    python train/tune_pursuit.py [--episodes 20] [--workers 2] [--report docs/measurements/tune_pursuit.md]
+    python train/tune_pursuit.py [--episodes 20] [--workers 2] [--report docs/results/tune_pursuit.md]
 
 Every grid point (:data:`GRID`: cruise speed, lookahead, slowdown, spin; see
 :mod:`xgo_gym.evaluation.pursuit`) drives the same episodes of the task as training draws them

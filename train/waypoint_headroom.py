@@ -4,7 +4,7 @@ controller that knows it: the pursuit plus an open-loop correction chosen by CMA
 course (:mod:`xgo_gym.evaluation.headroom`).
 
     python train/waypoint_headroom.py [--episodes 20] [--family nominal] [--workers 2] \\
-        [--report docs/measurements/waypoint_headroom.md] [--plot docs/measurements/waypoint_headroom.png]
+        [--report docs/results/waypoint_headroom.md] [--plot docs/results/waypoint_headroom.png]
 
 The courses are the evaluation suite's (seeds 1000..). Prints each course's times, the mean
 speed-up, and what the suite's criterion (non-overlapping 95 % intervals of the time to goal)

@@ -1,7 +1,7 @@
 """Measuring the environments: throughput against the physics bound and Hopper-v5, and where the
-figures go (``docs/measurements/``, one file per benchmark, stamped with date, command and commit).
+figures go (``docs/results/``, one file per benchmark, stamped with date, command and commit).
 
-The README quotes figures from those files rather than restating them, so a figure is regenerated
+The docs quote figures from those files rather than restating them, so a figure is regenerated
 by re-running the command written at the top of its file.
 """
 

@@ -186,7 +186,7 @@ class SeededEvalCallback(EvalCallback):
     seeded with ``episode_seed`` before each evaluation, so the best model is chosen by the policy,
     not by the draw. Unseeded, each evaluation drew new pushes, slopes and robots, whose spread (the
     mean of 5 episodes' returns ranged from -494 to 2250 over one balance run) kept as the best model
-    one all but untrained, at 150k steps of 1M (README: the main job)."""
+    one all but untrained, at 150k steps of 1M (docs/results/README.md: the main job)."""
 
     def __init__(self, eval_env, episode_seed: int, **kwargs) -> None:
         super().__init__(eval_env, **kwargs)

@@ -1,7 +1,7 @@
 # PPO hyperparameters keyed by env id (rl-zoo3's layout). Values are plain data: nothing is eval'd.
 # The vector env is train.py's --vec-env (rl-zoo3's option of the same name), not a key here: its
 # default, workers (xgo_gym.vec_env.WorkerVecEnv), shares the envs between the training process
-# and one worker per spare core (docs/measurements/bench_env.md has its figures).
+# and one worker per spare core (docs/results/bench_env.md has its figures).
 # Balance: small exploration noise (std 0.08) matters most: every bit of noise on the speed
 # set-point is integrated by the firmware into drift, which the task penalizes.
 XGO/RiderBalance-v0:

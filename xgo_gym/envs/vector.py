@@ -27,7 +27,7 @@ batched simulator: N virtual Riders per call): the firmware of its robots compil
 physics in one ``mujoco.batch`` call per tick (with every core's threads when the process is alone,
 one thread when workers share the cores), the frames still bytes, the results bitwise those of the
 envs stepped one by one (``batched=False``). Why ``mujoco.batch``: ``train/bench_env.py`` measures
-the ways to step N physics states between two firmware ticks (``docs/measurements/bench_env.md``):
+the ways to step N physics states between two firmware ticks (``docs/results/bench_env.md``):
 a ``mujoco.rollout`` over them with one thread is about as fast as a loop of ``mj_step``, and with a
 thread per core it is no faster, even with a persistent pool; ``mujoco.batch`` (MuJoCo's many
 simulations of one model on a thread pool, bit-identical to the loop) is the one that gains from a

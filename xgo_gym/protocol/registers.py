@@ -9,8 +9,8 @@ on the Python side (m, m/s, rad, rad/s); the codecs convert to the robot's degre
 
 What differs from robot to robot is taken from the shipped default robot profile (the stock
 firmware R-1.1.6's, :mod:`xgo_gym.profiles`): the signs of the speed and yaw-rate bytes, what 0x65
-holds and in which units, and the scale of the int16 attitude registers; the README's "First
-contact" section tabulates the stock registers.
+holds and in which units, and the scale of the int16 attitude registers; ``docs/robot.md``
+tabulates the stock registers, with their sources.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Each function runs one scenario on a fresh board with the project's own client over a
 :class:`~xgo_gym.link.sim_link.SimLink` (every command encoded, parsed and decoded as for a real
-robot) and returns its figures. ``train/fidelity.py`` prints them all (the README quotes that
+robot) and returns its figures. ``train/fidelity.py`` prints them all (docs/virtual-rider.md quotes that
 output); ``tests/test_virtual_rider.py`` holds each to a bound of at most twice what is measured.
 """
 
