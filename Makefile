@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test train install clean
+.PHONY: test test-fast lint train install clean
 
 # The CPU build of torch, pinned: a bare torch requirement would pull a CUDA build of several GB.
 TORCH := torch==2.13.0
@@ -22,6 +22,16 @@ install: $(STAMP)
 ## test: create .venv if needed, install the project with its test extras, run the test suite
 test: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest
+
+## test-fast: the suite without the tests marked slow (trainings, fits, Ray, installs, fuzzing,
+## real-time pty runs): a contributor's loop
+test-fast: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python -m pytest -m "not slow" -q
+
+## lint: ruff, and the import contracts of pyproject.toml (imports point downwards only, no cycles)
+lint: $(STAMP)
+	$(BIN)/ruff check xgo_gym train tests fuzz envs
+	$(BIN)/lint-imports
 
 ## train: the main job: train the default task (XGO/RiderBalance-v0) in simulation with PPO,
 ## evaluate the policy against the scripted baseline on the scenario suite, print the table

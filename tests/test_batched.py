@@ -15,7 +15,8 @@ from test_vec_env import _same
 
 import xgo_gym
 from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
-from xgo_gym.envs.vector import EnvGroup, EnvMaker
+from xgo_gym.envs.env_group import EnvGroup
+from xgo_gym.envs.vector import EnvMaker
 from xgo_gym.errors import ActionError
 from xgo_gym.protocol import feedback as feedback_module
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS

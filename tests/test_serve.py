@@ -16,7 +16,7 @@ from xgo_gym.errors import ProfileFormatWarning
 from xgo_gym.profiles import shipped_profile_path
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
-from xgo_gym.sim.server import PtyServer
+from xgo_gym.server import PtyServer
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 

@@ -14,7 +14,7 @@ import argparse
 import time
 
 from xgo_gym.benchmarks import add_report_argument, recorded_output
-from xgo_gym.sim import fidelity
+from xgo_gym.evaluation import fidelity
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -36,10 +36,8 @@ from xgo_gym.errors import (
     WriteTypeWarning,
     XgoError,
 )
-
-__version__ = "0.1.0"
-
 from xgo_gym.rendering import select_gl_platform  # noqa: E402
+from xgo_gym.version import __version__
 
 # Before anything imports MuJoCo, which reads MUJOCO_GL once: headless machines render with EGL.
 select_gl_platform()

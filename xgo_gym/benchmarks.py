@@ -21,8 +21,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-import xgo_gym
 from xgo_gym.data import checkout_git
+from xgo_gym.envs import ENV_IDS
 from xgo_gym.profiles import shipped_profile_path
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK
@@ -64,7 +64,7 @@ def time_physics(
 RIDER_OPTIONS: dict = {"robot_profile": str(shipped_profile_path("rider_rich")), "observation_set": "stream"}
 
 
-def env_throughput(steps: int, trials: int, env_ids=xgo_gym.ENV_IDS) -> list[dict]:
+def env_throughput(steps: int, trials: int, env_ids=ENV_IDS) -> list[dict]:
     """Per id: µs per step, the physics bound, the fraction of it, and speed relative to Hopper-v5.
 
     Env and physics trials alternate, so a burst of load on the shared machine hits both alike;
@@ -184,7 +184,8 @@ def vec_env_throughput(
 def _step_envs_alone(env_id: str, n_envs: int, steps: int, start, results) -> None:
     """One process of :func:`independent_scaling`: ``n_envs`` envs stepped in turn, timed from a
     common start; puts its seconds per env-step."""
-    from xgo_gym.envs.vector import EnvGroup, EnvMaker
+    from xgo_gym.envs.env_group import EnvGroup
+    from xgo_gym.envs.vector import EnvMaker
 
     group = EnvGroup([EnvMaker(env_id, RIDER_OPTIONS) for _ in range(n_envs)])
     group.reset(list(range(n_envs)), [None] * n_envs)
@@ -361,7 +362,7 @@ def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_en
 
     torch.set_num_threads(1)
     kwargs = {k: v for k, v in hyperparams.items() if k not in RUN_KEYS}
-    module = "xgo_gym:" if env_id in xgo_gym.ENV_IDS else ""
+    module = "xgo_gym:" if env_id in ENV_IDS else ""
     envs = make_vec_env(
         f"{module}{env_id}",
         n_envs=int(hyperparams["n_envs"]),

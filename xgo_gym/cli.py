@@ -108,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "serve":
+            from xgo_gym.server import serve as run_server
             from xgo_gym.sim.parameters import parse_assignments
-            from xgo_gym.sim.server import serve as run_server
 
             return run_server(
                 args.scene,

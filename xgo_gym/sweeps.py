@@ -121,7 +121,7 @@ def load_sweep(path: str | Path, default_hyperparams_dir: Path | None = None) ->
     """Read and check a sweep file: every key, metric, family and search space is known."""
     import gymnasium as gym
 
-    import xgo_gym
+    from xgo_gym.envs import ENV_IDS
     from xgo_gym.evaluation.suite import FAMILIES, LOWER_IS_BETTER, METRICS
     from xgo_gym.runs import algorithms
     from xgo_gym.training import load_hyperparams
@@ -141,8 +141,8 @@ def load_sweep(path: str | Path, default_hyperparams_dir: Path | None = None) ->
         if values[key] is None:
             raise _fail(path, key, "is missing")
     env_id, algo = values["env_id"], values["algo"]
-    if env_id not in xgo_gym.ENV_IDS:
-        raise _fail(path, "env_id", f"{env_id!r} is not an environment; known: {', '.join(xgo_gym.ENV_IDS)}")
+    if env_id not in ENV_IDS:
+        raise _fail(path, "env_id", f"{env_id!r} is not an environment; known: {', '.join(ENV_IDS)}")
     known_algos = algorithms()
     if algo not in known_algos:
         raise _fail(path, "algo", f"{algo!r} is not an algorithm; known: {', '.join(known_algos)}")

@@ -27,7 +27,6 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
-import xgo_gym
 from xgo_gym.data import checkout_git
 from xgo_gym.errors import RunFolderError, XgoError
 from xgo_gym.runs import (
@@ -38,6 +37,7 @@ from xgo_gym.runs import (
     save_normalization,
 )
 from xgo_gym.vec_env import WorkerVecEnv
+from xgo_gym.version import __version__
 
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm (rl-zoo3's names).
 RUN_KEYS = ("n_timesteps", "policy", "n_envs", "normalize")
@@ -267,7 +267,7 @@ def _write_config(settings, hyperparams, total, run_dir, saved_config, probe_env
         "total_timesteps": total,
         "git_commit": checkout_git("rev-parse", "HEAD") or None,
         "versions": {
-            "xgo_gym": xgo_gym.__version__,
+            "xgo_gym": __version__,
             "stable_baselines3": stable_baselines3.__version__,
             "torch": torch.__version__,
             "gymnasium": gym.__version__,

@@ -43,9 +43,9 @@ import numpy as np
 
 from xgo_gym.envs.backends import SimBackend
 from xgo_gym.envs.batch_kernels import TERM_CODES, receive_packets, reward_terms, setpoint_frames, task_arrays
+from xgo_gym.envs.env_group import EnvGroup
 from xgo_gym.envs.rewards import upright_gate
 from xgo_gym.envs.rider_env import END_FALLEN, END_TILT, END_TIME_LIMIT, RiderEnv
-from xgo_gym.envs.vector import EnvGroup
 from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
 from xgo_gym.protocol.feedback import (
     _CIRCULAR,

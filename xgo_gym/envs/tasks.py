@@ -29,7 +29,7 @@ feedback provides on a robot without a stream); see :mod:`xgo_gym.envs.observati
 ([lo, hi], degrees: the change of direction at the start and at each waypoint, drawn uniformly,
 left or right at random), ``reach_radius`` (m: a waypoint is reached within this distance, by dead
 reckoning; the course is done at the last). ``[waypoints.pursuit]``: the gains of the task's
-scripted baseline (:class:`~xgo_gym.evaluation.pursuit.PursuitGains`), as ``train/tune_pursuit.py``
+scripted baseline (:class:`PursuitGains`), as ``train/tune_pursuit.py``
 chose them. A waypoint task's command ranges must be zero: its goal is the course.
 
 ``[rewards]``: ``upright_gate_sigma`` (rad), then one table per term, ``name = { weight = w, ... }``
@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -175,6 +175,45 @@ class CommandSpec:
     speed_range: tuple[float, float]
     yaw_rate_range: tuple[float, float]
     resample_seconds: tuple[float, float]
+
+
+#: Each gain's meaningful range.
+GAIN_BOUNDS: dict[str, tuple[float, float]] = {
+    "cruise": (0.0, 1.0),
+    "lookahead": (0.01, 5.0),
+    "slowdown": (0.0, 20.0),
+    "spin": (0.0, 20.0),
+}
+
+
+@dataclass(frozen=True)
+class PursuitGains:
+    """The waypoint baseline's pure-pursuit gains (:mod:`xgo_gym.evaluation.pursuit`, which
+    drives with them, says what each does); units: fraction of top speed, m, -, 1/s."""
+
+    cruise: float
+    lookahead: float
+    slowdown: float
+    spin: float
+
+    @classmethod
+    def from_mapping(cls, data: Any, where: str = "pursuit") -> PursuitGains:
+        """Validated gains from plain data; a problem is a :class:`TaskFileError` naming the key."""
+        if not isinstance(data, dict):
+            raise TaskFileError(f"{where} must be a table of gains ({', '.join(GAIN_BOUNDS)})")
+        names = [f.name for f in fields(cls)]
+        if set(data) != set(names):
+            raise TaskFileError(
+                f"{where} must give exactly {', '.join(names)}, got {', '.join(sorted(data))}"
+            )
+        for name, value in data.items():
+            low, high = GAIN_BOUNDS[name]
+            if not is_finite_number(value) or not low <= value <= high:
+                raise TaskFileError(f"{where}.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+        return cls(**{n: float(data[n]) for n in names})
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -386,8 +425,6 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
 def _waypoints(table: Any, command: CommandSpec, path: str) -> WaypointSpec | None:
     if table is None:
         return None
-    from xgo_gym.evaluation.pursuit import PursuitGains  # the baseline's gains live with the baseline
-
     reader = _Reader(table, "waypoints", path)
     count = reader.number("count", 1, 100)
     if count != int(count):

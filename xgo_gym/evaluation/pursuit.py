@@ -11,50 +11,12 @@ on the training distribution; the task file holds the result.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
-from typing import Any
 
 import numpy as np
 
-from xgo_gym.checks import is_finite_number
-from xgo_gym.errors import TaskFileError
+from xgo_gym.envs.tasks import GAIN_BOUNDS, PursuitGains
 
-#: Each gain's meaningful range.
-GAIN_BOUNDS: dict[str, tuple[float, float]] = {
-    "cruise": (0.0, 1.0),
-    "lookahead": (0.01, 5.0),
-    "slowdown": (0.0, 20.0),
-    "spin": (0.0, 20.0),
-}
-
-
-@dataclass(frozen=True)
-class PursuitGains:
-    """The pursuit controller's gains (module docstring); units: fraction of top speed, m, -, 1/s."""
-
-    cruise: float
-    lookahead: float
-    slowdown: float
-    spin: float
-
-    @classmethod
-    def from_mapping(cls, data: Any, where: str = "pursuit") -> PursuitGains:
-        """Validated gains from plain data; a problem is a :class:`TaskFileError` naming the key."""
-        if not isinstance(data, dict):
-            raise TaskFileError(f"{where} must be a table of gains ({', '.join(GAIN_BOUNDS)})")
-        names = [f.name for f in fields(cls)]
-        if set(data) != set(names):
-            raise TaskFileError(
-                f"{where} must give exactly {', '.join(names)}, got {', '.join(sorted(data))}"
-            )
-        for name, value in data.items():
-            low, high = GAIN_BOUNDS[name]
-            if not is_finite_number(value) or not low <= value <= high:
-                raise TaskFileError(f"{where}.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
-        return cls(**{n: float(data[n]) for n in names})
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+__all__ = ["GAIN_BOUNDS", "PursuitGains", "carrot", "pursuit_action"]
 
 
 def carrot(waypoints: np.ndarray, lookahead: float) -> tuple[float, float]:

@@ -31,7 +31,6 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.envs import WAYPOINTS_ENTRY_POINT
 from xgo_gym.evaluation.pursuit import PursuitGains, pursuit_action
 from xgo_gym.evaluation.statistics import paired_difference, summarize

@@ -89,7 +89,7 @@ def parse_assignments(assignments: list[str] | tuple[str, ...]) -> dict[str, flo
 def apply_parameters(board: VirtualRider, values: Mapping[str, float], noise_seed: int | None = 0) -> None:
     """Give ``board`` the robot ``values`` describe (absent names: nominal); takes effect at the
     board's next :meth:`~VirtualRider.reset`. The sensor noise restarts from ``noise_seed``."""
-    from xgo_gym.sim.virtual_rider import DEFAULT_SENSOR_NOISE, SensorNoise
+    from xgo_gym.sim.sensors import DEFAULT_SENSOR_NOISE, SensorNoise
 
     v = {**NOMINAL, **values}
     physics = board.physics
