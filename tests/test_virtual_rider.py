@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from xgo_gym.evaluation import fidelity
+from xgo_gym.geometry import LEG_TRAVEL
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
-from xgo_gym.sim.model import LEG_TRAVEL
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 

@@ -23,9 +23,9 @@ import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.envs.observations import observation_groups
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.videos import FRAME_SIZE, write_video
+from xgo_gym.geometry import wheel_travel
 from xgo_gym.hardware import load_recording
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
-from xgo_gym.sim.model import rolled
 
 
 def simulate(
@@ -84,7 +84,7 @@ def recorded_motion(recording: dict, profile: RobotProfile) -> dict[str, np.ndar
     packets = [profile.decode_feedback(raw) for raw in recording["raw_frames"]]
     pitch = np.array([p.pitch for p in packets])
     odometer = np.array([p.odometer for p in packets])
-    speed = np.array([rolled(p.left_wheel_speed, p.right_wheel_speed, p.gyro_y) for p in packets])
+    speed = np.array([wheel_travel(p.left_wheel_speed, p.right_wheel_speed, p.gyro_y) for p in packets])
     if not np.isfinite(odometer).any():  # a stock robot: what the env computed from its odometry
         odometer, speed = observed_motion(recording)
     finite = odometer[np.isfinite(odometer)]

@@ -266,7 +266,7 @@ def physics_batching(
                 data.sensordata.tolist()  # what the firmware reads each tick
         return time.perf_counter() - started
 
-    def rolled(nthread: int, steps_per_call: int) -> float:
+    def wheel_travel(nthread: int, steps_per_call: int) -> float:
         states = fresh_states()
         control = np.tile(np.array(source.ctrl), (n_envs, steps_per_call, 1))
         state_out = np.empty((n_envs, steps_per_call, state_size))
@@ -303,11 +303,11 @@ def physics_batching(
     baseline = "loop of mj_step over MjData, per tick"
     candidates = {
         baseline: loop,
-        "mujoco.rollout per tick, 1 thread": lambda: rolled(1, SUBSTEPS),
-        f"mujoco.rollout per tick, {every_core}": lambda: rolled(threads, SUBSTEPS),
+        "mujoco.rollout per tick, 1 thread": lambda: wheel_travel(1, SUBSTEPS),
+        f"mujoco.rollout per tick, {every_core}": lambda: wheel_travel(threads, SUBSTEPS),
         "mujoco.batch per tick, 1 thread": lambda: batched(1),
         f"mujoco.batch per tick, {every_core}": lambda: batched(threads),
-        f"mujoco.rollout per env step (open loop), {every_core}": lambda: rolled(
+        f"mujoco.rollout per env step (open loop), {every_core}": lambda: wheel_travel(
             threads, PHYSICS_STEPS_PER_ENV_STEP
         ),
     }

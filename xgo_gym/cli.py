@@ -108,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "serve":
+            from xgo_gym.sim import require_simulation
+
+            require_simulation("xgo-gym serve")
             from xgo_gym.server import serve as run_server
             from xgo_gym.sim.parameters import parse_assignments
 

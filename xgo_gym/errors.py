@@ -35,6 +35,10 @@ class SimulationError(XgoError):
     """The simulation stopped being physical (MuJoCo diverged and reset itself)."""
 
 
+class SimulationExtraError(XgoError, ImportError):
+    """Simulation was asked for on an install without the ``sim`` extra (MuJoCo, numba)."""
+
+
 class LinkError(XgoError, OSError):
     """The byte link to the robot failed."""
 

@@ -15,11 +15,11 @@ import numpy as np
 
 from xgo_gym.calibration.excitation import drive
 from xgo_gym.errors import FeedbackError, SimulationError
+from xgo_gym.geometry import WHEEL_RADIUS
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
 from xgo_gym.protocol.profile import RobotProfile
 from xgo_gym.rider import Rider
-from xgo_gym.sim.model import WHEEL_RADIUS
 from xgo_gym.sim.parameters import apply_parameters
 from xgo_gym.sim.virtual_rider import VirtualRider
 

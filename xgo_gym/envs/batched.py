@@ -41,12 +41,13 @@ from dataclasses import astuple
 import gymnasium as gym
 import numpy as np
 
-from xgo_gym.envs.backends import SimBackend
 from xgo_gym.envs.batch_kernels import TERM_CODES, receive_packets, reward_terms, setpoint_frames, task_arrays
 from xgo_gym.envs.env_group import EnvGroup
 from xgo_gym.envs.rewards import upright_gate
 from xgo_gym.envs.rider_env import END_FALLEN, END_TILT, END_TIME_LIMIT, RiderEnv
+from xgo_gym.envs.sim_backend import SimBackend
 from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
+from xgo_gym.geometry import WHEEL_RADIUS
 from xgo_gym.protocol.feedback import (
     _CIRCULAR,
     FEEDBACK_FIELDS,
@@ -61,7 +62,6 @@ from xgo_gym.protocol.frames import WRITE_TYPES, Frame
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.rider import FEEDBACK_PERIOD, PACING_TOLERANCE
 from xgo_gym.sim.board_batch import SETPOINT_REGISTERS, BatchStateError, BoardBatch
-from xgo_gym.sim.model import WHEEL_RADIUS
 
 __all__ = ["BatchedEnvGroup", "batch_refusal"]
 

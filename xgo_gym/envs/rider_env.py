@@ -24,12 +24,12 @@ from xgo_gym.envs.observations import (
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs, upright_gate
 from xgo_gym.envs.tasks import Randomization, TaskSpec, load_task
 from xgo_gym.errors import ActionError, FeedbackError, LinkDisconnectedError, LinkError, XgoError
+from xgo_gym.geometry import TRACK_WIDTH, WHEEL_RADIUS, wheel_travel
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rider import FEEDBACK_PERIOD, FEEDBACK_SOURCES
-from xgo_gym.sim.model import TRACK_WIDTH, WHEEL_RADIUS, rolled
 
 #: Why an episode ended, as ``info["end_reason"]`` says it.
 END_FALLEN = "fallen"
@@ -610,7 +610,7 @@ class RiderEnv(gym.Env):
     def _reward_inputs(self, fb: Feedback, action, previous) -> RewardInputs:
         tilt = max(abs(fb.pitch), abs(fb.roll))
         sigma = self.task.upright_gate_sigma
-        speed = rolled(fb.left_wheel_speed, fb.right_wheel_speed, fb.gyro_y)
+        speed = wheel_travel(fb.left_wheel_speed, fb.right_wheel_speed, fb.gyro_y)
         odometer = fb.odometer - self._odometer_origin
         yaw_rate = fb.gyro_z
         if yaw_rate != yaw_rate:  # no gyroscope: the simulator's truth, or what the host computes

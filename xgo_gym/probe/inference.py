@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.errors import ProbeError
+from xgo_gym.geometry import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, wheel_travel
 from xgo_gym.probe.motions import POLLED, SETTLE, SPEED_LSB, YAW_RATE_LSB, ProbeRecording
 from xgo_gym.probe.readonly import stream_key
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
@@ -20,7 +21,6 @@ from xgo_gym.protocol.registers import (
     DEG,
     HEIGHT_CODEC,
 )
-from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled
 
 #: Standard gravity, m/s^2.
 GRAVITY = 9.80665
@@ -727,7 +727,7 @@ class StreamInference:
     def _odometer(self, candidates: list[_Candidate], wheels: list[_Assignment]) -> _Assignment | None:
         # Distance rolled: the wheels' mean speed plus the body's pitch rate, integrated, times the radius.
         left, right = wheels
-        speed = rolled(
+        speed = wheel_travel(
             left.candidate.values * left.scale,
             right.candidate.values * right.scale,
             np.interp(self.t, self.polled.t, self.gyro[:, 1]),

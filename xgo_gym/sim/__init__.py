@@ -9,11 +9,35 @@
 * :mod:`.register_file` -- the board's side of the wire: frames, register memory, replies.
 * :mod:`.virtual_rider` -- the emulated firmware: register handlers, its loops, the feedback stream.
 * :mod:`.parameters` -- the robot's physical parameters by name (randomization, ``serve --set``, fits).
-* :mod:`.fidelity` -- the virtual Rider's fidelity figures.
-* :mod:`.server` -- the virtual Rider on a pty (``xgo-gym serve``).
+* :mod:`.board_batch`, :mod:`.firmware_kernel` -- N boards stepped together, the firmware compiled.
 
-Importing this package is cheap; the modules above import MuJoCo.
+Importing this package is cheap; the modules above import MuJoCo, which only the ``sim`` extra
+installs (:func:`require_simulation`).
 """
+
+from importlib.util import find_spec
+
+from xgo_gym.errors import SimulationExtraError
 
 #: The scenes of ``models/``: a flat floor, a 5 degree ramp, rough ground.
 SCENES = ("flat", "slope", "rough")
+
+#: What the virtual Rider imports beyond the base install: the ``sim`` extra.
+SIMULATION_PACKAGES = ("mujoco", "numba")
+
+
+def require_simulation(what: str = "the virtual Rider") -> None:
+    """A :class:`SimulationExtraError` naming the extra unless MuJoCo and numba are installed."""
+    missing = [name for name in SIMULATION_PACKAGES if not _installed(name)]
+    if missing:
+        raise SimulationExtraError(
+            f"{what} needs {' and '.join(missing)}, which this install lacks: "
+            'pip install "xgo_gym[sim]" (a robot needs only backend="serial")'
+        )
+
+
+def _installed(name: str) -> bool:
+    try:
+        return find_spec(name) is not None
+    except (ImportError, ValueError):  # a module blocked in sys.modules, or a broken install
+        return False

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL
+from xgo_gym.geometry import LEG_LEVER_ARM, LEG_TRAVEL
 
 #: Hub motor: peak torque (about twice the 0.10-0.13 N m rating, an estimate), N m.
 MOTOR_PEAK_TORQUE = 0.26

@@ -36,6 +36,7 @@ import numpy as np
 from mujoco import batch as mujoco_batch
 
 from xgo_gym.errors import XgoError
+from xgo_gym.geometry import WHEEL_RADIUS
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS
 from xgo_gym.protocol.frame_arrays import LayoutArrays
 from xgo_gym.protocol.registers import BY_NAME
@@ -43,7 +44,6 @@ from xgo_gym.sim.actuators import (
     MOTOR_NO_LOAD_SPEED,
 )
 from xgo_gym.sim.firmware_kernel import COLUMNS, firmware_tick, receive_setpoints
-from xgo_gym.sim.model import WHEEL_RADIUS
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.sensors import _BLOCK as NOISE_BLOCK
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, Mode, VirtualRider, divergence

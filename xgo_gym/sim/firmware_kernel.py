@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
+from xgo_gym.geometry import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.sim.actuators import (
     BATTERY_CAPACITY,
@@ -34,7 +35,6 @@ from xgo_gym.sim.actuators import (
     limit_motor_torque,
 )
 from xgo_gym.sim.controller import saturate_setpoints, wrap_angle
-from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.sim.virtual_rider import FALL_ANGLE
 
 #: The firmware's float state of one board, one column each of ``BoardBatch.firmware``.

@@ -13,8 +13,9 @@ import mujoco
 import numpy as np
 
 from xgo_gym.errors import XgoError
+from xgo_gym.geometry import LEG_TRAVEL, WHEEL_RADIUS
 from xgo_gym.sim.controller import PendulumParameters
-from xgo_gym.sim.model import LEG_TRAVEL, WHEEL_RADIUS, load_model
+from xgo_gym.sim.model import load_model
 
 #: Physics steps per firmware tick: 2 ms steps, a 250 Hz control loop.
 SUBSTEPS = 2

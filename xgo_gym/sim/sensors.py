@@ -12,8 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from xgo_gym.geometry import wheel_travel
 from xgo_gym.protocol.registers import DEG
-from xgo_gym.sim.model import rolled
 from xgo_gym.sim.physics import quat_to_euler
 
 
@@ -94,5 +94,5 @@ def measure(sensors: list[float], noise) -> Measurement:
         imu=(ax + n[3], ay + n[4], az + n[5], gx + n[0], gy + n[1], gz + n[2]),
         wheels=(wl, wr, vl, vr),
         legs=(legl, legr),
-        position=rolled(wl, wr, pitch),
+        position=wheel_travel(wl, wr, pitch),
     )

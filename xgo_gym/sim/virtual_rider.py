@@ -51,6 +51,7 @@ import mujoco
 import numpy as np
 
 from xgo_gym.errors import ProtocolError, SimulationError
+from xgo_gym.geometry import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, wheel_travel
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO, Feedback
 from xgo_gym.protocol.frames import FrameType
@@ -80,7 +81,6 @@ from xgo_gym.sim.controller import (
     saturate_setpoints,
     wrap_angle,
 )
-from xgo_gym.sim.model import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, rolled
 from xgo_gym.sim.motions import (
     ACTION_MOTIONS,
     PERFORMANCE_CYCLES,
@@ -671,8 +671,8 @@ class VirtualRider:
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         gy += n[1]
         torque, difference = self.controller.step(
-            rolled(wl, wr, pitch),
-            rolled(vl, vr, gy),
+            wheel_travel(wl, wr, pitch),
+            wheel_travel(vl, vr, gy),
             pitch,
             gy,
             yaw,
