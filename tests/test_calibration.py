@@ -5,6 +5,7 @@ as ``xgo-gym serve --set``) on simulated time; one test runs the whole chain ove
 """
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -18,6 +19,7 @@ from xgo_gym.calibration import excitation
 from xgo_gym.calibration.excitation import SEGMENTS, run_excitation, sequence
 from xgo_gym.calibration.fit_file import load_calibration
 from xgo_gym.calibration.fitting import fit, smooth
+from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, fit_hidden, record_hidden
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
 from xgo_gym.link.sim_link import SimLink
@@ -28,10 +30,16 @@ from xgo_gym.sim.virtual_rider import VirtualRider
 
 ROOT = Path(__file__).resolve().parents[1]
 
-sys.path.insert(0, str(ROOT / "train"))
-from calibration_check import HIDDEN_ROBOTS, fit_hidden, record_hidden  # noqa: E402
 
-sys.path.remove(str(ROOT / "train"))
+def run_script(name: str, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """One of ``train/``'s scripts, as a user runs it."""
+    return subprocess.run(
+        [sys.executable, str(ROOT / "train" / name), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def test_the_sequence_keeps_its_caps_and_its_documented_table():
@@ -159,17 +167,13 @@ def test_a_fit_that_runs_out_of_evaluations_says_so_with_its_best_values(tmp_pat
     fit_file.write_text(json.dumps(result.to_dict()))
     with pytest.raises(CalibrationError, match="did not converge"):
         load_calibration(fit_file)
-    sys.path.insert(0, str(ROOT / "train"))
-    try:
-        import calibrate
-    finally:
-        sys.path.remove(str(ROOT / "train"))
     args = [str(path), "--parameters", "latency", "--workers", "1", "--max-evaluations", "1"]
-    assert calibrate.main([*args, "--out", str(fit_file)]) == calibrate.NOT_CONVERGED
+    assert run_script("calibrate.py", *args, "--out", str(fit_file)).returncode == 3  # not converged
     written = json.loads(fit_file.read_text())
     assert written["converged"] is False and "before" in next(iter(written["rmse"].values()))
-    with pytest.raises(SystemExit, match="unknown parameter|cannot fit 'gravity'"):
-        calibrate.main([str(path), "--parameters", "gravity", "--out", str(fit_file)])
+    refused = run_script("calibrate.py", str(path), "--parameters", "gravity", "--out", str(fit_file))
+    assert refused.returncode == 1 and re.search("unknown parameter|cannot fit 'gravity'", refused.stderr)
+    assert "Traceback" not in refused.stderr
 
 
 def test_a_fit_file_runs_the_fitted_robot_and_centres_the_randomization(tmp_path):
@@ -246,12 +250,18 @@ def test_excite_and_calibrate_over_a_served_pty(tmp_path):
 def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypatch):
     minari = pytest.importorskip("minari")
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
-    sys.path.insert(0, str(ROOT / "train"))
-    try:
-        import export_dataset
-    finally:
-        sys.path.remove(str(ROOT / "train"))
-    export_dataset.main(["--sim-episodes", "2", "--steps", "30", "--dataset-id", "xgo/test-sim-v0"])
+    datasets = {"MINARI_DATASETS_PATH": str(tmp_path / "datasets")}
+    made = run_script(
+        "export_dataset.py",
+        "--sim-episodes",
+        "2",
+        "--steps",
+        "30",
+        "--dataset-id",
+        "xgo/test-sim-v0",
+        env=datasets,
+    )
+    assert made.returncode == 0, made.stderr
     dataset = minari.load_dataset("xgo/test-sim-v0")
     episode = next(dataset.iterate_episodes())
     assert dataset.total_episodes == 2 and episode.observations.shape == (31, 15)  # the stock set
@@ -267,10 +277,14 @@ def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypat
         obs, reward, terminated, truncated, info = env.step(np.zeros(3))
         recorder.step(obs, info["applied_action"], reward, None)
     path = recorder.finish({"end_reason": "time limit"})
-    export_dataset.main(["--recordings", str(path), "--dataset-id", "xgo/test-hardware-v0"])
+    made = run_script(
+        "export_dataset.py", "--recordings", str(path), "--dataset-id", "xgo/test-hardware-v0", env=datasets
+    )
+    assert made.returncode == 0, made.stderr
     episode = next(minari.load_dataset("xgo/test-hardware-v0").iterate_episodes())
     assert episode.observations.shape == (20, 15) and episode.actions.shape == (19, 3)
-    with pytest.raises(SystemExit, match="not a hardware-evaluation episode"):
-        export_dataset.main(
-            ["--recordings", str(record_hidden(tmp_path, [], seeds=[0])[0]), "--dataset-id", "xgo/x-v0"]
-        )
+    excitation_run = str(record_hidden(tmp_path, [], seeds=[0])[0])
+    refused = run_script(
+        "export_dataset.py", "--recordings", excitation_run, "--dataset-id", "xgo/x-v0", env=datasets
+    )
+    assert refused.returncode == 1 and "not a hardware-evaluation episode" in refused.stderr

@@ -45,3 +45,14 @@ def test_the_contract_lists_every_top_level_module(graph):
         name.strip() for line in layers.splitlines() for name in line.strip(' ",').split("|") if name.strip()
     }
     assert top - {"__main__"} == named
+
+
+def test_no_test_imports_a_script():
+    """Scripts are command lines over the library: a test runs them as a user does, and tests the
+    library's functions directly."""
+    offenders = [
+        path.name
+        for path in (ROOT / "tests").glob("*.py")
+        if path.resolve() != Path(__file__).resolve() and "sys.path.insert" in path.read_text()
+    ]
+    assert offenders == []

@@ -15,13 +15,13 @@ from xgo_gym.errors import LinkDisconnectedError, XgoError
 from xgo_gym.link import SerialLink
 from xgo_gym.link.faults import FaultInjector, FaultProfile, FaultyLink
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.link.soak import soak
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "train"))
 
 DATA = bytes(range(256)) * 40
 
@@ -134,10 +134,8 @@ def test_bad_fault_arguments(kwargs, message):
 
 
 def test_soak_of_twenty_thousand_frames_of_the_rich_framed_stream():
-    import soak
-
     faults = FaultProfile(drop=0.002, flip=0.002, duplicate=0.001, burst=0.0005, seed=5)
-    figures = soak.soak(20_000, faults, robot=RICH_PROFILE)
+    figures = soak(20_000, faults, robot=RICH_PROFILE)
     assert figures["ok"], figures["checks"]
     assert figures["untouched_recovered"] == figures["frames_untouched"] > 12_000
     # Measured on this seed: 15 corrupted frames through the checksum, 6 of them caught as implausible.
@@ -146,10 +144,8 @@ def test_soak_of_twenty_thousand_frames_of_the_rich_framed_stream():
 
 
 def test_soak_of_twenty_thousand_frames_of_the_stock_stream_without_a_checksum():
-    import soak
-
     faults = FaultProfile(drop=0.002, flip=0.002, duplicate=0.001, burst=0.0005, seed=5)
-    figures = soak.soak(20_000, faults)
+    figures = soak(20_000, faults)
     assert figures["stream"].startswith("bare frames of 45 bytes")
     checks = {name: passed for name, passed in figures["checks"].items() if "plausibility" not in name}
     assert all(checks.values()), checks

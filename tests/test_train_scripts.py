@@ -290,16 +290,8 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
         assert bad.returncode == 2 and message in bad.stderr
 
 
-def test_waypoint_headroom_leaves_a_course_the_pursuit_did_not_finish_out_of_the_mean(capsys):
-    import argparse
-
-    from xgo_gym.evaluation.headroom import CourseHeadroom
-
-    sys.path.insert(0, str(ROOT / "train"))
-    try:
-        import waypoint_headroom
-    finally:
-        sys.path.remove(str(ROOT / "train"))
+def test_waypoint_headroom_leaves_a_course_the_pursuit_did_not_finish_out_of_the_mean():
+    from xgo_gym.evaluation.headroom import CourseHeadroom, Search, headroom_report
 
     def course(seed, pursuit, optimized, finished=True):
         found = CourseHeadroom(seed, pursuit, optimized, finished, True, 1201, np.zeros((2, 3)))
@@ -307,13 +299,8 @@ def test_waypoint_headroom_leaves_a_course_the_pursuit_did_not_finish_out_of_the
         episodes = {n: suite.Episode("waypoints", seed, {"time_to_goal_s": t}, {}) for n, t in times.items()}
         return {"found": found, "episodes": episodes}
 
-    args = argparse.Namespace(
-        episodes=3, env_id="XGO/RiderWaypoints-v0", family="waypoints", generations=60, population=20,
-        sigma=0.25, knot_seconds=0.3,
-    )  # fmt: skip
     courses = [course(1000, 4.0, 3.9), course(1001, 4.4, 4.2), course(1002, 35.8, 4.266, finished=False)]
-    waypoint_headroom._print_report(args, courses, elapsed=1.0)
-    report = capsys.readouterr().out
+    report = headroom_report(courses, "XGO/RiderWaypoints-v0", "waypoints", Search(), elapsed=1.0)
     assert "| 1002 | did not finish | 4.266 | nan |" in report
     # (2.5 % + 4.5 %) / 2 over the two courses both finished, not 1 - 4.266 / 35.8 in the mean.
     assert "3.5 % faster on average (from 2.5 to 4.5 %) over the 2 courses both finished" in report
@@ -427,11 +414,10 @@ def test_export_gives_the_same_actions_without_sb3(ppo_run, tmp_path):
 
 
 def test_export_matches_sb3_predict_in_process(ppo_run):
-    sys.path.insert(0, str(ROOT / "train"))
-    import export
+    from xgo_gym.runs import export_difference, export_run
 
-    policy, model, norm = export.export(ppo_run)
-    assert export.largest_difference(policy, model, norm, "XGO/RiderBalance-v0", steps=50) < 1e-5
+    policy, model, norm = export_run(ppo_run)
+    assert export_difference(policy, model, norm, "XGO/RiderBalance-v0", steps=50) < 1e-5
 
 
 def test_benchmark_writes_a_report(ppo_run, tmp_path):
@@ -695,15 +681,15 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
 
 
 def test_stolen_fraction_is_the_hosts_share_of_the_cpu_time_since(monkeypatch):
-    from xgo_gym import benchmarks
+    from xgo_gym import measurements
 
-    monkeypatch.setattr(benchmarks, "cpu_times", lambda: (130, 1300))
-    assert benchmarks.stolen_fraction((100, 1000)) == pytest.approx(0.1)
-    assert benchmarks.stolen_fraction(None) is None
-    assert benchmarks.stolen_fraction((130, 1300)) is None  # no time has passed
+    monkeypatch.setattr(measurements, "cpu_times", lambda: (130, 1300))
+    assert measurements.stolen_fraction((100, 1000)) == pytest.approx(0.1)
+    assert measurements.stolen_fraction(None) is None
+    assert measurements.stolen_fraction((130, 1300)) is None  # no time has passed
     monkeypatch.undo()
     if sys.platform == "linux":
-        stolen, total = benchmarks.cpu_times()
+        stolen, total = measurements.cpu_times()
         assert 0 <= stolen <= total
 
 

@@ -22,20 +22,17 @@ import statistics
 from pathlib import Path
 
 from xgo_gym.benchmarks import (
-    add_report_argument,
-    cpu_times,
     env_throughput,
     independent_scaling,
     memory_per_env,
     physics_batching,
     physics_batching_table,
     ppo_frames_per_second,
-    recorded_output,
-    stolen_fraction,
     throughput_table,
     vec_env_table,
     vec_env_throughput,
 )
+from xgo_gym.measurements import add_report_argument, cpu_times, recorded_output, stolen_fraction
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.training import load_hyperparams
 

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from xgo_gym.benchmarks import add_report_argument, recorded_output
+from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.profiles import shipped_profile_path
 from xgo_gym.rider import Rider
 

@@ -20,8 +20,8 @@ import time
 import mujoco
 import numpy as np
 
-from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.rider import Rider
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, VirtualRider

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from xgo_gym.benchmarks import env_throughput, measurement_header, ppo_frames_per_second, throughput_table
+from xgo_gym.benchmarks import env_throughput, ppo_frames_per_second, throughput_table
+from xgo_gym.measurements import measurement_header
 from xgo_gym.training import load_hyperparams
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"

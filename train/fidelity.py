@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.evaluation import fidelity
+from xgo_gym.measurements import add_report_argument, recorded_output
 
 
 def main(argv: list[str] | None = None) -> dict:

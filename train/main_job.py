@@ -18,12 +18,12 @@ import sys
 import time
 from pathlib import Path
 
-from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.reports import write_outputs
 from xgo_gym.evaluation.suite import FIRST_SEED, episode_steps, evaluate, families_of, judge, verdict
 from xgo_gym.evaluation.videos import family_videos, link_videos
+from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.runs import algorithms, load_run_policy, read_run_config, run_env_kwargs
 from xgo_gym.training import TrainSettings, load_hyperparams, train
 

@@ -20,8 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.errors import XgoError
+from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.sweeps import (
     UNFINISHED,
     best_row,

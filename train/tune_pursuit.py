@@ -22,9 +22,9 @@ from concurrent.futures import ProcessPoolExecutor
 import gymnasium as gym
 import numpy as np
 
-from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.evaluation.pursuit import PursuitGains
 from xgo_gym.evaluation.suite import PERIOD, pursuit_policy, run_episode
+from xgo_gym.measurements import add_report_argument, recorded_output
 
 #: The gains tried: every combination.
 GRID: dict[str, tuple[float, ...]] = {

@@ -21,14 +21,11 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
-from xgo_gym.benchmarks import add_report_argument, recorded_output
 from xgo_gym.errors import ParameterError
-from xgo_gym.evaluation.headroom import Search, corrected_pursuit, optimize_course
+from xgo_gym.evaluation.headroom import Search, corrected_pursuit, headroom_report, optimize_course
 from xgo_gym.evaluation.pursuit import PursuitGains
 from xgo_gym.evaluation.reports import plot_courses
-from xgo_gym.evaluation.statistics import summarize
 from xgo_gym.evaluation.suite import (
     FAMILIES,
     FIRST_SEED,
@@ -38,6 +35,7 @@ from xgo_gym.evaluation.suite import (
     pursuit_policy,
     run_episode,
 )
+from xgo_gym.measurements import add_report_argument, recorded_output
 
 
 def _course(job: tuple) -> dict:
@@ -99,65 +97,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     elapsed = time.perf_counter() - started
 
     with recorded_output(args.report, "Room left on the waypoint task", markdown=True):
-        _print_report(args, courses, elapsed)
+        print(headroom_report(courses, args.env_id, args.family, search, elapsed))
     if args.plot is not None:
         _plot(args, courses)
     return courses
-
-
-def _print_report(args, courses: list[dict], elapsed: float) -> None:
-    found = [c["found"] for c in courses]
-    print(
-        f"{args.episodes} courses of {args.env_id}, family `{args.family}` (seeds {FIRST_SEED}..), in "
-        f"{elapsed:.0f} s. On each, CMA-ES ({args.generations} generations of {args.population} rollouts, "
-        f"initial step {args.sigma:g}) chose an open-loop correction of the tuned pursuit's speed, yaw rate "
-        f"and height, knots every {args.knot_seconds:g} s, for the shortest time to the last waypoint.\n"
-    )
-    print(
-        "| seed | pursuit (s) | optimized for the course (s) | ratio | suite's time to goal: pursuit / optimized (s) |"
-    )
-    print("|---|---|---|---|---|")
-    for course, result in zip(found, courses):
-        times = [result["episodes"][n].metrics["time_to_goal_s"] for n in ("pursuit", "optimized")]
-        print(
-            f"| {course.seed} | {_time(course.pursuit_s, course.pursuit_reached)} | "
-            f"{_time(course.optimized_s, course.optimized_reached)} | {course.ratio:.3f} | "
-            f"{times[0]:.2f} / {times[1]:.2f} |"
-        )
-    ratios = np.array([c.ratio for c in found if not np.isnan(c.ratio)])
-    pursuit, optimized = (
-        summarize([r["episodes"][name].metrics["time_to_goal_s"] for r in courses], "time_to_goal_s")
-        for name in ("pursuit", "optimized")
-    )
-    half = (pursuit["high"] - pursuit["low"]) / 2
-    if len(ratios):
-        print(
-            f"\nOptimized for its course, the pursuit is {100 * (1 - ratios.mean()):.1f} % faster on average "
-            f"(from {100 * (1 - ratios.max()):.1f} to {100 * (1 - ratios.min()):.1f} %) over the {len(ratios)} "
-            "courses both finished."
-        )
-    for course in found:
-        if not course.pursuit_reached:
-            print(
-                f"The pursuit did not finish course {course.seed}; optimized for that course, it finished in "
-                f"{course.optimized_s:.3f} s."
-                if course.optimized_reached
-                else f"The pursuit did not finish course {course.seed}, nor did any correction found for it."
-            )
-    print(
-        f"Time to goal by the suite's count of steps, over the courses each finished: pursuit {pursuit['mean']:.2f} "
-        f"[{pursuit['low']:.2f}, {pursuit['high']:.2f}] s, optimized {optimized['mean']:.2f} "
-        f"[{optimized['low']:.2f}, {optimized['high']:.2f}] s."
-    )
-    print(
-        f"With {pursuit['n']} episodes the pursuit's 95 % interval is ±{half:.2f} s: an interval of the "
-        f"same width that does not overlap it needs a mean {2 * half:.2f} s "
-        f"({100 * 2 * half / pursuit['mean']:.1f} %) below the pursuit's."
-    )
-
-
-def _time(seconds: float, reached: bool) -> str:
-    return f"{seconds:.3f}" if reached else "did not finish"
 
 
 def _plot(args, courses: list[dict]) -> None:

@@ -1,27 +1,18 @@
-"""Measuring the environments: throughput against the physics bound and Hopper-v5, and where the
-figures go (``docs/results/``, one file per benchmark, stamped with date, command and commit).
-
-The docs quote figures from those files rather than restating them, so a figure is regenerated
-by re-running the command written at the top of its file.
+"""Measuring the environments: throughput against the physics bound and Hopper-v5, vector envs,
+ways to step N robots' physics, PPO's speed and memory per env. The figures go to measurement files
+(:mod:`xgo_gym.measurements`).
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
-import platform
-import shlex
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-from xgo_gym.data import checkout_git
 from xgo_gym.envs import ENV_IDS
 from xgo_gym.profiles import shipped_profile_path
 from xgo_gym.sim.physics import SUBSTEPS
@@ -427,90 +418,3 @@ def throughput_table(rows: list[dict]) -> str:
             f"{row['vs_hopper']:.2f} |"
         )
     return "\n".join(lines)
-
-
-def _commit() -> str:
-    commit = checkout_git("rev-parse", "--short", "HEAD")
-    if not commit:
-        return "unknown"
-    dirty = checkout_git("status", "--porcelain", "--untracked-files=no")
-    return commit + (" with uncommitted changes" if dirty else "")
-
-
-def add_report_argument(parser) -> None:
-    """A script's ``--report FILE``: what it prints, also written as a measurement file."""
-    parser.add_argument(
-        "--report",
-        default=None,
-        help="also write what is printed to this markdown file, stamped with date, command and commit",
-    )
-
-
-def cpu_times() -> tuple[int, int] | None:
-    """This machine's CPU time so far as (stolen, total) clock ticks, from Linux's ``/proc/stat``
-    (``None`` elsewhere). Stolen time is what the host of a virtual machine ran elsewhere while
-    this one wanted the CPU: a benchmark that ran with much of it measured a slower machine."""
-    try:
-        with open("/proc/stat") as stat:
-            ticks = [int(v) for v in stat.readline().split()[1:]]
-    except (OSError, ValueError):
-        return None
-    return (ticks[7], sum(ticks[:8])) if len(ticks) >= 8 else None
-
-
-def stolen_fraction(since: tuple[int, int] | None) -> float | None:
-    """The fraction of CPU time stolen by the host since ``since`` (:func:`cpu_times`)."""
-    now = cpu_times()
-    if since is None or now is None or now[1] <= since[1]:
-        return None
-    return (now[0] - since[0]) / (now[1] - since[1])
-
-
-def measurement_header(title: str, argv: list[str] | None = None) -> str:
-    """The stamp a measurement file starts with: what, when, by which command, where."""
-    argv = sys.argv if argv is None else argv
-    script = os.path.relpath(argv[0]) if argv and os.path.exists(argv[0]) else (argv[0] if argv else "")
-    command = shlex.join(["python", script, *argv[1:]])
-    return (
-        f"# {title}\n\n"
-        f"Measured {time.strftime('%Y-%m-%d %H:%M %Z')} by `{command}` (commit {_commit()}), "
-        f"{os.cpu_count()} cores, Python {platform.python_version()}, MuJoCo {mujoco.__version__}.\n"
-    )
-
-
-def write_measurement(path: str | Path, title: str, body: str, argv: list[str] | None = None) -> Path:
-    """Write ``body`` under :func:`measurement_header` to ``path`` (folders made as needed)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(measurement_header(title, argv) + "\n" + body.rstrip() + "\n")
-    return path
-
-
-class _Tee(io.TextIOBase):
-    """Writes to the terminal and keeps a copy."""
-
-    def __init__(self, stream) -> None:
-        self.stream, self.copy = stream, io.StringIO()
-
-    def write(self, text: str) -> int:
-        self.copy.write(text)
-        return self.stream.write(text)
-
-    def flush(self) -> None:
-        self.stream.flush()
-
-
-@contextlib.contextmanager
-def recorded_output(path: str | Path | None, title: str, markdown: bool = False):
-    """Print as usual and, if ``path`` is given, write what was printed to a measurement file
-    (:func:`write_measurement`) when the block ends without an exception; as a code block unless
-    what is printed is ``markdown`` already."""
-    if path is None:
-        yield
-        return
-    tee = _Tee(sys.stdout)
-    with contextlib.redirect_stdout(tee):
-        yield
-    printed = tee.copy.getvalue().rstrip()
-    written = write_measurement(path, title, printed if markdown else f"```\n{printed}\n```")
-    print(f"written: {written}")

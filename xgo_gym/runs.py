@@ -1,7 +1,7 @@
 """Run folders written by ``train/train.py``: their configuration, model and normalization.
 
-SB3 model zips hold pickles: load only runs you made. For the robot, use ``train/export.py``'s
-plain-JSON policy (:mod:`xgo_gym.deploy`).
+SB3 model zips hold pickles: load only runs you made. For the robot, :func:`export_run` makes the
+plain-JSON policy that :mod:`xgo_gym.deploy` runs (``train/export.py``).
 """
 
 from __future__ import annotations
@@ -152,3 +152,83 @@ class RunPolicy:
 def load_run_policy(run_dir: Path) -> Policy:
     """A trained run's policy (:class:`RunPolicy`)."""
     return RunPolicy(run_dir)
+
+
+#: How far an exported policy's action may be from SB3's own deterministic ``predict``.
+EXPORT_TOLERANCE = 1e-4
+
+
+def _linear_layers(module) -> list:
+    """The Linear layers of a Sequential, in order."""
+    import torch
+
+    return [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
+
+
+def _activation_name(module) -> str:
+    """``tanh`` or ``relu``: the activation between a Sequential's layers."""
+    import torch
+
+    kinds = {type(m) for m in module.modules()} & {torch.nn.Tanh, torch.nn.ReLU}
+    if len(kinds) != 1:
+        raise RunFolderError(f"cannot export a network with activations {kinds or 'none'}")
+    return "tanh" if kinds == {torch.nn.Tanh} else "relu"
+
+
+def export_run(run_dir: Path):
+    """A run's policy as an :class:`~xgo_gym.deploy.ExportedPolicy`, with the SB3 model and the
+    normalization it came from (our own SB3 zip: load only runs you made)."""
+    from xgo_gym.deploy import ExportedPolicy
+
+    model, config, norm, model_path = load_run(run_dir)
+    algo = config["args"]["algo"]
+    if algo == "ppo":
+        hidden, head, squash = model.policy.mlp_extractor.policy_net, model.policy.action_net, False
+    else:
+        hidden, head, squash = model.policy.actor.latent_pi, model.policy.actor.mu, True
+    layers = [
+        (layer.weight.detach().double().numpy(), layer.bias.detach().double().numpy())
+        for layer in _linear_layers(hidden) + [head]
+    ]
+    space = model.action_space
+    policy = ExportedPolicy(
+        layers,
+        _activation_name(hidden),
+        squash,
+        np.array(norm["obs_mean"]),
+        np.array(norm["obs_var"]),
+        norm["epsilon"],
+        norm["clip_obs"],
+        space.low.astype(np.float64),
+        space.high.astype(np.float64),
+        {
+            "env_id": config["args"]["env_id"],
+            "algo": algo,
+            "model": model_path.name,
+            "run": run_dir.name,
+            "observation_set": config.get("observation_set", "stream"),
+            "robot_profile": config.get("robot_profile"),
+            "env_kwargs": run_env_kwargs(config),
+        },
+    )
+    return policy, model, norm
+
+
+def export_difference(policy, model, norm: dict, env_id: str, steps: int = 300) -> float:
+    """Max |exported - SB3| over observations met while running the exported policy."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, **policy.metadata.get("env_kwargs", {}))
+    obs, _ = env.reset(seed=123)
+    mean, std = np.array(norm["obs_mean"]), np.sqrt(np.array(norm["obs_var"]) + norm["epsilon"])
+    worst = 0.0
+    for _ in range(steps):
+        normalized = np.clip((obs - mean) / std, -norm["clip_obs"], norm["clip_obs"]).astype(np.float32)
+        expected, _ = model.predict(normalized, deterministic=True)
+        action = policy(obs)
+        worst = max(worst, float(np.max(np.abs(action - expected))))
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return worst

@@ -25,7 +25,8 @@ import numpy as np
 
 from xgo_gym.errors import ParameterError
 from xgo_gym.evaluation.pursuit import PursuitGains
-from xgo_gym.evaluation.suite import Policy, pursuit_policy
+from xgo_gym.evaluation.statistics import summarize
+from xgo_gym.evaluation.suite import FIRST_SEED, Policy, pursuit_policy
 
 #: The actions corrected: speed, yaw rate, height.
 ACTIONS = 3
@@ -152,3 +153,68 @@ def optimize_course(
         cma.tell(told)
     rollouts = 1 + search.generations * search.population
     return CourseHeadroom(seed, pursuit_s, best_s, reached, best_reached, rollouts, best)
+
+
+def headroom_report(courses: list[dict], env_id: str, family: str, search: Search, elapsed: float) -> str:
+    """The markdown report of ``train/waypoint_headroom.py``: per course the pursuit's time and the
+    searched one's, then the mean gain over the courses both finished (a course the pursuit did not
+    finish is named apart, never averaged), and the gain an interval of the suite's width needs.
+
+    ``courses``: per course, ``{"found": CourseHeadroom, "episodes": {"pursuit": Episode,
+    "optimized": Episode}}`` (the suite's episodes of both controllers on that course's seed).
+    """
+    found = [c["found"] for c in courses]
+    lines: list[str] = []
+    line = lines.append
+    line(
+        f"{len(courses)} courses of {env_id}, family `{family}` (seeds {FIRST_SEED}..), in "
+        f"{elapsed:.0f} s. On each, CMA-ES ({search.generations} generations of {search.population} rollouts, "
+        f"initial step {search.sigma:g}) chose an open-loop correction of the tuned pursuit's speed, yaw rate "
+        f"and height, knots every {search.knot_seconds:g} s, for the shortest time to the last waypoint.\n"
+    )
+    line(
+        "| seed | pursuit (s) | optimized for the course (s) | ratio | suite's time to goal: pursuit / optimized (s) |"
+    )
+    line("|---|---|---|---|---|")
+    for course, result in zip(found, courses):
+        times = [result["episodes"][n].metrics["time_to_goal_s"] for n in ("pursuit", "optimized")]
+        line(
+            f"| {course.seed} | {_time(course.pursuit_s, course.pursuit_reached)} | "
+            f"{_time(course.optimized_s, course.optimized_reached)} | {course.ratio:.3f} | "
+            f"{times[0]:.2f} / {times[1]:.2f} |"
+        )
+    ratios = np.array([c.ratio for c in found if not np.isnan(c.ratio)])
+    pursuit, optimized = (
+        summarize([r["episodes"][name].metrics["time_to_goal_s"] for r in courses], "time_to_goal_s")
+        for name in ("pursuit", "optimized")
+    )
+    half = (pursuit["high"] - pursuit["low"]) / 2
+    if len(ratios):
+        line(
+            f"\nOptimized for its course, the pursuit is {100 * (1 - ratios.mean()):.1f} % faster on average "
+            f"(from {100 * (1 - ratios.max()):.1f} to {100 * (1 - ratios.min()):.1f} %) over the {len(ratios)} "
+            "courses both finished."
+        )
+    for course in found:
+        if not course.pursuit_reached:
+            line(
+                f"The pursuit did not finish course {course.seed}; optimized for that course, it finished in "
+                f"{course.optimized_s:.3f} s."
+                if course.optimized_reached
+                else f"The pursuit did not finish course {course.seed}, nor did any correction found for it."
+            )
+    line(
+        f"Time to goal by the suite's count of steps, over the courses each finished: pursuit {pursuit['mean']:.2f} "
+        f"[{pursuit['low']:.2f}, {pursuit['high']:.2f}] s, optimized {optimized['mean']:.2f} "
+        f"[{optimized['low']:.2f}, {optimized['high']:.2f}] s."
+    )
+    line(
+        f"With {pursuit['n']} episodes the pursuit's 95 % interval is ±{half:.2f} s: an interval of the "
+        f"same width that does not overlap it needs a mean {2 * half:.2f} s "
+        f"({100 * 2 * half / pursuit['mean']:.1f} %) below the pursuit's."
+    )
+    return "\n".join(lines)
+
+
+def _time(seconds: float, reached: bool) -> str:
+    return f"{seconds:.3f}" if reached else "did not finish"

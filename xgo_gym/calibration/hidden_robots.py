@@ -1,0 +1,87 @@
+"""Hidden robots for the calibration: robots the fit does not know, recorded in process and fitted.
+
+Each hidden robot (:data:`HIDDEN_ROBOTS`, written as ``xgo-gym serve --set`` takes them) is
+served in-process on simulated time -- the same parameter checks and board set-up as ``serve
+--set`` -- with its own sensor noise; the excitation is recorded once per noise seed
+(:func:`record_hidden`), and :func:`fit_hidden` fits three recordings and holds one out.
+``train/calibration_check.py`` prints the table of all three; the tests fit them too.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from xgo_gym.calibration.excitation import run_excitation
+from xgo_gym.calibration.fitting import DEFAULT_FIT, FitResult, fit
+from xgo_gym.calibration.recordings import load_excitation
+from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.profile import RICH_PROFILE
+from xgo_gym.rider import Rider
+from xgo_gym.sim.parameters import NOMINAL, apply_parameters, parse_assignments
+from xgo_gym.sim.virtual_rider import VirtualRider
+
+__all__ = ["HIDDEN_ROBOTS", "fit_hidden", "record_hidden", "table_row"]
+
+
+#: Three robots the fit does not know.
+HIDDEN_ROBOTS: dict[str, list[str]] = {
+    "heavy_slow": [
+        "payload_mass=0.12",
+        "latency=0.04",
+        "motor_strength_scale=0.85",
+        "gain_scale=1.2",
+        "com_offset_x=0.003",
+        "servo_delay=0.08",
+        "friction_scale=0.8",
+    ],
+    "light_strong": [
+        "payload_mass=0.05",
+        "latency=0.02",
+        "motor_strength_scale=1.1",
+        "gain_scale=0.9",
+        "com_offset_x=-0.002",
+        "servo_delay=0.05",
+    ],
+    "laden_late": [
+        "payload_mass=0.2",
+        "latency=0.06",
+        "motor_strength_scale=0.95",
+        "gain_scale=1.1",
+        "servo_delay=0.1",
+    ],
+}
+
+
+def record_hidden(folder: Path, assignments: list[str], seeds=range(4), **board_options) -> list[Path]:
+    """Excitation runs of the robot ``assignments`` describe, one per noise seed."""
+    paths = []
+    # The rich simulation stream: the fit's parameter set was chosen for its pitch, pitch rate and
+    # yaw rate (a stock robot streams the pitch alone; its own parameter set is still to come).
+    board_options.setdefault("profile", RICH_PROFILE)
+    for seed in seeds:
+        board = VirtualRider("flat", seed=seed, **board_options)
+        apply_parameters(board, parse_assignments(assignments), noise_seed=seed)
+        board.reset()
+        rider = Rider(SimLink(board), profile=board.profile)
+        paths.append(run_excitation(rider, folder / f"run{seed}", feedback="stream", watchdog=None))
+    return paths
+
+
+def fit_hidden(folder: Path, assignments: list[str]) -> FitResult:
+    """Record four runs of a hidden robot; fit three, hold one out."""
+    recordings = [load_excitation(p) for p in record_hidden(folder, assignments)]
+    return fit(recordings[:3], holdout=recordings[3:])
+
+
+def table_row(name: str, assignments: list[str], result: FitResult) -> str:
+    """A markdown row: each parameter true -> fitted [interval], the held-out replay's error, the time."""
+    truth = {**NOMINAL, **parse_assignments(assignments)}
+    cells = [f"`{name}`"]
+    for n in DEFAULT_FIT:
+        lo, hi = result.intervals[n]
+        cells.append(f"{truth[n]:.3g} → {result.values[n]:.3g} [{lo:.3g}, {hi:.3g}]")
+    held = result.rmse[result.holdout[0]]
+    before, after = held["before"]["normalized"], held["after"]["normalized"]
+    cells.append(f"{before:.3f} → {after:.3f} ({before / after:.1f}×)")
+    cells.append(f"{result.seconds:.0f} s")
+    return "| " + " | ".join(cells) + " |"
