@@ -352,7 +352,7 @@ def test_layout_arrays_are_the_layout_frame_for_frame(robot):
     frames = arrays.frames(values)
     assert [f.tobytes() for f in frames] == [layout.encode_frame(tuple(v)) for v in values]
     assert arrays.check(frames).all()
-    header, tail = (2, 2) if layout.framing == "bare" else (5, 3)
+    header, tail = layout.framing.head_bytes, layout.framing.tail_bytes
     decoded = [layout.decode(f.tobytes()[header:-tail]) for f in frames]
     expected = np.array([[getattr(fb, name) for name in FEEDBACK_FIELDS] for fb in decoded])
     assert np.array_equal(arrays.values(frames), expected, equal_nan=True)
@@ -360,7 +360,7 @@ def test_layout_arrays_are_the_layout_frame_for_frame(robot):
     broken[3, -1] ^= 0xFF  # the tail
     broken[5, header] ^= 0x01  # a payload bit: the checksum (bare frames have none)
     assert arrays.check(broken).tolist() == [
-        i not in (3, 5) or (i == 5 and layout.framing == "bare") for i in range(40)
+        i not in (3, 5) or (i == 5 and not layout.framing.checked) for i in range(40)
     ]
 
 

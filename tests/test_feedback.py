@@ -51,7 +51,11 @@ def test_the_default_layout_is_the_stock_bare_45_byte_packet():
     assert [f.name for f in DEFAULT_LAYOUT.fields] == [
         "battery", "left_leg", "right_leg", "roll", "pitch", "yaw", "accel_x", "accel_y", "accel_z", "odom_x", "odom_y"
     ]  # fmt: skip
-    assert (DEFAULT_LAYOUT.framing, DEFAULT_LAYOUT.frame_size, DEFAULT_LAYOUT.rate_hz) == ("bare", 45, 47.0)
+    assert (DEFAULT_LAYOUT.framing.name, DEFAULT_LAYOUT.frame_size, DEFAULT_LAYOUT.rate_hz) == (
+        "bare",
+        45,
+        47.0,
+    )
 
 
 def test_the_rich_layout_covers_every_feedback_field_but_the_stock_odometry():

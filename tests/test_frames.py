@@ -82,3 +82,22 @@ def test_type_and_addr_must_be_bytes(frame_type, addr):
 def test_read_count_is_checked(count):
     with pytest.raises(ProtocolError, match="read count"):
         encode_read_request(0x01, count)
+
+
+def test_each_framing_builds_its_frames_and_a_layout_takes_one_by_type_or_name():
+    import pickle
+
+    from xgo_gym.protocol.feedback import FeedbackLayout, LayoutField
+    from xgo_gym.protocol.frames import BARE, FRAMINGS, BareFraming, CheckedFraming, framing_of
+
+    checked, bare = FRAMINGS["framed"], FRAMINGS["bare"]
+    assert isinstance(checked, CheckedFraming) and isinstance(bare, BareFraming)
+    assert checked.encode(0x12, 0x08, b"\x01\x02") == encode_frame(0x12, 0x08, b"\x01\x02")
+    assert bare.encode(BARE, BARE, b"\x01\x02") == b"\x55\x00\x01\x02\x00\xaa"
+    assert (checked.overhead, bare.overhead) == (8, 4) and checked.checked and not bare.checked
+    assert framing_of(BARE) is bare and framing_of(0x12) is checked
+    fields = [LayoutField("battery", "B", 1.0)]
+    by_name, by_type = FeedbackLayout(fields, framing="bare"), FeedbackLayout(fields, framing=BareFraming())
+    assert by_name == by_type and by_type.to_dict()["framing"] == "bare" and by_type.frame_size == 5
+    assert pickle.loads(pickle.dumps(by_type)).framing == bare
+    assert by_type.describe_frames() == "bare frames of 5 bytes (55 00, 1 payload bytes, 00 AA)"

@@ -916,7 +916,7 @@ def test_first_contact_with_a_stock_robot_probe_env_and_the_trained_policy(ppo_r
         )  # fmt: skip
         assert probe.returncode == 0, probe.stdout + probe.stderr
         probed, stock = RobotProfile.load(profile), RobotProfile.from_dict(STOCK)
-        assert (probed.stream.framing, probed.stream.frame_size) == ("bare", 45)
+        assert (probed.stream.framing.name, probed.stream.frame_size) == ("bare", 45)
         assert (probed.imu_order, probed.read_replies) == ("accel_attitude", "fixed")
 
         # Over a pty in real time the probe names battery, legs, attitude, accel z and odometry

@@ -233,7 +233,7 @@ class BatchedEnvGroup(EnvGroup):
         self._step_columns = np.array([_FIELD[f] for f in stepped], dtype=np.int64)
         self._steps = np.array([PLAUSIBLE_STEPS[f] for f in stepped])
         self._frame_type, self._addr, self._frame_size = layout.frame_type, layout.addr, layout.frame_size
-        self._frame_margins = (2, 2) if layout.framing == "bare" else (5, 3)
+        self._frame_margins = (layout.framing.head_bytes, layout.framing.tail_bytes)
         self._decoded = np.zeros((n, len(FEEDBACK_FIELDS)))
         self._scratch = np.zeros(1, dtype=np.uint32)
         zeros = lambda *shape: np.zeros((n, *shape))  # noqa: E731 - local shorthand

@@ -102,13 +102,13 @@ def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int
     figures (``ok`` says whether every check passed)."""
     layout = resolve_profile(robot).stream
     if layout is None:
-        raise SystemExit("the robot profile streams nothing: there is no stream to soak")
+        raise XgoError("the robot profile streams nothing: there is no stream to soak")
     sequence = sequence_field(layout)
     injector = FaultInjector(profile)
     parser = FrameParser(bare_payload_size=layout.bare_payload_size)
     rng = np.random.default_rng(seed)
     size = layout.frame_size
-    head = size - layout.payload_size - (2 if layout.framing == "bare" else 3)
+    head = layout.framing.head_bytes
     period = 1.0 / layout.rate_hz
     untouched_total = recovered_untouched = recovered_touched = 0
     spurious = spurious_bytes = spurious_harmful = 0
@@ -184,8 +184,8 @@ def soak(frames: int, profile: FaultProfile, chunk_frames: int = 1000, seed: int
     lost = untouched_total - recovered_untouched
     checks = {
         "every untouched frame recovered"
-        + (" (bare framing: but < 1e-4 of them)" if layout.framing == "bare" else ""): lost == 0
-        or (layout.framing == "bare" and lost < 1e-4 * frames),
+        + ("" if layout.framing.checked else " (bare framing: but < 1e-4 of them)"): lost == 0
+        or (not layout.framing.checked and lost < 1e-4 * frames),
         "recovered frames in order": in_order,
         "parser saw every delivered byte": c.bytes_fed == injector.counters.bytes_out,
         "bytes accounted (frames + discarded + pending == fed)": c.bytes_fed

@@ -54,6 +54,7 @@ from xgo_gym.hardware import stop_on_signals
 from xgo_gym.probe.inference import StreamInference, infer_profile, snap  # noqa: F401 - the public API
 from xgo_gym.probe.motions import MOTIONS, ProbeRecording, neutral, run_motions  # noqa: F401
 from xgo_gym.probe.readonly import COMMON_BAUDRATES, find_baudrate, listen_to_stream, read_only  # noqa: F401
+from xgo_gym.protocol.frames import FRAMINGS
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rider import Rider
@@ -151,7 +152,7 @@ def format_report(report: dict[str, Any]) -> str:
     for g in groups:
         frames = (
             f"bare frames of {g['len']} bytes (55 00, payload, 00 AA: no LEN, TYPE, ADDR or checksum)"
-            if g["framing"] == "bare"
+            if not FRAMINGS[g["framing"]].checked
             else f"TYPE {g['type']} ADDR {g['addr']} LEN {g['len']}"
         )
         lines.append(

@@ -14,12 +14,13 @@ from xgo_gym.probe.motions import LISTEN
 from xgo_gym.protocol.frames import (
     BARE,
     BARE_OVERHEAD,
+    FRAMINGS,
     HEADER,
     MAX_PAYLOAD_LENGTH,
-    OVERHEAD,
     TAIL,
     WRITE_TYPES,
     FrameType,
+    framing_of,
     other_write_type,
 )
 from xgo_gym.protocol.parser import FrameParser
@@ -174,9 +175,10 @@ def find_bare_frames(data: bytes, min_frames: int = 5) -> int | None:
 def stream_key(stream: dict[str, Any]) -> tuple[int, int, int]:
     """(TYPE, ADDR, payload size) of the frames of a stream the probe heard (a group of
     :func:`listen_to_stream`)."""
-    if stream["framing"] == "bare":
-        return BARE, BARE, stream["len"] - BARE_OVERHEAD
-    return int(stream["type"], 16), int(stream["addr"], 16), stream["len"] - OVERHEAD
+    framing = FRAMINGS[stream["framing"]]
+    if not framing.checked:
+        return BARE, BARE, stream["len"] - framing.overhead
+    return int(stream["type"], 16), int(stream["addr"], 16), stream["len"] - framing.overhead
 
 
 def _listen(
@@ -204,10 +206,10 @@ def _groups(
     """The frames heard, by (TYPE, ADDR, payload size), and the stream among them (or None)."""
     groups = [
         {
-            "framing": "bare" if t == BARE else "framed",
-            "type": "none" if t == BARE else f"0x{t:02X}",
-            "addr": "none" if t == BARE else f"0x{a:02X}",
-            "len": n + (BARE_OVERHEAD if t == BARE else OVERHEAD),
+            "framing": framing_of(t).name,
+            "type": f"0x{t:02X}" if framing_of(t).checked else "none",
+            "addr": f"0x{a:02X}" if framing_of(t).checked else "none",
+            "len": n + framing_of(t).overhead,
             "frames_per_s": round(count / elapsed, 1),
             "matches_profile": profile.stream is not None
             and (t, a, n) == (profile.stream.frame_type, profile.stream.addr, profile.stream.payload_size),

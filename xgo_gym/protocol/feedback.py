@@ -28,16 +28,22 @@ from xgo_gym.checks import is_finite_number
 from xgo_gym.errors import ProtocolError
 from xgo_gym.files import read_user_json
 from xgo_gym.profiles import read_shipped_profile
-from xgo_gym.protocol.frames import BARE, BARE_OVERHEAD, HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL, FrameType
+from xgo_gym.protocol.frames import (
+    BARE,
+    FRAMINGS,
+    HEADER,
+    MAX_PAYLOAD_LENGTH,
+    OVERHEAD,
+    TAIL,
+    FrameType,
+    Framing,
+)
 
 NAN = float("nan")
 #: Frames per second of the 0x08 stream, as the vendor document gives it ("at a frequency of 50Hz").
 DOCUMENTED_STREAM_RATE = 50.0
 #: The stream rates a layout may declare, frames per second.
 STREAM_RATE_RANGE = (1.0, 1000.0)
-#: How a stream frame is framed: ``"framed"``, as every other frame (``55 00 LEN TYPE ADDR ... CHK
-#: 00 AA``), or ``"bare"``: ``55 00 | payload | 00 AA`` (see :data:`~xgo_gym.protocol.frames.BARE`).
-FRAMINGS = ("framed", "bare")
 
 
 @dataclass(slots=True)
@@ -133,8 +139,9 @@ class FeedbackLayout:
         byte_order: ``"<"`` little-endian or ``">"`` big-endian.
         rate_hz: frames per second the robot streams (what ``xgo-gym probe`` measured; the virtual
             board streams at it).
-        framing: ``"framed"`` or ``"bare"`` (:data:`FRAMINGS`); a bare frame has no TYPE or ADDR
-            (both are :data:`~xgo_gym.protocol.frames.BARE`).
+        framing: a :class:`~xgo_gym.protocol.frames.Framing`, or its name (``"framed"`` or
+            ``"bare"``: :data:`~xgo_gym.protocol.frames.FRAMINGS`); a bare frame has no TYPE or
+            ADDR (both are :data:`~xgo_gym.protocol.frames.BARE`).
     """
 
     def __init__(
@@ -144,7 +151,7 @@ class FeedbackLayout:
         addr: int = 0x08,
         byte_order: str = "<",
         rate_hz: float = DOCUMENTED_STREAM_RATE,
-        framing: str = "framed",
+        framing: Framing | str = "framed",
     ) -> None:
         self.fields = tuple(fields)
         for field in self.fields:
@@ -166,12 +173,15 @@ class FeedbackLayout:
             raise ProtocolError(
                 f"a layout's rate_hz must be {low:g}..{high:g} frames per second, got {rate_hz!r}"
             )
-        if framing not in FRAMINGS:
-            raise ProtocolError(f"a layout's framing must be one of {', '.join(FRAMINGS)}, got {framing!r}")
+        if not isinstance(framing, Framing):
+            if framing not in FRAMINGS:
+                raise ProtocolError(
+                    f"a layout's framing must be one of {', '.join(FRAMINGS)}, got {framing!r}"
+                )
+            framing = FRAMINGS[framing]
         self.framing = framing
-        bare = framing == "bare"
-        self.frame_type = BARE if bare else int(frame_type)
-        self.addr = BARE if bare else int(addr)
+        self.frame_type = int(frame_type) if framing.checked else BARE
+        self.addr = int(addr) if framing.checked else BARE
         self.byte_order = byte_order
         self.rate_hz = float(rate_hz)
         self._struct = struct.Struct(byte_order + "".join(f.type for f in self.fields))
@@ -192,8 +202,8 @@ class FeedbackLayout:
         self._inverse_scales = tuple(1.0 / f.scale for f in self.fields)
         self._integer_positions = tuple(i for i, f in enumerate(self.fields) if f.type != "f")
         length = self._struct.size + OVERHEAD
-        self._frame_head = HEADER if bare else HEADER + bytes((length, self.frame_type, self.addr))
-        self._frame_sum = None if bare else length + self.frame_type + self.addr
+        self._frame_head = HEADER + bytes((length, self.frame_type, self.addr)) if framing.checked else HEADER
+        self._frame_sum = length + self.frame_type + self.addr if framing.checked else None
 
     def __reduce__(self):
         # Rebuilt from its description: the compiled struct and selector do not pickle.
@@ -213,9 +223,7 @@ class FeedbackLayout:
 
     def describe_frames(self) -> str:
         """How the frames look on the wire, for messages: ``TYPE 0x12 ADDR 0x08 LEN 66``."""
-        if self.framing == "bare":
-            return f"bare frames of {self.frame_size} bytes (55 00, {self.payload_size} payload bytes, 00 AA)"
-        return f"TYPE 0x{self.frame_type:02X} ADDR 0x{self.addr:02X} LEN {self.frame_size}"
+        return self.framing.describe(self.frame_type, self.addr, self.payload_size)
 
     @property
     def payload_size(self) -> int:
@@ -225,12 +233,12 @@ class FeedbackLayout:
     @property
     def frame_size(self) -> int:
         """Bytes of one whole feedback frame on the wire."""
-        return self._struct.size + (BARE_OVERHEAD if self.framing == "bare" else OVERHEAD)
+        return self._struct.size + self.framing.overhead
 
     @property
     def bare_payload_size(self) -> int | None:
         """The payload size a parser must take bare frames of (``None``: the frames are framed)."""
-        return self._struct.size if self.framing == "bare" else None
+        return None if self.framing.checked else self._struct.size
 
     def matches(self, frame_type: int, addr: int, payload: bytes) -> bool:
         """Whether a frame is a feedback frame of this layout."""
@@ -270,9 +278,9 @@ class FeedbackLayout:
     def to_dict(self) -> dict[str, Any]:
         """The layout as plain data (the JSON format of :meth:`from_dict`)."""
         frame = (
-            {"framing": "bare"}
-            if self.framing == "bare"
-            else {"frame_type": self.frame_type, "addr": self.addr}
+            {"frame_type": self.frame_type, "addr": self.addr}
+            if self.framing.checked
+            else {"framing": self.framing.name}
         )
         return {
             **frame,
@@ -296,7 +304,10 @@ class FeedbackLayout:
         if unknown:
             raise ProtocolError(f"unknown key {sorted(unknown)[0]!r} in a feedback layout")
         framing = data.get("framing", "framed")
-        if framing == "bare" and ("frame_type" in data or "addr" in data):
+        if framing not in FRAMINGS:
+            raise ProtocolError(f"a layout's framing must be one of {', '.join(FRAMINGS)}, got {framing!r}")
+        framing = FRAMINGS[framing]
+        if not framing.checked and ("frame_type" in data or "addr" in data):
             raise ProtocolError(
                 "a layout of bare frames has no 'frame_type' or 'addr': its frames carry neither"
             )

@@ -174,7 +174,7 @@ class LayoutArrays:
     def __init__(self, layout: FeedbackLayout) -> None:
         self.layout = layout
         self.frame_size = layout.frame_size
-        self.framed = layout.framing != "bare"
+        self.framed = layout.framing.checked
         self.frame_type, self.addr = max(layout.frame_type, 0), max(layout.addr, 0)
         self.offsets, self.codes, self.scales, self.columns = layout_fields(layout)
         self.inverses = 1.0 / self.scales

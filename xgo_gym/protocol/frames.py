@@ -60,6 +60,81 @@ BARE = -1
 BARE_OVERHEAD = 4
 
 
+class Framing:
+    """How a frame is built around its payload. One class per framing (as pymodbus has one framer
+    per wire format), so that code asks a framing what it needs rather than testing its name.
+
+    Attributes:
+        name: the name a robot profile gives it (``"framing"`` of a stream layout).
+        head_bytes: bytes before the payload.
+        tail_bytes: bytes after the payload.
+        checked: whether a frame carries LEN, TYPE, ADDR and a checksum, which the parser checks.
+    """
+
+    name: str
+    head_bytes: int
+    tail_bytes: int
+    checked: bool
+
+    @property
+    def overhead(self) -> int:
+        """Bytes of a frame that are not payload."""
+        return self.head_bytes + self.tail_bytes
+
+    def encode(self, frame_type: int, addr: int, payload: bytes) -> bytes:
+        """A whole frame holding ``payload``."""
+        raise NotImplementedError
+
+    def describe(self, frame_type: int, addr: int, payload_size: int) -> str:
+        """How its frames look on the wire, for messages."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+    def __eq__(self, other: object) -> bool:
+        return type(self) is type(other)
+
+    def __hash__(self) -> int:
+        return hash(type(self))
+
+
+class CheckedFraming(Framing):
+    """``55 00 LEN TYPE ADDR payload CHK 00 AA``: every frame of the vendor document."""
+
+    name, head_bytes, tail_bytes, checked = "framed", 5, 3, True
+
+    def encode(self, frame_type: int, addr: int, payload: bytes) -> bytes:
+        return encode_frame(frame_type, addr, payload)
+
+    def describe(self, frame_type: int, addr: int, payload_size: int) -> str:
+        return f"TYPE 0x{frame_type:02X} ADDR 0x{addr:02X} LEN {payload_size + self.overhead}"
+
+
+class BareFraming(Framing):
+    """``55 00 payload 00 AA``, with no LEN, TYPE, ADDR or checksum: the stock firmware's 0x08
+    stream, and how the one public XGO stream parser (the Mini2 dog's) reads it. Its frames' TYPE
+    and ADDR are :data:`BARE`."""
+
+    name, head_bytes, tail_bytes, checked = "bare", 2, 2, False
+
+    def encode(self, frame_type: int, addr: int, payload: bytes) -> bytes:
+        return HEADER + bytes(payload) + TAIL
+
+    def describe(self, frame_type: int, addr: int, payload_size: int) -> str:
+        size = payload_size + self.overhead
+        return f"bare frames of {size} bytes (55 00, {payload_size} payload bytes, 00 AA)"
+
+
+#: The framings by the name a robot profile gives them.
+FRAMINGS: dict[str, Framing] = {f.name: f for f in (CheckedFraming(), BareFraming())}
+
+
+def framing_of(frame_type: int) -> Framing:
+    """The framing a parsed frame came in: bare frames carry the TYPE :data:`BARE`."""
+    return FRAMINGS["bare" if frame_type == BARE else "framed"]
+
+
 @dataclass(frozen=True, slots=True)
 class Frame:
     """One decoded frame: its TYPE, first address and payload."""
