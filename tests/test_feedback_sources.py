@@ -11,13 +11,13 @@ from fakes import Script
 from robots import BARE_FRAMES, NO_STREAM, PARTIAL_STREAM, REORDERED_OTHER_ADDRESS, ROBOTS
 
 import xgo_gym  # noqa: F401
-from xgo_gym.errors import FeedbackError, WriteTypeWarning
+from xgo_gym.errors import FeedbackError, FeedbackFallbackWarning, FeedbackRateWarning, WriteTypeWarning
 from xgo_gym.link.base import Link
 from xgo_gym.link.serial_link import SerialLink
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.feedback import DOCUMENTED_FIELDS
 from xgo_gym.protocol.profile import RobotProfile
-from xgo_gym.rider import FeedbackFallbackWarning, FeedbackRateWarning, Rider
+from xgo_gym.rider import Rider
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 
@@ -14,3 +15,11 @@ def is_number(value: Any) -> bool:
 def is_finite_number(value: Any) -> bool:
     """:func:`is_number`, and neither infinite nor NaN."""
     return is_number(value) and math.isfinite(value)
+
+
+def is_real_number(value: Any) -> bool:
+    """Any real number (numpy's too), not a ``bool``: what a set-point may be."""
+    kind = type(value)
+    if kind is float or kind is int:  # the hot path: the env sends plain floats
+        return True
+    return isinstance(value, numbers.Real) and kind is not bool
