@@ -51,9 +51,11 @@ import numpy as np
 
 from xgo_gym.errors import ProbeError, XgoError
 from xgo_gym.hardware import stop_on_signals
-from xgo_gym.probe.inference import StreamInference, infer_profile, snap  # noqa: F401 - the public API
+from xgo_gym.probe.evidence import snap  # noqa: F401 - the public API
+from xgo_gym.probe.inference import infer_profile  # noqa: F401
 from xgo_gym.probe.motions import MOTIONS, ProbeRecording, neutral, run_motions  # noqa: F401
 from xgo_gym.probe.readonly import COMMON_BAUDRATES, find_baudrate, listen_to_stream, read_only  # noqa: F401
+from xgo_gym.probe.stream_inference import StreamInference  # noqa: F401
 from xgo_gym.protocol.frames import FRAMINGS
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import RiderMode
