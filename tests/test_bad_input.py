@@ -159,6 +159,7 @@ def run(*args):
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_damaged_run_folders_and_zero_episodes_are_one_line_errors(tmp_path):
     evaluate = str(ROOT / "train" / "evaluate.py")
     truncated = tmp_path / "truncated"

@@ -79,6 +79,7 @@ def _compare(env_id: str, n: int, steps: int, seed: int = 3, actions=None, **kwa
     return reference, batched, ends
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id):
     # The tasks' own randomization: payload, friction, gains, latency up to 40 ms, noise, pushes.
@@ -89,6 +90,7 @@ def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id):
     reference.close(), batched.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_a_batch_of_one_is_bitwise_the_env_alone(env_id):
     # A vector env of one env steps it by itself (faster); a batch of one still is the env.

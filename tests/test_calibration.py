@@ -94,6 +94,7 @@ def fitted(request, tmp_path_factory):
     )
 
 
+@pytest.mark.slow
 def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
     name, hidden, result = fitted
     assert result.converged, result.message
@@ -158,6 +159,7 @@ def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_p
         fit([load_excitation(other)], names=["gravity"], workers=1)
 
 
+@pytest.mark.slow
 def test_a_fit_that_runs_out_of_evaluations_says_so_with_its_best_values(tmp_path):
     path = record_hidden(tmp_path, ["latency=0.03"], seeds=[0])[0]
     result = fit([load_excitation(path)], names=["latency", "gain_scale"], workers=1, max_evaluations=1)
@@ -176,6 +178,7 @@ def test_a_fit_that_runs_out_of_evaluations_says_so_with_its_best_values(tmp_pat
     assert "Traceback" not in refused.stderr
 
 
+@pytest.mark.slow
 def test_a_fit_file_runs_the_fitted_robot_and_centres_the_randomization(tmp_path):
     fit_file = tmp_path / "fit.json"
     fit_file.write_text(
@@ -210,6 +213,7 @@ def test_a_fit_file_runs_the_fitted_robot_and_centres_the_randomization(tmp_path
         gym.make("XGO/RiderBalance-v0", backend="serial", port="loop://", calibration=str(fit_file))
 
 
+@pytest.mark.slow
 def test_excite_and_calibrate_over_a_served_pty(tmp_path):
     """The chain a user runs: `xgo-gym serve --set`, `train/excite.py`, `train/calibrate.py`."""
     from test_serve import served

@@ -46,6 +46,7 @@ def test_record_video_writes_a_file(tmp_path):
     assert videos and videos[0].stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_whole_episode_over_a_serial_port_against_the_served_simulator():
     with served("--seed", "2") as (device, _):
         env = gym.make("XGO/RiderVelocitySerial-v0", port=device, max_episode_steps=60)
@@ -65,6 +66,7 @@ def test_whole_episode_over_a_serial_port_against_the_served_simulator():
         env.close()
 
 
+@pytest.mark.slow
 def test_pip_install_then_gym_make_from_another_directory(tmp_path):
     """The wheel carries envs/ and models/: gym.make works outside the checkout."""
     venv = tmp_path / "venv"

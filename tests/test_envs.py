@@ -284,6 +284,7 @@ def test_gymnasium_vector_env_steps(mode):
     envs.close()
 
 
+@pytest.mark.slow
 def test_sb3_subproc_vec_env_steps():
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv

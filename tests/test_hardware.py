@@ -98,6 +98,7 @@ def test_recordings_round_trip(tmp_path):
     assert data["metadata"]["end_reason"] == "time limit" and data["metadata"]["env_id"] == "x"
 
 
+@pytest.mark.slow
 def test_hardware_evaluation_records_every_episode(tmp_path):
     with served_in_thread(seed=3) as (device, board, _):
         result = subprocess.run(
@@ -121,6 +122,7 @@ def test_hardware_evaluation_records_every_episode(tmp_path):
         assert meta["timing"]["steps"] == 40 and "frames_ok" in meta["link"]
 
 
+@pytest.mark.slow
 def test_hardware_evaluation_of_the_waypoint_task_reports_its_own_metrics(tmp_path):
     with served("--seed", "4") as (device, _):
         command = hardware_run(device, tmp_path, 1, 100, "--env-id", "XGO/RiderWaypoints-v0")
@@ -133,6 +135,7 @@ def test_hardware_evaluation_of_the_waypoint_task_reports_its_own_metrics(tmp_pa
     assert meta["env_id"] == "XGO/RiderWaypoints-v0"
 
 
+@pytest.mark.slow
 def test_hardware_evaluation_asks_for_confirmation(tmp_path):
     with served() as (device, _):
         result = subprocess.run(
@@ -153,6 +156,7 @@ def test_hardware_evaluation_asks_for_confirmation(tmp_path):
     assert not list(tmp_path.glob("*.npz"))
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_robot_and_keeps_the_recording(tmp_path):
     with served_in_thread() as (device, board, _):
         # Started with SIGINT ignored, as a background job inherits it (`cmd &` in a script, and
@@ -213,6 +217,7 @@ def write_driving_policy(folder: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_replay_reruns_a_recording_in_simulation(tmp_path):
     recorder = EpisodeRecorder(
         tmp_path, {"env_id": "XGO/RiderBalance-v0", "seed": 0, "observation_set": "stock"}
@@ -261,6 +266,7 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
     assert cursor(frames[5]) < cursor(frames[30]) < cursor(frames[55])
 
 
+@pytest.mark.slow
 def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
     import argparse
 

@@ -199,6 +199,7 @@ def test_frames_among_garbage_are_all_recovered(pieces, trailing_garbage, split_
     assert _split_feed(stream, split_points) == [frame for _, (frame, _) in pieces]
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(
     st.lists(st.tuples(hostile_garbage, frames_st), min_size=1, max_size=8),

@@ -76,6 +76,7 @@ def probe_in_process(profile: RobotProfile, seed: int = 0) -> tuple[dict, Virtua
     return probing.probe(rider, move=True), board
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(ROBOTS))
 def test_probe_recovers_every_robot_profile(name):
     true = RobotProfile.from_dict(ROBOTS[name])
@@ -184,6 +185,7 @@ class _EchoingLink(SimLink):
         return echo + super().read(timeout)
 
 
+@pytest.mark.slow
 def test_a_line_that_echoes_the_hosts_frames_is_probed_and_streams_all_the_same():
     board = VirtualRider(seed=0, profile=RobotProfile.from_dict(ROBOTS["invented"]))  # a framed stream
     rider = Rider(_EchoingLink(board, wire_time=True))
@@ -241,6 +243,7 @@ def test_a_robot_that_falls_during_the_probe_stops_it_with_a_clear_message():
     assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
 
 
+@pytest.mark.slow
 def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):
     true = RobotProfile.from_dict(ROBOTS["int16_big_endian"])
     served_profile = true.save(tmp_path / "true.json")
@@ -287,6 +290,7 @@ def test_the_probe_finds_the_baud_rate_the_robot_answers_at():
         probing.find_baudrate(lambda rate: Rider(MisbaudedLink()))
 
 
+@pytest.mark.slow
 def test_probe_command_on_a_silent_port_says_so(tmp_path):
     import os
     import pty
@@ -311,6 +315,7 @@ def test_probe_command_on_a_silent_port_says_so(tmp_path):
 # ---------------------------------------------------------------- hardware evaluation with a probed profile
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(ROBOTS))
 def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(name, tmp_path):
     true = RobotProfile.from_dict(ROBOTS[name])
@@ -351,6 +356,7 @@ def test_hardware_evaluation_runs_on_each_served_robot_with_its_probed_profile(n
         )
 
 
+@pytest.mark.slow
 def test_an_unprobed_hardware_evaluation_of_a_robot_that_takes_only_type_0x01_writes(tmp_path):
     """The shipped profile (which sends 0x00) against a served robot deaf to it: the client finds
     the other TYPE at the first reset, and from then on the robot takes every write."""
@@ -372,6 +378,7 @@ def test_an_unprobed_hardware_evaluation_of_a_robot_that_takes_only_type_0x01_wr
     assert meta["feedback_source"] == "stream" and meta["steps"] == 25 and meta["write_type"] == 1
 
 
+@pytest.mark.slow
 def test_a_whole_episode_on_a_stream_less_robot_with_its_probed_profile(tmp_path):
     """The serial env with feedback="auto" and the probed profile: a whole 1000-step episode (20 s
     in real time) against the served robot, every step fresh, decoded as the true profile would."""

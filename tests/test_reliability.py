@@ -212,6 +212,7 @@ def test_the_client_drops_an_implausible_frame_that_passed_the_checksum():
     assert rider.next_feedback() is not None and rider.counters.implausible_feedback == 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("target", "runs"), [("fuzz_parser.py", 20_000), ("fuzz_board.py", 2_000)])
 def test_bounded_fuzz_runs(target, runs):
     pytest.importorskip("atheris")
@@ -306,6 +307,7 @@ def fake_run(folder: Path) -> Path:
     return folder
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tool", ["evaluate.py", "export.py"])
 def test_corrupt_model_files_are_clear_errors(tmp_path, tool):
     run = fake_run(tmp_path / "run")

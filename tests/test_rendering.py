@@ -148,6 +148,7 @@ def decode(path: Path) -> np.ndarray:
     return iio.imread(path)
 
 
+@pytest.mark.slow
 def test_evaluate_writes_a_side_by_side_video_per_family(tiny_run, tmp_path):
     out = tmp_path / "eval"
     result = subprocess.run(
@@ -182,6 +183,7 @@ def test_evaluate_writes_a_side_by_side_video_per_family(tiny_run, tmp_path):
         assert f"[{family}](video_{family}.mp4)" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_enjoy_writes_one_episode_to_a_file_and_explains_without_a_display(tiny_run, tmp_path):
     video = tmp_path / "one.mp4"
     command = [sys.executable, str(ROOT / "train" / "enjoy.py"), str(tiny_run), "--steps", "25"]

@@ -96,6 +96,7 @@ def poll_until(read, condition, deadline: float):
     raise AssertionError(f"the condition did not hold within {deadline} s (last value {value!r})")
 
 
+@pytest.mark.slow
 def test_plain_client_writes_setpoints_and_reads_attitude():
     # The rich simulation stream: the odometer and wheel speeds on every packet.
     rich = str(shipped_profile_path("rider_rich"))
@@ -129,6 +130,7 @@ def test_console_script_is_installed():
     assert result.returncode == 0 and "pty" in result.stdout
 
 
+@pytest.mark.slow
 def test_the_vendors_xgolib_drives_the_simulator():
     xgolib = pytest.importorskip("xgolib.xgolib_rider")
     with served() as (device, _):

@@ -207,6 +207,7 @@ def served_stock_env(tmp_path, upright_wait: str, ready_timeout: float):
             env.close()
 
 
+@pytest.mark.slow
 def test_over_a_pty_the_serial_env_waits_out_the_stock_start_and_runs_the_stock_set(tmp_path):
     with served_stock_env(tmp_path, "1.5", ready_timeout=5.0) as env:
         started = time.monotonic()
@@ -219,6 +220,7 @@ def test_over_a_pty_the_serial_env_waits_out_the_stock_start_and_runs_the_stock_
             assert np.isfinite(reward) and not terminated
 
 
+@pytest.mark.slow
 def test_a_reset_that_outlasts_the_stock_start_names_the_mode(tmp_path):
     with served_stock_env(tmp_path, "30", ready_timeout=0.5) as env:
         with pytest.raises(
@@ -227,6 +229,7 @@ def test_a_reset_that_outlasts_the_stock_start_names_the_mode(tmp_path):
             env.reset(seed=0)
 
 
+@pytest.mark.slow
 def test_the_probe_waits_out_the_stock_start_before_it_moves():
     import xgo_gym.probe as probing
 

@@ -64,45 +64,10 @@ def sweep_command(*args: str) -> list[str]:
     return [sys.executable, str(ROOT / "train" / "sweep.py"), *args]
 
 
-def test_a_two_trial_sweep_on_the_embedded_runtime(tmp_path):
-    sweep = tiny_sweep(tmp_path)
-    out = tmp_path / "out"
-    result = subprocess.run(
-        sweep_command(str(sweep), "--out", str(out)),
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=tmp_path,
-    )
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert "started Ray in this process" in result.stdout
-    rows = json.loads((out / "trials.json").read_text())
-    assert len(rows) == 2 and all(r["status"] in ("done", "stopped by ASHA") for r in rows)
-    done = [r for r in rows if r["status"] == "done"]
-    assert done, rows
-    for row in done:
-        # Each finished trial is a normal run folder per seed, trained on the trial's own task file.
-        run = Path(row["trial_folder"]) / "seed_1"
-        config = json.loads((run / "config.json").read_text())
-        assert config["args"]["task"].endswith("task.toml") and config["args"]["torch_threads"] == 1
-        assert (run / "final_model.zip").exists() and (run / "normalization.json").exists()
-        assert "| pushes | drift_m |" in (run / "eval" / "report.md").read_text()
-        task = (run / "task.toml").read_text()
-        assert f"weight = {row['values']['rewards']['drift']!r}" in task
-        report = json.loads((run / "eval" / "results.json").read_text())
-        assert row["objective"] == pytest.approx(report["summary"]["pushes"]["seed_1"]["drift_m"]["mean"])
-    # The best configuration is a hyperparameter file train.py (and rl-zoo3) read, and a task file.
-    best = min(done, key=lambda r: r["objective"])
-    entry = load_hyperparams(out / "best_hyperparams.yml", "XGO/RiderBalance-v0")
-    assert entry["learning_rate"] == pytest.approx(best["values"]["hyperparams"]["learning_rate"])
-    assert entry["n_steps"] == 64
-    assert f"weight = {best['values']['rewards']['drift']!r}" in (out / "best_task.toml").read_text()
-    table = (out / "trials.md").read_text().splitlines()
-    assert table[0].startswith("| trial | status |") and len(table) == 4  # header, rule, two trials
-    assert (out / "objective.png").stat().st_size > 5000
-
-
-def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
+@pytest.mark.slow
+def test_a_sweep_on_the_embedded_runtime_resumes_where_it_stopped_and_writes_its_trials(tmp_path):
+    """Two trials, interrupted half-way through the first and resumed: what a finished sweep writes
+    (one test rather than two: a sweep costs half a minute of CI)."""
     sweep = tiny_sweep(tmp_path, total_timesteps=2048, max_concurrent=1)
     out = tmp_path / "out"
     process = subprocess.Popen(
@@ -140,8 +105,32 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
         and "resumed" in json.loads((Path(r["trial_folder"]) / "seed_1" / "config.json").read_text())
     ]
     assert len(resumed) == 1, rows
+    assert "started Ray in this process" in result.stdout
+    done = [r for r in rows if r["status"] == "done"]
+    assert done, rows
+    for row in done:
+        # Each finished trial is a normal run folder per seed, trained on the trial's own task file.
+        run = Path(row["trial_folder"]) / "seed_1"
+        config = json.loads((run / "config.json").read_text())
+        assert config["args"]["task"].endswith("task.toml") and config["args"]["torch_threads"] == 1
+        assert (run / "final_model.zip").exists() and (run / "normalization.json").exists()
+        assert "| pushes | drift_m |" in (run / "eval" / "report.md").read_text()
+        task = (run / "task.toml").read_text()
+        assert f"weight = {row['values']['rewards']['drift']!r}" in task
+        report = json.loads((run / "eval" / "results.json").read_text())
+        assert row["objective"] == pytest.approx(report["summary"]["pushes"]["seed_1"]["drift_m"]["mean"])
+    # The best configuration is a hyperparameter file train.py (and rl-zoo3) read, and a task file.
+    best = min(done, key=lambda r: r["objective"])
+    entry = load_hyperparams(out / "best_hyperparams.yml", "XGO/RiderBalance-v0")
+    assert entry["learning_rate"] == pytest.approx(best["values"]["hyperparams"]["learning_rate"])
+    assert entry["n_steps"] == 64
+    assert f"weight = {best['values']['rewards']['drift']!r}" in (out / "best_task.toml").read_text()
+    table = (out / "trials.md").read_text().splitlines()
+    assert table[0].startswith("| trial | status |") and len(table) == 4  # header, rule, two trials
+    assert (out / "objective.png").stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_a_sweep_joins_a_two_node_cluster_and_trials_land_on_both(tmp_path):
     sweep = tiny_sweep(tmp_path)
     result = subprocess.run(
@@ -219,6 +208,7 @@ def test_a_missing_key_and_an_unreadable_file_are_one_line_errors(tmp_path):
         load_sweep(tmp_path / "nosuch.yml")
 
 
+@pytest.mark.slow
 def test_an_unreachable_cluster_is_a_one_line_error_within_a_second(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -250,6 +240,7 @@ def test_the_shipped_sweep_file_is_valid():
     assert set(spec.space) == {"hyperparams", "rewards", "randomization"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo, steps", [("ppo", 4096), ("sac", 6000)])
 def test_rl_zoo3_trains_with_each_hyperparameter_file_unchanged(tmp_path, algo, steps):
     result = subprocess.run(

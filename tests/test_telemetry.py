@@ -32,6 +32,7 @@ FEEDBACK_SERIES = (
 )
 
 
+@pytest.mark.slow
 def test_a_simulated_evaluation_records_every_step_with_pose_and_camera(tmp_path):
     path = tmp_path / "eval.rrd"
     result = subprocess.run(
@@ -68,6 +69,7 @@ def test_a_simulated_evaluation_records_every_step_with_pose_and_camera(tmp_path
     assert "telemetry: " in result.stdout
 
 
+@pytest.mark.slow
 def test_the_excitation_and_the_probe_record_what_they_send_and_receive(tmp_path):
     board = VirtualRider(seed=0)
     rider = Rider(SimLink(board, wire_time=True))
@@ -98,6 +100,7 @@ def test_the_excitation_and_the_probe_record_what_they_send_and_receive(tmp_path
     assert set(series["setpoint/speed"]) > {0.0}
 
 
+@pytest.mark.slow
 def test_serve_records_the_board_and_a_hardware_evaluation_records_the_robot(tmp_path):
     served_path, robot_path = tmp_path / "serve.rrd", tmp_path / "robot.rrd"
     with served("--rerun", str(served_path)) as (device, _):

@@ -52,6 +52,7 @@ def ppo_run(tmp_path_factory) -> Path:
     return runs / "tiny"
 
 
+@pytest.mark.slow
 def test_train_writes_a_complete_run_folder(ppo_run):
     for name in (
         "config.json",
@@ -99,6 +100,7 @@ def test_the_evaluation_callback_meets_every_checkpoint_with_the_same_episodes(t
     assert first != second
 
 
+@pytest.mark.slow
 def test_a_best_model_without_its_normalization_is_passed_over_for_the_final_one(ppo_run, tmp_path):
     import shutil
 
@@ -118,6 +120,7 @@ def test_a_best_model_without_its_normalization_is_passed_over_for_the_final_one
     assert len(normalization["obs_mean"]) == 15 and normalization["count"] > 1000  # the stock set
 
 
+@pytest.mark.slow
 def test_resume_continues_from_the_last_checkpoint(ppo_run):
     result = script(
         "train.py", "--resume", str(ppo_run), "--total-timesteps", "4096", "--no-progress-bar", cwd=ppo_run
@@ -129,6 +132,7 @@ def test_resume_continues_from_the_last_checkpoint(ppo_run):
     assert config["resumed"] and config["args"]["total_timesteps"] == 2048  # the original is kept
 
 
+@pytest.mark.slow
 def test_sac_path_trains(tmp_path):
     hyperparams = tmp_path / "sac.yml"
     hyperparams.write_text(
@@ -157,6 +161,7 @@ def test_sac_path_trains(tmp_path):
     assert (tmp_path / "sac" / "final_model.zip").exists()
 
 
+@pytest.mark.slow
 def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
     out = tmp_path / "eval"
     result = script(
@@ -193,6 +198,7 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
         assert (out / png).stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_evaluate_the_baseline_alone_on_the_velocity_task(tmp_path):
     result = script(
         "evaluate.py",
@@ -211,6 +217,7 @@ def test_evaluate_the_baseline_alone_on_the_velocity_task(tmp_path):
     assert "speed_rmse" in result.stdout
 
 
+@pytest.mark.slow
 def test_evaluate_the_pursuit_baseline_on_the_waypoint_families(tmp_path):
     result = script(
         "evaluate.py",
@@ -231,6 +238,7 @@ def test_evaluate_the_pursuit_baseline_on_the_waypoint_families(tmp_path):
     assert (tmp_path / "courses.png").stat().st_size > 20_000
 
 
+@pytest.mark.slow
 def test_tune_pursuit_ranks_grid_points_and_prints_the_gains_for_the_task_file(tmp_path):
     out = tmp_path / "tune.md"
     result = script(
@@ -260,6 +268,7 @@ def test_tune_pursuit_ranks_grid_points_and_prints_the_gains_for_the_task_file(t
     assert bad.returncode != 0 and "--grid.spin must be a number in [0, 20]" in bad.stderr
 
 
+@pytest.mark.slow
 def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_path):
     out, plot = tmp_path / "headroom.md", tmp_path / "paths.png"
     result = script(
@@ -309,6 +318,7 @@ def test_waypoint_headroom_leaves_a_course_the_pursuit_did_not_finish_out_of_the
     )
 
 
+@pytest.mark.slow
 def test_the_suite_gives_the_same_results_in_worker_processes(ppo_run):
     from xgo_gym.runs import load_run_policy
 
@@ -395,6 +405,7 @@ def test_summary_intervals():
     assert fall["mean"] == 0.25 and 0.0 < fall["low"] < 0.25 < fall["high"] < 1.0
 
 
+@pytest.mark.slow
 def test_export_gives_the_same_actions_without_sb3(ppo_run, tmp_path):
     out = tmp_path / "policy.json"
     result = script("export.py", str(ppo_run), "--out", str(out), cwd=tmp_path)
@@ -413,6 +424,7 @@ def test_export_gives_the_same_actions_without_sb3(ppo_run, tmp_path):
     assert run.returncode == 0 and run.stdout.strip() == "(3,)", run.stderr
 
 
+@pytest.mark.slow
 def test_export_matches_sb3_predict_in_process(ppo_run):
     from xgo_gym.runs import export_difference, export_run
 
@@ -420,6 +432,7 @@ def test_export_matches_sb3_predict_in_process(ppo_run):
     assert export_difference(policy, model, norm, "XGO/RiderBalance-v0", steps=50) < 1e-5
 
 
+@pytest.mark.slow
 def test_benchmark_writes_a_report(ppo_run, tmp_path):
     script(
         "evaluate.py",
@@ -455,6 +468,7 @@ def test_benchmark_writes_a_report(ppo_run, tmp_path):
     assert "report:" in result.stdout
 
 
+@pytest.mark.slow
 def test_a_documented_set_policy_balances_on_a_served_robot_without_a_stream(tmp_path):
     """Train (tiny budget) on what a stream-less robot provides, export, and run the hardware
     evaluation over a pty against such a robot; a stream-set policy is refused there."""
@@ -495,6 +509,7 @@ def test_a_documented_set_policy_balances_on_a_served_robot_without_a_stream(tmp
     assert "Traceback" not in refused.stderr
 
 
+@pytest.mark.slow
 def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     # A task file given with --task is what the run trains on, and it keeps a copy.
     task = tmp_path / "my_balance.toml"
@@ -693,6 +708,7 @@ def test_stolen_fraction_is_the_hosts_share_of_the_cpu_time_since(monkeypatch):
         assert 0 <= stolen <= total
 
 
+@pytest.mark.slow
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     out = tmp_path / "m" / "bench_env.md"
     args = tuple("--steps 20 --trials 1 --ppo-timesteps 256 --ppo-trials 2 --sizes 1 4".split())
@@ -758,6 +774,7 @@ def test_hyperparameter_files_hold_only_keys_the_algorithms_or_rl_zoo3_know():
             assert set(entry) <= known, (algo, env_id, set(entry) - known)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "content, message",
     [
@@ -889,6 +906,7 @@ def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds
     assert lines[0].endswith("best evaluation none yet")
 
 
+@pytest.mark.slow
 def test_first_contact_with_a_stock_robot_probe_env_and_the_trained_policy(ppo_run, tmp_path):
     """The path docs/hardware.md's first contact walks, over a real pty against the virtual Rider served as
     a stock robot (waiting upright at power-on): the probe writes its profile, the serial env runs

@@ -44,6 +44,7 @@ def _pair(n_envs: int, workers: int, env_id: str = ENV, **env_kwargs):
     return dummy, shared
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("env_id", "n_envs", "workers"),
     [
@@ -77,6 +78,7 @@ def test_the_same_transitions_as_dummy_vec_env_bitwise(env_id, n_envs, workers):
         shared.close()
 
 
+@pytest.mark.slow
 def test_attributes_methods_and_wrappers_are_reached_in_env_order():
     envs = make_vec_env(ENV, n_envs=5, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 2})
     try:
@@ -94,6 +96,7 @@ def test_attributes_methods_and_wrappers_are_reached_in_env_order():
         envs.close()
 
 
+@pytest.mark.slow
 def test_a_nan_action_in_a_worker_is_raised_as_itself_and_the_envs_go_on():
     envs = make_vec_env(ENV, n_envs=2, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 1})
     try:
@@ -111,6 +114,7 @@ def test_a_nan_action_in_a_worker_is_raised_as_itself_and_the_envs_go_on():
         envs.close()
 
 
+@pytest.mark.slow
 def test_a_dead_worker_is_a_clear_error_not_a_hang():
     envs = make_vec_env(ENV, n_envs=2, seed=0, vec_env_cls=WorkerVecEnv, vec_env_kwargs={"workers": 1})
     try:
@@ -126,6 +130,7 @@ def test_a_dead_worker_is_a_clear_error_not_a_hang():
         envs.close()
 
 
+@pytest.mark.slow
 def test_a_worker_outlives_neither_a_killed_training_process():
     """SIGKILL leaves no atexit to stop the workers: each must notice its line close and exit."""
     program = (
@@ -177,6 +182,7 @@ def test_an_unguarded_script_is_told_what_to_do(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_an_env_that_cannot_be_built_is_reported_from_the_worker():
     with pytest.raises(XgoError, match="backend"):
         make_vec_env(
@@ -201,6 +207,7 @@ def test_default_workers_use_the_spare_cores():
     assert default_workers(8) == min(7, cores - 1)
 
 
+@pytest.mark.slow
 def test_vec_normalize_over_workers_matches_dummy():
     dummy, shared = (VecNormalize(v) for v in _pair(4, 1))
     try:
@@ -217,6 +224,7 @@ def test_vec_normalize_over_workers_matches_dummy():
 # ---------------------------------------------------------------------- Gymnasium's vector API
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("env_id", "num_envs", "workers"),
     [
@@ -278,6 +286,7 @@ def test_the_specs_still_serialize():
         assert gym.envs.registration.EnvSpec.from_json(gym.spec(env_id).to_json()) == gym.spec(env_id)
 
 
+@pytest.mark.slow
 def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
     from xgo_gym.data import task_folder
 
@@ -300,6 +309,7 @@ def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
         gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(foreign))
 
 
+@pytest.mark.slow
 def test_make_vec_defaults_to_one_batch_here_or_else_a_worker_per_spare_core():
     # The rich simulation stream batches; the stock robot's 47 packets a second do not (below).
     batch = gym.make_vec(

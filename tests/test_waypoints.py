@@ -206,6 +206,7 @@ def test_the_corrected_pursuit_with_no_correction_is_the_pursuit_to_within_a_ste
     env.close()
 
 
+@pytest.mark.slow
 def test_a_search_for_one_course_finds_a_faster_correction_that_replays_exactly():
     from xgo_gym.evaluation.headroom import Search, corrected_rollout, optimize_course
 
