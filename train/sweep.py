@@ -5,7 +5,7 @@
     python train/sweep.py SWEEP.yml --address 10.0.0.1:6379               # join a cluster
     python train/sweep.py SWEEP.yml --out sweeps/balance_pushes --resume  # after an interruption
 
-The sweep file's format is in ``xgo_gym/sweeps.py``. Outputs in ``--out`` (default
+The sweep file's format is in ``xgo_gym/sweep_file.py``. Outputs in ``--out`` (default
 ``sweeps/<file name>``): ``tune/`` (Ray Tune's experiment, one folder per trial holding the
 trial's task file and a run folder per seed with its evaluation report), ``trials.md`` and
 ``trials.json`` (every trial), ``best_hyperparams.yml`` (and ``best_task.toml`` if rewards or

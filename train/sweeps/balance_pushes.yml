@@ -1,4 +1,4 @@
-# A sweep of the balance task for drift under pushes (format: xgo_gym/sweeps.py).
+# A sweep of the balance task for drift under pushes (format: xgo_gym/sweep_file.py).
 #   python train/sweep.py train/sweeps/balance_pushes.yml
 # 8 configurations x 1 seed x 250k steps, a trial per core: docs/results/sweep_balance_pushes.md.
 env_id: XGO/RiderBalance-v0
