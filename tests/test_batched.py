@@ -16,9 +16,9 @@ from test_vec_env import _same
 import xgo_gym
 from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
 from xgo_gym.envs.env_group import EnvGroup
-from xgo_gym.envs.vector import EnvMaker
+from xgo_gym.envs.workers import EnvMaker
 from xgo_gym.errors import ActionError
-from xgo_gym.protocol import feedback as feedback_module
+from xgo_gym.protocol import plausibility
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS
 from xgo_gym.protocol.frame_arrays import LayoutArrays, encode_frames
 from xgo_gym.protocol.frames import encode_write
@@ -176,7 +176,7 @@ def test_every_test_robot_batches_or_says_why_not_and_stays_bitwise(robot):
 def test_implausible_frames_are_waited_past_by_each_env_itself(monkeypatch):
     # A pitch rate limit no balancing robot keeps: frames are judged implausible now and then, and
     # the client waits for the next one, as a lone env's client does.
-    monkeypatch.setitem(feedback_module.PLAUSIBLE_RATES, "pitch", 0.2)
+    monkeypatch.setitem(plausibility.PLAUSIBLE_RATES, "pitch", 0.2)
     reference, batched, _ = _compare("XGO/RiderBalance-v0", 3, 80)
     counters = [env.unwrapped.rider.counters.implausible_feedback for env in reference.shared.local.envs]
     assert sum(counters) >= 3

@@ -160,7 +160,8 @@ def test_soak_of_twenty_thousand_frames_of_the_stock_stream_without_a_checksum()
 
 
 def test_the_plausibility_check_rejects_impossible_feedback_but_follows_real_steps():
-    from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS, Feedback, PlausibilityCheck
+    from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS, Feedback
+    from xgo_gym.protocol.plausibility import PlausibilityCheck
 
     check = PlausibilityCheck(frozenset(FEEDBACK_FIELDS) - set(ODOMETRY_FIELDS))
 

@@ -16,7 +16,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from test_serve import wait_until
 
-from xgo_gym.envs.vector import EnvMaker, RiderVectorEnv, SharedEnvs
+from xgo_gym.envs.vector import RiderVectorEnv
+from xgo_gym.envs.workers import EnvMaker, SharedEnvs
 from xgo_gym.errors import ActionError, XgoError
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.vec_env import WorkerError, WorkerVecEnv, default_workers

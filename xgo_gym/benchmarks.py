@@ -176,7 +176,7 @@ def _step_envs_alone(env_id: str, n_envs: int, steps: int, start, results) -> No
     """One process of :func:`independent_scaling`: ``n_envs`` envs stepped in turn, timed from a
     common start; puts its seconds per env-step."""
     from xgo_gym.envs.env_group import EnvGroup
-    from xgo_gym.envs.vector import EnvMaker
+    from xgo_gym.envs.workers import EnvMaker
 
     group = EnvGroup([EnvMaker(env_id, RIDER_OPTIONS) for _ in range(n_envs)])
     group.reset(list(range(n_envs)), [None] * n_envs)
@@ -372,7 +372,7 @@ def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_en
 
 def _memory_growth(env_id: str, n_envs: int, batched: bool, results) -> None:
     """One process of :func:`memory_per_env`: puts the RSS growth (MiB) while its envs are made."""
-    from xgo_gym.envs.vector import EnvMaker, make_group
+    from xgo_gym.envs.workers import EnvMaker, make_group
 
     def rss_mib() -> float:
         with open("/proc/self/statm") as statm:

@@ -42,15 +42,13 @@ from xgo_gym.errors import (
     ProtocolError,
 )
 from xgo_gym.link.base import DEFAULT_BAUDRATE, Link
-from xgo_gym.protocol.feedback import (
-    Feedback,
-    PlausibilityCheck,
-)
+from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.frames import (
     WRITE_TYPES,
     Frame,
 )
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.plausibility import PlausibilityCheck
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
     MAX_SPEED,

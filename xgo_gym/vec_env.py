@@ -1,5 +1,5 @@
 """A Stable-Baselines3 vector env of the rider: N envs shared between the training process and
-worker processes (:class:`~xgo_gym.envs.vector.SharedEnvs`, whose module says how and why).
+worker processes (:class:`~xgo_gym.envs.workers.SharedEnvs`, whose module says how and why).
 
 ``train/train.py`` uses :class:`WorkerVecEnv` by default, each process's envs stepped as one batch
 (:mod:`xgo_gym.envs.batched`; ``batched=False`` steps them one by one). An SB3 algorithm sees exactly what a
@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from xgo_gym.envs.vector import CallMethod, GetAttribute, SharedEnvs, WorkerError, default_workers
+from xgo_gym.envs.workers import CallMethod, GetAttribute, SharedEnvs, WorkerError, default_workers
 
 __all__ = ["WorkerError", "WorkerVecEnv", "default_workers"]
 

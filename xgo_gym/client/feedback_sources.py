@@ -18,7 +18,6 @@ from xgo_gym.errors import (
 from xgo_gym.protocol.feedback import (
     POLLED_REGISTERS,
     Feedback,
-    PlausibilityCheck,
     feedback_from_registers,
     fill_from_registers,
     registers_for,
@@ -27,6 +26,7 @@ from xgo_gym.protocol.frames import (
     OVERHEAD,
     other_write_type,
 )
+from xgo_gym.protocol.plausibility import PlausibilityCheck
 
 #: One control step: the client delivers a feedback packet every 20 ms, as the board streams
 #: them (a faster stream is paced down to it: see :meth:`Rider.next_feedback`).

@@ -1,7 +1,7 @@
 """Envs of one id stepped as a batch: the rider's envs' steps for N robots in a few compiled calls.
 
 :class:`BatchedEnvGroup` is what a process of the vector env (:mod:`xgo_gym.envs.vector`) steps
-when its envs allow it: the same interface as :class:`~xgo_gym.envs.vector.EnvGroup` and the same
+when its envs allow it: the same interface as :class:`~xgo_gym.envs.env_group.EnvGroup` and the same
 results, bit for bit, computed for all its envs at once:
 
 * the actions are checked, clipped and rate-limited, turned into set-points and encoded into the
@@ -48,17 +48,10 @@ from xgo_gym.envs.rider_env import END_FALLEN, END_TILT, END_TIME_LIMIT, RiderEn
 from xgo_gym.envs.sim_backend import SimBackend
 from xgo_gym.errors import LinkDisconnectedError, LinkError, ProtocolError
 from xgo_gym.geometry import WHEEL_RADIUS
-from xgo_gym.protocol.feedback import (
-    _CIRCULAR,
-    FEEDBACK_FIELDS,
-    ODOMETRY_FIELDS,
-    PLAUSIBLE_RANGES,
-    PLAUSIBLE_RATES,
-    PLAUSIBLE_STEPS,
-    Feedback,
-)
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS, Feedback
 from xgo_gym.protocol.frame_arrays import encode_frames
 from xgo_gym.protocol.frames import WRITE_TYPES, Frame
+from xgo_gym.protocol.plausibility import CIRCULAR_FIELDS, PLAUSIBLE_RANGES, PLAUSIBLE_RATES, PLAUSIBLE_STEPS
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.rider import FEEDBACK_PERIOD, PACING_TOLERANCE
 from xgo_gym.sim.board_batch import SETPOINT_REGISTERS, BatchStateError, BoardBatch
@@ -76,24 +69,30 @@ def batch_refusal(envs: Sequence[gym.Env]) -> str | None:
     """Why these envs cannot be stepped as a batch, or ``None`` if they can."""
     first = envs[0].unwrapped
     for env in envs:
-        rider = env.unwrapped
-        if not isinstance(rider, RiderEnv):
-            return f"{type(rider).__name__} is not a rider env"
+        rider_env = env.unwrapped
+        if not isinstance(rider_env, RiderEnv):
+            return f"{type(rider_env).__name__} is not a rider env"
         wrapper = env
         while isinstance(wrapper, gym.Wrapper):
             if isinstance(wrapper, gym.ActionWrapper):
                 return f"the wrapper {type(wrapper).__name__} changes the actions"
             wrapper = wrapper.env
-        backend = rider.backend
+        backend = rider_env.backend
         if not isinstance(backend, SimBackend):
             return "a real robot is stepped by itself"
         if backend.faults is not None or backend.wire_time:
             return "link faults and the wire-time model are byte by byte"
-        if rider.render_mode == "human":
+        if rider_env.render_mode == "human":
             return "a viewer follows one env"
-        if rider.feedback != "stream" or rider.feedback_timeout < FEEDBACK_PERIOD:
+        if rider_env.feedback != "stream" or rider_env.feedback_timeout < FEEDBACK_PERIOD:
             return "the batch takes the stream's frame of every feedback period"
-        same = (type(rider), rider.task.path, rider.robot_profile, rider.observation_set, backend.scene)
+        same = (
+            type(rider_env),
+            rider_env.task.path,
+            rider_env.robot_profile,
+            rider_env.observation_set,
+            backend.scene,
+        )
         if same != (
             type(first),
             first.task.path,
@@ -154,7 +153,7 @@ class _SetpointFrames:
 
 
 class BatchedEnvGroup(EnvGroup):
-    """:class:`~xgo_gym.envs.vector.EnvGroup` over a batch (see the module's docstring).
+    """:class:`~xgo_gym.envs.env_group.EnvGroup` over a batch (see the module's docstring).
 
     Args:
         env_fns: one function per env, each returning a new env.
@@ -166,10 +165,10 @@ class BatchedEnvGroup(EnvGroup):
         self.threads = threads
         self.refusal = batch_refusal(self.envs)
         """Why the envs are stepped one by one (``None``: they are batched)."""
-        self.riders: list[RiderEnv] = [env.unwrapped for env in self.envs]
+        self.rider_envs: list[RiderEnv] = [env.unwrapped for env in self.envs]
         self.batch: BoardBatch | None = None
         self._in_batch = np.zeros(len(self.envs), dtype=bool)
-        self._vectorized_task = self.refusal is None and type(self.riders[0]) is RiderEnv
+        self._vectorized_task = self.refusal is None and type(self.rider_envs[0]) is RiderEnv
 
     # ------------------------------------------------------------------ EnvGroup's interface
 
@@ -179,7 +178,7 @@ class BatchedEnvGroup(EnvGroup):
             self._to_scalar(i)
         observations, infos = super().reset(seeds, options, local)
         if self.refusal is None:
-            if self.batch is None and all(rider.rider is not None for rider in self.riders):
+            if self.batch is None and all(rider_env.rider is not None for rider_env in self.rider_envs):
                 self._build_batch()
             else:
                 for i in indices:
@@ -213,9 +212,9 @@ class BatchedEnvGroup(EnvGroup):
     # ------------------------------------------------------------------ the batch's state
 
     def _build_batch(self) -> None:
-        first = self.riders[0]
-        self.batch = BoardBatch([rider.backend.board for rider in self.riders], self.threads)
-        n = len(self.riders)
+        first = self.rider_envs[0]
+        self.batch = BoardBatch([rider_env.backend.board for rider_env in self.rider_envs], self.threads)
+        n = len(self.rider_envs)
         spec = first.task.action
         self._action = spec
         self._setpoint_frames = _SetpointFrames(first.rider, first.height_mid, first.height_half)
@@ -228,7 +227,7 @@ class BatchedEnvGroup(EnvGroup):
         rated = [f for f in PLAUSIBLE_RATES if f in streamed]
         self._rate_columns = np.array([_FIELD[f] for f in rated], dtype=np.int64)
         self._rates = np.array([PLAUSIBLE_RATES[f] for f in rated])
-        self._circular = np.array([f in _CIRCULAR for f in rated])
+        self._circular = np.array([f in CIRCULAR_FIELDS for f in rated])
         stepped = [f for f in PLAUSIBLE_STEPS if f in streamed]
         self._step_columns = np.array([_FIELD[f] for f in stepped], dtype=np.int64)
         self._steps = np.array([PLAUSIBLE_STEPS[f] for f in stepped])
@@ -280,27 +279,27 @@ class BatchedEnvGroup(EnvGroup):
             except BatchStateError:
                 self._in_batch[i] = False
 
-    def _build_observation(self, rider: RiderEnv) -> None:
+    def _build_observation(self, rider_env: RiderEnv) -> None:
         from xgo_gym.envs.observations import observed_fields
 
-        fields = observed_fields(rider.observation_set)
+        fields = observed_fields(rider_env.observation_set)
         self._observed = np.array([_FIELD[f] for f in fields], dtype=np.int64)
         self._task_columns = (
             _FIELD["status"], _FIELD["pitch"], _FIELD["roll"], _FIELD["odometer"],
             np.array([_FIELD["left_wheel_speed"], _FIELD["right_wheel_speed"]]), _FIELD["gyro_y"], _FIELD["gyro_z"],
         )  # fmt: skip
         self._odometer_column = fields.index("odometer") if "odometer" in fields else None
-        self._observes_goal = rider._observes_goal
-        self._observes_previous_action = rider._observes_previous_action
-        self._obs_low, self._obs_high = rider._obs_low, rider._obs_high
+        self._observes_goal = rider_env._observes_goal
+        self._observes_previous_action = rider_env._observes_previous_action
+        self._obs_low, self._obs_high = rider_env._obs_low, rider_env._obs_high
 
     def _load_env(self, i: int) -> None:
         """Take env ``i``'s client state (and, for a vectorized task, its task state) into the arrays."""
-        rider = self.riders[i]
-        check = rider.rider.plausibility
-        self.previous_action[i] = rider._previous_action
-        self.feedback[i] = astuple(rider._feedback)
-        self.missing[i] = rider._missing
+        rider_env = self.rider_envs[i]
+        check = rider_env.rider.plausibility
+        self.previous_action[i] = rider_env._previous_action
+        self.feedback[i] = astuple(rider_env._feedback)
+        self.missing[i] = rider_env._missing
         self.has_accepted[i] = check._accepted is not None
         if check._accepted is not None:
             self.accepted_time[i], accepted = check._accepted
@@ -315,25 +314,25 @@ class BatchedEnvGroup(EnvGroup):
             self.before[i] = astuple(before)
         self.gap[i] = check._gap
         self._writes[i] = self._frames[i] = 0
-        client = rider.rider
+        client = rider_env.rider
         self.has_step_due[i] = client._step_due is not None
         self.step_due[i] = client._step_due or 0.0
         if client.latest_feedback_frame is not None:
             self.last_frames[i] = np.frombuffer(client.latest_feedback_frame.encode(), dtype=np.uint8)
         if self._vectorized_task:
-            self.command[i] = rider._command
-            self.command_steps_left[i] = rider._command_steps_left
-            self.elapsed_steps[i] = rider._elapsed_steps
-            self.odometer_origin[i] = rider._odometer_origin
-            self.start[i] = rider.backend._start
+            self.command[i] = rider_env._command
+            self.command_steps_left[i] = rider_env._command_steps_left
+            self.elapsed_steps[i] = rider_env._elapsed_steps
+            self.odometer_origin[i] = rider_env._odometer_origin
+            self.start[i] = rider_env.backend._start
 
     def _store_env(self, i: int) -> None:
         """Give env ``i`` the state the arrays hold of it."""
-        rider = self.riders[i]
-        client = rider.rider
-        rider._previous_action = tuple(self.previous_action[i].tolist())
-        rider._feedback = Feedback(*self.feedback[i].tolist())
-        rider._missing = int(self.missing[i])
+        rider_env = self.rider_envs[i]
+        client = rider_env.rider
+        rider_env._previous_action = tuple(self.previous_action[i].tolist())
+        rider_env._feedback = Feedback(*self.feedback[i].tolist())
+        rider_env._missing = int(self.missing[i])
         check = client.plausibility
         check._accepted = (
             (float(self.accepted_time[i]), Feedback(*self.accepted[i].tolist()))
@@ -359,12 +358,12 @@ class BatchedEnvGroup(EnvGroup):
         client._step_due = float(self.step_due[i]) if self.has_step_due[i] else None
         self._flush_counters(i)
         if self._vectorized_task:
-            rider._command = tuple(self.command[i].tolist())
-            rider._command_steps_left = int(self.command_steps_left[i])
-            rider._elapsed_steps = int(self.elapsed_steps[i])
+            rider_env._command = tuple(self.command[i].tolist())
+            rider_env._command_steps_left = int(self.command_steps_left[i])
+            rider_env._elapsed_steps = int(self.elapsed_steps[i])
 
     def _flush_counters(self, i: int) -> None:
-        client = self.riders[i].rider
+        client = self.rider_envs[i].rider
         frames = int(self._frames[i])
         client.counters.writes += int(self._writes[i])
         client.counters.feedback_frames += frames
@@ -406,8 +405,10 @@ class BatchedEnvGroup(EnvGroup):
         except (TypeError, ValueError):
             valid = False
         batched = stepping & self._in_batch
-        for i, rider in enumerate(self.riders):  # a listener on a client hears its own bytes: by itself
-            if rider.rider.frame_listener is not None or rider.rider.byte_listener is not None:
+        for i, rider_env in enumerate(
+            self.rider_envs
+        ):  # a listener on a client hears its own bytes: by itself
+            if rider_env.rider.frame_listener is not None or rider_env.rider.byte_listener is not None:
                 batched[i] = False
         if not valid:
             batched[:] = False  # each env raises its own ActionError, with neutral sent
@@ -427,7 +428,11 @@ class BatchedEnvGroup(EnvGroup):
         previous = self.previous_action.copy()
         try:
             applied, setpoints, frames = self._setpoint_frames.frames(
-                values, previous, batched, self._action, [rider.rider.write_type for rider in self.riders]
+                values,
+                previous,
+                batched,
+                self._action,
+                [rider_env.rider.write_type for rider_env in self.rider_envs],
             )
         except ProtocolError:
             # A set-point the client refuses: each env raises its own error, as itself.
@@ -448,7 +453,7 @@ class BatchedEnvGroup(EnvGroup):
         else:
             step_results = self._scalar_tasks(received, applied, previous, setpoints, pushed)
         for i, result in step_results:
-            self.riders[i]._batched_result = result
+            self.rider_envs[i]._batched_result = result
             results[i] = self.envs[i].step(actions[i])
         escaped = batched & ~received
         if escaped.any():
@@ -461,10 +466,10 @@ class BatchedEnvGroup(EnvGroup):
         """Each env's push of this step (``SimBackend.disturb``, drawn from the env's generator)."""
         pushed = np.zeros(len(self.envs))
         for i in np.flatnonzero(batched).tolist():
-            rider = self.riders[i]
-            backend = rider.backend
+            rider_env = self.rider_envs[i]
+            backend = rider_env.backend
             if backend.pushes:
-                push = backend.draw_push(rider.np_random)
+                push = backend.draw_push(rider_env.np_random)
                 if push is not None:
                     pushed[i] = push[0]
                     self.batch.push(i, push[1], push[2])
@@ -492,20 +497,20 @@ class BatchedEnvGroup(EnvGroup):
         """Env ``i``'s step, from the batch's feedback period on, by its own objects: its client waits
         on for a packet (the frame was implausible, or none came) as it would have."""
         self._to_scalar(i)
-        rider = self.riders[i]
-        rider._setpoints = tuple(setpoints.tolist())
-        board = rider.backend.board
+        rider_env = self.rider_envs[i]
+        rider_env._setpoints = tuple(setpoints.tolist())
+        board = rider_env.backend.board
         if sent:
             board.wire.output += frame.tobytes()  # what the client reads next, as it would have
         try:
-            feedback = rider.rider.next_feedback(start + rider.feedback_timeout - board.time)
+            feedback = rider_env.rider.next_feedback(start + rider_env.feedback_timeout - board.time)
         except LinkError as exc:
-            rider._stop()
+            rider_env._stop()
             raise LinkDisconnectedError(
                 f"the link to the robot failed mid-episode ({exc}); neutral set-points were attempted"
             ) from exc
-        exchanged = rider._received(feedback, float(pushed))
-        rider._batched_result = rider._complete_step(
+        exchanged = rider_env._received(feedback, float(pushed))
+        rider_env._batched_result = rider_env._complete_step(
             tuple(applied.tolist()), tuple(previous.tolist()), *exchanged
         )
         result = self.envs[i].step(action)
@@ -516,21 +521,23 @@ class BatchedEnvGroup(EnvGroup):
         """Each env's own ``_complete_step`` (a task whose goal the batch does not vectorize)."""
         results = []
         for i in np.flatnonzero(rows).tolist():
-            rider = self.riders[i]
+            rider_env = self.rider_envs[i]
             self.batch.store_chassis(i)  # the env's info reports the simulator's truth
             self._flush_counters(i)
-            rider._setpoints = tuple(setpoints[i].tolist())
+            rider_env._setpoints = tuple(setpoints[i].tolist())
             feedback = Feedback(*self.feedback[i].tolist())
-            exchanged = rider._received(feedback, float(pushed[i]))
-            result = rider._complete_step(tuple(applied[i].tolist()), tuple(previous[i].tolist()), *exchanged)
-            self.previous_action[i] = rider._previous_action
+            exchanged = rider_env._received(feedback, float(pushed[i]))
+            result = rider_env._complete_step(
+                tuple(applied[i].tolist()), tuple(previous[i].tolist()), *exchanged
+            )
+            self.previous_action[i] = rider_env._previous_action
             results.append((i, result))
         return results
 
     def _complete_steps(self, rows, applied, previous, setpoints, pushed, arrival) -> list:
         """``RiderEnv._complete_step`` over arrays: each env's (observation, reward, terminated,
         truncated, info), for the ``rows``."""
-        first = self.riders[0]
+        first = self.rider_envs[0]
         task = first.task
         fb = self.feedback
         steps_left = self.command_steps_left
@@ -538,9 +545,9 @@ class BatchedEnvGroup(EnvGroup):
         due = rows & (steps_left <= 0)  # a new command (RiderEnv._advance_goal)
         if due.any():
             for i in np.flatnonzero(due).tolist():
-                rider = self.riders[i]
-                rider._sample_command()
-                self.command[i], steps_left[i] = rider._command, rider._command_steps_left
+                rider_env = self.rider_envs[i]
+                rider_env._sample_command()
+                self.command[i], steps_left[i] = rider_env._command, rider_env._command_steps_left
         n = len(fb)
         observation = np.empty((n, len(self._obs_low)), dtype=np.float32)
         # zeros: the gate below is taken of every row's tilt (an uninitialized one could overflow it)
@@ -587,7 +594,7 @@ class BatchedEnvGroup(EnvGroup):
                 )
                 if truncated[i]:
                     self._flush_counters(i)
-                    info["link"] = self.riders[i].rider.link_counters()
+                    info["link"] = self.rider_envs[i].rider.link_counters()
             results.append((i, (observation[i], rewards[i], bool(terminated[i]), bool(truncated[i]), info)))
         return results
 

@@ -1,7 +1,7 @@
 """A process's share of a vector env's envs, stepped one after another.
 
 :class:`EnvGroup` is what a worker process (or the calling process) runs for its share
-(:mod:`xgo_gym.envs.vector`); :class:`~xgo_gym.envs.batched.BatchedEnvGroup` steps the same share
+(:mod:`xgo_gym.envs.workers`); :class:`~xgo_gym.envs.batched.BatchedEnvGroup` steps the same share
 as one batch, with the same results.
 """
 

@@ -418,7 +418,7 @@ def _evaluate_in_processes(
     """(family, policy name) -> episodes, the pairs spread over ``workers`` processes."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    from xgo_gym.envs.vector import process_context
+    from xgo_gym.envs.workers import process_context
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=process_context()) as pool:
         futures = {

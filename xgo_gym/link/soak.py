@@ -25,9 +25,10 @@ import numpy as np
 
 from xgo_gym.errors import XgoError
 from xgo_gym.link.faults import FaultInjector, FaultProfile
-from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, FeedbackLayout, PlausibilityCheck
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, FeedbackLayout
 from xgo_gym.protocol.frames import MAX_FRAME_LENGTH
 from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.plausibility import PlausibilityCheck
 from xgo_gym.protocol.profile import resolve_profile
 
 __all__ = ["HARMLESS", "soak"]
