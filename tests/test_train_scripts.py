@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from xgo_gym.errors import XgoError
-from xgo_gym.evaluation import statistics, suite
+from xgo_gym.evaluation import statistics, suite, verdicts
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -181,7 +181,7 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
     assert "| nominal | fell |" in result.stdout
     data = json.loads((out / "results.json").read_text())
     # The printed verdict is the one the saved intervals give, whatever it is.
-    found = suite.wins(data, "tiny", "baseline")
+    found = verdicts.wins(data, "tiny", "baseline")
     verdict = ", ".join(f"{metric} ({family})" for family, metric in found) if found else "nothing"
     assert f"tiny beats the baseline, with non-overlapping 95 % intervals, on: {verdict}" in result.stdout
     assert set(data["summary"]["pushes"]) == {"baseline", "tiny"}
@@ -585,7 +585,7 @@ def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v0
 
 
 def test_the_results_state_the_deployment_criteria_of_the_suite():
-    criteria = suite.DEPLOYMENT_CRITERIA["XGO/RiderBalance-v0"]
+    criteria = verdicts.DEPLOYMENT_CRITERIA["XGO/RiderBalance-v0"]
     text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     tolerance = criteria.tolerances
     assert (
@@ -598,7 +598,7 @@ def test_the_results_state_the_deployment_criteria_of_the_suite():
 
 
 def test_the_results_state_the_waypoint_criteria_and_families_of_the_suite():
-    criteria = suite.DEPLOYMENT_CRITERIA["XGO/RiderWaypoints-v0"]
+    criteria = verdicts.DEPLOYMENT_CRITERIA["XGO/RiderWaypoints-v0"]
     text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     assert criteria.hold == suite.WAYPOINT_FAMILIES and criteria.tolerances == {"success": 0.0, "fell": 0.0}
     assert criteria.better == {"waypoints": "time_to_goal_s"}
@@ -652,19 +652,19 @@ def test_a_policy_is_worth_deploying_only_if_no_worse_where_the_firmware_does_we
     good = results(lambda drift: 0.75 * drift)
     pushes = good["summary"]["pushes"]
     assert pushes["policy"]["drift_m"]["high"] > pushes["baseline"]["drift_m"]["low"]
-    deployable, lines = suite.judge(good, "policy")
+    deployable, lines = verdicts.judge(good, "policy")
     assert deployable and all(x.startswith("PASS") for x in lines) and len(lines) == 14
     assert lines[-2].startswith("PASS pushes drift_m: paired difference -0.05")
     assert "(n 20) below 0 (separate intervals [0.12" in lines[-2]
     # Worse on flat ground than the tolerance (0.05 deg of tilt): not deployable, and it says where.
     wobbly = results(lambda drift: 0.75 * drift, nominal=calm(tilt=0.16))
-    deployable, lines = suite.judge(wobbly, "policy")
+    deployable, lines = verdicts.judge(wobbly, "policy")
     assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
         "FAIL nominal tilt_rms_deg"
     ]
     # Less drift on average, by luck of the episodes: the paired interval holds 0, not deployable.
     lucky = results(lambda drift: drift - 0.01 + 0.08 * rng.standard_normal(n))
-    deployable, lines = suite.judge(lucky, "policy")
+    deployable, lines = verdicts.judge(lucky, "policy")
     assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
         "FAIL pushes drift_m",
         "FAIL slopes drift_m",
@@ -676,22 +676,24 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
     baseline = {f: pursuit for f in suite.FAMILIES}
     faster = {f: {**pursuit, "time_to_goal_s": (3.6, 3.4, 3.8)} for f in suite.FAMILIES}
     env_id = "XGO/RiderWaypoints-v0"
-    deployable, lines = suite.judge(_summary(faster, baseline, env_id), "policy")
+    deployable, lines = verdicts.judge(_summary(faster, baseline, env_id), "policy")
     assert (
         deployable and len(lines) == 3 * 2 + 1 and "waypoints time_to_goal_s: [3.4, 3.8] below" in lines[-1]
     )
     # Success counts upwards: succeeding less often fails however fast, and more often is a win.
     careless = {**faster, "rough": {**faster["rough"], "success": (0.9, 0.7, 0.97)}}
-    deployable, lines = suite.judge(_summary(careless, baseline, env_id), "policy")
+    deployable, lines = verdicts.judge(_summary(careless, baseline, env_id), "policy")
     assert not deployable and [x.split(":")[0] for x in lines if x.startswith("FAIL")] == [
         "FAIL rough success"
     ]
     surer = {**baseline, "nominal": {**pursuit, "success": (1.0, 0.995, 1.0)}}
-    assert ("nominal", "success") in suite.wins(_summary(surer, baseline, env_id), "policy", "baseline")
-    assert ("nominal", "success") not in suite.wins(_summary(baseline, surer, env_id), "policy", "baseline")
+    assert ("nominal", "success") in verdicts.wins(_summary(surer, baseline, env_id), "policy", "baseline")
+    assert ("nominal", "success") not in verdicts.wins(
+        _summary(baseline, surer, env_id), "policy", "baseline"
+    )
     # Faster, but not with non-overlapping intervals: not deployable.
     close = {f: {**pursuit, "time_to_goal_s": (4.2, 3.9, 4.5)} for f in suite.FAMILIES}
-    deployable, _ = suite.judge(_summary(close, baseline, env_id), "policy")
+    deployable, _ = verdicts.judge(_summary(close, baseline, env_id), "policy")
     assert not deployable
 
 

@@ -49,9 +49,8 @@ from xgo_gym.evaluation.suite import (  # noqa: F401
     families_of,
     run_episode,
     settle_time,
-    verdict,
-    wins,
 )
+from xgo_gym.evaluation.verdicts import verdict, wins  # noqa: F401
 from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.runs import load_run, load_run_policy, read_run_config, run_env_kwargs  # noqa: F401

@@ -5,7 +5,7 @@
     python train/main_job.py [--env-id XGO/RiderBalance-v0] [--total-timesteps N] [--episodes 20]
 
 Exits with status 1 unless the trained policy is worth deploying by its task's deployment criteria
-(:data:`xgo_gym.evaluation.suite.DEPLOYMENT_CRITERIA`; balance: no worse than the baseline beyond
+(:data:`xgo_gym.evaluation.verdicts.DEPLOYMENT_CRITERIA`; balance: no worse than the baseline beyond
 stated tolerances on the nominal, payload and latency families, and better on drift under pushes
 and on slopes, paired episode by episode). An id without criteria must beat the baseline on some
 metric with non-overlapping 95 % intervals: a policy file alone is not a result.
@@ -21,7 +21,8 @@ from pathlib import Path
 from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.reports import write_outputs
-from xgo_gym.evaluation.suite import FIRST_SEED, episode_steps, evaluate, families_of, judge, verdict
+from xgo_gym.evaluation.suite import FIRST_SEED, episode_steps, evaluate, families_of
+from xgo_gym.evaluation.verdicts import judge, verdict
 from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.runs import algorithms, load_run_policy, read_run_config, run_env_kwargs

@@ -2,6 +2,7 @@
 reports, the hardware-evaluation loop, and run folders. ``train/evaluate.py`` is its command line.
 
 * :mod:`.suite` -- versioned scenario families, scripted baselines, episodes and their metrics.
+* :mod:`.verdicts` -- the deployment criteria of each task, and where a policy wins.
 * :mod:`.statistics` -- Wilson and normal 95 % intervals.
 * :mod:`.reports` -- the markdown table, results JSON and plots.
 * :mod:`.hardware_run` -- episodes on a robot: preflight, confirmation, caps, watchdog, recordings.

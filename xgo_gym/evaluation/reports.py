@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from xgo_gym.evaluation.statistics import PROPORTIONS
-from xgo_gym.evaluation.suite import METRICS, PERIOD, paired_metric
+from xgo_gym.evaluation.suite import METRICS, PERIOD
+from xgo_gym.evaluation.verdicts import paired_metric
 
 
 def summarized_metrics(results: dict) -> list[str]:
