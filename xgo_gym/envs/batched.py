@@ -1,5 +1,10 @@
 """Envs of one id stepped as a batch: the rider's envs' steps for N robots in a few compiled calls.
 
+Over 500 lines: the batch re-does, over arrays, the client's receive path and the balance and
+velocity tasks' step (:meth:`BatchedEnvGroup._complete_steps`), and loads and stores each env's
+state; task functions over n >= 1 rows, shared with :class:`~xgo_gym.envs.rider_env.RiderEnv`,
+would take that second copy away.
+
 :class:`BatchedEnvGroup` is what a process of the vector env (:mod:`xgo_gym.envs.vector`) steps
 when its envs allow it: the same interface as :class:`~xgo_gym.envs.env_group.EnvGroup` and the same
 results, bit for bit, computed for all its envs at once:

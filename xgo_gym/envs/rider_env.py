@@ -1,4 +1,8 @@
-"""The XGO Rider environment: set-point actions, decoded-feedback observations."""
+"""The XGO Rider environment: set-point actions, decoded-feedback observations.
+
+Over 500 lines: a quarter of them are :class:`RiderEnv`'s docstring, the env's full reference in
+Gymnasium's MuJoCo style; the rest is one env's step, built from named helpers.
+"""
 
 from __future__ import annotations
 

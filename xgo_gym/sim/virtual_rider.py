@@ -1,5 +1,9 @@
 """The virtual Rider: an emulation of the XGO Rider's driver board over a MuJoCo model.
 
+Over 500 lines: one board's whole firmware (register handlers, the control and feedback loops),
+whose batch twin is :mod:`.firmware_kernel`; writing the firmware once, over the explicit state of
+N boards, is what will split it.
+
 It takes the bytes a host would send to the real robot's ESP32 board and produces the bytes the
 board would send back, while the model moves. Its register file (:mod:`.register_file`) uses the
 same table the client encodes with (:mod:`xgo_gym.protocol.registers`) and the same parser.
