@@ -4,6 +4,9 @@ Each test drives the emulated board with the project's own Rider client over a S
 command is encoded, parsed and decoded exactly as it would be for a real robot.
 """
 
+import cmath
+import math
+
 import numpy as np
 import pytest
 
@@ -175,3 +178,29 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     heavier_pitch.design_controller()
     assert controller._lqr_gains.cache_info().misses == 4
     assert heavier_pitch._k_low != first._k_low
+
+
+def test_the_measured_frequency_response_is_the_published_one():
+    measured = fidelity.measured_frequency_response()
+    assert [round(f, 2) for f in measured["freqs_hz"]] == [4.92, 6.37, 6.94, 7.52, 8.68, 9.84, 11.57, 13.89]
+    assert (
+        round(measured["rate_mag"][4] * 1e3, 2) == 8.98 and round(measured["rate_phase_deg"][-1], 1) == -153.0
+    )
+    assert round(measured["wheel_mag"][0] * 1e3, 2) == 12.29 and sum(measured["counts"]) == 99
+    assert "LuwuDynamics/xgorider2_rl" in measured["source"] and "Apache-2.0" in measured["licence"]
+
+
+def test_the_probe_measures_the_loop_it_drives_linearly_and_the_table_says_what_misses():
+    # The probe is independent of the loop's noise: half the amplitude gives the same response.
+    full, half = fidelity.frequency_response(8.68), fidelity.frequency_response(8.68, amplitude=50.0)
+    assert full["upright"] and half["upright"]
+    assert abs(half["rate"] / full["rate"] - 1) < 0.02 and abs(half["wheel"] / full["wheel"] - 1) < 0.02
+    rows = {round(r["hz"], 2): r for r in fidelity.frequency_response_table()}
+    # Measured (python train/fidelity.py --only frf): the model is a pure integrator (phase -90.2
+    # to -90.6 deg) 1.16-1.32 times the real pitch rate and 1.42-1.80 times its wheel speed; the
+    # real robot's phase falls to -153 deg by 13.9 Hz (its wheel drive's dead time and lag).
+    for row in rows.values():
+        assert -92.0 < math.degrees(cmath.phase(row["rate"]["simulated"])) < -89.0
+        assert 1.1 < row["rate"]["magnitude_ratio"] < 1.4 and 1.3 < row["wheel"]["magnitude_ratio"] < 1.9
+        assert not row["met"]
+    assert 55.0 < rows[13.89]["rate"]["phase_difference_deg"] < 70.0

@@ -1,62 +1,112 @@
 # Print the virtual Rider's fidelity figures (what docs/virtual-rider.md quotes), measured in simulated time.
 """The virtual Rider's fidelity figures, through the real client path, in simulated time.
 
-    python train/fidelity.py
+    python train/fidelity.py [--only scenarios|frf] [--bode FILE.png]
 
 Standing still, a speed step, yaw-rate tracking, the height range, a push, every corner of the
 protocol's set-point range at three heights (on the flat and on +-6 deg slopes with the task's
 payload range), and the wheels after a fall. The tests hold each figure to at most twice this.
+
+Then the frequency response against the real robot's measured one (``frf``): at each measured
+frequency the pitch rate's and the wheel speed's response per unit of wheel command, simulated
+as the real one was measured, the magnitude ratio and the phase difference, against the targets
+(within 9 % and 9 degrees); ``--bode`` draws both.
 """
 
 from __future__ import annotations
 
 import argparse
+import cmath
+import math
 import time
+from pathlib import Path
 
 from xgo_gym.evaluation import fidelity
+from xgo_gym.evaluation.reports import plot_frequency_response
 from xgo_gym.measurements import add_report_argument, recorded_output
 
 
 def main(argv: list[str] | None = None) -> dict:
     """Measure and print; returns the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", choices=("scenarios", "frf"), default=None, help="measure only these")
+    parser.add_argument("--bode", type=Path, default=None, help="draw the frequency responses to this PNG")
     add_report_argument(parser)
     args = parser.parse_args(argv)
     with recorded_output(args.report, "Virtual Rider fidelity"):
         started = time.perf_counter()
-        figures = {
-            "standing 10 s": fidelity.standing(),
-            "speed step 0 -> 0.5 m/s": fidelity.speed_step(),
-            "yaw rate 90 deg/s": fidelity.yaw_tracking(),
-            "height lowest -> highest -> lowest": fidelity.height_span(),
-            "push 0.2 N s": fidelity.push(0.2),
-            "knocked over (2 N s)": fidelity.wheels_after_a_fall(),
-        }
-        for name, values in figures.items():
-            print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()))
-        print("set-points at the protocol's limits, 4 s each (speed m/s, yaw rate rad/s: reached / tracked):")
-        limits = {}
-        for slope, payload in ((0.0, 0.0), (6.0, 0.0), (6.0, 0.15), (-6.0, 0.0), (-6.0, 0.15)):
-            for height in fidelity.LIMIT_HEIGHTS:
-                for speed, yaw_rate in fidelity.LIMIT_COMMANDS:
-                    r = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload)
-                    limits[(slope, payload, height, speed, yaw_rate)] = r
-                    if height == 0.090 or r["fell"]:
-                        print(
-                            f"  slope {slope:+.0f} deg, payload {payload:.2f} kg, height {height:.3f} m, command "
-                            f"{speed:+.2f} {yaw_rate:+.2f}: {'FELL' if r['fell'] else 'no fall'}, "
-                            f"{r['speed']:+.3f} / {r['tracked_speed']:+.3f}, {r['yaw_rate']:+.3f} / {r['tracked_yaw_rate']:+.3f}"
-                        )
-        falls = sum(r["fell"] for r in limits.values())
-        worst = max(abs(r["speed"] - r["tracked_speed"]) for r in limits.values() if not r["fell"])
-        print(
-            f"  {len(limits)} runs, {falls:.0f} falls; largest speed gap to the tracked set-point {worst:.3f} m/s"
-        )
-        figures["limits"] = limits
+        figures = {} if args.only == "frf" else scenarios()
+        if args.only != "scenarios":
+            figures["frequency_response"] = frequency_response(args.bode)
         print(
             f"({time.perf_counter() - started:.0f} s of wall time; simulated time, noise seed {fidelity.SEED})"
         )
         return figures
+
+
+def scenarios() -> dict:
+    """The scenarios' figures, printed."""
+    figures = {
+        "standing 10 s": fidelity.standing(),
+        "speed step 0 -> 0.5 m/s": fidelity.speed_step(),
+        "yaw rate 90 deg/s": fidelity.yaw_tracking(),
+        "height lowest -> highest -> lowest": fidelity.height_span(),
+        "push 0.2 N s": fidelity.push(0.2),
+        "knocked over (2 N s)": fidelity.wheels_after_a_fall(),
+    }
+    for name, values in figures.items():
+        print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()))
+    print("set-points at the protocol's limits, 4 s each (speed m/s, yaw rate rad/s: reached / tracked):")
+    limits = {}
+    for slope, payload in ((0.0, 0.0), (6.0, 0.0), (6.0, 0.15), (-6.0, 0.0), (-6.0, 0.15)):
+        for height in fidelity.LIMIT_HEIGHTS:
+            for speed, yaw_rate in fidelity.LIMIT_COMMANDS:
+                r = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload)
+                limits[(slope, payload, height, speed, yaw_rate)] = r
+                if height == 0.090 or r["fell"]:
+                    print(
+                        f"  slope {slope:+.0f} deg, payload {payload:.2f} kg, height {height:.3f} m, command "
+                        f"{speed:+.2f} {yaw_rate:+.2f}: {'FELL' if r['fell'] else 'no fall'}, "
+                        f"{r['speed']:+.3f} / {r['tracked_speed']:+.3f}, {r['yaw_rate']:+.3f} / {r['tracked_yaw_rate']:+.3f}"
+                    )
+    falls = sum(r["fell"] for r in limits.values())
+    worst = max(abs(r["speed"] - r["tracked_speed"]) for r in limits.values() if not r["fell"])
+    print(
+        f"  {len(limits)} runs, {falls:.0f} falls; largest speed gap to the tracked set-point {worst:.3f} m/s"
+    )
+    figures["limits"] = limits
+    return figures
+
+
+def frequency_response(bode: Path | None) -> list[dict]:
+    """The frequency-response table against the real robot's, printed (and drawn to ``bode``)."""
+    rows = fidelity.frequency_response_table()
+    print(
+        f"\nfrequency response per unit of wheel command (probe {fidelity.FRF_PROBE_UNITS:g} units, "
+        f"{fidelity.WHEEL_COMMAND_TORQUE:g} N m each), against the real robot's measured one; targets: "
+        f"magnitude within {fidelity.FRF_MAGNITUDE_TOLERANCE:.0%}, phase within {fidelity.FRF_PHASE_TOLERANCE_DEG:g} deg"
+    )
+    print(
+        "f (Hz) | pitch rate: measured, simulated (x1e-3 rad/s, deg) ratio dphase | wheel: measured, simulated ratio dphase | met"
+    )
+    for row in rows:
+        cells = [f"{row['hz']:6.2f}"]
+        for output in ("rate", "wheel"):
+            r = row[output]
+            cells.append(
+                f"{_phasor(r['measured'])}, {_phasor(r['simulated'])}  {r['magnitude_ratio']:.2f} "
+                f"{r['phase_difference_deg']:+6.1f}"
+            )
+        cells.append(("yes" if row["met"] else "no") + ("" if row["upright"] else " (fell)"))
+        print(" | ".join(cells))
+    print(f"{sum(row['met'] for row in rows)} of {len(rows)} frequencies meet both targets")
+    if bode is not None:
+        print(f"bode plot: {plot_frequency_response(rows, bode)}")
+    return rows
+
+
+def _phasor(value: complex) -> str:
+    return f"{abs(value) * 1e3:.2f} {math.degrees(cmath.phase(value)):+.1f}"
 
 
 if __name__ == "__main__":

@@ -8,16 +8,24 @@ output); ``tests/test_virtual_rider.py`` holds each to a bound of at most twice 
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 
+from xgo_gym.data import model_folder
+from xgo_gym.geometry import WHEEL_RADIUS
 from xgo_gym.link.sim_link import SimLink
+from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
+from xgo_gym.sim.physics import SENSOR_INDEX
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
+#: The wheel the stock firmware's speed conversions assume, m (a 55 mm wheel, docs/robot.md): the
+#: measured response's wheel speed is the speed register over it.
+STOCK_WHEEL_RADIUS = 0.0275
 #: The seed of every scenario's sensor noise.
 SEED = 3
 
@@ -183,3 +191,106 @@ LIMIT_COMMANDS = tuple(
 )  # fmt: skip
 #: The body heights (m, nominal scale) the limits are tried at.
 LIMIT_HEIGHTS = (0.060, 0.090, 0.120)
+
+
+# ---------------------------------------------------------------- against the real robot's response
+
+#: Torque of one unit of the stock firmware's integer wheel command (-1023..1023), N m: the
+#: manufacturer's fit of the wheel drive (docs/robot.md).
+WHEEL_COMMAND_TORQUE = 1.84e-4
+#: The probe's amplitude, in units of the wheel command: small beside the balance loop's own
+#: commands, large beside its noise (the manufacturer's own simulator check probes with the same).
+FRF_PROBE_UNITS = 100.0
+#: The targets at every frequency (the bar the manufacturer's simulator sets itself): the
+#: simulated magnitude within 9 % of the measured one, the phase within 9 degrees.
+FRF_MAGNITUDE_TOLERANCE = 0.09
+FRF_PHASE_TOLERANCE_DEG = 9.0
+
+
+def measured_frequency_response() -> dict:
+    """The real robot's frequency response (``models/measured_frf.json``, with its source): per
+    frequency, the pitch rate's and the wheel speed's magnitude and phase per unit of command."""
+    return json.loads((model_folder() / "measured_frf.json").read_text())
+
+
+def frequency_response(
+    hz: float,
+    amplitude: float = FRF_PROBE_UNITS,
+    seconds: float = 24.0,
+    settle: float = 8.0,
+    seed: int = SEED,
+) -> dict:
+    """The virtual Rider's response at ``hz``, as the real robot's was measured.
+
+    While the board balances at neutral set-points, a sinusoid of ``amplitude`` units is added to
+    both wheels' torque, as a common (forward) command. The input is the common command the wheels
+    then get (the firmware's plus the probe) in units of :data:`WHEEL_COMMAND_TORQUE`; the outputs
+    are the firmware's pitch rate (-d(pitch)/dt: positive leaning back, as the stock firmware
+    reports it) and the stock speed register's wheel speed over 27.5 mm (the register reads
+    :data:`~xgo_gym.protocol.feedback.STOCK_SPEED_REGISTER_RATIO` of the rim speed). After
+    ``settle`` s, each is taken at ``hz`` over a whole number of periods (one DFT bin); the probe is
+    independent of the loop's noise, so the ratio is unbiased in closed loop. Returns the complex
+    responses ``rate`` and ``wheel`` (rad/s per unit) and whether the robot stayed up.
+    """
+    board = VirtualRider("flat", seed=seed)
+    physics = board.physics
+    model, data = physics.model, physics.data
+    wheel_dofs = [int(model.joint(name).dofadr[0]) for name in ("left_wheel", "right_wheel")]
+    actuators = list(physics.wheel_actuators)
+    gyro_y = SENSOR_INDEX["gyro"] + 1
+    speeds = SENSOR_INDEX["left_wheel_speed"], SENSOR_INDEX["right_wheel_speed"]
+    wheel_scale = STOCK_SPEED_REGISTER_RATIO * WHEEL_RADIUS / STOCK_WHEEL_RADIUS
+    ticks = round(seconds / board.tick_time)
+    t, command, rate, wheel = (np.empty(ticks) for _ in range(4))
+    for k in range(ticks):
+        now = board.time
+        probe = (
+            amplitude * WHEEL_COMMAND_TORQUE * math.sin(2 * math.pi * hz * now) if now >= settle / 2 else 0.0
+        )
+        data.qfrc_applied[wheel_dofs] = probe  # a generalized force on a hinge: a motor's torque
+        board.tick()
+        sensors = data.sensordata
+        t[k] = now
+        command[k] = (float(np.mean(data.actuator_force[actuators])) + probe) / WHEEL_COMMAND_TORQUE
+        rate[k] = -sensors[gyro_y]
+        wheel[k] = wheel_scale * 0.5 * (sensors[speeds[0]] + sensors[speeds[1]])
+    data.qfrc_applied[wheel_dofs] = 0.0
+    upright = board.mode is Mode.BALANCING
+    start = np.searchsorted(t, settle)
+    periods = math.floor((t[-1] - t[start]) * hz)
+    window = slice(start, start + round(periods / hz / board.tick_time))
+    phasor = np.exp(-2j * math.pi * hz * t[window])
+
+    def at_probe(x: np.ndarray) -> complex:
+        x = x[window]
+        return complex(np.sum((x - x.mean()) * phasor))
+
+    u = at_probe(command)
+    return {"rate": at_probe(rate) / u, "wheel": at_probe(wheel) / u, "upright": upright}
+
+
+def frequency_response_table(amplitude: float = FRF_PROBE_UNITS, seed: int = SEED) -> list[dict]:
+    """At each measured frequency: the measured and the simulated responses, the magnitude ratio
+    (simulated / measured) and the phase difference (simulated - measured, degrees, wrapped to
+    +-180) of the pitch rate and of the wheel speed, and whether both meet the targets."""
+    measured = measured_frequency_response()
+    rows = []
+    for i, hz in enumerate(measured["freqs_hz"]):
+        simulated = frequency_response(hz, amplitude, seed=seed)
+        row = {"hz": hz, "upright": simulated["upright"]}
+        for output in ("rate", "wheel"):
+            real = measured[f"{output}_mag"][i] * np.exp(1j * np.radians(measured[f"{output}_phase_deg"][i]))
+            ratio = simulated[output] / real
+            row[output] = {
+                "measured": real,
+                "simulated": simulated[output],
+                "magnitude_ratio": float(abs(ratio)),
+                "phase_difference_deg": float(np.degrees(np.angle(ratio))),
+            }
+        row["met"] = all(
+            abs(row[o]["magnitude_ratio"] - 1.0) <= FRF_MAGNITUDE_TOLERANCE
+            and abs(row[o]["phase_difference_deg"]) <= FRF_PHASE_TOLERANCE_DEG
+            for o in ("rate", "wheel")
+        )
+        rows.append(row)
+    return rows

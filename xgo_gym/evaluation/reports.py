@@ -189,3 +189,35 @@ def write_outputs(results: dict, out: Path) -> str:
     (out / "results.json").write_text(json.dumps(serializable, indent=1))
     plot(results, out)
     return table
+
+
+def plot_frequency_response(rows: list[dict], path: Path) -> Path:
+    """A Bode plot of :func:`~xgo_gym.evaluation.fidelity.frequency_response_table`'s rows: the
+    pitch rate's and the wheel speed's magnitude and phase per unit of wheel command, measured on
+    the real robot and simulated, against frequency."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    hz = [row["hz"] for row in rows]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    for column, (output, title) in enumerate((("rate", "pitch rate"), ("wheel", "wheel speed"))):
+        magnitude, phase = axes[0][column], axes[1][column]
+        for key, style, label in (("measured", "o-", "real robot (measured)"), ("simulated", "s--", "virtual Rider")):
+            values = np.array([row[output][key] for row in rows])
+            magnitude.loglog(hz, np.abs(values), style, label=label)
+            phase.semilogx(hz, np.degrees(np.angle(values)), style, label=label)
+        magnitude.set_title(f"{title} per unit of wheel command")
+        magnitude.set_ylabel("rad/s per unit")
+        phase.set_ylabel("phase (deg)")
+        phase.set_xlabel("frequency (Hz)")
+        magnitude.grid(True, which="both", alpha=0.3)
+        phase.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
