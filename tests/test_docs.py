@@ -38,3 +38,15 @@ def test_no_module_refers_to_a_file_outside_the_repository():
         str(path.relative_to(ROOT)): name for path in sources for name in OUTSIDE if name in path.read_text()
     }
     assert not found
+
+
+def test_the_architecture_page_names_every_module():
+    """docs/architecture.md is the map of the package: a module it does not name is one a reader
+    cannot find from it."""
+    page = (ROOT / "docs" / "architecture.md").read_text()
+    unnamed = [
+        str(path.relative_to(ROOT))
+        for path in (ROOT / "xgo_gym").rglob("*.py")
+        if path.name != "__init__.py" and path.name not in page
+    ]
+    assert unnamed == []
