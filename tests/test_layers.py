@@ -56,3 +56,15 @@ def test_no_test_imports_a_script():
         if path.resolve() != Path(__file__).resolve() and "sys.path.insert" in path.read_text()
     ]
     assert offenders == []
+
+
+def test_the_wheel_carries_every_package():
+    """pyproject.toml lists the packages by hand (two of them are mapped from top-level folders):
+    a package missing from the list is missing from every install but a checkout's."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    packages = {
+        ".".join(path.parent.relative_to(ROOT).parts) for path in (ROOT / "xgo_gym").rglob("__init__.py")
+    }
+    assert packages <= listed, packages - listed
