@@ -733,7 +733,9 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     for row in rows:
         for value in row[1:4] + (row[4:5] if row is not rows[0] else []):
             us, ratio = map(float, cell.match(value).groups())
-            assert us > 0 and 0.2 < ratio < 20
+            # One 20-step trial beside another test worker: 20.2x the bound was seen in CI, so the
+            # bound here is only that a ratio is a figure, not its speed (bench_env.md measures that).
+            assert us > 0 and 0.2 < ratio < 100
     assert (
         rows[0][4].strip() == "" and rows[0][5].strip() == "" and all(float(row[5]) > 0 for row in rows[1:])
     )
