@@ -19,18 +19,21 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+PYTEST := MUJOCO_GL=egl $(BIN)/python -m pytest
 # Two workers (one per core of the machines this runs on), each taking whole test files, so that
 # a file's module fixtures (a trained run, a calibration fit) are made once.
-PYTEST := MUJOCO_GL=egl $(BIN)/python -m pytest -n 2 --dist loadfile
+PARALLEL := -n 2 --dist loadfile
 
 ## test: create .venv if needed, install the project with its test extras, run the test suite
+## (on two workers; the tests marked realtime after them, alone)
 test: $(STAMP)
-	$(PYTEST)
+	$(PYTEST) $(PARALLEL) -m "not realtime"
+	$(PYTEST) -m realtime
 
 ## test-fast: the suite without the tests marked slow (trainings, fits, Ray, installs, fuzzing,
 ## real-time pty runs): a contributor's loop
 test-fast: $(STAMP)
-	$(PYTEST) -m "not slow" -q
+	$(PYTEST) $(PARALLEL) -m "not slow" -q
 
 ## lint: ruff, and the import contracts of pyproject.toml (imports point downwards only, no cycles)
 lint: $(STAMP)

@@ -213,6 +213,7 @@ def test_a_fit_file_runs_the_fitted_robot_and_centres_the_randomization(tmp_path
         gym.make("XGO/RiderBalance-v0", backend="serial", port="loop://", calibration=str(fit_file))
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_excite_and_calibrate_over_a_served_pty(tmp_path):
     """The chain a user runs: `xgo-gym serve --set`, `train/excite.py`, `train/calibrate.py`."""

@@ -58,6 +58,7 @@ def test_preflight_refuses_a_flat_battery_a_fallen_robot_and_foreign_firmware(bo
         assert preflight(rider, firmware_prefix="")["firmware"] is None
 
 
+@pytest.mark.realtime
 def test_watchdog_sends_neutral_when_the_loop_stalls(board_factory):
     board = board_factory(Script())
     with Rider(SerialLink(board.device)) as rider:
@@ -266,6 +267,7 @@ def test_replay_reruns_a_recording_in_simulation(tmp_path):
     assert cursor(frames[5]) < cursor(frames[30]) < cursor(frames[55])
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
     import argparse

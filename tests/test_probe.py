@@ -243,6 +243,7 @@ def test_a_robot_that_falls_during_the_probe_stops_it_with_a_clear_message():
     assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):
     true = RobotProfile.from_dict(ROBOTS["int16_big_endian"])

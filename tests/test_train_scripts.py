@@ -710,6 +710,7 @@ def test_stolen_fraction_is_the_hosts_share_of_the_cpu_time_since(monkeypatch):
         assert 0 <= stolen <= total
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     out = tmp_path / "m" / "bench_env.md"
@@ -733,9 +734,7 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     for row in rows:
         for value in row[1:4] + (row[4:5] if row is not rows[0] else []):
             us, ratio = map(float, cell.match(value).groups())
-            # One 20-step trial beside another test worker: 20.2x the bound was seen in CI, so the
-            # bound here is only that a ratio is a figure, not its speed (bench_env.md measures that).
-            assert us > 0 and 0.2 < ratio < 100
+            assert us > 0 and 0.2 < ratio < 20  # alone on the CPU: make test runs it after the rest
     assert (
         rows[0][4].strip() == "" and rows[0][5].strip() == "" and all(float(row[5]) > 0 for row in rows[1:])
     )
@@ -910,6 +909,7 @@ def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds
     assert lines[0].endswith("best evaluation none yet")
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_first_contact_with_a_stock_robot_probe_env_and_the_trained_policy(ppo_run, tmp_path):
     """The path docs/hardware.md's first contact walks, over a real pty against the virtual Rider served as
