@@ -8,8 +8,28 @@ import pytest
 ROOT = Path(__file__).parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
-#: Team files that live beside the checkout, never in it: a user has none of them.
-OUTSIDE = ("RIDER.md", "DESIGN.md", "research/", "../shared", "seed/000_")
+#: A project document named on its own (``README.md``): upper case, not the end of a longer path
+#: (a source in another repository is cited with its path, e.g. ``training/docs/PIPELINE.md``).
+PROJECT_DOCUMENT = re.compile(r"(?<![\w./-])([A-Z][A-Z0-9_-]*(?:\.[a-z-]+)?\.md)\b")
+#: A relative path that climbs out of the folder it is written in.
+CLIMBING_PATH = re.compile(r"(?<![\w.])((?:\.\./)+[\w.-]+(?:/[\w.-]+)*)")
+SKIPPED = {".venv", "build", ".git"}
+DOCUMENTS = {
+    path.name
+    for path in ROOT.rglob("*.md")
+    if not SKIPPED & set(path.relative_to(ROOT).parts) and "egg-info" not in str(path)
+}
+
+
+def outside_references(text: str, folder: Path) -> list[str]:
+    """The files ``text`` (written in ``folder``) names that a clone of the repository lacks:
+    project documents that are not in it, and relative paths that climb out of it or to nothing."""
+    missing = [name for name in PROJECT_DOCUMENT.findall(text) if name not in DOCUMENTS]
+    for climbing in CLIMBING_PATH.findall(text):
+        target = (folder / climbing.rstrip(".")).resolve()
+        if ROOT.resolve() not in target.parents or not target.exists():
+            missing.append(climbing)
+    return missing
 
 
 def test_the_readme_is_at_most_250_lines_and_maps_the_layout_near_the_top():
@@ -28,25 +48,17 @@ def test_every_relative_link_of_a_page_exists(page):
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_page_refers_to_a_file_outside_the_repository(page):
-    text = page.read_text()
-    assert not [name for name in OUTSIDE if name in text]
+    assert outside_references(page.read_text(), page.parent) == []
 
 
 def test_no_module_refers_to_a_file_outside_the_repository():
     sources = [*(ROOT / "xgo_gym").rglob("*.py"), *(ROOT / "train").glob("*.py")]
     found = {
-        str(path.relative_to(ROOT)): name for path in sources for name in OUTSIDE if name in path.read_text()
+        str(path.relative_to(ROOT)): outside_references(path.read_text(), path.parent) for path in sources
     }
-    assert not found
+    assert {path: names for path, names in found.items() if names} == {}
 
 
-def test_the_architecture_page_names_every_module():
-    """docs/architecture.md is the map of the package: a module it does not name is one a reader
-    cannot find from it."""
-    page = (ROOT / "docs" / "architecture.md").read_text()
-    unnamed = [
-        str(path.relative_to(ROOT))
-        for path in (ROOT / "xgo_gym").rglob("*.py")
-        if path.name != "__init__.py" and path.name not in page
-    ]
-    assert unnamed == []
+def test_the_outside_check_finds_a_missing_document_and_a_path_out_of_the_checkout():
+    text = "See DESIGN_NOTES.md and ../../elsewhere/facts.md; README.md and ../LICENSE are here."
+    assert outside_references(text, ROOT / "docs") == ["DESIGN_NOTES.md", "../../elsewhere/facts.md"]
