@@ -9,8 +9,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
+from xgo_gym.deploy import ExportedPolicy
 from xgo_gym.errors import RunFolderError
 from xgo_gym.evaluation.suite import Policy
 
@@ -178,8 +180,6 @@ def _activation_name(module) -> str:
 def export_run(run_dir: Path):
     """A run's policy as an :class:`~xgo_gym.deploy.ExportedPolicy`, with the SB3 model and the
     normalization it came from (our own SB3 zip: load only runs you made)."""
-    from xgo_gym.deploy import ExportedPolicy
-
     model, config, norm, model_path = load_run(run_dir)
     algo = config["args"]["algo"]
     if algo == "ppo":
@@ -216,8 +216,6 @@ def export_run(run_dir: Path):
 
 def export_difference(policy, model, norm: dict, env_id: str, steps: int = 300) -> float:
     """Max |exported - SB3| over observations met while running the exported policy."""
-    import gymnasium as gym
-
     env = gym.make(env_id, **policy.metadata.get("env_kwargs", {}))
     obs, _ = env.reset(seed=123)
     mean, std = np.array(norm["obs_mean"]), np.sqrt(np.array(norm["obs_var"]) + norm["epsilon"])

@@ -204,7 +204,10 @@ def plot_frequency_response(rows: list[dict], path: Path) -> Path:
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for column, (output, title) in enumerate((("rate", "pitch rate"), ("wheel", "wheel speed"))):
         magnitude, phase = axes[0][column], axes[1][column]
-        for key, style, label in (("measured", "o-", "real robot (measured)"), ("simulated", "s--", "virtual Rider")):
+        for key, style, label in (
+            ("measured", "o-", "real robot (measured)"),
+            ("simulated", "s--", "virtual Rider"),
+        ):
             values = np.array([row[output][key] for row in rows])
             magnitude.loglog(hz, np.abs(values), style, label=label)
             phase.semilogx(hz, np.degrees(np.angle(values)), style, label=label)

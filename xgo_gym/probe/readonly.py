@@ -204,21 +204,24 @@ def _groups(
     seen: Counter[tuple[int, int, int]], elapsed: float, profile: RobotProfile
 ) -> tuple[list[dict[str, Any]], dict | None]:
     """The frames heard, by (TYPE, ADDR, payload size), and the stream among them (or None)."""
-    groups = [
-        {
-            "framing": framing_of(t).name,
-            "type": f"0x{t:02X}" if framing_of(t).checked else "none",
-            "addr": f"0x{a:02X}" if framing_of(t).checked else "none",
-            "len": n + framing_of(t).overhead,
-            "frames_per_s": round(count / elapsed, 1),
-            "matches_profile": profile.stream is not None
-            and (t, a, n) == (profile.stream.frame_type, profile.stream.addr, profile.stream.payload_size),
-            # A board answers and streams; writes and read requests are the host's own frames,
-            # which only a line that echoes (a half-duplex adapter's loopback) brings back.
-            "echo": t in HOST_FRAME_TYPES,
-        }
-        for (t, a, n), count in seen.most_common()
-    ]
+    groups = []
+    for (t, a, n), count in seen.most_common():
+        framing = framing_of(t)
+        groups.append(
+            {
+                "framing": framing.name,
+                "type": f"0x{t:02X}" if framing.checked else "none",
+                "addr": f"0x{a:02X}" if framing.checked else "none",
+                "len": n + framing.overhead,
+                "frames_per_s": round(count / elapsed, 1),
+                "matches_profile": profile.stream is not None
+                and (t, a, n)
+                == (profile.stream.frame_type, profile.stream.addr, profile.stream.payload_size),
+                # A board answers and streams; writes and read requests are the host's own frames,
+                # which only a line that echoes (a half-duplex adapter's loopback) brings back.
+                "echo": t in HOST_FRAME_TYPES,
+            }
+        )
     board_groups = [g for g in groups if not g["echo"]]
     stream = board_groups[0] if board_groups and board_groups[0]["frames_per_s"] >= 10 else None
     return groups, stream

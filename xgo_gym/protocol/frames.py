@@ -144,10 +144,8 @@ class Frame:
     payload: bytes
 
     def encode(self) -> bytes:
-        """The frame's bytes on the wire."""
-        if self.type == BARE:
-            return HEADER + self.payload + TAIL
-        return encode_frame(self.type, self.addr, self.payload)
+        """The frame's bytes on the wire, in the framing it came in."""
+        return framing_of(self.type).encode(self.type, self.addr, self.payload)
 
 
 def checksum(length: int, frame_type: int, addr: int, payload: bytes) -> int:
