@@ -83,7 +83,7 @@ def frequency_response(bode: Path | None) -> list[dict]:
     rows = fidelity.frequency_response_table()
     print(
         f"\nfrequency response per unit of wheel command (probe {fidelity.FRF_PROBE_UNITS:g} units, "
-        f"{fidelity.WHEEL_COMMAND_TORQUE:g} N m each), against the real robot's measured one; targets: "
+        f"{fidelity.HUB_TORQUE_PER_UNIT:g} N m each), against the real robot's measured one; targets: "
         f"magnitude within {fidelity.FRF_MAGNITUDE_TOLERANCE:.0%}, phase within {fidelity.FRF_PHASE_TOLERANCE_DEG:g} deg"
     )
     print(

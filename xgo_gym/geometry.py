@@ -6,8 +6,11 @@ each one's source), the firmware emulation, the host's estimators and the probe 
 
 from __future__ import annotations
 
-#: Wheel radius, m (55 mm wheels: an estimate, the diameter is not published).
-WHEEL_RADIUS = 0.0275
+#: Tyre radius, m (61.6 mm tyres, measured).
+WHEEL_RADIUS = 0.0308
+#: The wheel radius the stock firmware's conversions assume, m (a 55 mm wheel): its odometry and
+#: its speed register are in these units.
+STOCK_WHEEL_RADIUS = 0.0275
 
 
 def wheel_travel(left: float, right: float, body: float) -> float:
@@ -17,12 +20,13 @@ def wheel_travel(left: float, right: float, body: float) -> float:
     return WHEEL_RADIUS * (0.5 * (left + right) + body)
 
 
-#: Lateral distance between the wheel centres, m.
-TRACK_WIDTH = 0.098
-#: Leg extension range, m: 0 is the lowest body (116 mm tall), 0.042 the highest (158 mm).
-LEG_TRAVEL = 0.042
+#: Lateral distance between the wheel centres, m (measured).
+TRACK_WIDTH = 0.0866
+#: Leg extension range, m: the slide legs reach 45-81 mm, so 0 is the lowest body and 0.036 the
+#: highest (the stock firmware's height register spans the same 0-36 mm).
+LEG_TRAVEL = 0.036
 #: Servo horn length turning servo angle into leg extension, m (the reported leg angles are
 #: extension over it; an assumption, as in models/README.md's leg servo gains).
 LEG_LEVER_ARM = 0.040
 #: Chassis centre above the wheel axle at zero leg extension, m.
-CHASSIS_ABOVE_AXLE = 0.0635
+CHASSIS_ABOVE_AXLE = 0.063

@@ -14,18 +14,15 @@ import math
 import numpy as np
 
 from xgo_gym.data import model_folder
-from xgo_gym.geometry import WHEEL_RADIUS
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
+from xgo_gym.sim.actuators import HUB_TORQUE_PER_UNIT
 from xgo_gym.sim.physics import SENSOR_INDEX
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
-#: The wheel the stock firmware's speed conversions assume, m (a 55 mm wheel, docs/robot.md): the
-#: measured response's wheel speed is the speed register over it.
-STOCK_WHEEL_RADIUS = 0.0275
 #: The seed of every scenario's sensor noise.
 SEED = 3
 
@@ -195,9 +192,6 @@ LIMIT_HEIGHTS = (0.060, 0.090, 0.120)
 
 # ---------------------------------------------------------------- against the real robot's response
 
-#: Torque of one unit of the stock firmware's integer wheel command (-1023..1023), N m: the
-#: manufacturer's fit of the wheel drive (docs/robot.md).
-WHEEL_COMMAND_TORQUE = 1.84e-4
 #: The probe's amplitude, in units of the wheel command: small beside the balance loop's own
 #: commands, large beside its noise (the manufacturer's own simulator check probes with the same).
 FRF_PROBE_UNITS = 100.0
@@ -223,38 +217,36 @@ def frequency_response(
     """The virtual Rider's response at ``hz``, as the real robot's was measured.
 
     While the board balances at neutral set-points, a sinusoid of ``amplitude`` units is added to
-    both wheels' torque, as a common (forward) command. The input is the common command the wheels
-    then get (the firmware's plus the probe) in units of :data:`WHEEL_COMMAND_TORQUE`; the outputs
-    are the firmware's pitch rate (-d(pitch)/dt: positive leaning back, as the stock firmware
-    reports it) and the stock speed register's wheel speed over 27.5 mm (the register reads
-    :data:`~xgo_gym.protocol.feedback.STOCK_SPEED_REGISTER_RATIO` of the rim speed). After
-    ``settle`` s, each is taken at ``hz`` over a whole number of periods (one DFT bin); the probe is
-    independent of the loop's noise, so the ratio is unbiased in closed loop. Returns the complex
-    responses ``rate`` and ``wheel`` (rad/s per unit) and whether the robot stayed up.
+    both wheels' command (:attr:`VirtualRider.excitation`), after the firmware's and before the
+    hub servos, as a common (forward) command. The input is the common command the servos then
+    get (the firmware's plus the probe, in servo units of :data:`HUB_TORQUE_PER_UNIT` N m each,
+    through the drive's dead time and lag); the outputs are the IMU's pitch rate, sign flipped
+    (positive leaning back, as the stock firmware reports it) and the stock speed register's wheel
+    speed over its 27.5 mm wheel (the register reads
+    :data:`~xgo_gym.protocol.feedback.STOCK_SPEED_REGISTER_RATIO` of that). After ``settle`` s,
+    each is taken at ``hz`` over a whole number of periods (one DFT bin); the probe is independent
+    of the loop's noise, so the ratio is unbiased in closed loop. Returns the complex responses
+    ``rate`` and ``wheel`` (rad/s per unit) and whether the robot stayed up.
     """
     board = VirtualRider("flat", seed=seed)
-    physics = board.physics
-    model, data = physics.model, physics.data
-    wheel_dofs = [int(model.joint(name).dofadr[0]) for name in ("left_wheel", "right_wheel")]
-    actuators = list(physics.wheel_actuators)
+    ctrl = board.physics.data.ctrl
+    sensors = board.physics.data.sensordata
+    actuators = list(board.physics.wheel_actuators)
     gyro_y = SENSOR_INDEX["gyro"] + 1
-    speeds = SENSOR_INDEX["left_wheel_speed"], SENSOR_INDEX["right_wheel_speed"]
-    wheel_scale = STOCK_SPEED_REGISTER_RATIO * WHEEL_RADIUS / STOCK_WHEEL_RADIUS
+    speeds = [SENSOR_INDEX["left_wheel_speed"], SENSOR_INDEX["right_wheel_speed"]]
     ticks = round(seconds / board.tick_time)
     t, command, rate, wheel = (np.empty(ticks) for _ in range(4))
     for k in range(ticks):
         now = board.time
-        probe = (
-            amplitude * WHEEL_COMMAND_TORQUE * math.sin(2 * math.pi * hz * now) if now >= settle / 2 else 0.0
-        )
-        data.qfrc_applied[wheel_dofs] = probe  # a generalized force on a hinge: a motor's torque
-        board.tick()
-        sensors = data.sensordata
+        board.excitation = amplitude * math.sin(2 * math.pi * hz * now) if now >= settle / 2 else 0.0
+        # Stamped as the robot's log stamps them: the readings the firmware acts on at ``now``, and
+        # the command it then sends.
         t[k] = now
-        command[k] = (float(np.mean(data.actuator_force[actuators])) + probe) / WHEEL_COMMAND_TORQUE
         rate[k] = -sensors[gyro_y]
-        wheel[k] = wheel_scale * 0.5 * (sensors[speeds[0]] + sensors[speeds[1]])
-    data.qfrc_applied[wheel_dofs] = 0.0
+        wheel[k] = STOCK_SPEED_REGISTER_RATIO * float(np.mean(sensors[speeds]))
+        board.tick()
+        command[k] = float(np.mean(ctrl[actuators]))
+    board.excitation = 0.0
     upright = board.mode is Mode.BALANCING
     start = np.searchsorted(t, settle)
     periods = math.floor((t[-1] - t[start]) * hz)

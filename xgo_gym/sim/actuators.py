@@ -7,15 +7,14 @@ import math
 
 from xgo_gym.geometry import LEG_LEVER_ARM, LEG_TRAVEL
 
-#: Hub motor: peak torque (about twice the 0.10-0.13 N m rating, an estimate), N m.
-MOTOR_PEAK_TORQUE = 0.26
-#: Hub motor no-load speed, 400 rpm, rad/s.
+#: Hub motor: the torque per unit of the servo's integer speed field, nominal, N m. The drive is a
+#: torque source behind it (its dead time and lag are the MJCF's actuator dynamics); the
+#: robot's own value is the model's actuator gain, which motor strength scales.
+HUB_TORQUE_PER_UNIT = 1.84e-4
+#: The largest wheel command the servo's speed field takes, units.
+HUB_COMMAND_LIMIT = 1023.0
+#: Hub motor no-load speed, 400 rpm, rad/s (the spec sheet's).
 MOTOR_NO_LOAD_SPEED = 400.0 * 2.0 * math.pi / 60.0
-#: Hub motor drag with the driver off, N m s / rad: the board shorts the motor phases when it gives
-#: up (a fallen robot), and the back-EMF brakes a free wheel to rest with a time constant of
-#: 0.2 s (an estimate: 5 x the wheel's axial inertia of 3.4e-5 kg m^2 per second), from the top
-#: speed in about a second.
-MOTOR_OFF_DRAG = 5.0 * 3.4e-5
 #: Hub motor torque constant: 0.13 N m at the rated 0.94 A, N m / A.
 MOTOR_TORQUE_CONSTANT = 0.13 / 0.94
 #: Leg servo speed, 10.5 rad/s at the horn, as leg extension speed, m/s.
@@ -26,13 +25,14 @@ BATTERY_CAPACITY = 1.4 * 3600.0
 IDLE_CURRENT = 0.6
 
 
-def limit_motor_torque(torque: float, wheel_speed: float, peak: float) -> float:
-    """A hub motor's torque after its limits: ``peak`` at standstill, falling linearly to zero at
-    the no-load speed while motoring (braking keeps the full ``peak``)."""
-    if torque * wheel_speed > 0.0:
-        speed = wheel_speed if wheel_speed > 0.0 else -wheel_speed
-        peak *= 1.0 - speed / MOTOR_NO_LOAD_SPEED if speed < MOTOR_NO_LOAD_SPEED else 0.0
-    return peak if torque > peak else -peak if torque < -peak else torque
+def hub_command(torque: float, dead_zone: float) -> float:
+    """The wheel command (servo units) the firmware sends for a hub torque demand (N m): truncated
+    to a whole unit and limited to +-:data:`HUB_COMMAND_LIMIT`, as the stock firmware's int16
+    output is; a command within the servo's ``dead_zone`` (units) moves nothing, so it is 0."""
+    units = torque / HUB_TORQUE_PER_UNIT
+    units = HUB_COMMAND_LIMIT if units > HUB_COMMAND_LIMIT else -HUB_COMMAND_LIMIT if units < -HUB_COMMAND_LIMIT else units
+    command = float(int(units))
+    return command if (command if command > 0.0 else -command) >= dead_zone else 0.0
 
 
 class LegServoBus:

@@ -179,6 +179,8 @@ class BoardBatch:
             )
         if board.periodic_roll_level or board.periodic_height_level:
             raise BatchStateError(f"board {i} runs a periodic posture")
+        if board.excitation:
+            raise BatchStateError(f"board {i} is being probed")
         if board._ticks % TICKS_PER_FEEDBACK or board._next_frame_tick != board._ticks + TICKS_PER_FEEDBACK:
             raise BatchStateError(f"board {i} is between two feedback frames")
         physics = board.physics
@@ -218,7 +220,10 @@ class BoardBatch:
         ).split():
             getattr(self, name)[i] = getattr(controller.gains, name)
         self.max_rim_speed[i] = gains.max_wheel_speed_fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
-        self.motor_strength[i] = board.motor_strength
+        self.dead_zone[i] = board.dead_zone
+        self.pitch_trim[i] = controller.pitch_trim
+        self.drag_feedforward[i] = controller.drag_feedforward
+        self.turn_feedforward[i] = controller.turn_feedforward
         self.leg_difference[i] = board.leg_difference
         self.charge[i] = board.battery.charge
         self.yaw_offset[i] = board._yaw_offset

@@ -99,6 +99,8 @@ class PendulumParameters:
     """Body centre of mass above the axle, m."""
     body_inertia: float
     """Body pitch inertia about its centre of mass, kg m^2."""
+    wheel_damping: float = 0.0
+    """Viscous drag of both hubs together, on the wheels' turn relative to the body, N m s / rad."""
 
 
 def pendulum_matrices(p: PendulumParameters) -> tuple[np.ndarray, np.ndarray]:
@@ -110,7 +112,8 @@ def pendulum_matrices(p: PendulumParameters) -> tuple[np.ndarray, np.ndarray]:
         (m_w + M + I_w / r^2) x'' + M h theta''                       = tau / r
         M h x''                 + (M h^2 + I_b) theta'' - M g h theta = -tau
 
-    with ``h`` the height of the body's centre of mass above the axle.
+    with ``h`` the height of the body's centre of mass above the axle, and the hubs' drag
+    ``-b (x' / r - theta')`` acting as ``tau`` does.
     """
     r, m_w, i_w = p.wheel_radius, p.wheel_mass, p.wheel_inertia
     m, h, i_b = p.body_mass, p.body_com_height, p.body_inertia
@@ -121,6 +124,8 @@ def pendulum_matrices(p: PendulumParameters) -> tuple[np.ndarray, np.ndarray]:
     a = np.zeros((4, 4))
     a[0, 2] = a[1, 3] = 1.0
     a[2:, :2] = stiffness
+    a[2:, 2] -= forcing * p.wheel_damping / r
+    a[2:, 3] += forcing * p.wheel_damping
     b = np.zeros((4, 1))
     b[2:, 0] = forcing
     return a, b
@@ -203,6 +208,14 @@ class BalanceController:
         self.gains = gains
         self.dt = dt
         self.k = k
+        self.drag_feedforward = 0.0
+        """The hubs' drag per unit of speed, N m s / m (both wheels): the torque a steady speed
+        and turn take, fed forward from the set-points so that they are tracked without error."""
+        self.turn_feedforward = 0.0
+        """The same drag's torque difference per unit of yaw rate, N m s / rad."""
+        self.pitch_trim = 0.0
+        """The pitch at which the robot balances (its centre of mass over the axle), rad: the
+        stock firmware's stored pitch trim. The pitch is fed back relative to it."""
         self.reset(0.0, 0.0)
 
     def reset(self, position: float, heading: float) -> None:
@@ -248,7 +261,9 @@ class BalanceController:
             self.position_ref = position + limit
             error = -limit
         k = self.k
-        torque = -(k[0] * error + k[1] * pitch + k[2] * (speed - self.speed_ref) + k[3] * pitch_rate)
+        torque = self.drag_feedforward * self.speed_ref - (
+            k[0] * error + k[1] * (pitch - self.pitch_trim) + k[2] * (speed - self.speed_ref) + k[3] * pitch_rate
+        )
 
         rate_error = self.yaw_rate_ref - yaw_rate
         if heading_hold:
@@ -259,4 +274,4 @@ class BalanceController:
             self.yaw_integral += g.yaw_rate_ki * rate_error * dt
             self.yaw_integral = max(-0.05, min(0.05, self.yaw_integral))
             difference = g.heading_kd * rate_error + self.yaw_integral
-        return torque, difference
+        return torque, difference + self.turn_feedforward * self.yaw_rate_ref

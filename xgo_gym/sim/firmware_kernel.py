@@ -29,10 +29,8 @@ from xgo_gym.sim.actuators import (
     BATTERY_CAPACITY,
     IDLE_CURRENT,
     LEG_SPEED,
-    MOTOR_OFF_DRAG,
-    MOTOR_PEAK_TORQUE,
     MOTOR_TORQUE_CONSTANT,
-    limit_motor_torque,
+    hub_command,
 )
 from xgo_gym.sim.controller import saturate_setpoints, wrap_angle
 from xgo_gym.sim.virtual_rider import FALL_ANGLE
@@ -41,19 +39,21 @@ from xgo_gym.sim.virtual_rider import FALL_ANGLE
 COLUMNS = (
     "speed_setpoint", "yaw_rate_setpoint", "height_setpoint", "roll_setpoint", "speed_command",
     "yaw_rate_command", "torque", "position_ref", "speed_ref", "heading_ref", "yaw_rate_ref",
-    "yaw_integral", "gain_scale", "motor_strength", "leg_difference", "charge", "yaw_offset",
+    "yaw_integral", "gain_scale", "dead_zone", "leg_difference", "charge", "yaw_offset",
     "odometer_offset", "latency", "max_acceleration", "max_yaw_acceleration", "max_position_error",
     "heading_kp", "heading_kd", "yaw_rate_ki", "roll_kp", "max_rim_speed", "leg_fraction",
+    "pitch_trim", "drag_feedforward", "turn_feedforward",
 )  # fmt: skip
 _C = {name: i for i, name in enumerate(COLUMNS)}
 SPEED_SETPOINT, YAW_RATE_SETPOINT, HEIGHT_SETPOINT, ROLL_SETPOINT = (_C[n] for n in COLUMNS[:4])
 SPEED_COMMAND, YAW_RATE_COMMAND, TORQUE = _C["speed_command"], _C["yaw_rate_command"], _C["torque"]
 POSITION_REF, SPEED_REF, HEADING_REF = _C["position_ref"], _C["speed_ref"], _C["heading_ref"]
 YAW_RATE_REF, YAW_INTEGRAL, GAIN_SCALE = _C["yaw_rate_ref"], _C["yaw_integral"], _C["gain_scale"]
-MOTOR_STRENGTH, LEG_DIFFERENCE, CHARGE = _C["motor_strength"], _C["leg_difference"], _C["charge"]
+DEAD_ZONE, LEG_DIFFERENCE, CHARGE = _C["dead_zone"], _C["leg_difference"], _C["charge"]
 YAW_OFFSET, ODOMETER_OFFSET, LATENCY = _C["yaw_offset"], _C["odometer_offset"], _C["latency"]
 MAX_ACCELERATION, MAX_YAW_ACCELERATION = _C["max_acceleration"], _C["max_yaw_acceleration"]
 MAX_POSITION_ERROR, HEADING_KP, HEADING_KD = _C["max_position_error"], _C["heading_kp"], _C["heading_kd"]
+PITCH_TRIM, DRAG_FEEDFORWARD, TURN_FEEDFORWARD = _C["pitch_trim"], _C["drag_feedforward"], _C["turn_feedforward"]
 YAW_RATE_KI, ROLL_KP, MAX_RIM_SPEED, LEG_FRACTION = (
     _C["yaw_rate_ki"], _C["roll_kp"], _C["max_rim_speed"], _C["leg_fraction"]
 )  # fmt: skip
@@ -66,7 +66,7 @@ _BALANCING, _FALLEN = float(RiderStatus.BALANCING), float(RiderStatus.FALLEN)
 # The scalar firmware's own helpers, compiled as they are.
 _wrap = njit(cache=True, inline="always")(wrap_angle)
 _saturate_setpoints = njit(cache=True, inline="always")(saturate_setpoints)
-_limit_motor_torque = njit(cache=True, inline="always")(limit_motor_torque)
+_hub_command = njit(cache=True, inline="always")(hub_command)
 
 
 @njit(cache=True, inline="always")
@@ -247,9 +247,9 @@ def firmware_tick(
             elif error < -limit:
                 f[i, POSITION_REF] = position + limit
                 error = -limit
-            torque = -(
+            torque = f[i, DRAG_FEEDFORWARD] * f[i, SPEED_REF] - (
                 gains[i, 0] * error
-                + gains[i, 1] * pitch
+                + gains[i, 1] * (pitch - f[i, PITCH_TRIM])
                 + gains[i, 2] * (speed - f[i, SPEED_REF])
                 + gains[i, 3] * pitch_rate
             )
@@ -262,15 +262,15 @@ def firmware_tick(
                 f[i, YAW_INTEGRAL] += f[i, YAW_RATE_KI] * rate_error * dt
                 f[i, YAW_INTEGRAL] = max(-0.05, min(0.05, f[i, YAW_INTEGRAL]))
                 difference = f[i, HEADING_KD] * rate_error + f[i, YAW_INTEGRAL]
+            difference += f[i, TURN_FEEDFORWARD] * f[i, YAW_RATE_REF]
             f[i, TORQUE] = torque
-            strength = f[i, MOTOR_STRENGTH]
-            peak = MOTOR_PEAK_TORQUE * strength
-            half = 0.5 * strength
-            ctrl[i, left_motor] = _limit_motor_torque(half * (torque - difference), vl + pitch_rate, peak)
-            ctrl[i, right_motor] = _limit_motor_torque(half * (torque + difference), vr + pitch_rate, peak)
-        else:  # fallen: motors off, phases shorted
-            ctrl[i, left_motor] = -MOTOR_OFF_DRAG * vl
-            ctrl[i, right_motor] = -MOTOR_OFF_DRAG * vr
+            common = 0.5 * torque
+            half = 0.5 * difference
+            ctrl[i, left_motor] = _hub_command(common - half, f[i, DEAD_ZONE])
+            ctrl[i, right_motor] = _hub_command(common + half, f[i, DEAD_ZONE])
+        else:  # fallen: motors off (the hubs' own drag brakes the wheels)
+            ctrl[i, left_motor] = 0.0
+            ctrl[i, right_motor] = 0.0
         if feedback:
             # VirtualRider.feedback_values, in FEEDBACK_FIELDS order.
             values[i, 0] = max(0.0, min(100.0, np.rint(f[i, CHARGE] * 100.0)))

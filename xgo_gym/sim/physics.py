@@ -75,6 +75,13 @@ class RiderPhysics:
         self._ctrl_left_wheel = int(m.actuator("left_wheel").id)
         self._ctrl_right_wheel = int(m.actuator("right_wheel").id)
         self.wheel_actuators = (self._ctrl_left_wheel, self._ctrl_right_wheel)
+        self._act_left_leg = int(m.actuator_actadr[self._ctrl_left_leg])
+        self._act_right_leg = int(m.actuator_actadr[self._ctrl_right_leg])
+        self._imu_sensors = [int(m.sensor(n).id) for n in ("gyro", "accelerometer", "orientation")]
+        self._wheel_dofs = [self._qvel_left_wheel, self._qvel_right_wheel]
+        self.nominal_wheel_gain = float(m.actuator_gainprm[self._ctrl_left_wheel, 0])
+        self.nominal_drive = (float(m.actuator_delay[self._ctrl_left_wheel]), float(m.actuator_dynprm[self._ctrl_left_wheel, 0]))
+        self.nominal_imu_delay = float(m.sensor_delay[self._imu_sensors[0]])
         self.leg_actuators = (self._ctrl_left_leg, self._ctrl_right_leg)
         self.chassis_id = int(m.body("chassis").id)
         self._body_ids = [int(m.body(n).id) for n in ("chassis", "left_leg", "right_leg")]
@@ -103,11 +110,36 @@ class RiderPhysics:
         d.qpos[self._qpos_right_leg] = leg_extension
         d.ctrl[self._ctrl_left_leg] = leg_extension
         d.ctrl[self._ctrl_right_leg] = leg_extension
+        # The leg servos' lag state: they are where they are told to be.
+        d.act[self._act_left_leg] = leg_extension
+        d.act[self._act_right_leg] = leg_extension
         mujoco.mj_kinematics(self.model, d)
         # Lower the robot onto the ground below its wheels (the rough ground is not at z = 0).
         lowest = min(d.xpos[w][2] for w in self._wheel_ids) - WHEEL_RADIUS
         d.qpos[2] = self.ground_height(x, y) - lowest
         mujoco.mj_forward(self.model, d)
+
+    def restart_clock(self) -> None:
+        """Set the simulated time back to 0, with the delayed sensors' and actuators' histories
+        moved along: each holds its present value over its whole past (the robot is at rest)."""
+        m, d = self.model, self.data
+        delays = m.sensor_delay.copy()
+        m.sensor_delay[:] = 0.0
+        d.time = 0.0
+        mujoco.mj_forward(m, d)  # the sensors' present values
+        m.sensor_delay[:] = delays
+        for sensor in np.flatnonzero(m.sensor_history[:, 0]).tolist():
+            samples = int(m.sensor_history[sensor, 0])
+            start, dim = int(m.sensor_adr[sensor]), int(m.sensor_dim[sensor])
+            times = -self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
+            values = np.ascontiguousarray(np.tile(d.sensordata[start : start + dim], (samples, 1)))
+            mujoco.mj_initSensorHistory(m, d, sensor, times, values, 0.0)
+        for actuator in np.flatnonzero(m.actuator_history[:, 0]).tolist():
+            samples = int(m.actuator_history[actuator, 0])
+            times = -self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
+            values = np.full((samples, 1), d.ctrl[actuator])
+            mujoco.mj_initCtrlHistory(m, d, actuator, times, values)
+        mujoco.mj_forward(m, d)
 
     def kick(self, velocity: float, pitch_rate: float) -> None:
         """Add a forward velocity (m/s, rolling) and a pitch rate (rad/s) to the robot."""
@@ -195,8 +227,9 @@ class RiderPhysics:
 
     # ------------------------------------------------------------------ actuators
 
-    def set_wheel_torques(self, left: float, right: float) -> None:
-        """Hub motor torques, N m, positive driving forward."""
+    def set_wheel_commands(self, left: float, right: float) -> None:
+        """Hub motor commands, servo units (see :func:`~xgo_gym.sim.actuators.hub_command`),
+        positive driving forward."""
         ctrl = self.data.ctrl
         ctrl[self._ctrl_left_wheel] = left
         ctrl[self._ctrl_right_wheel] = right
@@ -252,6 +285,35 @@ class RiderPhysics:
         # ignores body_ipos: without this, an offset centre of mass would not move at all.
         m.body_sameframe[body] = 0 if ipos.any() else self.nominal_sameframe
 
+    def set_motor_strength(self, scale: float) -> None:
+        """The hub motors' torque per unit: ``scale`` times the model's."""
+        for actuator in self.wheel_actuators:
+            self.model.actuator_gainprm[actuator, 0] = self.nominal_wheel_gain * scale
+
+    def set_drive_timing(self, dead_time: float, lag: float) -> None:
+        """The hub drive's dead time and first-order lag, s (the model's: :attr:`nominal_drive`)."""
+        m = self.model
+        capacity = (m.actuator_history[self._ctrl_left_wheel, 0] - 1) * self.timestep
+        if not 0.0 <= dead_time <= capacity + 1e-12:
+            raise XgoError(f"the drive's dead time must be within [0, {capacity:g}] s, got {dead_time!r}")
+        if not lag > 0.0:
+            raise XgoError(f"the drive's lag must be positive, got {lag!r}")
+        for actuator in self.wheel_actuators:
+            m.actuator_delay[actuator] = dead_time
+            m.actuator_dynprm[actuator, 0] = lag
+
+    def set_wheel_friction(self, torque: float) -> None:
+        """The hubs' Coulomb friction, N m."""
+        self.model.dof_frictionloss[self._wheel_dofs] = torque
+
+    def set_imu_delay(self, seconds: float) -> None:
+        """How late the IMU reports (gyro, accelerometer, attitude), s."""
+        m = self.model
+        capacity = (m.sensor_history[self._imu_sensors[0], 0] - 1) * self.timestep
+        if not 0.0 <= seconds <= capacity + 1e-12:
+            raise XgoError(f"the IMU delay must be within [0, {capacity:g}] s, got {seconds!r}")
+        m.sensor_delay[self._imu_sensors] = seconds
+
     def set_friction(self, scale: float = 1.0) -> None:
         """Scale the sliding friction of every geom relative to the model as loaded."""
         self.model.geom_friction[:, 0] = self.nominal_friction[:, 0] * scale
@@ -271,6 +333,23 @@ class RiderPhysics:
         self._ground_quat = (math.cos(half), *(math.sin(half) * a for a in axis))
 
     # ------------------------------------------------------------------ model facts
+
+    def wheel_damping(self) -> float:
+        """The hubs' viscous drag, both together, N m s / rad."""
+        return float(self.model.dof_damping[self._wheel_dofs].sum())
+
+    def balance_pitch(self) -> float:
+        """The pitch at which the robot, at its current pose, has its centre of mass above the
+        axle (rad, positive leaning forward): the body's centre sits ahead of the axle."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        ids = self._body_ids
+        masses = m.body_mass[ids]
+        com = (masses[:, None] * d.xipos[ids]).sum(axis=0) / masses.sum()
+        axle = np.mean([d.xpos[w] for w in self._wheel_ids], axis=0)
+        ahead, above = float(com[0] - axle[0]), float(com[2] - axle[2])
+        return -math.atan2(ahead, above)
 
     def pendulum_parameters(self) -> PendulumParameters:
         """The sagittal pendulum at the current pose, for the firmware's LQR design."""
@@ -294,4 +373,5 @@ class RiderPhysics:
             body_mass=body_mass,
             body_com_height=float(com[2] - axle_height),
             body_inertia=float(inertia),
+            wheel_damping=self.wheel_damping(),
         )

@@ -55,7 +55,14 @@ import mujoco
 import numpy as np
 
 from xgo_gym.errors import ProtocolError, SimulationError
-from xgo_gym.geometry import LEG_LEVER_ARM, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS, wheel_travel
+from xgo_gym.geometry import (
+    LEG_LEVER_ARM,
+    LEG_TRAVEL,
+    STOCK_WHEEL_RADIUS,
+    TRACK_WIDTH,
+    WHEEL_RADIUS,
+    wheel_travel,
+)
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO, Feedback
 from xgo_gym.protocol.frames import FrameType
@@ -71,12 +78,11 @@ from xgo_gym.protocol.registers import (
     RiderMode,
 )
 from xgo_gym.sim.actuators import (
+    HUB_TORQUE_PER_UNIT,
     MOTOR_NO_LOAD_SPEED,
-    MOTOR_OFF_DRAG,
-    MOTOR_PEAK_TORQUE,
     Battery,
     LegServoBus,
-    limit_motor_torque,
+    hub_command,
 )
 from xgo_gym.sim.controller import (
     BalanceController,
@@ -114,8 +120,6 @@ FALL_ANGLE = 45.0 * DEG
 STAND_UP_TIMEOUT = 3.0
 #: Time given to a freshly placed robot to settle onto its wheels, s.
 SETTLE_TIME = 0.1
-_LEFT_WHEEL_SPEED = SENSOR_INDEX["left_wheel_speed"]
-_RIGHT_WHEEL_SPEED = SENSOR_INDEX["right_wheel_speed"]
 
 
 def divergence(which: str, time: float) -> SimulationError:
@@ -168,7 +172,7 @@ class VirtualRider:
         gains: the balance controller's gains.
         servo_delay: leg servo command-to-motion delay, s (measured 40-100 ms on XGO servos).
         sensor_noise: IMU noise; ``None`` for none.
-        motor_strength: scales the hub motors' torque (their torque constant and their limit).
+        motor_strength: scales the hub motors' torque per unit of command.
         battery: initial state of charge, 0..1.
         profile: the robot profile whose wire format the board speaks (default: the shipped one).
     """
@@ -214,8 +218,12 @@ class VirtualRider:
         """The leg servos behind the servo bus (delay, then slew)."""
         self.battery = Battery(battery)
         self._odometry_ms = self.physics.tick_time * 1000.0
-        self.motor_strength = float(motor_strength)
-        """Scales the hub motors' torque, constant and limit (a weaker or stronger robot)."""
+        self.motor_strength = motor_strength
+        self.dead_zone = 0.0
+        """The hub servos' dead zone, units: a smaller wheel command moves nothing."""
+        self.excitation = 0.0
+        """A common wheel command (units) added to the firmware's, before the servos: what a
+        frequency-response probe injects (:func:`xgo_gym.evaluation.fidelity.frequency_response`)."""
         self.servo_delay = servo_delay
         self.gain_scale = 1.0
         """Scales the balance controller's gains (a differently tuned firmware)."""
@@ -242,6 +250,16 @@ class VirtualRider:
         self.wire.latency = float(seconds)
 
     @property
+    def motor_strength(self) -> float:
+        """Scales the hub motors' torque per unit of command (a weaker or stronger robot)."""
+        return self._motor_strength
+
+    @motor_strength.setter
+    def motor_strength(self, scale: float) -> None:
+        self._motor_strength = float(scale)
+        self.physics.set_motor_strength(self._motor_strength)
+
+    @property
     def sensor_noise(self) -> SensorNoise | None:
         """The IMU's noise level (``None``: none); see :meth:`seed_noise`."""
         return self.noise.level
@@ -259,7 +277,8 @@ class VirtualRider:
         self.legs.reset(self.legs.position[0])
 
     def design_controller(self) -> None:
-        """(Re)compute the LQR gains at both ends of the leg travel from the current model."""
+        """(Re)compute the LQR gains at both ends of the leg travel, and the pitch trim at the
+        middle of it, from the current model."""
         physics = self.physics
         low, high = [], []
         for extension, out in ((0.0, low), (LEG_TRAVEL, high)):
@@ -267,6 +286,11 @@ class VirtualRider:
             out.extend(lqr_gains(physics.pendulum_parameters(), self.gains, self.tick_time))
         self._k_low = tuple(low)
         self._k_slope = tuple((h - lo) / LEG_TRAVEL for h, lo in zip(high, low))
+        physics.stand(LEG_TRAVEL / 2)
+        controller = self.controller
+        controller.pitch_trim = physics.balance_pitch()
+        controller.drag_feedforward = physics.wheel_damping() / WHEEL_RADIUS
+        controller.turn_feedforward = controller.drag_feedforward * 0.5 * TRACK_WIDTH
 
     def reset(
         self,
@@ -328,7 +352,7 @@ class VirtualRider:
         # Soft contacts carry the weight only once pressed in: let the robot settle first.
         self.run(SETTLE_TIME)
         self.physics.kick(velocity, pitch_rate)
-        self.physics.data.time = 0.0
+        self.physics.restart_clock()
         self.time = 0.0
         self._ticks = 0
         self._next_frame_tick = self._ticks_per_frame
@@ -561,10 +585,10 @@ class VirtualRider:
             self._balance(sensors, noise)
         elif mode is Mode.STANDING_UP:
             self._stand_up()
-        else:  # fallen: motors off, phases shorted
+        else:  # fallen: motors off (the hubs' own drag brakes the wheels)
             ctrl = self._ctrl
-            ctrl[self._left_motor] = -MOTOR_OFF_DRAG * sensors[_LEFT_WHEEL_SPEED]
-            ctrl[self._right_motor] = -MOTOR_OFF_DRAG * sensors[_RIGHT_WHEEL_SPEED]
+            ctrl[self._left_motor] = 0.0
+            ctrl[self._right_motor] = 0.0
         mujoco.mj_step(self._model, self._data, SUBSTEPS)
         if self._data.time <= self.time:
             # MuJoCo resets the state (and its clock) when the accelerations blow up; a link
@@ -583,7 +607,7 @@ class VirtualRider:
         # The stock arithmetic, quirks kept (protocol.feedback.ODOMETRY_FIELDS): wheel 11 is the
         # left wheel, wheel 21 the right one, mounted mirrored, so that its raw encoder counts
         # down as the robot drives forward (the firmware flips only its speed's sign).
-        rim_speed_mm = sensors[12] * WHEEL_RADIUS * 1000.0
+        rim_speed_mm = sensors[12] * STOCK_WHEEL_RADIUS * 1000.0  # the register's units
         smoothing = WHEEL_SPEED_REGISTER_SMOOTHING
         self._speed_register = smoothing * self._speed_register + (1.0 - smoothing) * (
             STOCK_SPEED_REGISTER_RATIO * rim_speed_mm
@@ -686,19 +710,20 @@ class VirtualRider:
             self.heading_hold,
         )
         self._torque = torque
-        strength = self.motor_strength
-        peak = MOTOR_PEAK_TORQUE * strength
-        half = 0.5 * strength
+        common = 0.5 * torque
+        if self.excitation:
+            common += self.excitation * HUB_TORQUE_PER_UNIT
+        half = 0.5 * difference
         ctrl = self._ctrl
-        ctrl[self._left_motor] = limit_motor_torque(half * (torque - difference), vl + gy, peak)
-        ctrl[self._right_motor] = limit_motor_torque(half * (torque + difference), vr + gy, peak)
+        ctrl[self._left_motor] = hub_command(common - half, self.dead_zone)
+        ctrl[self._right_motor] = hub_command(common + half, self.dead_zone)
 
     def _command_legs(self, left: float, right: float, period: float) -> None:
         self.physics.set_leg_targets(*self.legs.command(left, right, period))
 
     def _stand_up(self) -> None:
         physics = self.physics
-        physics.set_wheel_torques(0.0, 0.0)
+        physics.set_wheel_commands(0.0, 0.0)
         orientation = physics.orientation()
         body_z = orientation[:, 2]
         # Torque about the axis that turns the body's z axis back to vertical, proportional to
