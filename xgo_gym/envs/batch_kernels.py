@@ -27,11 +27,15 @@ from numba import njit
 from xgo_gym.envs import rewards
 from xgo_gym.envs.rider_env import beyond_deadzone, limit_action
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
+from xgo_gym.protocol.plausibility import other_euler_angles
 from xgo_gym.protocol.frame_arrays import decode_fields, frame_is_valid
 
 # The env's own scalar functions, compiled (a copy of their arithmetic could drift from them).
 _limit_action = njit(cache=True, inline="always")(limit_action)
 _beyond_deadzone = njit(cache=True, inline="always")(beyond_deadzone)
+_other_euler_angles = njit(cache=True, inline="always")(other_euler_angles)
+_ROLL, _PITCH, _YAW = (FEEDBACK_FIELDS.index(name) for name in ("roll", "pitch", "yaw"))
 
 
 @njit(cache=True)
@@ -68,6 +72,21 @@ def setpoint_frames(
 @njit(cache=True, inline="always")
 def _continues(values, before, then, now, rate_columns, rates, circular, step_columns, steps):
     """``PlausibilityCheck._continues``."""
+    if _within(values, before, then, now, rate_columns, rates, circular, step_columns, steps):
+        return True
+    rated = 0
+    for k in range(rate_columns.shape[0]):
+        rated += rate_columns[k] == _ROLL or rate_columns[k] == _PITCH or rate_columns[k] == _YAW
+    if rated < 3:
+        return False
+    flipped = before.copy()
+    flipped[_ROLL], flipped[_PITCH], flipped[_YAW] = _other_euler_angles(before[_ROLL], before[_PITCH], before[_YAW])
+    return _within(values, flipped, then, now, rate_columns, rates, circular, step_columns, steps)
+
+
+@njit(cache=True, inline="always")
+def _within(values, before, then, now, rate_columns, rates, circular, step_columns, steps):
+    """``PlausibilityCheck._within``."""
     elapsed = max(now - then, 0.02)
     for k in range(rate_columns.shape[0]):
         c = rate_columns[k]

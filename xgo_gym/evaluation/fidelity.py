@@ -142,19 +142,26 @@ def command_at_the_limits(
     }
 
 
+#: How long a fallen robot's wheels must stay slow to count as at rest, s (a tumbling robot's
+#: wheels pass through standstill on the way).
+REST_HOLD = 0.2
+
+
 def wheels_after_a_fall(impulse: float = 2.0) -> dict[str, float]:
-    """Knocked over: seconds from the fall until both wheels turn slower than 0.5 rad/s, and how
-    far the odometer moves in the 2 s after that (m)."""
+    """Knocked over: seconds from the fall until both wheels turn slower than 0.5 rad/s for
+    :data:`REST_HOLD` s on end, and how far the odometer moves in the 2 s after that (m)."""
     board, rider = _board()
     _packets(rider, 0.5)
     board.physics.push(impulse)
-    fallen_at = rest_at = None
+    fallen_at = rest_at = slow_since = None
     for _ in range(round(5.0 / FEEDBACK_PERIOD)):
         packet = _packets(rider, FEEDBACK_PERIOD)[0]
         if fallen_at is None and board.mode is Mode.FALLEN:
             fallen_at = board.time
-        if fallen_at is not None and max(abs(packet.left_wheel_speed), abs(packet.right_wheel_speed)) < 0.5:
-            rest_at = board.time
+        slow = max(abs(packet.left_wheel_speed), abs(packet.right_wheel_speed)) < 0.5
+        slow_since = (slow_since or board.time) if slow and fallen_at is not None else None
+        if slow_since is not None and board.time - slow_since >= REST_HOLD - 1e-9:
+            rest_at = slow_since
             break
     if rest_at is None:
         return {"fell": float(fallen_at is not None), "rest_after_s": math.inf, "odometer_creep_m": math.inf}

@@ -4,10 +4,15 @@ and moving no faster than a Rider can (a corrupted frame that passed the framing
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback
 
-__all__ = ["CIRCULAR_FIELDS", "PLAUSIBLE_RANGES", "PLAUSIBLE_RATES", "PLAUSIBLE_STEPS", "PlausibilityCheck"]
+__all__ = [
+    "ATTITUDE_FIELDS",
+    "CIRCULAR_FIELDS", "PLAUSIBLE_RANGES", "PLAUSIBLE_RATES", "PLAUSIBLE_STEPS", "PlausibilityCheck",
+    "other_euler_angles",
+]
 
 
 #: Physically possible values of each field, SI (the 8-bit checksum lets about one corrupted frame
@@ -42,9 +47,10 @@ PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
     "distance": (-3e38, 3e38),
 }
 #: The fastest each field can change, per second: attitude at the gyroscope's range, legs at twice
-#: the servos' 10.5 rad/s, the odometer at twice the top speed.
+#: the servos' 10.5 rad/s, the odometer at twice the speed of hubs driven flat out (a torque
+#: source against its drag spins a wheel to about 94 rad/s, 2.9 m/s on a 30.8 mm tyre).
 PLAUSIBLE_RATES: dict[str, float] = {
-    "roll": 35.0, "pitch": 35.0, "yaw": 35.0, "left_leg": 21.0, "right_leg": 21.0, "odometer": 3.0,
+    "roll": 35.0, "pitch": 35.0, "yaw": 35.0, "left_leg": 21.0, "right_leg": 21.0, "odometer": 6.0,
 }  # fmt: skip
 
 
@@ -53,6 +59,15 @@ PLAUSIBLE_RATES: dict[str, float] = {
 PLAUSIBLE_STEPS: dict[str, float] = {"battery": 1.0}
 
 CIRCULAR_FIELDS = frozenset({"roll", "yaw"})
+#: The fields of an attitude in Euler angles: past 90 degrees of pitch they have two values.
+ATTITUDE_FIELDS = ("roll", "pitch", "yaw")
+
+
+def other_euler_angles(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """The same attitude's other Euler angles (roll and yaw turned by pi, pitch mirrored about 90
+    degrees): a robot tumbling over past 90 degrees of pitch reports a jump from one to the other,
+    which is no jump of the robot at all."""
+    return roll + math.pi, (math.pi if pitch >= 0.0 else -math.pi) - pitch, yaw + math.pi
 
 
 class PlausibilityCheck:
@@ -70,6 +85,7 @@ class PlausibilityCheck:
         self._ranges = tuple((name, *PLAUSIBLE_RANGES[name]) for name in FEEDBACK_FIELDS if name in fields)
         self._rates = tuple((name, PLAUSIBLE_RATES[name]) for name in PLAUSIBLE_RATES if name in fields)
         self._steps = tuple((name, PLAUSIBLE_STEPS[name]) for name in PLAUSIBLE_STEPS if name in fields)
+        self._tumbles = all(name in PLAUSIBLE_RATES and name in fields for name in ATTITUDE_FIELDS)
         self.reset()
 
     def reset(self) -> None:
@@ -105,7 +121,15 @@ class PlausibilityCheck:
 
     def _continues(self, earlier: tuple[float, Feedback], feedback: Feedback, time: float) -> bool:
         then, before = earlier
-        elapsed = max(time - then, 0.02)
+        if self._within(before, feedback, time - then):
+            return True
+        if not self._tumbles:
+            return False
+        flipped = other_euler_angles(before.roll, before.pitch, before.yaw)
+        return self._within(replace(before, **dict(zip(ATTITUDE_FIELDS, flipped))), feedback, time - then)
+
+    def _within(self, before: Feedback, feedback: Feedback, elapsed: float) -> bool:
+        elapsed = max(elapsed, 0.02)
         for name, rate in self._rates:
             change = getattr(feedback, name) - getattr(before, name)
             if name in CIRCULAR_FIELDS:  # +pi and -pi are the same attitude

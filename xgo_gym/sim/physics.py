@@ -117,26 +117,32 @@ class RiderPhysics:
         # Lower the robot onto the ground below its wheels (the rough ground is not at z = 0).
         lowest = min(d.xpos[w][2] for w in self._wheel_ids) - WHEEL_RADIUS
         d.qpos[2] = self.ground_height(x, y) - lowest
-        mujoco.mj_forward(self.model, d)
+        self._fill_histories()
 
     def restart_clock(self) -> None:
         """Set the simulated time back to 0, with the delayed sensors' and actuators' histories
-        moved along: each holds its present value over its whole past (the robot is at rest)."""
+        moved along (see :meth:`_fill_histories`)."""
+        self.data.time = 0.0
+        self._fill_histories()
+
+    def _fill_histories(self) -> None:
+        """Give each delayed sensor and actuator its present value over its whole past, as for a
+        robot that has been at rest: a delayed reading then never reads the zeros of an empty
+        buffer (an IMU whose attitude is all zeros)."""
         m, d = self.model, self.data
         delays = m.sensor_delay.copy()
         m.sensor_delay[:] = 0.0
-        d.time = 0.0
         mujoco.mj_forward(m, d)  # the sensors' present values
         m.sensor_delay[:] = delays
         for sensor in np.flatnonzero(m.sensor_history[:, 0]).tolist():
             samples = int(m.sensor_history[sensor, 0])
             start, dim = int(m.sensor_adr[sensor]), int(m.sensor_dim[sensor])
-            times = -self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
+            times = d.time - self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
             values = np.ascontiguousarray(np.tile(d.sensordata[start : start + dim], (samples, 1)))
             mujoco.mj_initSensorHistory(m, d, sensor, times, values, 0.0)
         for actuator in np.flatnonzero(m.actuator_history[:, 0]).tolist():
             samples = int(m.actuator_history[actuator, 0])
-            times = -self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
+            times = d.time - self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
             values = np.full((samples, 1), d.ctrl[actuator])
             mujoco.mj_initCtrlHistory(m, d, actuator, times, values)
         mujoco.mj_forward(m, d)
