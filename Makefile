@@ -40,7 +40,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check xgo_gym train tests fuzz envs
 	$(BIN)/lint-imports
 
-## train: the main job: train the default task (XGO/RiderBalance-v0) in simulation with PPO,
+## train: the main job: train the default task (XGO/RiderBalance-v1) in simulation with PPO,
 ## evaluate the policy against the scripted baseline on the scenario suite, print the table
 train: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python train/main_job.py $(TRAIN_ARGS)

@@ -19,7 +19,7 @@ from xgo_gym.rider import Rider
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 ROOT = Path(__file__).resolve().parents[1]
-BALANCE = (ROOT / "envs" / "rider_balance_v0.toml").read_text()
+BALANCE = (ROOT / "envs" / "rider_balance_v1.toml").read_text()
 
 
 class within_a_second:
@@ -39,7 +39,7 @@ def task_file(tmp_path, old: str, new: str) -> Path:
 
 def test_a_negative_payload_is_refused_instead_of_hanging_reset():
     with within_a_second(), pytest.raises(TaskFileError, match=r"payload_mass .* within \[0, 0.5\]"):
-        gym.make("XGO/RiderBalance-v0", randomization={"payload_mass": [-5, -4]})
+        gym.make("XGO/RiderBalance-v1", randomization={"payload_mass": [-5, -4]})
 
 
 @pytest.mark.parametrize(
@@ -57,7 +57,7 @@ def test_a_negative_payload_is_refused_instead_of_hanging_reset():
 )
 def test_task_files_with_meaningless_values_are_refused(tmp_path, old, new, message):
     with within_a_second(), pytest.raises(TaskFileError, match=message):
-        gym.make("XGO/RiderBalance-v0", task=str(task_file(tmp_path, old, new)))
+        gym.make("XGO/RiderBalance-v1", task=str(task_file(tmp_path, old, new)))
 
 
 def test_a_diverging_simulation_raises_instead_of_spinning(tmp_path, monkeypatch):
@@ -98,7 +98,7 @@ def test_a_diverging_simulation_raises_instead_of_spinning(tmp_path, monkeypatch
 )
 def test_wrong_env_arguments_fail_at_make(kwargs, message):
     with within_a_second(), pytest.raises(XgoError, match=message):
-        gym.make("XGO/RiderBalance-v0", **kwargs)
+        gym.make("XGO/RiderBalance-v1", **kwargs)
 
 
 @pytest.mark.parametrize("value", ["0.2", None, True, [0.2], complex(0.2, 0)])
@@ -123,7 +123,7 @@ def test_set_points_must_be_real_numbers(value):
     ],
 )
 def test_bad_actions_send_neutral_and_raise(action, message):
-    env = gym.make("XGO/RiderBalance-v0", randomize=False, disable_env_checker=True)
+    env = gym.make("XGO/RiderBalance-v1", randomize=False, disable_env_checker=True)
     env.reset(seed=0)
     env.step(np.array([1.0, 1.0, 0.0], dtype=np.float32))  # moving
     with pytest.raises(ActionError, match=message) as caught:
@@ -135,7 +135,7 @@ def test_bad_actions_send_neutral_and_raise(action, message):
 
 def test_a_step_before_reset_or_after_close_is_a_clear_error():
     # Gymnasium's order check sits in a wrapper; the env itself, as SB3 and tools hold it, has none.
-    env = gym.make("XGO/RiderBalance-v0", disable_env_checker=True).unwrapped
+    env = gym.make("XGO/RiderBalance-v1", disable_env_checker=True).unwrapped
     with within_a_second(), pytest.raises(XgoError, match=r"call reset\(\) before step\(\)"):
         env.step(np.zeros(3, dtype=np.float32))
     env.reset(seed=0)
@@ -168,7 +168,7 @@ def test_damaged_run_folders_and_zero_episodes_are_one_line_errors(tmp_path):
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "config.json").write_text(
-        json.dumps({"args": {"env_id": "XGO/RiderBalance-v0", "algo": "td3"}})
+        json.dumps({"args": {"env_id": "XGO/RiderBalance-v1", "algo": "td3"}})
     )
     for folder, message in ((truncated, "is not valid JSON"), (foreign, "names algorithm 'td3'")):
         result = run(evaluate, "--run", str(folder), "--episodes", "1")
@@ -190,7 +190,7 @@ def test_a_task_file_that_is_a_directory_is_named_as_such(tmp_path):
 
 def test_a_task_files_episode_length_is_obeyed(tmp_path):
     env = gym.make(
-        "XGO/RiderBalance-v0",
+        "XGO/RiderBalance-v1",
         task=str(task_file(tmp_path, "max_episode_steps = 1000", "max_episode_steps = 5")),
     )
     env.reset(seed=0)

@@ -147,7 +147,7 @@ def test_the_suite_wide_properties_hold_over_a_batch(env_id):
 def test_falls_pushes_and_stale_neighbours_stay_bitwise():
     # Pushes hard enough to topple the robot: falls, the fallen board, tilt terminations.
     pushes = {"push_probability": 0.2, "push_impulse": [0.6, 0.9]}
-    reference, batched, ends = _compare("XGO/RiderBalance-v0", 4, 150, randomization=pushes)
+    reference, batched, ends = _compare("XGO/RiderBalance-v1", 4, 150, randomization=pushes)
     assert ends >= 8
     reference.close(), batched.close()
 
@@ -160,7 +160,7 @@ def test_every_test_robot_batches_or_says_why_not_and_stays_bitwise(robot):
     kwargs = {"robot_profile": profile, "observation_set": observation_set, **SHORT}
     if profile.stream is None:
         kwargs["feedback"] = "polled"
-    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 60, **kwargs)
+    reference, batched, _ = _compare("XGO/RiderBalance-v1", 2, 60, **kwargs)
     group = batched.shared.local
     refusal = group.refusal
     rate = profile.stream.rate_hz if profile.stream else None
@@ -177,14 +177,14 @@ def test_implausible_frames_are_waited_past_by_each_env_itself(monkeypatch):
     # A pitch rate limit no balancing robot keeps: frames are judged implausible now and then, and
     # the client waits for the next one, as a lone env's client does.
     monkeypatch.setitem(plausibility.PLAUSIBLE_RATES, "pitch", 0.2)
-    reference, batched, _ = _compare("XGO/RiderBalance-v0", 3, 80)
+    reference, batched, _ = _compare("XGO/RiderBalance-v1", 3, 80)
     counters = [env.unwrapped.rider.counters.implausible_feedback for env in reference.shared.local.envs]
     assert sum(counters) >= 3
     reference.close(), batched.close()
 
 
 def test_a_nan_action_raises_as_the_env_alone_raises_and_the_batch_goes_on():
-    batched = _vector("XGO/RiderBalance-v0", 3, batched=True)
+    batched = _vector("XGO/RiderBalance-v1", 3, batched=True)
     batched.reset(seed=0)
     batched.step(np.zeros((3, 3)))
     bad = np.zeros((3, 3))
@@ -201,7 +201,7 @@ def test_a_nan_action_raises_as_the_env_alone_raises_and_the_batch_goes_on():
 
 def test_the_client_of_each_env_sees_the_packets_the_batch_took_for_it():
     profile = resolve_profile(ROBOTS["bare_frames"])
-    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 30, robot_profile=profile)
+    reference, batched, _ = _compare("XGO/RiderBalance-v1", 2, 30, robot_profile=profile)
     batched.call("open_robot")  # the clients take over their state
     for mine, theirs in zip(batched.shared.local.envs, reference.shared.local.envs):
         a, b = mine.unwrapped.rider, theirs.unwrapped.rider
@@ -216,7 +216,7 @@ def test_the_client_of_each_env_sees_the_packets_the_batch_took_for_it():
 
 
 def test_reading_an_env_mid_episode_sees_where_the_batch_has_it():
-    reference, batched, _ = _compare("XGO/RiderVelocity-v0", 2, 20)
+    reference, batched, _ = _compare("XGO/RiderVelocity-v1", 2, 20)
     truth = batched.call("open_robot")  # anything that touches the envs: they get the batch's state
     assert len(truth) == 2
     times = [env.unwrapped.backend.truth()["sim_time"] for env in batched.shared.local.envs]
@@ -232,7 +232,7 @@ def test_reading_an_env_mid_episode_sees_where_the_batch_has_it():
 
 def test_a_batched_env_renders_what_the_env_one_by_one_renders():
     options = {"render_mode": "rgb_array", "width": 64, "height": 48}
-    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 15, **options)
+    reference, batched, _ = _compare("XGO/RiderBalance-v1", 2, 15, **options)
     frames, expected = batched.render(), reference.render()
     assert len(frames) == 2 and all(np.array_equal(a, b) for a, b in zip(frames, expected))
     assert frames[0].shape == (48, 64, 3) and frames[0].std() > 0
@@ -240,7 +240,7 @@ def test_a_batched_env_renders_what_the_env_one_by_one_renders():
 
 
 def test_an_env_made_unbatchable_by_set_attr_steps_by_itself_and_stays_bitwise():
-    reference, batched, _ = _compare("XGO/RiderBalance-v0", 2, 5)
+    reference, batched, _ = _compare("XGO/RiderBalance-v1", 2, 5)
     for envs in (reference, batched):
         envs.set_attr("feedback_timeout", [0.05, 0.01])  # env 1 now times out before its frame
     assert not batched.shared.local._in_batch[1] and batched.shared.local._in_batch[0]
@@ -262,10 +262,10 @@ def test_an_env_made_unbatchable_by_set_attr_steps_by_itself_and_stays_bitwise()
     ],
 )
 def test_envs_the_batch_cannot_step_are_stepped_one_by_one(kwargs, reason):
-    envs = [gym.make("XGO/RiderBalance-v0", **kwargs) for _ in range(2)]
+    envs = [gym.make("XGO/RiderBalance-v1", **kwargs) for _ in range(2)]
     assert reason in batch_refusal(envs)
-    assert "changes the actions" in batch_refusal([gym.wrappers.ClipAction(gym.make("XGO/RiderBalance-v0"))])
-    group = BatchedEnvGroup([EnvMaker("XGO/RiderBalance-v0", kwargs)] * 2)
+    assert "changes the actions" in batch_refusal([gym.wrappers.ClipAction(gym.make("XGO/RiderBalance-v1"))])
+    group = BatchedEnvGroup([EnvMaker("XGO/RiderBalance-v1", kwargs)] * 2)
     group.reset([0, 1], [None, None])
     observations, *_ = group.step_or_reset(np.zeros((2, 3)), [False, False])
     assert group.batch is None and observations.shape == (2, *group.envs[0].observation_space.shape)

@@ -192,10 +192,10 @@ def test_a_fit_file_runs_the_fitted_robot_and_centres_the_randomization(tmp_path
             }
         )
     )
-    env = gym.make("XGO/RiderBalance-v0", calibration=str(fit_file), randomize=False)
+    env = gym.make("XGO/RiderBalance-v1", calibration=str(fit_file), randomize=False)
     env.reset(seed=0)
     assert env.unwrapped.backend.board.gain_scale == 1.2
-    env = gym.make("XGO/RiderBalance-v0", calibration=str(fit_file))
+    env = gym.make("XGO/RiderBalance-v1", calibration=str(fit_file))
     assert env.unwrapped.randomization.payload_mass == (0.09, 0.11)  # the task randomizes it
     env.reset(seed=0)
     assert 1.1 <= env.unwrapped.backend.board.gain_scale <= 1.3
@@ -206,11 +206,11 @@ def test_a_fit_file_runs_the_fitted_robot_and_centres_the_randomization(tmp_path
         ({"parameters": {"latency": {"value": 0.03}}}, "value, low and high"),
     ):
         with pytest.raises(CalibrationError, match=message):
-            gym.make("XGO/RiderBalance-v0", calibration=content)
+            gym.make("XGO/RiderBalance-v1", calibration=content)
     with pytest.raises(CalibrationError, match="no such fit file"):
-        gym.make("XGO/RiderBalance-v0", calibration=str(tmp_path / "nope.json"))
+        gym.make("XGO/RiderBalance-v1", calibration=str(tmp_path / "nope.json"))
     with pytest.raises(XgoError, match="simulated robot"):
-        gym.make("XGO/RiderBalance-v0", backend="serial", port="loop://", calibration=str(fit_file))
+        gym.make("XGO/RiderBalance-v1", backend="serial", port="loop://", calibration=str(fit_file))
 
 
 @pytest.mark.realtime
@@ -274,8 +274,8 @@ def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypat
 
     from xgo_gym.hardware import EpisodeRecorder
 
-    recorder = EpisodeRecorder(tmp_path / "hw", {"env_id": "XGO/RiderBalance-v0", "observation_set": "stock"})
-    env = gym.make("XGO/RiderBalance-v0", max_episode_steps=20)
+    recorder = EpisodeRecorder(tmp_path / "hw", {"env_id": "XGO/RiderBalance-v1", "observation_set": "stock"})
+    env = gym.make("XGO/RiderBalance-v1", max_episode_steps=20)
     env.reset(seed=0)
     recorder.start()
     for _ in range(20):

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_rgb_array_rendering_shows_the_robot_and_its_leds():
-    env = gym.make("XGO/RiderBalance-v0", render_mode="rgb_array", width=160, height=120, randomize=False)
+    env = gym.make("XGO/RiderBalance-v1", render_mode="rgb_array", width=160, height=120, randomize=False)
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8
@@ -34,7 +34,7 @@ def test_rgb_array_rendering_shows_the_robot_and_its_leds():
 
 def test_record_video_writes_a_file(tmp_path):
     pytest.importorskip("moviepy")
-    env = gym.make("XGO/RiderBalance-v0", render_mode="rgb_array", width=160, height=120)
+    env = gym.make("XGO/RiderBalance-v1", render_mode="rgb_array", width=160, height=120)
     env = gym.wrappers.RecordVideo(
         env, str(tmp_path), episode_trigger=lambda episode: True, disable_logger=True
     )
@@ -49,7 +49,7 @@ def test_record_video_writes_a_file(tmp_path):
 @pytest.mark.slow
 def test_whole_episode_over_a_serial_port_against_the_served_simulator():
     with served("--seed", "2") as (device, _):
-        env = gym.make("XGO/RiderVelocitySerial-v0", port=device, max_episode_steps=60)
+        env = gym.make("XGO/RiderVelocitySerial-v1", port=device, max_episode_steps=60)
         obs, info = env.reset(seed=0)
         assert "x_position" not in info  # no simulator truth through a serial port
         with pytest.raises(XgoError, match="cannot be copied"):
@@ -105,7 +105,7 @@ def test_pip_install_then_gym_make_from_another_directory(tmp_path):
     script = textwrap.dedent(
         """
         import gymnasium as gym, xgo_gym, numpy as np
-        env = gym.make("XGO/RiderBalance-v0")
+        env = gym.make("XGO/RiderBalance-v1")
         obs, _ = env.reset(seed=0)
         obs, *_ = env.step(np.zeros(3, dtype=np.float32))
         print(xgo_gym.__file__, obs.shape)
@@ -137,7 +137,7 @@ def test_the_package_runs_from_a_checkout_that_was_never_installed(tmp_path):
     code = (
         "import xgo_gym, gymnasium as gym\n"
         "from xgo_gym.data import task_folder, model_folder\n"
-        "env = gym.make('XGO/RiderBalance-v0'); env.reset(seed=0); env.step(env.action_space.sample())\n"
+        "env = gym.make('XGO/RiderBalance-v1'); env.reset(seed=0); env.step(env.action_space.sample())\n"
         "print(xgo_gym.__file__, task_folder(), model_folder())\n"
     )
     result = subprocess.run(

@@ -21,7 +21,7 @@ ENV_IDS = xgo_gym.ENV_IDS
 
 
 def test_every_id_is_registered_with_a_time_limit():
-    assert set(ENV_IDS) == {"XGO/RiderBalance-v0", "XGO/RiderVelocity-v0", "XGO/RiderWaypoints-v0"}
+    assert set(ENV_IDS) == {"XGO/RiderBalance-v1", "XGO/RiderVelocity-v1", "XGO/RiderWaypoints-v1"}
     for env_id in ENV_IDS:
         assert gym.spec(env_id).max_episode_steps == 1000
 
@@ -141,7 +141,7 @@ def test_observation_elements_are_not_constant(env_id):
     structure = env.unwrapped.observation_structure
     constant = {name for name, s in structure.items() if np.any(spread[s] == 0.0)}
     # The balance task commands standing still: its command is zero by design.
-    allowed = {"command"} if env_id == "XGO/RiderBalance-v0" else set()
+    allowed = {"command"} if env_id == "XGO/RiderBalance-v1" else set()
     assert constant <= allowed
 
 
@@ -158,7 +158,7 @@ def test_observation_structure_covers_the_vector(observation_set):
 
 
 def test_simulator_truth_is_in_info_not_in_the_observation():
-    env = gym.make("XGO/RiderVelocity-v0")
+    env = gym.make("XGO/RiderVelocity-v1")
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([1.0, 0.0, 0.0], dtype=np.float32))
     for key in ("x_position", "y_position", "forward_velocity", "sim_time"):
@@ -167,7 +167,7 @@ def test_simulator_truth_is_in_info_not_in_the_observation():
 
 
 def test_dt_is_the_simulated_time_of_a_step_and_the_render_rate():
-    env = gym.make("XGO/RiderWaypoints-v0")
+    env = gym.make("XGO/RiderWaypoints-v1")
     _, info = env.reset(seed=0)
     times = [info["sim_time"]] + [env.step(env.action_space.sample())[4]["sim_time"] for _ in range(47)]
     # The stock stream, 47 packets a second: steps of 20 or 24 ms (whole 4 ms ticks) in turn.
@@ -175,7 +175,7 @@ def test_dt_is_the_simulated_time_of_a_step_and_the_render_rate():
     assert np.mean(np.diff(times)) == pytest.approx(env.unwrapped.dt, rel=0.02)
     assert env.unwrapped.dt == pytest.approx(1 / 47) and env.metadata["render_fps"] == 47
     # The rich simulation stream comes at 50 a second: every step is 20 ms.
-    rich = gym.make("XGO/RiderWaypoints-v0", robot_profile=RICH_PROFILE, observation_set="stream")
+    rich = gym.make("XGO/RiderWaypoints-v1", robot_profile=RICH_PROFILE, observation_set="stream")
     _, info = rich.reset(seed=0)
     times = [info["sim_time"]] + [rich.step(rich.action_space.sample())[4]["sim_time"] for _ in range(10)]
     assert np.allclose(np.diff(times), rich.unwrapped.dt, rtol=0, atol=1e-9)
@@ -183,7 +183,7 @@ def test_dt_is_the_simulated_time_of_a_step_and_the_render_rate():
 
 
 def test_actions_are_clipped_and_rate_limited():
-    env = gym.make("XGO/RiderVelocity-v0", randomize=False)
+    env = gym.make("XGO/RiderVelocity-v1", randomize=False)
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([5.0, -5.0, 1.0], dtype=np.float32))
     assert info["applied_action"] == (0.25, -0.25, 0.25)
@@ -193,7 +193,7 @@ def test_actions_are_clipped_and_rate_limited():
 
 
 def test_the_balance_deadzone_sends_neutral_and_stretches_the_rest():
-    env = gym.make("XGO/RiderBalance-v0", randomize=False)
+    env = gym.make("XGO/RiderBalance-v1", randomize=False)
     env.reset(seed=0)
     spec = env.unwrapped.task.action
     assert spec.deadzone == 0.08
@@ -212,7 +212,7 @@ def test_the_balance_deadzone_sends_neutral_and_stretches_the_rest():
 
 @pytest.mark.parametrize("bad", [[math.nan, 0, 0], [0, math.inf, 0], [0, 0, -math.inf]])
 def test_non_finite_action_sends_neutral_then_raises(bad):
-    env = gym.make("XGO/RiderVelocity-v0", randomize=False)
+    env = gym.make("XGO/RiderVelocity-v1", randomize=False)
     env.reset(seed=0)
     for _ in range(5):
         env.step(np.array([1.0, 1.0, 0.0], dtype=np.float32))
@@ -224,14 +224,14 @@ def test_non_finite_action_sends_neutral_then_raises(bad):
 
 
 def test_wrongly_shaped_action_is_a_clear_error():
-    env = gym.make("XGO/RiderBalance-v0").unwrapped
+    env = gym.make("XGO/RiderBalance-v1").unwrapped
     env.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(4))
 
 
 def test_a_fall_terminates_the_episode():
-    env = gym.make("XGO/RiderBalance-v0", randomize=False)
+    env = gym.make("XGO/RiderBalance-v1", randomize=False)
     env.reset(seed=0)
     env.unwrapped.backend.board.physics.push(2.5)
     for _ in range(100):
@@ -243,7 +243,7 @@ def test_a_fall_terminates_the_episode():
 
 
 def test_deterministic_mode_turns_randomization_off():
-    env = gym.make("XGO/RiderBalance-v0", randomize=False)
+    env = gym.make("XGO/RiderBalance-v1", randomize=False)
     env.reset(seed=0)
     backend = env.unwrapped.backend
     assert backend.board.motor_strength == 1.0 and backend.board.gain_scale == 1.0
@@ -252,11 +252,11 @@ def test_deterministic_mode_turns_randomization_off():
 
 
 def test_randomization_overrides_apply_and_are_validated():
-    env = gym.make("XGO/RiderBalance-v0", randomize=False, randomization={"latency": 0.03})
+    env = gym.make("XGO/RiderBalance-v1", randomize=False, randomization={"latency": 0.03})
     env.reset(seed=0)
     assert env.unwrapped.backend.board.latency == 0.03
     with pytest.raises(XgoError, match="unknown randomization"):
-        gym.make("XGO/RiderBalance-v0", randomization={"gravity": 3})
+        gym.make("XGO/RiderBalance-v1", randomization={"gravity": 3})
 
 
 @pytest.mark.parametrize(
@@ -275,7 +275,7 @@ def test_bad_arguments_are_clear_errors(kwargs, message):
 
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_gymnasium_vector_env_steps(mode):
-    envs = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, vectorization_mode=mode)
+    envs = gym.make_vec("XGO/RiderBalance-v1", num_envs=2, vectorization_mode=mode)
     obs, _ = envs.reset(seed=1)
     assert obs.shape == (2, 15)
     for _ in range(10):
@@ -290,7 +290,7 @@ def test_sb3_subproc_vec_env_steps():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     # "module:id" makes each fresh worker process import xgo_gym, which registers the ids.
-    envs = make_vec_env("xgo_gym:XGO/RiderVelocity-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
+    envs = make_vec_env("xgo_gym:XGO/RiderVelocity-v1", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
     obs = envs.reset()
     for _ in range(10):
         obs, rewards, dones, infos = envs.step(np.zeros((2, 3), dtype=np.float32))

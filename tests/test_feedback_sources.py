@@ -279,15 +279,15 @@ def test_a_dead_port_is_a_clear_error_in_every_mode():
 def test_an_observation_the_source_cannot_provide_is_an_error_at_make():
     # The stock robot's legs are in its stream alone; polled, no set fits it (0x65 has no gyroscope).
     with pytest.raises(FeedbackError, match=r"'left_leg'.*feedback source 'polled'.*no observation set fits"):
-        gym.make("XGO/RiderBalance-v0", feedback="polled")
+        gym.make("XGO/RiderBalance-v1", feedback="polled")
     with pytest.raises(FeedbackError, match=r"'left_wheel_speed'.*feedback source 'stream'"):
         gym.make(
-            "XGO/RiderBalance-v0", robot_profile=PARTIAL_STREAM, feedback="stream", observation_set="stream"
+            "XGO/RiderBalance-v1", robot_profile=PARTIAL_STREAM, feedback="stream", observation_set="stream"
         )
 
 
 def test_an_auto_source_is_checked_at_reset():
-    env = gym.make("XGO/RiderBalance-v0", robot_profile=NO_STREAM, feedback="auto")
+    env = gym.make("XGO/RiderBalance-v1", robot_profile=NO_STREAM, feedback="auto")
     with pytest.raises(
         FeedbackError, match=r"'left_leg'.*feedback source 'polled'.*use observation_set='documented'"
     ):
@@ -297,7 +297,7 @@ def test_an_auto_source_is_checked_at_reset():
 @pytest.mark.parametrize("feedback", ["polled", "auto"])
 def test_the_documented_set_runs_on_a_robot_without_a_stream(feedback):
     env = gym.make(
-        "XGO/RiderBalance-v0", robot_profile=NO_STREAM, feedback=feedback, observation_set="documented"
+        "XGO/RiderBalance-v1", robot_profile=NO_STREAM, feedback=feedback, observation_set="documented"
     )
     obs, info = env.reset(seed=0)
     assert obs.shape == (13,) and info["feedback_source"] == "polled"
@@ -321,7 +321,7 @@ ALIKE = [
 def test_the_same_seeded_episode_is_observed_alike_through_every_profile(name):
     def episode(profile):
         env = gym.make(
-            "XGO/RiderBalance-v0", robot_profile=profile, randomize=False, observation_set="stream"
+            "XGO/RiderBalance-v1", robot_profile=profile, randomize=False, observation_set="stream"
         )
         observations = [env.reset(seed=3)[0]]
         for i in range(60):

@@ -126,14 +126,14 @@ def test_hardware_evaluation_records_every_episode(tmp_path):
 @pytest.mark.slow
 def test_hardware_evaluation_of_the_waypoint_task_reports_its_own_metrics(tmp_path):
     with served("--seed", "4") as (device, _):
-        command = hardware_run(device, tmp_path, 1, 100, "--env-id", "XGO/RiderWaypoints-v0")
+        command = hardware_run(device, tmp_path, 1, 100, "--env-id", "XGO/RiderWaypoints-v1")
         result = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     # Capped at 0.3 m/s, 2 s do not reach the goal of a course of metres: no success, no time.
     assert "time limit, 100 steps" in result.stdout and "  success: 0.000 " in result.stdout
     assert "max_tilt_deg" in result.stdout and "speed_rmse" not in result.stdout
     meta = load_recording(tmp_path / "episode_000.npz")["metadata"]
-    assert meta["env_id"] == "XGO/RiderWaypoints-v0"
+    assert meta["env_id"] == "XGO/RiderWaypoints-v1"
 
 
 @pytest.mark.slow
@@ -211,7 +211,7 @@ def write_driving_policy(folder: Path) -> Path:
         10.0,
         -np.ones(3),
         np.ones(3),
-        {"env_id": "XGO/RiderBalance-v0", "observation_set": "stock"},
+        {"env_id": "XGO/RiderBalance-v1", "observation_set": "stock"},
     )
     path = folder / "drive.json"
     policy.save(path)
@@ -221,11 +221,11 @@ def write_driving_policy(folder: Path) -> Path:
 @pytest.mark.slow
 def test_replay_reruns_a_recording_in_simulation(tmp_path):
     recorder = EpisodeRecorder(
-        tmp_path, {"env_id": "XGO/RiderBalance-v0", "seed": 0, "observation_set": "stock"}
+        tmp_path, {"env_id": "XGO/RiderBalance-v1", "seed": 0, "observation_set": "stock"}
     )
     import gymnasium as gym
 
-    env = gym.make("XGO/RiderBalance-v0", randomize=False)
+    env = gym.make("XGO/RiderBalance-v1", randomize=False)
     obs, _ = env.reset(seed=0)
     recorder.start()
     for i in range(60):
@@ -299,7 +299,7 @@ def test_watchdog_trips_inside_a_hardware_run_when_the_policy_stalls(tmp_path):
             robot_profile=None,
             feedback="auto",
         )
-        assert run_hardware(args, "XGO/RiderBalance-v0", "slow", slow_policy) == 0
+        assert run_hardware(args, "XGO/RiderBalance-v1", "slow", slow_policy) == 0
     meta = json.loads((tmp_path / "episode_000.json").read_text())
     assert meta["watchdog_trips"] >= 1
     assert meta["timing"]["overruns"] >= 1 and meta["timing"]["max_period_ms"] > 250

@@ -390,7 +390,7 @@ def test_a_whole_episode_on_a_stream_less_robot_with_its_probed_profile(tmp_path
     served_profile = true.save(tmp_path / "true.json")
     with served("--profile", str(served_profile)) as (device, _):
         env = gym.make(
-            "XGO/RiderBalanceSerial-v0",
+            "XGO/RiderBalanceSerial-v1",
             port=device,
             robot_profile=report["profile"],
             feedback="auto",

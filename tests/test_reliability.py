@@ -78,7 +78,7 @@ def test_faulty_link_disconnects_and_delays():
 def test_env_keeps_stepping_with_one_percent_of_bytes_corrupted():
     # The rich framed stream, whose checksum turns corrupted frames into stale steps.
     env = gym.make(
-        "XGO/RiderVelocity-v0",
+        "XGO/RiderVelocity-v1",
         faults={"flip": 0.01, "seed": 1},
         robot_profile=RICH_PROFILE,
         observation_set="stream",
@@ -96,7 +96,7 @@ def test_env_keeps_stepping_with_one_percent_of_bytes_corrupted():
 
 
 def test_missing_packets_end_the_episode_with_a_reason_and_neutral_setpoints():
-    env = gym.make("XGO/RiderBalance-v0", faults={"seed": 1}, max_missing_packets=5, randomize=False)
+    env = gym.make("XGO/RiderBalance-v1", faults={"seed": 1}, max_missing_packets=5, randomize=False)
     env.reset(seed=0)
     for _ in range(10):
         env.step(np.array([1.0, 0.0, 0.0], dtype=np.float32))
@@ -112,7 +112,7 @@ def test_missing_packets_end_the_episode_with_a_reason_and_neutral_setpoints():
 
 
 def test_disconnect_mid_episode_is_a_clear_error_after_a_stop_attempt():
-    env = gym.make("XGO/RiderBalance-v0", faults={"disconnect_after": 0.5})
+    env = gym.make("XGO/RiderBalance-v1", faults={"disconnect_after": 0.5})
     env.reset(seed=0)
     with pytest.raises(LinkDisconnectedError, match="failed mid-episode.*neutral set-points were attempted"):
         for _ in range(100):
@@ -301,7 +301,7 @@ def fake_run(folder: Path) -> Path:
 
     folder.mkdir()
     (folder / "config.json").write_text(
-        json.dumps({"args": {"algo": "ppo", "env_id": "XGO/RiderBalance-v0"}})
+        json.dumps({"args": {"algo": "ppo", "env_id": "XGO/RiderBalance-v1"}})
     )
     (folder / "final_model.zip").write_bytes(b"this is not a zip file")
     (folder / "normalization.json").write_text("{}")

@@ -34,7 +34,7 @@ def run_python(code: str, env: dict) -> subprocess.CompletedProcess:
 def test_rgb_array_renders_on_a_headless_machine_with_mujoco_gl_unset():
     result = run_python(
         "import os, gymnasium as gym, xgo_gym\n"
-        "env = gym.make('XGO/RiderBalance-v0', render_mode='rgb_array', width=64, height=48)\n"
+        "env = gym.make('XGO/RiderBalance-v1', render_mode='rgb_array', width=64, height=48)\n"
         "env.reset(seed=0)\n"
         "frame = env.render()\n"
         "print(os.environ['MUJOCO_GL'], frame.shape, int(frame.std() > 5))\n",
@@ -80,7 +80,7 @@ def _has_osmesa() -> bool:
 def test_rendering_after_mujoco_chose_glfw_says_what_to_set():
     result = run_python(
         "import mujoco, gymnasium as gym, xgo_gym\n"
-        "env = gym.make('XGO/RiderBalance-v0', render_mode='rgb_array', width=64, height=48)\n"
+        "env = gym.make('XGO/RiderBalance-v1', render_mode='rgb_array', width=64, height=48)\n"
         "env.reset(seed=0)\n"
         "try:\n    env.render()\nexcept xgo_gym.RenderError as exc:\n    print(exc)\n",
         headless_env(),
@@ -96,9 +96,9 @@ def test_a_window_on_a_headless_machine_is_a_render_error_not_an_abort():
     result = run_python(
         "import time, gymnasium as gym, xgo_gym\n"
         "from gymnasium.utils.env_checker import check_env\n"
-        "env = gym.make('XGO/RiderBalance-v0', render_mode='human')\n"
+        "env = gym.make('XGO/RiderBalance-v1', render_mode='human')\n"
         "started = time.monotonic()\n"
-        "for attempt in (lambda: env.reset(seed=0), lambda: check_env(gym.make('XGO/RiderVelocity-v0').unwrapped)):\n"
+        "for attempt in (lambda: env.reset(seed=0), lambda: check_env(gym.make('XGO/RiderVelocity-v1').unwrapped)):\n"
         "    try:\n        attempt()\n    except xgo_gym.RenderError as exc:\n        print(exc)\n"
         "print(f'{time.monotonic() - started:.1f}')\n",
         headless_env(),

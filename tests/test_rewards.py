@@ -10,8 +10,8 @@ import xgo_gym  # noqa: F401
 from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
 from xgo_gym.envs.tasks import load_task
 
-BALANCE = {t.name: t for t in load_task("rider_balance_v0").rewards}
-VELOCITY = {t.name: t for t in load_task("rider_velocity_v0").rewards}
+BALANCE = {t.name: t for t in load_task("rider_balance_v1").rewards}
+VELOCITY = {t.name: t for t in load_task("rider_velocity_v1").rewards}
 
 
 def inputs(**changes) -> RewardInputs:
@@ -60,7 +60,7 @@ def test_each_term_by_hand():
     assert magnitude(inputs(action=(0.0, 0.0, 0.0))) == 0.0
 
 
-WAYPOINTS = {t.name: t for t in load_task("rider_waypoints_v0").rewards}
+WAYPOINTS = {t.name: t for t in load_task("rider_waypoints_v1").rewards}
 
 
 def test_the_waypoint_terms_by_hand():
@@ -86,7 +86,7 @@ def test_tracking_terms_pay_nothing_while_falling_over():
 
 
 def test_the_env_computes_the_gate_and_the_terms_from_what_the_robot_reports():
-    env = gym.make("XGO/RiderVelocity-v0", randomize=False)
+    env = gym.make("XGO/RiderVelocity-v1", randomize=False)
     env.reset(seed=4)
     task = env.unwrapped.task
     for _ in range(30):

@@ -27,10 +27,10 @@ def test_the_serial_path_imports_and_makes_without_mujoco_and_simulation_names_t
     code = WITHOUT_SIMULATION + (
         "import gymnasium as gym, xgo_gym\n"
         "import xgo_gym.probe, xgo_gym.evaluation.hardware_run, xgo_gym.deploy, xgo_gym.hardware\n"
-        "env = gym.make('XGO/RiderBalance-v0', backend='serial', port='loop://')\n"
+        "env = gym.make('XGO/RiderBalance-v1', backend='serial', port='loop://')\n"
         "print(env.observation_space.shape)\n"
         "try:\n"
-        "    gym.make('XGO/RiderBalance-v0')\n"
+        "    gym.make('XGO/RiderBalance-v1')\n"
         "except xgo_gym.SimulationExtraError as exc:\n"
         "    print('refused:', exc)\n"
         "assert 'mujoco' not in sys.modules or sys.modules['mujoco'] is None\n"
@@ -56,7 +56,7 @@ def tiny_stock_policy(path: Path) -> None:
     """A small random policy over the stock observation set, as train/export.py writes one."""
     rng = np.random.default_rng(0)
     layers = [(rng.normal(size=(8, 15)) * 0.01, np.zeros(8)), (rng.normal(size=(3, 8)) * 0.01, np.zeros(3))]
-    metadata = {"env_id": "XGO/RiderBalance-v0", "observation_set": "stock"}
+    metadata = {"env_id": "XGO/RiderBalance-v1", "observation_set": "stock"}
     ExportedPolicy(
         layers, "tanh", False, np.zeros(15), np.ones(15), 1e-8, 10.0, -np.ones(3), np.ones(3), metadata
     ).save(path)
@@ -113,7 +113,7 @@ def test_a_venv_without_the_sim_extra_probes_runs_the_env_and_evaluates_a_policy
     session = run_python(
         python,
         "import gymnasium as gym, numpy as np, xgo_gym\n"
-        f"env = gym.make('XGO/RiderBalance-v0', backend='serial', port={port!r})\n"
+        f"env = gym.make('XGO/RiderBalance-v1', backend='serial', port={port!r})\n"
         "obs, info = env.reset(seed=0)\n"
         "for _ in range(20):\n"
         "    obs, reward, terminated, truncated, info = env.step(np.zeros(3))\n"

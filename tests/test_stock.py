@@ -125,7 +125,7 @@ def test_the_board_waits_upright_in_mode_253_then_balances(board):
 
 
 def test_a_stock_robot_in_simulation_runs_the_stock_set_with_finite_rewards():
-    env = gym.make("XGO/RiderBalance-v0", robot_profile=PROFILE, observation_set="stock")
+    env = gym.make("XGO/RiderBalance-v1", robot_profile=PROFILE, observation_set="stock")
     obs, info = env.reset(seed=0)
     assert env.unwrapped.feedback_source == "stream"
     rewards = []
@@ -182,7 +182,7 @@ def test_a_profile_with_an_unknown_0x65_layout_or_read_rule_is_a_clear_error(cha
 
 def test_a_stock_robot_refuses_the_sets_it_cannot_feed_and_names_the_one_it_can():
     with pytest.raises(xgo_gym.errors.FeedbackError, match="'gyro_x'.*use observation_set='stock'"):
-        gym.make("XGO/RiderBalance-v0", robot_profile=PROFILE, observation_set="documented")
+        gym.make("XGO/RiderBalance-v1", robot_profile=PROFILE, observation_set="documented")
 
 
 @contextmanager
@@ -194,7 +194,7 @@ def served_stock_env(tmp_path, upright_wait: str, ready_timeout: float):
     profile = PROFILE.save(tmp_path / "stock.json")
     with served("--profile", str(profile), "--upright-wait", upright_wait) as (device, _):
         env = gym.make(
-            "XGO/RiderBalance-v0",
+            "XGO/RiderBalance-v1",
             backend="serial",
             port=device,
             robot_profile=str(profile),

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HYPERPARAMS = ROOT / "train" / "hyperparams"
 
 TINY_HYPERPARAMS = {
-    "XGO/RiderBalance-v0": {
+    "XGO/RiderBalance-v1": {
         "n_timesteps": 512,
         "policy": "MlpPolicy",
         "n_envs": 2,
@@ -37,7 +37,7 @@ def tiny_sweep(folder: Path, **changes) -> Path:
     """A two-trial sweep of 512 steps per trial, evaluated on one short pushes episode."""
     (folder / "h.yml").write_text(yaml.safe_dump(TINY_HYPERPARAMS))
     sweep = {
-        "env_id": "XGO/RiderBalance-v0",
+        "env_id": "XGO/RiderBalance-v1",
         "algo": "ppo",
         "hyperparams": "h.yml",
         "total_timesteps": 512,
@@ -121,7 +121,7 @@ def test_a_sweep_on_the_embedded_runtime_resumes_where_it_stopped_and_writes_its
         assert row["objective"] == pytest.approx(report["summary"]["pushes"]["seed_1"]["drift_m"]["mean"])
     # The best configuration is a hyperparameter file train.py (and rl-zoo3) read, and a task file.
     best = min(done, key=lambda r: r["objective"])
-    entry = load_hyperparams(out / "best_hyperparams.yml", "XGO/RiderBalance-v0")
+    entry = load_hyperparams(out / "best_hyperparams.yml", "XGO/RiderBalance-v1")
     assert entry["learning_rate"] == pytest.approx(best["values"]["hyperparams"]["learning_rate"])
     assert entry["n_steps"] == 64
     assert f"weight = {best['values']['rewards']['drift']!r}" in (out / "best_task.toml").read_text()
@@ -251,7 +251,7 @@ def test_rl_zoo3_trains_with_each_hyperparameter_file_unchanged(tmp_path, algo, 
             "--algo",
             algo,
             "--env",
-            "XGO/RiderBalance-v0",
+            "XGO/RiderBalance-v1",
             "--gym-packages",
             "xgo_gym",
             "--conf-file",
@@ -271,11 +271,11 @@ def test_rl_zoo3_trains_with_each_hyperparameter_file_unchanged(tmp_path, algo, 
     )
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     (run,) = (tmp_path / algo).iterdir()
-    assert (run / "XGO-RiderBalance-v0.zip").exists()
+    assert (run / "XGO-RiderBalance-v1.zip").exists()
     # rl-zoo3 took the file's entry as it is (its saved config lists the same keys and values).
-    text = (run / "XGO-RiderBalance-v0" / "config.yml").read_text()
+    text = (run / "XGO-RiderBalance-v1" / "config.yml").read_text()
     (pairs,) = yaml.safe_load(text.replace("!!python/object/apply:collections.OrderedDict", ""))
-    saved, entry = dict(pairs), load_hyperparams(HYPERPARAMS / f"{algo}.yml", "XGO/RiderBalance-v0")
+    saved, entry = dict(pairs), load_hyperparams(HYPERPARAMS / f"{algo}.yml", "XGO/RiderBalance-v1")
     # rl-zoo3 adds its own defaults to policy_kwargs (use_sde for SAC); everything else is the file's.
     assert saved.pop("policy_kwargs").items() >= entry.pop("policy_kwargs").items()
     assert saved == entry

@@ -31,7 +31,7 @@ latency = [0.0, 0.02]
 
 def test_the_catalogue_loads():
     names = [p.stem for p in task_files()]
-    assert names == ["rider_balance_v0", "rider_velocity_v0", "rider_waypoints_v0"]
+    assert names == ["rider_balance_v1", "rider_velocity_v1", "rider_waypoints_v1"]
     for name in names:
         spec = load_task(name)
         assert spec.rewards and spec.max_episode_steps == 1000
@@ -78,7 +78,7 @@ def test_the_env_docstring_reward_table_matches_the_task_files():
     from xgo_gym.envs.rider_env import RiderEnv
     from xgo_gym.envs.tasks import load_task
 
-    tasks = {"balance": load_task("rider_balance_v0"), "velocity": load_task("rider_velocity_v0")}
+    tasks = {"balance": load_task("rider_balance_v1"), "velocity": load_task("rider_velocity_v1")}
     section = RiderEnv.__doc__.split("## Rewards")[1].split("## Starting State")[0]
     rows = re.findall(r"^\s*\| `(\w+)` \| [^|]*(?:\\\|[^|]*)*\| ([^|]+) \| ([^|]+) \|$", section, re.M)
     documented = {name: {"balance": b.strip(), "velocity": v.strip()} for name, b, v in rows}
@@ -101,13 +101,13 @@ def test_the_env_docstring_action_numbers_match_the_task_files():
     from xgo_gym.envs.rider_env import RiderEnv
     from xgo_gym.envs.tasks import load_task
 
-    balance, velocity = load_task("rider_balance_v0").action, load_task("rider_velocity_v0").action
+    balance, velocity = load_task("rider_balance_v1").action, load_task("rider_velocity_v1").action
     section = " ".join(RiderEnv.__doc__.split("## Action Space")[1].split("## Observation Space")[0].split())
     assert (
         f"at most `action.max_change` per step ({balance.max_change:g} balance, {velocity.max_change:g} velocity)"
         in section
     )
-    assert load_task("rider_waypoints_v0").action.max_change == velocity.max_change
+    assert load_task("rider_waypoints_v1").action.max_change == velocity.max_change
     readme = " ".join((Path(__file__).parents[1] / "docs" / "environments.md").read_text().split())
     assert (
         f"rate-limited to {balance.max_change:g} per step (balance) or {velocity.max_change:g} (velocity"

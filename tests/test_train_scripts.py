@@ -81,8 +81,8 @@ def test_the_evaluation_callback_meets_every_checkpoint_with_the_same_episodes(t
 
     def two_evaluations(callback_class, *args) -> list:
         """The returns of two evaluations of one unchanged model, pushes and payloads drawn."""
-        env = VecNormalize(make_env("XGO/RiderBalance-v0", 1, 0, "dummy", max_episode_steps=100))
-        eval_env = make_env("XGO/RiderBalance-v0", 1, 7, "dummy", max_episode_steps=100)
+        env = VecNormalize(make_env("XGO/RiderBalance-v1", 1, 0, "dummy", max_episode_steps=100))
+        eval_env = make_env("XGO/RiderBalance-v1", 1, 7, "dummy", max_episode_steps=100)
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
         model = PPO("MlpPolicy", env, n_steps=64, seed=0, device="cpu")
         model.set_logger(configure(None, []))
@@ -115,7 +115,7 @@ def test_a_best_model_without_its_normalization_is_passed_over_for_the_final_one
     assert list((ppo_run / "checkpoints").glob("model_*_steps.zip"))
     assert list((ppo_run / "tb").glob("events.out.tfevents.*"))
     config = json.loads((ppo_run / "config.json").read_text())
-    assert config["args"]["env_id"] == "XGO/RiderBalance-v0" and config["hyperparams"]["n_envs"] == 8
+    assert config["args"]["env_id"] == "XGO/RiderBalance-v1" and config["hyperparams"]["n_envs"] == 8
     normalization = json.loads((ppo_run / "normalization.json").read_text())
     assert len(normalization["obs_mean"]) == 15 and normalization["count"] > 1000  # the stock set
 
@@ -136,7 +136,7 @@ def test_resume_continues_from_the_last_checkpoint(ppo_run):
 def test_sac_path_trains(tmp_path):
     hyperparams = tmp_path / "sac.yml"
     hyperparams.write_text(
-        "XGO/RiderVelocity-v0:\n  n_timesteps: 300\n  n_envs: 1\n  normalize: true\n"
+        "XGO/RiderVelocity-v1:\n  n_timesteps: 300\n  n_envs: 1\n  normalize: true\n"
         "  learning_starts: 100\n  batch_size: 32\n  buffer_size: 1000\n  policy_kwargs: {net_arch: [16, 16]}\n"
     )
     script(
@@ -144,7 +144,7 @@ def test_sac_path_trains(tmp_path):
         "--algo",
         "sac",
         "--env-id",
-        "XGO/RiderVelocity-v0",
+        "XGO/RiderVelocity-v1",
         "--hyperparams",
         str(hyperparams),
         "--runs-dir",
@@ -203,7 +203,7 @@ def test_evaluate_the_baseline_alone_on_the_velocity_task(tmp_path):
     result = script(
         "evaluate.py",
         "--env-id",
-        "XGO/RiderVelocity-v0",
+        "XGO/RiderVelocity-v1",
         "--episodes",
         "1",
         "--steps",
@@ -222,7 +222,7 @@ def test_evaluate_the_pursuit_baseline_on_the_waypoint_families(tmp_path):
     result = script(
         "evaluate.py",
         "--env-id",
-        "XGO/RiderWaypoints-v0",
+        "XGO/RiderWaypoints-v1",
         "--episodes",
         "2",
         "--out",
@@ -287,7 +287,7 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
     assert "paths:" in result.stdout
     assert plot.stat().st_size > 20_000
     for args, message in (
-        (("--env-id", "XGO/RiderBalance-v0"), "not a waypoint task"),
+        (("--env-id", "XGO/RiderBalance-v1"), "not a waypoint task"),
         (("--population", "1"), "population >= 2"),
     ):
         bad = subprocess.run(
@@ -309,7 +309,7 @@ def test_waypoint_headroom_leaves_a_course_the_pursuit_did_not_finish_out_of_the
         return {"found": found, "episodes": episodes}
 
     courses = [course(1000, 4.0, 3.9), course(1001, 4.4, 4.2), course(1002, 35.8, 4.266, finished=False)]
-    report = headroom_report(courses, "XGO/RiderWaypoints-v0", "waypoints", Search(), elapsed=1.0)
+    report = headroom_report(courses, "XGO/RiderWaypoints-v1", "waypoints", Search(), elapsed=1.0)
     assert "| 1002 | did not finish | 4.266 | nan |" in report
     # (2.5 % + 4.5 %) / 2 over the two courses both finished, not 1 - 4.266 / 35.8 in the mean.
     assert "3.5 % faster on average (from 2.5 to 4.5 %) over the 2 courses both finished" in report
@@ -324,8 +324,8 @@ def test_the_suite_gives_the_same_results_in_worker_processes(ppo_run):
 
     policies = {"baseline": None, "policy": load_run_policy(ppo_run)}
     options = {"episodes": 2, "steps": 60, "families": ["nominal", "pushes"]}
-    here = suite.evaluate("XGO/RiderBalance-v0", policies, workers=1, **options)
-    there = suite.evaluate("XGO/RiderBalance-v0", policies, workers=2, **options)
+    here = suite.evaluate("XGO/RiderBalance-v1", policies, workers=1, **options)
+    there = suite.evaluate("XGO/RiderBalance-v1", policies, workers=2, **options)
     assert repr(here) == repr(there)  # every series and metric, NaN included
     assert len(here["episodes_detail"]["pushes"]["policy"]) == 2
 
@@ -341,7 +341,7 @@ def test_a_policy_that_does_not_pickle_is_evaluated_here():
 
     families = ["nominal", "payload"]  # two pairs: worker processes, were the policy to pickle
     results = suite.evaluate(
-        "XGO/RiderBalance-v0", {"neutral": neutral}, episodes=1, steps=10, families=families, workers=2
+        "XGO/RiderBalance-v1", {"neutral": neutral}, episodes=1, steps=10, families=families, workers=2
     )
     assert [results["summary"][f]["neutral"]["fell"]["mean"] for f in families] == [0.0, 0.0]
 
@@ -358,7 +358,7 @@ def test_evaluate_refuses_a_folder_that_is_not_a_run(tmp_path):
 def test_the_baseline_passes_the_command_straight_through():
     import gymnasium as gym
 
-    env = gym.make("XGO/RiderVelocity-v0")
+    env = gym.make("XGO/RiderVelocity-v1")
     obs, info = env.reset(seed=0)
     action = suite.baseline_policy(env)(obs)
     spec = env.unwrapped.task.action
@@ -416,7 +416,7 @@ def test_export_gives_the_same_actions_without_sb3(ppo_run, tmp_path):
         "import numpy as np, gymnasium as gym, xgo_gym\n"
         "from xgo_gym.deploy import ExportedPolicy\n"
         f"policy = ExportedPolicy.load({str(out)!r})\n"
-        "env = gym.make('XGO/RiderBalance-v0'); obs, _ = env.reset(seed=0)\n"
+        "env = gym.make('XGO/RiderBalance-v1'); obs, _ = env.reset(seed=0)\n"
         "for _ in range(20): obs, *_ = env.step(policy(obs))\n"
         "print(policy(obs).shape)\n"
     )
@@ -429,7 +429,7 @@ def test_export_matches_sb3_predict_in_process(ppo_run):
     from xgo_gym.runs import export_difference, export_run
 
     policy, model, norm = export_run(ppo_run)
-    assert export_difference(policy, model, norm, "XGO/RiderBalance-v0", steps=50) < 1e-5
+    assert export_difference(policy, model, norm, "XGO/RiderBalance-v1", steps=50) < 1e-5
 
 
 @pytest.mark.slow
@@ -462,7 +462,7 @@ def test_benchmark_writes_a_report(ppo_run, tmp_path):
         cwd=tmp_path,
     )
     report = (out / "report.md").read_text()
-    assert "| XGO/RiderBalance-v0 |" in report and "Hopper-v5" in report and "frames/s" in report
+    assert "| XGO/RiderBalance-v1 |" in report and "Hopper-v5" in report and "frames/s" in report
     assert "| slopes | drift_m |" in report
     assert (out / f"learning_curve_{ppo_run.name}.png").stat().st_size > 5000
     assert "report:" in result.stdout
@@ -514,7 +514,7 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     # A task file given with --task is what the run trains on, and it keeps a copy.
     task = tmp_path / "my_balance.toml"
     task.write_text(
-        (ROOT / "envs" / "rider_balance_v0.toml")
+        (ROOT / "envs" / "rider_balance_v1.toml")
         .read_text()
         .replace("alive = { weight = 0.5 }", "alive = { weight = 0.4 }")
     )
@@ -569,7 +569,7 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     assert result.returncode == (1 if failed else 0), result.stderr[-2000:]
 
 
-def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v0") -> dict:
+def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v1") -> dict:
     """Suite results whose families all have the given per-metric (mean, low, high)."""
 
     def block(values):
@@ -585,7 +585,7 @@ def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v0
 
 
 def test_the_results_state_the_deployment_criteria_of_the_suite():
-    criteria = verdicts.DEPLOYMENT_CRITERIA["XGO/RiderBalance-v0"]
+    criteria = verdicts.DEPLOYMENT_CRITERIA["XGO/RiderBalance-v1"]
     text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     tolerance = criteria.tolerances
     assert (
@@ -598,7 +598,7 @@ def test_the_results_state_the_deployment_criteria_of_the_suite():
 
 
 def test_the_results_state_the_waypoint_criteria_and_families_of_the_suite():
-    criteria = verdicts.DEPLOYMENT_CRITERIA["XGO/RiderWaypoints-v0"]
+    criteria = verdicts.DEPLOYMENT_CRITERIA["XGO/RiderWaypoints-v1"]
     text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     assert criteria.hold == suite.WAYPOINT_FAMILIES and criteria.tolerances == {"success": 0.0, "fell": 0.0}
     assert criteria.better == {"waypoints": "time_to_goal_s"}
@@ -615,7 +615,7 @@ def test_the_results_state_the_waypoint_criteria_and_families_of_the_suite():
     assert family["latency"] == [0.0, 0.04]
 
 
-def _paired_results(values: dict, env_id: str = "XGO/RiderBalance-v0") -> dict:
+def _paired_results(values: dict, env_id: str = "XGO/RiderBalance-v1") -> dict:
     """Suite results from per-episode values: family -> policy name -> metric -> one value per seed."""
     summary, detail = {}, {}
     for family, by_name in values.items():
@@ -675,7 +675,7 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
     pursuit = {"success": (0.95, 0.76, 0.99), "fell": (0.05, 0.01, 0.24), "time_to_goal_s": (4.4, 4.1, 4.7)}
     baseline = {f: pursuit for f in suite.FAMILIES}
     faster = {f: {**pursuit, "time_to_goal_s": (3.6, 3.4, 3.8)} for f in suite.FAMILIES}
-    env_id = "XGO/RiderWaypoints-v0"
+    env_id = "XGO/RiderWaypoints-v1"
     deployable, lines = verdicts.judge(_summary(faster, baseline, env_id), "policy")
     assert (
         deployable and len(lines) == 3 * 2 + 1 and "waypoints time_to_goal_s: [3.4, 3.8] below" in lines[-1]
@@ -723,7 +723,7 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
         and "bench_env.py " + " ".join(args) + " --report" in text
         and "(commit " in text
     )
-    assert "| XGO/RiderBalance-v0 |" in text and "| Hopper-v5 |" in text
+    assert "| XGO/RiderBalance-v1 |" in text and "| Hopper-v5 |" in text
     hopper = next(line.split("|")[1:-1] for line in text.splitlines() if line.startswith("| Hopper-v5 |"))
     assert 0.25 < float(hopper[4]) < 1.0 and hopper[5].strip() == "1.00"  # its own bound: 0.56 measured
     # The vector env one by one, batched (one thread, every core), in two processes at each size,
@@ -772,7 +772,7 @@ def test_hyperparameter_files_hold_only_keys_the_algorithms_or_rl_zoo3_know():
 
     for algo, cls in algorithms().items():
         known = set(inspect.signature(cls.__init__).parameters) | set(RUN_KEYS)
-        for env_id in ("XGO/RiderBalance-v0", "XGO/RiderVelocity-v0"):
+        for env_id in ("XGO/RiderBalance-v1", "XGO/RiderVelocity-v1"):
             entry = load_hyperparams(ROOT / "train" / "hyperparams" / f"{algo}.yml", env_id)
             assert set(entry) <= known, (algo, env_id, set(entry) - known)
 
@@ -782,11 +782,11 @@ def test_hyperparameter_files_hold_only_keys_the_algorithms_or_rl_zoo3_know():
     "content, message",
     [
         (
-            "XGO/RiderVelocity-v0: {n_envs: 1}\n",
-            "has no entry for XGO/RiderBalance-v0; it has: XGO/RiderVelocity-v0",
+            "XGO/RiderVelocity-v1: {n_envs: 1}\n",
+            "has no entry for XGO/RiderBalance-v1; it has: XGO/RiderVelocity-v1",
         ),
         ("[unclosed\n", "cannot read the hyperparameter file"),
-        ("", "has no entry for XGO/RiderBalance-v0; it has: nothing"),
+        ("", "has no entry for XGO/RiderBalance-v1; it has: nothing"),
     ],
 )
 def test_train_refuses_a_bad_hyperparameter_file_in_one_line(tmp_path, content, message):
@@ -952,7 +952,7 @@ def test_first_contact_with_a_stock_robot_probe_env_and_the_trained_policy(ppo_r
         assert {n: expected[n] for n in named} == named
         assert set(expected) - {"accel_x", "accel_y"} <= set(named)
         # The stock robot's own profile, as shipped: what its owner runs it with.
-        env = gym.make("XGO/RiderBalance-v0", backend="serial", port=device)
+        env = gym.make("XGO/RiderBalance-v1", backend="serial", port=device)
         obs, info = env.reset(seed=0)
         assert obs.shape == (15,) and info["feedback_source"] == "stream"
         for _ in range(10):

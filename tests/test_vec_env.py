@@ -22,7 +22,7 @@ from xgo_gym.errors import ActionError, XgoError
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.vec_env import WorkerError, WorkerVecEnv, default_workers
 
-ENV = "xgo_gym:XGO/RiderBalance-v0"
+ENV = "xgo_gym:XGO/RiderBalance-v1"
 #: Short episodes, so that the autoreset happens within a test.
 SHORT = {"max_episode_steps": 40}
 
@@ -51,8 +51,8 @@ def _pair(n_envs: int, workers: int, env_id: str = ENV, **env_kwargs):
     [
         (ENV, 1, 0),
         (ENV, 4, 1),
-        ("xgo_gym:XGO/RiderVelocity-v0", 4, 1),
-        ("xgo_gym:XGO/RiderWaypoints-v0", 3, 2),
+        ("xgo_gym:XGO/RiderVelocity-v1", 4, 1),
+        ("xgo_gym:XGO/RiderWaypoints-v1", 3, 2),
     ],
 )
 def test_the_same_transitions_as_dummy_vec_env_bitwise(env_id, n_envs, workers):
@@ -170,7 +170,7 @@ def test_an_unguarded_script_is_told_what_to_do(tmp_path):
     would start workers from its workers; multiprocessing stops that, and the error says why."""
     script = tmp_path / "unguarded.py"
     script.write_text(
-        'import gymnasium as gym\nimport xgo_gym\ngym.make_vec("XGO/RiderBalance-v0", num_envs=2, workers=1)\n'
+        'import gymnasium as gym\nimport xgo_gym\ngym.make_vec("XGO/RiderBalance-v1", num_envs=2, workers=1)\n'
     )
     result = subprocess.run(
         [sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path
@@ -229,10 +229,10 @@ def test_vec_normalize_over_workers_matches_dummy():
 @pytest.mark.parametrize(
     ("env_id", "num_envs", "workers"),
     [
-        ("XGO/RiderBalance-v0", 1, 0),
-        ("XGO/RiderBalance-v0", 4, 1),
-        ("XGO/RiderVelocity-v0", 4, 1),
-        ("XGO/RiderWaypoints-v0", 3, 2),
+        ("XGO/RiderBalance-v1", 1, 0),
+        ("XGO/RiderBalance-v1", 4, 1),
+        ("XGO/RiderVelocity-v1", 4, 1),
+        ("XGO/RiderWaypoints-v1", 3, 2),
     ],
 )
 def test_the_vector_entry_point_gives_what_sync_vector_env_gives_bitwise(env_id, num_envs, workers):
@@ -291,11 +291,11 @@ def test_the_specs_still_serialize():
 def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
     from xgo_gym.data import task_folder
 
-    source = (task_folder() / "rider_balance_v0.toml").read_text()
+    source = (task_folder() / "rider_balance_v1.toml").read_text()
     own = tmp_path / "own.toml"
     own.write_text(source)
-    envs = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(own), workers=1, **SHORT)
-    sync = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(own), vectorization_mode="sync", **SHORT)
+    envs = gym.make_vec("XGO/RiderBalance-v1", num_envs=2, task=str(own), workers=1, **SHORT)
+    sync = gym.make_vec("XGO/RiderBalance-v1", num_envs=2, task=str(own), vectorization_mode="sync", **SHORT)
     try:
         assert _same(envs.reset(seed=3), sync.reset(seed=3))
         actions = np.full((2, 3), 0.2, dtype=np.float32)
@@ -304,40 +304,40 @@ def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
         envs.close()
         sync.close()
     foreign = tmp_path / "foreign.toml"
-    foreign.write_text(source.replace('id = "XGO/RiderBalance-v0"', 'id = "XGO/RiderOther-v0"'))
-    assert 'id = "XGO/RiderOther-v0"' in foreign.read_text()
+    foreign.write_text(source.replace('id = "XGO/RiderBalance-v1"', 'id = "XGO/RiderOther-v1"'))
+    assert 'id = "XGO/RiderOther-v1"' in foreign.read_text()
     with pytest.raises(XgoError, match="not registered"):
-        gym.make_vec("XGO/RiderBalance-v0", num_envs=2, task=str(foreign))
+        gym.make_vec("XGO/RiderBalance-v1", num_envs=2, task=str(foreign))
 
 
 @pytest.mark.slow
 def test_make_vec_defaults_to_one_batch_here_or_else_a_worker_per_spare_core():
     # The rich simulation stream batches; the stock robot's 47 packets a second do not (below).
     batch = gym.make_vec(
-        "XGO/RiderVelocity-v0", num_envs=3, robot_profile=RICH_PROFILE, observation_set="stream"
+        "XGO/RiderVelocity-v1", num_envs=3, robot_profile=RICH_PROFILE, observation_set="stream"
     )
     try:  # envs that batch: all in this process, the physics on every core
         assert isinstance(batch.unwrapped, RiderVectorEnv) and batch.unwrapped.shared.workers == 0
         assert batch.unwrapped.shared.local.threads == (os.cpu_count() or 1)
     finally:
         batch.close()
-    unbatched = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3)
+    unbatched = gym.make_vec("XGO/RiderVelocity-v1", num_envs=3)
     try:  # refused by the batch (BatchedEnvGroup.refusal): shared with the spare cores' workers
         assert unbatched.unwrapped.shared.workers == default_workers(3)
     finally:
         unbatched.close()
-    mixed = SharedEnvs([EnvMaker("XGO/RiderBalance-v0", {}), EnvMaker("XGO/RiderVelocity-v0", {})])
+    mixed = SharedEnvs([EnvMaker("XGO/RiderBalance-v1", {}), EnvMaker("XGO/RiderVelocity-v1", {})])
     try:  # a batch is one task: envs of two are shared too
         assert mixed.workers == default_workers(2)
     finally:
         mixed.close()
-    envs = gym.make_vec("XGO/RiderVelocity-v0", num_envs=3, render_mode="rgb_array", batched=False)
+    envs = gym.make_vec("XGO/RiderVelocity-v1", num_envs=3, render_mode="rgb_array", batched=False)
     try:
         assert isinstance(envs.unwrapped, RiderVectorEnv)
         assert envs.unwrapped.shared.workers == default_workers(3)
         envs.reset(seed=0)
         assert envs.get_attr("render_mode") == ("rgb_array",) * 3
-        assert [spec.id for spec in envs.call("spec")] == ["XGO/RiderVelocity-v0"] * 3
+        assert [spec.id for spec in envs.call("spec")] == ["XGO/RiderVelocity-v1"] * 3
         envs.set_attr("tag", ["zero", "one", "two"])  # on 2 cores, envs 1 and 2 live in the worker
         assert envs.get_attr("tag") == ("zero", "one", "two")
         envs.set_attr("tag", "all")
@@ -352,8 +352,8 @@ def test_make_vec_defaults_to_one_batch_here_or_else_a_worker_per_spare_core():
 
 def test_a_bad_vector_request_is_a_clear_error():
     with pytest.raises(XgoError, match="num_envs"):
-        gym.make_vec("XGO/RiderBalance-v0", num_envs=0, vectorization_mode="vector_entry_point")
-    envs = gym.make_vec("XGO/RiderBalance-v0", num_envs=2, vectorization_mode="vector_entry_point", workers=1)
+        gym.make_vec("XGO/RiderBalance-v1", num_envs=0, vectorization_mode="vector_entry_point")
+    envs = gym.make_vec("XGO/RiderBalance-v1", num_envs=2, vectorization_mode="vector_entry_point", workers=1)
     try:
         with pytest.raises(XgoError, match="reset_mask"):
             envs.reset(options={"reset_mask": np.ones(2, dtype=bool)})  # before the first reset

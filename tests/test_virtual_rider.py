@@ -4,9 +4,6 @@ Each test drives the emulated board with the project's own Rider client over a S
 command is encoded, parsed and decoded exactly as it would be for a real robot.
 """
 
-import cmath
-import math
-
 import numpy as np
 import pytest
 
@@ -205,6 +202,9 @@ def test_the_probe_measures_the_loop_it_drives_linearly_and_the_table_says_what_
     # firmware's filtered pitch rate and the speed register's low-pass are not emulated.
     for row in rows.values():
         assert 0.92 < row["rate"]["magnitude_ratio"] < 1.25 and 0.9 < row["wheel"]["magnitude_ratio"] < 1.3
-        assert abs(row["rate"]["phase_difference_deg"]) < 20.0 and abs(row["wheel"]["phase_difference_deg"]) < 25.0
+        assert (
+            abs(row["rate"]["phase_difference_deg"]) < 20.0
+            and abs(row["wheel"]["phase_difference_deg"]) < 25.0
+        )
     assert sum(row["met"] for row in rows.values()) == 2
     assert rows[13.89]["wheel"]["phase_difference_deg"] > 9.0

@@ -37,7 +37,7 @@ from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.training import load_hyperparams
 
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
-ENV_ID = "XGO/RiderBalance-v0"
+ENV_ID = "XGO/RiderBalance-v1"
 #: Numbers of envs in the vector env rows, unless --sizes says otherwise.
 SIZES = (1, 4, 16, 64)
 #: Robots in the physics-batching rows.

@@ -1,7 +1,7 @@
 # Benchmark report: env throughput, PPO training speed, a run's learning curve and evaluation table.
 """Write a markdown benchmark report with plots.
 
-    python train/benchmark.py --run runs/RiderBalance-v0__ppo__1__... [--out benchmark]
+    python train/benchmark.py --run runs/RiderBalance-v1__ppo__1__... [--out benchmark]
 
 Measured in this run, on this machine: env steps per second for every registered id against the
 physics-only bound and Hopper-v5 (``bench_env.py``'s method), and PPO training frames per second
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
 
     throughput = env_throughput(args.steps, args.trials)
-    env_id = "XGO/RiderBalance-v0"
+    env_id = "XGO/RiderBalance-v1"
     fps = ppo_frames_per_second(
         env_id, args.ppo_timesteps, load_hyperparams(HYPERPARAMS_DIR / "ppo.yml", env_id)
     )
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> Path:
         "",
         throughput_table(throughput),
         "",
-        f"PPO training speed (XGO/RiderBalance-v0, hyperparams/ppo.yml, {args.ppo_timesteps} steps): "
+        f"PPO training speed (XGO/RiderBalance-v1, hyperparams/ppo.yml, {args.ppo_timesteps} steps): "
         f"**{fps:.0f} frames/s**.",
     ]
     for run in map(Path, args.run):

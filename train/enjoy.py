@@ -1,7 +1,7 @@
 # Watch a trained policy: one episode on screen, or as an mp4 with the baseline beside it.
 """Watch one episode of a trained policy (on screen, or to a video file).
 
-    python train/enjoy.py runs/RiderBalance-v0__ppo__1__...                    # a MuJoCo window
+    python train/enjoy.py runs/RiderBalance-v1__ppo__1__...                    # a MuJoCo window
     python train/enjoy.py RUN --family pushes --out pushes.mp4                 # a file, headless
 
 With ``--out`` the episode is filmed beside the baseline's on the same seed, captioned with the

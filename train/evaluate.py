@@ -1,8 +1,8 @@
 # Evaluate policies on an XGO Rider task's scenario suite: physical metrics, not reward.
 """Evaluate trained policies against scripted baselines on seeded, versioned scenario families.
 
-    python train/evaluate.py --run runs/RiderBalance-v0__ppo__1__...      # run vs the task's baseline
-    python train/evaluate.py --env-id XGO/RiderVelocity-v0                # the baseline alone
+    python train/evaluate.py --run runs/RiderBalance-v1__ppo__1__...      # run vs the task's baseline
+    python train/evaluate.py --env-id XGO/RiderVelocity-v1                # the baseline alone
 
 Every policy meets the same episodes: episode ``i`` of a family uses seed ``seed + i`` for all of
 them, so the comparison is paired. Metrics, per episode:
@@ -14,7 +14,7 @@ them, so the comparison is paired. Metrics, per episode:
 * ``yaw_rate_rmse``: yaw-rate tracking error, rad/s;
 * ``settle_time_s``: after each push, time until |pitch| < 2 deg for 0.25 s (pushes family).
 
-A waypoint task (``--env-id XGO/RiderWaypoints-v0``) has its own families (``nominal``,
+A waypoint task (``--env-id XGO/RiderWaypoints-v1``) has its own families (``nominal``,
 ``waypoints``, ``rough``), runs its whole 20 s episode, and is measured by success rate, time to
 goal, path-length ratio, falls and max tilt against tuned pure pursuit; ``courses.png`` draws
 the paths on their courses. ``xgo_gym.evaluation.suite`` documents every metric.
@@ -164,7 +164,7 @@ def _main(argv: list[str] | None) -> dict:
         raise SystemExit(
             f"the policies observe different observation sets ({observation_sets}): evaluate them apart"
         )
-    env_id = env_id or "XGO/RiderBalance-v0"
+    env_id = env_id or "XGO/RiderBalance-v1"
     families = [f for f in args.families.split(",") if f] if args.families else list(families_of(env_id))
     unknown = set(families) - set(FAMILIES)
     if unknown:

@@ -1,7 +1,7 @@
 # Export a trained run's policy for the robot: one JSON file, run by xgo_gym.deploy with numpy only.
 """Export a run's policy as plain data (weights, activation, normalization, action bounds).
 
-    python train/export.py runs/RiderBalance-v0__ppo__1__... [--out policy.json]
+    python train/export.py runs/RiderBalance-v1__ppo__1__... [--out policy.json]
 
 The exported policy is checked against SB3's own deterministic ``predict`` on observations from
 the environment; the largest difference is printed, and the export fails if it exceeds 1e-4.

@@ -2,7 +2,7 @@
 """Write episodes as a Minari dataset, for offline-RL and imitation users of the Farama tooling.
 
     python train/export_dataset.py --recordings recordings/episode_*.npz --dataset-id xgo/rider-balance-hardware-v0
-    python train/export_dataset.py --sim-episodes 20 --env-id XGO/RiderBalance-v0 [--run RUN] --dataset-id xgo/rider-balance-sim-v0
+    python train/export_dataset.py --sim-episodes 20 --env-id XGO/RiderBalance-v1 [--run RUN] --dataset-id xgo/rider-balance-sim-v0
 
 Hardware: the hardware evaluation's recordings (``train/evaluate.py --backend serial``); each
 recorded step holds the observation after it, so a dataset episode starts at the first recorded
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None):
         "--recordings", nargs="*", default=[], help="hardware-evaluation episode_NNN.npz files"
     )
     parser.add_argument("--sim-episodes", type=int, default=0, help="simulated episodes to collect instead")
-    parser.add_argument("--env-id", default="XGO/RiderBalance-v0", help="the task of simulated episodes")
+    parser.add_argument("--env-id", default="XGO/RiderBalance-v1", help="the task of simulated episodes")
     parser.add_argument("--run", default=None, help="a run folder whose policy acts (default: the baseline)")
     parser.add_argument("--steps", type=int, default=500, help="steps per simulated episode")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first simulated episode")

@@ -24,6 +24,7 @@ from pathlib import Path
 from xgo_gym.evaluation import fidelity
 from xgo_gym.evaluation.reports import plot_frequency_response
 from xgo_gym.measurements import add_report_argument, recorded_output
+from xgo_gym.sim.actuators import HUB_TORQUE_PER_UNIT
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -83,7 +84,7 @@ def frequency_response(bode: Path | None) -> list[dict]:
     rows = fidelity.frequency_response_table()
     print(
         f"\nfrequency response per unit of wheel command (probe {fidelity.FRF_PROBE_UNITS:g} units, "
-        f"{fidelity.HUB_TORQUE_PER_UNIT:g} N m each), against the real robot's measured one; targets: "
+        f"{HUB_TORQUE_PER_UNIT:g} N m each), against the real robot's measured one; targets: "
         f"magnitude within {fidelity.FRF_MAGNITUDE_TOLERANCE:.0%}, phase within {fidelity.FRF_PHASE_TOLERANCE_DEG:g} deg"
     )
     print(

@@ -2,7 +2,7 @@
 # policy against the task's scripted baseline on the scenario suite and print the table.
 """Train the default task, evaluate against the baseline, print the comparison.
 
-    python train/main_job.py [--env-id XGO/RiderBalance-v0] [--total-timesteps N] [--episodes 20]
+    python train/main_job.py [--env-id XGO/RiderBalance-v1] [--total-timesteps N] [--episodes 20]
 
 Exits with status 1 unless the trained policy is worth deploying by its task's deployment criteria
 (:data:`xgo_gym.evaluation.verdicts.DEPLOYMENT_CRITERIA`; balance: no worse than the baseline beyond
@@ -35,7 +35,7 @@ def main() -> int:
     """Train, evaluate, print; 0 if the policy is worth deploying (:func:`judge`), else 1."""
     sys.stdout.reconfigure(line_buffering=True)  # into a log file too, each line as it comes
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env-id", default="XGO/RiderBalance-v0")
+    parser.add_argument("--env-id", default="XGO/RiderBalance-v1")
     parser.add_argument(
         "--task",
         default=None,

@@ -1,9 +1,9 @@
 # Train a policy on an XGO Rider environment with stable-baselines3: PPO by default, or SAC.
 """Train a policy on an XGO Rider environment (simulation).
 
-    python train/train.py --env-id XGO/RiderBalance-v0                 # PPO, hyperparams/ppo.yml
-    python train/train.py --env-id XGO/RiderVelocity-v0 --algo sac
-    python train/train.py --resume runs/RiderBalance-v0__ppo__1__20261212-180000
+    python train/train.py --env-id XGO/RiderBalance-v1                 # PPO, hyperparams/ppo.yml
+    python train/train.py --env-id XGO/RiderVelocity-v1 --algo sac
+    python train/train.py --resume runs/RiderBalance-v1__ppo__1__20261212-180000
 
 Each run gets its own folder under ``--runs-dir``::
 

@@ -59,7 +59,7 @@ def _score(job: tuple[str, dict[str, float], range]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> list[tuple[dict[str, float], dict[str, float]]]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env-id", default="XGO/RiderWaypoints-v0")
+    parser.add_argument("--env-id", default="XGO/RiderWaypoints-v1")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per grid point")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--top", type=int, default=10, help="how many of the best points to print")

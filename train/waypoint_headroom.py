@@ -54,7 +54,7 @@ def _course(job: tuple) -> dict:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env-id", default="XGO/RiderWaypoints-v0")
+    parser.add_argument("--env-id", default="XGO/RiderWaypoints-v1")
     parser.add_argument("--family", default="nominal", choices=sorted(FAMILIES), help="the suite's family")
     parser.add_argument("--episodes", type=int, default=20, help="courses (suite seeds 1000..)")
     defaults = Search()

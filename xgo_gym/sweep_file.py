@@ -2,7 +2,7 @@
 
 A sweep file (YAML) declares what varies and what decides::
 
-    env_id: XGO/RiderBalance-v0
+    env_id: XGO/RiderBalance-v1
     algo: ppo
     total_timesteps: 100000          # per seed
     seeds: [1, 2]                    # every configuration is trained once per seed
@@ -37,7 +37,7 @@ __all__ = ["SWEEP_KEYS", "SweepError", "SweepSpec", "base_task_data", "load_swee
 
 #: The keys a sweep file may hold, and their defaults (``None``: required).
 SWEEP_KEYS: dict[str, Any] = {
-    "env_id": "XGO/RiderBalance-v0",
+    "env_id": "XGO/RiderBalance-v1",
     "algo": "ppo",
     "hyperparams": None,
     "total_timesteps": None,

@@ -49,7 +49,7 @@ VEC_ENVS = {"workers": WorkerVecEnv, "dummy": DummyVecEnv, "subproc": SubprocVec
 class TrainSettings:
     """One training run's settings (``train/train.py``'s options, documented in its ``--help``)."""
 
-    env_id: str = "XGO/RiderBalance-v0"
+    env_id: str = "XGO/RiderBalance-v1"
     algo: str = "ppo"
     seed: int = 1
     total_timesteps: int | None = None

@@ -4,7 +4,7 @@
 # and one worker per spare core (docs/results/bench_env.md has its figures).
 # Balance: small exploration noise (std 0.08) matters most: every bit of noise on the speed
 # set-point is integrated by the firmware into drift, which the task penalizes.
-XGO/RiderBalance-v0:
+XGO/RiderBalance-v1:
   n_timesteps: 1000000
   policy: MlpPolicy
   n_envs: 8
@@ -22,7 +22,7 @@ XGO/RiderBalance-v0:
     net_arch: [64, 64]
     log_std_init: -2.5
 
-XGO/RiderVelocity-v0:
+XGO/RiderVelocity-v1:
   n_timesteps: 1500000
   policy: MlpPolicy
   n_envs: 8
@@ -41,7 +41,7 @@ XGO/RiderVelocity-v0:
     log_std_init: -1.0
 
 # Waypoints: a longer horizon than velocity tracking (gamma 0.99: a course takes 4-6 s).
-XGO/RiderWaypoints-v0:
+XGO/RiderWaypoints-v1:
   n_timesteps: 1000000
   policy: MlpPolicy
   n_envs: 8

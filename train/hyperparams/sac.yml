@@ -1,5 +1,5 @@
 # SAC hyperparameters keyed by env id (rl-zoo3's layout). Values are plain data: nothing is eval'd.
-XGO/RiderBalance-v0:
+XGO/RiderBalance-v1:
   n_timesteps: 300000
   policy: MlpPolicy
   n_envs: 1
@@ -15,7 +15,7 @@ XGO/RiderBalance-v0:
   policy_kwargs:
     net_arch: [128, 128]
 
-XGO/RiderVelocity-v0:
+XGO/RiderVelocity-v1:
   n_timesteps: 500000
   policy: MlpPolicy
   n_envs: 1

@@ -1,7 +1,7 @@
 # A sweep of the balance task for drift under pushes (format: xgo_gym/sweep_file.py).
 #   python train/sweep.py train/sweeps/balance_pushes.yml
 # 8 configurations x 1 seed x 250k steps, a trial per core: docs/results/sweep_balance_pushes.md.
-env_id: XGO/RiderBalance-v0
+env_id: XGO/RiderBalance-v1
 algo: ppo                       # base entry: train/hyperparams/ppo.yml
 total_timesteps: 250000         # per seed
 seeds: [1]

@@ -1,8 +1,8 @@
 """Gymnasium environments of the XGO Rider, registered from the task files in ``envs/``.
 
-``import xgo_gym`` registers, for each task file, its id (``XGO/RiderBalance-v0``, ...) on the
+``import xgo_gym`` registers, for each task file, its id (``XGO/RiderBalance-v1``, ...) on the
 simulator by default, with a vector entry point (:mod:`xgo_gym.envs.vector`), and a hardware twin
-(``XGO/RiderBalanceSerial-v0``, ...) registered as nondeterministic with Gymnasium's passive
+(``XGO/RiderBalanceSerial-v1``, ...) registered as nondeterministic with Gymnasium's passive
 checker off, which needs ``port=...`` (and has no vector entry point: one robot per port).
 """
 
@@ -18,7 +18,7 @@ WAYPOINTS_ENTRY_POINT = "xgo_gym.envs.waypoints_env:RiderWaypointsEnv"
 
 
 def serial_id(task_id: str) -> str:
-    """The hardware twin of an id: ``XGO/RiderBalance-v0`` -> ``XGO/RiderBalanceSerial-v0``."""
+    """The hardware twin of an id: ``XGO/RiderBalance-v1`` -> ``XGO/RiderBalanceSerial-v1``."""
     name, _, version = task_id.rpartition("-")
     return f"{name}Serial-{version}"
 

@@ -28,8 +28,8 @@ from xgo_gym.envs import rewards
 from xgo_gym.envs.rider_env import beyond_deadzone, limit_action
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
-from xgo_gym.protocol.plausibility import other_euler_angles
 from xgo_gym.protocol.frame_arrays import decode_fields, frame_is_valid
+from xgo_gym.protocol.plausibility import other_euler_angles
 
 # The env's own scalar functions, compiled (a copy of their arithmetic could drift from them).
 _limit_action = njit(cache=True, inline="always")(limit_action)
@@ -80,7 +80,9 @@ def _continues(values, before, then, now, rate_columns, rates, circular, step_co
     if rated < 3:
         return False
     flipped = before.copy()
-    flipped[_ROLL], flipped[_PITCH], flipped[_YAW] = _other_euler_angles(before[_ROLL], before[_PITCH], before[_YAW])
+    flipped[_ROLL], flipped[_PITCH], flipped[_YAW] = _other_euler_angles(
+        before[_ROLL], before[_PITCH], before[_YAW]
+    )
     return _within(values, flipped, then, now, rate_columns, rates, circular, step_columns, steps)
 
 

@@ -70,9 +70,9 @@ class RiderEnv(gym.Env):
 
     | id | task file | what |
     |---|---|---|
-    | `XGO/RiderBalance-v0` | `rider_balance_v0.toml` | stay upright and hold position under pushes, payload and slopes |
-    | `XGO/RiderVelocity-v0` | `rider_velocity_v0.toml` | track resampled forward-speed and yaw-rate commands |
-    | `XGO/RiderWaypoints-v0` | `rider_waypoints_v0.toml` | drive through a course of waypoints (:class:`~xgo_gym.envs.waypoints_env.RiderWaypointsEnv`, a subclass: its docstring has the differences) |
+    | `XGO/RiderBalance-v1` | `rider_balance_v1.toml` | stay upright and hold position under pushes, payload and slopes |
+    | `XGO/RiderVelocity-v1` | `rider_velocity_v1.toml` | track resampled forward-speed and yaw-rate commands |
+    | `XGO/RiderWaypoints-v1` | `rider_waypoints_v1.toml` | drive through a course of waypoints (:class:`~xgo_gym.envs.waypoints_env.RiderWaypointsEnv`, a subclass: its docstring has the differences) |
 
     ## Action Space
 
@@ -164,7 +164,7 @@ class RiderEnv(gym.Env):
 
     ## Arguments
 
-    `gym.make("XGO/RiderVelocity-v0", **kwargs)`:
+    `gym.make("XGO/RiderVelocity-v1", **kwargs)`:
 
     | parameter | type | default | description |
     |---|---|---|---|
@@ -203,7 +203,7 @@ class RiderEnv(gym.Env):
 
     def __init__(
         self,
-        task: str = "rider_balance_v0",
+        task: str = "rider_balance_v1",
         backend: str = "sim",
         port: str | None = None,
         baudrate: int = DEFAULT_BAUDRATE,

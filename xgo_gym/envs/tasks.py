@@ -40,7 +40,8 @@ reward. ``sigma`` is > 0.
 ``[randomization]`` (read into a :class:`Randomization`): ranges ``[lo, hi]`` (or one number)
 drawn uniformly at every reset (``body_mass_scale``,
 ``payload_mass``, ``com_offset_x``, ``friction_scale``, ``motor_strength_scale``, ``gain_scale``,
-``latency``, ``sensor_noise_scale``, ``servo_delay``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
+``latency``, ``sensor_noise_scale``, ``servo_delay``, ``wheel_friction``, ``drive_dead_time``,
+``drive_lag``, ``dead_zone``, ``imu_delay``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
 ``initial_pitch_rate``) and ``push_probability`` (per step). All optional; absent means nominal.
 Each range must lie inside its physical bounds (:data:`RANDOMIZATION_BOUNDS`): a negative payload
 or a mass scale of zero would make the simulation meaningless.
@@ -100,6 +101,11 @@ class Randomization:
     latency: Span | None = None
     sensor_noise_scale: Span | None = None
     servo_delay: Span | None = None
+    wheel_friction: Span | None = None
+    drive_dead_time: Span | None = None
+    drive_lag: Span | None = None
+    dead_zone: Span | None = None
+    imu_delay: Span | None = None
     slope_deg: Span | None = None
     push_impulse: Span | None = None
     initial_speed: Span | None = None
@@ -257,7 +263,7 @@ class TaskSpec:
 
     @property
     def name(self) -> str:
-        """The file's stem, e.g. ``rider_balance_v0``."""
+        """The file's stem, e.g. ``rider_balance_v1``."""
         return Path(self.path).stem
 
 
@@ -272,7 +278,7 @@ def task_files() -> list[Path]:
 
 
 def load_task(name_or_path: str | Path) -> TaskSpec:
-    """Load a task by catalogue name (``"rider_balance_v0"``) or by path to a TOML file."""
+    """Load a task by catalogue name (``"rider_balance_v1"``) or by path to a TOML file."""
     if not isinstance(name_or_path, (str, Path)):
         raise TaskFileError(f"task must be a catalogue name or a path, got {type(name_or_path).__name__}")
     path = Path(name_or_path)

@@ -13,7 +13,7 @@ which ``bench_env.md`` measures faster than a batch per process up to 16 envs an
 at 64 (those pay the messages and each batch's fixed cost once per process); envs stepped one by
 one get a worker per spare core.
 
-``gym.make_vec("XGO/RiderBalance-v0", num_envs=8)`` (the vector entry point is the default mode
+``gym.make_vec("XGO/RiderBalance-v1", num_envs=8)`` (the vector entry point is the default mode
 for these ids; ``workers=`` sets the worker processes) gives what Gymnasium's ``SyncVectorEnv``
 gives, bitwise: next-step autoreset, infos batched with their ``_name`` masks, ``reset_mask``.
 :class:`~xgo_gym.vec_env.WorkerVecEnv` is the same for Stable-Baselines3.

@@ -25,7 +25,7 @@ class RiderWaypointsEnv(RiderEnv):
     ## Description
 
     The XGO Rider drives through a course of waypoints, as fast as it can without falling, on
-    ground and with a robot randomized as the task file says (`envs/rider_waypoints_v0.toml`:
+    ground and with a robot randomized as the task file says (`envs/rider_waypoints_v1.toml`:
     slopes, payload, latency, pushes). Everything else -- the set-point actions, the feedback,
     the backends, the arguments -- is :class:`~xgo_gym.envs.rider_env.RiderEnv`'s, with the
     velocity task's action ranges (±1.0 m/s, ±3.0 rad/s at ±1).
@@ -70,7 +70,7 @@ class RiderWaypointsEnv(RiderEnv):
     goal_group = "waypoints"
     reckons = True
 
-    def __init__(self, task: str = "rider_waypoints_v0", **kwargs: Any) -> None:
+    def __init__(self, task: str = "rider_waypoints_v1", **kwargs: Any) -> None:
         super().__init__(task, **kwargs)
         if self.task.waypoints is None:
             raise TaskFileError(f"{self.task.path} has no [waypoints] table: it is not a waypoint task")

@@ -19,7 +19,6 @@ from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
-from xgo_gym.sim.actuators import HUB_TORQUE_PER_UNIT
 from xgo_gym.sim.physics import SENSOR_INDEX
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
@@ -226,7 +225,7 @@ def frequency_response(
     While the board balances at neutral set-points, a sinusoid of ``amplitude`` units is added to
     both wheels' command (:attr:`VirtualRider.excitation`), after the firmware's and before the
     hub servos, as a common (forward) command. The input is the common command the servos then
-    get (the firmware's plus the probe, in servo units of :data:`HUB_TORQUE_PER_UNIT` N m each,
+    get (the firmware's plus the probe, in servo units of :data:`~xgo_gym.sim.actuators.HUB_TORQUE_PER_UNIT` N m each,
     through the drive's dead time and lag); the outputs are the IMU's pitch rate, sign flipped
     (positive leaning back, as the stock firmware reports it) and the stock speed register's wheel
     speed over its 27.5 mm wheel (the register reads

@@ -10,7 +10,7 @@ them, so the comparison is paired. Metrics, per episode:
 * ``yaw_rate_rmse``: yaw-rate tracking error, rad/s;
 * ``settle_time_s``: after each push, time until |pitch| < 2 deg for 0.25 s (pushes family).
 
-A waypoint task (``XGO/RiderWaypoints-v0``) is judged by its course, on its own families
+A waypoint task (``XGO/RiderWaypoints-v1``) is judged by its course, on its own families
 (:func:`families_of`: ``nominal``, ``waypoints`` -- the training distribution's slopes, payload,
 latency and pushes at once -- and ``rough`` ground), over the task's full episode:
 

@@ -32,14 +32,14 @@ class DeploymentCriteria:
 #: somewhere). Balance: the firmware holds place, tilt and heading on flat ground near perfectly
 #: and is carried off by pushes and slopes.
 DEPLOYMENT_CRITERIA: dict[str, DeploymentCriteria] = {
-    "XGO/RiderBalance-v0": DeploymentCriteria(
+    "XGO/RiderBalance-v1": DeploymentCriteria(
         hold=("nominal", "payload", "latency"),
         tolerances={"fell": 0.0, "tilt_rms_deg": 0.05, "drift_m": 0.005, "yaw_rate_rmse": 0.02},
         better={"pushes": "drift_m", "slopes": "drift_m"},
         paired=True,
     ),
     # Waypoints: at least the tuned pursuit's success, and faster.
-    "XGO/RiderWaypoints-v0": DeploymentCriteria(
+    "XGO/RiderWaypoints-v1": DeploymentCriteria(
         hold=WAYPOINT_FAMILIES,
         tolerances={"success": 0.0, "fell": 0.0},
         better={"waypoints": "time_to_goal_s"},

@@ -10,7 +10,11 @@ from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback
 
 __all__ = [
     "ATTITUDE_FIELDS",
-    "CIRCULAR_FIELDS", "PLAUSIBLE_RANGES", "PLAUSIBLE_RATES", "PLAUSIBLE_STEPS", "PlausibilityCheck",
+    "CIRCULAR_FIELDS",
+    "PLAUSIBLE_RANGES",
+    "PLAUSIBLE_RATES",
+    "PLAUSIBLE_STEPS",
+    "PlausibilityCheck",
     "other_euler_angles",
 ]
 

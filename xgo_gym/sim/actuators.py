@@ -30,7 +30,13 @@ def hub_command(torque: float, dead_zone: float) -> float:
     to a whole unit and limited to +-:data:`HUB_COMMAND_LIMIT`, as the stock firmware's int16
     output is; a command within the servo's ``dead_zone`` (units) moves nothing, so it is 0."""
     units = torque / HUB_TORQUE_PER_UNIT
-    units = HUB_COMMAND_LIMIT if units > HUB_COMMAND_LIMIT else -HUB_COMMAND_LIMIT if units < -HUB_COMMAND_LIMIT else units
+    units = (
+        HUB_COMMAND_LIMIT
+        if units > HUB_COMMAND_LIMIT
+        else -HUB_COMMAND_LIMIT
+        if units < -HUB_COMMAND_LIMIT
+        else units
+    )
     command = float(int(units))
     return command if (command if command > 0.0 else -command) >= dead_zone else 0.0
 

@@ -262,7 +262,10 @@ class BalanceController:
             error = -limit
         k = self.k
         torque = self.drag_feedforward * self.speed_ref - (
-            k[0] * error + k[1] * (pitch - self.pitch_trim) + k[2] * (speed - self.speed_ref) + k[3] * pitch_rate
+            k[0] * error
+            + k[1] * (pitch - self.pitch_trim)
+            + k[2] * (speed - self.speed_ref)
+            + k[3] * pitch_rate
         )
 
         rate_error = self.yaw_rate_ref - yaw_rate

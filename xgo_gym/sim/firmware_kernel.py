@@ -53,7 +53,11 @@ DEAD_ZONE, LEG_DIFFERENCE, CHARGE = _C["dead_zone"], _C["leg_difference"], _C["c
 YAW_OFFSET, ODOMETER_OFFSET, LATENCY = _C["yaw_offset"], _C["odometer_offset"], _C["latency"]
 MAX_ACCELERATION, MAX_YAW_ACCELERATION = _C["max_acceleration"], _C["max_yaw_acceleration"]
 MAX_POSITION_ERROR, HEADING_KP, HEADING_KD = _C["max_position_error"], _C["heading_kp"], _C["heading_kd"]
-PITCH_TRIM, DRAG_FEEDFORWARD, TURN_FEEDFORWARD = _C["pitch_trim"], _C["drag_feedforward"], _C["turn_feedforward"]
+PITCH_TRIM, DRAG_FEEDFORWARD, TURN_FEEDFORWARD = (
+    _C["pitch_trim"],
+    _C["drag_feedforward"],
+    _C["turn_feedforward"],
+)
 YAW_RATE_KI, ROLL_KP, MAX_RIM_SPEED, LEG_FRACTION = (
     _C["yaw_rate_ki"], _C["roll_kp"], _C["max_rim_speed"], _C["leg_fraction"]
 )  # fmt: skip

@@ -46,6 +46,18 @@ PARAMETERS: dict[str, Parameter] = {
         Parameter(
             "servo_delay", 0.0, 0.2, 0.06, "s", "leg servo command to motion (the bus runs every 20 ms)"
         ),
+        Parameter("wheel_friction", 0.0, 0.03, 0.0, "N m", "the hubs' Coulomb friction"),
+        Parameter("drive_dead_time", 0.0, 0.014, 0.002, "s", "hub drive: wheel command to torque, dead time"),
+        Parameter("drive_lag", 0.001, 0.03, 0.0072, "s", "hub drive: the torque's first-order lag"),
+        Parameter(
+            "dead_zone",
+            0.0,
+            100.0,
+            0.0,
+            "units",
+            "the hub servos' dead zone: a smaller command moves nothing",
+        ),
+        Parameter("imu_delay", 0.0, 0.014, 0.0025, "s", "how late the IMU reports"),
     )
 }
 #: The nominal robot.
@@ -99,6 +111,10 @@ def apply_parameters(board: VirtualRider, values: Mapping[str, float], noise_see
     board.gain_scale = v["gain_scale"]
     board.latency = v["latency"]
     board.servo_delay = v["servo_delay"]
+    physics.set_wheel_friction(v["wheel_friction"])
+    physics.set_drive_timing(v["drive_dead_time"], v["drive_lag"])
+    board.dead_zone = v["dead_zone"]
+    physics.set_imu_delay(v["imu_delay"])
     scale = v["sensor_noise_scale"]
     nominal = DEFAULT_SENSOR_NOISE
     noise = (

@@ -80,7 +80,10 @@ class RiderPhysics:
         self._imu_sensors = [int(m.sensor(n).id) for n in ("gyro", "accelerometer", "orientation")]
         self._wheel_dofs = [self._qvel_left_wheel, self._qvel_right_wheel]
         self.nominal_wheel_gain = float(m.actuator_gainprm[self._ctrl_left_wheel, 0])
-        self.nominal_drive = (float(m.actuator_delay[self._ctrl_left_wheel]), float(m.actuator_dynprm[self._ctrl_left_wheel, 0]))
+        self.nominal_drive = (
+            float(m.actuator_delay[self._ctrl_left_wheel]),
+            float(m.actuator_dynprm[self._ctrl_left_wheel, 0]),
+        )
         self.nominal_imu_delay = float(m.sensor_delay[self._imu_sensors[0]])
         self.leg_actuators = (self._ctrl_left_leg, self._ctrl_right_leg)
         self.chassis_id = int(m.body("chassis").id)

@@ -98,7 +98,7 @@ from xgo_gym.sim.motions import (
     periodic_posture,
 )
 from xgo_gym.sim.parameters import NOMINAL
-from xgo_gym.sim.physics import SENSOR_INDEX, SUBSTEPS, RiderPhysics
+from xgo_gym.sim.physics import SUBSTEPS, RiderPhysics
 from xgo_gym.sim.register_file import BoardCounters, RegisterFile
 from xgo_gym.sim.sensors import DEFAULT_SENSOR_NOISE, Measurement, NoiseStream, SensorNoise, measure
 
