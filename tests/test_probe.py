@@ -96,10 +96,7 @@ def test_probe_recovers_every_robot_profile(name):
             continue
         assert evidence[key]["confidence"] == "high", (key, evidence[key])
     if true.stream is not None:
-        # On the stock robot accel x is rated low: its best candidate leaves the next best 2.7x the
-        # error (seed 0), short of the 3x a noisy field needs for medium. The layout is exact all the same.
-        expected = "low" if name == "stock" else "high"
-        assert evidence["stream"]["unexplained_bytes"] == [] and evidence["stream"]["confidence"] == expected
+        assert evidence["stream"]["unexplained_bytes"] == [] and evidence["stream"]["confidence"] == "high"
         # Each IMU field stands out from every candidate elsewhere in the frame (the same bytes read
         # as another type do not count as a rival).
         fields = evidence["stream"]["fields"]

@@ -109,7 +109,7 @@ def test_plain_client_writes_setpoints_and_reads_attitude():
             assert feedback.status == 1
             roll, pitch, yaw = rider.read_attitude()
             assert abs(roll) < 5 * DEG and abs(pitch) < 15 * DEG
-            assert abs(feedback.left_wheel_speed) > 5.0  # 0.3 m/s on 27.5 mm wheels is 11 rad/s
+            assert abs(feedback.left_wheel_speed) > 5.0  # 0.3 m/s on 30.8 mm tyres is 9.7 rad/s
         # The context manager's exit sent neutral: a new client finds it slowing to a stop.
         with Rider.open(device, profile=rich) as rider:
             rider.set_feedback(True)

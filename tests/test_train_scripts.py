@@ -280,8 +280,8 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
     report = out.read_text()
     rows = [line.split(" | ") for line in report.splitlines() if line.startswith("| 100")]
     # The pursuit's times are the physics' own; the search's depend on CMA-ES's draws. Measured
-    # (2 generations of 4): seed 1000 4.586 s, seed 1001 4.080 s on the stock robot.
-    assert [(r[0], r[1]) for r in rows] == [("| 1000", "4.586"), ("| 1001", "4.080")]
+    # (2 generations of 4): seed 1000 4.195 s, seed 1001 3.742 s on the stock robot (v1).
+    assert [(r[0], r[1]) for r in rows] == [("| 1000", "4.195"), ("| 1001", "3.742")]
     assert all(0.98 <= float(r[3]) <= 1.0 for r in rows)
     assert "% faster on average" in report and "interval is ±0.50 s" in report
     assert "paths:" in result.stdout

@@ -214,9 +214,9 @@ def test_a_search_for_one_course_finds_a_faster_correction_that_replays_exactly(
     from xgo_gym.evaluation.headroom import Search, corrected_rollout, optimize_course
 
     env, gains = _nominal_waypoints()
-    found = optimize_course(env, gains, 1000, Search(generations=3, population=4, sigma=0.15))
-    # Measured: 4.583 s -> 4.553 s in these 13 rollouts; 45 generations of 16 reach 4.487 s.
-    assert found.rollouts == 13 and found.correction.shape == (24, 3)
+    found = optimize_course(env, gains, 1000, Search(generations=3, population=8, sigma=0.15))
+    # Measured: 4.195 s -> 4.163 s in these 25 rollouts (3 generations of 4 find nothing on v1).
+    assert found.rollouts == 25 and found.correction.shape == (22, 3)
     assert 0.98 * found.pursuit_s < found.optimized_s < found.pursuit_s
     replayed, reached = corrected_rollout(env, gains, 1000, found.correction, 0.3)
     assert reached and replayed == found.optimized_s

@@ -61,7 +61,7 @@ class RiderEnv(gym.Env):
     r"""
     ## Description
 
-    The XGO Rider, a 560 g two-wheel-legged robot, balanced by its own driver board. The policy
+    The XGO Rider, a 578 g two-wheel-legged robot, balanced by its own driver board. The policy
     does what a host computer does on the real robot: it writes set-point registers over the XGO
     serial protocol (forward speed 0x30, yaw rate 0x32, body height 0x35) and observes the decoded
     50 Hz feedback packets. Behind the protocol sits the virtual Rider (a MuJoCo model driven by an
