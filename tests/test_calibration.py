@@ -18,7 +18,7 @@ import pytest
 from xgo_gym.calibration import excitation
 from xgo_gym.calibration.excitation import SEGMENTS, run_excitation, sequence
 from xgo_gym.calibration.fit_file import load_calibration
-from xgo_gym.calibration.fitting import fit, smooth
+from xgo_gym.calibration.fitting import TOLERANCES, FitResult, _uncertainty, fit, smooth
 from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, fit_hidden, record_hidden
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
@@ -108,8 +108,56 @@ def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
     assert abs(error["motor_strength_scale"]) <= 0.10 * truth["motor_strength_scale"]
     assert abs(error["gain_scale"]) <= 0.10 * truth["gain_scale"]
     assert abs(error["payload_mass"]) <= 0.015  # the target; 4-9 g measured
+    for n in result.names:  # each parameter within its tolerance, or reported as not identified
+        assert abs(error[n]) <= TOLERANCES[n] or not result.identified(n), (n, error[n], result.verdict(n))
     held_out = result.rmse[result.holdout[0]]
     assert held_out["before"]["normalized"] >= 5.0 * held_out["after"]["normalized"]  # 8.5-15x measured
+
+
+def test_a_parameter_the_data_cannot_pin_down_is_reported_with_what_it_trades_against():
+    # Three parameters: payload and motor strength move the residuals almost oppositely (a heavier
+    # robot is a weaker motor's twin), so their estimates rise and fall together; latency moves
+    # them its own way.
+    rng = np.random.default_rng(0)
+    shape = rng.standard_normal((400, 2))
+    j = np.column_stack([shape[:, 0], -shape[:, 0] + 0.002 * rng.standard_normal(400), shape[:, 1]])
+    r = 0.01 * rng.standard_normal(400)
+    names = ("payload_mass", "motor_strength_scale", "latency")
+    x = np.array([0.1, 1.0, 0.02])
+    bounds = np.array([[0.0, 0.1, 0.0], [0.5, 3.0, 0.5]])
+    intervals, correlation = _uncertainty(x, j, r, *bounds, 1, np.zeros(3))
+    assert correlation[0, 1] > 0.99 and abs(correlation[0, 2]) < 0.2 and correlation[2, 2] == 1.0
+    result = FitResult(
+        names=names,
+        values=dict(zip(names, x.tolist())),
+        intervals=dict(zip(names, intervals)),
+        converged=True,
+        message="",
+        evaluations=1,
+        seconds=0.0,
+        signals=("pitch",),
+        scales={"pitch": 1.0},
+        correlations={
+            a: {b: float(correlation[i, k]) for k, b in enumerate(names) if k != i}
+            for i, a in enumerate(names)
+        },
+    )
+    low, high = result.intervals["payload_mass"]
+    assert high - low > 2 * TOLERANCES["payload_mass"]  # wide: the pair trade freely
+    assert result.verdict("payload_mass").startswith(
+        "not identified (correlated with motor_strength_scale, r = +"
+    )
+    assert result.verdict("motor_strength_scale").startswith("not identified (correlated with payload_mass")
+    assert result.verdict("latency") == "identified" and result.identified("latency")
+    entry = result.to_dict()["parameters"]["payload_mass"]
+    assert entry["identified"] is False and entry["correlations"]["motor_strength_scale"] > 0.99
+    # A parameter the residuals do not move at all: the whole range, and no partner to blame.
+    j[:, 2] = 0.0
+    intervals, correlation = _uncertainty(x, j, r, *bounds, 1, np.zeros(3))
+    assert intervals[2] == (0.0, 0.5) and correlation[2, 0] == 0.0
+    result.intervals["latency"] = intervals[2]
+    result.correlations["latency"] = {"payload_mass": 0.0, "motor_strength_scale": 0.0}
+    assert result.verdict("latency") == "not identified (the recordings barely move it)"
 
 
 def test_the_compared_signals_keep_the_dynamics_and_lose_the_white_noise():

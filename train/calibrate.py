@@ -9,7 +9,9 @@ delay, friction; ``--parameters`` names others from the task files' ``[randomiza
 by bounded least squares on the normalized residuals of pitch, pitch rate, wheel speed, odometer
 and yaw rate, low-passed at 5 Hz (``xgo_gym/calibration/fitting.py`` says how, and why). Writes
 ``fit.json`` (values, 95 % intervals, RMSE before and after per recording and signal), a markdown
-report and a PNG per recording next to it. A fit that does not converge is written, marked so,
+report and a PNG per recording next to it. A parameter whose interval is wider than its tolerance
+(``xgo_gym/calibration/fitting.py``: ``TOLERANCES``) is reported "not identified", with the
+parameter it trades against, instead of a value. A fit that does not converge is written, marked so,
 and the exit status is 3. Use the fit with ``gym.make(..., calibration="fit.json")``,
 ``train/train.py --calibration fit.json`` or ``xgo-gym serve --calibration fit.json``.
 """
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from xgo_gym.calibration.fitting import DEFAULT_FIT, FitResult, fit
+from xgo_gym.calibration.fitting import DEFAULT_FIT, STRONG_CORRELATION, TOLERANCES, FitResult, fit
 from xgo_gym.calibration.recordings import ExcitationRecording, load_excitation
 from xgo_gym.calibration.replay import SIGNALS
 from xgo_gym.errors import XgoError
@@ -47,15 +49,24 @@ def report(result: FitResult, recordings: list[ExcitationRecording], out: Path) 
         f"{'Converged' if result.converged else '**Did not converge**'} ({result.message}); "
         f"{result.evaluations} replays of each recording, {result.seconds:.0f} s.",
         "",
-        "| parameter | unit | nominal | fitted | 95 % interval |",
-        "|---|---|---|---|---|",
+        "| parameter | unit | nominal | fitted | 95 % interval | tolerance |",
+        "|---|---|---|---|---|---|",
     ]
     for name in result.names:
         lo, hi = result.intervals[name]
+        fitted = f"{result.values[name]:.4g}" if result.identified(name) else result.verdict(name)
         lines.append(
-            f"| `{name}` | {PARAMETERS[name].unit or '-'} | {NOMINAL[name]:.4g} | {result.values[name]:.4g} | "
-            f"[{lo:.4g}, {hi:.4g}] |"
+            f"| `{name}` | {PARAMETERS[name].unit or '-'} | {NOMINAL[name]:.4g} | {fitted} | "
+            f"[{lo:.4g}, {hi:.4g}] | ±{TOLERANCES.get(name, math.inf):.4g} |"
         )
+    lines += ["", "Correlations of the estimates (|r| of 0.5 or more):", ""]
+    strong = [
+        f"`{a}` and `{b}`: r = {r:+.2f}"
+        for i, a in enumerate(result.names)
+        for b, r in result.correlations.get(a, {}).items()
+        if result.names.index(b) > i and abs(r) >= STRONG_CORRELATION
+    ]
+    lines += [f"- {line}" for line in strong] or ["- none"]
     lines += ["", "Replay RMSE, nominal model → fitted (held-out recordings marked):", ""]
     header = ["recording", *result.signals, "normalized"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -117,9 +128,15 @@ def main(argv: list[str] | None = None) -> int:
     for name in result.names:
         lo, hi = result.intervals[name]
         unit = PARAMETERS[name].unit
-        print(
-            f"{name:>22}: {result.values[name]:.4g} {unit} [{lo:.4g}, {hi:.4g}] (nominal {NOMINAL[name]:.4g})"
-        )
+        if result.identified(name):
+            print(
+                f"{name:>22}: {result.values[name]:.4g} {unit} [{lo:.4g}, {hi:.4g}] (nominal {NOMINAL[name]:.4g})"
+            )
+        else:
+            print(
+                f"{name:>22}: {result.verdict(name)}: anything in [{lo:.4g}, {hi:.4g}] {unit} replays as well "
+                f"(tolerance ±{TOLERANCES[name]:.4g}; nominal {NOMINAL[name]:.4g})"
+            )
     for name, rmse in result.rmse.items():
         before, after = rmse["before"]["normalized"], rmse["after"]["normalized"]
         ratio = before / after if after > 0 else math.inf

@@ -33,6 +33,12 @@ Intervals: ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance, widened by the
 integrated autocorrelation time (neighbouring samples of a closed loop's time series are far from
 independent), widened by the emulation's resolution (a latency: one 4 ms tick), then clipped to
 the parameter's bounds.
+
+Identifiability: a parameter whose interval is wider than its :data:`TOLERANCES` is *not
+identified*: the recordings cannot tell its value within what matters, usually because another
+parameter's effect on them is nearly the same (payload against motor strength: a heavier robot
+and a weaker motor lean and accelerate alike). The fit reports which one, from the correlation
+of the two estimates, and never presents such a value as a fit (:meth:`FitResult.verdict`).
 """
 
 from __future__ import annotations
@@ -106,6 +112,28 @@ MISSING_RESIDUAL = 10.0
 SMOOTHING_HZ = 5.0
 #: z of a two-sided 95 % interval.
 Z95 = 1.959964
+#: How closely a fit must pin each parameter down to count as identified: the largest half-width
+#: of its 95 % interval, in its units. A wider interval means the recordings cannot tell the
+#: parameter's value within what matters for a robot like this one (a payload within 15 g, a
+#: motor within 10 %, a latency within two ticks), and the fit says so rather than report it.
+TOLERANCES: dict[str, float] = {
+    "body_mass_scale": 0.05,
+    "payload_mass": 0.015,
+    "com_offset_x": 0.003,
+    "friction_scale": 0.3,
+    "motor_strength_scale": 0.10,
+    "gain_scale": 0.10,
+    "latency": 0.008,
+    "servo_delay": 0.02,
+    "wheel_friction": 0.003,
+    "drive_dead_time": 0.002,
+    "drive_lag": 0.003,
+    "dead_zone": 10.0,
+    "imu_delay": 0.002,
+}
+#: A parameter that is not identified is said to trade against another when their estimates'
+#: correlation is at least this large (in magnitude).
+STRONG_CORRELATION = 0.5
 
 
 @dataclass
@@ -128,6 +156,34 @@ class FitResult:
     """Which recordings of :attr:`rmse` were held out of the fit."""
     simulated: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
     """recording -> ``"before"``/``"after"`` -> signal -> the replayed series (not in fit.json)."""
+    correlations: dict[str, dict[str, float]] = field(default_factory=dict)
+    """name -> other name -> the correlation of their estimates (from the intervals' covariance)."""
+
+    def identified(self, name: str) -> bool:
+        """Whether the fit pins ``name`` down within its :data:`TOLERANCES` (its interval's
+        larger half-width)."""
+        low, high = self.intervals[name]
+        value = self.values[name]
+        return bool(max(value - low, high - value) <= TOLERANCES.get(name, math.inf))
+
+    def partner(self, name: str) -> tuple[str, float] | None:
+        """The parameter ``name``'s estimate is most correlated with, and that correlation, if
+        it is at least :data:`STRONG_CORRELATION` in magnitude."""
+        others = self.correlations.get(name, {})
+        if not others:
+            return None
+        other = max(others, key=lambda n: abs(others[n]))
+        return (other, others[other]) if abs(others[other]) >= STRONG_CORRELATION else None
+
+    def verdict(self, name: str) -> str:
+        """``"identified"``, or why not: ``"not identified (correlated with X, r = -0.93)"``, or
+        ``"not identified (the recordings barely move it)"``."""
+        if self.identified(name):
+            return "identified"
+        partner = self.partner(name)
+        if partner is None:
+            return "not identified (the recordings barely move it)"
+        return f"not identified (correlated with {partner[0]}, r = {partner[1]:+.2f})"
 
     def to_dict(self, profile: dict[str, Any] | None = None) -> dict[str, Any]:
         """The ``fit.json`` content (:mod:`xgo_gym.calibration.fit_file` reads it)."""
@@ -138,6 +194,10 @@ class FitResult:
                     "low": self.intervals[name][0],
                     "high": self.intervals[name][1],
                     "unit": PARAMETERS[name].unit,
+                    "tolerance": TOLERANCES.get(name),
+                    "identified": self.identified(name),
+                    "verdict": self.verdict(name),
+                    "correlations": self.correlations.get(name, {}),
                 }
                 for name in self.names
             },
@@ -370,7 +430,7 @@ def fit(
         x = np.array([values[n] for n in names])
         r = residuals_of([values])[0]
         resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
-        intervals = _intervals(x, solution.jac, r, low, high, len(observed), resolution)
+        intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
         nominal = {n: NOMINAL[n] for n in names}
         before, after = replays([nominal, values], range(len(everything)))
@@ -387,6 +447,10 @@ def fit(
         signals=observed,
         scales={n: float(s) for n, s in zip(observed, scales)},
         holdout=tuple(r.label for r in holdout),
+        correlations={
+            a: {b: float(correlation[i, k]) for k, b in enumerate(names) if k != i}
+            for i, a in enumerate(names)
+        },
     )
     for i, recording in enumerate(everything):
         result.simulated[recording.label] = {
@@ -431,7 +495,7 @@ def _rmse(
     return out
 
 
-def _intervals(
+def _uncertainty(
     x: np.ndarray,
     j: np.ndarray,
     r: np.ndarray,
@@ -439,7 +503,9 @@ def _intervals(
     high: np.ndarray,
     n_signals: int,
     resolution: np.ndarray,
-) -> list[tuple[float, float]]:
+) -> tuple[list[tuple[float, float]], np.ndarray]:
+    """The 95 % intervals (see the module's docstring) and the estimates' correlation matrix (0
+    for a direction the data do not constrain)."""
     m, n = j.shape
     variance = float(r @ r) / max(1, m - n)
     covariance = variance * _correlation_time(r.reshape(-1, n_signals)) * np.linalg.pinv(j.T @ j)
@@ -449,7 +515,11 @@ def _intervals(
     unconstrained = ~np.isfinite(sigma) | (np.abs(j).sum(axis=0) == 0)
     lo = np.where(unconstrained, low, np.maximum(low, x - half_width))
     hi = np.where(unconstrained, high, np.minimum(high, x + half_width))
-    return list(zip(lo, hi))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        correlation = covariance / np.outer(sigma, sigma)
+    correlation = np.where(np.isfinite(correlation), np.clip(correlation, -1.0, 1.0), 0.0)
+    np.fill_diagonal(correlation, 1.0)
+    return list(zip(lo, hi)), correlation
 
 
 def _correlation_time(series: np.ndarray, max_lag: int = 500) -> float:
