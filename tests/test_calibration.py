@@ -19,7 +19,7 @@ from xgo_gym.calibration import excitation
 from xgo_gym.calibration.excitation import SEGMENTS, run_excitation, sequence
 from xgo_gym.calibration.fit_file import load_calibration
 from xgo_gym.calibration.fitting import TOLERANCES, FitResult, _uncertainty, fit, smooth
-from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, fit_hidden, record_hidden
+from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, draw_robots, fit_hidden, record_hidden, summary
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
 from xgo_gym.link.sim_link import SimLink
@@ -158,6 +158,41 @@ def test_a_parameter_the_data_cannot_pin_down_is_reported_with_what_it_trades_ag
     result.intervals["latency"] = intervals[2]
     result.correlations["latency"] = {"payload_mass": 0.0, "motor_strength_scale": 0.0}
     assert result.verdict("latency") == "not identified (the recordings barely move it)"
+
+
+def test_robots_drawn_at_random_and_the_summary_over_their_fits():
+    ranges = {"payload_mass": (0.0, 0.15), "latency": (0.0, 0.04)}
+    robots = draw_robots(ranges, 3, seed=7)
+    assert robots == draw_robots(ranges, 3, seed=7) and robots != draw_robots(ranges, 3, seed=8)
+    values = [parse_assignments(a) for a in robots]
+    assert all(0.0 <= v["payload_mass"] <= 0.15 and 0.0 <= v["latency"] <= 0.04 for v in values)
+    names = ("payload_mass", "latency")
+
+    def result(payload, interval):  # a fit that landed ``payload`` off the truth, latency exact
+        truth = values[len(fits)]
+        return FitResult(
+            names=names,
+            values={"payload_mass": truth["payload_mass"] + payload, "latency": truth["latency"]},
+            intervals={
+                "payload_mass": (truth["payload_mass"] + payload - interval, truth["payload_mass"] + payload + interval),
+                "latency": (truth["latency"] - 0.001, truth["latency"] + 0.001),
+            },
+            converged=True, message="", evaluations=1, seconds=0.0, signals=("pitch",), scales={"pitch": 1.0},
+        )  # fmt: skip
+
+    fits = []
+    for payload, interval in ((0.005, 0.01), (0.02, 0.01), (0.03, 0.05)):  # in; out of its interval; wide
+        fits.append((robots[len(fits)], result(payload, interval)))
+    rows = {row.split(" | ")[0]: row.split(" | ") for row in summary(fits)[2:]}
+    payload = rows["| `payload_mass`"]
+    assert payload[2:] == [
+        "0.02",
+        "0.03",
+        "2/3",
+        "2/3",
+        "1/2 |",
+    ]  # median, largest, coverage, identified, within
+    assert rows["| `latency`"][4:] == ["3/3", "3/3", "3/3 |"]
 
 
 def test_the_compared_signals_keep_the_dynamics_and_lose_the_white_noise():

@@ -1,14 +1,21 @@
 # How well the calibration recovers robots it does not know: the figures docs/calibration.md quotes.
-"""Fit three hidden robots from in-process excitation runs and print what the fit recovers.
+"""Fit hidden robots from in-process excitation runs and print what the fit recovers.
 
     python train/calibration_check.py [--out DIR]
+    python train/calibration_check.py --random 10 [--seed 7100]
 
 Each hidden robot (``HIDDEN_ROBOTS`` in :mod:`xgo_gym.calibration.hidden_robots`, written as ``xgo-gym serve --set`` takes them) is
 served in-process on simulated time -- the same parameter checks and board set-up as ``serve
 --set`` -- with its own sensor noise; ``train/excite.py``'s run is recorded four times (different
 noise seeds), three recordings are fitted and one is held out. Prints a markdown table: each
-parameter true -> fitted [95 % interval], the held-out replay's normalized RMSE before and after,
-and the fit's time.
+parameter true -> fitted [95 % interval] ("not identified" where the interval is wider than the
+parameter's tolerance), the held-out replay's normalized RMSE before and after, and the fit's time.
+
+``--random N`` fits N robots drawn at random instead, each parameter of the fit uniform over the
+balance task's randomization range (servo delay, which the task does not randomize, over the
+40-100 ms measured on XGO servos), from ``--seed`` (no test uses the default), and adds a summary:
+per parameter, the fits' errors against the truth, the intervals' coverage, how often the
+parameter was identified and, when it was, how often within its tolerance.
 """
 
 from __future__ import annotations
@@ -20,28 +27,57 @@ import time
 from pathlib import Path
 
 from xgo_gym.calibration.fitting import DEFAULT_FIT
-from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, fit_hidden, table_row
+from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, draw_robots, fit_hidden, summary, table_row
+from xgo_gym.envs.tasks import load_task
 from xgo_gym.measurements import add_report_argument, recorded_output
 
 
 def main(argv: list[str] | None = None) -> list[str]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=None, help="where the recordings go (default: a temporary folder)")
+    parser.add_argument("--random", type=int, default=0, metavar="N", help="fit N robots drawn at random")
+    parser.add_argument("--seed", type=int, default=RANDOM_SEED, help="seed of the --random draw")
     add_report_argument(parser)
     args = parser.parse_args(argv)
+    if args.random < 0:
+        raise SystemExit("calibration_check: --random takes a number of robots, 0 or more")
     started = time.perf_counter()
+    robots = dict(HIDDEN_ROBOTS) if not args.random else random_robots(args.random, args.seed)
     header = ["hidden robot", *DEFAULT_FIT, "held-out normalized RMSE, nominal → fit", "fit time"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    fits = []
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(args.out or scratch)
-        for name, assignments in HIDDEN_ROBOTS.items():
-            lines.append(table_row(name, assignments, fit_hidden(root / name, assignments)))
+        for name, assignments in robots.items():
+            result = fit_hidden(root / name, assignments)
+            fits.append((assignments, result))
+            lines.append(table_row(name, assignments, result))
             print(lines[-1], file=sys.stderr, flush=True)  # progress; the table follows on stdout
-    with recorded_output(args.report, "Calibration on hidden robots", markdown=True):
+    title = "Calibration on hidden robots" + (f" drawn at random (seed {args.seed})" if args.random else "")
+    with recorded_output(args.report, title, markdown=True):
         print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.\n")
         print("\n".join(lines))
+        if args.random:
+            print("\nOver the robots:\n")
+            print("\n".join(summary(fits)))
         print(f"\ntotal {time.perf_counter() - started:.0f} s")
     return lines
+
+
+#: The default seed of ``--random``: no test draws robots from it.
+RANDOM_SEED = 7100
+#: Servo delay's range for drawn robots (the task files do not randomize it), s.
+SERVO_DELAY_RANGE = (0.04, 0.10)
+
+
+def random_robots(count: int, seed: int) -> dict[str, list[str]]:
+    """``count`` robots, each parameter of the fit drawn over the balance task's range."""
+    randomization = load_task("rider_balance_v1").randomization.as_dict()
+    ranges = {n: randomization.get(n, SERVO_DELAY_RANGE if n == "servo_delay" else None) for n in DEFAULT_FIT}
+    missing = [n for n, span in ranges.items() if span is None]
+    if missing:
+        raise SystemExit(f"calibration_check: the balance task does not randomize {', '.join(missing)}")
+    return {f"random_{seed}_{i}": a for i, a in enumerate(draw_robots(ranges, count, seed))}
 
 
 if __name__ == "__main__":

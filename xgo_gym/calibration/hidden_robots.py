@@ -9,10 +9,14 @@ served in-process on simulated time -- the same parameter checks and board set-u
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from pathlib import Path
 
+import numpy as np
+
 from xgo_gym.calibration.excitation import run_excitation
-from xgo_gym.calibration.fitting import DEFAULT_FIT, FitResult, fit
+from xgo_gym.calibration.fitting import DEFAULT_FIT, TOLERANCES, FitResult, fit
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE
@@ -20,7 +24,7 @@ from xgo_gym.rider import Rider
 from xgo_gym.sim.parameters import NOMINAL, apply_parameters, parse_assignments
 from xgo_gym.sim.virtual_rider import VirtualRider
 
-__all__ = ["HIDDEN_ROBOTS", "fit_hidden", "record_hidden", "table_row"]
+__all__ = ["HIDDEN_ROBOTS", "draw_robots", "fit_hidden", "record_hidden", "summary", "table_row"]
 
 
 #: Three robots the fit does not know.
@@ -79,9 +83,47 @@ def table_row(name: str, assignments: list[str], result: FitResult) -> str:
     cells = [f"`{name}`"]
     for n in DEFAULT_FIT:
         lo, hi = result.intervals[n]
-        cells.append(f"{truth[n]:.3g} → {result.values[n]:.3g} [{lo:.3g}, {hi:.3g}]")
+        fitted = f"{result.values[n]:.3g}" if result.identified(n) else "not identified"
+        cells.append(f"{truth[n]:.3g} → {fitted} [{lo:.3g}, {hi:.3g}]")
     held = result.rmse[result.holdout[0]]
     before, after = held["before"]["normalized"], held["after"]["normalized"]
     cells.append(f"{before:.3f} → {after:.3f} ({before / after:.1f}×)")
     cells.append(f"{result.seconds:.0f} s")
     return "| " + " | ".join(cells) + " |"
+
+
+def draw_robots(ranges: Mapping[str, tuple[float, float]], count: int, seed: int) -> list[list[str]]:
+    """``count`` robots drawn uniformly from ``ranges`` (name -> (low, high), in the task files'
+    units), as ``xgo-gym serve --set`` assignments: robots nobody chose."""
+    rng = np.random.default_rng(seed)
+    names = sorted(ranges)
+    return [[f"{n}={rng.uniform(*ranges[n]):.6g}" for n in names] for _ in range(count)]
+
+
+def summary(robots: list[tuple[list[str], FitResult]]) -> list[str]:
+    """Markdown rows, one per fitted parameter, over many fits of known robots: how far the fits
+    landed from the truth (median and largest error), how often the 95 % interval held the truth
+    (coverage), how often the parameter was identified, and of those how often it was within its
+    tolerance."""
+    rows = [
+        "| parameter | tolerance | median error | largest error | coverage | identified | identified and within tolerance |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name in robots[0][1].names:
+        errors, covered, identified, within = [], 0, 0, 0
+        for assignments, result in robots:
+            truth = {**NOMINAL, **parse_assignments(assignments)}[name]
+            error = abs(result.values[name] - truth)
+            errors.append(error)
+            low, high = result.intervals[name]
+            covered += low <= truth <= high
+            if result.identified(name):
+                identified += 1
+                within += error <= TOLERANCES.get(name, math.inf)
+        n = len(robots)
+        share = f"{within}/{identified}" if identified else "-"
+        rows.append(
+            f"| `{name}` | ±{TOLERANCES.get(name, math.inf):.3g} | {np.median(errors):.3g} | {max(errors):.3g} | "
+            f"{covered}/{n} | {identified}/{n} | {share} |"
+        )
+    return rows
