@@ -122,7 +122,7 @@ def test_big_push_falls_and_action_255_stands_up(board, rider):
     assert rider.latest_feedback.status == 0
     assert rider.read_status() == 0
     assert board.mode is Mode.FALLEN
-    # Motors off: no drive, only the shorted phases' drag, and by now the wheels are at rest.
+    # Motors off: no drive, only the hubs' drag, and by now the wheels are at rest.
     assert max(abs(c) for c in board.physics.data.ctrl[2:4]) < 1e-6
     rider.default_posture()
     run(rider, 4.0)

@@ -11,7 +11,10 @@ State, with ``x`` the distance rolled and ``theta`` the body pitch (positive lea
     tau = -K s                (total wheel torque, both hub motors together)
 
 ``x_ref`` integrates the (acceleration-limited) speed set-point, so a constant speed is tracked
-without steady error and the robot returns to where it was pushed from. Yaw is a separate loop on
+without steady error and the robot returns to where it was pushed from. The pitch is fed back
+relative to the pitch at which the robot balances (its trim), and the hubs' viscous drag, which
+the design includes, is fed forward from the speed and yaw-rate set-points: without it a steady
+speed would need a steady position error beyond the clip, and the robot would run on. Yaw is a separate loop on
 the wheel torque difference: heading hold (a PD on the heading, whose target integrates the yaw
 rate set-point) or, with heading hold off, a PI on the yaw rate.
 

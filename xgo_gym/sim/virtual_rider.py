@@ -644,7 +644,7 @@ class VirtualRider:
         if self.mode is Mode.BALANCING and (abs(now.pitch) > FALL_ANGLE or abs(now.roll) > FALL_ANGLE):
             self.mode = Mode.FALLEN
         if self.mode is Mode.FALLEN:
-            # Motors off (their phases shorted: see the fast loop), legs retracted: what the real
+            # Motors off (the hubs' drag brakes the wheels), legs retracted: what the real
             # robot does when it falls or is lifted.
             self._torque = 0.0
             self._command_legs(0.0, 0.0, period)
