@@ -4,16 +4,19 @@ Each test drives the emulated board with the project's own Rider client over a S
 command is encoded, parsed and decoded exactly as it would be for a real robot.
 """
 
+import mujoco
 import numpy as np
 import pytest
 
 from xgo_gym.evaluation import fidelity
-from xgo_gym.geometry import LEG_TRAVEL, WHEEL_RADIUS
+from xgo_gym.geometry import CHASSIS_ABOVE_AXLE, LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
-from xgo_gym.sim.actuators import MOTOR_NO_LOAD_SPEED
+from xgo_gym.sim.actuators import HUB_COMMAND_LIMIT, HUB_TORQUE_PER_UNIT, MOTOR_NO_LOAD_SPEED
+from xgo_gym.sim.model import load_model
+from xgo_gym.sim.parameters import NOMINAL
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 
@@ -51,6 +54,35 @@ def test_standing_still_for_ten_seconds():
     figures = fidelity.standing()
     assert figures["pitch_rms_deg"] < 0.22
     assert figures["drift_m"] < 0.00014
+
+
+def test_the_model_is_the_measured_robot_and_the_constants_it_is_built_to():
+    # The MJCF states each number once more; here each is held to the constant the code uses and
+    # to the measurement in models/README.md.
+    m = load_model("flat", 0)
+    chassis, left, right = (m.body(n).id for n in ("chassis", "left_wheel", "right_wheel"))
+    assert m.body_subtreemass[chassis] == pytest.approx(0.5783, abs=0.0005)  # the mass audit's 578.3 g
+    for name in ("left_wheel", "right_wheel", "left_tyre", "right_tyre"):
+        assert m.geom(name).size[0] == WHEEL_RADIUS == 0.0308
+    data = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, data)
+    assert abs(data.xpos[left][1] - data.xpos[right][1]) == pytest.approx(TRACK_WIDTH, abs=1e-12)
+    assert data.xpos[chassis][2] - data.xpos[left][2] == pytest.approx(CHASSIS_ABOVE_AXLE, abs=1e-12)
+    for leg in ("left_leg", "right_leg"):
+        assert tuple(m.joint(leg).range) == (0.0, LEG_TRAVEL) and tuple(m.actuator(leg).ctrlrange) == (
+            0.0,
+            LEG_TRAVEL,
+        )
+    for wheel in ("left_wheel", "right_wheel"):
+        drive = m.actuator(wheel)
+        assert drive.gainprm[0] == HUB_TORQUE_PER_UNIT and tuple(drive.ctrlrange) == (
+            -HUB_COMMAND_LIMIT,
+            HUB_COMMAND_LIMIT,
+        )
+        assert m.actuator_delay[drive.id] == NOMINAL["drive_dead_time"] and drive.dynprm[0] == NOMINAL["drive_lag"]
+        assert m.dof_frictionloss[m.joint(wheel).dofadr[0]] == NOMINAL["wheel_friction"]
+    for sensor in ("gyro", "accelerometer", "orientation"):
+        assert m.sensor_delay[m.sensor(sensor).id] == NOMINAL["imu_delay"]
 
 
 def test_speed_step_to_half_a_metre_per_second():
