@@ -79,7 +79,10 @@ def test_the_model_is_the_measured_robot_and_the_constants_it_is_built_to():
             -HUB_COMMAND_LIMIT,
             HUB_COMMAND_LIMIT,
         )
-        assert m.actuator_delay[drive.id] == NOMINAL["drive_dead_time"] and drive.dynprm[0] == NOMINAL["drive_lag"]
+        assert (
+            m.actuator_delay[drive.id] == NOMINAL["drive_dead_time"]
+            and drive.dynprm[0] == NOMINAL["drive_lag"]
+        )
         assert m.dof_frictionloss[m.joint(wheel).dofadr[0]] == NOMINAL["wheel_friction"]
     for sensor in ("gyro", "accelerometer", "orientation"):
         assert m.sensor_delay[m.sensor(sensor).id] == NOMINAL["imu_delay"]
