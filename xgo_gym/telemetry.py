@@ -59,6 +59,8 @@ class Telemetry:
     def __init__(
         self, path: str | Path | None = None, spawn: bool = False, application: str = "xgo_gym"
     ) -> None:
+        if not path and not spawn:  # before importing Rerun, which can take seconds on a cold start
+            raise XgoError("telemetry needs a file (--rerun FILE.rrd) or a viewer (--rerun-spawn)")
         try:
             import rerun as rr
         except ImportError:
