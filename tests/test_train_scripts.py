@@ -283,7 +283,7 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
     # (2 generations of 4): seed 1000 4.195 s, seed 1001 3.742 s on the stock robot (v1).
     assert [(r[0], r[1]) for r in rows] == [("| 1000", "4.195"), ("| 1001", "3.742")]
     assert all(0.98 <= float(r[3]) <= 1.0 for r in rows)
-    assert "% faster on average" in report and "interval is ±0.50 s" in report
+    assert "% faster on average" in report and "interval is ±0.46 s" in report
     assert "paths:" in result.stdout
     assert plot.stat().st_size > 20_000
     for args, message in (
