@@ -4,7 +4,9 @@ Hidden robots are served in-process (the same ``check_parameters`` + ``apply_par
 as ``xgo-gym serve --set``) on simulated time; one test runs the whole chain over a real pty.
 """
 
+import cmath
 import json
+import math
 import os
 import re
 import subprocess
@@ -376,3 +378,60 @@ def test_episodes_export_to_a_minari_dataset_that_loads_back(tmp_path, monkeypat
         "export_dataset.py", "--recordings", excitation_run, "--dataset-id", "xgo/x-v0", env=datasets
     )
     assert refused.returncode == 1 and "not a hardware-evaluation episode" in refused.stderr
+
+
+def test_a_measured_frequency_response_in_other_units_or_shapes_is_refused(tmp_path):
+    from xgo_gym.calibration.frequency_response import load_frequency_response, measured_frequency_response
+
+    real = measured_frequency_response()
+    assert len(real["freqs_hz"]) == 8 and round(real["rate_phase_deg"][-1], 1) == -153.0
+    good = {k: real[k] for k in ("freqs_hz", "rate_mag", "rate_phase_deg", "wheel_mag", "wheel_phase_deg")}
+    cases = (
+        ({k: v for k, v in good.items() if k != "wheel_mag"}, "missing wheel_mag"),
+        ({**good, "rate_mag": good["rate_mag"][:-1]}, "one value per frequency"),
+        ({**good, "freqs_hz": good["freqs_hz"][::-1]}, "must rise"),
+        ({**good, "rate_mag": [m * 57.3 * 1023 for m in good["rate_mag"]]}, "rad/s per unit"),
+        (
+            {**good, "wheel_phase_deg": [math.radians(p) for p in good["wheel_phase_deg"]]},
+            "looks like radians",
+        ),
+        ({**good, "rate_mag": [float("nan")] * 8}, "finite numbers"),
+        ([1, 2, 3], "a table of"),
+    )
+    for data, message in cases:
+        with pytest.raises(CalibrationError, match=message):
+            load_frequency_response(data)
+    with pytest.raises(CalibrationError, match="no such"):
+        load_frequency_response(tmp_path / "absent.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(CalibrationError, match="not a readable"):
+        load_frequency_response(tmp_path / "bad.json")
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "train/calibrate.py"), "--frf", str(tmp_path / "bad.json")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode != 0 and "not a readable frequency-response file" in out.stderr
+    assert not (tmp_path / "fit.json").exists()
+
+
+@pytest.mark.slow
+def test_a_fit_to_a_frequency_response_recovers_the_drive_it_was_probed_from(tmp_path):
+    from xgo_gym.calibration.frequency_response import fit_frequency_response, frequency_response
+
+    # A robot nobody chose, probed at three of the real robot's frequencies: the fit finds it.
+    truth = {"motor_strength_scale": 0.9, "drive_lag": 0.0095, "imu_delay": 0.004}
+    hz = [4.92, 8.68, 13.89]
+    probed = [frequency_response(f, parameters=truth) for f in hz]
+    measured = {"freqs_hz": hz}
+    for output in ("rate", "wheel"):
+        measured[f"{output}_mag"] = [abs(p[output]) for p in probed]
+        measured[f"{output}_phase_deg"] = [math.degrees(cmath.phase(p[output])) for p in probed]
+    result = fit_frequency_response(measured)
+    assert result.converged and result.after["worst_phase_difference_deg"] < 0.5
+    assert result.before["worst_phase_difference_deg"] > 3.0  # the nominal robot is off
+    for name, value in truth.items():
+        low, high = result.intervals[name]
+        assert abs(result.values[name] - value) <= 0.1 * value and low <= result.values[name] <= high
+    fit_file = tmp_path / "fit.json"
+    fit_file.write_text(json.dumps(result.to_dict()))
+    assert load_calibration(fit_file).values == result.values

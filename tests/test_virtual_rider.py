@@ -4,6 +4,10 @@ Each test drives the emulated board with the project's own Rider client over a S
 command is encoded, parsed and decoded exactly as it would be for a real robot.
 """
 
+import subprocess
+import sys
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -44,7 +48,7 @@ def run(rider: Rider, seconds: float, sample=None) -> list:
     return samples
 
 
-# Each figure measured by `python train/fidelity.py` (2026-12-13, noise seed 3), held to at most
+# Each figure measured by `python train/fidelity.py` (v1, 2026-12-21, noise seed 3), held to at most
 # twice that: standing pitch RMS 0.112 deg, drift 0.07 mm; speed step 90 % in 0.74 s, steady
 # error 6.6 mm/s; yaw rate within 0.70 % (gyro) and 0.82 % (true); height span 41.85 mm; a
 # 0.2 N s push peaks at 6.48 deg and settles to 0.05 deg.
@@ -243,3 +247,21 @@ def test_the_probe_measures_the_loop_it_drives_linearly_and_the_table_says_what_
         )
     assert sum(row["met"] for row in rows.values()) == 2
     assert rows[13.89]["wheel"]["phase_difference_deg"] > 9.0
+
+
+def test_the_drive_fitted_to_the_real_response_meets_the_targets_at_six_frequencies(tmp_path):
+    # docs/results/frf_fit.json is `train/calibrate.py --frf models/measured_frf.json`'s fit;
+    # docs/virtual-rider.md quotes what it gives.
+    root = Path(__file__).resolve().parents[1]
+    fit = root / "docs/results/frf_fit.json"
+    out = subprocess.run(
+        [sys.executable, str(root / "train/fidelity.py"), "--only", "frf", "--calibration", str(fit)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "6 of 8 frequencies meet both targets" in out.stdout and "drive_lag 0.008842" in out.stdout
+    both = subprocess.run(
+        [sys.executable, str(root / "train/calibrate.py"), "recording.npz", "--frf", str(fit), "--out", str(tmp_path / "f.json")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert both.returncode != 0 and "without recordings" in both.stderr and not (tmp_path / "f.json").exists()

@@ -14,6 +14,12 @@ report and a PNG per recording next to it. A parameter whose interval is wider t
 parameter it trades against, instead of a value. A fit that does not converge is written, marked so,
 and the exit status is 3. Use the fit with ``gym.make(..., calibration="fit.json")``,
 ``train/train.py --calibration fit.json`` or ``xgo-gym serve --calibration fit.json``.
+
+    python train/calibrate.py --frf models/measured_frf.json --out fit.json
+
+fits to a measured frequency response instead (``xgo_gym/calibration/frequency_response.py``:
+the virtual Rider probed as the real robot was; default parameters: motor strength, drive lag,
+IMU delay), and prints the probed response before and after against it.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from xgo_gym.calibration.fitting import DEFAULT_FIT, STRONG_CORRELATION, TOLERANCES, FitResult, fit
+from xgo_gym.calibration.frequency_response import FRF_FIT, fit_frequency_response, load_frequency_response
 from xgo_gym.calibration.recordings import ExcitationRecording, load_excitation
 from xgo_gym.calibration.replay import SIGNALS
 from xgo_gym.errors import XgoError
@@ -103,17 +110,26 @@ def report(result: FitResult, recordings: list[ExcitationRecording], out: Path) 
 def main(argv: list[str] | None = None) -> int:
     """Fit, write fit.json and the report; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("recordings", nargs="+", help="excitation recordings (train/excite.py) of one robot")
+    parser.add_argument("recordings", nargs="*", help="excitation recordings (train/excite.py) of one robot")
+    parser.add_argument("--frf", default=None, help="fit to this measured frequency response (JSON) instead")
     parser.add_argument("--holdout", action="append", default=[], help="a recording to check the fit on only")
     parser.add_argument("--out", default="fit.json", help="the fit file (report and plots beside it)")
-    parser.add_argument("--parameters", default=",".join(DEFAULT_FIT), help="comma-separated names to fit")
+    parser.add_argument(
+        "--parameters", default=None, help="comma-separated names to fit (default: see above)"
+    )
     parser.add_argument("--workers", type=int, default=None, help="replay processes (default: 2 cores)")
     parser.add_argument("--max-evaluations", type=int, default=40, help="per least-squares stage")
     args = parser.parse_args(argv)
+    if args.frf is not None:
+        if args.recordings or args.holdout:
+            raise SystemExit("calibrate: --frf fits a frequency response alone, without recordings")
+        return fit_to_frequency_response(args)
+    if not args.recordings:
+        raise SystemExit("calibrate: give excitation recordings (train/excite.py), or --frf FILE")
     try:
         fitted = [load_excitation(p) for p in args.recordings]
         held = [load_excitation(p) for p in args.holdout]
-        names = [n.strip() for n in args.parameters.split(",") if n.strip()]
+        names = _names(args.parameters, DEFAULT_FIT)
         bar = _progress_bar()
         result = fit(
             fitted, held, names, workers=args.workers, max_evaluations=args.max_evaluations, progress=bar
@@ -149,6 +165,44 @@ def main(argv: list[str] | None = None) -> int:
             f"the fit did NOT converge: {result.message}; the best values so far are in {out}",
             file=sys.stderr,
         )
+        return NOT_CONVERGED
+    return 0
+
+
+def _names(text: str | None, default: tuple[str, ...]) -> list[str]:
+    return list(default) if text is None else [n.strip() for n in text.split(",") if n.strip()]
+
+
+def fit_to_frequency_response(args) -> int:
+    """``--frf``: fit, write fit.json, print the result; returns the exit status."""
+    try:
+        measured = load_frequency_response(args.frf)
+        bar = _progress_bar()
+        result = fit_frequency_response(
+            measured, _names(args.parameters, FRF_FIT), max_evaluations=args.max_evaluations, progress=bar
+        )
+        bar.close()
+    except XgoError as exc:
+        raise SystemExit(f"calibrate: {exc}") from None
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result.to_dict(), indent=1))
+    for name in result.names:
+        lo, hi = result.intervals[name]
+        print(
+            f"{name:>22}: {result.values[name]:.4g} {PARAMETERS[name].unit} [{lo:.4g}, {hi:.4g}] "
+            f"(nominal {NOMINAL[name]:.4g})"
+        )
+    for label, worst in (("nominal", result.before), ("fitted", result.after)):
+        print(
+            f"{label}: worst magnitude error {worst['worst_magnitude_error']:.1%}, "
+            f"worst phase difference {worst['worst_phase_difference_deg']:.1f} deg over {len(measured['freqs_hz'])} frequencies"
+        )
+    print(
+        f"fit: {out} ({result.seconds:.0f} s); per frequency: python train/fidelity.py --only frf --calibration {out}"
+    )
+    if not result.converged:
+        print(f"the fit did NOT converge: {result.message}", file=sys.stderr)
         return NOT_CONVERGED
     return 0
 

@@ -1,7 +1,7 @@
 # Print the virtual Rider's fidelity figures (what docs/virtual-rider.md quotes), measured in simulated time.
 """The virtual Rider's fidelity figures, through the real client path, in simulated time.
 
-    python train/fidelity.py [--only scenarios|frf] [--bode FILE.png]
+    python train/fidelity.py [--only scenarios|frf] [--bode FILE.png] [--calibration fit.json] [--frf FILE]
 
 Standing still, a speed step, yaw-rate tracking, the height range, a push, every corner of the
 protocol's set-point range at three heights (on the flat and on +-6 deg slopes with the task's
@@ -10,7 +10,9 @@ payload range), and the wheels after a fall. The tests hold each figure to at mo
 Then the frequency response against the real robot's measured one (``frf``): at each measured
 frequency the pitch rate's and the wheel speed's response per unit of wheel command, simulated
 as the real one was measured, the magnitude ratio and the phase difference, against the targets
-(within 9 % and 9 degrees); ``--bode`` draws both.
+(within 9 % and 9 degrees); ``--bode`` draws both. ``--calibration`` probes the robot a fit
+(``train/calibrate.py``, with ``--frf`` or recordings) describes instead of the nominal one, and
+``--frf`` compares with another measured response than the real robot's published one.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ import math
 import time
 from pathlib import Path
 
+from xgo_gym.calibration.fit_file import load_calibration
+from xgo_gym.calibration.frequency_response import load_frequency_response
+from xgo_gym.errors import XgoError
 from xgo_gym.evaluation import fidelity
 from xgo_gym.evaluation.reports import plot_frequency_response
 from xgo_gym.measurements import add_report_argument, recorded_output
@@ -32,13 +37,23 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", choices=("scenarios", "frf"), default=None, help="measure only these")
     parser.add_argument("--bode", type=Path, default=None, help="draw the frequency responses to this PNG")
+    parser.add_argument(
+        "--calibration", default=None, help="probe the robot of this fit.json (frequency response)"
+    )
+    parser.add_argument("--frf", default=None, help="a measured frequency response to compare with (JSON)")
     add_report_argument(parser)
     args = parser.parse_args(argv)
+    try:
+        calibration = load_calibration(args.calibration)
+        measured = None if args.frf is None else load_frequency_response(args.frf)
+    except XgoError as exc:
+        raise SystemExit(f"fidelity: {exc}") from None
     with recorded_output(args.report, "Virtual Rider fidelity"):
         started = time.perf_counter()
         figures = {} if args.only == "frf" else scenarios()
         if args.only != "scenarios":
-            figures["frequency_response"] = frequency_response(args.bode)
+            parameters = None if calibration is None else calibration.values
+            figures["frequency_response"] = frequency_response(args.bode, parameters, measured)
         print(
             f"({time.perf_counter() - started:.0f} s of wall time; simulated time, noise seed {fidelity.SEED})"
         )
@@ -79,12 +94,15 @@ def scenarios() -> dict:
     return figures
 
 
-def frequency_response(bode: Path | None) -> list[dict]:
-    """The frequency-response table against the real robot's, printed (and drawn to ``bode``)."""
-    rows = fidelity.frequency_response_table()
+def frequency_response(bode: Path | None, parameters=None, measured=None) -> list[dict]:
+    """The frequency-response table of the robot ``parameters`` describe (nominal: ``None``)
+    against ``measured`` (the real robot's: ``None``), printed (and drawn to ``bode``)."""
+    rows = fidelity.frequency_response_table(parameters=parameters, measured=measured)
+    robot = "nominal" if not parameters else ", ".join(f"{n} {v:.4g}" for n, v in parameters.items())
     print(
         f"\nfrequency response per unit of wheel command (probe {fidelity.FRF_PROBE_UNITS:g} units, "
-        f"{HUB_TORQUE_PER_UNIT:g} N m each), against the real robot's measured one; targets: "
+        f"{HUB_TORQUE_PER_UNIT:g} N m each) of the {robot} robot, against "
+        f"{'the real robot' + chr(39) + 's measured one' if measured is None else 'the measured one given'}; targets: "
         f"magnitude within {fidelity.FRF_MAGNITUDE_TOLERANCE:.0%}, phase within {fidelity.FRF_PHASE_TOLERANCE_DEG:g} deg"
     )
     print(

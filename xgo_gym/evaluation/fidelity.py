@@ -8,18 +8,25 @@ output); ``tests/test_virtual_rider.py`` holds each to a bound of at most twice 
 
 from __future__ import annotations
 
-import json
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
-from xgo_gym.data import model_folder
+from xgo_gym.calibration.frequency_response import (
+    FRF_MAGNITUDE_TOLERANCE,
+    FRF_PHASE_TOLERANCE_DEG,
+    FRF_PROBE_UNITS,
+    OUTPUTS,
+    frequency_response,
+    measured_frequency_response,
+    measured_phasor,
+    response_ratios,
+)
 from xgo_gym.link.sim_link import SimLink
-from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
-from xgo_gym.sim.physics import SENSOR_INDEX
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 #: The seed of every scenario's sensor noise.
@@ -198,89 +205,26 @@ LIMIT_HEIGHTS = (0.060, 0.090, 0.120)
 
 # ---------------------------------------------------------------- against the real robot's response
 
-#: The probe's amplitude, in units of the wheel command: small beside the balance loop's own
-#: commands, large beside its noise (the manufacturer's own simulator check probes with the same).
-FRF_PROBE_UNITS = 100.0
-#: The targets at every frequency (the bar the manufacturer's simulator sets itself): the
-#: simulated magnitude within 9 % of the measured one, the phase within 9 degrees.
-FRF_MAGNITUDE_TOLERANCE = 0.09
-FRF_PHASE_TOLERANCE_DEG = 9.0
 
-
-def measured_frequency_response() -> dict:
-    """The real robot's frequency response (``models/measured_frf.json``, with its source): per
-    frequency, the pitch rate's and the wheel speed's magnitude and phase per unit of command."""
-    return json.loads((model_folder() / "measured_frf.json").read_text())
-
-
-def frequency_response(
-    hz: float,
+def frequency_response_table(
     amplitude: float = FRF_PROBE_UNITS,
-    seconds: float = 24.0,
-    settle: float = 8.0,
     seed: int = SEED,
-) -> dict:
-    """The virtual Rider's response at ``hz``, as the real robot's was measured.
-
-    While the board balances at neutral set-points, a sinusoid of ``amplitude`` units is added to
-    both wheels' command (:attr:`VirtualRider.excitation`), after the firmware's and before the
-    hub servos, as a common (forward) command. The input is the common command the servos then
-    get (the firmware's plus the probe, in servo units of :data:`~xgo_gym.sim.actuators.HUB_TORQUE_PER_UNIT` N m each,
-    through the drive's dead time and lag); the outputs are the IMU's pitch rate, sign flipped
-    (positive leaning back, as the stock firmware reports it) and the stock speed register's wheel
-    speed over its 27.5 mm wheel (the register reads
-    :data:`~xgo_gym.protocol.feedback.STOCK_SPEED_REGISTER_RATIO` of that). After ``settle`` s,
-    each is taken at ``hz`` over a whole number of periods (one DFT bin); the probe is independent
-    of the loop's noise, so the ratio is unbiased in closed loop. Returns the complex responses
-    ``rate`` and ``wheel`` (rad/s per unit) and whether the robot stayed up.
-    """
-    board = VirtualRider("flat", seed=seed)
-    ctrl = board.physics.data.ctrl
-    sensors = board.physics.data.sensordata
-    actuators = list(board.physics.wheel_actuators)
-    gyro_y = SENSOR_INDEX["gyro"] + 1
-    speeds = [SENSOR_INDEX["left_wheel_speed"], SENSOR_INDEX["right_wheel_speed"]]
-    ticks = round(seconds / board.tick_time)
-    t, command, rate, wheel = (np.empty(ticks) for _ in range(4))
-    for k in range(ticks):
-        now = board.time
-        board.excitation = amplitude * math.sin(2 * math.pi * hz * now) if now >= settle / 2 else 0.0
-        # Stamped as the robot's log stamps them: the readings the firmware acts on at ``now``, and
-        # the command it then sends.
-        t[k] = now
-        rate[k] = -sensors[gyro_y]
-        wheel[k] = STOCK_SPEED_REGISTER_RATIO * float(np.mean(sensors[speeds]))
-        board.tick()
-        command[k] = float(np.mean(ctrl[actuators]))
-    board.excitation = 0.0
-    upright = board.mode is Mode.BALANCING
-    start = np.searchsorted(t, settle)
-    periods = math.floor((t[-1] - t[start]) * hz)
-    window = slice(start, start + round(periods / hz / board.tick_time))
-    phasor = np.exp(-2j * math.pi * hz * t[window])
-
-    def at_probe(x: np.ndarray) -> complex:
-        x = x[window]
-        return complex(np.sum((x - x.mean()) * phasor))
-
-    u = at_probe(command)
-    return {"rate": at_probe(rate) / u, "wheel": at_probe(wheel) / u, "upright": upright}
-
-
-def frequency_response_table(amplitude: float = FRF_PROBE_UNITS, seed: int = SEED) -> list[dict]:
-    """At each measured frequency: the measured and the simulated responses, the magnitude ratio
-    (simulated / measured) and the phase difference (simulated - measured, degrees, wrapped to
-    +-180) of the pitch rate and of the wheel speed, and whether both meet the targets."""
-    measured = measured_frequency_response()
+    parameters: Mapping[str, float] | None = None,
+    measured: Mapping | None = None,
+) -> list[dict]:
+    """At each measured frequency (``measured``: the real robot's by default), the measured and
+    the simulated responses of the robot ``parameters`` describe (nominal by default), the
+    magnitude ratio (simulated / measured) and the phase difference (simulated - measured,
+    degrees, wrapped to +-180) of the pitch rate and of the wheel speed, and whether both meet
+    the targets."""
+    measured = measured_frequency_response() if measured is None else measured
     rows = []
     for i, hz in enumerate(measured["freqs_hz"]):
-        simulated = frequency_response(hz, amplitude, seed=seed)
+        simulated = frequency_response(hz, amplitude, seed=seed, parameters=parameters)
         row = {"hz": hz, "upright": simulated["upright"]}
-        for output in ("rate", "wheel"):
-            real = measured[f"{output}_mag"][i] * np.exp(1j * np.radians(measured[f"{output}_phase_deg"][i]))
-            ratio = simulated[output] / real
+        for output, ratio in zip(OUTPUTS, response_ratios(simulated, measured, i)):
             row[output] = {
-                "measured": real,
+                "measured": measured_phasor(measured, output, i),
                 "simulated": simulated[output],
                 "magnitude_ratio": float(abs(ratio)),
                 "phase_difference_deg": float(np.degrees(np.angle(ratio))),
@@ -288,7 +232,7 @@ def frequency_response_table(amplitude: float = FRF_PROBE_UNITS, seed: int = SEE
         row["met"] = all(
             abs(row[o]["magnitude_ratio"] - 1.0) <= FRF_MAGNITUDE_TOLERANCE
             and abs(row[o]["phase_difference_deg"]) <= FRF_PHASE_TOLERANCE_DEG
-            for o in ("rate", "wheel")
+            for o in OUTPUTS
         )
         rows.append(row)
     return rows

@@ -223,7 +223,7 @@ class VirtualRider:
         """The hub servos' dead zone, units: a smaller wheel command moves nothing."""
         self.excitation = 0.0
         """A common wheel command (units) added to the firmware's, before the servos: what a
-        frequency-response probe injects (:func:`xgo_gym.evaluation.fidelity.frequency_response`)."""
+        frequency-response probe injects (:func:`xgo_gym.calibration.frequency_response.frequency_response`)."""
         self.servo_delay = servo_delay
         self.gain_scale = 1.0
         """Scales the balance controller's gains (a differently tuned firmware)."""
