@@ -401,16 +401,16 @@ def test_a_measured_frequency_response_in_other_units_or_shapes_is_refused(tmp_p
     for data, message in cases:
         with pytest.raises(CalibrationError, match=message):
             load_frequency_response(data)
-    with pytest.raises(CalibrationError, match="no such"):
+    with pytest.raises(CalibrationError, match="frequency-response file not found"):
         load_frequency_response(tmp_path / "absent.json")
     (tmp_path / "bad.json").write_text("{")
-    with pytest.raises(CalibrationError, match="not a readable"):
+    with pytest.raises(CalibrationError, match="is not valid JSON"):
         load_frequency_response(tmp_path / "bad.json")
     out = subprocess.run(
         [sys.executable, str(ROOT / "train/calibrate.py"), "--frf", str(tmp_path / "bad.json")],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert out.returncode != 0 and "not a readable frequency-response file" in out.stderr
+    assert out.returncode != 0 and "frequency-response file" in out.stderr and "not valid JSON" in out.stderr
     assert not (tmp_path / "fit.json").exists()
 
 

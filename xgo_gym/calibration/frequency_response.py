@@ -15,7 +15,6 @@ IMU delay and the motor's strength move it smoothly.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -26,6 +25,7 @@ import numpy as np
 
 from xgo_gym.data import model_folder
 from xgo_gym.errors import CalibrationError
+from xgo_gym.files import read_user_json
 from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO
 from xgo_gym.sim.parameters import NOMINAL, PARAMETERS, apply_parameters
 from xgo_gym.sim.physics import SENSOR_INDEX
@@ -83,12 +83,7 @@ def load_frequency_response(source: str | Path | Mapping) -> dict:
     where = "frequency response"
     if isinstance(source, (str, Path)):
         where = str(source)
-        try:
-            data = json.loads(Path(source).read_text())
-        except FileNotFoundError:
-            raise CalibrationError(f"no such frequency-response file: {source}") from None
-        except (OSError, ValueError) as exc:
-            raise CalibrationError(f"{source} is not a readable frequency-response file: {exc}") from None
+        data = read_user_json(source, CalibrationError, "frequency-response file")
     else:
         data = source
     if not isinstance(data, Mapping):
