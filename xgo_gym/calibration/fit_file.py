@@ -12,7 +12,17 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.errors import CalibrationError, ParameterError
-from xgo_gym.sim.parameters import check_parameters
+from xgo_gym.sim.parameters import PARAMETERS, check_parameters
+
+
+def fitted_parameters(
+    names, values: dict[str, float], intervals: dict[str, tuple[float, float]]
+) -> dict[str, dict[str, Any]]:
+    """The ``parameters`` table of a ``fit.json``: each name's value, 95 % interval and unit."""
+    return {
+        n: {"value": values[n], "low": intervals[n][0], "high": intervals[n][1], "unit": PARAMETERS[n].unit}
+        for n in names
+    }
 
 
 @dataclass(frozen=True)

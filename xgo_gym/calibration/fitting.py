@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from xgo_gym.calibration.fit_file import fitted_parameters
 from xgo_gym.calibration.recordings import ExcitationRecording, check_same_robot
 from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
 from xgo_gym.errors import CalibrationError
@@ -190,16 +191,13 @@ class FitResult:
         return {
             "parameters": {
                 name: {
-                    "value": self.values[name],
-                    "low": self.intervals[name][0],
-                    "high": self.intervals[name][1],
-                    "unit": PARAMETERS[name].unit,
+                    **entry,
                     "tolerance": TOLERANCES.get(name),
                     "identified": self.identified(name),
                     "verdict": self.verdict(name),
                     "correlations": self.correlations.get(name, {}),
                 }
-                for name in self.names
+                for name, entry in fitted_parameters(self.names, self.values, self.intervals).items()
             },
             "converged": self.converged,
             "message": self.message,

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from xgo_gym.calibration.fit_file import fitted_parameters
 from xgo_gym.data import model_folder
 from xgo_gym.errors import CalibrationError
 from xgo_gym.files import read_user_json
@@ -214,15 +215,7 @@ class FrequencyResponseFit:
     def to_dict(self) -> dict:
         """A ``fit.json`` (:func:`xgo_gym.calibration.fit_file.load_calibration` reads it)."""
         return {
-            "parameters": {
-                n: {
-                    "value": self.values[n],
-                    "low": self.intervals[n][0],
-                    "high": self.intervals[n][1],
-                    "unit": PARAMETERS[n].unit,
-                }
-                for n in self.names
-            },
+            "parameters": fitted_parameters(self.names, self.values, self.intervals),
             "converged": self.converged,
             "message": self.message,
             "evaluations": self.evaluations,

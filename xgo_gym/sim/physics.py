@@ -80,11 +80,6 @@ class RiderPhysics:
         self._imu_sensors = [int(m.sensor(n).id) for n in ("gyro", "accelerometer", "orientation")]
         self._wheel_dofs = [self._qvel_left_wheel, self._qvel_right_wheel]
         self.nominal_wheel_gain = float(m.actuator_gainprm[self._ctrl_left_wheel, 0])
-        self.nominal_drive = (
-            float(m.actuator_delay[self._ctrl_left_wheel]),
-            float(m.actuator_dynprm[self._ctrl_left_wheel, 0]),
-        )
-        self.nominal_imu_delay = float(m.sensor_delay[self._imu_sensors[0]])
         self.leg_actuators = (self._ctrl_left_leg, self._ctrl_right_leg)
         self.chassis_id = int(m.body("chassis").id)
         self._body_ids = [int(m.body(n).id) for n in ("chassis", "left_leg", "right_leg")]
@@ -138,17 +133,22 @@ class RiderPhysics:
         mujoco.mj_forward(m, d)  # the sensors' present values
         m.sensor_delay[:] = delays
         for sensor in np.flatnonzero(m.sensor_history[:, 0]).tolist():
-            samples = int(m.sensor_history[sensor, 0])
+            times = self._past_steps(int(m.sensor_history[sensor, 0]))
             start, dim = int(m.sensor_adr[sensor]), int(m.sensor_dim[sensor])
-            times = d.time - self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
-            values = np.ascontiguousarray(np.tile(d.sensordata[start : start + dim], (samples, 1)))
+            values = np.ascontiguousarray(np.tile(d.sensordata[start : start + dim], (len(times), 1)))
             mujoco.mj_initSensorHistory(m, d, sensor, times, values, 0.0)
         for actuator in np.flatnonzero(m.actuator_history[:, 0]).tolist():
-            samples = int(m.actuator_history[actuator, 0])
-            times = d.time - self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
-            values = np.full((samples, 1), d.ctrl[actuator])
-            mujoco.mj_initCtrlHistory(m, d, actuator, times, values)
+            times = self._past_steps(int(m.actuator_history[actuator, 0]))
+            mujoco.mj_initCtrlHistory(m, d, actuator, times, np.full((len(times), 1), d.ctrl[actuator]))
         mujoco.mj_forward(m, d)
+
+    def _past_steps(self, samples: int) -> np.ndarray:
+        """The times of a history of ``samples`` physics steps up to now, oldest first, ``(n, 1)``."""
+        return self.data.time - self.timestep * np.arange(samples - 1, -1, -1, dtype=np.float64)[:, None]
+
+    def _history_span(self, samples: int) -> float:
+        """The longest delay a history of ``samples`` physics steps holds, s."""
+        return (samples - 1) * self.timestep
 
     def kick(self, velocity: float, pitch_rate: float) -> None:
         """Add a forward velocity (m/s, rolling) and a pitch rate (rad/s) to the robot."""
@@ -300,9 +300,9 @@ class RiderPhysics:
             self.model.actuator_gainprm[actuator, 0] = self.nominal_wheel_gain * scale
 
     def set_drive_timing(self, dead_time: float, lag: float) -> None:
-        """The hub drive's dead time and first-order lag, s (the model's: :attr:`nominal_drive`)."""
+        """The hub drive's dead time and first-order lag, s."""
         m = self.model
-        capacity = (m.actuator_history[self._ctrl_left_wheel, 0] - 1) * self.timestep
+        capacity = self._history_span(int(m.actuator_history[self._ctrl_left_wheel, 0]))
         if not 0.0 <= dead_time <= capacity + 1e-12:
             raise XgoError(f"the drive's dead time must be within [0, {capacity:g}] s, got {dead_time!r}")
         if not lag > 0.0:
@@ -318,7 +318,7 @@ class RiderPhysics:
     def set_imu_delay(self, seconds: float) -> None:
         """How late the IMU reports (gyro, accelerometer, attitude), s."""
         m = self.model
-        capacity = (m.sensor_history[self._imu_sensors[0], 0] - 1) * self.timestep
+        capacity = self._history_span(int(m.sensor_history[self._imu_sensors[0], 0]))
         if not 0.0 <= seconds <= capacity + 1e-12:
             raise XgoError(f"the IMU delay must be within [0, {capacity:g}] s, got {seconds!r}")
         m.sensor_delay[self._imu_sensors] = seconds
@@ -350,26 +350,25 @@ class RiderPhysics:
     def balance_pitch(self) -> float:
         """The pitch at which the robot, at its current pose, has its centre of mass above the
         axle (rad, positive leaning forward): the body's centre sits ahead of the axle."""
+        com, axle = self._body_centre()
+        return -math.atan2(float(com[0] - axle[0]), float(com[2] - axle[2]))
+
+    def _body_centre(self) -> tuple[np.ndarray, np.ndarray]:
+        """At the current pose: the centre of mass of everything above the axle (chassis and
+        legs) and the axle's midpoint, world frame, m."""
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         ids = self._body_ids
         masses = m.body_mass[ids]
         com = (masses[:, None] * d.xipos[ids]).sum(axis=0) / masses.sum()
-        axle = np.mean([d.xpos[w] for w in self._wheel_ids], axis=0)
-        ahead, above = float(com[0] - axle[0]), float(com[2] - axle[2])
-        return -math.atan2(ahead, above)
+        return com, np.mean([d.xpos[w] for w in self._wheel_ids], axis=0)
 
     def pendulum_parameters(self) -> PendulumParameters:
         """The sagittal pendulum at the current pose, for the firmware's LQR design."""
         m, d = self.model, self.data
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
+        com, axle = self._body_centre()
         ids = self._body_ids
-        masses = m.body_mass[ids]
-        body_mass = float(masses.sum())
-        com = (masses[:, None] * d.xipos[ids]).sum(axis=0) / body_mass
-        axle_height = float(np.mean([d.xpos[w][2] for w in self._wheel_ids]))
         inertia = sum(
             m.body_inertia[i][1]
             + m.body_mass[i] * ((d.xipos[i][0] - com[0]) ** 2 + (d.xipos[i][2] - com[2]) ** 2)
@@ -379,8 +378,8 @@ class RiderPhysics:
             wheel_radius=WHEEL_RADIUS,
             wheel_mass=float(m.body_mass[self._wheel_ids].sum()),
             wheel_inertia=float(m.body_inertia[self._wheel_ids][:, 1].sum()),
-            body_mass=body_mass,
-            body_com_height=float(com[2] - axle_height),
+            body_mass=float(m.body_mass[ids].sum()),
+            body_com_height=float(com[2] - axle[2]),
             body_inertia=float(inertia),
             wheel_damping=self.wheel_damping(),
         )
