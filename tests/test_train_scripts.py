@@ -181,17 +181,17 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
     assert "| nominal | fell |" in result.stdout
     data = json.loads((out / "results.json").read_text())
     # The printed verdict is the one the saved intervals give, whatever it is.
-    found = verdicts.wins(data, "tiny", "baseline")
+    found = verdicts.wins(data, "tiny", "reference")
     verdict = ", ".join(f"{metric} ({family})" for family, metric in found) if found else "nothing"
-    assert f"tiny beats the baseline, with non-overlapping 95 % intervals, on: {verdict}" in result.stdout
-    assert set(data["summary"]["pushes"]) == {"baseline", "tiny"}
+    assert f"tiny beats the reference, with non-overlapping 95 % intervals, on: {verdict}" in result.stdout
+    assert set(data["summary"]["pushes"]) == {"neutral", "reference", "tiny"}
     assert len(data["episodes"]["nominal"]["tiny"]) == 2
     assert (out / "report.md").read_text().startswith(f"Suite {suite.SUITE_VERSION} ")
     # The paired differences are those of the saved episodes, seed by seed.
     tilts = {
-        name: [e["tilt_rms_deg"] for e in data["episodes"]["pushes"][name]] for name in ("tiny", "baseline")
+        name: [e["tilt_rms_deg"] for e in data["episodes"]["pushes"][name]] for name in ("tiny", "reference")
     }
-    paired = statistics.paired_difference(tilts["tiny"], tilts["baseline"])
+    paired = statistics.paired_difference(tilts["tiny"], tilts["reference"])
     assert f"| pushes | tilt_rms_deg | {paired['mean']:+.3f} [" in result.stdout
     assert "| pushes | fell |" not in result.stdout.split("Paired on the same episodes")[1]
     for png in ("metrics.png", "trajectory_nominal.png"):
@@ -199,7 +199,7 @@ def test_evaluate_writes_table_json_and_plots(ppo_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_the_baseline_alone_on_the_velocity_task(tmp_path):
+def test_evaluate_the_scripted_controllers_alone_on_the_velocity_task(tmp_path):
     result = script(
         "evaluate.py",
         "--env-id",
@@ -218,7 +218,7 @@ def test_evaluate_the_baseline_alone_on_the_velocity_task(tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_the_pursuit_baseline_on_the_waypoint_families(tmp_path):
+def test_evaluate_the_pursuit_reference_on_the_waypoint_families(tmp_path):
     result = script(
         "evaluate.py",
         "--env-id",
@@ -231,8 +231,15 @@ def test_evaluate_the_pursuit_baseline_on_the_waypoint_families(tmp_path):
     )
     # The task's own families and metrics, over its whole episode; its paths drawn on the courses.
     assert "500 steps" not in result.stdout and "1000 steps" in result.stdout
+    rows = {
+        line.split(" | ")[0] + " | " + line.split(" | ")[1]: line
+        for line in result.stdout.splitlines()
+        if " | " in line
+    }
     for family in suite.WAYPOINT_FAMILIES:
-        assert f"| {family} | success | 1.000 " in result.stdout
+        # Columns: neutral (which never leaves the start), then the pursuit, which gets there.
+        neutral, pursuit = rows[f"| {family} | success"].split(" | ")[2:4]
+        assert neutral.startswith("0.000 ") and pursuit.startswith("1.000 ")
         assert f"| {family} | time_to_goal_s |" in result.stdout
     assert "speed_rmse" not in result.stdout and "| pushes |" not in result.stdout
     assert (tmp_path / "courses.png").stat().st_size > 20_000
@@ -322,7 +329,7 @@ def test_waypoint_headroom_leaves_a_course_the_pursuit_did_not_finish_out_of_the
 def test_the_suite_gives_the_same_results_in_worker_processes(ppo_run):
     from xgo_gym.runs import load_run_policy
 
-    policies = {"baseline": None, "policy": load_run_policy(ppo_run)}
+    policies = {"reference": None, "policy": load_run_policy(ppo_run)}
     options = {"episodes": 2, "steps": 60, "families": ["nominal", "pushes"]}
     here = suite.evaluate("XGO/RiderBalance-v1", policies, workers=1, **options)
     there = suite.evaluate("XGO/RiderBalance-v1", policies, workers=2, **options)
@@ -353,18 +360,6 @@ def test_evaluate_refuses_a_folder_that_is_not_a_run(tmp_path):
         text=True,
     )
     assert result.returncode != 0 and "not a run folder" in result.stderr
-
-
-def test_the_baseline_passes_the_command_straight_through():
-    import gymnasium as gym
-
-    env = gym.make("XGO/RiderVelocity-v1")
-    obs, info = env.reset(seed=0)
-    action = suite.baseline_policy(env)(obs)
-    spec = env.unwrapped.task.action
-    assert action[0] == pytest.approx(info["command"][0] / spec.max_speed, rel=1e-6)
-    assert action[1] == pytest.approx(info["command"][1] / spec.max_yaw_rate, rel=1e-6)
-    assert action[2] == 0.0
 
 
 @pytest.mark.parametrize(
@@ -433,7 +428,7 @@ def test_export_matches_sb3_predict_in_process(ppo_run):
 
 
 @pytest.mark.slow
-def test_benchmark_writes_a_report(ppo_run, tmp_path):
+def test_run_report_writes_a_report(ppo_run, tmp_path):
     script(
         "evaluate.py",
         "--run",
@@ -448,7 +443,7 @@ def test_benchmark_writes_a_report(ppo_run, tmp_path):
     )
     out = tmp_path / "bench"
     result = script(
-        "benchmark.py",
+        "run_report.py",
         "--run",
         str(ppo_run),
         "--out",
@@ -551,10 +546,10 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     report = (run / "eval" / "report.md").read_text()
     assert "| nominal | tilt_rms_deg |" in report and "| latency |" in report
     assert "Paired on the same episodes" not in report  # one episode per family: no pairs to compare
-    # The main job films its task's pushes episode, policy beside baseline, and links it.
+    # The main job films its task's pushes episode, policy beside the reference, and links it.
     assert (run / "eval" / "video_pushes.mp4").stat().st_size > 10_000
     assert "[pushes](video_pushes.mp4)" in report
-    # The exit status is the deployment judgement, one line per criterion of the balance task.
+    # The verdict against the reference controller, one line per criterion of the balance task.
     criteria = [x for x in result.stdout.splitlines() if x.startswith(("- PASS ", "- FAIL "))]
     assert len(criteria) == 3 * 4 + 2, result.stdout
     assert any(" nominal tilt_rms_deg: " in x for x in criteria)
@@ -563,10 +558,11 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     assert ("Not worth deploying" in result.stdout) == failed
     # Not on a terminal, the evaluation says how far it has come, pair by pair.
     assert (
-        "evaluated nominal / baseline (" in result.stdout
-        and "(10 of 10 pairs, 1 episodes each)" in result.stdout
+        "evaluated nominal / reference (" in result.stdout
+        and "(15 of 15 pairs, 1 episodes each)" in result.stdout
     )
-    assert result.returncode == (1 if failed else 0), result.stderr[-2000:]
+    # The job's status says it ran; the verdict is its result either way (--strict makes it the status).
+    assert result.returncode == 0, result.stderr[-2000:]
 
 
 def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v1") -> dict:
@@ -578,7 +574,7 @@ def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v1
     return {
         "env_id": env_id,
         "summary": {
-            family: {"policy": block(candidate[family]), "baseline": block(baseline[family])}
+            family: {"policy": block(candidate[family]), "reference": block(baseline[family])}
             for family in suite.FAMILIES
         },
     }
@@ -589,7 +585,7 @@ def test_the_results_state_the_deployment_criteria_of_the_suite():
     text = " ".join((ROOT / "docs" / "results" / "README.md").read_text().split())
     tolerance = criteria.tolerances
     assert (
-        f"on the {', '.join(criteria.hold[:-1])} and {criteria.hold[-1]} families no more falls than the baseline "
+        f"on the {', '.join(criteria.hold[:-1])} and {criteria.hold[-1]} families no more falls than the reference "
         f"and at most {tolerance['tilt_rms_deg']:g}° more tilt RMS, {tolerance['drift_m'] * 1000:g} mm more drift "
         f"and {tolerance['yaw_rate_rmse']:g} rad/s more yaw-rate RMSE; on {' and '.join(criteria.better)} less drift, "
         "judged on the same episodes: the 95 % interval of the paired difference"
@@ -645,13 +641,13 @@ def test_a_policy_is_worth_deploying_only_if_no_worse_where_the_firmware_does_we
             if family in carried_off:
                 baseline = {**baseline, "drift_m": carried_off[family]}
                 policy = {**policy, "drift_m": policy_drift(carried_off[family])}
-            values[family] = {"policy": policy, "baseline": baseline}
+            values[family] = {"policy": policy, "reference": baseline}
         return _paired_results(values)
 
     # A quarter less drift on every episode: the separate intervals overlap, the paired one is clear of 0.
     good = results(lambda drift: 0.75 * drift)
     pushes = good["summary"]["pushes"]
-    assert pushes["policy"]["drift_m"]["high"] > pushes["baseline"]["drift_m"]["low"]
+    assert pushes["policy"]["drift_m"]["high"] > pushes["reference"]["drift_m"]["low"]
     deployable, lines = verdicts.judge(good, "policy")
     assert deployable and all(x.startswith("PASS") for x in lines) and len(lines) == 14
     assert lines[-2].startswith("PASS pushes drift_m: paired difference -0.05")
@@ -687,9 +683,9 @@ def test_a_waypoint_policy_must_succeed_as_often_as_the_pursuit_and_arrive_soone
         "FAIL rough success"
     ]
     surer = {**baseline, "nominal": {**pursuit, "success": (1.0, 0.995, 1.0)}}
-    assert ("nominal", "success") in verdicts.wins(_summary(surer, baseline, env_id), "policy", "baseline")
+    assert ("nominal", "success") in verdicts.wins(_summary(surer, baseline, env_id), "policy", "reference")
     assert ("nominal", "success") not in verdicts.wins(
-        _summary(baseline, surer, env_id), "policy", "baseline"
+        _summary(baseline, surer, env_id), "policy", "reference"
     )
     # Faster, but not with non-overlapping intervals: not deployable.
     close = {f: {**pursuit, "time_to_goal_s": (4.2, 3.9, 4.5)} for f in suite.FAMILIES}

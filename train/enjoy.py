@@ -1,10 +1,10 @@
-# Watch a trained policy: one episode on screen, or as an mp4 with the baseline beside it.
+# Watch a trained policy: one episode on screen, or as an mp4 with the reference controller beside it.
 """Watch one episode of a trained policy (on screen, or to a video file).
 
     python train/enjoy.py runs/RiderBalance-v1__ppo__1__...                    # a MuJoCo window
     python train/enjoy.py RUN --family pushes --out pushes.mp4                 # a file, headless
 
-With ``--out`` the episode is filmed beside the baseline's on the same seed, captioned with the
+With ``--out`` the episode is filmed beside the reference controller's on the same seed, captioned with the
 command, the measured speed, the tilt and any push (``xgo_gym.evaluation.videos``).
 """
 
@@ -37,11 +37,11 @@ def main(argv: list[str] | None = None) -> int:
         policy = load_run_policy(run)
         env_id, env_kwargs = config["args"]["env_id"], run_env_kwargs(config)
         if args.out:
-            baseline = record_episode(
-                env_id, "baseline", None, args.seed, args.family, args.steps, env_kwargs
+            reference = record_episode(
+                env_id, "reference", None, args.seed, args.family, args.steps, env_kwargs
             )
             trained = record_episode(env_id, run.name, policy, args.seed, args.family, args.steps, env_kwargs)
-            print(f"written: {write_video(side_by_side(baseline, trained), Path(args.out))}")
+            print(f"written: {write_video(side_by_side(reference, trained), Path(args.out))}")
             return 0
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise SystemExit("no display to open a window on: give --out FILE.mp4 for a video instead")

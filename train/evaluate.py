@@ -1,8 +1,8 @@
 # Evaluate policies on an XGO Rider task's scenario suite: physical metrics, not reward.
-"""Evaluate trained policies against scripted baselines on seeded, versioned scenario families.
+"""Evaluate trained policies against the task's reference controller on seeded, versioned scenario families.
 
-    python train/evaluate.py --run runs/RiderBalance-v1__ppo__1__...      # run vs the task's baseline
-    python train/evaluate.py --env-id XGO/RiderVelocity-v1                # the baseline alone
+    python train/evaluate.py --run runs/RiderBalance-v1__ppo__1__...      # run vs neutral and the reference
+    python train/evaluate.py --env-id XGO/RiderVelocity-v1                # the scripted rows alone
 
 Every policy meets the same episodes: episode ``i`` of a family uses seed ``seed + i`` for all of
 them, so the comparison is paired. Metrics, per episode:
@@ -21,7 +21,10 @@ the paths on their courses. ``xgo_gym.evaluation.suite`` documents every metric.
 
 Outputs in ``--out`` (default ``<run>/eval`` or ``eval/``): ``report.md`` (a markdown table),
 ``results.json`` (all episodes and summaries) and PNG plots; with ``--video``, one mp4 per family
-(the baseline and the policy side by side on the family's first seed), linked from the report.
+(the reference controller and the policy side by side on the family's first seed), linked from
+the report. Every evaluation has two scripted rows: ``neutral`` (neutral set-points, the firmware
+alone) and ``reference`` (the task's tuned classical controller:
+:func:`~xgo_gym.evaluation.suite.reference_policy`).
 """
 
 from __future__ import annotations
@@ -40,10 +43,10 @@ from xgo_gym.evaluation.suite import (  # noqa: F401
     FAMILIES,
     FIRST_SEED,
     METRICS,
+    SCRIPTED_POLICIES,
     SUITE_VERSION,
     Episode,
     Policy,
-    baseline_policy,
     episode_steps,
     evaluate,
     families_of,
@@ -121,7 +124,7 @@ def _main(argv: list[str] | None) -> dict:
         "--observation-set",
         default=None,
         choices=tuple(OBSERVATION_SETS),
-        help="what the baseline observes (a trained policy observes what it was trained on)",
+        help="what the scripted controllers observe (a trained policy observes what it was trained on)",
     )
     parser.add_argument(
         "--feedback",
@@ -132,13 +135,13 @@ def _main(argv: list[str] | None) -> dict:
     parser.add_argument(
         "--video",
         action="store_true",
-        help="also write video_<family>.mp4 per family: the baseline and the policy side by side (sim)",
+        help="also write video_<family>.mp4 per family: the reference controller and the policy side by side (sim)",
     )
     rerun_arguments(parser)
     args = parser.parse_args(argv)
 
     env_id = args.env_id
-    policies: dict[str, Policy | None] = {"baseline": None}
+    policies: dict[str, Policy | None] = dict(SCRIPTED_POLICIES)
     observation_sets: dict[str, str] = {}
     trained_with: dict = {}
     for run in args.run:
@@ -213,14 +216,14 @@ def _main(argv: list[str] | None) -> dict:
     print(table)
     if args.video:
         name = list(policies)[-1]
-        if name == "baseline":
-            raise SystemExit("--video shows a policy beside the baseline: give --run or --policy")
+        if name in SCRIPTED_POLICIES:
+            raise SystemExit("--video shows a policy beside the reference controller: give --run or --policy")
         videos = family_videos(
             env_id, (name, policies[name]), families, args.seed, args.steps, out, trained_with
         )
         link_videos(out / "report.md", videos)
         print(f"\nvideos: {', '.join(str(v) for v in videos)}")
-    for name in list(policies)[1:]:
+    for name in list(policies)[len(SCRIPTED_POLICIES) :]:
         print(f"\n{verdict(results, name)}")
     print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
     return results

@@ -7,7 +7,7 @@
 Hardware: the hardware evaluation's recordings (``train/evaluate.py --backend serial``); each
 recorded step holds the observation after it, so a dataset episode starts at the first recorded
 observation (its first action is the second recorded one). An episode that ended in a fall is
-terminated, any other truncated. Simulation: episodes of the task's scripted baseline (or of a
+terminated, any other truncated. Simulation: episodes of the task's reference controller (or of a
 trained run's policy). Datasets land where Minari
 keeps them (``MINARI_DATASETS_PATH``, default ``~/.minari/datasets``); load them with
 ``minari.load_dataset(dataset_id)``.
@@ -23,7 +23,7 @@ import numpy as np
 
 import xgo_gym  # noqa: F401 - registers the environments
 from xgo_gym.errors import RecordingError, XgoError
-from xgo_gym.evaluation.suite import baseline_policy
+from xgo_gym.evaluation.suite import reference_policy
 from xgo_gym.hardware import load_recording
 
 #: How a recorded episode that ended in a fall says so (``end_reason``).
@@ -82,7 +82,9 @@ def main(argv: list[str] | None = None):
     )
     parser.add_argument("--sim-episodes", type=int, default=0, help="simulated episodes to collect instead")
     parser.add_argument("--env-id", default="XGO/RiderBalance-v1", help="the task of simulated episodes")
-    parser.add_argument("--run", default=None, help="a run folder whose policy acts (default: the baseline)")
+    parser.add_argument(
+        "--run", default=None, help="a run folder whose policy acts (default: the reference controller)"
+    )
     parser.add_argument("--steps", type=int, default=500, help="steps per simulated episode")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first simulated episode")
     parser.add_argument("--author", default=None)
@@ -120,14 +122,14 @@ def sim_buffers(args) -> tuple[list, gym.Env, str]:
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     kwargs = {"max_episode_steps": args.steps}
-    policy_name = "scripted baseline"
+    policy_name = "reference controller"
     if args.run:
         from xgo_gym.runs import load_run_policy, read_run_config, run_env_kwargs
 
         kwargs.update(run_env_kwargs(read_run_config(Path(args.run))))
         policy_name = f"policy of {Path(args.run).name}"
     env = gym.make(args.env_id, **kwargs)
-    policy = load_run_policy(Path(args.run)) if args.run else baseline_policy(env)
+    policy = load_run_policy(Path(args.run)) if args.run else reference_policy(env)
     buffers = []
     for i in range(args.sim_episodes):
         obs, _ = env.reset(seed=args.seed + i)

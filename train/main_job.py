@@ -1,14 +1,18 @@
 # The project's main job (`make train`): train the default task in simulation, then evaluate the
-# policy against the task's scripted baseline on the scenario suite and print the table.
-"""Train the default task, evaluate against the baseline, print the comparison.
+# policy against the task's tuned reference controller on the scenario suite and print the table.
+"""Train the default task, evaluate it against neutral set-points and the tuned reference
+controller, print the comparison and the verdict.
 
-    python train/main_job.py [--env-id XGO/RiderBalance-v1] [--total-timesteps N] [--episodes 20]
+    python train/main_job.py [--env-id XGO/RiderBalance-v1] [--total-timesteps N] [--episodes 20] [--strict]
 
-Exits with status 1 unless the trained policy is worth deploying by its task's deployment criteria
-(:data:`xgo_gym.evaluation.verdicts.DEPLOYMENT_CRITERIA`; balance: no worse than the baseline beyond
-stated tolerances on the nominal, payload and latency families, and better on drift under pushes
-and on slopes, paired episode by episode). An id without criteria must beat the baseline on some
-metric with non-overlapping 95 % intervals: a policy file alone is not a result.
+The verdict: whether the trained policy is worth deploying instead of the task's reference
+controller (:func:`xgo_gym.evaluation.suite.reference_policy`), by its task's deployment criteria
+(:data:`xgo_gym.evaluation.verdicts.DEPLOYMENT_CRITERIA`; balance: no worse than the reference
+beyond stated tolerances on the nominal, payload and latency families, and better on drift under
+pushes and on slopes, paired episode by episode). An id without criteria must beat the reference
+on some metric with non-overlapping 95 % intervals. The job exits with status 0 once it has
+trained, evaluated and judged (the verdict is its result, either way); with ``--strict``, with
+status 1 unless the policy is worth deploying (for pipelines that deploy what passes).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from pathlib import Path
 from xgo_gym.envs.observations import OBSERVATION_SETS
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation.reports import write_outputs
-from xgo_gym.evaluation.suite import FIRST_SEED, episode_steps, evaluate, families_of
+from xgo_gym.evaluation.suite import FIRST_SEED, SCRIPTED_POLICIES, episode_steps, evaluate, families_of
 from xgo_gym.evaluation.verdicts import judge, verdict
 from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.measurements import add_report_argument, recorded_output
@@ -32,7 +36,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
 
 def main() -> int:
-    """Train, evaluate, print; 0 if the policy is worth deploying (:func:`judge`), else 1."""
+    """Train, evaluate, print; 0, or with ``--strict`` 1 unless the policy is worth deploying (:func:`judge`)."""
     sys.stdout.reconfigure(line_buffering=True)  # into a log file too, each line as it comes
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-id", default="XGO/RiderBalance-v1")
@@ -47,7 +51,13 @@ def main() -> int:
         default=None,
         help="a YAML file instead of hyperparams/<algo>.yml (train.py's --hyperparams)",
     )
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--seed",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="the seed; several: each trained and judged in turn, and how often the verdict agrees",
+    )
     parser.add_argument(
         "--robot-profile",
         default=None,
@@ -71,14 +81,43 @@ def main() -> int:
         help="the family whose first episode is filmed, policy beside baseline "
         "(default: pushes, or a waypoint task's 'waypoints'; '' for none)",
     )
+    parser.add_argument(
+        "--strict", action="store_true", help="exit with status 1 unless the policy is worth deploying"
+    )
     add_report_argument(parser)
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
+    outcomes = [_train_and_judge(args, seed) for seed in args.seed]
+    with recorded_output(args.report, "Main job: train and evaluate", markdown=True):
+        for outcome in outcomes:
+            print(outcome["text"])
+        if len(outcomes) > 1:
+            print(f"\nThe verdict, seed by seed ({len(outcomes)} seeds, each trained and judged as above):\n")
+            print("| seed | verdict | criteria failed |")
+            print("|---|---|---|")
+            for outcome in outcomes:
+                failed = [
+                    line.split(":")[0].removeprefix("FAIL ")
+                    for line in outcome["judgement"]
+                    if line.startswith("FAIL")
+                ]
+                print(
+                    f"| {outcome['seed']} | {'worth deploying' if outcome['deployable'] else 'not worth deploying'} "
+                    f"| {', '.join(failed) or '—'} |"
+                )
+            agreeing = max(sum(o["deployable"] for o in outcomes), sum(not o["deployable"] for o in outcomes))
+            print(f"\nThe same verdict for {agreeing} of {len(outcomes)} seeds.")
+    deployable = all(o["deployable"] for o in outcomes)
+    return 1 if args.strict and not deployable else 0
+
+
+def _train_and_judge(args, seed: int) -> dict:
+    """One seed's run: trained, evaluated against the scripted rows, filmed and judged."""
     settings = TrainSettings(
         env_id=args.env_id,
         algo=args.algo,
-        seed=args.seed,
+        seed=seed,
         task=args.task,
         hyperparams=args.hyperparams,
         total_timesteps=args.total_timesteps,
@@ -91,12 +130,15 @@ def main() -> int:
     try:
         hyperparams = load_hyperparams(args.hyperparams or HYPERPARAMS_DIR / f"{args.algo}.yml", args.env_id)
         run_dir = train(settings, hyperparams)
-        policies = {"baseline": None, run_dir.name: load_run_policy(run_dir)}
+        policies = {**SCRIPTED_POLICIES, run_dir.name: load_run_policy(run_dir)}
         config = read_run_config(run_dir)
     except XgoError as exc:
         raise SystemExit(str(exc)) from None
     trained = time.perf_counter() - started
-    print(f"evaluating the policy and the baseline, {args.episodes} episodes per family", flush=True)
+    print(
+        f"evaluating the policy, neutral set-points and the reference controller, {args.episodes} episodes per family",
+        flush=True,
+    )
     results = evaluate(
         args.env_id, policies, args.episodes, env_kwargs=run_env_kwargs(config), progress=print
     )
@@ -104,34 +146,35 @@ def main() -> int:
     out = run_dir / "eval"
     table = write_outputs(results, out)
     videos = []
-    if args.video_family is None:
-        args.video_family = "pushes" if "pushes" in families_of(args.env_id) else families_of(args.env_id)[1]
-    if args.video_family:
+    family = args.video_family
+    if family is None:
+        family = "pushes" if "pushes" in families_of(args.env_id) else families_of(args.env_id)[1]
+    if family:
         candidate = (run_dir.name, policies[run_dir.name])
         videos = family_videos(
             args.env_id,
             candidate,
-            [args.video_family],
+            [family],
             FIRST_SEED,
             episode_steps(args.env_id),
             out,
             run_env_kwargs(config),
         )
         link_videos(out / "report.md", videos)
-    with recorded_output(args.report, "Main job: train and evaluate", markdown=True):
-        print(
-            f"{args.algo} on {args.env_id}, seed {args.seed}: {config['total_timesteps']} steps trained in "
-            f"{trained:.0f} s, evaluated and filmed in {time.perf_counter() - started - trained:.0f} s "
-            f"({args.episodes} paired episodes per family); run folder {run_dir}\n"
-        )
-        print(table)
-        print(f"\n{verdict(results, run_dir.name)}\n")
-        print("Worth deploying" if deployable else "Not worth deploying", "by the task's criteria:")
-        print("\n".join(f"- {line}" for line in judgement))
-        print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
-        if videos:
-            print(f"video ({args.video_family}, baseline left, policy right): {videos[0]}")
-    return 0 if deployable else 1
+    lines = [
+        f"{args.algo} on {args.env_id}, seed {seed}: {config['total_timesteps']} steps trained in "
+        f"{trained:.0f} s, evaluated and filmed in {time.perf_counter() - started - trained:.0f} s "
+        f"({args.episodes} paired episodes per family); run folder {run_dir}\n",
+        table,
+        f"\n{verdict(results, run_dir.name)}\n",
+        ("Worth deploying" if deployable else "Not worth deploying")
+        + " instead of the reference controller, by the task's criteria:",
+        *(f"- {line}" for line in judgement),
+        f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png",
+    ]
+    if videos:
+        lines.append(f"video ({family}, reference controller left, policy right): {videos[0]}")
+    return {"seed": seed, "deployable": deployable, "judgement": judgement, "text": "\n".join(lines)}
 
 
 if __name__ == "__main__":

@@ -22,9 +22,9 @@ NORMALIZATION_FILE = "normalization.json"
 
 def algorithms() -> dict:
     """The algorithms a run may use, by name (imports stable-baselines3)."""
-    from stable_baselines3 import PPO, SAC
+    from stable_baselines3 import PPO, SAC, TD3
 
-    return {"ppo": PPO, "sac": SAC}
+    return {"ppo": PPO, "sac": SAC, "td3": TD3}
 
 
 def save_normalization(venv, path: Path) -> None:

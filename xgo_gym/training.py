@@ -40,7 +40,7 @@ from xgo_gym.vec_env import WorkerVecEnv
 from xgo_gym.version import __version__
 
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm (rl-zoo3's names).
-RUN_KEYS = ("n_timesteps", "policy", "n_envs", "normalize")
+RUN_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "noise_type", "noise_std")
 #: Vector env classes by the name ``--vec-env`` takes (rl-zoo3's option of the same name).
 VEC_ENVS = {"workers": WorkerVecEnv, "dummy": DummyVecEnv, "subproc": SubprocVecEnv}
 
@@ -62,6 +62,8 @@ class TrainSettings:
     eval_episodes: int = 5
     checkpoint_freq: int = 100_000
     torch_threads: int = 1
+    physics_threads: int | None = None
+    """Threads of the batched physics of the ``workers`` vector env (default: its own choice)."""
     progress_bar: bool = True
     observation_set: str | None = None
     robot_profile: str | None = None
@@ -96,14 +98,28 @@ def load_hyperparams(path: str | Path, env_id: str) -> dict[str, Any]:
     return dict(table[env_id])
 
 
-def make_env(env_id: str, n_envs: int, seed: int, vec_env: str = "workers", **env_kwargs: Any) -> VecEnv:
+def make_env(
+    env_id: str,
+    n_envs: int,
+    seed: int,
+    vec_env: str = "workers",
+    physics_threads: int | None = None,
+    **env_kwargs: Any,
+) -> VecEnv:
     """Vectorized envs: ``workers`` (:class:`~xgo_gym.vec_env.WorkerVecEnv`: envs that batch as one
-    batch in this process, others shared with a worker process per spare core), or SB3's ``dummy``
-    and ``subproc``; ``module:id`` lets worker processes import xgo_gym themselves."""
+    batch in this process, with ``physics_threads``; others shared with a worker process per spare
+    core), or SB3's ``dummy`` and ``subproc``; ``module:id`` lets worker processes import xgo_gym
+    themselves."""
     if vec_env not in VEC_ENVS:
         raise RunFolderError(f"unknown vec_env {vec_env!r}; known: {', '.join(VEC_ENVS)}")
+    options = {"threads": physics_threads} if vec_env == "workers" and physics_threads else None
     return make_vec_env(
-        f"xgo_gym:{env_id}", n_envs=n_envs, seed=seed, vec_env_cls=VEC_ENVS[vec_env], env_kwargs=env_kwargs
+        f"xgo_gym:{env_id}",
+        n_envs=n_envs,
+        seed=seed,
+        vec_env_cls=VEC_ENVS[vec_env],
+        env_kwargs=env_kwargs,
+        vec_env_kwargs=options,
     )
 
 
@@ -315,7 +331,9 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
     n_envs = int(hyperparams.get("n_envs", 1))
     set_random_seed(settings.seed)
     env = VecNormalize(
-        make_env(settings.env_id, n_envs, settings.seed, settings.vec_env, **kwargs),
+        make_env(
+            settings.env_id, n_envs, settings.seed, settings.vec_env, settings.physics_threads, **kwargs
+        ),
         norm_obs=bool(hyperparams.get("normalize", True)),
         norm_reward=True,
         gamma=algo_kwargs.get("gamma", 0.99),
@@ -377,14 +395,31 @@ def _make_model(settings, hyperparams, algo_kwargs, env, run_dir):
         model = algorithm.load(checkpoint, env=env, device="cpu")
         print(f"resuming {run_dir} from {checkpoint.name} ({model.num_timesteps} steps)")
         return model
+    noise = _action_noise(hyperparams, env.action_space.shape[0])
     return algorithm(
         hyperparams.get("policy", "MlpPolicy"),
         env,
         seed=settings.seed,
         device="cpu",
         verbose=0,
+        **({"action_noise": noise} if noise is not None else {}),
         **algo_kwargs,
     )
+
+
+def _action_noise(hyperparams: dict, size: int):
+    """The exploration noise of an off-policy algorithm, from rl-zoo3's keys ``noise_type``
+    (``normal`` or ``ornstein-uhlenbeck``) and ``noise_std``; ``None`` without them."""
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    kind = hyperparams.get("noise_type")
+    if kind is None:
+        return None
+    kinds = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
+    if kind not in kinds:
+        raise RunFolderError(f"noise_type must be one of {', '.join(kinds)}, got {kind!r}")
+    std = float(hyperparams.get("noise_std", 0.1))
+    return kinds[kind](mean=np.zeros(size), sigma=std * np.ones(size))
 
 
 def _save_final(model, env, run_dir: Path) -> None:

@@ -32,6 +32,11 @@ reckoning; the course is done at the last). ``[waypoints.pursuit]``: the gains o
 scripted baseline (:class:`PursuitGains`), as ``train/tune_pursuit.py``
 chose them. A waypoint task's command ranges must be zero: its goal is the course.
 
+``[reference]`` (optional, command tasks): the gains of the task's reference controller
+(:class:`TrackingGains`: ``feedforward``, ``speed_kp``, ``speed_ki``, ``position_kp``,
+``yaw_feedforward``), as ``train/tune_controllers.py`` chose them; absent gains pass the command
+straight through.
+
 ``[rewards]``: ``upright_gate_sigma`` (rad), then one table per term, ``name = { weight = w, ... }``
 with the term's parameters. Weights are >= 0: a penalty term (``drift``, ``action_rate``,
 ``action_magnitude``, ``time``) is negative by itself, so a negative weight would turn it into a
@@ -222,6 +227,48 @@ class PursuitGains:
         return asdict(self)
 
 
+#: Each tracking gain's meaningful range (:class:`TrackingGains`).
+TRACKING_GAIN_BOUNDS: dict[str, tuple[float, float]] = {
+    "feedforward": (0.0, 2.0),
+    "speed_kp": (0.0, 5.0),
+    "speed_ki": (0.0, 10.0),
+    "position_kp": (0.0, 10.0),
+    "yaw_feedforward": (0.0, 2.0),
+}
+
+
+@dataclass(frozen=True)
+class TrackingGains:
+    """A command task's reference controller (:mod:`xgo_gym.evaluation.controllers`, which says
+    what each gain does); units: -, -, 1/s, 1/s, -. The defaults pass the command straight through."""
+
+    feedforward: float = 1.0
+    speed_kp: float = 0.0
+    speed_ki: float = 0.0
+    position_kp: float = 0.0
+    yaw_feedforward: float = 1.0
+
+    @classmethod
+    def from_mapping(cls, data: Any, where: str = "reference") -> TrackingGains:
+        """Validated gains from plain data (absent ones take their defaults); a problem is a
+        :class:`TaskFileError` naming the key."""
+        if not isinstance(data, dict):
+            raise TaskFileError(f"{where} must be a table of gains ({', '.join(TRACKING_GAIN_BOUNDS)})")
+        unknown = sorted(set(data) - set(TRACKING_GAIN_BOUNDS))
+        if unknown:
+            raise TaskFileError(
+                f"{where}.{unknown[0]} is not a tracking gain; known: {', '.join(TRACKING_GAIN_BOUNDS)}"
+            )
+        for name, value in data.items():
+            low, high = TRACKING_GAIN_BOUNDS[name]
+            if not is_finite_number(value) or not low <= value <= high:
+                raise TaskFileError(f"{where}.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+        return cls(**{name: float(value) for name, value in data.items()})
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
 @dataclass(frozen=True)
 class WaypointSpec:
     """How a waypoint task draws its courses, and its baseline's gains."""
@@ -260,6 +307,8 @@ class TaskSpec:
     observation_set: str = "stock"
     waypoints: WaypointSpec | None = None
     """A waypoint task's courses; None for a command-tracking task."""
+    reference: TrackingGains = field(default_factory=TrackingGains)
+    """A command task's reference controller (a waypoint task's is its pursuit)."""
 
     @property
     def name(self) -> str:
@@ -410,6 +459,14 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
         )
     observation.done()
     waypoints = _waypoints(top.take("waypoints", None), command_spec, path)
+    reference = top.take("reference", None)
+    if reference is not None and waypoints is not None:
+        raise TaskFileError(
+            f"{path}: a waypoint task's reference is its [waypoints.pursuit], not [reference]"
+        )
+    gains = (
+        TrackingGains() if reference is None else TrackingGains.from_mapping(reference, f"{path}: reference")
+    )
     top.done()
     return TaskSpec(
         id=task_id,
@@ -425,6 +482,7 @@ def parse_task(data: dict[str, Any], path: str = "<task>") -> TaskSpec:
         path=path,
         observation_set=observation_set,
         waypoints=waypoints,
+        reference=gains,
     )
 
 

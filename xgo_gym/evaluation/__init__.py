@@ -1,7 +1,7 @@
 """The evaluation suite as library code: scenario families, physical metrics and their statistics,
 reports, the hardware-evaluation loop, and run folders. ``train/evaluate.py`` is its command line.
 
-* :mod:`.suite` -- versioned scenario families, scripted baselines, episodes and their metrics.
+* :mod:`.suite` -- versioned scenario families, the reference controllers, episodes and their metrics.
 * :mod:`.verdicts` -- the deployment criteria of each task, and where a policy wins.
 * :mod:`.statistics` -- Wilson and normal 95 % intervals.
 * :mod:`.reports` -- the markdown table, results JSON and plots.

@@ -12,8 +12,8 @@ from xgo_gym.evaluation.statistics import summarize
 from xgo_gym.evaluation.suite import (
     SUITE_VERSION,
     Policy,
-    baseline_policy,
     metrics_of,
+    reference_policy,
     run_episode,
     telemetry_logger,
 )
@@ -94,7 +94,7 @@ def run_hardware(
                 "robot_profile": unwrapped.robot_profile.to_dict(),
             },
         )
-        act = capped(policy or baseline_policy(env), env, args.max_speed, args.max_yaw_rate)
+        act = capped(policy or reference_policy(env), env, args.max_speed, args.max_yaw_rate)
         watchdog = Watchdog(rider, deadline=args.watchdog)
         episodes = []
         for i in range(args.episodes):

@@ -1,4 +1,4 @@
-"""The waypoint task's scripted baseline: pure pursuit of a carrot on the course.
+"""The waypoint task's reference controller: pure pursuit of a carrot on the course.
 
 The carrot is the point ``lookahead`` metres ahead along the polyline from the robot through the
 next two waypoints (what the policy observes too). The robot drives at ``cruise`` of the task's

@@ -41,7 +41,7 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def paired_table(results: dict, reference: str = "baseline") -> str:
+def paired_table(results: dict, reference: str = "reference") -> str:
     """Each other policy minus ``reference`` on the same episodes (seeds): the mean difference of
     every metric that is not a rate, with its 95 % interval and the number of pairs; empty if
     there is no other policy or no metric has two pairs."""

@@ -1,4 +1,4 @@
-"""The evaluation suite: seeded, versioned scenario families, scripted baselines, physical metrics.
+"""The evaluation suite: seeded, versioned scenario families, reference controllers, physical metrics.
 
 Every policy meets the same episodes: episode ``i`` of a family uses seed ``seed + i`` for all of
 them, so the comparison is paired. Metrics, per episode:
@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from xgo_gym.envs import WAYPOINTS_ENTRY_POINT
+from xgo_gym.evaluation.controllers import TrackingController, neutral_action
 from xgo_gym.evaluation.pursuit import PursuitGains, pursuit_action
 from xgo_gym.evaluation.statistics import summarize
 
@@ -51,6 +52,23 @@ FAMILIES: dict[str, dict] = {
         "push_impulse": [0.05, 0.15],
     },
     "rough": {},
+    # The hard corner of the balance task's training ranges at once, where a fixed-gain controller
+    # should be weakest: slow, weak, late drive and firmware, heavy payload, pushes and slopes.
+    # Not in the default families: asked for by name (evaluate.py --families extreme).
+    "extreme": {
+        "payload_mass": [0.12, 0.15],
+        "motor_strength_scale": [0.8, 0.85],
+        "gain_scale": [0.8, 0.85],
+        "latency": [0.035, 0.04],
+        "drive_dead_time": [0.006, 0.007],
+        "drive_lag": [0.010, 0.0115],
+        "imu_delay": [0.005, 0.006],
+        "dead_zone": [35.0, 45.0],
+        "wheel_friction": [0.010, 0.012],
+        "slope_deg": [-6.0, 6.0],
+        "push_probability": 0.01,
+        "push_impulse": [0.05, 0.25],
+    },
 }
 #: Families on another scene than the task's.
 FAMILY_SCENES = {"rough": "rough"}
@@ -87,6 +105,9 @@ EPISODE_STEPS = 500
 FIRST_SEED = 1000
 
 Policy = Callable[[np.ndarray], np.ndarray]
+#: The scripted rows of an evaluation, by name: "do nothing", and the task's tuned reference
+#: controller (``None``: built for each env by :func:`reference_policy`).
+SCRIPTED_POLICIES: dict[str, Policy | None] = {"neutral": neutral_action, "reference": None}
 
 
 def is_waypoint_task(env_id: str) -> bool:
@@ -111,20 +132,15 @@ def episode_steps(env_id: str) -> int:
     return spec.max_episode_steps if is_waypoint_task(env_id) else EPISODE_STEPS
 
 
-def baseline_policy(env: gym.Env) -> Policy:
-    """The scripted controller of a task: neutral set-points, the command passed straight through,
-    or (a waypoint task) pure pursuit with the task's tuned gains (:mod:`.pursuit`)."""
+def reference_policy(env: gym.Env) -> Policy:
+    """The task's tuned classical controller, the reference a learned policy is judged against: the
+    tracking controller with the task's ``[reference]`` gains (a PID position hold on balance,
+    feed-forward and PI on velocity: :mod:`.controllers`), or pure pursuit with a waypoint task's
+    tuned gains (:mod:`.pursuit`). Stateful: :func:`run_episode` resets it at each episode."""
     unwrapped = env.unwrapped
     if unwrapped.task.waypoints is not None:
         return pursuit_policy(env, PursuitGains(**unwrapped.task.waypoints.pursuit))
-    command = unwrapped.observation_structure["command"]
-    spec = unwrapped.task.action
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        speed, yaw_rate = obs[command]
-        return np.array([speed / spec.max_speed, yaw_rate / spec.max_yaw_rate, 0.0], dtype=np.float32)
-
-    return act
+    return TrackingController(env)
 
 
 def pursuit_policy(env: gym.Env, gains: PursuitGains) -> Policy:
@@ -148,6 +164,8 @@ class Episode:
     metrics: dict[str, float]
     series: dict[str, list[float]]
     end_reason: str = "time limit"
+    episode_return: float = math.nan
+    """The sum of the task's rewards over the episode (what a learner maximizes)."""
     course: list[list[float]] | None = None
     """A waypoint task's course (odometry frame, m); its ``series`` then has ``x`` and ``y``."""
 
@@ -161,6 +179,8 @@ def run_episode(
     (the hardware loop kicks its watchdog and records there).
     """
     obs, reset_info = env.reset(seed=seed)
+    if hasattr(policy, "reset"):  # a stateful controller starts its episode
+        policy.reset()
     series = {
         k: [] for k in ("pitch", "roll", "odometer", "speed", "command_speed", "yaw_rate", "command_yaw_rate")
     }
@@ -170,11 +190,13 @@ def run_episode(
     pushes: list[int] = []
     fell = False
     step = 0
+    total = 0.0
     while True:
         if before_step is not None:
             before_step()
         action = policy(obs)
         obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
         if on_step is not None:
             on_step(obs, info["applied_action"], reward, info)
         series["pitch"].append(float(info["pitch"]))
@@ -211,6 +233,7 @@ def run_episode(
         metrics,
         series,
         info.get("end_reason", "time limit"),
+        total,
         None if course is None else np.asarray(course).tolist(),
     )
 
@@ -367,8 +390,8 @@ def _evaluate_here(
 
 
 def _pair_episodes(env, family, name, policy, episodes, seed, telemetry=None) -> list[Episode]:
-    """One policy's episodes on one family's ``env`` (``policy`` ``None``: the task's baseline)."""
-    act = policy or baseline_policy(env)
+    """One policy's episodes on one family's ``env`` (``policy`` ``None``: the task's reference)."""
+    act = policy or reference_policy(env)
     runs = []
     for i in range(episodes):
         on_step = None

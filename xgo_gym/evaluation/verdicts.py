@@ -1,4 +1,4 @@
-"""Whether a trained policy is worth deploying: each task's criteria against its baseline, judged on
+"""Whether a trained policy is worth deploying: each task's criteria against its tuned reference controller, judged on
 the suite's results (:func:`xgo_gym.evaluation.suite.evaluate`), and where a policy wins."""
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ __all__ = ["DEPLOYMENT_CRITERIA", "DeploymentCriteria", "judge", "paired_metric"
 
 @dataclass(frozen=True)
 class DeploymentCriteria:
-    """What a trained policy must show against its task's baseline to be worth deploying: no worse
-    where the firmware alone does well, better where it does not."""
+    """What a trained policy must show against its task's reference controller to be worth
+    deploying: no worse where the reference does well, better where a learner should win."""
 
     hold: tuple[str, ...]
-    """Families where the policy may be worse than the baseline by at most :attr:`tolerances`."""
+    """Families where the policy may be worse than the reference by at most :attr:`tolerances`."""
     tolerances: dict[str, float]
-    """metric -> how much the policy's mean may exceed the baseline's there, in the metric's units."""
+    """metric -> how much the policy's mean may exceed the reference's there, in the metric's units."""
     better: dict[str, str]
     """family -> the metric the policy must win there: with non-overlapping 95 % intervals, or,
     if :attr:`paired`, with the 95 % interval of its paired difference wholly on the better side of 0."""
@@ -28,14 +28,23 @@ class DeploymentCriteria:
     cancels (a hard push against a soft one), which two separate intervals of 20 episodes keep."""
 
 
-#: Deployment criteria by env id. An id without any is judged by :func:`wins` alone (better
-#: somewhere). Balance: the firmware holds place, tilt and heading on flat ground near perfectly
-#: and is carried off by pushes and slopes.
+#: Deployment criteria by env id, against the task's tuned reference controller
+#: (:func:`~xgo_gym.evaluation.suite.reference_policy`). An id without any is judged by
+#: :func:`wins` alone (better somewhere). Balance: the reference (a tuned position hold) keeps
+#: place, tilt and heading on flat ground near perfectly; a policy must do as well there, and drift
+#: less under pushes and on slopes, where the reference is carried off. Velocity: as safe and as
+#: level as the reference everywhere, and a smaller speed error on flat ground and on slopes.
 DEPLOYMENT_CRITERIA: dict[str, DeploymentCriteria] = {
     "XGO/RiderBalance-v1": DeploymentCriteria(
         hold=("nominal", "payload", "latency"),
         tolerances={"fell": 0.0, "tilt_rms_deg": 0.05, "drift_m": 0.005, "yaw_rate_rmse": 0.02},
         better={"pushes": "drift_m", "slopes": "drift_m"},
+        paired=True,
+    ),
+    "XGO/RiderVelocity-v1": DeploymentCriteria(
+        hold=("nominal", "pushes", "payload", "slopes", "latency"),
+        tolerances={"fell": 0.0, "tilt_rms_deg": 0.25},
+        better={"nominal": "speed_rmse", "slopes": "speed_rmse"},
         paired=True,
     ),
     # Waypoints: at least the tuned pursuit's success, and faster.
@@ -47,7 +56,7 @@ DEPLOYMENT_CRITERIA: dict[str, DeploymentCriteria] = {
 }
 
 
-def judge(results: dict, candidate: str, reference: str = "baseline") -> tuple[bool, list[str]]:
+def judge(results: dict, candidate: str, reference: str = "reference") -> tuple[bool, list[str]]:
     """Whether ``candidate`` is worth deploying instead of ``reference`` by its env id's
     :data:`DEPLOYMENT_CRITERIA`, with one line per criterion (``PASS``/``FAIL`` and the figures)."""
     summary = results["summary"]
@@ -92,7 +101,7 @@ def paired_metric(results: dict, family: str, metric: str, candidate: str, refer
     return paired_difference([by_seed[candidate][s] for s in seeds], [by_seed[reference][s] for s in seeds])
 
 
-def verdict(results: dict, candidate: str, reference: str = "baseline") -> str:
+def verdict(results: dict, candidate: str, reference: str = "reference") -> str:
     """One line: where ``candidate`` beats ``reference`` (:func:`wins`), or that it beats it nowhere."""
     found = wins(results, candidate, reference)
     where = ", ".join(f"{metric} ({family})" for family, metric in found) if found else "nothing"

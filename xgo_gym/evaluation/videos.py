@@ -1,4 +1,4 @@
-"""Videos of policies: the policy and the baseline side by side on the same seed of a scenario
+"""Videos of policies: the policy and the reference controller side by side on the same seed of a scenario
 family, each frame captioned with the command, the measured speed, the tilt and any push.
 
 One frame per environment step (20 ms), so the videos play at the robot's own 50 Hz. They are
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from xgo_gym.errors import RenderError
-from xgo_gym.evaluation.suite import Policy, baseline_policy, family_env, run_episode
+from xgo_gym.evaluation.suite import Policy, family_env, reference_policy, run_episode
 
 #: Frames per second: one per 20 ms step.
 FPS = 50
@@ -49,10 +49,10 @@ def record_episode(
     size: tuple[int, int] = FRAME_SIZE,
 ) -> list[np.ndarray]:
     """The captioned frames of one evaluation episode (the same episode :func:`run_episode`
-    scores: same seed, same family); ``policy`` ``None`` is the task's baseline."""
+    scores: same seed, same family); ``policy`` ``None`` is the task's reference controller."""
     width, height = size
     env = family_env(env_id, family, steps, env_kwargs, render_mode="rgb_array", width=width, height=height)
-    act = policy or baseline_policy(env)
+    act = policy or reference_policy(env)
     frames: list[np.ndarray] = []
     push: dict = {"until": -1.0, "text": ""}
 
@@ -113,15 +113,15 @@ def family_videos(
     out: Path,
     env_kwargs: dict | None = None,
 ) -> list[Path]:
-    """One video per family: the baseline (left) and the candidate (right) on the family's first
+    """One video per family: the reference controller (left) and the candidate (right) on the family's first
     evaluation seed. Returns the files written (``video_<family>.mp4`` in ``out``)."""
     name, policy = candidate
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for family in families:
-        baseline = record_episode(env_id, "baseline", None, seed, family, steps, env_kwargs)
+        reference = record_episode(env_id, "reference", None, seed, family, steps, env_kwargs)
         trained = record_episode(env_id, name, policy, seed, family, steps, env_kwargs)
-        written.append(write_video(side_by_side(baseline, trained), out / f"video_{family}.mp4"))
+        written.append(write_video(side_by_side(reference, trained), out / f"video_{family}.mp4"))
     return written
 
 
@@ -129,7 +129,7 @@ def link_videos(report: Path, videos: list[Path]) -> None:
     """Append the videos to a report's markdown, one link per family."""
     if not videos:
         return
-    lines = ["", "## Videos (baseline left, policy right, the family's first seed)", ""]
+    lines = ["", "## Videos (reference controller left, policy right, the family's first seed)", ""]
     lines += [f"- [{v.stem.removeprefix('video_')}]({v.name})" for v in videos]
     with open(report, "a") as f:
         f.write("\n".join(lines) + "\n")
