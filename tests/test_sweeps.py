@@ -187,7 +187,7 @@ def test_a_sweep_joins_a_two_node_cluster_and_trials_land_on_both(tmp_path):
             "loguniform takes [low, high] with low < high > 0",
         ),
         ({"seeds": []}, "seeds must be a non-empty list of integers"),
-        ({"algo": "td3"}, "algo 'td3' is not an algorithm; known: ppo, sac"),
+        ({"algo": "ddpg"}, "algo 'ddpg' is not an algorithm; known: ppo, sac, td3"),
         ({"hyperparams": "nosuch.yml"}, "hyperparams unusable: cannot read the hyperparameter file"),
     ],
 )

@@ -13,7 +13,7 @@ from xgo_gym.envs.waypoints import DeadReckoning, course_length, draw_course
 from xgo_gym.envs.waypoints_env import END_GOAL
 from xgo_gym.errors import TaskFileError
 from xgo_gym.evaluation.pursuit import PursuitGains, carrot, pursuit_action
-from xgo_gym.evaluation.suite import baseline_policy
+from xgo_gym.evaluation.suite import reference_policy
 
 ENV_ID = "XGO/RiderWaypoints-v1"
 
@@ -60,7 +60,7 @@ def test_the_carrot_runs_along_the_course_and_stops_at_its_end():
 
 def test_the_pursuit_baseline_drives_the_course_to_its_goal():
     env = gym.make(ENV_ID, randomize=False)
-    act = baseline_policy(env)
+    act = reference_policy(env)
     obs, info = env.reset(seed=4)
     course = info["course"]
     reached, index, distance, compared = 0, 0, math.hypot(*course[0]), 0
@@ -105,7 +105,7 @@ def test_the_observation_holds_the_next_two_waypoints_in_the_robot_frame():
 
 def test_dead_reckoning_matches_the_simulator_within_a_percent_of_the_path():
     env = gym.make(ENV_ID)  # randomized: payload, slopes, pushes, latency
-    act = baseline_policy(env)
+    act = reference_policy(env)
     # Seed 0's robot tips over on the v1 body (the pursuit's gains were tuned on v0's): a tumbling
     # robot's odometry means nothing, so the courses are seeds 1-3.
     for seed in (1, 2, 3):
@@ -128,7 +128,7 @@ def test_dead_reckoning_matches_the_simulator_within_a_percent_of_the_path():
 def test_a_robot_without_an_odometer_reckons_from_the_odometry_register():
     # Polled, no stream at all: the distance comes from 0x0B after each poll, as on a stock robot.
     env = gym.make(ENV_ID, robot_profile=NO_STREAM, feedback="polled", observation_set="documented")
-    act = baseline_policy(env)
+    act = reference_policy(env)
     obs, info = env.reset(seed=1)
     x0, y0, h0 = info["x_position"], info["y_position"], info["heading"]
     for _ in range(120):

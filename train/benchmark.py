@@ -69,6 +69,7 @@ def train_and_evaluate(job: tuple) -> dict:
     env_id, algo, seed, timesteps, episodes, runs_dir = job
     name = f"{env_id.split('/')[-1]}__{algo}__{seed}"
     run_dir = Path(runs_dir) / name
+    timing = run_dir / "benchmark_train_s.json"  # the training's wall time, for a rerun that reuses the run
     started = time.perf_counter()
     if not (run_dir / "final_model.zip").exists():
         settings = TrainSettings(
@@ -85,7 +86,8 @@ def train_and_evaluate(job: tuple) -> dict:
         )
         hyperparams = load_hyperparams(HYPERPARAMS_DIR / f"{algo}.yml", env_id)
         train(settings, hyperparams)
-    trained = time.perf_counter() - started
+        timing.write_text(json.dumps(time.perf_counter() - started))
+    trained = json.loads(timing.read_text()) if timing.exists() else float("nan")
     returns = episode_returns(env_id, name, str(run_dir), episodes)
     return {
         "env_id": env_id,

@@ -56,6 +56,7 @@ from xgo_gym.evaluation.suite import (  # noqa: F401
 from xgo_gym.evaluation.verdicts import verdict, wins  # noqa: F401
 from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.link.base import DEFAULT_BAUDRATE
+from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.runs import load_run, load_run_policy, read_run_config, run_env_kwargs  # noqa: F401
 
 
@@ -101,6 +102,7 @@ def _main(argv: list[str] | None) -> dict:
         help="comma-separated scenario families (default: the task's, families_of)",
     )
     parser.add_argument("--out", default=None, help="output folder (hardware: recordings folder)")
+    add_report_argument(parser)
     parser.add_argument("--policy", default=None, help="an exported policy file (train/export.py)")
     parser.add_argument("--backend", default="sim", choices=("sim", "serial"), help="serial: a real robot")
     parser.add_argument("--port", default=None, help="serial device or pyserial URL (--backend serial)")
@@ -213,7 +215,10 @@ def _main(argv: list[str] | None) -> dict:
             print(f"telemetry: {args.rerun or 'the live viewer'}")
     out = Path(args.out) if args.out else (Path(args.run[0]) / "eval" if args.run else Path("eval"))
     table = write_outputs(results, out)
-    print(table)
+    with recorded_output(args.report, f"Evaluation on {env_id}", markdown=True):
+        print(table)
+        for name in list(policies)[len(SCRIPTED_POLICIES) :]:
+            print(f"\n{verdict(results, name)}")
     if args.video:
         name = list(policies)[-1]
         if name in SCRIPTED_POLICIES:
@@ -223,8 +228,6 @@ def _main(argv: list[str] | None) -> dict:
         )
         link_videos(out / "report.md", videos)
         print(f"\nvideos: {', '.join(str(v) for v in videos)}")
-    for name in list(policies)[len(SCRIPTED_POLICIES) :]:
-        print(f"\n{verdict(results, name)}")
     print(f"\nreport: {out / 'report.md'}, data: {out / 'results.json'}, plots: {out}/*.png")
     return results
 

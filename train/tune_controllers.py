@@ -6,11 +6,12 @@
 
 The controller is :class:`~xgo_gym.evaluation.controllers.TrackingController`, the gains tuned
 are the task's (:data:`TUNED`: a position hold for balance, feed-forward and PI for velocity).
-Objective (:data:`OBJECTIVE`), over ``--episodes`` episodes of the training distribution
-(randomized robot, pushes, slopes; seeds 0.., apart from the suite's 1000.. and the training
-evaluation's 10001..): the mean of what the task asks a controller to hold (balance: the RMS of
-the odometer's distance from the start over the episode, m, which a push or a slope makes grow;
-velocity: the speed error's RMS, m/s), plus one for every fall. Optuna's TPE sampler
+Objective (:data:`OBJECTIVE`): the metric the task's deployment verdict asks a policy to beat
+the reference on, over ``--episodes`` episodes of each family where it asks it (balance: the
+drift at the end of the suite's pushes and slopes families, m; velocity: the speed error's RMS
+over the training distribution, m/s), mean, plus one for every fall. The episodes' seeds are
+0.., apart from the suite's 1000.. and the training evaluation's 10001..: the suite's own
+episodes stay held out. Optuna's TPE sampler
 (seeded) proposes the gains, ``--workers`` trials at a time.
 
 Then, on held-out episodes, it compares the best gains with the task file's current
@@ -41,8 +42,12 @@ TUNED: dict[str, tuple[str, ...]] = {
     "XGO/RiderBalance-v1": ("position_kp", "speed_kp", "speed_ki"),
     "XGO/RiderVelocity-v1": ("feedforward", "speed_kp", "speed_ki", "position_kp", "yaw_feedforward"),
 }
-#: What each task's gains minimize (plus one per fall; :func:`objective`).
-OBJECTIVE = {"XGO/RiderBalance-v1": "position_rms_m", "XGO/RiderVelocity-v1": "speed_rmse"}
+#: What each task's gains minimize: a suite metric, on the families it is measured on (None: the
+#: training distribution), plus one per fall (:func:`objective`).
+OBJECTIVE: dict[str, tuple[str, tuple[str | None, ...]]] = {
+    "XGO/RiderBalance-v1": ("drift_m", ("pushes", "slopes")),
+    "XGO/RiderVelocity-v1": ("speed_rmse", (None,)),
+}
 #: The plain PD position hold a newcomer writes in ten lines (kp 1 /s, kd 0.3 on the speed estimate).
 PD_HOLD = TrackingGains(position_kp=1.0, speed_kp=0.3)
 #: The held-out episodes: their seeds, apart from training (0..) and the suite (1000..).
@@ -58,19 +63,18 @@ def returns(env_id: str, gains: TrackingGains | None, seeds, env=None) -> list[f
 
 
 def objective(env_id: str, gains: TrackingGains, seeds) -> float:
-    """The task's :data:`OBJECTIVE` metric of the controller, mean over the training-distribution
-    episodes ``seeds``, plus the fraction of them that fell (lower is better)."""
-    env = gym.make(env_id)
-    act = TrackingController(env, gains)
-    episodes = [run_episode(env, act, seed, "training") for seed in seeds]
-    env.close()
-    return float(np.mean([_measure(e, OBJECTIVE[env_id]) + e.metrics["fell"] for e in episodes]))
-
-
-def _measure(episode, name: str) -> float:
-    if name == "position_rms_m":
-        return float(np.sqrt(np.mean(np.square(episode.series["odometer"]))))
-    return episode.metrics[name]
+    """The task's :data:`OBJECTIVE` metric of the controller, mean over the episodes ``seeds`` of
+    each of its families, plus the fraction of them that fell (lower is better)."""
+    metric, families = OBJECTIVE[env_id]
+    values = []
+    for family in families:
+        env = gym.make(env_id) if family is None else family_env(env_id, family, EPISODE_STEPS)
+        act = TrackingController(env, gains)
+        for seed in seeds:
+            episode = run_episode(env, act, seed, family or "training")
+            values.append(episode.metrics[metric] + episode.metrics["fell"])
+        env.close()
+    return float(np.mean(values))
 
 
 def _trial(job: tuple[str, dict[str, float], range]) -> float:
@@ -97,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-id", default="XGO/RiderBalance-v1", choices=sorted(TUNED))
     parser.add_argument("--trials", type=int, default=64)
-    parser.add_argument("--episodes", type=int, default=16, help="training-distribution episodes per trial")
+    parser.add_argument("--episodes", type=int, default=16, help="episodes per family and trial")
     parser.add_argument("--held-out", type=int, default=20, help="held-out episodes of the final comparison")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--seed", type=int, default=0, help="the sampler's seed")
@@ -148,11 +152,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             )
         )
     ranked = sorted(study.trials, key=lambda t: t.value)
+    metric, families = OBJECTIVE[args.env_id]
     with recorded_output(args.report, f"Tuning the reference controller of {args.env_id}", markdown=True):
         print(
             f"{args.trials} Optuna trials (TPE, seed {args.seed}) x {args.episodes} episodes of {args.env_id} "
-            f"(training distribution, seeds 0..{args.episodes - 1}) in {tuning_s:.0f} s. Objective: the mean "
-            f"{OBJECTIVE[args.env_id]} plus the fraction of falls (lower is better). Tuned: "
+            f"(seeds 0..{args.episodes - 1}) in {tuning_s:.0f} s. Objective: the mean {metric} on "
+            + " and ".join(f or "the training distribution" for f in families)
+            + " plus the fraction of falls (lower is better). Tuned: "
             + ", ".join(tuned)
             + ".\n"
         )
