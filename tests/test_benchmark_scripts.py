@@ -69,3 +69,18 @@ def test_the_benchmark_table_at_a_tiny_budget(tmp_path):
     again = run("benchmark.py", *args, cwd=tmp_path)
     assert again.returncode == 0 and "trained 600 steps" not in again.stdout
     assert json.loads((runs / "benchmark.json").read_text())["scores"] == data["scores"]
+
+
+def test_td3_takes_rl_zoo3_noise_keys_and_refuses_unknown_noise(tmp_path):
+    from xgo_gym.errors import RunFolderError
+    from xgo_gym.training import TrainSettings, load_hyperparams, train
+
+    hyperparams = load_hyperparams(ROOT / "train" / "hyperparams" / "td3.yml", "XGO/RiderBalance-v1")
+    assert hyperparams["noise_type"] == "normal" and hyperparams["noise_std"] > 0
+    settings = TrainSettings(algo="td3", total_timesteps=64, runs_dir=str(tmp_path), vec_env="dummy",
+                             progress_bar=False, eval_freq=10**9, checkpoint_freq=10**9)  # fmt: skip
+    with pytest.raises(RunFolderError, match="noise_type must be one of normal, ornstein-uhlenbeck"):
+        train(settings, {**hyperparams, "noise_type": "pink", "learning_starts": 10})
+    settings.run_name = "noisy"  # the refused run's folder is there already, named by the second
+    run_dir = train(settings, {**hyperparams, "learning_starts": 10, "n_timesteps": 64})
+    assert (run_dir / "final_model.zip").exists()

@@ -7,7 +7,7 @@ reference controllers, with rliable's aggregates and stratified-bootstrap interv
         [--report docs/results/benchmark.md]
 
 Each run trains with its algorithm's hyperparameter file (``train/hyperparams/<algo>.yml``, the
-budget set to ``--timesteps``), then plays ``--episodes`` episodes of the task's training
+budget set to ``--timesteps``; its envs in one process, SB3's ``DummyVecEnv``), then plays ``--episodes`` episodes of the task's training
 distribution (seeds 3000.., apart from training, tuning, validation and the suite), as do the
 neutral set-points and the task's reference controller (``[reference]``, or a waypoint task's
 pursuit: :func:`~xgo_gym.evaluation.suite.reference_policy`) on the same episodes. A run's score
@@ -82,7 +82,7 @@ def train_and_evaluate(job: tuple) -> dict:
             eval_freq=10**12,  # the benchmark evaluates at the end, on its own episodes
             checkpoint_freq=10**12,
             progress_bar=False,
-            physics_threads=1,  # one core per run: the runs share the machine
+            vec_env="dummy",  # one process and core per run: --workers runs share the machine
         )
         hyperparams = load_hyperparams(HYPERPARAMS_DIR / f"{algo}.yml", env_id)
         train(settings, hyperparams)

@@ -62,8 +62,6 @@ class TrainSettings:
     eval_episodes: int = 5
     checkpoint_freq: int = 100_000
     torch_threads: int = 1
-    physics_threads: int | None = None
-    """Threads of the batched physics of the ``workers`` vector env (default: its own choice)."""
     progress_bar: bool = True
     observation_set: str | None = None
     robot_profile: str | None = None
@@ -98,28 +96,14 @@ def load_hyperparams(path: str | Path, env_id: str) -> dict[str, Any]:
     return dict(table[env_id])
 
 
-def make_env(
-    env_id: str,
-    n_envs: int,
-    seed: int,
-    vec_env: str = "workers",
-    physics_threads: int | None = None,
-    **env_kwargs: Any,
-) -> VecEnv:
+def make_env(env_id: str, n_envs: int, seed: int, vec_env: str = "workers", **env_kwargs: Any) -> VecEnv:
     """Vectorized envs: ``workers`` (:class:`~xgo_gym.vec_env.WorkerVecEnv`: envs that batch as one
-    batch in this process, with ``physics_threads``; others shared with a worker process per spare
-    core), or SB3's ``dummy`` and ``subproc``; ``module:id`` lets worker processes import xgo_gym
-    themselves."""
+    batch in this process, others shared with a worker process per spare core), or SB3's ``dummy``
+    and ``subproc``; ``module:id`` lets worker processes import xgo_gym themselves."""
     if vec_env not in VEC_ENVS:
         raise RunFolderError(f"unknown vec_env {vec_env!r}; known: {', '.join(VEC_ENVS)}")
-    options = {"threads": physics_threads} if vec_env == "workers" and physics_threads else None
     return make_vec_env(
-        f"xgo_gym:{env_id}",
-        n_envs=n_envs,
-        seed=seed,
-        vec_env_cls=VEC_ENVS[vec_env],
-        env_kwargs=env_kwargs,
-        vec_env_kwargs=options,
+        f"xgo_gym:{env_id}", n_envs=n_envs, seed=seed, vec_env_cls=VEC_ENVS[vec_env], env_kwargs=env_kwargs
     )
 
 
@@ -331,9 +315,7 @@ def train(settings: TrainSettings, hyperparams: dict | None = None, callbacks: l
     n_envs = int(hyperparams.get("n_envs", 1))
     set_random_seed(settings.seed)
     env = VecNormalize(
-        make_env(
-            settings.env_id, n_envs, settings.seed, settings.vec_env, settings.physics_threads, **kwargs
-        ),
+        make_env(settings.env_id, n_envs, settings.seed, settings.vec_env, **kwargs),
         norm_obs=bool(hyperparams.get("normalize", True)),
         norm_reward=True,
         gamma=algo_kwargs.get("gamma", 0.99),
