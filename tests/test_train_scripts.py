@@ -565,6 +565,26 @@ def test_main_job_trains_evaluates_and_states_its_verdict(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
 
 
+@pytest.mark.slow
+def test_main_job_judges_each_seed_and_says_how_often_the_verdict_agrees(tmp_path):
+    report = tmp_path / "main_job.md"
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train" / "main_job.py"), "--seed", "3", "4", "--total-timesteps", "512",
+         "--episodes", "1", "--video-family", "", "--runs-dir", str(tmp_path / "runs"), "--no-progress-bar",
+         "--strict", "--report", str(report)],
+        cwd=tmp_path, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    text = report.read_text()
+    assert len(list((tmp_path / "runs").iterdir())) == 2
+    rows = [line for line in text.splitlines() if line.startswith(("| 3 |", "| 4 |"))]
+    verdicts_of = [row.split(" | ")[1] for row in rows]
+    assert len(rows) == 2 and set(verdicts_of) <= {"worth deploying", "not worth deploying"}
+    agreeing = max(verdicts_of.count("worth deploying"), verdicts_of.count("not worth deploying"))
+    assert f"The same verdict for {agreeing} of 2 seeds." in text
+    # --strict: the status is the verdict, every seed's.
+    assert result.returncode == (0 if verdicts_of == ["worth deploying"] * 2 else 1), result.stderr[-2000:]
+
+
 def _summary(candidate: dict, baseline: dict, env_id: str = "XGO/RiderBalance-v1") -> dict:
     """Suite results whose families all have the given per-metric (mean, low, high)."""
 

@@ -88,7 +88,12 @@ def main() -> int:
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
-    outcomes = [_train_and_judge(args, seed) for seed in args.seed]
+    outcomes = []
+    for seed in args.seed:
+        outcomes.append(_train_and_judge(args, seed))
+        if len(args.seed) > 1:  # the table comes at the end; say how this seed went meanwhile
+            word = "worth deploying" if outcomes[-1]["deployable"] else "not worth deploying"
+            print(f"seed {seed}: {word} ({len(outcomes)} of {len(args.seed)} seeds done)", flush=True)
     with recorded_output(args.report, "Main job: train and evaluate", markdown=True):
         for outcome in outcomes:
             print(outcome["text"])
