@@ -84,3 +84,29 @@ def test_td3_takes_rl_zoo3_noise_keys_and_refuses_unknown_noise(tmp_path):
     settings.run_name = "noisy"  # the refused run's folder is there already, named by the second
     run_dir = train(settings, {**hyperparams, "learning_starts": 10, "n_timesteps": 64})
     assert (run_dir / "final_model.zip").exists()
+
+
+def test_the_results_quote_the_benchmark_file():
+    # The findings page states the aggregates the benchmark measured, as its file has them.
+    table = (ROOT / "docs" / "results" / "benchmark.md").read_text()
+    findings = (ROOT / "docs" / "results" / "README.md").read_text().replace("−", "-")
+    rows = {
+        line.split(" | ")[0].strip("| "): line.split(" | ")[1:]
+        for line in table.splitlines()
+        if line.startswith("| ppo |") or line.startswith("| sac |") or line.startswith("| td3 |")
+    }
+    for algo, name in (("ppo", "PPO"), ("sac", "SAC"), ("td3", "TD3")):
+        iqm = rows[algo][0]
+        assert f"{iqm} ({name})" in " ".join(findings.split()), (algo, iqm)
+    gaps = [rows[a][2].split(" ")[0] for a in ("ppo", "sac", "td3")]
+    assert f"the optimality gaps {gaps[0]}, {gaps[1]} and {gaps[2]}" in " ".join(findings.split())
+
+
+def test_the_readme_says_how_often_the_main_jobs_verdict_held():
+    import re
+
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    said = re.search(r"for (\d) of (\d) seeds \(\[docs/results/main_job.md\]", readme)
+    assert said, "the README says how often the main job's verdict holds"
+    measured = (ROOT / "docs" / "results" / "main_job.md").read_text()
+    assert f"The same verdict for {said[1]} of {said[2]} seeds." in measured
