@@ -168,9 +168,9 @@ def test_damaged_run_folders_and_zero_episodes_are_one_line_errors(tmp_path):
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "config.json").write_text(
-        json.dumps({"args": {"env_id": "XGO/RiderBalance-v1", "algo": "td3"}})
+        json.dumps({"args": {"env_id": "XGO/RiderBalance-v1", "algo": "ddpg"}})
     )
-    for folder, message in ((truncated, "is not valid JSON"), (foreign, "names algorithm 'td3'")):
+    for folder, message in ((truncated, "is not valid JSON"), (foreign, "names algorithm 'ddpg'")):
         result = run(evaluate, "--run", str(folder), "--episodes", "1")
         assert result.returncode == 1 and message in result.stderr and "Traceback" not in result.stderr
     result = run(evaluate, "--episodes", "0")

@@ -57,12 +57,12 @@ def test_a_simulated_evaluation_records_every_step_with_pose_and_camera(tmp_path
     assert result.returncode == 0, result.stderr[-2000:]
     series = read_recording(path)
     for family in ("nominal", "pushes"):
-        prefix = f"{family}/baseline/seed_1000/"
+        prefix = f"{family}/neutral/seed_1000/"
         for name in FEEDBACK_SERIES:
             assert len(series[prefix + "feedback/" + name]) == 30, name
         for name in ("speed", "yaw_rate", "height"):
             assert len(series[prefix + "setpoint/" + name]) == 30
-        assert series[prefix + "setpoint/speed"] == [0.0] * 30  # the balance baseline holds still
+        assert series[prefix + "setpoint/speed"] == [0.0] * 30  # neutral set-points: still
         assert series[prefix + "link/stale"] == [0.0] * 30
         assert len(series[prefix + "world/robot"]) == 30 and len(series[prefix + "world/camera"]) == 3
         assert max(abs(p) for p in series[prefix + "feedback/pitch"]) < 10  # degrees, not radians
@@ -130,7 +130,7 @@ def test_serve_records_the_board_and_a_hardware_evaluation_records_the_robot(tmp
         # The status line falls back to plain text when stdout is not a terminal: no control characters.
         assert "\x1b[" not in result.stdout
     robot = read_recording(robot_path)
-    prefix = "hardware/baseline/episode_000/"
+    prefix = "hardware/pass_through/episode_000/"
     assert len(robot[prefix + "feedback/pitch"]) == 50 and len(robot[prefix + "setpoint/speed"]) == 50
     assert prefix + "world/robot" not in robot  # a real robot has no simulated pose
     board = read_recording(served_path)

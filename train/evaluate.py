@@ -179,6 +179,8 @@ def _main(argv: list[str] | None) -> dict:
         if not args.port:
             raise SystemExit("--backend serial needs --port (e.g. /dev/ttyAMA0)")
         name, policy = list(policies.items())[-1]
+        if name in SCRIPTED_POLICIES:  # no policy given: the robot gets the command as set-points
+            name, policy = "pass_through", None
         from xgo_gym.errors import XgoError
 
         observation_set = observation_sets.get(name) or args.observation_set

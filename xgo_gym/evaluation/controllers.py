@@ -69,6 +69,19 @@ class TrackingController:
         self._dt = rider_env.dt
         self.reset()
 
+    @staticmethod
+    def pass_through(env: gym.Env):
+        """The command as set-points, from the observation's command alone (any observation set)."""
+        rider_env = env.unwrapped
+        command = rider_env.observation_structure["command"]
+        spec = rider_env.task.action
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            speed, yaw_rate = (float(v) for v in obs[command])
+            return np.array([speed / spec.max_speed, yaw_rate / spec.max_yaw_rate, 0.0], dtype=np.float32)
+
+        return act
+
     def reset(self) -> None:
         """Forget the episode: the commanded distance and the speed error's integral start at 0."""
         self._target = 0.0

@@ -13,7 +13,7 @@ from xgo_gym.evaluation.suite import (
     SUITE_VERSION,
     Policy,
     metrics_of,
-    reference_policy,
+    pass_through_policy,
     run_episode,
     telemetry_logger,
 )
@@ -94,7 +94,7 @@ def run_hardware(
                 "robot_profile": unwrapped.robot_profile.to_dict(),
             },
         )
-        act = capped(policy or reference_policy(env), env, args.max_speed, args.max_yaw_rate)
+        act = capped(policy or pass_through_policy(env), env, args.max_speed, args.max_yaw_rate)
         watchdog = Watchdog(rider, deadline=args.watchdog)
         episodes = []
         for i in range(args.episodes):

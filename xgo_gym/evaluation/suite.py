@@ -143,6 +143,15 @@ def reference_policy(env: gym.Env) -> Policy:
     return TrackingController(env)
 
 
+def pass_through_policy(env: gym.Env) -> Policy:
+    """The command passed straight through as set-points (neutral on the balance task): what a
+    hardware evaluation without a policy sends, since it needs nothing but the command."""
+    unwrapped = env.unwrapped
+    if unwrapped.task.waypoints is not None:
+        return reference_policy(env)
+    return TrackingController.pass_through(env)
+
+
 def pursuit_policy(env: gym.Env, gains: PursuitGains) -> Policy:
     """Pure pursuit (:func:`~.pursuit.pursuit_action`) of the waypoints ``env`` observes."""
     unwrapped = env.unwrapped
