@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from xgo_gym.errors import PreflightError, ReadTimeoutError, XgoError
+from xgo_gym.errors import PreflightError, ReadTimeoutError, RecordingError, XgoError
 from xgo_gym.protocol.registers import RiderStatus
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
 
@@ -164,20 +164,28 @@ class LoopTimer:
 
 
 class EpisodeRecorder:
-    """Records episodes into ``folder`` as ``episode_NNN.npz`` + ``episode_NNN.json``."""
+    """Records episodes into ``folder`` as ``episode_NNN.npz`` + ``episode_NNN.json`` (or, without
+    a folder, only into memory: :meth:`recording`)."""
 
-    def __init__(self, folder: str | Path, metadata: dict[str, Any] | None = None) -> None:
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+    def __init__(self, folder: str | Path | None, metadata: dict[str, Any] | None = None) -> None:
+        self.folder = None if folder is None else Path(folder)
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
         self.metadata = metadata or {}
         self.episode = 0
         self._rows: dict[str, list] = {}
         self._frames: list[bytes] = []
+        self._initial_observation: np.ndarray | None = None
 
     def start(self) -> None:
         """Begin a new episode."""
         self._rows = {"time": [], "observation": [], "action": [], "reward": []}
         self._frames = []
+        self._initial_observation = None
+
+    def observe_reset(self, observation) -> None:
+        """The observation the episode starts from (what its first action was chosen on)."""
+        self._initial_observation = np.asarray(observation, dtype=np.float32)
 
     def step(self, observation, action, reward: float, frame: bytes | None) -> None:
         """Record one step; ``frame`` is the raw feedback frame it observed."""
@@ -188,30 +196,58 @@ class EpisodeRecorder:
         rows["reward"].append(float(reward))
         self._frames.append(frame or b"")
 
+    def recording(self, info: dict[str, Any]) -> dict[str, Any]:
+        """The episode so far, as :func:`load_recording` gives it back (``info`` joins the metadata)."""
+        rows = self._rows or {"time": [], "observation": [], "action": [], "reward": []}
+        steps = len(rows["time"])
+        recording = {
+            "time": np.array(rows["time"], dtype=np.float64),
+            "observation": np.array(rows["observation"], dtype=np.float32).reshape(steps, -1),
+            "action": np.array(rows["action"], dtype=np.float32).reshape(steps, 3),
+            "reward": np.array(rows["reward"], dtype=np.float64),
+            "raw_frames": list(self._frames),
+            "metadata": {**self.metadata, **info, "episode": self.episode, "steps": steps},
+        }
+        if self._initial_observation is not None:
+            recording["initial_observation"] = self._initial_observation
+        return recording
+
     def finish(self, info: dict[str, Any]) -> Path:
         """Write the episode now (also for a partial one); returns the npz path."""
-        stem = self.folder / f"episode_{self.episode:03d}"
-        rows = self._rows
-        lengths = np.array([len(f) for f in self._frames], dtype=np.int32)
-        np.savez(
-            stem.with_suffix(".npz"),
-            time=np.array(rows["time"], dtype=np.float64),
-            observation=np.array(rows["observation"], dtype=np.float32).reshape(len(rows["time"]), -1),
-            action=np.array(rows["action"], dtype=np.float32).reshape(len(rows["time"]), -1),
-            reward=np.array(rows["reward"], dtype=np.float64),
-            frames=np.frombuffer(b"".join(self._frames), dtype=np.uint8),
-            frame_lengths=lengths,
-        )
-        meta = {**self.metadata, **info, "episode": self.episode, "steps": len(rows["time"])}
-        stem.with_suffix(".json").write_text(json.dumps(meta, indent=1, default=_plain))
+        if self.folder is None:
+            raise RecordingError("this recorder keeps episodes in memory: take recording() instead")
+        path = save_recording(self.folder / f"episode_{self.episode:03d}", self.recording(info))
         self.episode += 1
         self._rows, self._frames = {}, []
-        return stem.with_suffix(".npz")
+        return path
 
     @property
     def unsaved(self) -> bool:
         """Whether an episode has steps not yet written."""
         return bool(self._rows.get("time"))
+
+
+def save_recording(stem: str | Path, recording: dict[str, Any]) -> Path:
+    """Write a recording (``time``, ``observation``, ``action``, ``reward``, ``raw_frames``,
+    ``metadata`` and, if known, ``initial_observation``: the one the first action was chosen on)
+    as ``STEM.npz`` + ``STEM.json``, as :class:`EpisodeRecorder` does; returns the npz."""
+    stem = Path(stem)
+    frames = [bytes(f) for f in recording["raw_frames"]]
+    initial = {}
+    if recording.get("initial_observation") is not None:
+        initial["initial_observation"] = np.asarray(recording["initial_observation"], dtype=np.float32)
+    np.savez(
+        stem.with_suffix(".npz"),
+        time=np.asarray(recording["time"], dtype=np.float64),
+        observation=np.asarray(recording["observation"], dtype=np.float32),
+        action=np.asarray(recording["action"], dtype=np.float32),
+        reward=np.asarray(recording["reward"], dtype=np.float64),
+        frames=np.frombuffer(b"".join(frames), dtype=np.uint8),
+        frame_lengths=np.array([len(f) for f in frames], dtype=np.int32),
+        **initial,
+    )
+    stem.with_suffix(".json").write_text(json.dumps(recording["metadata"], indent=1, default=_plain))
+    return stem.with_suffix(".npz")
 
 
 def load_recording(path: str | Path) -> dict[str, Any]:

@@ -99,3 +99,12 @@ def needed_fields(set_name: str) -> tuple[str, ...]:
     """The feedback fields a set needs: those it observes, and those its estimates are computed from."""
     extra = HOST_INPUTS if host_estimates(set_name) else ()
     return tuple(dict.fromkeys(observed_fields(set_name) + extra))
+
+
+def element_names(set_name: str, goal: str = "command") -> tuple[str, ...]:
+    """One name per element of a set's observation vector: the feedback field or host estimate it
+    holds, else its group's name and index (``command_0``, ``previous_action_2``)."""
+    names: list[str] = []
+    for group in observation_groups(set_name, goal):
+        names += group.fields or group.host or [f"{group.name}_{i}" for i in range(group.size)]
+    return tuple(names)

@@ -175,7 +175,9 @@ def _hardware_episode(env, act, index: int, args, recorder, watchdog, telemetry,
 
     recorder.start()
     try:
-        episode = run_episode(env, act, args.seed + index, "hardware", before_step, on_step)
+        episode = run_episode(
+            env, act, args.seed + index, "hardware", before_step, on_step, recorder.observe_reset
+        )
     finally:
         status.close()
         watchdog.disarm()

@@ -180,14 +180,17 @@ class Episode:
 
 
 def run_episode(
-    env: gym.Env, policy: Policy, seed: int, family: str, before_step=None, on_step=None
+    env: gym.Env, policy: Policy, seed: int, family: str, before_step=None, on_step=None, on_reset=None
 ) -> Episode:
     """Roll one episode; compute its physical metrics.
 
-    ``before_step()`` runs before each step and ``on_step(obs, action, reward, info)`` after it
-    (the hardware loop kicks its watchdog and records there).
+    ``on_reset(obs)`` runs after the reset, ``before_step()`` before each step and
+    ``on_step(obs, action, reward, info)`` after it (the hardware loop kicks its watchdog and
+    records there).
     """
     obs, reset_info = env.reset(seed=seed)
+    if on_reset is not None:
+        on_reset(obs)
     if hasattr(policy, "reset"):  # a stateful controller starts its episode
         policy.reset()
     series = {
