@@ -1,7 +1,7 @@
 # Print the virtual Rider's fidelity figures (what docs/virtual-rider.md quotes), measured in simulated time.
 """The virtual Rider's fidelity figures, through the real client path, in simulated time.
 
-    python train/fidelity.py [--only scenarios|frf] [--bode FILE.png] [--calibration fit.json] [--frf FILE]
+    python train/fidelity.py [--only scenarios|frf|traces] [--bode FILE.png] [--calibration fit.json] [--frf FILE]
 
 Standing still, a speed step, yaw-rate tracking, the height range, a push, every corner of the
 protocol's set-point range at three heights (on the flat and on +-6 deg slopes with the task's
@@ -13,6 +13,12 @@ as the real one was measured, the magnitude ratio and the phase difference, agai
 (within 9 % and 9 degrees); ``--bode`` draws both. ``--calibration`` probes the robot a fit
 (``train/calibrate.py``, with ``--frf`` or recordings) describes instead of the nominal one, and
 ``--frf`` compares with another measured response than the real robot's published one.
+
+Then the real robot's trace (``traces``, ``models/real_robot_trace.csv``): its wheel commands
+replayed open loop through the simulated plant from the logged state, over horizons of 18 ms to
+0.5 s, the RMS error of the predicted pitch rate and wheel speed against the log, next to the
+manufacturer's integrator-plus-13-ms model and to no change at all
+(:mod:`xgo_gym.calibration.traces`). ``--calibration`` replays through the fitted robot.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from pathlib import Path
 
 from xgo_gym.calibration.fit_file import load_calibration
 from xgo_gym.calibration.frequency_response import load_frequency_response
+from xgo_gym.calibration.traces import INTEGRATOR_LATENCY, TRACE_PERIOD, load_trace, replay
 from xgo_gym.errors import XgoError
 from xgo_gym.evaluation import fidelity
 from xgo_gym.evaluation.reports import plot_frequency_response
@@ -35,7 +42,9 @@ from xgo_gym.sim.actuators import HUB_TORQUE_PER_UNIT
 def main(argv: list[str] | None = None) -> dict:
     """Measure and print; returns the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", choices=("scenarios", "frf"), default=None, help="measure only these")
+    parser.add_argument(
+        "--only", choices=("scenarios", "frf", "traces"), default=None, help="measure only these"
+    )
     parser.add_argument("--bode", type=Path, default=None, help="draw the frequency responses to this PNG")
     parser.add_argument(
         "--calibration", default=None, help="probe the robot of this fit.json (frequency response)"
@@ -50,10 +59,12 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"fidelity: {exc}") from None
     with recorded_output(args.report, "Virtual Rider fidelity"):
         started = time.perf_counter()
-        figures = {} if args.only == "frf" else scenarios()
-        if args.only != "scenarios":
-            parameters = None if calibration is None else calibration.values
+        parameters = None if calibration is None else calibration.values
+        figures = scenarios() if args.only in (None, "scenarios") else {}
+        if args.only in (None, "frf"):
             figures["frequency_response"] = frequency_response(args.bode, parameters, measured)
+        if args.only in (None, "traces"):
+            figures["traces"] = trace_replay(parameters)
         print(
             f"({time.perf_counter() - started:.0f} s of wall time; simulated time, noise seed {fidelity.SEED})"
         )
@@ -122,6 +133,26 @@ def frequency_response(bode: Path | None, parameters=None, measured=None) -> lis
     if bode is not None:
         print(f"bode plot: {plot_frequency_response(rows, bode)}")
     return rows
+
+
+def trace_replay(parameters=None) -> dict:
+    """The real trace's open-loop replay (see the module's docstring), printed."""
+    results = replay(parameters=parameters)
+    robot = "nominal" if not parameters else "fitted"
+    print(
+        f"\nthe real robot's trace ({len(load_trace())} samples of {TRACE_PERIOD * 1e3:.0f} ms) replayed open "
+        f"loop through the {robot} simulated plant: RMS prediction error, rad/s (a window starts at "
+        f"every sample; integrator: the manufacturer's model, {INTEGRATOR_LATENCY * 1e3:.0f} ms late; "
+        "hold: no change)"
+    )
+    print("horizon | windows | pitch rate: simulation, integrator, hold (logged RMS) | wheel speed: the same")
+    for horizon, row in results.items():
+        cells = [f"{horizon * 1e3:5.0f} ms", f"{row['windows']:3d}"]
+        for output in ("rate", "wheel"):
+            r = row[output]
+            cells.append(f"{r['simulation']:.3f}, {r['integrator']:.3f}, {r['hold']:.3f} ({r['logged']:.3f})")
+        print(" | ".join(cells))
+    return results
 
 
 def _phasor(value: complex) -> str:

@@ -162,6 +162,34 @@ class RiderPhysics:
         d.qvel[4] += pitch_rate
         mujoco.mj_forward(self.model, d)
 
+    def advance(self, steps: int) -> None:
+        """Step the physics ``steps`` physics steps, as it stands (no firmware: a replay's)."""
+        mujoco.mj_step(self.model, self.data, steps)
+
+    def lean(self, pitch: float) -> None:
+        """Tilt the robot, as it stands, to ``pitch`` (rad, positive leaning forward) about its axle,
+        facing +x; the delayed histories are filled at the new pose."""
+        d = self.data
+        mujoco.mj_kinematics(self.model, d)
+        axle = np.mean([d.xpos[w] for w in self._wheel_ids], axis=0)
+        offset = d.qpos[0:3] - axle
+        c, s = math.cos(pitch), math.sin(pitch)
+        # A rotation about +y by ``pitch``: positive tips the body's +x (forward) downwards.
+        d.qpos[0:3] = axle + (c * offset[0] + s * offset[2], offset[1], -s * offset[0] + c * offset[2])
+        d.qpos[3:7] = (math.cos(pitch / 2.0), 0.0, math.sin(pitch / 2.0), 0.0)
+        mujoco.mj_kinematics(self.model, d)
+        self._fill_histories()
+
+    def hold_wheel_commands(self, left: float, right: float) -> None:
+        """Hub motor commands (servo units) as if held for as long as the drive remembers: its lag
+        settled, its dead time's history full of them."""
+        self.set_wheel_commands(left, right)
+        for actuator, command in zip(self.wheel_actuators, (left, right)):
+            address = int(self.model.actuator_actadr[actuator])
+            if address >= 0:
+                self.data.act[address] = command
+        self._fill_histories()
+
     def ground_height(self, x: float, y: float) -> float:
         """Height of the ground under (x, y), by a ray cast from above."""
         geom_id = np.zeros(1, dtype=np.int32)
