@@ -3,6 +3,7 @@
 
     python train/calibration_check.py [--out DIR]
     python train/calibration_check.py --random 10 [--seed 7100]
+    python train/calibration_check.py --robot-profile stock [--random 10]
 
 Each hidden robot (``HIDDEN_ROBOTS`` in :mod:`xgo_gym.calibration.hidden_robots`, written as ``xgo-gym serve --set`` takes them) is
 served in-process on simulated time -- the same parameter checks and board set-up as ``serve
@@ -16,6 +17,10 @@ balance task's randomization range (servo delay, which the task does not randomi
 40-100 ms measured on XGO servos), from ``--seed`` (no test uses the default), and adds a summary:
 per parameter, the fits' errors against the truth, the intervals' coverage, how often the
 parameter was identified and, when it was, how often within its tolerance.
+
+The hidden robots stream the rich simulation layout unless ``--robot-profile stock`` (or a
+profile file) says otherwise: a stock robot's stream has no gyroscope, wheel speeds or odometer,
+and the fit compares its stand-ins (forward acceleration, legs, heading) instead.
 """
 
 from __future__ import annotations
@@ -29,7 +34,9 @@ from pathlib import Path
 from xgo_gym.calibration.fitting import DEFAULT_FIT
 from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, draw_robots, fit_hidden, summary, table_row
 from xgo_gym.envs.tasks import load_task
+from xgo_gym.errors import XgoError
 from xgo_gym.measurements import add_report_argument, recorded_output
+from xgo_gym.protocol.profile import DEFAULT_PROFILE, RICH_PROFILE, resolve_profile
 
 
 def main(argv: list[str] | None = None) -> list[str]:
@@ -37,8 +44,19 @@ def main(argv: list[str] | None = None) -> list[str]:
     parser.add_argument("--out", default=None, help="where the recordings go (default: a temporary folder)")
     parser.add_argument("--random", type=int, default=0, metavar="N", help="fit N robots drawn at random")
     parser.add_argument("--seed", type=int, default=RANDOM_SEED, help="seed of the --random draw")
+    parser.add_argument(
+        "--robot-profile",
+        default="rich",
+        help="what the hidden robots stream: rich (the simulation layout), stock (the shipped "
+        "default, firmware R-1.1.6), or a profile file",
+    )
     add_report_argument(parser)
     args = parser.parse_args(argv)
+    try:
+        named = {"rich": RICH_PROFILE, "stock": DEFAULT_PROFILE}
+        profile = named.get(args.robot_profile) or resolve_profile(args.robot_profile)
+    except XgoError as exc:
+        raise SystemExit(f"calibration_check: {exc}") from None
     if args.random < 0:
         raise SystemExit("calibration_check: --random takes a number of robots, 0 or more")
     started = time.perf_counter()
@@ -49,11 +67,13 @@ def main(argv: list[str] | None = None) -> list[str]:
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(args.out or scratch)
         for name, assignments in robots.items():
-            result = fit_hidden(root / name, assignments)
+            result = fit_hidden(root / name, assignments, profile=profile)
             fits.append((assignments, result))
             lines.append(table_row(name, assignments, result))
             print(lines[-1], file=sys.stderr, flush=True)  # progress; the table follows on stdout
     title = "Calibration on hidden robots" + (f" drawn at random (seed {args.seed})" if args.random else "")
+    if args.robot_profile != "rich":
+        title += f", streaming as the {args.robot_profile} robot"
     with recorded_output(args.report, title, markdown=True):
         print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.\n")
         print("\n".join(lines))

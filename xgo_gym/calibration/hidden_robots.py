@@ -59,8 +59,9 @@ HIDDEN_ROBOTS: dict[str, list[str]] = {
 def record_hidden(folder: Path, assignments: list[str], seeds=range(4), **board_options) -> list[Path]:
     """Excitation runs of the robot ``assignments`` describe, one per noise seed."""
     paths = []
-    # The rich simulation stream: the fit's parameter set was chosen for its pitch, pitch rate and
-    # yaw rate (a stock robot streams the pitch alone; its own parameter set is still to come).
+    # The rich simulation stream unless told otherwise: the fit's parameter set was chosen for its
+    # pitch rate, wheel speed, odometer and yaw rate (a stock robot's stand-ins for them are
+    # coarser: calibration.replay.signals).
     board_options.setdefault("profile", RICH_PROFILE)
     for seed in seeds:
         board = VirtualRider("flat", seed=seed, **board_options)
@@ -71,9 +72,10 @@ def record_hidden(folder: Path, assignments: list[str], seeds=range(4), **board_
     return paths
 
 
-def fit_hidden(folder: Path, assignments: list[str]) -> FitResult:
-    """Record four runs of a hidden robot; fit three, hold one out."""
-    recordings = [load_excitation(p) for p in record_hidden(folder, assignments)]
+def fit_hidden(folder: Path, assignments: list[str], **board_options) -> FitResult:
+    """Record four runs of a hidden robot (``board_options``: the board's, a ``profile`` say);
+    fit three, hold one out."""
+    recordings = [load_excitation(p) for p in record_hidden(folder, assignments, **board_options)]
     return fit(recordings[:3], holdout=recordings[3:])
 
 

@@ -25,27 +25,67 @@ from xgo_gym.sim.virtual_rider import VirtualRider
 
 _COLUMN = {name: i for i, name in enumerate(FEEDBACK_FIELDS)}
 
-#: The compared signals: name -> (unit, how it is read from feedback rows).
+#: The compared signals, name -> unit: the rich stream's first, then the stand-ins a stock robot's
+#: stream gives where it lacks them (:func:`signals`).
 SIGNALS: dict[str, str] = {
     "pitch": "rad",
     "pitch_rate": "rad/s",
     "wheel_speed": "rad/s",
     "odometer": "m",
     "yaw_rate": "rad/s",
+    "forward_accel": "m/s^2",
+    "legs": "as streamed",
+    "heading": "rad",
+}
+#: Each stand-in and the rich signal it stands in for: it is compared only where that one is
+#: missing, so that a robot with the rich stream is fitted on the rich signals alone.
+STAND_INS: dict[str, str] = {
+    "forward_accel": "pitch_rate",
+    "legs": "pitch_rate",
+    "heading": "yaw_rate",
 }
 
 
 def signals(rows: np.ndarray) -> dict[str, np.ndarray]:
     """The compared signals from feedback rows (FEEDBACK_FIELDS order); NaN where not reported.
-    Wheel speed is the mean of both wheels; the odometer counts from the run's set-origin."""
+    Wheel speed is the mean of both wheels; the odometer counts from the run's set-origin.
+
+    A stock robot streams no gyroscope, wheel speeds or odometer; its stand-ins are the forward
+    acceleration (the accelerometer's x: the balance loop's pushes, and the lean), the legs' mean
+    (the servos' delay) and the heading (the yaw attitude, unwrapped, from the first packet: the
+    turns). Its streamed odometry is no stand-in for the odometer: the stock firmware adds up an
+    encoder's count where a speed belongs, so its x and y grow with wherever that count started,
+    which no recording knows."""
     c = _COLUMN
-    return {
+    rich = {
         "pitch": rows[:, c["pitch"]],
         "pitch_rate": rows[:, c["gyro_y"]],
         "wheel_speed": 0.5 * (rows[:, c["left_wheel_speed"]] + rows[:, c["right_wheel_speed"]]),
         "odometer": rows[:, c["odometer"]],
         "yaw_rate": rows[:, c["gyro_z"]],
     }
+    stand_ins = {
+        "forward_accel": rows[:, c["accel_x"]],
+        "legs": 0.5 * (rows[:, c["left_leg"]] + rows[:, c["right_leg"]]),
+        "heading": _from_first(_unwrapped(rows[:, c["yaw"]])),
+    }
+    nothing = np.full(len(rows), np.nan)
+    for name, instead_of in STAND_INS.items():
+        if np.isfinite(rich[instead_of]).any():
+            stand_ins[name] = nothing
+    return {**rich, **stand_ins}
+
+
+def _unwrapped(angle: np.ndarray) -> np.ndarray:
+    finite = np.isfinite(angle)
+    out = np.full(angle.shape, np.nan)
+    out[finite] = np.unwrap(angle[finite])
+    return out
+
+
+def _from_first(series: np.ndarray) -> np.ndarray:
+    finite = np.flatnonzero(np.isfinite(series))
+    return series - series[finite[0]] if finite.size else series
 
 
 def initial_state(rows: np.ndarray) -> tuple[float, float]:
