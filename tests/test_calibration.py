@@ -212,6 +212,23 @@ def test_the_compared_signals_keep_the_dynamics_and_lose_the_white_noise():
     assert np.sqrt(np.mean((smoothed[kept, 0] - motion[kept]) ** 2)) < 0.05
 
 
+def test_a_stock_robot_is_compared_on_stand_ins_for_what_its_stream_lacks():
+    from xgo_gym.calibration.replay import STAND_INS, Replayer, signals
+    from xgo_gym.protocol.profile import DEFAULT_PROFILE
+    from xgo_gym.sim.parameters import NOMINAL
+
+    setpoints = np.array([(0.0, 0.0, 0.09)] * 25 + [(0.2, 1.0, 0.066)] * 75)
+    stock = signals(Replayer(DEFAULT_PROFILE).run(setpoints, NOMINAL))
+    rich = signals(Replayer(RICH_PROFILE).run(setpoints, NOMINAL))
+    compared = lambda s: {n for n, v in s.items() if np.isfinite(v).any()}  # noqa: E731
+    assert compared(stock) == {"pitch", *STAND_INS} and not compared(rich) & set(STAND_INS)
+    assert compared(rich) == {"pitch", "pitch_rate", "wheel_speed", "odometer", "yaw_rate"}
+    # The turn shows in the stock robot's heading, the crouch in its legs, the step in its lean.
+    # 1 rad/s for 75 packets of 1/47 s: 1.52 rad measured; the lean's acceleration peaks at 0.67 m/s^2.
+    assert stock["heading"][0] == 0.0 and 1.3 < stock["heading"][-1] < 1.6
+    assert stock["legs"][-1] < 0.5 * stock["legs"][20] and np.abs(stock["forward_accel"][25:]).max() > 0.35
+
+
 def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_path):
     good = record_hidden(tmp_path / "good", [], seeds=[0])[0]
     reversed_profile = json.loads((ROOT / "xgo_gym/profiles/rider_rich.json").read_text())

@@ -3,7 +3,7 @@
 
     python train/calibration_check.py [--out DIR]
     python train/calibration_check.py --random 10 [--seed 7100]
-    python train/calibration_check.py --robot-profile stock [--random 10]
+    python train/calibration_check.py --robot-profile stock [--random 10] [--plan plan.json]
 
 Each hidden robot (``HIDDEN_ROBOTS`` in :mod:`xgo_gym.calibration.hidden_robots`, written as ``xgo-gym serve --set`` takes them) is
 served in-process on simulated time -- the same parameter checks and board set-up as ``serve
@@ -20,7 +20,8 @@ parameter was identified and, when it was, how often within its tolerance.
 
 The hidden robots stream the rich simulation layout unless ``--robot-profile stock`` (or a
 profile file) says otherwise: a stock robot's stream has no gyroscope, wheel speeds or odometer,
-and the fit compares its stand-ins (forward acceleration, legs, heading) instead.
+and the fit compares its stand-ins (forward acceleration, legs, heading) instead. ``--plan``
+records a designed excitation plan (``train/design_excitation.py``) instead of the fixed sequence.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from xgo_gym.calibration.design import load_plan
 from xgo_gym.calibration.fitting import DEFAULT_FIT
 from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, draw_robots, fit_hidden, summary, table_row
 from xgo_gym.envs.tasks import load_task
@@ -50,9 +52,11 @@ def main(argv: list[str] | None = None) -> list[str]:
         help="what the hidden robots stream: rich (the simulation layout), stock (the shipped "
         "default, firmware R-1.1.6), or a profile file",
     )
+    parser.add_argument("--plan", default=None, help="record this designed excitation plan instead")
     add_report_argument(parser)
     args = parser.parse_args(argv)
     try:
+        segments = None if args.plan is None else load_plan(args.plan).segments
         named = {"rich": RICH_PROFILE, "stock": DEFAULT_PROFILE}
         profile = named.get(args.robot_profile) or resolve_profile(args.robot_profile)
     except XgoError as exc:
@@ -67,13 +71,15 @@ def main(argv: list[str] | None = None) -> list[str]:
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(args.out or scratch)
         for name, assignments in robots.items():
-            result = fit_hidden(root / name, assignments, profile=profile)
+            result = fit_hidden(root / name, assignments, segments, profile=profile)
             fits.append((assignments, result))
             lines.append(table_row(name, assignments, result))
             print(lines[-1], file=sys.stderr, flush=True)  # progress; the table follows on stdout
     title = "Calibration on hidden robots" + (f" drawn at random (seed {args.seed})" if args.random else "")
     if args.robot_profile != "rich":
         title += f", streaming as the {args.robot_profile} robot"
+    if args.plan is not None:
+        title += f", excited by the plan {args.plan}"
     with recorded_output(args.report, title, markdown=True):
         print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.\n")
         print("\n".join(lines))

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -82,8 +82,13 @@ SEGMENTS: tuple[Segment, ...] = (
 
 def sequence() -> np.ndarray:
     """The set-points, one row per 20 ms step: speed (m/s), yaw rate (rad/s), height (m)."""
+    return segment_setpoints(SEGMENTS)
+
+
+def segment_setpoints(segments: tuple[Segment, ...] | list[Segment]) -> np.ndarray:
+    """Segments' set-points, one row per 20 ms step, answered last with neutral set-points."""
     rows = []
-    for segment in SEGMENTS:
+    for segment in segments:
         steps = round(segment.seconds / FEEDBACK_PERIOD)
         for k in range(steps):
             speed = segment.speed
@@ -155,6 +160,7 @@ def run_excitation(
     confirm: Callable[[str], bool] | None = None,
     metadata: dict[str, Any] | None = None,
     telemetry=None,
+    segments: tuple[Segment, ...] | None = None,
 ) -> Path | None:
     """Run the sequence on the robot behind ``rider`` and record it into ``out``; returns the
     recording's path (``None`` if the operator did not confirm: nothing was sent).
@@ -165,12 +171,15 @@ def run_excitation(
     set-points when the loop stalls for ``watchdog`` s of wall time (``None``: none, for a robot
     in simulated time), and neutral set-points on every exit (Ctrl-C included). An interrupted
     run still writes what it recorded. ``telemetry`` (a :class:`~xgo_gym.telemetry.Telemetry`)
-    also gets every step: the feedback and the set-points sent.
+    also gets every step: the feedback and the set-points sent. ``segments`` (a designed plan's,
+    :mod:`~xgo_gym.calibration.design`) run instead of the fixed :data:`SEGMENTS`.
     """
     state = preflight(rider, min_battery, firmware_prefix)
+    designed = segments is not None
+    segments = SEGMENTS if segments is None else tuple(segments)
     if confirm is not None and not confirm(
-        f"run the {sum(s.seconds for s in SEGMENTS):g} s excitation sequence (<= {MAX_SPEED} m/s, "
-        f"<= {MAX_YAW_RATE} rad/s) on the robot?"
+        f"run the {sum(s.seconds for s in segments):g} s excitation {'plan' if designed else 'sequence'} "
+        f"(<= {MAX_SPEED} m/s, <= {MAX_YAW_RATE} rad/s) on the robot?"
     ):
         return None
     started = rider.start_feedback(feedback)
@@ -180,7 +189,8 @@ def run_excitation(
         {
             **(metadata or {}),
             "kind": EXCITATION_KIND,
-            "sequence": SEQUENCE_VERSION,
+            "sequence": "designed" if designed else SEQUENCE_VERSION,
+            **({"segments": [asdict(s) for s in segments]} if designed else {}),
             "feedback_source": started.source,
             "robot_profile": rider.profile.to_dict(),
             "preflight": state,
@@ -188,7 +198,7 @@ def run_excitation(
             "action_fields": ["speed (m/s)", "yaw rate (rad/s)", "height (m)"],
         },
     )
-    setpoints = sequence()
+    setpoints = segment_setpoints(segments)
     recorder.start()
     guard = Watchdog(rider, deadline=watchdog) if watchdog is not None else None
     end_reason = "interrupted"

@@ -111,6 +111,9 @@ NOT_FITTABLE = ("sensor_noise_scale",)
 MISSING_RESIDUAL = 10.0
 #: The compared signals are low-passed at this frequency, Hz (see the module's docstring).
 SMOOTHING_HZ = 5.0
+#: The least a signal's residual weight can be, as a share of its recorded spread: a signal the
+#: model follows almost exactly (the legs' positions) does not outweigh all the others.
+WEIGHT_FLOOR = 0.01
 #: z of a two-sided 95 % interval.
 Z95 = 1.959964
 #: How closely a fit must pin each parameter down to count as identified: the largest half-width
@@ -397,7 +400,7 @@ def fit(
         if early:
             values, _, _, _ = solve(early, values)
         d, failed = differences_of([values])[0]
-        weights = np.maximum(np.sqrt(np.mean(d[~failed.any(axis=1)] ** 2, axis=0)), 0.01 * scales)
+        weights = np.maximum(np.sqrt(np.mean(d[~failed.any(axis=1)] ** 2, axis=0)), WEIGHT_FLOOR * scales)
         for name in scanned:
             values = _scan(name, values, residuals_of)
         middle = tuple(n for n in names if n not in LATE_PARAMETERS)

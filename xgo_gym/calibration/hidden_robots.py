@@ -56,8 +56,11 @@ HIDDEN_ROBOTS: dict[str, list[str]] = {
 }
 
 
-def record_hidden(folder: Path, assignments: list[str], seeds=range(4), **board_options) -> list[Path]:
-    """Excitation runs of the robot ``assignments`` describe, one per noise seed."""
+def record_hidden(
+    folder: Path, assignments: list[str], seeds=range(4), segments=None, **board_options
+) -> list[Path]:
+    """Excitation runs of the robot ``assignments`` describe, one per noise seed (of a designed
+    plan's ``segments``, or the fixed sequence)."""
     paths = []
     # The rich simulation stream unless told otherwise: the fit's parameter set was chosen for its
     # pitch rate, wheel speed, odometer and yaw rate (a stock robot's stand-ins for them are
@@ -68,14 +71,18 @@ def record_hidden(folder: Path, assignments: list[str], seeds=range(4), **board_
         apply_parameters(board, parse_assignments(assignments), noise_seed=seed)
         board.reset()
         rider = Rider(SimLink(board), profile=board.profile)
-        paths.append(run_excitation(rider, folder / f"run{seed}", feedback="stream", watchdog=None))
+        paths.append(
+            run_excitation(rider, folder / f"run{seed}", feedback="stream", watchdog=None, segments=segments)
+        )
     return paths
 
 
-def fit_hidden(folder: Path, assignments: list[str], **board_options) -> FitResult:
-    """Record four runs of a hidden robot (``board_options``: the board's, a ``profile`` say);
-    fit three, hold one out."""
-    recordings = [load_excitation(p) for p in record_hidden(folder, assignments, **board_options)]
+def fit_hidden(folder: Path, assignments: list[str], segments=None, **board_options) -> FitResult:
+    """Record four runs of a hidden robot (of a designed plan's ``segments``; ``board_options``:
+    the board's, a ``profile`` say); fit three, hold one out."""
+    recordings = [
+        load_excitation(p) for p in record_hidden(folder, assignments, segments=segments, **board_options)
+    ]
     return fit(recordings[:3], holdout=recordings[3:])
 
 

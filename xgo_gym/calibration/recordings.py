@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from xgo_gym.calibration.excitation import EXCITATION_KIND, SEQUENCE_VERSION
+from xgo_gym.calibration.excitation import EXCITATION_KIND, MAX_SPEED, MAX_YAW_RATE, SEQUENCE_VERSION
 from xgo_gym.calibration.replay import SIGNALS, initial_state, signals
 from xgo_gym.errors import ProfileError, RecordingError, XgoError
 from xgo_gym.hardware import load_recording
@@ -73,9 +73,10 @@ def load_excitation(path: str | Path) -> ExcitationRecording:
             f"{path} is not an excitation recording (a hardware evaluation's episode?): record one "
             "with train/excite.py"
         )
-    if meta.get("sequence") != SEQUENCE_VERSION:
+    if meta.get("sequence") not in (SEQUENCE_VERSION, "designed"):
         raise RecordingError(
-            f"{path} ran excitation sequence {meta.get('sequence')!r}; this version replays {SEQUENCE_VERSION}"
+            f"{path} ran excitation sequence {meta.get('sequence')!r}; this version replays "
+            f"{SEQUENCE_VERSION} and designed plans"
         )
     setpoints, rows = data["action"].astype(np.float64), data["observation"].astype(np.float64)
     if (
@@ -92,6 +93,11 @@ def load_excitation(path: str | Path) -> ExcitationRecording:
         )
     if not np.isfinite(setpoints).all():
         raise RecordingError(f"{path}: its set-points are not all finite numbers")
+    caps = np.array([MAX_SPEED, MAX_YAW_RATE])
+    if (np.abs(setpoints[:, :2]) > caps + 1e-9).any():
+        raise RecordingError(
+            f"{path}: its set-points exceed the excitation's caps ({MAX_SPEED} m/s, {MAX_YAW_RATE} rad/s)"
+        )
     try:
         profile = resolve_profile(meta.get("robot_profile"))
     except ProfileError as exc:

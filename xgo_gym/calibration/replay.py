@@ -116,11 +116,14 @@ class Replayer:
         parameters: Mapping[str, float],
         initial: tuple[float, float] = (0.0, 0.0),
         battery: float = 0.95,
+        noise_seed: int | None = None,
     ) -> np.ndarray:
         """Feedback rows of the robot ``parameters`` describe, under ``setpoints``; a simulation
-        that diverges yields the rows up to there (NaN after)."""
+        that diverges yields the rows up to there (NaN after). Without sensor noise, unless
+        ``noise_seed`` is given (then the nominal noise, from that seed)."""
         board = self.board
-        apply_parameters(board, {**parameters, "sensor_noise_scale": 0.0}, noise_seed=None)
+        noise = {"sensor_noise_scale": 0.0} if noise_seed is None else {"sensor_noise_scale": 1.0}
+        apply_parameters(board, {**parameters, **noise}, noise_seed=noise_seed)
         board.reset(velocity=initial[0], pitch_rate=initial[1], battery=battery)
         rider = Rider(SimLink(board), profile=self.profile)
         rider.start_feedback(self.feedback_source)

@@ -1,0 +1,98 @@
+# Design an excitation plan for the calibration: the motions that tell the fitted parameters apart.
+"""Choose the excitation's motions from the information they give about the fitted parameters
+(Bayesian D-optimal design over robots drawn from the task's randomization; the method is in
+``xgo_gym/calibration/design.py``), print the 95 % half-widths the plan should reach next to the
+fixed sequence's, and write the plan for ``train/excite.py --plan``.
+
+    python train/design_excitation.py --out plan.json [--seconds 20] [--robot-profile stock] [--robots 3]
+
+Every motion is within the excitation's caps (speed <= 0.3 m/s, yaw rate <= 1 rad/s, heights
+0.066-0.114 m) and starts from a held stand; the robot is never moved here (the design runs
+on the virtual Rider).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from xgo_gym.calibration.design import design
+from xgo_gym.calibration.fitting import DEFAULT_FIT, TOLERANCES, check_names
+from xgo_gym.envs.tasks import load_task
+from xgo_gym.errors import XgoError
+from xgo_gym.protocol.profile import DEFAULT_PROFILE, RICH_PROFILE, resolve_profile
+
+#: Servo delay's range for design robots (the task files do not randomize it), s.
+SERVO_DELAY_RANGE = (0.04, 0.10)
+
+
+def design_robots(names, count: int, seed: int) -> list[dict[str, float]]:
+    """The nominal robot and ``count - 1`` drawn over the balance task's randomization ranges."""
+    ranges = load_task("rider_balance_v1").randomization.as_dict()
+    rng = np.random.default_rng(seed)
+    robots = [{}]
+    for _ in range(count - 1):
+        robot = {}
+        for name in names:
+            span = ranges.get(name, SERVO_DELAY_RANGE if name == "servo_delay" else None)
+            if span is not None:
+                robot[name] = float(rng.uniform(*span))
+        robots.append(robot)
+    return robots
+
+
+def main(argv: list[str] | None = None):
+    """Design and write the plan; returns it."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", required=True, help="the plan file to write (JSON)")
+    parser.add_argument("--seconds", type=float, default=20.0, help="the plan's length, s")
+    parser.add_argument(
+        "--robot-profile",
+        default="stock",
+        help="what the robot streams: stock (default), rich, or a profile file",
+    )
+    parser.add_argument("--parameters", nargs="+", default=list(DEFAULT_FIT), help="the parameters to fit")
+    parser.add_argument("--robots", type=int, default=3, help="design robots: the nominal one and drawn ones")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the drawn design robots")
+    args = parser.parse_args(argv)
+    if not 3.0 <= args.seconds <= 120.0 or args.robots < 1:
+        raise SystemExit("design_excitation: --seconds takes 3 to 120, --robots 1 or more")
+    try:
+        names = check_names(args.parameters)
+        named = {"rich": RICH_PROFILE, "stock": DEFAULT_PROFILE}
+        profile = named.get(args.robot_profile) or resolve_profile(args.robot_profile)
+        robots = design_robots(names, args.robots, args.seed)
+        from tqdm import tqdm
+
+        with tqdm(total=1, desc="candidate motions", unit="replay set", file=sys.stderr) as bar:
+
+            def progress(done: int, total: int) -> None:
+                bar.total = total
+                bar.update(done - bar.n)
+
+            plan = design(profile, names, robots, args.seconds, progress, profile_label=args.robot_profile)
+    except XgoError as exc:
+        raise SystemExit(f"design_excitation: {exc}") from None
+    print(
+        f"plan of {plan.seconds:g} s for the {args.robot_profile} robot, designed over {len(robots)} robot(s):"
+    )
+    for segment in plan.segments:
+        print(f"  {segment.seconds:4.1f} s  {segment.name}")
+    print("\n95 % half-width expected from one recording's sensor noise (a lower bound: a fit's residual")
+    print("also holds what the model misses), nominal robot:\n")
+    print("| parameter | tolerance | fixed sequence | designed plan | plan / fixed |")
+    print("|---|---|---|---|---|")
+    for name in names:
+        fixed, designed = plan.fixed_expected[name], plan.expected[name]
+        print(
+            f"| `{name}` | ±{TOLERANCES.get(name, float('inf')):.3g} | ±{fixed:.3g} | ±{designed:.3g} | "
+            f"{designed / fixed:.2f} |"
+        )
+    print(f"\nwritten: {plan.save(args.out)}")
+    return plan
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,263 @@
+"""An excitation designed for the fitted parameters: motions chosen by the information they give.
+
+The fixed sequence (:data:`~xgo_gym.calibration.excitation.SEGMENTS`) was written by hand. A
+designed plan is chosen from :data:`CANDIDATES` -- speed steps, turns, height steps, holds and
+chirps at the three heights, each within the excitation's caps and starting from a held stand --
+by Bayesian D-optimal design:
+
+* for each candidate and each design robot (robots drawn from where real ones lie), the
+  sensitivity ``J`` of the compared signals (:func:`~xgo_gym.calibration.replay.signals`, low-passed
+  as the fit compares them) to each parameter, by finite differences of replays
+  (:class:`~xgo_gym.calibration.replay.Replayer`, steps of the fit's
+  :data:`~xgo_gym.calibration.fitting.STEPS`), each signal divided by its noise: what a replay with
+  the robot's sensor noise differs from one without, low-passed the same way;
+* its information ``J^T J`` over the residuals' correlation time, added to what is chosen so far;
+* greedily, the candidate that raises ``log det`` of the information (summed over the design
+  robots, plus a weak prior: a quarter of each parameter's range as its standard deviation) most
+  per second, until the plan's time is used.
+
+:func:`expected_half_widths` gives the 95 % half-widths a fit of a plan should reach, from the
+same information: those of sensor noise alone, so a lower bound (a fit's residual also holds
+what the model gets wrong). ``train/design_excitation.py`` writes a plan, ``train/excite.py
+--plan`` runs it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from xgo_gym.calibration.excitation import (
+    HIGH_HEIGHT,
+    LOW_HEIGHT,
+    MAX_SPEED,
+    MAX_YAW_RATE,
+    MIDDLE_HEIGHT,
+    Segment,
+    segment_setpoints,
+)
+from xgo_gym.calibration.fitting import RESOLUTION, STEPS, WEIGHT_FLOOR, Z95, _correlation_time, smooth
+from xgo_gym.calibration.replay import Replayer, signals
+from xgo_gym.errors import CalibrationError
+from xgo_gym.files import read_user_json
+from xgo_gym.protocol.profile import RobotProfile
+from xgo_gym.sim.parameters import NOMINAL, PARAMETERS
+
+__all__ = [
+    "CANDIDATES",
+    "Plan",
+    "design",
+    "expected_half_widths",
+    "load_plan",
+]
+
+#: What a plan file says it is.
+PLAN_KIND = "xgo_gym excitation plan"
+#: How long each candidate holds its stand before it moves, s.
+LEAD_IN = 1.0
+
+
+def _candidates() -> tuple[tuple[Segment, ...], ...]:
+    heights = {"low": LOW_HEIGHT, "middle": MIDDLE_HEIGHT, "high": HIGH_HEIGHT}
+    out = []
+    for label, h in heights.items():
+        hold = Segment(f"hold at {label}", LEAD_IN, height=h)
+        for speed in (0.5 * MAX_SPEED, MAX_SPEED, -0.5 * MAX_SPEED, -MAX_SPEED):
+            out.append((hold, Segment(f"speed step {speed:+.2f} at {label}", 1.5, speed=speed, height=h),
+                        Segment(f"stop at {label}", 1.0, height=h)))  # fmt: skip
+        for yaw_rate in (MAX_YAW_RATE, -MAX_YAW_RATE):
+            out.append((hold, Segment(f"turn {yaw_rate:+.1f} at {label}", 1.5, yaw_rate=yaw_rate, height=h),
+                        Segment(f"turn stop at {label}", 1.0, height=h)))  # fmt: skip
+        out.append((hold, Segment(f"speed chirp at {label}", 3.0, height=h, chirp=True)))
+        for other_label, other in heights.items():
+            if other != h:
+                out.append((hold, Segment(f"height {label} to {other_label}", 1.5, height=other)))
+    return tuple(out)
+
+
+#: The motions a plan is made of, each a few segments from a held stand.
+CANDIDATES: tuple[tuple[Segment, ...], ...] = _candidates()
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A designed excitation: its segments in order, what it was designed for, and the 95 %
+    half-widths it should reach (sensor noise alone) next to the fixed sequence's."""
+
+    segments: tuple[Segment, ...]
+    names: tuple[str, ...]
+    profile: str
+    expected: dict[str, float]
+    fixed_expected: dict[str, float]
+
+    @property
+    def seconds(self) -> float:
+        return sum(s.seconds for s in self.segments)
+
+    def setpoints(self) -> np.ndarray:
+        """The set-points, one row per feedback period, neutral last."""
+        return segment_setpoints(self.segments)
+
+    def save(self, path: str | Path) -> Path:
+        data = {"kind": PLAN_KIND, **asdict(self), "segments": [asdict(s) for s in self.segments]}
+        Path(path).write_text(json.dumps(data, indent=1) + "\n")
+        return Path(path)
+
+
+def load_plan(path: str | Path) -> Plan:
+    """A plan :meth:`Plan.save` wrote; anything else, or a motion beyond the excitation's caps, is
+    a :class:`~xgo_gym.errors.CalibrationError`."""
+    data = read_user_json(path, CalibrationError, "excitation plan")
+    if not isinstance(data, dict) or data.get("kind") != PLAN_KIND:
+        raise CalibrationError(f"{path} is not an excitation plan (train/design_excitation.py writes them)")
+    try:
+        segments = tuple(Segment(**s) for s in data["segments"])
+        plan = Plan(
+            segments=segments,
+            names=tuple(data["names"]),
+            profile=str(data["profile"]),
+            expected={k: float(v) for k, v in data["expected"].items()},
+            fixed_expected={k: float(v) for k, v in data["fixed_expected"].items()},
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CalibrationError(f"{path} is not a readable excitation plan: {exc}") from None
+    check_caps(plan.segments, str(path))
+    return plan
+
+
+def check_caps(segments: Sequence[Segment], where: str) -> None:
+    """Refuse motions beyond the excitation's caps (speed, yaw rate, the height register's span)."""
+    for s in segments:
+        if not (
+            math.isfinite(s.seconds) and 0 < s.seconds <= 10
+            and abs(s.speed) <= MAX_SPEED and abs(s.yaw_rate) <= MAX_YAW_RATE
+            and LOW_HEIGHT <= s.height <= HIGH_HEIGHT
+        ):  # fmt: skip
+            raise CalibrationError(
+                f"{where}: segment {s.name!r} ({s.seconds} s, {s.speed} m/s, {s.yaw_rate} rad/s, {s.height} m) "
+                f"exceeds the excitation's caps ({MAX_SPEED} m/s, {MAX_YAW_RATE} rad/s, "
+                f"{LOW_HEIGHT}-{HIGH_HEIGHT} m, 10 s a segment)"
+            )
+
+
+class _Sensitivity:
+    """Normalized sensitivities of a set-point sequence's signals, for one profile."""
+
+    def __init__(self, profile: RobotProfile, names: Sequence[str], feedback_source: str = "stream") -> None:
+        self.replayer = Replayer(profile, feedback_source)
+        self.names = tuple(names)
+
+    def __call__(self, setpoints: np.ndarray, robot: Mapping[str, float]) -> tuple[np.ndarray, float]:
+        """(J, correlation time): J's columns are the parameters, its rows the samples of every
+        compared signal, each divided by that signal's noise."""
+        base = {**NOMINAL, **robot}
+        clean = self._signals(setpoints, base)
+        noisy = self._signals(setpoints, base, noise_seed=11)
+        compared = [j for j in range(clean.shape[1]) if np.isfinite(clean[:, j]).any()]
+        clean, noise = clean[:, compared], (noisy - clean)[:, compared]
+        # As the fit weighs a signal: by its residual's RMS, at least a hundredth of its spread.
+        spread = np.nanstd(clean, axis=0)
+        sigma = np.maximum(np.sqrt(np.nanmean(noise**2, axis=0)), np.maximum(WEIGHT_FLOOR * spread, 1e-9))
+        tau = _correlation_time(np.nan_to_num(noise / sigma))
+        columns = []
+        for name in self.names:
+            bounds = PARAMETERS[name]
+            step = STEPS.get(name, 0.02 * (bounds.high - bounds.low))
+            sign = 1.0 if base[name] + step <= bounds.high else -1.0
+            shifted = self._signals(setpoints, {**base, name: base[name] + sign * step})[:, compared]
+            columns.append(np.nan_to_num((shifted - clean) / (sign * step) / sigma).ravel())
+        return np.stack(columns, axis=1), tau
+
+    def _signals(self, setpoints, parameters, noise_seed=None) -> np.ndarray:
+        rows = self.replayer.run(setpoints, parameters, noise_seed=noise_seed)
+        return smooth(np.stack(list(signals(rows).values()), axis=1))
+
+
+def _information(j: np.ndarray, tau: float) -> np.ndarray:
+    return j.T @ j / tau
+
+
+def _prior(names: Sequence[str]) -> np.ndarray:
+    return np.diag([1.0 / (0.25 * (PARAMETERS[n].high - PARAMETERS[n].low)) ** 2 for n in names])
+
+
+def expected_half_widths(
+    setpoints: np.ndarray,
+    profile: RobotProfile,
+    names: Sequence[str],
+    robot: Mapping[str, float] | None = None,
+) -> dict[str, float]:
+    """The 95 % half-widths a fit of ``setpoints`` recorded once should reach on ``robot``
+    (default nominal) from sensor noise alone (see the module's docstring), by parameter."""
+    j, tau = _Sensitivity(profile, names)(setpoints, robot or {})
+    covariance = np.linalg.pinv(_information(j, tau))
+    return {
+        n: float(Z95 * math.sqrt(max(covariance[i, i], 0.0)) + RESOLUTION.get(n, 0.0))
+        for i, n in enumerate(names)
+    }
+
+
+def design(
+    profile: RobotProfile,
+    names: Sequence[str],
+    robots: Sequence[Mapping[str, float]],
+    seconds: float = 20.0,
+    progress: Callable[[int, int], None] | None = None,
+    profile_label: str = "",
+) -> Plan:
+    """A plan of about ``seconds`` from :data:`CANDIDATES` (see the module's docstring), designed
+    over ``robots`` (each a parameter assignment; the nominal one if empty)."""
+    from xgo_gym.calibration.excitation import SEGMENTS
+
+    robots = list(robots) or [{}]
+    sensitivity = _Sensitivity(profile, names)
+    total = len(CANDIDATES) * len(robots)
+    informations = []
+    for c, candidate in enumerate(CANDIDATES):
+        per_robot = []
+        for r, robot in enumerate(robots):
+            j, tau = sensitivity(segment_setpoints(candidate), robot)
+            per_robot.append(_information(j, tau))
+            if progress is not None:
+                progress(c * len(robots) + r + 1, total)
+        informations.append(per_robot)
+    prior = _prior(names)
+    chosen: list[int] = []
+    accumulated = [prior.copy() for _ in robots]
+    used = 0.0
+    durations = [sum(s.seconds for s in candidate) for candidate in CANDIDATES]
+
+    def log_det(matrices) -> float:
+        return sum(float(np.linalg.slogdet(m)[1]) for m in matrices)
+
+    while True:
+        now = log_det(accumulated)
+        best, best_gain = None, 0.0
+        for c, info in enumerate(informations):
+            if c in chosen or used + durations[c] > seconds + 1e-9:
+                continue
+            gain = (log_det([a + i for a, i in zip(accumulated, info)]) - now) / durations[c]
+            if gain > best_gain:
+                best, best_gain = c, gain
+        if best is None:
+            break
+        chosen.append(best)
+        accumulated = [a + i for a, i in zip(accumulated, informations[best])]
+        used += durations[best]
+    if not chosen:
+        raise CalibrationError(f"no candidate motion fits in {seconds} s: give the plan more time")
+    segments = tuple(s for c in chosen for s in CANDIDATES[c])
+    check_caps(segments, "the designed plan")
+    nominal = robots[0]
+    return Plan(
+        segments=segments,
+        names=tuple(names),
+        profile=profile_label,
+        expected=expected_half_widths(segment_setpoints(segments), profile, names, nominal),
+        fixed_expected=expected_half_widths(segment_setpoints(SEGMENTS), profile, names, nominal),
+    )
