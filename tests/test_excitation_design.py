@@ -32,13 +32,16 @@ def test_the_design_takes_the_motion_that_tells_the_parameters_apart(monkeypatch
     still = (hold, Segment("still", 1.5), Segment("still again", 1.0))
     step = (hold, Segment("speed step", 1.5, speed=0.3), Segment("stop", 1.0))
     monkeypatch.setattr(design_module, "CANDIDATES", (still, step))
-    plan = design(DEFAULT_PROFILE, ("payload_mass", "motor_strength_scale"), [{}], seconds=4.0)
+    names = ("payload_mass", "motor_strength_scale")
+    plan = design(DEFAULT_PROFILE, names, [{}], seconds=4.0, base=())
     assert [s.name for s in plan.segments] == ["hold at middle", "speed step", "stop"]  # one fits in 4 s
-    # Both halves of the report are of the same robot: the plan's own, and the fixed sequence's.
-    assert set(plan.expected) == set(plan.fixed_expected) == {"payload_mass", "motor_strength_scale"}
-    assert all(0 < w < 0.1 for w in plan.expected.values())
+    assert set(plan.expected) == set(plan.fixed_expected) == set(names)
     with pytest.raises(CalibrationError, match="no candidate motion fits in 2.0 s"):
-        design(DEFAULT_PROFILE, ("payload_mass",), [{}], seconds=2.0)
+        design(DEFAULT_PROFILE, ("payload_mass",), [{}], seconds=2.0, base=())
+    # After the fixed sequence, a plan only adds information: every half-width narrows.
+    extended = design(DEFAULT_PROFILE, names, [{}], seconds=4.0)
+    assert extended.segments[-2].name == "speed step" and len(extended.segments) == 14
+    assert all(extended.expected[n] < extended.fixed_expected[n] < 0.1 for n in names)
 
 
 def test_a_plan_round_trips_and_a_damaged_or_reckless_one_is_refused(tmp_path):

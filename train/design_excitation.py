@@ -1,10 +1,11 @@
 # Design an excitation plan for the calibration: the motions that tell the fitted parameters apart.
-"""Choose the excitation's motions from the information they give about the fitted parameters
-(Bayesian D-optimal design over robots drawn from the task's randomization; the method is in
+"""Extend the fixed excitation sequence with motions chosen for the information they give about
+the fitted parameters (Bayesian optimal design over robots drawn from the task's randomization,
+for the parameter nearest to not being identified; the method is in
 ``xgo_gym/calibration/design.py``), print the 95 % half-widths the plan should reach next to the
 fixed sequence's, and write the plan for ``train/excite.py --plan``.
 
-    python train/design_excitation.py --out plan.json [--seconds 20] [--robot-profile stock] [--robots 3]
+    python train/design_excitation.py --out plan.json [--seconds 10] [--robot-profile stock] [--robots 3]
 
 Every motion is within the excitation's caps (speed <= 0.3 m/s, yaw rate <= 1 rad/s, heights
 0.066-0.114 m) and starts from a held stand; the robot is never moved here (the design runs
@@ -47,7 +48,12 @@ def main(argv: list[str] | None = None):
     """Design and write the plan; returns it."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", required=True, help="the plan file to write (JSON)")
-    parser.add_argument("--seconds", type=float, default=20.0, help="the plan's length, s")
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=10.0,
+        help="how long the designed motions after the fixed sequence take, s",
+    )
     parser.add_argument(
         "--robot-profile",
         default="stock",
@@ -57,8 +63,8 @@ def main(argv: list[str] | None = None):
     parser.add_argument("--robots", type=int, default=3, help="design robots: the nominal one and drawn ones")
     parser.add_argument("--seed", type=int, default=0, help="seed of the drawn design robots")
     args = parser.parse_args(argv)
-    if not 3.0 <= args.seconds <= 120.0 or args.robots < 1:
-        raise SystemExit("design_excitation: --seconds takes 3 to 120, --robots 1 or more")
+    if not 3.0 <= args.seconds <= 100.0 or args.robots < 1:
+        raise SystemExit("design_excitation: --seconds takes 3 to 100, --robots 1 or more")
     try:
         names = check_names(args.parameters)
         named = {"rich": RICH_PROFILE, "stock": DEFAULT_PROFILE}

@@ -1,9 +1,10 @@
 """An excitation designed for the fitted parameters: motions chosen by the information they give.
 
 The fixed sequence (:data:`~xgo_gym.calibration.excitation.SEGMENTS`) was written by hand. A
-designed plan is chosen from :data:`CANDIDATES` -- speed steps, turns, height steps, holds and
-chirps at the three heights, each within the excitation's caps and starting from a held stand --
-by Bayesian D-optimal design:
+designed plan extends it with motions chosen from :data:`CANDIDATES` -- speed steps, turns,
+height steps, holds and chirps at the three heights, each within the excitation's caps and
+starting from a held stand -- by Bayesian optimal design, for the parameters nearest to not
+being identified:
 
 * for each candidate and each design robot (robots drawn from where real ones lie), the
   sensitivity ``J`` of the compared signals (:func:`~xgo_gym.calibration.replay.signals`, low-passed
@@ -12,9 +13,10 @@ by Bayesian D-optimal design:
   :data:`~xgo_gym.calibration.fitting.STEPS`), each signal divided by its noise: what a replay with
   the robot's sensor noise differs from one without, low-passed the same way;
 * its information ``J^T J`` over the residuals' correlation time, added to what is chosen so far;
-* greedily, the candidate that raises ``log det`` of the information (summed over the design
-  robots, plus a weak prior: a quarter of each parameter's range as its standard deviation) most
-  per second, until the plan's time is used.
+* greedily, after the fixed sequence (whose information it starts from), the candidate that most
+  lowers the worst parameter's expected half-width over its tolerance per second it takes (summed
+  over the design robots; a weak prior -- a quarter of each parameter's range as its standard
+  deviation -- keeps the information invertible), until the plan's extra time is used.
 
 :func:`expected_half_widths` gives the 95 % half-widths a fit of a plan should reach, from the
 same information: those of sensor noise alone, so a lower bound (a fit's residual also holds
@@ -41,7 +43,15 @@ from xgo_gym.calibration.excitation import (
     Segment,
     segment_setpoints,
 )
-from xgo_gym.calibration.fitting import RESOLUTION, STEPS, WEIGHT_FLOOR, Z95, _correlation_time, smooth
+from xgo_gym.calibration.fitting import (
+    RESOLUTION,
+    STEPS,
+    TOLERANCES,
+    WEIGHT_FLOOR,
+    Z95,
+    _correlation_time,
+    smooth,
+)
 from xgo_gym.calibration.replay import Replayer, signals
 from xgo_gym.errors import CalibrationError
 from xgo_gym.files import read_user_json
@@ -206,42 +216,58 @@ def design(
     profile: RobotProfile,
     names: Sequence[str],
     robots: Sequence[Mapping[str, float]],
-    seconds: float = 20.0,
+    seconds: float = 10.0,
     progress: Callable[[int, int], None] | None = None,
     profile_label: str = "",
+    base: Sequence[Segment] | None = None,
 ) -> Plan:
-    """A plan of about ``seconds`` from :data:`CANDIDATES` (see the module's docstring), designed
-    over ``robots`` (each a parameter assignment; the nominal one if empty)."""
+    """A plan: the ``base`` segments (default: the fixed sequence's) followed by about
+    ``seconds`` of :data:`CANDIDATES` chosen for ``robots`` (each a parameter assignment; the
+    nominal one if empty). Each pick is the candidate that most lowers, per second it takes, the
+    worst parameter's expected half-width over its tolerance (summed over the robots, the prior
+    and the base's information included): the motions go where a parameter is nearest to not
+    being identified. Adding information only narrows every interval, so a plan is never expected
+    to do worse than its base."""
     from xgo_gym.calibration.excitation import SEGMENTS
 
+    base = tuple(SEGMENTS if base is None else base)
     robots = list(robots) or [{}]
     sensitivity = _Sensitivity(profile, names)
-    total = len(CANDIDATES) * len(robots)
-    informations = []
-    for c, candidate in enumerate(CANDIDATES):
-        per_robot = []
-        for r, robot in enumerate(robots):
-            j, tau = sensitivity(segment_setpoints(candidate), robot)
-            per_robot.append(_information(j, tau))
+    total = (len(CANDIDATES) + (1 if base else 0)) * len(robots)
+    done = 0
+
+    def information_of(segments) -> list[np.ndarray]:
+        nonlocal done
+        out = []
+        for robot in robots:
+            j, tau = sensitivity(segment_setpoints(segments), robot)
+            out.append(_information(j, tau))
+            done += 1
             if progress is not None:
-                progress(c * len(robots) + r + 1, total)
-        informations.append(per_robot)
+                progress(done, total)
+        return out
+
     prior = _prior(names)
-    chosen: list[int] = []
-    accumulated = [prior.copy() for _ in robots]
-    used = 0.0
+    accumulated = [prior + i for i in information_of(base)] if base else [prior.copy() for _ in robots]
+    informations = [information_of(candidate) for candidate in CANDIDATES]
+    tolerances = np.array([TOLERANCES.get(n, math.inf) for n in names])
+
+    def worst(matrices) -> float:
+        return sum(
+            float(np.max(Z95 * np.sqrt(np.clip(np.diag(np.linalg.inv(m)), 0.0, None)) / tolerances))
+            for m in matrices
+        )
+
     durations = [sum(s.seconds for s in candidate) for candidate in CANDIDATES]
-
-    def log_det(matrices) -> float:
-        return sum(float(np.linalg.slogdet(m)[1]) for m in matrices)
-
+    chosen: list[int] = []
+    used = 0.0
     while True:
-        now = log_det(accumulated)
+        now = worst(accumulated)
         best, best_gain = None, 0.0
         for c, info in enumerate(informations):
             if c in chosen or used + durations[c] > seconds + 1e-9:
                 continue
-            gain = (log_det([a + i for a, i in zip(accumulated, info)]) - now) / durations[c]
+            gain = (now - worst([a + i for a, i in zip(accumulated, info)])) / durations[c]
             if gain > best_gain:
                 best, best_gain = c, gain
         if best is None:
@@ -249,9 +275,9 @@ def design(
         chosen.append(best)
         accumulated = [a + i for a, i in zip(accumulated, informations[best])]
         used += durations[best]
-    if not chosen:
+    if not chosen and not base:
         raise CalibrationError(f"no candidate motion fits in {seconds} s: give the plan more time")
-    segments = tuple(s for c in chosen for s in CANDIDATES[c])
+    segments = base + tuple(s for c in chosen for s in CANDIDATES[c])
     check_caps(segments, "the designed plan")
     nominal = robots[0]
     return Plan(

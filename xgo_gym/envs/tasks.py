@@ -217,14 +217,19 @@ class PursuitGains:
             raise TaskFileError(
                 f"{where} must give exactly {', '.join(names)}, got {', '.join(sorted(data))}"
             )
-        for name, value in data.items():
-            low, high = GAIN_BOUNDS[name]
-            if not is_finite_number(value) or not low <= value <= high:
-                raise TaskFileError(f"{where}.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+        _check_gains(data, GAIN_BOUNDS, where)
         return cls(**{n: float(data[n]) for n in names})
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
+
+
+def _check_gains(data: dict, bounds: dict[str, tuple[float, float]], where: str) -> None:
+    """Every gain of ``data`` a finite number within its ``bounds``, or a :class:`TaskFileError`."""
+    for name, value in data.items():
+        low, high = bounds[name]
+        if not is_finite_number(value) or not low <= value <= high:
+            raise TaskFileError(f"{where}.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
 
 
 #: Each tracking gain's meaningful range (:class:`TrackingGains`).
@@ -259,10 +264,7 @@ class TrackingGains:
             raise TaskFileError(
                 f"{where}.{unknown[0]} is not a tracking gain; known: {', '.join(TRACKING_GAIN_BOUNDS)}"
             )
-        for name, value in data.items():
-            low, high = TRACKING_GAIN_BOUNDS[name]
-            if not is_finite_number(value) or not low <= value <= high:
-                raise TaskFileError(f"{where}.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+        _check_gains(data, TRACKING_GAIN_BOUNDS, where)
         return cls(**{name: float(value) for name, value in data.items()})
 
     def as_dict(self) -> dict[str, float]:
