@@ -71,7 +71,10 @@ def main(argv: list[str] | None = None) -> list[str]:
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(args.out or scratch)
         for name, assignments in robots.items():
-            result = fit_hidden(root / name, assignments, segments, profile=profile)
+            try:
+                result = fit_hidden(root / name, assignments, segments, profile=profile)
+            except XgoError as exc:
+                raise SystemExit(f"calibration_check: {name}: {exc}") from None
             fits.append((assignments, result))
             lines.append(table_row(name, assignments, result))
             print(lines[-1], file=sys.stderr, flush=True)  # progress; the table follows on stdout

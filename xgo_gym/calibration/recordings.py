@@ -94,7 +94,7 @@ def load_excitation(path: str | Path) -> ExcitationRecording:
     if not np.isfinite(setpoints).all():
         raise RecordingError(f"{path}: its set-points are not all finite numbers")
     caps = np.array([MAX_SPEED, MAX_YAW_RATE])
-    if (np.abs(setpoints[:, :2]) > caps + 1e-9).any():
+    if (np.abs(setpoints[:, :2]) > caps * (1 + 1e-6)).any():  # recorded as float32: a cap is 1e-8 over
         raise RecordingError(
             f"{path}: its set-points exceed the excitation's caps ({MAX_SPEED} m/s, {MAX_YAW_RATE} rad/s)"
         )
