@@ -81,6 +81,15 @@ def test_a_served_robot_has_the_physics_it_was_set_to():
     assert board.physics.model.body_mass[chassis] == pytest.approx(
         board.physics.nominal_body_mass[chassis] + 0.2
     )
+    # The centre of mass's height, never measured, is a parameter: 10 mm up on the chassis moves
+    # the body's above the axle 5.7 mm up (the chassis is 57 % of the mass above it).
+    apply_parameters(board, {})
+    board.reset()
+    nominal = board.physics.pendulum_parameters().body_com_height
+    apply_parameters(board, {"com_offset_z": 0.01})
+    board.reset()
+    raised = board.physics.pendulum_parameters().body_com_height
+    assert 0.005 < raised - nominal < 0.0065
 
 
 # One hidden robot in the suite, the one furthest from nominal: a fit took 180-480 s on a 2-core

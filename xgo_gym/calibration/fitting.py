@@ -76,6 +76,7 @@ STEPS: dict[str, float] = {
     "body_mass_scale": 0.03,
     "payload_mass": 0.003,
     "com_offset_x": 0.0005,
+    "com_offset_z": 0.002,
     "friction_scale": 0.1,
     "motor_strength_scale": 0.01,
     "gain_scale": 0.01,
@@ -134,6 +135,7 @@ TOLERANCES: dict[str, float] = {
     "drive_lag": 0.003,
     "dead_zone": 10.0,
     "imu_delay": 0.002,
+    "com_offset_z": 0.005,
 }
 #: A parameter that is not identified is said to trade against another when their estimates'
 #: correlation is at least this large (in magnitude).

@@ -111,6 +111,7 @@ class Randomization:
     drive_lag: Span | None = None
     dead_zone: Span | None = None
     imu_delay: Span | None = None
+    com_offset_z: Span | None = None
     slope_deg: Span | None = None
     push_impulse: Span | None = None
     initial_speed: Span | None = None

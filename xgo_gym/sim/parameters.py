@@ -58,6 +58,8 @@ PARAMETERS: dict[str, Parameter] = {
             "the hub servos' dead zone: a smaller command moves nothing",
         ),
         Parameter("imu_delay", 0.0, 0.014, 0.0025, "s", "how late the IMU reports"),
+        # Last: a new parameter draws after the others, so that seeds still give the same robots.
+        Parameter("com_offset_z", -0.02, 0.02, 0.0, "m", "the chassis centre of mass moved up"),
     )
 }
 #: The nominal robot.
@@ -105,7 +107,12 @@ def apply_parameters(board: VirtualRider, values: Mapping[str, float], noise_see
 
     v = {**NOMINAL, **values}
     physics = board.physics
-    physics.set_mass(scale=v["body_mass_scale"], payload=v["payload_mass"], com_offset_x=v["com_offset_x"])
+    physics.set_mass(
+        scale=v["body_mass_scale"],
+        payload=v["payload_mass"],
+        com_offset_x=v["com_offset_x"],
+        com_offset_z=v["com_offset_z"],
+    )
     physics.set_friction(v["friction_scale"])
     board.motor_strength = v["motor_strength_scale"]
     board.gain_scale = v["gain_scale"]

@@ -303,8 +303,11 @@ class RiderPhysics:
 
     # ------------------------------------------------------------------ randomization
 
-    def set_mass(self, scale: float = 1.0, payload: float = 0.0, com_offset_x: float = 0.0) -> None:
-        """Scale the chassis mass, add a payload on its top and shift its centre of mass forward.
+    def set_mass(
+        self, scale: float = 1.0, payload: float = 0.0, com_offset_x: float = 0.0, com_offset_z: float = 0.0
+    ) -> None:
+        """Scale the chassis mass, add a payload on its top and shift its centre of mass forward
+        and up (the robot's centre of mass was never measured).
 
         Inertia scales with the mass; the payload (a point mass 3 cm above the chassis centre)
         raises the centre of mass. Everything is relative to the model as loaded.
@@ -314,7 +317,7 @@ class RiderPhysics:
         total = base + payload
         ipos = self.nominal_body_ipos[body].copy()
         ipos[0] += com_offset_x
-        ipos[2] = (base * ipos[2] + payload * 0.03) / total
+        ipos[2] = (base * (ipos[2] + com_offset_z) + payload * 0.03) / total
         m.body_mass[body] = total
         m.body_ipos[body] = ipos
         m.body_inertia[body] = self.nominal_body_inertia[body] * (total / self.nominal_body_mass[body])
