@@ -34,7 +34,14 @@ from pathlib import Path
 
 from xgo_gym.calibration.design import load_plan
 from xgo_gym.calibration.fitting import DEFAULT_FIT
-from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, draw_robots, fit_hidden, summary, table_row
+from xgo_gym.calibration.hidden_robots import (
+    HIDDEN_ROBOTS,
+    draw_robots,
+    fit_hidden,
+    fit_ranges,
+    summary,
+    table_row,
+)
 from xgo_gym.envs.tasks import load_task
 from xgo_gym.errors import XgoError
 from xgo_gym.measurements import add_report_argument, recorded_output
@@ -95,19 +102,12 @@ def main(argv: list[str] | None = None) -> list[str]:
 
 #: The default seed of ``--random``: no test draws robots from it.
 RANDOM_SEED = 7100
-#: Servo delay's range for drawn robots (the task files do not randomize it), s.
-SERVO_DELAY_RANGE = (0.04, 0.10)
 
 
 def random_robots(count: int, seed: int) -> dict[str, list[str]]:
     """``count`` robots, each parameter of the fit drawn over the balance task's range."""
-    randomization = load_task("rider_balance_v1").randomization.as_dict()
-    ranges = {n: randomization.get(n, SERVO_DELAY_RANGE if n == "servo_delay" else None) for n in DEFAULT_FIT}
-    missing = [n for n, span in ranges.items() if span is None]
-    if missing:
-        raise SystemExit(f"calibration_check: the balance task does not randomize {', '.join(missing)}")
+    try:
+        ranges = fit_ranges(load_task("rider_balance_v1").randomization.as_dict(), DEFAULT_FIT)
+    except XgoError as exc:
+        raise SystemExit(f"calibration_check: {exc}") from None
     return {f"random_{seed}_{i}": a for i, a in enumerate(draw_robots(ranges, count, seed))}
-
-
-if __name__ == "__main__":
-    main()

@@ -21,27 +21,17 @@ import numpy as np
 
 from xgo_gym.calibration.design import design
 from xgo_gym.calibration.fitting import DEFAULT_FIT, TOLERANCES, check_names
+from xgo_gym.calibration.hidden_robots import fit_ranges
 from xgo_gym.envs.tasks import load_task
 from xgo_gym.errors import XgoError
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RICH_PROFILE, resolve_profile
 
-#: Servo delay's range for design robots (the task files do not randomize it), s.
-SERVO_DELAY_RANGE = (0.04, 0.10)
-
 
 def design_robots(names, count: int, seed: int) -> list[dict[str, float]]:
     """The nominal robot and ``count - 1`` drawn over the balance task's randomization ranges."""
-    ranges = load_task("rider_balance_v1").randomization.as_dict()
+    ranges = fit_ranges(load_task("rider_balance_v1").randomization.as_dict(), names)
     rng = np.random.default_rng(seed)
-    robots = [{}]
-    for _ in range(count - 1):
-        robot = {}
-        for name in names:
-            span = ranges.get(name, SERVO_DELAY_RANGE if name == "servo_delay" else None)
-            if span is not None:
-                robot[name] = float(rng.uniform(*span))
-        robots.append(robot)
-    return robots
+    return [{}] + [{n: float(rng.uniform(*ranges[n])) for n in names} for _ in range(count - 1)]
 
 
 def main(argv: list[str] | None = None):

@@ -10,21 +10,32 @@ served in-process on simulated time -- the same parameter checks and board set-u
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from xgo_gym.calibration.excitation import run_excitation
 from xgo_gym.calibration.fitting import DEFAULT_FIT, TOLERANCES, FitResult, fit
 from xgo_gym.calibration.recordings import load_excitation
+from xgo_gym.errors import CalibrationError
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.rider import Rider
 from xgo_gym.sim.parameters import NOMINAL, apply_parameters, parse_assignments
 from xgo_gym.sim.virtual_rider import VirtualRider
 
-__all__ = ["HIDDEN_ROBOTS", "draw_robots", "fit_hidden", "record_hidden", "summary", "table_row"]
+__all__ = [
+    "HIDDEN_ROBOTS",
+    "SERVO_DELAY_RANGE",
+    "draw_robots",
+    "fit_hidden",
+    "fit_ranges",
+    "record_hidden",
+    "summary",
+    "table_row",
+]
 
 
 #: Three robots the fit does not know.
@@ -99,6 +110,24 @@ def table_row(name: str, assignments: list[str], result: FitResult) -> str:
     cells.append(f"{before:.3f} → {after:.3f} ({before / after:.1f}×)")
     cells.append(f"{result.seconds:.0f} s")
     return "| " + " | ".join(cells) + " |"
+
+
+#: Servo delay's range for drawn robots (the task files do not randomize it): the 40-100 ms
+#: measured on XGO servos, s.
+SERVO_DELAY_RANGE = (0.04, 0.10)
+
+
+def fit_ranges(randomization: Mapping[str, Any], names: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """Where drawn robots lie: each of ``names`` over a task's ``randomization`` range (its
+    ``as_dict()``), servo delay over :data:`SERVO_DELAY_RANGE`; a parameter the task does not
+    randomize is a :class:`~xgo_gym.errors.CalibrationError`."""
+    ranges = {n: randomization.get(n, SERVO_DELAY_RANGE if n == "servo_delay" else None) for n in names}
+    missing = [n for n, span in ranges.items() if span is None]
+    if missing:
+        raise CalibrationError(
+            f"the task does not randomize {', '.join(missing)}: no range to draw robots from"
+        )
+    return {n: (float(span[0]), float(span[1])) for n, span in ranges.items()}
 
 
 def draw_robots(ranges: Mapping[str, tuple[float, float]], count: int, seed: int) -> list[list[str]]:
