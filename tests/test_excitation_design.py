@@ -77,3 +77,22 @@ def test_a_plan_runs_on_the_robot_and_its_recording_is_fitted_like_any(tmp_path)
     np.savez(path, **arrays)
     with pytest.raises(RecordingError, match="exceed the excitation's caps"):
         load_excitation(path)
+
+
+def test_design_excitation_writes_a_plan_that_excite_reads(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "train" / "design_excitation.py"
+    out = tmp_path / "plan.json"
+    run = lambda *a: subprocess.run(
+        [sys.executable, str(script), *a], capture_output=True, text=True, timeout=300
+    )  # noqa: E731
+    made = run("--out", str(out), "--seconds", "3.5", "--robots", "1", "--parameters", "latency")
+    assert made.returncode == 0, made.stderr
+    plan = load_plan(out)
+    assert plan.seconds == 23.5 and plan.names == ("latency",) and "| `latency` | ±0.008 |" in made.stdout
+    refused = run("--out", str(tmp_path / "x.json"), "--seconds", "1")
+    assert refused.returncode != 0 and "--seconds takes 3 to 100" in refused.stderr
+    assert not (tmp_path / "x.json").exists()
