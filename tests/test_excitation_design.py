@@ -86,9 +86,12 @@ def test_design_excitation_writes_a_plan_that_excite_reads(tmp_path):
 
     script = Path(__file__).resolve().parents[1] / "train" / "design_excitation.py"
     out = tmp_path / "plan.json"
-    run = lambda *a: subprocess.run(
-        [sys.executable, str(script), *a], capture_output=True, text=True, timeout=300
-    )  # noqa: E731
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, str(script), *args], capture_output=True, text=True, timeout=300
+        )
+
     made = run("--out", str(out), "--seconds", "3.5", "--robots", "1", "--parameters", "latency")
     assert made.returncode == 0, made.stderr
     plan = load_plan(out)
