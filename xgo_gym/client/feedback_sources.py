@@ -220,12 +220,24 @@ class FeedbackSources:
             if self._is_due(self.latest_feedback_time):
                 break
         if self._completion:
-            with self._logging_replies(self.latest_feedback_frame.encode()) as replies:
+            packet, frame, arrival = (
+                self.latest_feedback,
+                self.latest_feedback_frame,
+                self.latest_feedback_time,
+            )
+            with self._logging_replies(frame.encode()) as replies:
                 try:
                     completion = self.read_many(self._completion, retries=0)
                 except ReadTimeoutError:
                     return None
-            fill_from_registers(self.latest_feedback, completion, self.profile.imu_order)
+            # A stream frame that came in during the reads is newer than the packet they complete:
+            # this step's packet stays the one its bytes hold (the newer frame is passed over).
+            self.latest_feedback, self.latest_feedback_frame, self.latest_feedback_time = (
+                packet,
+                frame,
+                arrival,
+            )
+            fill_from_registers(packet, completion, self.profile.imu_order)
             self._feedback_bytes = b"".join(replies)
         return self.latest_feedback
 
