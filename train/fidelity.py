@@ -137,10 +137,11 @@ def frequency_response(bode: Path | None, parameters=None, measured=None) -> lis
 
 def trace_replay(parameters=None) -> dict:
     """The real trace's open-loop replay (see the module's docstring), printed."""
-    results = replay(parameters=parameters)
+    trace = load_trace()
+    results = replay(trace, parameters=parameters)
     robot = "nominal" if not parameters else "fitted"
     print(
-        f"\nthe real robot's trace ({len(load_trace())} samples of {TRACE_PERIOD * 1e3:.0f} ms) replayed open "
+        f"\nthe real robot's trace ({len(trace)} samples of {TRACE_PERIOD * 1e3:.0f} ms) replayed open "
         f"loop through the {robot} simulated plant: RMS prediction error, rad/s (a window starts at "
         f"every sample; integrator: the manufacturer's model, {INTEGRATOR_LATENCY * 1e3:.0f} ms late; "
         "hold: no change)"

@@ -25,6 +25,7 @@ register's :data:`~xgo_gym.protocol.feedback.STOCK_SPEED_REGISTER_RATIO`.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -111,14 +112,22 @@ def load_trace(path: str | Path | None = None) -> Trace:
     )
 
 
+@functools.cache
+def integrator_gains() -> tuple[float, float]:
+    """The integrator model's gains, pitch rate and wheel speed, rad/s^2 per unit of command: the
+    measured response's magnitude times 2 pi f, the median over its frequencies (read once)."""
+    measured = measured_frequency_response()
+    omega = 2.0 * math.pi * np.asarray(measured["freqs_hz"])
+    rate, wheel = (float(np.median(np.asarray(measured[f"{o}_mag"]) * omega)) for o in ("rate", "wheel"))
+    return rate, wheel
+
+
 def integrator(trace: Trace, start: int, samples: int, latency: float = INTEGRATOR_LATENCY) -> np.ndarray:
     """The manufacturer's model's prediction of (rate, wheel) at the ``samples`` samples after
     ``start``, ``(samples, 2)``: each output is its logged value at ``start`` plus the integral of
     the common command ``latency`` s earlier (held for each sample), times its integrator gain (the
     measured response's magnitude times 2 pi f, the median over its frequencies)."""
-    measured = measured_frequency_response()
-    omega = 2.0 * math.pi * np.asarray(measured["freqs_hz"])
-    gains = [float(np.median(np.asarray(measured[f"{o}_mag"]) * omega)) for o in ("rate", "wheel")]
+    gains = integrator_gains()
     # The integral of a piecewise-constant command, shifted by the latency, sampled on the grid.
     fine = 1e-3
     steps = round(samples * TRACE_PERIOD / fine)
@@ -146,6 +155,7 @@ def replay(
     apply_parameters(board, values, noise_seed=0)
     board.reset()
     physics = board.physics
+    balanced = float(np.median(trace.pitch))
     results = {}
     for horizon in horizons:
         samples = round(horizon / TRACE_PERIOD)
@@ -154,7 +164,7 @@ def replay(
         starts = range(1, len(trace) - samples)
         simulated, integrated, logged = [], [], []
         for start in starts:
-            simulated.append(_simulate(physics, trace, start, samples, values["dead_zone"]))
+            simulated.append(_simulate(physics, trace, start, samples, values["dead_zone"], balanced))
             integrated.append(integrator(trace, start, samples))
             window = slice(start + 1, start + samples + 1)
             logged.append(np.stack([trace.rate[window], trace.wheel[window]], axis=1))
@@ -176,10 +186,13 @@ def replay(
     return results
 
 
-def _simulate(physics, trace: Trace, start: int, samples: int, dead_zone: float) -> np.ndarray:
-    """The simulated (rate, wheel) at the ``samples`` samples after ``start``, from its state."""
+def _simulate(
+    physics, trace: Trace, start: int, samples: int, dead_zone: float, balanced: float
+) -> np.ndarray:
+    """The simulated (rate, wheel) at the ``samples`` samples after ``start``, from its state
+    (``balanced``: the logged pitch the robot balanced at)."""
     physics.stand(LEG_TRAVEL / 2)
-    offset = trace.pitch[start] - float(np.median(trace.pitch))
+    offset = trace.pitch[start] - balanced
     physics.lean(physics.balance_pitch() + offset)
     pitch_rate = -trace.rate[start]  # the firmware's sign is the physical one flipped
     wheel_speed = trace.wheel[start] / STOCK_SPEED_REGISTER_RATIO  # relative to the legs, rad/s
