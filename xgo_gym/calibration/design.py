@@ -40,6 +40,7 @@ from xgo_gym.calibration.excitation import (
     MAX_SPEED,
     MAX_YAW_RATE,
     MIDDLE_HEIGHT,
+    SEGMENTS,
     Segment,
     segment_setpoints,
 )
@@ -204,8 +205,11 @@ def expected_half_widths(
 ) -> dict[str, float]:
     """The 95 % half-widths a fit of ``setpoints`` recorded once should reach on ``robot``
     (default nominal) from sensor noise alone (see the module's docstring), by parameter."""
-    j, tau = _Sensitivity(profile, names)(setpoints, robot or {})
-    covariance = np.linalg.pinv(_information(j, tau))
+    return _half_widths(_information(*_Sensitivity(profile, names)(setpoints, robot or {})), names)
+
+
+def _half_widths(information: np.ndarray, names: Sequence[str]) -> dict[str, float]:
+    covariance = np.linalg.pinv(information)
     return {
         n: float(Z95 * math.sqrt(max(covariance[i, i], 0.0)) + RESOLUTION.get(n, 0.0))
         for i, n in enumerate(names)
@@ -228,8 +232,6 @@ def design(
     and the base's information included): the motions go where a parameter is nearest to not
     being identified. Adding information only narrows every interval, so a plan is never expected
     to do worse than its base."""
-    from xgo_gym.calibration.excitation import SEGMENTS
-
     base = tuple(SEGMENTS if base is None else base)
     robots = list(robots) or [{}]
     sensitivity = _Sensitivity(profile, names)
@@ -248,7 +250,8 @@ def design(
         return out
 
     prior = _prior(names)
-    accumulated = [prior + i for i in information_of(base)] if base else [prior.copy() for _ in robots]
+    base_information = information_of(base) if base else []
+    accumulated = [prior + i for i in base_information] if base else [prior.copy() for _ in robots]
     informations = [information_of(candidate) for candidate in CANDIDATES]
     tolerances = np.array([TOLERANCES.get(n, math.inf) for n in names])
 
@@ -280,10 +283,16 @@ def design(
     segments = base + tuple(s for c in chosen for s in CANDIDATES[c])
     check_caps(segments, "the designed plan")
     nominal = robots[0]
+    # The fixed sequence's information on the first robot is the base's, when the base is it.
+    fixed = (
+        base_information[0]
+        if base == SEGMENTS
+        else _information(*sensitivity(segment_setpoints(SEGMENTS), nominal))
+    )
     return Plan(
         segments=segments,
         names=tuple(names),
         profile=profile_label,
-        expected=expected_half_widths(segment_setpoints(segments), profile, names, nominal),
-        fixed_expected=expected_half_widths(segment_setpoints(SEGMENTS), profile, names, nominal),
+        expected=_half_widths(_information(*sensitivity(segment_setpoints(segments), nominal)), names),
+        fixed_expected=_half_widths(fixed, names),
     )
