@@ -13,7 +13,13 @@ from xgo_gym.link.sim_link import SimLink
 from xgo_gym.profiles import read_shipped_profile, shipped_profile_path
 from xgo_gym.protocol import registers
 from xgo_gym.protocol.feedback import DEFAULT_LAYOUT, FEEDBACK_FIELDS
-from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile, resolve_profile
+from xgo_gym.protocol.profile import (
+    DEFAULT_PROFILE,
+    RICH_PROFILE,
+    RobotProfile,
+    named_profile,
+    resolve_profile,
+)
 from xgo_gym.rider import Rider
 from xgo_gym.sim.virtual_rider import VirtualRider
 
@@ -172,3 +178,11 @@ def test_a_profile_of_the_first_format_loads_with_the_stated_defaults_and_a_warn
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert RobotProfile.from_dict(profile.to_dict()) == profile
+
+
+def test_scripts_take_the_shipped_profiles_by_name_and_anything_else_as_a_file(tmp_path):
+    assert named_profile("stock") is DEFAULT_PROFILE and named_profile("rich") is RICH_PROFILE
+    path = RICH_PROFILE.save(tmp_path / "mine.json")
+    assert named_profile(str(path)).to_dict() == RICH_PROFILE.to_dict()
+    with pytest.raises(ProfileError, match="not found"):
+        named_profile(str(tmp_path / "stock"))

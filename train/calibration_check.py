@@ -45,7 +45,7 @@ from xgo_gym.calibration.hidden_robots import (
 from xgo_gym.envs.tasks import load_task
 from xgo_gym.errors import XgoError
 from xgo_gym.measurements import add_report_argument, recorded_output
-from xgo_gym.protocol.profile import DEFAULT_PROFILE, RICH_PROFILE, resolve_profile
+from xgo_gym.protocol.profile import named_profile
 
 
 def main(argv: list[str] | None = None) -> list[str]:
@@ -64,8 +64,7 @@ def main(argv: list[str] | None = None) -> list[str]:
     args = parser.parse_args(argv)
     try:
         segments = None if args.plan is None else load_plan(args.plan).segments
-        named = {"rich": RICH_PROFILE, "stock": DEFAULT_PROFILE}
-        profile = named.get(args.robot_profile) or resolve_profile(args.robot_profile)
+        profile = named_profile(args.robot_profile)
     except XgoError as exc:
         raise SystemExit(f"calibration_check: {exc}") from None
     if args.random < 0:

@@ -24,7 +24,7 @@ from xgo_gym.calibration.fitting import DEFAULT_FIT, TOLERANCES, check_names
 from xgo_gym.calibration.hidden_robots import fit_ranges
 from xgo_gym.envs.tasks import load_task
 from xgo_gym.errors import XgoError
-from xgo_gym.protocol.profile import DEFAULT_PROFILE, RICH_PROFILE, resolve_profile
+from xgo_gym.protocol.profile import named_profile
 
 
 def design_robots(names, count: int, seed: int) -> list[dict[str, float]]:
@@ -57,8 +57,7 @@ def main(argv: list[str] | None = None):
         raise SystemExit("design_excitation: --seconds takes 3 to 100, --robots 1 or more")
     try:
         names = check_names(args.parameters)
-        named = {"rich": RICH_PROFILE, "stock": DEFAULT_PROFILE}
-        profile = named.get(args.robot_profile) or resolve_profile(args.robot_profile)
+        profile = named_profile(args.robot_profile)
         robots = design_robots(names, args.robots, args.seed)
         from tqdm import tqdm
 

@@ -337,6 +337,16 @@ RICH_PROFILE = RobotProfile.from_dict(
 )
 
 
+#: The shipped profiles by the names scripts take them in place of a file: the stock robot's
+#: (the default) and the rich simulation stream's.
+NAMED_PROFILES: dict[str, RobotProfile] = {"stock": DEFAULT_PROFILE, "rich": RICH_PROFILE}
+
+
+def named_profile(name: str) -> RobotProfile:
+    """A profile a script's user names: ``stock``, ``rich`` (:data:`NAMED_PROFILES`), or a file."""
+    return NAMED_PROFILES.get(name) or resolve_profile(name)
+
+
 def resolve_profile(profile: RobotProfile | Mapping[str, Any] | str | Path | None) -> RobotProfile:
     """A profile from what a user passes: ``None`` (the default), a path, plain data or a profile."""
     if profile is None:
