@@ -238,6 +238,13 @@ def test_a_stock_robot_is_compared_on_stand_ins_for_what_its_stream_lacks():
     assert stock["legs"][-1] < 0.5 * stock["legs"][20] and np.abs(stock["forward_accel"][25:]).max() > 0.35
 
 
+def test_calibration_check_refuses_a_profile_or_plan_it_cannot_read(tmp_path):
+    refused = run_script("calibration_check.py", "--robot-profile", str(tmp_path / "missing.json"))
+    assert refused.returncode == 1 and "robot profile not found" in refused.stderr
+    refused = run_script("calibration_check.py", "--plan", str(tmp_path / "plan.json"))
+    assert refused.returncode == 1 and "excitation plan" in refused.stderr
+
+
 def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_path):
     good = record_hidden(tmp_path / "good", [], seeds=[0])[0]
     reversed_profile = json.loads((ROOT / "xgo_gym/profiles/rider_rich.json").read_text())

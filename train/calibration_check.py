@@ -110,3 +110,7 @@ def random_robots(count: int, seed: int) -> dict[str, list[str]]:
     except XgoError as exc:
         raise SystemExit(f"calibration_check: {exc}") from None
     return {f"random_{seed}_{i}": a for i, a in enumerate(draw_robots(ranges, count, seed))}
+
+
+if __name__ == "__main__":
+    main()
