@@ -179,7 +179,7 @@ class EpisodeRecorder:
 
     def start(self) -> None:
         """Begin a new episode."""
-        self._rows = {"time": [], "observation": [], "action": [], "reward": []}
+        self._rows = _no_rows()
         self._frames = []
         self._initial_observation = None
 
@@ -198,7 +198,7 @@ class EpisodeRecorder:
 
     def recording(self, info: dict[str, Any]) -> dict[str, Any]:
         """The episode so far, as :func:`load_recording` gives it back (``info`` joins the metadata)."""
-        rows = self._rows or {"time": [], "observation": [], "action": [], "reward": []}
+        rows = self._rows or _no_rows()
         steps = len(rows["time"])
         recording = {
             "time": np.array(rows["time"], dtype=np.float64),
@@ -225,6 +225,11 @@ class EpisodeRecorder:
     def unsaved(self) -> bool:
         """Whether an episode has steps not yet written."""
         return bool(self._rows.get("time"))
+
+
+def _no_rows() -> dict[str, list]:
+    """An episode's columns before its first step."""
+    return {"time": [], "observation": [], "action": [], "reward": []}
 
 
 def save_recording(stem: str | Path, recording: dict[str, Any]) -> Path:
