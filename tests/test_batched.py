@@ -19,16 +19,25 @@ from xgo_gym.envs.env_group import EnvGroup
 from xgo_gym.envs.workers import EnvMaker
 from xgo_gym.errors import ActionError
 from xgo_gym.protocol import plausibility
-from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, ODOMETRY_FIELDS
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
 from xgo_gym.protocol.frame_arrays import LayoutArrays, encode_frames
 from xgo_gym.protocol.frames import encode_write
 from xgo_gym.protocol.profile import RICH_PROFILE, resolve_profile
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.sim.board_batch import BatchStateError, BoardBatch
+from xgo_gym.sim.firmware import BOARD_STATE
 from xgo_gym.sim.parameters import apply_parameters
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 ENV_IDS = xgo_gym.ENV_IDS
+#: A board's firmware state, all but the batch's own bookkeeping (its ring of pending writes, which a
+#: board's register file holds instead, and the counters it hands over).
+FIRMWARE_FIELDS = [
+    name
+    for name in BOARD_STATE.names
+    if not name.startswith("pending_")
+    and name not in ("setpoint_bytes", "frames_received", "writes_applied", "feedback_sent")
+]
 #: Short episodes: the autoreset comes within a test.
 SHORT = {"max_episode_steps": 50}
 
@@ -323,15 +332,15 @@ def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back():
     for i, (board, twin) in enumerate(zip(boards, twins)):
         batch.store(i)
         assert board.time == twin.time and np.array_equal(board.physics.data.qpos, twin.physics.data.qpos)
-        # All but the stock odometry (0x0B), which the batch does not keep: it refuses a stream that carries it.
-        mine, theirs = board.feedback().as_dict(), twin.feedback().as_dict()
-        assert all(mine[f] == theirs[f] for f in FEEDBACK_FIELDS if f not in ODOMETRY_FIELDS)
-        assert board.legs.position == twin.legs.position
-        assert list(board.wire._delayed_writes) == list(twin.wire._delayed_writes)
+        assert board.feedback() == twin.feedback()  # the stock odometry (0x0B) included
+        mine, theirs = board.snapshot(), twin.snapshot()
+        for name in FIRMWARE_FIELDS:
+            assert np.array_equal(mine[name], theirs[name], equal_nan=True), name
+        assert board.wire.pending_writes() == twin.wire.pending_writes()
         for _ in range(25):  # a stored board ticks on by itself exactly as its twin
             board.tick(), twin.tick()
         assert board.take_output() == twin.take_output()
-        assert board.battery.charge == twin.battery.charge and board.controller.k == twin.controller.k
+        assert board.charge == twin.charge and board.balance_gains == twin.balance_gains
 
 
 def test_a_board_the_batch_does_not_step_is_refused_at_load():

@@ -251,4 +251,4 @@ def test_command_latency_delays_a_write_to_the_tick_and_not_a_read():
     board.run(0.004)
     assert board.speed_setpoint > 0.4
     # Tracked from that tick on (its ramp has started), not from the next 20 ms slow-loop period.
-    assert board.controller.speed_ref == pytest.approx(board.gains.max_acceleration * board.tick_time)
+    assert board.snapshot()["speed_ref"] == pytest.approx(board.gains.max_acceleration * board.tick_time)

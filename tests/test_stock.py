@@ -96,8 +96,8 @@ def test_stock_odometry_keeps_its_quirks(board):
     # x away from the distance, and y stays small beside it.
     assert abs(heading) < 2 * DEG and x == pytest.approx(distance, rel=0.02)
     # The speed register reads 0.275 of the true rim speed (a bench measurement).
-    rim_speed_mm = board._sensors[12] * 27.5
-    assert board._speed_register == pytest.approx(0.275 * rim_speed_mm, rel=0.15)
+    rim_speed_mm = board.sample[12] * 27.5
+    assert board.snapshot()["speed_register"] == pytest.approx(0.275 * rim_speed_mm, rel=0.15)
 
 
 def test_the_limits_scale_the_forward_and_turn_set_points(board):

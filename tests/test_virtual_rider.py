@@ -201,14 +201,14 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     second = VirtualRider("flat", seed=2, profile=RICH_PROFILE)
     designed = controller._lqr_gains.cache_info()
     assert (designed.misses, designed.hits) == (2, 2)  # each board: both ends of the leg travel
-    assert second._k_low == first._k_low and second._k_slope == first._k_slope
+    assert second.gain_schedule == first.gain_schedule
     first.physics.stand(LEG_TRAVEL)  # the pose of the second design
     params = first.physics.pendulum_parameters()
     weights = first.gains
     q = np.diag([weights.q_position, weights.q_pitch, weights.q_velocity, weights.q_pitch_rate])
     ad, bd = controller.discretize(*controller.pendulum_matrices(params), first.tick_time)
     uncached = controller.dlqr(ad, bd, q, np.array([[weights.r_torque]]))[0].tolist()
-    high = [low + slope * LEG_TRAVEL for low, slope in zip(first._k_low, first._k_slope)]
+    high = [low + slope * LEG_TRAVEL for low, slope in zip(*first.gain_schedule)]
     # The same design, within the rounding of low + slope * travel.
     assert uncached == pytest.approx(high, rel=1e-12)
 
@@ -216,7 +216,7 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     heavier_pitch.gains.q_pitch *= 2.0
     heavier_pitch.design_controller()
     assert controller._lqr_gains.cache_info().misses == 4
-    assert heavier_pitch._k_low != first._k_low
+    assert heavier_pitch.gain_schedule[0] != first.gain_schedule[0]
 
 
 def test_the_measured_frequency_response_is_the_published_one():
@@ -265,3 +265,30 @@ def test_the_drive_fitted_to_the_real_response_meets_the_targets_at_six_frequenc
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert both.returncode != 0 and "without recordings" in both.stderr and not (tmp_path / "f.json").exists()
+
+
+def test_a_board_restored_from_a_snapshot_goes_on_as_it_did_from_there():
+    from xgo_gym.protocol.frames import encode_write
+    from xgo_gym.protocol.registers import BY_NAME
+
+    board = VirtualRider("flat", seed=4, profile=RICH_PROFILE, sensor_noise=None)
+    board.receive(encode_write(BY_NAME["feedback"].address, b"\x01"))
+    board.receive(encode_write(BY_NAME["speed"].address, b"\xc0"))
+    board.run(0.4)
+    board.take_output()
+    physics = board.physics
+    size = mujoco.mj_stateSize(physics.model, mujoco.mjtState.mjSTATE_INTEGRATION)
+    saved_physics = np.empty(size)
+    mujoco.mj_getState(physics.model, physics.data, saved_physics, mujoco.mjtState.mjSTATE_INTEGRATION)
+    saved_sensors = physics.data.sensordata.copy()  # one substep behind the state, as mj_step leaves them
+    saved = board.snapshot()
+    board.run(0.3)
+    first = board.take_output(), board.feedback(), board.odometry
+    assert board.time > saved["time"] + 0.29  # the snapshot is a copy, not a view
+    mujoco.mj_setState(physics.model, physics.data, saved_physics, mujoco.mjtState.mjSTATE_INTEGRATION)
+    physics.data.sensordata[:] = saved_sensors
+    board.restore(saved)
+    assert board.time == saved["time"]
+    board.run(0.3)
+    assert (board.take_output(), board.feedback(), board.odometry) == first
+    assert len(first[0]) > 0 and first[2][3] != 0.0  # frames were sent, the odometry ran

@@ -112,7 +112,7 @@ def batch_refusal(envs: Sequence[gym.Env]) -> str | None:
     if profile.documented_fields - profile.streamed_fields:
         return "the stream leaves fields to be read from registers every step"
     if profile.streamed_fields & set(ODOMETRY_FIELDS):
-        return "the batch does not compute the stock odometry the stream carries"
+        return "the batched envs are not checked bitwise on a stream that carries the stock odometry"
     return None
 
 

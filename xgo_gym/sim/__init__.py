@@ -3,13 +3,16 @@
 * :mod:`.model` -- loading the scenes in ``models/``.
 * :mod:`.physics` -- the model's sensors and actuators, by name.
 * :mod:`.sensors` -- the IMU's noise and one tick's measurement.
-* :mod:`.actuators` -- hub motors, leg servo bus, battery.
-* :mod:`.controller` -- the firmware's LQR balance controller.
+* :mod:`.actuators` -- hub motors, leg servos, battery: their constants.
+* :mod:`.controller` -- the design of the firmware's LQR balance controller.
+* :mod:`.firmware` -- the emulated firmware, once: a board's state as one record, its loops compiled
+  over N >= 1 boards.
 * :mod:`.motions` -- built-in actions and periodic motions.
 * :mod:`.register_file` -- the board's side of the wire: frames, register memory, replies.
-* :mod:`.virtual_rider` -- the emulated firmware: register handlers, its loops, the feedback stream.
+* :mod:`.virtual_rider` -- one board: register handlers, motions, the stand-up, the stream, around the
+  firmware's loops.
 * :mod:`.parameters` -- the robot's physical parameters by name (randomization, ``serve --set``, fits).
-* :mod:`.board_batch`, :mod:`.firmware_kernel` -- N boards stepped together, the firmware compiled.
+* :mod:`.board_batch` -- N boards stepped together: the same firmware over N rows, one physics call.
 
 Importing this package is cheap; the modules above import MuJoCo, which only the ``sim`` extra
 installs (:func:`require_simulation`).

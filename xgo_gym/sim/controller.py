@@ -18,7 +18,7 @@ speed would need a steady position error beyond the clip, and the robot would ru
 the wheel torque difference: heading hold (a PD on the heading, whose target integrates the yaw
 rate set-point) or, with heading hold off, a PI on the yaw rate.
 
-Everything per tick works on plain floats: this runs 250 times per simulated second.
+This module designs the controller; :mod:`.firmware` runs it, every tick, over the boards' states.
 """
 
 from __future__ import annotations
@@ -196,88 +196,3 @@ def _lqr_gains(params: tuple[float, ...], weights: tuple[float, ...], dt: float)
 def wrap_angle(angle: float) -> float:
     """``angle`` wrapped into [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
-class BalanceController:
-    """Wheel torques from IMU and encoder readings and the speed and yaw-rate set-points.
-
-    Args:
-        gains: the named gains.
-        dt: control period, s.
-        k: the four LQR gains (see :func:`lqr_gains`).
-    """
-
-    def __init__(self, gains: ControllerGains, dt: float, k: tuple[float, ...]) -> None:
-        self.gains = gains
-        self.dt = dt
-        self.k = k
-        self.drag_feedforward = 0.0
-        """The hubs' drag per unit of speed, N m s / m (both wheels): the torque a steady speed
-        and turn take, fed forward from the set-points so that they are tracked without error."""
-        self.turn_feedforward = 0.0
-        """The same drag's torque difference per unit of yaw rate, N m s / rad."""
-        self.pitch_trim = 0.0
-        """The pitch at which the robot balances (its centre of mass over the axle), rad: the
-        stock firmware's stored pitch trim. The pitch is fed back relative to it."""
-        self.reset(0.0, 0.0)
-
-    def reset(self, position: float, heading: float) -> None:
-        """Hold the current position and heading; forget ramps and integrators."""
-        self.position_ref = position
-        self.speed_ref = 0.0
-        self.heading_ref = heading
-        self.yaw_rate_ref = 0.0
-        self.yaw_integral = 0.0
-
-    def step(
-        self,
-        position: float,
-        speed: float,
-        pitch: float,
-        pitch_rate: float,
-        heading: float,
-        yaw_rate: float,
-        speed_setpoint: float,
-        yaw_rate_setpoint: float,
-        heading_hold: bool,
-    ) -> tuple[float, float]:
-        """One control period: returns (total wheel torque, right-minus-left torque difference)."""
-        g = self.gains
-        dt = self.dt
-        # Ramp the set-points: the firmware accelerates smoothly rather than jerking the body.
-        dv = speed_setpoint - self.speed_ref
-        if dv:
-            max_dv = g.max_acceleration * dt
-            self.speed_ref += max_dv if dv > max_dv else -max_dv if dv < -max_dv else dv
-        dw = yaw_rate_setpoint - self.yaw_rate_ref
-        if dw:
-            max_dw = g.max_yaw_acceleration * dt
-            self.yaw_rate_ref += max_dw if dw > max_dw else -max_dw if dw < -max_dw else dw
-
-        self.position_ref += self.speed_ref * dt
-        error = position - self.position_ref
-        limit = g.max_position_error
-        if error > limit:
-            self.position_ref = position - limit
-            error = limit
-        elif error < -limit:
-            self.position_ref = position + limit
-            error = -limit
-        k = self.k
-        torque = self.drag_feedforward * self.speed_ref - (
-            k[0] * error
-            + k[1] * (pitch - self.pitch_trim)
-            + k[2] * (speed - self.speed_ref)
-            + k[3] * pitch_rate
-        )
-
-        rate_error = self.yaw_rate_ref - yaw_rate
-        if heading_hold:
-            self.heading_ref = wrap_angle(self.heading_ref + self.yaw_rate_ref * dt)
-            difference = g.heading_kp * wrap_angle(self.heading_ref - heading) + g.heading_kd * rate_error
-        else:
-            self.heading_ref = heading
-            self.yaw_integral += g.yaw_rate_ki * rate_error * dt
-            self.yaw_integral = max(-0.05, min(0.05, self.yaw_integral))
-            difference = g.heading_kd * rate_error + self.yaw_integral
-        return torque, difference + self.turn_feedforward * self.yaw_rate_ref

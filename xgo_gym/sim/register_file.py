@@ -116,6 +116,14 @@ class RegisterFile:
         """Whether writes are waiting out their latency."""
         return bool(self._delayed_writes)
 
+    def pending_writes(self) -> list[tuple[float, int, bytes]]:
+        """The writes waiting out their latency, oldest first: (due time, address, payload)."""
+        return list(self._delayed_writes)
+
+    def replace_pending_writes(self, writes: list[tuple[float, int, bytes]]) -> None:
+        """Wait out ``writes`` (oldest first, as :meth:`pending_writes` gives them) instead."""
+        self._delayed_writes = deque(writes)
+
     def send(self, frame_type: int, addr: int, payload: bytes) -> None:
         """Queue a frame for the host."""
         self.output += encode_frame(frame_type, addr, payload)

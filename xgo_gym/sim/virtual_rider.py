@@ -1,8 +1,9 @@
 """The virtual Rider: an emulation of the XGO Rider's driver board over a MuJoCo model.
 
-Over 500 lines: one board's whole firmware (register handlers, the control and feedback loops),
-whose batch twin is :mod:`.firmware_kernel`; writing the firmware once, over the explicit state of
-N boards, is what will split it.
+The firmware's loops are :mod:`.firmware`'s, run on this board's state (one record of
+:data:`~xgo_gym.sim.firmware.BOARD_STATE`, :attr:`VirtualRider.state`): what stays here is what a
+board does around them -- its register handlers, reads and the stream, motion sequences, the
+stand-up, and the physics.
 
 It takes the bytes a host would send to the real robot's ESP32 board and produces the bytes the
 board would send back, while the model moves. Its register file (:mod:`.register_file`) uses the
@@ -49,22 +50,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
 
 import mujoco
 import numpy as np
 
 from xgo_gym.errors import ProtocolError, SimulationError
-from xgo_gym.geometry import (
-    LEG_LEVER_ARM,
-    LEG_TRAVEL,
-    STOCK_WHEEL_RADIUS,
-    TRACK_WIDTH,
-    WHEEL_RADIUS,
-    wheel_travel,
-)
+from xgo_gym.geometry import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
-from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO, Feedback
+from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.frames import FrameType
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
@@ -77,19 +70,19 @@ from xgo_gym.protocol.registers import (
     Access,
     RiderMode,
 )
-from xgo_gym.sim.actuators import (
-    HUB_TORQUE_PER_UNIT,
-    MOTOR_NO_LOAD_SPEED,
-    Battery,
-    LegServoBus,
-    hub_command,
-)
-from xgo_gym.sim.controller import (
-    BalanceController,
-    ControllerGains,
-    lqr_gains,
-    saturate_setpoints,
-    wrap_angle,
+from xgo_gym.sim.actuators import MOTOR_NO_LOAD_SPEED, battery_percent
+from xgo_gym.sim.controller import ControllerGains, lqr_gains, saturate_setpoints, wrap_angle
+from xgo_gym.sim.firmware import (
+    FALL_ANGLE,
+    MODES,
+    TICKS_PER_FEEDBACK,
+    Mode,
+    feedback_values,
+    firmware_tick,
+    new_boards,
+    refill_noise,
+    reset_controller,
+    reset_legs,
 )
 from xgo_gym.sim.motions import (
     ACTION_MOTIONS,
@@ -104,6 +97,7 @@ from xgo_gym.sim.sensors import DEFAULT_SENSOR_NOISE, Measurement, NoiseStream, 
 
 __all__ = [
     "DEFAULT_SENSOR_NOISE",
+    "FALL_ANGLE",
     "FIRMWARE_VERSION",
     "TICKS_PER_FEEDBACK",
     "Mode",
@@ -113,13 +107,12 @@ __all__ = [
 
 #: Firmware string of the emulation (10 bytes on the wire, 'R' for Rider).
 FIRMWARE_VERSION = "R-SIM-1.0"
-#: Ticks per feedback packet: 250 Hz control, 50 Hz feedback.
-TICKS_PER_FEEDBACK = 5
-#: Tilt at which the firmware declares a fall, rad.
-FALL_ANGLE = 45.0 * DEG
 STAND_UP_TIMEOUT = 3.0
 #: Time given to a freshly placed robot to settle onto its wheels, s.
 SETTLE_TIME = 0.1
+#: A single board applies its writes through its register file: its tick has no set-point tables.
+_NO_TABLES = np.full((3, 256), np.nan)
+_STANDING_UP = MODES.index(Mode.STANDING_UP)
 
 
 def divergence(which: str, time: float) -> SimulationError:
@@ -130,23 +123,6 @@ def divergence(which: str, time: float) -> SimulationError:
         f"the simulation{whose} diverged at t = {time:.3f} s and MuJoCo reset it: the robot's "
         "physics is not physical (check randomized masses, payload, gains)"
     )
-
-
-class Mode(Enum):
-    """What the emulated firmware is doing with the motors."""
-
-    BALANCING = "balancing"
-    FALLEN = "fallen"
-    STANDING_UP = "standing up"
-    WAITING_UPRIGHT = "waiting for an upright start"
-    """After power-on, until the IMU is calibrated: held upright (the controller keeps it there,
-    as the hand that holds a real one would), set-points ignored, mode 253 reported."""
-
-
-#: Encoder ticks per wheel turn (the stock firmware's servos).
-ENCODER_TICKS_PER_TURN = 1024
-#: The stock wheel-speed register's low-pass: new = 0.75 old + 0.25 raw, each tick.
-WHEEL_SPEED_REGISTER_SMOOTHING = 0.75
 
 
 @dataclass
@@ -191,8 +167,6 @@ class VirtualRider:
     ) -> None:
         self.physics = RiderPhysics(scene, seed)
         self._model, self._data = self.physics.model, self.physics.data
-        self._ctrl = self._data.ctrl
-        self._left_motor, self._right_motor = self.physics.wheel_actuators
         self.gains = gains or ControllerGains()
         self._write_handlers = {
             reg.name: getattr(self, "_on_led" if reg.address in LED_ADDRESSES else f"_on_{reg.name}")
@@ -214,31 +188,112 @@ class VirtualRider:
         """Frames in, register memory, replies out."""
         self.parser, self.memory, self.output = self.wire.parser, self.wire.memory, self.wire.output
         self.tick_time = self.physics.tick_time
-        self.legs = LegServoBus(0.0)
-        """The leg servos behind the servo bus (delay, then slew)."""
-        self.battery = Battery(battery)
-        self._odometry_ms = self.physics.tick_time * 1000.0
+        self.state = new_boards(1)
+        """The firmware's state of this board (one row of :data:`~xgo_gym.sim.firmware.BOARD_STATE`):
+        :meth:`snapshot` and :meth:`restore` copy it, a batch of boards takes it in."""
+        self._bind_arrays()
+        self._actuators = np.array(
+            [*self.physics.wheel_actuators, *self.physics.leg_actuators], dtype=np.int64
+        )
+        self._delay_periods = 0.0
+        self._overriding = False
+        self.charge = battery
         self.motor_strength = motor_strength
         self.dead_zone = 0.0
-        """The hub servos' dead zone, units: a smaller wheel command moves nothing."""
         self.excitation = 0.0
-        """A common wheel command (units) added to the firmware's, before the servos: what a
-        frequency-response probe injects (:func:`xgo_gym.calibration.frequency_response.frequency_response`)."""
         self.servo_delay = servo_delay
         self.gain_scale = 1.0
-        """Scales the balance controller's gains (a differently tuned firmware)."""
-        self.noise = NoiseStream(seed, sensor_noise)
-        self.controller = BalanceController(self.gains, self.tick_time, (0.0,) * 4)
+        self.seed_noise(seed, sensor_noise)
         self.design_controller()
         self.reset(battery=battery)
 
     # ------------------------------------------------------------------ set-up
 
     def __setstate__(self, state: dict) -> None:
-        # A copy (deepcopy, pickle) has MjData of its own: the cached view of the controls must
-        # point into it, not into a detached array.
+        # A copy (deepcopy, pickle) has MjData and a state array of its own: the cached views must
+        # point into them, not into detached arrays.
         self.__dict__.update(state)
-        self._ctrl = self._data.ctrl
+        self._bind_arrays()
+
+    def _bind_arrays(self) -> None:
+        data = self.physics.data
+        self._data = data
+        self._row = self.state[0]
+        self._sensordata = data.sensordata.reshape(1, -1)
+        self._ctrl = data.ctrl.reshape(1, -1)
+
+    def snapshot(self) -> np.void:
+        """A copy of the firmware's state (:attr:`state`'s row); :meth:`restore` puts it back."""
+        return self.state[0].copy()
+
+    def restore(self, snapshot: np.void) -> None:
+        """Put back a firmware state (from :meth:`snapshot`, or a batch's row of this board)."""
+        self.state[0] = snapshot
+        self.time = float(self._row["time"])
+        self._ticks = int(self._row["ticks"])
+        self._next_frame_tick = float(self._row["next_frame_tick"])
+
+    @property
+    def ticks_per_frame(self) -> float:
+        """Ticks from one stream frame to the next (5.0 at 50 Hz; fractional for other rates)."""
+        return self._ticks_per_frame
+
+    def at_feedback_period_start(self) -> bool:
+        """Whether the board is at the start of a feedback period, a stream frame just due."""
+        return (
+            self._ticks % TICKS_PER_FEEDBACK == 0
+            and self._next_frame_tick == self._ticks + TICKS_PER_FEEDBACK
+        )
+
+    def _field(name: str, doc: str, kind: type = float):  # noqa: N805 - a property factory
+        def get(self):
+            return kind(self._row[name])
+
+        def set_(self, value) -> None:
+            self._row[name] = value
+
+        return property(get, set_, doc=doc)
+
+    speed_setpoint = _field("speed_setpoint", "The forward speed set-point (0x30), m/s.")
+    yaw_rate_setpoint = _field("yaw_rate_setpoint", "The yaw-rate set-point (0x32), rad/s.")
+    height_setpoint = _field("height_setpoint", "The height set-point (0x35), 0..1 of the leg travel.")
+    roll_setpoint = _field("roll_setpoint", "The roll set-point (0x36), rad.")
+    heading_hold = _field("heading_hold", "Heading hold (0x0A).", bool)
+    roll_balance = _field("roll_balance", "Roll balance (0x61): the legs level the body.", bool)
+    feedback_enabled = _field("feedback_enabled", "The stream (0x08) is on.", bool)
+    leg_difference = _field("leg_difference", "Left minus right leg extension the firmware commands, m.")
+    gain_scale = _field("gain_scale", "Scales the balance controller's gains (a differently tuned firmware).")
+    dead_zone = _field(
+        "dead_zone", "The hub servos' dead zone, units: a smaller wheel command moves nothing."
+    )
+    excitation = _field(
+        "excitation",
+        "A common wheel command (units) added to the firmware's, before the servos: what a "
+        "frequency-response probe injects (:func:`xgo_gym.calibration.frequency_response.frequency_response`).",
+    )
+    charge = _field("charge", "The battery's state of charge, 0..1.")
+    _speed_command = _field("speed_command", "The forward speed the balance loop tracks, m/s.")
+    _yaw_rate_command = _field("yaw_rate_command", "The yaw rate the balance loop tracks, rad/s.")
+    del _field
+
+    @property
+    def mode(self) -> Mode:
+        """What the firmware is doing with the motors."""
+        return MODES[self._row["mode"]]
+
+    @mode.setter
+    def mode(self, mode: Mode) -> None:
+        self._row["mode"] = MODES.index(mode)
+
+    @property
+    def odometry(self) -> list[float]:
+        """0x0B: the stock odometry's x, y, heading (rad) and distance."""
+        return self._row["odometry"].tolist()
+
+    @property
+    def sample(self) -> list[float]:
+        """The last tick's sensor sample (:data:`~xgo_gym.sim.physics.SENSOR_ORDER`)."""
+        return self._row["sample"].tolist()
 
     @property
     def latency(self) -> float:
@@ -248,6 +303,7 @@ class VirtualRider:
     @latency.setter
     def latency(self, seconds: float) -> None:
         self.wire.latency = float(seconds)
+        self._row["latency"] = self.wire.latency
 
     @property
     def motor_strength(self) -> float:
@@ -267,30 +323,46 @@ class VirtualRider:
     @property
     def servo_delay(self) -> float:
         """Leg servo command-to-motion delay, s. The servo bus runs at the slow-loop rate (20 ms);
-        a delay between two of its periods mixes them (see :class:`LegServoBus`)."""
-        return self.legs.delay_periods * self.tick_time * TICKS_PER_FEEDBACK
+        a delay between two of its periods mixes them (see :func:`~xgo_gym.sim.firmware.reset_legs`)."""
+        return self._delay_periods * self.tick_time * TICKS_PER_FEEDBACK
 
     @servo_delay.setter
     def servo_delay(self, seconds: float) -> None:
         # Rounded so that a whole number of periods (60 ms) is exactly that many.
-        self.legs.delay_periods = max(0.0, round(seconds / (self.tick_time * TICKS_PER_FEEDBACK), 6))
-        self.legs.reset(self.legs.position[0])
+        periods = max(0.0, round(seconds / (self.tick_time * TICKS_PER_FEEDBACK), 6))
+        reset_legs(self._row, periods, float(self._row["leg_position"][0]))
+        self._delay_periods = periods
 
     def design_controller(self) -> None:
         """(Re)compute the LQR gains at both ends of the leg travel, and the pitch trim at the
-        middle of it, from the current model."""
-        physics = self.physics
+        middle of it, from the current model; take the other gains from :attr:`gains`."""
+        physics, row, gains = self.physics, self._row, self.gains
         low, high = [], []
         for extension, out in ((0.0, low), (LEG_TRAVEL, high)):
             physics.stand(extension)
-            out.extend(lqr_gains(physics.pendulum_parameters(), self.gains, self.tick_time))
-        self._k_low = tuple(low)
-        self._k_slope = tuple((h - lo) / LEG_TRAVEL for h, lo in zip(high, low))
+            out.extend(lqr_gains(physics.pendulum_parameters(), gains, self.tick_time))
+        row["gains_low"] = low
+        row["gains_slope"] = [(h - lo) / LEG_TRAVEL for h, lo in zip(high, low)]
         physics.stand(LEG_TRAVEL / 2)
-        controller = self.controller
-        controller.pitch_trim = physics.balance_pitch()
-        controller.drag_feedforward = physics.wheel_damping() / WHEEL_RADIUS
-        controller.turn_feedforward = controller.drag_feedforward * 0.5 * TRACK_WIDTH
+        row["pitch_trim"] = physics.balance_pitch()
+        drag = physics.wheel_damping() / WHEEL_RADIUS
+        row["drag_feedforward"] = drag
+        row["turn_feedforward"] = drag * 0.5 * TRACK_WIDTH
+        for name in (
+            "max_acceleration max_yaw_acceleration max_position_error heading_kp heading_kd yaw_rate_ki roll_kp"
+        ).split():
+            row[name] = getattr(gains, name)
+        row["max_rim_speed"] = gains.max_wheel_speed_fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
+
+    @property
+    def gain_schedule(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The LQR gains at no leg extension, and their change per metre of it."""
+        return tuple(self._row["gains_low"].tolist()), tuple(self._row["gains_slope"].tolist())
+
+    @property
+    def balance_gains(self) -> tuple[float, ...]:
+        """The four LQR gains the balance loop applies now (scheduled on the legs' extension)."""
+        return tuple(self._row["gains"].tolist())
 
     def reset(
         self,
@@ -309,9 +381,10 @@ class VirtualRider:
         ``pitch_rate`` (rad/s) are given to it after that, as a perturbed initial state.
         """
         self.physics.stand(LEG_TRAVEL / 2, x=x, y=y, yaw=yaw)
-        self.time = self._data.time
-        """Simulated time, s (kept as a plain attribute: the link reads it every tick)."""
+        self._set_time(self._data.time)
         self.wire.reset()
+        row = self._row
+        row["latency"] = self.wire.latency
         self.firmware = FIRMWARE_VERSION
         self.bluetooth_name = "XGORider"
         self.calibrating = False
@@ -320,6 +393,8 @@ class VirtualRider:
         self.yaw_rate_setpoint = 0.0
         self.height_setpoint = 0.5
         self.roll_setpoint = 0.0
+        row["override"] = np.nan
+        self._overriding = False
         self.heading_hold = True
         self.roll_balance = False
         self.feedback_enabled = False
@@ -327,39 +402,51 @@ class VirtualRider:
         self.periodic_height_level = 0
         self.motion: _ActiveMotion | None = None
         self.mode = Mode.BALANCING
-        self._upright_at = 0.0
+        row["upright_at"] = 0.0
         self.forward_limit = self.turn_limit = 1.0
         """The 0xA0 / 0xA1 limits: the fraction of the set-point range the firmware obeys."""
-        self.odometry = [0.0, 0.0, 0.0, 0.0]
-        """0x0B: the stock odometry's x, y, heading (rad) and distance."""
-        self._speed_register = 0.0
+        row["odometry"] = 0.0
+        row["speed_register"] = 0.0
         if battery is not None:
-            self.battery.charge = float(battery)
+            self.charge = float(battery)
         self.leg_difference = 0.0
-        self.legs.reset(LEG_TRAVEL / 2)
+        reset_legs(row, self._delay_periods, LEG_TRAVEL / 2)
         self._periodic_started = 0.0
         self._stand_up_started = 0.0
-        self._ticks = 0
-        self._next_frame_tick = self._ticks_per_frame
-        self._yaw_offset = 0.0
-        self._odometer_offset = 0.0
+        self._set_ticks(0)
+        self._set_next_frame_tick(self._ticks_per_frame)
+        row["yaw_offset"] = row["odometer_offset"] = 0.0
+        row["pending_count"] = 0
         self.physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self._sample()
         now = self._measure()
-        self.controller.reset(now.position, now.raw_yaw)
-        self._torque = 0.0
+        reset_controller(row, now.position, now.raw_yaw)
+        row["torque"] = 0.0
         self._speed_command = self._yaw_rate_command = 0.0
         # Soft contacts carry the weight only once pressed in: let the robot settle first.
         self.run(SETTLE_TIME)
         self.physics.kick(velocity, pitch_rate)
         self.physics.restart_clock()
-        self.time = 0.0
-        self._ticks = 0
-        self._next_frame_tick = self._ticks_per_frame
+        self._set_time(0.0)
+        self._set_ticks(0)
+        self._set_next_frame_tick(self._ticks_per_frame)
         self._sample()
-        self.odometry = [0.0, 0.0, 0.0, 0.0]  # powered on here: the settling was not driving
-        self._speed_register = 0.0
+        row["odometry"] = 0.0  # powered on here: the settling was not driving
+        row["speed_register"] = 0.0
         self.output.clear()
+
+    def _set_time(self, time: float) -> None:
+        self.time = time
+        """Simulated time, s (kept as a plain attribute too: the link reads it every tick)."""
+        self._row["time"] = time
+
+    def _set_next_frame_tick(self, tick: float) -> None:
+        self._next_frame_tick = tick
+        self._row["next_frame_tick"] = tick
+
+    def _set_ticks(self, ticks: int) -> None:
+        self._ticks = ticks
+        self._row["ticks"] = ticks
 
     # ------------------------------------------------------------------ bytes in, bytes out
 
@@ -464,8 +551,8 @@ class VirtualRider:
 
     def _on_set_origin(self, addr: int, raw: bytes, value) -> None:
         now = self._measure()
-        self._yaw_offset = now.raw_yaw
-        self._odometer_offset = now.position
+        self._row["yaw_offset"] = now.raw_yaw
+        self._row["odometer_offset"] = now.position
 
     def _on_action(self, addr: int, raw: bytes, value) -> None:
         self._start_action(value)
@@ -516,35 +603,40 @@ class VirtualRider:
         """Power-on as the stock firmware does it: mode 253 for ``seconds`` (its IMU calibration),
         set-points ignored, then balancing."""
         self.mode = Mode.WAITING_UPRIGHT
-        self._upright_at = self.time + float(seconds)
+        self._row["upright_at"] = self.time + float(seconds)
         self._speed_command = self._yaw_rate_command = 0.0
 
     @property
     def battery_percent(self) -> int:
         """Register 0x01, 0-100."""
-        return self.battery.percent
-
-    @property
-    def charge(self) -> float:
-        """The battery's state of charge, 0..1."""
-        return self.battery.charge
+        return int(battery_percent(self.charge))
 
     def seed_noise(self, seed: int | None, noise: SensorNoise | None = DEFAULT_SENSOR_NOISE) -> None:
         """Restart the sensor noise from ``seed``, at the given level (``None``: no noise)."""
         self.noise = NoiseStream(seed, noise)
+        row = self._row
+        row["noisy"] = noise is not None
+        row["noise"] = 0.0
+        row["noise_index"] = row["noise_end"] = 0
 
     def _sample(self) -> None:
-        """Take this tick's sensor sample (and its noise); derived values are computed on demand."""
-        self._sensors = self._data.sensordata.tolist()
-        self._noise = self.noise.next()
+        """Take a sensor sample (and its noise) outside a tick, as a tick's start does."""
+        row = self._row
+        row["sample"] = self._data.sensordata
+        if row["noisy"]:
+            if row["noise_index"] >= row["noise_end"]:
+                refill_noise(row, self.noise.draw_block())
+            row["noise"] = row["noise_rows"][row["noise_index"]]
+            row["noise_index"] += 1
 
     def _measure(self) -> Measurement:
-        """Everything the board knows from this tick's sample."""
-        return measure(self._sensors, self._noise)
+        """Everything the board knows from the last tick's sample."""
+        row = self._row
+        return measure(row["sample"].tolist(), row["noise"].tolist())
 
     def _attitude(self) -> tuple[float, float, float]:
         now = self._measure()
-        return now.roll, now.pitch, wrap_angle(now.raw_yaw - self._yaw_offset)
+        return now.roll, now.pitch, wrap_angle(now.raw_yaw - float(self._row["yaw_offset"]))
 
     def _motion_overrides(self) -> Overrides | None:
         motion = self.motion
@@ -568,7 +660,8 @@ class VirtualRider:
         return shape(elapsed)
 
     def tick(self) -> None:
-        """One 4 ms period of the firmware loop, then the physics for that period.
+        """One 4 ms period of the firmware loop (:func:`~xgo_gym.sim.firmware.firmware_tick`), then
+        the physics for that period.
 
         The balance loop runs every tick (250 Hz). Everything slower on a real board (the servo
         bus, fall detection, motion sequencing, battery and gain scheduling) runs every
@@ -576,92 +669,65 @@ class VirtualRider:
         """
         if self.wire.writes_pending:
             self.wire.apply_due_writes(self.time)
-        sensors = self._sensors = self._data.sensordata.tolist()
-        noise = self._noise = self.noise.next()
-        if self._ticks % TICKS_PER_FEEDBACK == 0:
-            self._slow_loop()
-        mode = self.mode
-        if mode is Mode.BALANCING or mode is Mode.WAITING_UPRIGHT:
-            self._balance(sensors, noise)
-        elif mode is Mode.STANDING_UP:
+        row = self._row
+        slow = self._ticks % TICKS_PER_FEEDBACK == 0
+        if slow:
+            if (
+                self._overriding
+                or self.motion is not None
+                or self.periodic_roll_level
+                or self.periodic_height_level
+            ):
+                self._override_targets()
+            if row["noisy"] and row["noise_end"] - row["noise_index"] < TICKS_PER_FEEDBACK:
+                refill_noise(row, self.noise.draw_block())  # a row for each tick of the period
+        firmware_tick(
+            self.state, self._sensordata, self._ctrl, self._actuators, _NO_TABLES, self.tick_time, slow, False
+        )
+        if row["mode"] == _STANDING_UP:
             self._stand_up()
-        else:  # fallen: motors off (the hubs' own drag brakes the wheels)
-            ctrl = self._ctrl
-            ctrl[self._left_motor] = 0.0
-            ctrl[self._right_motor] = 0.0
         mujoco.mj_step(self._model, self._data, SUBSTEPS)
         if self._data.time <= self.time:
             # MuJoCo resets the state (and its clock) when the accelerations blow up; a link
             # waiting on simulated time would then wait forever.
             raise divergence("", self.time)
-        self.time = self._data.time
+        self.time = time = self._data.time
+        row["time"] = time
         self._ticks += 1
-        self._update_odometry(sensors)
+        row["ticks"] = self._ticks
         if self._ticks >= self._next_frame_tick - 1e-9:
             # The stream keeps its time whether it is on or not, as a board's timer would.
-            self._next_frame_tick += self._ticks_per_frame
+            self._set_next_frame_tick(self._next_frame_tick + self._ticks_per_frame)
             if self.feedback_enabled:
                 self._send_feedback()
-
-    def _update_odometry(self, sensors: list[float]) -> None:
-        # The stock arithmetic, quirks kept (protocol.feedback.ODOMETRY_FIELDS): wheel 11 is the
-        # left wheel, wheel 21 the right one, mounted mirrored, so that its raw encoder counts
-        # down as the robot drives forward (the firmware flips only its speed's sign).
-        rim_speed_mm = sensors[12] * STOCK_WHEEL_RADIUS * 1000.0  # the register's units
-        smoothing = WHEEL_SPEED_REGISTER_SMOOTHING
-        self._speed_register = smoothing * self._speed_register + (1.0 - smoothing) * (
-            STOCK_SPEED_REGISTER_RATIO * rim_speed_mm
-        )
-        encoder21 = -round(sensors[11] * (ENCODER_TICKS_PER_TURN / (2.0 * math.pi)))
-        increment = self._odometry_ms * 0.5 * (encoder21 + self._speed_register)
-        yaw_deg = wrap_angle(self._yaw_now(sensors) - self._yaw_offset) / DEG
-        odometry = self.odometry
-        odometry[0] += increment * math.cos(yaw_deg) / 1000.0  # degrees handed to cos, as stock does
-        odometry[1] += increment * math.sin(yaw_deg) / 1000.0
-        odometry[2] = yaw_deg * DEG
-        odometry[3] += increment / 1000.0
-
-    @staticmethod
-    def _yaw_now(sensors: list[float]) -> float:
-        qw, qx, qy, qz = sensors[6:10]
-        return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
     def tracked_setpoints(self, speed: float, yaw_rate: float) -> tuple[float, float]:
         """What the firmware tracks for a speed and yaw-rate command: both scaled down together
         until the faster wheel is within ``gains.max_wheel_speed_fraction`` of the motors' no-load
         rim speed (see :class:`~xgo_gym.sim.controller.ControllerGains`)."""
-        max_rim_speed = self.gains.max_wheel_speed_fraction * MOTOR_NO_LOAD_SPEED * WHEEL_RADIUS
-        return saturate_setpoints(speed, yaw_rate, max_rim_speed, 0.5 * TRACK_WIDTH)
+        return saturate_setpoints(speed, yaw_rate, float(self._row["max_rim_speed"]), 0.5 * TRACK_WIDTH)
 
-    def _slow_loop(self) -> None:
-        period = self.tick_time * TICKS_PER_FEEDBACK
-        now = self._measure()
-        self._drain_battery(period)
-        if self.mode is Mode.WAITING_UPRIGHT:
-            if self.time < self._upright_at - 1e-9:
-                return
-            self.mode = Mode.BALANCING
-        if self.mode is Mode.BALANCING and (abs(now.pitch) > FALL_ANGLE or abs(now.roll) > FALL_ANGLE):
-            self.mode = Mode.FALLEN
-        if self.mode is Mode.FALLEN:
-            # Motors off (the hubs' drag brakes the wheels), legs retracted: what the real
-            # robot does when it falls or is lifted.
-            self._torque = 0.0
-            self._command_legs(0.0, 0.0, period)
+    def _override_targets(self) -> None:
+        """The slow loop's targets from a motion sequence or a periodic posture, when the firmware
+        is about to balance (:data:`~xgo_gym.sim.firmware.BOARD_STATE`'s ``override``)."""
+        mode = self.mode
+        upright = mode is Mode.BALANCING or (
+            mode is Mode.WAITING_UPRIGHT and self.time >= float(self._row["upright_at"]) - 1e-9
+        )
+        overrides = self._motion_overrides() if upright else None
+        periodic = upright and (self.periodic_roll_level or self.periodic_height_level)
+        if overrides is None and not periodic:
+            self._row["override"] = np.nan
+            self._overriding = False
             return
-        if self.mode is Mode.STANDING_UP:
-            self._command_legs(LEG_TRAVEL / 2, LEG_TRAVEL / 2, period)
-            return
-
         speed, yaw_rate = self.speed_setpoint, self.yaw_rate_setpoint
         height, roll = self.height_setpoint, self.roll_setpoint
-        overrides = self._motion_overrides()
         if overrides is not None:
             speed = speed if overrides.speed is None else overrides.speed
             yaw_rate = yaw_rate if overrides.yaw_rate is None else overrides.yaw_rate
             height = height if overrides.height is None else overrides.height
             roll = roll if overrides.roll is None else overrides.roll
-        if self.periodic_roll_level or self.periodic_height_level:
+        if periodic:
             roll, height = periodic_posture(
                 self.periodic_roll_level,
                 self.periodic_height_level,
@@ -669,57 +735,8 @@ class VirtualRider:
                 roll,
                 height,
             )
-        self._speed_command, self._yaw_rate_command = self.tracked_setpoints(speed, yaw_rate)
-
-        # Gains scheduled on the current leg extension (linear between the two designs).
-        extension = 0.5 * (now.legs[0] + now.legs[1])
-        kl, ks, scale = self._k_low, self._k_slope, self.gain_scale
-        self.controller.k = (
-            scale * (kl[0] + ks[0] * extension),
-            scale * (kl[1] + ks[1] * extension),
-            scale * (kl[2] + ks[2] * extension),
-            scale * (kl[3] + ks[3] * extension),
-        )
-
-        # Legs: height from the set-point, roll from the difference between the legs.
-        target = LEG_TRAVEL * min(1.0, max(0.0, height))
-        if self.roll_balance:
-            self.leg_difference += self.gains.roll_kp * (roll - now.roll) * TRACK_WIDTH * period
-        else:
-            self.leg_difference = TRACK_WIDTH * math.tan(roll)
-        self.leg_difference = max(-LEG_TRAVEL, min(LEG_TRAVEL, self.leg_difference))
-        half = 0.5 * self.leg_difference
-        self._command_legs(target + half, target - half, period)
-
-    def _balance(self, sensors: list[float], n: list[float]) -> None:
-        # The hot path, 250 times per simulated second: plain floats, no allocation beyond them.
-        gx, gy, gz, ax, ay, az, qw, qx, qy, qz, wl, wr, vl, vr, legl, legr = sensors
-        sin_pitch = 2.0 * (qw * qy - qz * qx)
-        pitch = math.asin(1.0 if sin_pitch > 1.0 else -1.0 if sin_pitch < -1.0 else sin_pitch) + n[6]
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        gy += n[1]
-        torque, difference = self.controller.step(
-            wheel_travel(wl, wr, pitch),
-            wheel_travel(vl, vr, gy),
-            pitch,
-            gy,
-            yaw,
-            gz + n[2],
-            self._speed_command,
-            self._yaw_rate_command,
-            self.heading_hold,
-        )
-        self._torque = torque
-        common = 0.5 * torque
-        if self.excitation:
-            common += self.excitation * HUB_TORQUE_PER_UNIT
-        half = 0.5 * difference
-        ctrl = self._ctrl
-        ctrl[self._left_motor] = hub_command(common - half, self.dead_zone)
-        ctrl[self._right_motor] = hub_command(common + half, self.dead_zone)
-
-    def _command_legs(self, left: float, right: float, period: float) -> None:
-        self.physics.set_leg_targets(*self.legs.command(left, right, period))
+        self._row["override"] = (speed, yaw_rate, height, roll)
+        self._overriding = True
 
     def _stand_up(self) -> None:
         physics = self.physics
@@ -741,34 +758,17 @@ class VirtualRider:
             physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             self.mode = Mode.BALANCING
             now = self._measure()
-            self.controller.reset(now.position, now.raw_yaw)
+            reset_controller(self._row, now.position, now.raw_yaw)
         elif self.time - self._stand_up_started > STAND_UP_TIMEOUT:
             physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             self.mode = Mode.FALLEN
-
-    def _drain_battery(self, period: float) -> None:
-        self.battery.drain(self._torque, period)
 
     # ------------------------------------------------------------------ feedback
 
     def feedback_values(self) -> tuple[float, ...]:
         """What the board would report now, in :data:`~xgo_gym.protocol.feedback.FEEDBACK_FIELDS` order."""
-        now = self._measure()
-        wl, wr, vl, vr = now.wheels
-        return (
-            self.battery_percent,
-            self.status,
-            now.legs[0] / LEG_LEVER_ARM,
-            now.legs[1] / LEG_LEVER_ARM,
-            vl,
-            vr,
-            now.roll,
-            now.pitch,
-            wrap_angle(now.raw_yaw - self._yaw_offset),
-            *now.imu,
-            now.position - self._odometer_offset,
-            *self.odometry,
-        )
+        feedback_values(self.state, 0)
+        return tuple(self._row["values"].tolist())
 
     def feedback(self) -> Feedback:
         """What the board would report now."""
