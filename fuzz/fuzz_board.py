@@ -11,7 +11,8 @@ import sys
 
 import atheris
 
-with atheris.instrument_imports():
+# The firmware's loops are compiled (numba), and numba cannot compile instrumented code.
+with atheris.instrument_imports(exclude=["xgo_gym.sim.firmware"]):
     from xgo_gym.protocol.parser import FrameParser
     from xgo_gym.sim.virtual_rider import VirtualRider
 
