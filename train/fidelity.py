@@ -12,7 +12,8 @@ frequency the pitch rate's and the wheel speed's response per unit of wheel comm
 as the real one was measured, the magnitude ratio and the phase difference, against the targets
 (within 9 % and 9 degrees); ``--bode`` draws both. ``--calibration`` probes the robot a fit
 (``train/calibrate.py``, with ``--frf`` or recordings) describes instead of the nominal one, and
-``--frf`` compares with another measured response than the real robot's published one.
+``--frf`` compares with another measured response than the real robot's published one, and
+``--firmware stock`` probes a board running the stock firmware R-1.1.6 instead of the LQR.
 
 Then the real robot's trace (``traces``, ``models/real_robot_trace.csv``): its wheel commands
 replayed open loop through the simulated plant from the logged state, over horizons of 18 ms to
@@ -50,6 +51,12 @@ def main(argv: list[str] | None = None) -> dict:
         "--calibration", default=None, help="probe the robot of this fit.json (frequency response)"
     )
     parser.add_argument("--frf", default=None, help="a measured frequency response to compare with (JSON)")
+    parser.add_argument(
+        "--firmware",
+        choices=("lqr", "stock"),
+        default="lqr",
+        help="the board's firmware (frequency response)",
+    )
     add_report_argument(parser)
     args = parser.parse_args(argv)
     try:
@@ -62,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
         parameters = None if calibration is None else calibration.values
         figures = scenarios() if args.only in (None, "scenarios") else {}
         if args.only in (None, "frf"):
-            figures["frequency_response"] = frequency_response(args.bode, parameters, measured)
+            figures["frequency_response"] = frequency_response(args.bode, parameters, measured, args.firmware)
         if args.only in (None, "traces"):
             figures["traces"] = trace_replay(parameters)
         print(
@@ -105,11 +112,14 @@ def scenarios() -> dict:
     return figures
 
 
-def frequency_response(bode: Path | None, parameters=None, measured=None) -> list[dict]:
+def frequency_response(
+    bode: Path | None, parameters=None, measured=None, firmware: str = "lqr"
+) -> list[dict]:
     """The frequency-response table of the robot ``parameters`` describe (nominal: ``None``)
     against ``measured`` (the real robot's: ``None``), printed (and drawn to ``bode``)."""
-    rows = fidelity.frequency_response_table(parameters=parameters, measured=measured)
+    rows = fidelity.frequency_response_table(parameters=parameters, measured=measured, firmware=firmware)
     robot = "nominal" if not parameters else ", ".join(f"{n} {v:.4g}" for n, v in parameters.items())
+    robot += " (stock firmware)" if firmware == "stock" else ""
     print(
         f"\nfrequency response per unit of wheel command (probe {fidelity.FRF_PROBE_UNITS:g} units, "
         f"{HUB_TORQUE_PER_UNIT:g} N m each) of the {robot} robot, against "

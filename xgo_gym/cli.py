@@ -79,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         metavar="SECONDS",
         help="power on as the stock firmware does: mode 253 (waiting for an upright start) this long",
     )
+    serve.add_argument(
+        "--firmware",
+        default="lqr",
+        choices=("lqr", "stock"),
+        help="the emulated firmware: the emulation's LQR at a 4 ms tick, or the stock R-1.1.6 cascade at its own ~6 ms tick",
+    )
     rerun_arguments(serve)
     probe = commands.add_parser(
         "probe",
@@ -125,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
                 rerun=args.rerun,
                 rerun_spawn=args.rerun_spawn,
                 upright_wait=args.upright_wait,
+                firmware=args.firmware,
             )
         if args.command == "probe":
             from xgo_gym.probe import main as run_probe

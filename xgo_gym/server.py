@@ -127,6 +127,7 @@ def serve(
     rerun: str | None = None,
     rerun_spawn: bool = False,
     upright_wait: float = 0.0,
+    firmware: str = "lqr",
 ) -> int:
     """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM.
 
@@ -137,7 +138,8 @@ def serve(
     single values on top -- a robot whose physics a fit does not know. ``rerun`` (a ``.rrd``
     path) and ``rerun_spawn`` record the board's telemetry (:mod:`xgo_gym.telemetry`).
     ``upright_wait`` (s) powers the board on as the stock firmware does: in mode 253, waiting for
-    an upright start, that long before it balances.
+    an upright start, that long before it balances. ``firmware`` is the emulated firmware
+    (:class:`~xgo_gym.sim.virtual_rider.VirtualRider`'s).
     """
     from xgo_gym.calibration.fit_file import load_calibration
     from xgo_gym.sim.parameters import apply_parameters, check_parameters
@@ -146,7 +148,7 @@ def serve(
     if profile is None and fitted is not None:
         profile = fitted.robot_profile
     values = {**(fitted.values if fitted else {}), **check_parameters(parameters or {}, "--set")}
-    board = VirtualRider(scene, seed, profile=resolve_profile(profile))
+    board = VirtualRider(scene, seed, profile=resolve_profile(profile), firmware=firmware)
     apply_parameters(board, values, noise_seed=seed)
     board.reset()
     if upright_wait > 0:

@@ -145,6 +145,7 @@ def frequency_response(
     settle: float = 8.0,
     seed: int = SEED,
     parameters: Mapping[str, float] | None = None,
+    firmware: str = "lqr",
 ) -> dict:
     """The virtual Rider's response at ``hz``, as the real robot's was measured.
 
@@ -160,8 +161,10 @@ def frequency_response(
     After ``settle`` s, each is taken at ``hz`` over a whole number of periods (one DFT bin); the
     probe is independent of the loop's noise, so the ratio is unbiased in closed loop. Returns the
     complex responses ``rate`` and ``wheel`` (rad/s per unit) and whether the robot stayed up.
+    ``firmware`` is the board's (the stock one's ticks vary in length: each sample is weighted
+    by its tick's duration).
     """
-    board = VirtualRider("flat", seed=seed)
+    board = VirtualRider("flat", seed=seed, firmware=firmware)
     if parameters:
         apply_parameters(board, parameters, noise_seed=seed)
         board.reset()
@@ -174,6 +177,9 @@ def frequency_response(
     t, command, rate, wheel = (np.empty(ticks) for _ in range(4))
     for k in range(ticks):
         now = board.time
+        if now >= seconds:
+            t, command, rate, wheel = t[:k], command[:k], rate[:k], wheel[:k]
+            break
         board.excitation = amplitude * math.sin(2 * math.pi * hz * now) if now >= settle / 2 else 0.0
         # Stamped as the robot's log stamps them: the readings the firmware acts on at ``now``, and
         # the command it then sends.
@@ -184,14 +190,19 @@ def frequency_response(
         command[k] = float(np.mean(ctrl[actuators]))
     board.excitation = 0.0
     upright = board.mode is Mode.BALANCING
-    start = np.searchsorted(t, settle)
+    start = int(np.searchsorted(t, settle))
     periods = math.floor((t[-1] - t[start]) * hz)
-    window = slice(start, start + round(periods / hz / board.tick_time))
-    phasor = np.exp(-2j * math.pi * hz * t[window])
+    if firmware == "lqr":  # a regular tick: the plain DFT bin
+        window = slice(start, start + round(periods / hz / board.tick_time))
+        durations = np.ones(window.stop - window.start)
+    else:
+        window = slice(start, int(np.searchsorted(t, t[start] + periods / hz - 1e-9)))
+        durations = np.diff(t, append=t[-1] + board.tick_time)[window]
+    phasor = np.exp(-2j * math.pi * hz * t[window]) * durations
 
     def at_probe(x: np.ndarray) -> complex:
         x = x[window]
-        return complex(np.sum((x - x.mean()) * phasor))
+        return complex(np.sum((x - np.average(x, weights=durations)) * phasor))
 
     u = at_probe(command)
     return {"rate": at_probe(rate) / u, "wheel": at_probe(wheel) / u, "upright": upright}

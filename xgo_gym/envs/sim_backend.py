@@ -59,6 +59,7 @@ class SimBackend:
         camera: the camera ``rgb_array`` renders from.
         faults: a fault profile for the link.
         profile: the robot profile the virtual Rider speaks.
+        firmware: the emulated firmware (:class:`~xgo_gym.sim.virtual_rider.VirtualRider`'s).
         parameters: the robot's physical parameters where they differ from the nominal model (a
             calibration's fitted values): what a reset uses for everything not randomized.
     """
@@ -75,8 +76,10 @@ class SimBackend:
         faults: FaultProfile | None = None,
         profile: RobotProfile = DEFAULT_PROFILE,
         parameters: dict[str, float] | None = None,
+        firmware: str = "lqr",
     ) -> None:
         self.scene = scene
+        self.firmware = firmware
         self.profile = profile
         self.nominal = {**NOMINAL, **check_parameters(parameters or {})}
         self.wire_time = wire_time
@@ -101,7 +104,7 @@ class SimBackend:
     def open(self) -> Rider:
         """Create the virtual Rider (speaking the profile's wire format) and a client over a SimLink."""
         if self.rider is None:
-            self.board = VirtualRider(self.scene, seed=0, profile=self.profile)
+            self.board = VirtualRider(self.scene, seed=0, profile=self.profile, firmware=self.firmware)
             self.link = SimLink(self.board, wire_time=self.wire_time)
             if self.faults is not None:
                 self.faulty_link = FaultyLink(self.link, self.faults)

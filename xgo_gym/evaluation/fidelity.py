@@ -211,6 +211,7 @@ def frequency_response_table(
     seed: int = SEED,
     parameters: Mapping[str, float] | None = None,
     measured: Mapping | None = None,
+    firmware: str = "lqr",
 ) -> list[dict]:
     """At each measured frequency (``measured``: the real robot's by default), the measured and
     the simulated responses of the robot ``parameters`` describe (nominal by default), the
@@ -220,7 +221,7 @@ def frequency_response_table(
     measured = measured_frequency_response() if measured is None else measured
     rows = []
     for i, hz in enumerate(measured["freqs_hz"]):
-        simulated = frequency_response(hz, amplitude, seed=seed, parameters=parameters)
+        simulated = frequency_response(hz, amplitude, seed=seed, parameters=parameters, firmware=firmware)
         row = {"hz": hz, "upright": simulated["upright"]}
         for output, ratio in zip(OUTPUTS, response_ratios(simulated, measured, i)):
             row[output] = {

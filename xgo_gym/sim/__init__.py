@@ -24,6 +24,9 @@ from xgo_gym.errors import SimulationExtraError
 
 #: The scenes of ``models/``: a flat floor, a 5 degree ramp, rough ground.
 SCENES = ("flat", "slope", "rough")
+#: The firmwares a virtual Rider emulates: the emulation's own LQR at a 4 ms tick, or the stock
+#: firmware R-1.1.6's cascade at its own jittered tick (:class:`.virtual_rider.VirtualRider`).
+FIRMWARES = ("lqr", "stock")
 
 #: What the virtual Rider imports beyond the base install: the ``sim`` extra.
 SIMULATION_PACKAGES = ("mujoco", "numba")

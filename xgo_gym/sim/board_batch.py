@@ -78,6 +78,10 @@ class BoardBatch:
             raise XgoError("a batch needs at least one board")
         first = self.boards[0]
         for board in self.boards:
+            if board.firmware_kind != "lqr":
+                raise BatchStateError(
+                    "a batch steps the LQR firmware's 4 ms tick; a stock firmware's board steps by itself"
+                )
             if board.layout is None or board.ticks_per_frame != TICKS_PER_FEEDBACK:
                 raise BatchStateError(
                     "a batch steps boards that stream one frame per feedback period (50 Hz); "

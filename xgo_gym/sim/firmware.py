@@ -16,7 +16,9 @@ array of one row; :class:`~xgo_gym.sim.board_batch.BoardBatch` one of N rows. Bo
   battery, the upright start, fall detection, the set-points the balance loop tracks, gain
   scheduling on the leg extension, the legs (height and roll) through the servo bus;
 * every tick, the balance loop (the LQR of :mod:`.controller`, with heading hold or a yaw-rate PI),
-  or the fallen motors' zero command;
+  or the fallen motors' zero command; or, for a board on the stock firmware (``stock``), the stock
+  loop instead (:func:`_stock_tick`: its IMU fusion, command filters, cascade, position hold,
+  heading term and guards, at its own jittered tick, ``tick_dt``);
 * every tick, the stock odometry (0x0B);
 * on request, the feedback values of the tick (in :data:`~xgo_gym.protocol.feedback.FEEDBACK_FIELDS`
   order).
@@ -50,6 +52,7 @@ from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, STOCK_SPEED_REGISTER_RATI
 from xgo_gym.protocol.registers import DEG, RiderMode
 from xgo_gym.sim.actuators import (
     BATTERY_CAPACITY,
+    HUB_COMMAND_LIMIT,
     HUB_TORQUE_PER_UNIT,
     IDLE_CURRENT,
     LEG_SPEED,
@@ -169,6 +172,35 @@ BOARD_STATE = np.dtype(
         ("pending_head", "i8"),
         ("pending_count", "i8"),
         ("setpoint_bytes", "u1", (3,)),
+        # The stock firmware (R-1.1.6), when ``stock`` is set: its units are the firmware's own
+        # (degrees, wheel-speed register mm/s, wheel command units, milliseconds).
+        ("stock", "?"),
+        ("tick_dt", "f8"),  # this tick's period, s (the stock tick varies)
+        ("clock_ms", "f8"),
+        ("imu", "f8", (7,)),  # fused pitch, roll, yaw (deg); filtered gyro pitch, roll; accel pitch, roll
+        ("tilt_count", "i8"),
+        ("runaway_count", "i8"),
+        ("wheel_speeds", "f8", (2,)),  # the wheel-speed registers of wheels 11 and 21 (21's sign flipped)
+        ("pids", "f8", (4, 2)),  # speed, pitch, heading, roll PIDs: previous error, integral
+        ("roll_byte", "u1"),
+        ("commands", "f8", (5,)),  # forward, turn (decoded), filtered forward, turn, height
+        ("roll_command", "f8"),
+        ("roll_target", "f8"),
+        ("wave_phase", "f8", (2,)),  # roll and height waves' phases (0: off)
+        ("wave_periods", "f8", (2,)),  # and their periods, phase units (10 a call)
+        ("hold", "f8", (5,)),  # position hold: mode, began (ms), position, correction, disabled (ms)
+        ("next_forward", "f8"),
+        ("heading_target", "f8"),
+        ("last_motion_ms", "f8"),
+        ("startup_count", "i8"),
+        ("calibrated_count", "i8"),
+        ("stored_trim", "f8"),
+        ("limits", "f8", (3,)),  # max forward, max turn (0xA0, 0xA1), heading-term limit
+        ("hold_protection", "?"),
+        ("wheel_commands", "f8", (2,)),  # wheels 11 and 21, units
+        ("leg_targets", "f8", (2,)),  # left and right extension the firmware commands, m of travel
+        ("next_frame_time", "f8"),
+        ("next_slow_time", "f8"),
         # What the board's counters gain when a batch gives the board back.
         ("frames_received", "i8"),
         ("writes_applied", "i8"),
@@ -311,13 +343,23 @@ def _apply_due_writes(r, tables):
 
 
 @njit(cache=True, inline="always")
-def _slow_loop(r, pitch, roll, period, ctrl, left_leg, right_leg):
+def _waiting_upright(r, period):
+    """The slow loop's start on either firmware: the battery drains by the period; a board waiting
+    for its upright start (mode 253) balances once its time comes. Whether it still waits."""
     current = IDLE_CURRENT + abs(r.torque) / MOTOR_TORQUE_CONSTANT
     r.charge = max(0.0, r.charge - current * period / BATTERY_CAPACITY)
     if r.mode == _WAITING_UPRIGHT:
         if r.time < r.upright_at - 1e-9:
-            return
+            return True
         r.mode = _BALANCING
+        r.calibrated_count = 1  # the IMU's calibration is done (the stock firmware's transient)
+    return False
+
+
+@njit(cache=True, inline="always")
+def _slow_loop(r, pitch, roll, period, ctrl, left_leg, right_leg):
+    if _waiting_upright(r, period):
+        return
     if r.mode == _BALANCING and (abs(pitch) > FALL_ANGLE or abs(roll) > FALL_ANGLE):
         r.mode = _FALLEN
     if r.mode == _FALLEN:
@@ -454,6 +496,352 @@ def _attitude(r):
     return roll, pitch + r.noise[6], yaw
 
 
+# ---------------------------------------------------------------------------- the stock firmware
+# R-1.1.6 as its manufacturer reconstructed it (models/README.md cites each number). Its loop gains
+# apply per call, with no dt: they are the firmware's numbers at its own tick (STOCK_TICK).
+
+#: The stock control tick, s: at least 4 ms, 5.9 ms on average (measured).
+STOCK_TICK = 0.0059
+#: The firmware's conversions assume a 55 mm wheel.
+_STOCK_WHEEL_MM = 55.0
+#: Servo zero of the left leg (ticks): the position hold's quirk adds this leg's position.
+_LEG_ZERO_TICKS = 512.0
+#: Speed PI (output: the pitch set-point, deg), pitch P, heading and roll PIDs: kp, ki, kd,
+#: output limit, integral limit, deadband, p / i / d term limits.
+_SPEED_PID = (0.11, 0.000733333349, 0.0, 100.0, 100.0, 0.0, 100.0, 100.0, 100.0)
+_SPEED_PID_HOLDING = (0.14, 0.000736842107)
+_PITCH_PID = (37.5, 0.0, 0.0, 1023.0, 1023.0, 0.2, 1023.0, 1023.0, 20000.0)
+_HEADING_PID = (3.0, 0.0, 0.5, 1023.0, 3000.0, 2.0)
+_ROLL_PID = (0.02, 0.0, 0.006, 1.0, 3000.0, 0.1, 0.8, 0.8, 0.4)
+
+
+@njit(cache=True, inline="always")
+def _clamp(value, limit):
+    return -limit if value <= -limit else limit if value >= limit else value
+
+
+@njit(cache=True, inline="always")
+def _pid(state, error, kp, ki, kd, output_limit, integral_limit, deadband, p_limit, i_limit, d_limit):
+    """The stock PID update on ``state`` (previous error, integral): per call, no dt; the integral
+    is zeroed on a sign change of the error, and decays x0.95 inside the deadband."""
+    previous = state[0]
+    integral = state[1]
+    if error * previous < 0.0:
+        integral = 0.0
+    integral = _clamp(error + integral, integral_limit)
+    i_term = _clamp(integral * ki, i_limit)
+    d_term = _clamp((error - previous) * kd, d_limit)
+    p_term = _clamp(error * kp, p_limit)
+    if -deadband < error < deadband:
+        integral *= 0.95
+    state[0] = error
+    state[1] = integral
+    return _clamp(i_term + p_term + d_term, output_limit)
+
+
+@njit(cache=True, inline="always")
+def _trunc(value):
+    """The firmware's float to int16 truncation (towards zero)."""
+    return float(int(value))
+
+
+@njit(cache=True, inline="always")
+def _decode(byte, full_range):
+    """A command byte mapped linearly onto +-range, values within 5 % of the range zeroed."""
+    value = -full_range + byte * (2.0 * full_range) / 255.0
+    return 0.0 if -0.05 * full_range < value < 0.05 * full_range else value
+
+
+@njit(cache=True, inline="always")
+def _stock_imu(r, dt):
+    """The stock IMU fusion (gyro low-pass, accelerometer angles, complementary filter, yaw
+    integrated above 2 deg/s), on the body's gyro and accelerometer with their noise; the tilt
+    check (stock: pitch beyond +28 / -34 deg AND roll beyond 60 deg, for 165 calls)."""
+    s, n, imu = r.sample, r.noise, r.imu
+    # Mounting: the firmware's accelerometer reads (a_y, -a_x, a_z), its gyro (-w_x, -w_y, w_z).
+    acc0, acc1, acc2 = s[4] + n[4], -(s[3] + n[3]), s[5] + n[5]
+    gyro_roll, gyro_pitch, gyro_yaw = -(s[0] + n[0]) / DEG, -(s[1] + n[1]) / DEG, (s[2] + n[2]) / DEG
+    if abs(imu[3] - gyro_pitch) < 1400.0:
+        imu[3] = gyro_pitch * 0.7 + imu[3] * 0.3
+    if abs(imu[4] - gyro_roll) < 1800.0:
+        imu[4] = gyro_roll * 0.93 + imu[4] * 0.07
+    if acc2 != 0.0:
+        imu[5] = imu[5] * 0.97 + math.atan(acc1 / acc2) * 57.2958 * 0.03
+        imu[6] = imu[6] * 0.92 + math.atan(acc0 / acc2) * 57.2958 * 0.08
+    pitch_weight = 1.0 / (abs(imu[3]) + 500.0)
+    roll_weight = 1.0 / (abs(imu[4]) + 200.0)
+    imu[0] = (imu[0] - imu[3] * dt) * (1.0 - pitch_weight) + imu[5] * pitch_weight
+    imu[1] = (imu[1] - imu[4] * dt) * (1.0 - roll_weight) + imu[6] * roll_weight
+    if abs(gyro_yaw) > 2.0:
+        imu[2] += gyro_yaw * dt
+    if r.mode == _BALANCING and (imu[0] > 28.0 or imu[0] < -34.0) and abs(imu[1]) > 60.0:
+        r.tilt_count += 1
+    else:
+        r.tilt_count = 0
+    if r.tilt_count > 165:
+        r.mode = _FALLEN
+
+
+@njit(cache=True, inline="always")
+def _stock_wheel_speeds(r):
+    """The wheel-speed registers (mm/s in the firmware's 55 mm units, reading STOCK_SPEED_REGISTER_RATIO
+    of the true speed), low-passed 0.75 / 0.25; wheel 21's sign flipped, so both read forward."""
+    scale = STOCK_SPEED_REGISTER_RATIO * STOCK_WHEEL_RADIUS * 1000.0
+    smoothing = WHEEL_SPEED_REGISTER_SMOOTHING
+    speeds = r.wheel_speeds
+    speeds[0] = smoothing * speeds[0] + (1.0 - smoothing) * r.sample[12] * scale
+    speeds[1] = smoothing * speeds[1] + (1.0 - smoothing) * r.sample[13] * scale
+
+
+@njit(cache=True, inline="always")
+def _stock_bias(r, pitch, roll, height):
+    """The pitch the balance loop adds to the measured one: 2 (1 - h / 36) - |roll| / 14 + the
+    stored trim, plus the transients after a start (+-8 deg, 28 calls) and after the IMU's
+    calibration (+-4 deg, 24 calls)."""
+    transient = 0.0
+    if 1 <= r.startup_count < 30:
+        transient = 0.0 if abs(pitch) < 10.0 else (-8.0 if pitch < 0.0 else 8.0)
+        r.startup_count += 1
+    else:
+        r.startup_count = 0
+    if 1 <= r.calibrated_count < 25:
+        transient = -4.0 if pitch < 0.0 else 4.0
+        r.calibrated_count += 1
+    h = 1.0 - height / 36.0
+    return 2.0 * h - abs(roll) / 14.0 + transient + r.stored_trim
+
+
+@njit(cache=True, inline="always")
+def _stock_commands(r):
+    """The command bytes decoded and filtered (forward: low-pass 0.95 / 0.05 and at most 5 units
+    a call; turn 0.95 / 0.05; height 0.97 / 0.03), the roll and height waves."""
+    c, o = r.commands, r.override
+    forward_byte = r.setpoint_bytes[0] if o[0] != o[0] else o[0]
+    turn_byte = r.setpoint_bytes[1] if o[1] != o[1] else o[1]
+    height_byte = r.setpoint_bytes[2] if o[2] != o[2] else o[2]
+    roll_byte = r.roll_byte if o[3] != o[3] else o[3]
+    c[0] = _decode(forward_byte, r.limits[0])
+    c[1] = _decode(turn_byte, r.limits[1])
+    phase = r.wave_phase
+    if phase[0] != 0.0:
+        period = r.wave_periods[0]
+        r.roll_command = math.sin(2.0 * phase[0] / period * math.pi) * 15.0
+        phase[0] = 10.0 if phase[0] + 10.0 > period else phase[0] + 10.0
+    else:
+        r.roll_command = -20.0 + roll_byte * 40.0 / 255.0
+    if phase[1] != 0.0:
+        period = r.wave_periods[1]
+        height = math.sin(2.0 * phase[1] / period * math.pi) * 13.0 + 18.0
+        phase[1] = 10.0 if phase[1] + 10.0 > period else phase[1] + 10.0
+    else:
+        height = height_byte * 36.0 / 255.0
+    forward = c[2] * 0.95 + c[0] * 0.05
+    c[2] = forward if abs(forward - c[2]) < 5.0 else c[2] + (-5.0 if forward < c[2] else 5.0)
+    c[3] = c[3] * 0.95 + c[1] * 0.05
+    c[4] = c[4] * 0.97 + height * 0.03
+
+
+@njit(cache=True, inline="always")
+def _stock_position_hold(r, position, pitch):
+    """Position hold: after 500 ms standing still (no forward command, the turn byte within 15 of
+    neutral), the speed target gets 1350 x the drift (m); it ends beyond 0.2 m or 20 deg."""
+    hold, now = r.hold, r.clock_ms
+    if now - hold[4] < 750.0:
+        hold[3] = 0.0
+    if r.mode != _BALANCING:
+        hold[3] = 0.0
+        return
+    turn_byte = r.setpoint_bytes[1]
+    if abs(r.commands[0]) < 1.0 and now > 2000.0 and 113 <= turn_byte <= 143:
+        if hold[0] == 0.0:
+            hold[0] = 1.0
+            hold[1] = now
+    else:
+        hold[0] = 0.0
+    if now - hold[1] > 500.0 and hold[0] == 1.0:
+        hold[0] = 2.0
+    if hold[0] == 2.0:
+        hold[3] = (hold[2] - position) * 1350.0
+    else:
+        hold[2] = position
+        hold[3] = 0.0
+    if r.hold_protection and (abs(hold[2] - position) > 0.2 or abs(pitch) > 20.0) and hold[0] == 2.0:
+        hold[0] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _stock_heading(r, yaw, w):
+    """The heading term added to both wheels (no gyro-rate loop): a PID on the heading target,
+    which advances 0.005 x the filtered turn a call, minus half the turn request, within what
+    the wheels have left before their limit."""
+    c, now = r.commands, r.clock_ms
+    forward, turn = c[0], c[1]
+    if abs(forward) >= 10.0 or abs(turn) >= 1.0:
+        r.last_motion_ms = now
+    else:
+        elapsed = now - r.last_motion_ms
+        if 200.0 < elapsed < 600.0 or r.mode != _BALANCING:
+            r.heading_target = yaw
+    if not (abs(forward) > 10.0 or abs(turn) > 1.0 or (r.heading_hold and r.mode == _BALANCING)):
+        return 0.0
+    r.heading_target += c[3] * 0.005
+    kp, ki, kd, output_limit, integral_limit, deadband = _HEADING_PID
+    limit = r.limits[2]
+    output = _pid(
+        r.pids[2],
+        r.heading_target - yaw,
+        kp,
+        ki,
+        kd,
+        output_limit,
+        integral_limit,
+        deadband,
+        limit,
+        limit,
+        limit,
+    )
+    demand = -output - turn * 0.5
+    offset = 1023.0 if demand < 0.0 else -1023.0
+    magnitude = min(min(abs(w[0] + offset), abs(w[1] + offset)), abs(demand))
+    correction = _trunc(-magnitude if demand < 0.0 else magnitude)
+    w[0] += correction
+    w[1] += correction
+    if r.roll_balance:  # leveling: one wheel more, by the roll target's share
+        extra = _trunc(abs(r.roll_target / 20.0) * correction)
+        if r.roll_target > 0.0:
+            w[0] += extra
+        else:
+            w[1] += extra
+
+
+@njit(cache=True, inline="always")
+def _stock_reset(r, yaw):
+    """What the stock loop forgets whenever it is not balancing (MotionController::reset)."""
+    r.pids[:, :] = 0.0
+    r.commands[:] = 0.0
+    r.roll_target = 0.0
+    r.wave_phase[:] = 0.0
+    r.hold[:] = 0.0
+    r.hold[4] = r.clock_ms
+    r.next_forward = 0.0
+    r.heading_target = yaw
+    r.last_motion_ms = r.clock_ms
+    r.startup_count = 0
+    r.wheel_commands[:] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _extension_ticks(extension_mm):
+    return (1.1408376963350786 - math.acos(extension_mm * 0.5 / 48.0)) / (2.0 * math.pi) * 1024.0
+
+
+@njit(cache=True, inline="always")
+def _stock_tick(r, ctrl, left_motor, right_motor):
+    """One call of the stock loop: IMU, wheel speeds, the balance cascade (speed PI to a pitch
+    set-point, pitch P, pitch-rate damping that grows with height), the wheel-speed correction,
+    the command filters, position hold, legs, the heading term, friction compensation, limits."""
+    dt = r.tick_dt
+    r.clock_ms += dt * 1000.0
+    _stock_imu(r, dt)
+    _stock_wheel_speeds(r)
+    imu, c, speeds, w = r.imu, r.commands, r.wheel_speeds, r.wheel_commands
+    pitch, roll = imu[0], imu[1]
+    pitch_rate = imu[3] / 57.3
+    height = c[4]
+    # The position the hold keeps, quirk kept: wheel 11's encoder plus leg 12's servo position.
+    encoder11 = np.rint(r.sample[10] * (ENCODER_TICKS_PER_TURN / (2.0 * math.pi)))
+    leg12 = _LEG_ZERO_TICKS - _extension_ticks(r.sample[14] * 1000.0 + 45.0)
+    position = 0.5 * (encoder11 + leg12) / 1024.0 * 3.1415 * _STOCK_WHEEL_MM / 1000.0
+    if r.mode != _BALANCING and r.mode != _WAITING_UPRIGHT:  # (waiting: held upright, as by a hand)
+        _stock_reset(r, imu[2])
+        return
+    bias = _stock_bias(r, pitch, roll, height)
+    # The cascade.
+    holding = r.hold[0] == 2.0
+    kp, ki, kd, out_limit, int_limit, deadband, p_limit, i_limit, d_limit = _SPEED_PID
+    if holding:
+        kp, ki = _SPEED_PID_HOLDING
+    pitch_target = _pid(
+        r.pids[0], r.next_forward - 0.5 * (speeds[0] + speeds[1]), kp, ki, kd, out_limit, int_limit,
+        deadband, p_limit, i_limit, d_limit,
+    )  # fmt: skip
+    kp, ki, kd, out_limit, int_limit, deadband, p_limit, i_limit, d_limit = _PITCH_PID
+    scale = r.gain_scale
+    pitch_output = _pid(
+        r.pids[1], pitch_target - (pitch + bias), kp * scale, ki, kd, out_limit, int_limit, deadband,
+        p_limit, i_limit, d_limit,
+    )  # fmt: skip
+    rate_gain = (height / 36.0 + 0.45) * 100.0 * scale
+    output = pitch_rate * rate_gain + pitch_output
+    w[1] = _trunc(output)
+    w[0] = -w[1]
+    # The wheel-speed correction, on the previous call's filtered commands.
+    forward, turn = c[2], c[3]
+    if abs(forward) >= 10.0:
+        turn_speed = turn / 180.0 * math.pi * 0.04 / 0.003583
+        error11 = forward - turn_speed - speeds[0]
+        error21 = -(forward + turn_speed - speeds[1])
+        w[0] += max(-120.0, min(120.0, _trunc(2.0 * error11)))
+        w[1] += max(-120.0, min(120.0, _trunc(2.0 * error21)))
+    _stock_commands(r)
+    _stock_position_hold(r, position, pitch)
+    r.next_forward = c[2] + r.hold[3]
+    # Legs: the roll target (leveling accumulates a roll PID; else it follows the command), then
+    # each leg's extension, height +- 43 sin(roll).
+    if r.roll_balance:
+        kp, ki, kd, out_limit, int_limit, deadband, p_limit, i_limit, d_limit = _ROLL_PID
+        r.roll_target += _pid(
+            r.pids[3], -roll, kp, ki, kd, out_limit, int_limit, deadband, p_limit, i_limit, d_limit
+        )
+    else:
+        r.roll_target = r.roll_target * 0.95 + r.roll_command * 0.05
+    r.roll_target = max(-20.0, min(20.0, r.roll_target))
+    difference = math.sin(r.roll_target / 57.3) * 43.0
+    r.leg_targets[0] = max(0.0, min(36.0, height + difference)) / 1000.0
+    r.leg_targets[1] = max(0.0, min(36.0, height - difference)) / 1000.0
+    _stock_heading(r, imu[2], w)
+    for k in range(2):
+        if w[k] > 10.0:
+            w[k] += 15.0
+        elif w[k] < -10.0:
+            w[k] -= 15.0
+        w[k] = max(-HUB_COMMAND_LIMIT, min(HUB_COMMAND_LIMIT, w[k]))
+    # Runaway: a wheel spinning fast at a large command with no forward command, for 350 calls.
+    if abs(speeds[0]) > 300.0 and abs(w[0]) >= 701.0 and abs(c[0]) < 20.0:
+        r.runaway_count += 1
+    else:
+        r.runaway_count = 0
+    if r.runaway_count > 350:
+        r.mode = _FALLEN
+    left, right = w[0] + r.excitation, -w[1] + r.excitation  # wheel 21 is mounted mirrored
+    dead_zone = r.dead_zone
+    ctrl[left_motor] = left if abs(left) >= dead_zone else 0.0
+    ctrl[right_motor] = right if abs(right) >= dead_zone else 0.0
+    r.torque = (ctrl[left_motor] + ctrl[right_motor]) * HUB_TORQUE_PER_UNIT
+
+
+@njit(cache=True, inline="always")
+def _stock_slow_loop(r, period, ctrl, left_leg, right_leg):
+    """The emulation's 20 ms servo bus and battery for the stock loop: legs to its targets."""
+    if _waiting_upright(r, period):
+        return
+    if r.mode == _FALLEN:
+        _command_legs(r, 0.0, 0.0, period, ctrl, left_leg, right_leg)
+    elif r.mode == _STANDING_UP:
+        _command_legs(r, 0.5 * LEG_TRAVEL, 0.5 * LEG_TRAVEL, period, ctrl, left_leg, right_leg)
+    else:
+        _command_legs(r, r.leg_targets[0], r.leg_targets[1], period, ctrl, left_leg, right_leg)
+
+
+@njit(cache=True, inline="always")
+def _reported_attitude(r):
+    """Roll, pitch, yaw (rad) as the board reports them: the stock firmware's fused estimates,
+    or the emulation's IMU attitude."""
+    if r.stock:
+        return r.imu[1] * DEG, r.imu[0] * DEG, r.imu[2] * DEG
+    return _attitude(r)
+
+
 @njit(cache=True)
 def firmware_tick(boards, sensordata, ctrl, actuators, tables, dt, slow, feedback):
     """One tick of every board's firmware, up to the physics of the tick.
@@ -479,16 +867,23 @@ def firmware_tick(boards, sensordata, ctrl, actuators, tables, dt, slow, feedbac
         if r.noisy:
             r.noise[:] = r.noise_rows[r.noise_index]
             r.noise_index += 1
-        roll, pitch, yaw = _attitude(r)
-        if slow:
-            _slow_loop(r, pitch, roll, period, c, left_leg, right_leg)
-        mode = r.mode
-        if mode == _BALANCING or mode == _WAITING_UPRIGHT:
-            _balance(r, pitch, yaw, dt, c, left_motor, right_motor)
-        elif mode == _FALLEN:  # motors off (the hubs' own drag brakes the wheels)
+        if r.stock:
+            if slow:
+                _stock_slow_loop(r, period, c, left_leg, right_leg)
+            _stock_tick(r, c, left_motor, right_motor)
+            roll, pitch, yaw = r.imu[1] * DEG, r.imu[0] * DEG, r.imu[2] * DEG
+            tick = r.tick_dt
+        else:
+            roll, pitch, yaw = _attitude(r)
+            if slow:
+                _slow_loop(r, pitch, roll, period, c, left_leg, right_leg)
+            if r.mode == _BALANCING or r.mode == _WAITING_UPRIGHT:
+                _balance(r, pitch, yaw, dt, c, left_motor, right_motor)
+            tick = dt
+        if r.mode == _FALLEN:  # motors off (the hubs' own drag brakes the wheels)
             c[left_motor] = 0.0
             c[right_motor] = 0.0
-        _update_odometry(r, yaw, dt)
+        _update_odometry(r, yaw, tick)
         if feedback:
             _feedback_values(r, roll, pitch, yaw)
 
@@ -497,7 +892,7 @@ def firmware_tick(boards, sensordata, ctrl, actuators, tables, dt, slow, feedbac
 def feedback_values(boards, i):
     """Board ``i``'s feedback values of its last sample (into ``boards[i]["values"]``)."""
     r = boards[i]
-    roll, pitch, yaw = _attitude(r)
+    roll, pitch, yaw = _reported_attitude(r)
     _feedback_values(r, roll, pitch, yaw)
 
 

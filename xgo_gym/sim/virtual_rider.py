@@ -54,7 +54,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from xgo_gym.errors import ProtocolError, SimulationError
+from xgo_gym.errors import ProtocolError, SimulationError, XgoError
 from xgo_gym.geometry import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import Feedback
@@ -70,11 +70,13 @@ from xgo_gym.protocol.registers import (
     Access,
     RiderMode,
 )
+from xgo_gym.sim import FIRMWARES
 from xgo_gym.sim.actuators import MOTOR_NO_LOAD_SPEED, battery_percent
 from xgo_gym.sim.controller import ControllerGains, lqr_gains, saturate_setpoints, wrap_angle
 from xgo_gym.sim.firmware import (
     FALL_ANGLE,
     MODES,
+    STOCK_TICK,
     TICKS_PER_FEEDBACK,
     Mode,
     feedback_values,
@@ -113,6 +115,9 @@ SETTLE_TIME = 0.1
 #: A single board applies its writes through its register file: its tick has no set-point tables.
 _NO_TABLES = np.full((3, 256), np.nan)
 _STANDING_UP = MODES.index(Mode.STANDING_UP)
+#: The stock firmware's ranges: forward (wheel-speed register units) and turn (deg/s) at 0xA0 /
+#: 0xA1 = 255, the heading term's limit at 0xA1 = 255.
+STOCK_MAX_FORWARD, STOCK_MAX_TURN, STOCK_HEADING_TERM_LIMIT = 210.0, 300.0, 300.0
 
 
 def divergence(which: str, time: float) -> SimulationError:
@@ -151,6 +156,10 @@ class VirtualRider:
         motor_strength: scales the hub motors' torque per unit of command.
         battery: initial state of charge, 0..1.
         profile: the robot profile whose wire format the board speaks (default: the shipped one).
+        firmware: ``"lqr"``, the emulation's own balance controller at a 4 ms tick, or ``"stock"``,
+            the stock firmware R-1.1.6's cascade, command filters and IMU fusion at its own
+            jittered tick (:data:`~xgo_gym.sim.firmware.STOCK_TICK` on average).
+        tick_period: the stock firmware's mean tick, s (4-8 ms); ignored by ``"lqr"``.
     """
 
     def __init__(
@@ -164,7 +173,11 @@ class VirtualRider:
         motor_strength: float = 1.0,
         battery: float = 0.95,
         profile: RobotProfile | str | dict | None = None,
+        firmware: str = "lqr",
+        tick_period: float = STOCK_TICK,
     ) -> None:
+        if firmware not in FIRMWARES:
+            raise XgoError(f"firmware must be one of {FIRMWARES}, got {firmware!r}")
         self.physics = RiderPhysics(scene, seed)
         self._model, self._data = self.physics.model, self.physics.data
         self.gains = gains or ControllerGains()
@@ -177,7 +190,9 @@ class VirtualRider:
         self.profile = resolve_profile(profile)
         self.registers = self.profile.registers
         self.layout = self.profile.stream
-        # Ticks from one stream frame to the next (5.0 at 50 Hz; fractional for other rates).
+        # Ticks from one stream frame to the next (5.0 at 50 Hz; fractional for other rates), and
+        # the time between them (a stock firmware's ticks vary: its stream keeps time, not ticks).
+        self._frame_interval = math.inf if self.layout is None else 1.0 / self.layout.rate_hz
         self._ticks_per_frame = (
             math.inf if self.layout is None else 1.0 / (self.layout.rate_hz * self.physics.tick_time)
         )
@@ -192,6 +207,11 @@ class VirtualRider:
         """The firmware's state of this board (one row of :data:`~xgo_gym.sim.firmware.BOARD_STATE`):
         :meth:`snapshot` and :meth:`restore` copy it, a batch of boards takes it in."""
         self._bind_arrays()
+        self.firmware_kind = firmware
+        self._row["stock"] = firmware == "stock"
+        self.tick_period = tick_period
+        self._tick_rng = np.random.default_rng(None if seed is None else seed + 7919)
+        self._substeps: list[int] = []
         self._actuators = np.array(
             [*self.physics.wheel_actuators, *self.physics.leg_actuators], dtype=np.int64
         )
@@ -232,6 +252,8 @@ class VirtualRider:
         self.time = float(self._row["time"])
         self._ticks = int(self._row["ticks"])
         self._next_frame_tick = float(self._row["next_frame_tick"])
+        self._next_slow_time = float(self._row["next_slow_time"])
+        self._next_frame_time = float(self._row["next_frame_time"])
 
     @property
     def ticks_per_frame(self) -> float:
@@ -296,6 +318,28 @@ class VirtualRider:
         return self._row["sample"].tolist()
 
     @property
+    def tick_period(self) -> float:
+        """The firmware's mean tick, s: 4 ms for ``"lqr"``; the stock firmware's ticks take 2, 3 or
+        4 physics steps (4, 6 or 8 ms), drawn each tick to average this."""
+        return self._tick_period
+
+    @tick_period.setter
+    def tick_period(self, seconds: float) -> None:
+        step = self.tick_time / SUBSTEPS
+        if not 2 * step <= seconds <= 4 * step:
+            raise XgoError(f"the tick period must be within [{2 * step:g}, {4 * step:g}] s, got {seconds!r}")
+        self._tick_period = float(seconds) if self.firmware_kind == "stock" else self.tick_time
+        # Each tick: 2 steps plus a binomial(2, q) draw of one more, so the mean is the period.
+        self._extra_step_probability = (self._tick_period / step - 2.0) / 2.0
+        self._substeps = []
+
+    def _next_substeps(self) -> int:
+        if not self._substeps:
+            draws = self._tick_rng.binomial(2, self._extra_step_probability, 512) + 2
+            self._substeps = draws.tolist()[::-1]
+        return self._substeps.pop()
+
+    @property
     def latency(self) -> float:
         """Host-to-board latency, s: a write takes effect this long after it arrives."""
         return self.wire.latency
@@ -345,6 +389,9 @@ class VirtualRider:
         row["gains_slope"] = [(h - lo) / LEG_TRAVEL for h, lo in zip(high, low)]
         physics.stand(LEG_TRAVEL / 2)
         row["pitch_trim"] = physics.balance_pitch()
+        # The stock firmware's stored trim: the bias (2 (1 - h / 36) at mid height) plus the
+        # pitch the robot balances at make zero, as the trim calibration (0x09) leaves it.
+        row["stored_trim"] = -row["pitch_trim"] / DEG - 1.0
         drag = physics.wheel_damping() / WHEEL_RADIUS
         row["drag_feedforward"] = drag
         row["turn_feedforward"] = drag * 0.5 * TRACK_WIDTH
@@ -423,6 +470,8 @@ class VirtualRider:
         reset_controller(row, now.position, now.raw_yaw)
         row["torque"] = 0.0
         self._speed_command = self._yaw_rate_command = 0.0
+        self._reset_stock(now)
+        self._restart_timers()
         # Soft contacts carry the weight only once pressed in: let the robot settle first.
         self.run(SETTLE_TIME)
         self.physics.kick(velocity, pitch_rate)
@@ -430,10 +479,52 @@ class VirtualRider:
         self._set_time(0.0)
         self._set_ticks(0)
         self._set_next_frame_tick(self._ticks_per_frame)
+        self._restart_timers()
+        row["clock_ms"] = 0.0  # the stock firmware's uptime
         self._sample()
         row["odometry"] = 0.0  # powered on here: the settling was not driving
         row["speed_register"] = 0.0
         self.output.clear()
+
+    def _reset_stock(self, now: Measurement) -> None:
+        """The stock firmware's state of a robot powered on standing and balancing: its IMU
+        estimate converged on the attitude, its command filters settled on the set-points."""
+        row = self._row
+        row["setpoint_bytes"] = [
+            self.memory[BY_NAME[name].address][0] for name in ("speed", "yaw_rate", "height")
+        ]
+        row["roll_byte"] = self.memory[BY_NAME["roll"].address][0]
+        self._set_stock_limits()
+        row["imu"] = (
+            now.pitch / DEG,
+            now.roll / DEG,
+            now.raw_yaw / DEG,
+            0.0,
+            0.0,
+            now.pitch / DEG,
+            now.roll / DEG,
+        )
+        row["tilt_count"] = row["runaway_count"] = 0
+        row["wheel_speeds"] = row["pids"] = 0.0
+        height = row["setpoint_bytes"][2] * 36.0 / 255.0
+        row["commands"] = (0.0, 0.0, 0.0, 0.0, height)
+        row["roll_command"] = row["roll_target"] = 0.0
+        row["wave_phase"] = 0.0
+        row["hold"] = 0.0
+        row["next_forward"] = 0.0
+        row["heading_target"] = now.raw_yaw / DEG
+        row["last_motion_ms"] = row["clock_ms"] = 0.0
+        row["startup_count"] = row["calibrated_count"] = 0
+        row["hold_protection"] = True
+        row["wheel_commands"] = 0.0
+        row["leg_targets"] = height / 1000.0
+        row["tick_dt"] = self._tick_period
+
+    def _restart_timers(self) -> None:
+        self._next_slow_time = self.time
+        self._next_frame_time = self.time + self._frame_interval
+        self._row["next_slow_time"] = self._next_slow_time
+        self._row["next_frame_time"] = self._next_frame_time
 
     def _set_time(self, time: float) -> None:
         self.time = time
@@ -482,19 +573,30 @@ class VirtualRider:
 
     def _on_speed(self, addr: int, raw: bytes, value) -> None:
         self.speed_setpoint = _deadband(raw[0]) * self._speed_step * self.forward_limit
+        self._row["setpoint_bytes"][0] = raw[0]
         self._track_new_setpoints()
 
     def _on_yaw_rate(self, addr: int, raw: bytes, value) -> None:
         self.yaw_rate_setpoint = _deadband(raw[0]) * self._yaw_rate_step * self.turn_limit
+        self._row["setpoint_bytes"][1] = raw[0]
         self._track_new_setpoints()
 
     def _on_max_forward(self, addr: int, raw: bytes, value) -> None:
         self.forward_limit = value / 255.0
+        self._set_stock_limits()
         self._on_speed(0x30, self.memory.get(0x30, b"\x80"), None)
 
     def _on_max_turn(self, addr: int, raw: bytes, value) -> None:
         self.turn_limit = value / 255.0
+        self._set_stock_limits()
         self._on_yaw_rate(0x32, self.memory.get(0x32, b"\x80"), None)
+
+    def _set_stock_limits(self) -> None:
+        self._row["limits"] = (
+            STOCK_MAX_FORWARD * self.forward_limit,
+            STOCK_MAX_TURN * self.turn_limit,
+            (0.25 + 0.75 * self.turn_limit) * STOCK_HEADING_TERM_LIMIT,
+        )
 
     def setpoint_tables(self) -> dict[str, np.ndarray]:
         """What a write of each byte 0..255 sets ``speed_setpoint``, ``yaw_rate_setpoint`` and
@@ -504,6 +606,7 @@ class VirtualRider:
         for name in ("speed", "yaw_rate", "height"):
             register, handler = self.registers[name], self._write_handlers[name]
             saved = (self.speed_setpoint, self.yaw_rate_setpoint, self.height_setpoint, self.mode)
+            saved_bytes = self._row["setpoint_bytes"].copy()
             self.mode = Mode.FALLEN  # no tracking while the table is built
             table = np.full(256, np.nan)
             for byte in range(256):
@@ -514,6 +617,7 @@ class VirtualRider:
                     continue
                 table[byte] = getattr(self, f"{name}_setpoint")
             self.speed_setpoint, self.yaw_rate_setpoint, self.height_setpoint, self.mode = saved
+            self._row["setpoint_bytes"] = saved_bytes
             tables[name] = table
         return tables
 
@@ -528,9 +632,11 @@ class VirtualRider:
     def _on_height(self, addr: int, raw: bytes, value) -> None:
         lo, hi = HEIGHT_RANGE
         self.height_setpoint = (value - lo) / (hi - lo)
+        self._row["setpoint_bytes"][2] = raw[0]
 
     def _on_roll(self, addr: int, raw: bytes, value) -> None:
         self.roll_setpoint = _deadband(raw[0]) * BY_NAME["roll"].codec.step
+        self._row["roll_byte"] = raw[0]
 
     def _on_heading_hold(self, addr: int, raw: bytes, value) -> None:
         self.heading_hold = value
@@ -544,10 +650,14 @@ class VirtualRider:
     def _on_periodic_roll(self, addr: int, raw: bytes, value) -> None:
         self.periodic_roll_level = value
         self._periodic_started = self.time
+        self._row["wave_phase"][0] = 10.0 if value else 0.0  # the stock waves' phase, running or not
+        self._row["wave_periods"][0] = 2000.0 + value * 2000.0 / 255.0
 
     def _on_periodic_height(self, addr: int, raw: bytes, value) -> None:
         self.periodic_height_level = value
         self._periodic_started = self.time
+        self._row["wave_phase"][1] = 10.0 if value else 0.0
+        self._row["wave_periods"][1] = 2000.0 + value * 2000.0 / 255.0
 
     def _on_set_origin(self, addr: int, raw: bytes, value) -> None:
         now = self._measure()
@@ -670,6 +780,9 @@ class VirtualRider:
         if self.wire.writes_pending:
             self.wire.apply_due_writes(self.time)
         row = self._row
+        if self.firmware_kind == "stock":
+            self._stock_tick()
+            return
         slow = self._ticks % TICKS_PER_FEEDBACK == 0
         if slow:
             if (
@@ -684,9 +797,19 @@ class VirtualRider:
         firmware_tick(
             self.state, self._sensordata, self._ctrl, self._actuators, _NO_TABLES, self.tick_time, slow, False
         )
+        self._step_physics(SUBSTEPS)
+        if self._ticks >= self._next_frame_tick - 1e-9:
+            # The stream keeps its time whether it is on or not, as a board's timer would.
+            self._set_next_frame_tick(self._next_frame_tick + self._ticks_per_frame)
+            if self.feedback_enabled:
+                self._send_feedback()
+
+    def _step_physics(self, steps: int) -> None:
+        """The stand-up's wrench if it is standing up, then ``steps`` physics steps: the tick's."""
+        row = self._row
         if row["mode"] == _STANDING_UP:
             self._stand_up()
-        mujoco.mj_step(self._model, self._data, SUBSTEPS)
+        mujoco.mj_step(self._model, self._data, steps)
         if self._data.time <= self.time:
             # MuJoCo resets the state (and its clock) when the accelerations blow up; a link
             # waiting on simulated time would then wait forever.
@@ -695,9 +818,31 @@ class VirtualRider:
         row["time"] = time
         self._ticks += 1
         row["ticks"] = self._ticks
-        if self._ticks >= self._next_frame_tick - 1e-9:
-            # The stream keeps its time whether it is on or not, as a board's timer would.
-            self._set_next_frame_tick(self._next_frame_tick + self._ticks_per_frame)
+
+    def _stock_tick(self) -> None:
+        """One tick of the stock firmware: 2, 3 or 4 physics steps (see :attr:`tick_period`), the
+        servo bus and battery every 20 ms, a stream frame once more than 20 ms have passed."""
+        row = self._row
+        substeps = self._next_substeps()
+        row["tick_dt"] = substeps * (self.tick_time / SUBSTEPS)
+        slow = self.time >= self._next_slow_time - 1e-9
+        if slow:
+            self._next_slow_time += self.tick_time * TICKS_PER_FEEDBACK
+            row["next_slow_time"] = self._next_slow_time
+            if self._overriding or self.motion is not None:
+                self._override_targets()
+            if row["noisy"] and row["noise_end"] - row["noise_index"] < 16:
+                refill_noise(row, self.noise.draw_block())  # a row for each tick till the next
+        firmware_tick(
+            self.state, self._sensordata, self._ctrl, self._actuators, _NO_TABLES, self.tick_time, slow, False
+        )
+        self._step_physics(substeps)
+        if self.time >= self._next_frame_time - 1e-9:
+            # The stream's own clock, as a board's timer keeps it, at the profile's rate (the
+            # stock firmware's: a frame once more than 20 ms have passed, checked every pass of
+            # its main loop, about 47 a second); the frame leaves at the end of the tick.
+            self._next_frame_time += self._frame_interval
+            row["next_frame_time"] = self._next_frame_time
             if self.feedback_enabled:
                 self._send_feedback()
 
@@ -715,7 +860,8 @@ class VirtualRider:
             mode is Mode.WAITING_UPRIGHT and self.time >= float(self._row["upright_at"]) - 1e-9
         )
         overrides = self._motion_overrides() if upright else None
-        periodic = upright and (self.periodic_roll_level or self.periodic_height_level)
+        stock = self.firmware_kind == "stock"
+        periodic = upright and not stock and (self.periodic_roll_level or self.periodic_height_level)
         if overrides is None and not periodic:
             self._row["override"] = np.nan
             self._overriding = False
@@ -735,8 +881,23 @@ class VirtualRider:
                 roll,
                 height,
             )
-        self._row["override"] = (speed, yaw_rate, height, roll)
+        self._row["override"] = (
+            self._stock_bytes(speed, yaw_rate, height, roll) if stock else (speed, yaw_rate, height, roll)
+        )
         self._overriding = True
+
+    def _stock_bytes(self, speed: float, yaw_rate: float, height: float, roll: float) -> tuple[float, ...]:
+        """The command bytes the stock firmware decodes for these set-points (a motion's)."""
+
+        def byte(value: float) -> float:
+            return float(min(255, max(0, round(value))))
+
+        return (
+            byte(NEUTRAL_BYTE + speed / (self._speed_step * self.forward_limit or 1.0)),
+            byte(NEUTRAL_BYTE + yaw_rate / (self._yaw_rate_step * self.turn_limit or 1.0)),
+            byte(height * 255.0),
+            byte(NEUTRAL_BYTE + roll / BY_NAME["roll"].codec.step),
+        )
 
     def _stand_up(self) -> None:
         physics = self.physics
@@ -759,6 +920,7 @@ class VirtualRider:
             self.mode = Mode.BALANCING
             now = self._measure()
             reset_controller(self._row, now.position, now.raw_yaw)
+            self._row["startup_count"] = 1  # the stock firmware's start transient
         elif self.time - self._stand_up_started > STAND_UP_TIMEOUT:
             physics.set_external_wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             self.mode = Mode.FALLEN

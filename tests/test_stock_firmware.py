@@ -1,0 +1,115 @@
+"""The stock firmware R-1.1.6 in the virtual Rider (``firmware="stock"``): its jittered tick and
+stream, its command filters, the cascade balancing, driving and holding its position, its fall
+quirk, and where it is refused. Bounds are about twice the figures measured on 2026-12-24."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import xgo_gym  # noqa: F401 - registers the ids
+from xgo_gym.calibration.frequency_response import (
+    frequency_response,
+    measured_frequency_response,
+    response_ratios,
+)
+from xgo_gym.errors import XgoError
+from xgo_gym.protocol.frames import encode_write
+from xgo_gym.protocol.profile import RICH_PROFILE
+from xgo_gym.protocol.registers import BY_NAME, DEG
+from xgo_gym.sim.board_batch import BatchStateError, BoardBatch
+from xgo_gym.sim.virtual_rider import Mode, VirtualRider
+
+
+def _write(board: VirtualRider, name: str, byte: int) -> None:
+    board.receive(encode_write(BY_NAME[name].address, bytes((byte,))))
+
+
+def test_the_stock_tick_averages_its_period_in_4_6_and_8_ms_and_the_stream_keeps_47_a_second():
+    board = VirtualRider(firmware="stock", seed=3)
+    _write(board, "feedback", 1)
+    durations = []
+    while board.time < 10.0:
+        start = board.time
+        board.tick()
+        durations.append(board.time - start)
+    assert set(np.round(np.array(durations) * 1000.0, 6)) == {4.0, 6.0, 8.0}
+    assert np.mean(durations) == pytest.approx(board.tick_period, abs=0.0002)  # measured 5.913 ms
+    frames = len(board.take_output()) / 45  # the stock stream's bare 45-byte frames
+    assert frames == pytest.approx(47 * board.time, abs=2)  # measured 470 in 10 s
+    with pytest.raises(XgoError, match="tick period"):
+        board.tick_period = 0.010
+
+
+def test_the_stock_forward_command_is_low_passed_and_slewed_at_most_5_units_a_call():
+    board = VirtualRider(firmware="stock", seed=1)
+    _write(board, "speed", 255)
+    filtered = []
+    for _ in range(400):
+        board.tick()
+        filtered.append(board.snapshot()["commands"][2])
+    steps = np.diff(filtered)
+    assert steps.max() == pytest.approx(5.0) and steps.min() >= 0.0
+    assert filtered[-1] == pytest.approx(210.0, abs=1e-3)  # 0xA0's default range, reached
+
+
+def test_the_stock_cascade_balances_and_its_position_hold_keeps_it_in_place():
+    board = VirtualRider(firmware="stock", seed=2)
+    while board.time < 20.0:
+        board.tick()
+    assert board.mode is Mode.BALANCING
+    assert board.snapshot()["hold"][0] == 2.0  # holding, after standing still for 0.5 s
+    assert abs(board.physics.position()[0]) < 0.011  # measured 5.5 mm in 20 s
+
+
+def test_the_stock_cascade_drives_and_turns_as_commanded():
+    board = VirtualRider(firmware="stock", seed=1)
+    _write(board, "speed", 200)
+    board.run(6.0)
+    # A P cascade on a drive that must overcome its own damping settles beyond its target:
+    # measured 0.908 m/s and a register of 223 against the 119 commanded.
+    assert 0.45 < board.physics.forward_velocity() < 1.8
+    board = VirtualRider(firmware="stock", seed=1)
+    _write(board, "yaw_rate", 200)
+    board.run(4.0)
+    assert 71.0 < board.physics.yaw_rate() / DEG < 285.0  # measured 142 deg/s for 171 commanded
+
+
+def test_a_stock_robot_fallen_forward_drives_its_wheels_until_the_runaway_guard_stops_them():
+    board = VirtualRider(firmware="stock", seed=3)
+    board.run(2.0)
+    board.physics.push(2.0)
+    board.run(1.5)
+    # Its tilt check needs the roll beyond 60 deg as well: lying on its face it does not trip.
+    assert board.mode is Mode.BALANCING and abs(board.snapshot()["wheel_commands"][0]) >= 701
+    board.run(2.5)  # measured: stopped 2.9 s after the push, 350 calls of the runaway guard
+    assert (
+        board.mode is Mode.FALLEN and not board.physics.data.ctrl[list(board.physics.wheel_actuators)].any()
+    )
+
+
+def test_the_stock_frequency_response_is_the_measured_one_at_its_second_bin():
+    measured = measured_frequency_response()
+    i = 1  # 6.37 Hz, measured: pitch rate 1.004 at +2.5 deg, wheel 0.959 at -4.2 deg
+    simulated = frequency_response(measured["freqs_hz"][i], firmware="stock")
+    assert simulated["upright"]
+    for ratio in response_ratios(simulated, measured, i):
+        assert abs(abs(ratio) - 1.0) <= 0.09 and abs(np.degrees(np.angle(ratio))) <= 9.0
+
+
+def test_stock_boards_step_by_themselves_and_the_firmware_is_named_or_refused():
+    with pytest.raises(BatchStateError, match="stock"):
+        BoardBatch([VirtualRider(firmware="stock", profile=RICH_PROFILE)])
+    envs = gym.make_vec(
+        "XGO/RiderBalance-v1", num_envs=2, vectorization_mode="vector_entry_point", workers=0,
+        firmware="stock", robot_profile=RICH_PROFILE, observation_set="stream",
+    )  # fmt: skip
+    envs.reset(seed=0)
+    envs.step(np.zeros((2, 3)))
+    assert envs.shared.local.refusal == "the stock firmware's jittered tick is not batched"
+    envs.close()
+    with pytest.raises(XgoError, match="firmware must be one of"):
+        gym.make("XGO/RiderBalance-v1", firmware="R-1.1.6")
+    with pytest.raises(XgoError, match="a real robot runs its own"):
+        gym.make("XGO/RiderBalance-v1", backend="serial", port="loop://", firmware="stock")
