@@ -136,6 +136,7 @@ TOLERANCES: dict[str, float] = {
     "dead_zone": 10.0,
     "imu_delay": 0.002,
     "com_offset_z": 0.005,
+    "tick_period": 0.0005,
 }
 #: A parameter that is not identified is said to trade against another when their estimates'
 #: correlation is at least this large (in magnitude).

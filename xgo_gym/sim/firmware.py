@@ -498,10 +498,8 @@ def _attitude(r):
 
 # ---------------------------------------------------------------------------- the stock firmware
 # as its manufacturer reconstructed it (models/README.md cites each number). Its loop gains
-# apply per call, with no dt: they are the firmware's numbers at its own tick (STOCK_TICK).
-
-#: The stock control tick, s: at least 4 ms, 5.9 ms on average (measured).
-STOCK_TICK = 0.0059
+# apply per call, with no dt: they are the firmware's numbers at its own tick (at least 4 ms, 5.9
+# ms on average, measured: the parameter ``tick_period``, :mod:`.parameters`).
 #: The firmware's conversions assume a 55 mm wheel.
 _STOCK_WHEEL_MM = 55.0
 #: Servo zero of the left leg (ticks): the position hold's quirk adds this leg's position.

@@ -60,6 +60,14 @@ PARAMETERS: dict[str, Parameter] = {
         Parameter("imu_delay", 0.0, 0.014, 0.0025, "s", "how late the IMU reports"),
         # Last: a new parameter draws after the others, so that seeds still give the same robots.
         Parameter("com_offset_z", -0.02, 0.02, 0.0, "m", "the chassis centre of mass moved up"),
+        Parameter(
+            "tick_period",
+            0.004,
+            0.008,
+            0.0059,
+            "s",
+            "the stock firmware's mean control tick (the LQR's is 4 ms)",
+        ),
     )
 }
 #: The nominal robot.
@@ -118,6 +126,7 @@ def apply_parameters(board: VirtualRider, values: Mapping[str, float], noise_see
     board.gain_scale = v["gain_scale"]
     board.latency = v["latency"]
     board.servo_delay = v["servo_delay"]
+    board.tick_period = v["tick_period"]
     physics.set_wheel_friction(v["wheel_friction"])
     physics.set_drive_timing(v["drive_dead_time"], v["drive_lag"])
     board.dead_zone = v["dead_zone"]

@@ -76,7 +76,6 @@ from xgo_gym.sim.controller import ControllerGains, lqr_gains, saturate_setpoint
 from xgo_gym.sim.firmware import (
     FALL_ANGLE,
     MODES,
-    STOCK_TICK,
     TICKS_PER_FEEDBACK,
     Mode,
     feedback_values,
@@ -158,7 +157,7 @@ class VirtualRider:
         profile: the robot profile whose wire format the board speaks (default: the shipped one).
         firmware: ``"lqr"``, the emulation's own balance controller at a 4 ms tick, or ``"stock"``,
             the stock firmware R-1.1.6's cascade, command filters and IMU fusion at its own
-            jittered tick (:data:`~xgo_gym.sim.firmware.STOCK_TICK` on average).
+            jittered tick (``tick_period`` on average).
         tick_period: the stock firmware's mean tick, s (4-8 ms); ignored by ``"lqr"``.
     """
 
@@ -174,7 +173,7 @@ class VirtualRider:
         battery: float = 0.95,
         profile: RobotProfile | str | dict | None = None,
         firmware: str = "lqr",
-        tick_period: float = STOCK_TICK,
+        tick_period: float = NOMINAL["tick_period"],
     ) -> None:
         if firmware not in FIRMWARES:
             raise XgoError(f"firmware must be one of {FIRMWARES}, got {firmware!r}")
