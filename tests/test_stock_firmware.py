@@ -113,3 +113,26 @@ def test_stock_boards_step_by_themselves_and_the_firmware_is_named_or_refused():
         gym.make("XGO/RiderBalance-v1", firmware="R-1.1.6")
     with pytest.raises(XgoError, match="a real robot runs its own"):
         gym.make("XGO/RiderBalance-v1", backend="serial", port="loop://", firmware="stock")
+
+
+def test_the_stock_firmware_flips_at_the_lowest_height_at_full_speed_and_turn_and_not_at_mid_height():
+    # docs/results/fidelity_stock.md: 47 of 105 runs at the protocol's corners end in a fall on
+    # the stock firmware; on the flat, the 4 at the lowest height with full speed and full turn.
+    from xgo_gym.evaluation.fidelity import command_at_the_limits
+
+    assert command_at_the_limits(1.5, 6.28, 0.060, firmware="stock")["fell"] == 1.0
+    mid = command_at_the_limits(1.5, 6.28, 0.090, firmware="stock")
+    assert mid["fell"] == 0.0 and mid["yaw_rate"] > 2.2  # measured 4.37 rad/s
+
+
+def test_a_tumbled_stock_robot_reports_its_unwrapped_pitch_and_the_client_keeps_taking_it():
+    from xgo_gym.evaluation.fidelity import wheels_after_a_fall
+    from xgo_gym.protocol.feedback import Feedback
+    from xgo_gym.protocol.plausibility import PlausibilityCheck
+
+    # Through the client: every packet after the fall arrives (none is judged implausible).
+    assert wheels_after_a_fall(firmware="stock")["fell"] == 1.0
+    check = PlausibilityCheck({"pitch"})
+    assert check.accept(Feedback(pitch=258.7 * DEG), 0.0)  # measured after a 2 N s push
+    check.reset()
+    assert not check.accept(Feedback(pitch=1e6), 0.0)  # garbage stays garbage

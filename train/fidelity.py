@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> dict:
     with recorded_output(args.report, "Virtual Rider fidelity"):
         started = time.perf_counter()
         parameters = None if calibration is None else calibration.values
-        figures = scenarios() if args.only in (None, "scenarios") else {}
+        figures = scenarios(args.firmware) if args.only in (None, "scenarios") else {}
         if args.only in (None, "frf"):
             figures["frequency_response"] = frequency_response(args.bode, parameters, measured, args.firmware)
         if args.only in (None, "traces"):
@@ -78,15 +78,15 @@ def main(argv: list[str] | None = None) -> dict:
         return figures
 
 
-def scenarios() -> dict:
-    """The scenarios' figures, printed."""
+def scenarios(firmware: str = "lqr") -> dict:
+    """The scenarios' figures on a board of ``firmware``, printed."""
     figures = {
-        "standing 10 s": fidelity.standing(),
-        "speed step 0 -> 0.5 m/s": fidelity.speed_step(),
-        "yaw rate 90 deg/s": fidelity.yaw_tracking(),
-        "height lowest -> highest -> lowest": fidelity.height_span(),
-        "push 0.2 N s": fidelity.push(0.2),
-        "knocked over (2 N s)": fidelity.wheels_after_a_fall(),
+        "standing 10 s": fidelity.standing(firmware=firmware),
+        "speed step 0 -> 0.5 m/s": fidelity.speed_step(firmware=firmware),
+        "yaw rate 90 deg/s": fidelity.yaw_tracking(firmware=firmware),
+        "height lowest -> highest -> lowest": fidelity.height_span(firmware=firmware),
+        "push 0.2 N s": fidelity.push(0.2, firmware=firmware),
+        "knocked over (2 N s)": fidelity.wheels_after_a_fall(firmware=firmware),
     }
     for name, values in figures.items():
         print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()))
@@ -95,7 +95,7 @@ def scenarios() -> dict:
     for slope, payload in ((0.0, 0.0), (6.0, 0.0), (6.0, 0.15), (-6.0, 0.0), (-6.0, 0.15)):
         for height in fidelity.LIMIT_HEIGHTS:
             for speed, yaw_rate in fidelity.LIMIT_COMMANDS:
-                r = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload)
+                r = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload, firmware)
                 limits[(slope, payload, height, speed, yaw_rate)] = r
                 if height == 0.090 or r["fell"]:
                     print(

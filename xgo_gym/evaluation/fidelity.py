@@ -33,11 +33,11 @@ from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 SEED = 3
 
 
-def _board(slope_deg: float = 0.0, payload: float = 0.0) -> tuple[VirtualRider, Rider]:
-    """A fresh board on the flat scene (tilted by ``slope_deg``, carrying ``payload`` kg) and a
-    client without the default safety caps, its stream on."""
+def _board(slope_deg: float = 0.0, payload: float = 0.0, firmware: str = "lqr") -> tuple[VirtualRider, Rider]:
+    """A fresh board on ``firmware`` on the flat scene (tilted by ``slope_deg``, carrying
+    ``payload`` kg) and a client without the default safety caps, its stream on."""
     # The rich stream: the figures need the status, wheel speeds and gyroscope on every packet.
-    board = VirtualRider("flat", seed=SEED, profile=RICH_PROFILE)
+    board = VirtualRider("flat", seed=SEED, profile=RICH_PROFILE, firmware=firmware)
     if slope_deg or payload:
         board.physics.set_slope(math.radians(slope_deg), heading=0.0)
         board.physics.set_mass(scale=1.0, payload=payload, com_offset_x=0.0)
@@ -57,9 +57,9 @@ def _packets(rider: Rider, seconds: float) -> list:
     return packets
 
 
-def standing(seconds: float = 10.0) -> dict[str, float]:
+def standing(seconds: float = 10.0, firmware: str = "lqr") -> dict[str, float]:
     """Standing still: pitch RMS (deg) and drift from the start (m)."""
-    board, rider = _board()
+    board, rider = _board(firmware=firmware)
     pitch = np.array([p.pitch for p in _packets(rider, seconds)])
     return {
         "pitch_rms_deg": math.degrees(math.sqrt(float(np.mean(pitch**2)))),
@@ -67,9 +67,9 @@ def standing(seconds: float = 10.0) -> dict[str, float]:
     }
 
 
-def speed_step(target: float = 0.5) -> dict[str, float]:
+def speed_step(target: float = 0.5, firmware: str = "lqr") -> dict[str, float]:
     """A speed step from rest: time to 90 % of ``target`` (s), steady error over the last second."""
-    board, rider = _board()
+    board, rider = _board(firmware=firmware)
     _packets(rider, 1.0)
     rider.set_speed(target)
     speeds = []
@@ -80,9 +80,9 @@ def speed_step(target: float = 0.5) -> dict[str, float]:
     return {"rise_90_s": reached, "steady_error_m_s": abs(float(np.mean(speeds[-50:])) - target)}
 
 
-def yaw_tracking(rate: float = 90 * DEG) -> dict[str, float]:
+def yaw_tracking(rate: float = 90 * DEG, firmware: str = "lqr") -> dict[str, float]:
     """A yaw-rate set-point held 4 s: relative error of the true yaw rate over the last 2 s."""
-    board, rider = _board()
+    board, rider = _board(firmware=firmware)
     rider.set_yaw_rate(rate)
     _packets(rider, 2.0)
     gyro = np.mean([p.gyro_z for p in _packets(rider, 2.0)])
@@ -92,9 +92,9 @@ def yaw_tracking(rate: float = 90 * DEG) -> dict[str, float]:
     }
 
 
-def height_span() -> dict[str, float]:
+def height_span(firmware: str = "lqr") -> dict[str, float]:
     """Lowest -> highest -> lowest: the body's travel (m), the return error (m), any fall."""
-    board, rider = _board()
+    board, rider = _board(firmware=firmware)
     heights = []
     fell = False
     for target in (0.060, 0.120, 0.060):
@@ -108,9 +108,9 @@ def height_span() -> dict[str, float]:
     }
 
 
-def push(impulse: float = 0.2) -> dict[str, float]:
+def push(impulse: float = 0.2, firmware: str = "lqr") -> dict[str, float]:
     """A horizontal push while standing: peak pitch (deg), pitch 3 s later (deg), any fall."""
-    board, rider = _board()
+    board, rider = _board(firmware=firmware)
     _packets(rider, 0.5)
     board.physics.push(impulse)
     packets = _packets(rider, 3.0)
@@ -122,22 +122,30 @@ def push(impulse: float = 0.2) -> dict[str, float]:
 
 
 def command_at_the_limits(
-    speed: float, yaw_rate: float, height: float = 0.090, slope_deg: float = 0.0, payload: float = 0.0
+    speed: float,
+    yaw_rate: float,
+    height: float = 0.090,
+    slope_deg: float = 0.0,
+    payload: float = 0.0,
+    firmware: str = "lqr",
 ) -> dict[str, float]:
     """A set-point held 4 s, then neutral 2 s: whether the robot fell, and the speed and yaw rate
-    it reached over the last 2 s of the command against the saturated set-points it tracks."""
-    board, rider = _board(slope_deg, payload)
+    it reached over the last 2 s of the command against the saturated set-points it tracks (the
+    LQR's; the stock firmware tracks its own ranges, and a stock robot lying on its face can
+    still report balancing: its fall is the body's tilt beyond 45 deg)."""
+    board, rider = _board(slope_deg, payload, firmware)
     rider.set_height(height)
     _packets(rider, 1.0)
     rider.set_speed(speed)
     rider.set_yaw_rate(yaw_rate)
     speeds, rates, fell = [], [], False
     for _ in range(round(4.0 / FEEDBACK_PERIOD)):
-        fell |= _packets(rider, FEEDBACK_PERIOD)[0].status != 1
+        fell |= _packets(rider, FEEDBACK_PERIOD)[0].status != 1 or _tilted(board, firmware)
         speeds.append(board.physics.forward_velocity())
         rates.append(board.physics.yaw_rate())
     rider.stop()
-    fell |= any(p.status != 1 for p in _packets(rider, 2.0))
+    for packet in _packets(rider, 2.0):
+        fell |= packet.status != 1 or _tilted(board, firmware)
     tracked = board.tracked_setpoints(speed, yaw_rate)
     return {
         "fell": float(fell),
@@ -148,15 +156,20 @@ def command_at_the_limits(
     }
 
 
+def _tilted(board: VirtualRider, firmware: str) -> bool:
+    """Whether a stock board's body is tilted beyond 45 deg (its status does not say it)."""
+    return firmware == "stock" and float(board.physics.orientation()[2, 2]) < math.cos(math.radians(45.0))
+
+
 #: How long a fallen robot's wheels must stay slow to count as at rest, s (a tumbling robot's
 #: wheels pass through standstill on the way).
 REST_HOLD = 0.2
 
 
-def wheels_after_a_fall(impulse: float = 2.0) -> dict[str, float]:
+def wheels_after_a_fall(impulse: float = 2.0, firmware: str = "lqr") -> dict[str, float]:
     """Knocked over: seconds from the fall until both wheels turn slower than 0.5 rad/s for
     :data:`REST_HOLD` s on end, and how far the odometer moves in the 2 s after that (m)."""
-    board, rider = _board()
+    board, rider = _board(firmware=firmware)
     _packets(rider, 0.5)
     board.physics.push(impulse)
     fallen_at = rest_at = slow_since = None

@@ -33,8 +33,11 @@ PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
     # emulation's reach 112): the bound only catches garbage.
     "left_wheel_speed": (-500.0, 500.0),
     "right_wheel_speed": (-500.0, 500.0),
-    "roll": (-math.pi, math.pi),
-    "pitch": (-math.pi, math.pi),
+    # The stock firmware's fused roll and pitch are integrated and never wrapped: a robot that
+    # tumbled over reports beyond 180 degrees (258 measured in the emulation) until its
+    # accelerometer pulls the estimate back, over seconds. Up to 16 turns: garbage lies beyond.
+    "roll": (-100.0, 100.0),
+    "pitch": (-100.0, 100.0),
     "yaw": (-2 * math.pi, 2 * math.pi),
     "accel_x": (-160.0, 160.0),  # m/s^2: a 16 g accelerometer's range
     "accel_y": (-160.0, 160.0),
