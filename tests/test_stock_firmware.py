@@ -136,3 +136,29 @@ def test_a_tumbled_stock_robot_reports_its_unwrapped_pitch_and_the_client_keeps_
     assert check.accept(Feedback(pitch=258.7 * DEG), 0.0)  # measured after a 2 N s push
     check.reset()
     assert not check.accept(Feedback(pitch=1e6), 0.0)  # garbage stays garbage
+
+
+def test_a_stock_robots_recordings_are_replayed_on_the_stock_firmware_and_its_fit_serves_it(tmp_path):
+    from xgo_gym.calibration.fit_file import load_calibration
+    from xgo_gym.calibration.hidden_robots import record_hidden
+    from xgo_gym.calibration.recordings import check_same_robot, load_excitation
+    from xgo_gym.calibration.replay import Replayer
+    from xgo_gym.errors import CalibrationError, RecordingError
+
+    stock = load_excitation(record_hidden(tmp_path / "stock", [], seeds=[0], firmware="stock")[0])
+    lqr = load_excitation(record_hidden(tmp_path / "lqr", [], seeds=[0])[0])
+    assert (stock.firmware, lqr.firmware) == ("stock", "lqr")  # from the firmware string read at preflight
+    with pytest.raises(RecordingError, match="firmware"):
+        check_same_robot([stock, lqr])
+    replayer = Replayer(stock.profile, firmware="stock")
+    first, again = (replayer.run(stock.setpoints[:200], {}) for _ in range(2))
+    assert np.array_equal(first, again, equal_nan=True)  # the same ticks: a replay is one robot
+    assert replayer.board.firmware == "R-1.1.6"
+    fitted = {"parameters": {"latency": {"value": 0.02, "low": 0.01, "high": 0.03}}, "firmware": "stock"}
+    assert load_calibration(fitted).firmware == "stock"
+    env = gym.make("XGO/RiderBalance-v1", calibration=fitted)
+    env.reset(seed=0)
+    assert env.unwrapped.backend.board.firmware_kind == "stock"
+    env.close()
+    with pytest.raises(CalibrationError, match="firmware"):
+        load_calibration({**fitted, "firmware": "RL"})

@@ -60,6 +60,12 @@ def main(argv: list[str] | None = None) -> list[str]:
         "default, firmware R-1.1.6), or a profile file",
     )
     parser.add_argument("--plan", default=None, help="record this designed excitation plan instead")
+    parser.add_argument(
+        "--firmware",
+        choices=("lqr", "stock"),
+        default="lqr",
+        help="the hidden robots' firmware (the fit replays it)",
+    )
     add_report_argument(parser)
     args = parser.parse_args(argv)
     try:
@@ -78,7 +84,9 @@ def main(argv: list[str] | None = None) -> list[str]:
         root = Path(args.out or scratch)
         for name, assignments in robots.items():
             try:
-                result = fit_hidden(root / name, assignments, segments, profile=profile)
+                result = fit_hidden(
+                    root / name, assignments, segments, profile=profile, firmware=args.firmware
+                )
             except XgoError as exc:
                 raise SystemExit(f"calibration_check: {name}: {exc}") from None
             fits.append((assignments, result))
@@ -89,6 +97,8 @@ def main(argv: list[str] | None = None) -> list[str]:
         title += f", streaming as the {args.robot_profile} robot"
     if args.plan is not None:
         title += f", excited by the plan {args.plan}"
+    if args.firmware != "lqr":
+        title += f", on the {args.firmware} firmware"
     with recorded_output(args.report, title, markdown=True):
         print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.\n")
         print("\n".join(lines))

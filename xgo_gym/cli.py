@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     serve.add_argument(
         "--firmware",
-        default="lqr",
+        default=None,
         choices=("lqr", "stock"),
         help="the emulated firmware: the emulation's LQR at a 4 ms tick, or the stock R-1.1.6 cascade at its own ~6 ms tick",
     )

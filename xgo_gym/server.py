@@ -127,7 +127,7 @@ def serve(
     rerun: str | None = None,
     rerun_spawn: bool = False,
     upright_wait: float = 0.0,
-    firmware: str = "lqr",
+    firmware: str | None = None,
 ) -> int:
     """Run ``xgo-gym serve``: print the device path, serve until SIGINT or SIGTERM.
 
@@ -139,7 +139,7 @@ def serve(
     path) and ``rerun_spawn`` record the board's telemetry (:mod:`xgo_gym.telemetry`).
     ``upright_wait`` (s) powers the board on as the stock firmware does: in mode 253, waiting for
     an upright start, that long before it balances. ``firmware`` is the emulated firmware
-    (:class:`~xgo_gym.sim.virtual_rider.VirtualRider`'s).
+    (:class:`~xgo_gym.sim.virtual_rider.VirtualRider`'s; by default the calibration's, else the LQR).
     """
     from xgo_gym.calibration.fit_file import load_calibration
     from xgo_gym.sim.parameters import apply_parameters, check_parameters
@@ -148,6 +148,7 @@ def serve(
     if profile is None and fitted is not None:
         profile = fitted.robot_profile
     values = {**(fitted.values if fitted else {}), **check_parameters(parameters or {}, "--set")}
+    firmware = firmware or (fitted.firmware if fitted else "lqr")
     board = VirtualRider(scene, seed, profile=resolve_profile(profile), firmware=firmware)
     apply_parameters(board, values, noise_seed=seed)
     board.reset()

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from xgo_gym.errors import CalibrationError, ParameterError
+from xgo_gym.sim import FIRMWARES
 from xgo_gym.sim.parameters import PARAMETERS, check_parameters
 
 
@@ -33,6 +34,8 @@ class Calibration:
     intervals: dict[str, tuple[float, float]]
     source: str = ""
     robot_profile: dict[str, Any] | None = None
+    firmware: str = "lqr"
+    """The firmware of the fitted robot (a fit file from before it was recorded: ``"lqr"``)."""
 
     def to_dict(self) -> dict[str, Any]:
         """What a run folder keeps (the parameters part of ``fit.json``)."""
@@ -44,6 +47,7 @@ class Calibration:
             "converged": True,
             "source": self.source,
             "robot_profile": self.robot_profile,
+            "firmware": self.firmware,
         }
 
 
@@ -91,4 +95,7 @@ def load_calibration(source: str | Path | dict | Calibration | None) -> Calibrat
         values[name] = value
         intervals[name] = (low, high)
     profile = data.get("robot_profile")
-    return Calibration(values, intervals, where, profile if isinstance(profile, dict) else None)
+    firmware = data.get("firmware", "lqr")
+    if firmware not in FIRMWARES:
+        raise CalibrationError(f"{where}: firmware must be one of {', '.join(FIRMWARES)}, got {firmware!r}")
+    return Calibration(values, intervals, where, profile if isinstance(profile, dict) else None, firmware)

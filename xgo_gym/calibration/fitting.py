@@ -165,6 +165,8 @@ class FitResult:
     """recording -> ``"before"``/``"after"`` -> signal -> the replayed series (not in fit.json)."""
     correlations: dict[str, dict[str, float]] = field(default_factory=dict)
     """name -> other name -> the correlation of their estimates (from the intervals' covariance)."""
+    firmware: str = "lqr"
+    """The firmware the recordings' robot runs, and the replays ran (:data:`~xgo_gym.sim.FIRMWARES`)."""
 
     def identified(self, name: str) -> bool:
         """Whether the fit pins ``name`` down within its :data:`TOLERANCES` (its interval's
@@ -213,6 +215,7 @@ class FitResult:
             "rmse": self.rmse,
             "holdout": list(self.holdout),
             "robot_profile": profile,
+            "firmware": self.firmware,
         }
 
 
@@ -233,11 +236,11 @@ def check_names(names: Sequence[str]) -> tuple[str, ...]:
 _WORKER: dict[str, Any] = {}
 
 
-def _start_worker(profile_dict: dict, feedback_source: str, jobs: list[tuple]) -> None:
+def _start_worker(profile_dict: dict, feedback_source: str, firmware: str, jobs: list[tuple]) -> None:
     # One replayer per process, built once; torch is not involved, numpy threads stay at one.
     from xgo_gym.protocol.profile import resolve_profile
 
-    _WORKER["replayer"] = Replayer(resolve_profile(profile_dict), feedback_source)
+    _WORKER["replayer"] = Replayer(resolve_profile(profile_dict), feedback_source, firmware)
     _WORKER["jobs"] = jobs
 
 
@@ -254,7 +257,7 @@ class _Replays:
     def __init__(self, recordings: list[ExcitationRecording], workers: int) -> None:
         first = recordings[0]
         jobs = [(r.setpoints, r.initial_state, r.battery) for r in recordings]
-        args = (first.profile.to_dict(), first.feedback_source, jobs)
+        args = (first.profile.to_dict(), first.feedback_source, first.firmware, jobs)
         if workers > 1:
             self._pool = ProcessPoolExecutor(workers, initializer=_start_worker, initargs=args)
             self._map = lambda tasks: list(self._pool.map(_replay, tasks))
@@ -451,6 +454,7 @@ def fit(
         signals=observed,
         scales={n: float(s) for n, s in zip(observed, scales)},
         holdout=tuple(r.label for r in holdout),
+        firmware=everything[0].firmware,
         correlations={
             a: {b: float(correlation[i, k]) for k, b in enumerate(names) if k != i}
             for i, a in enumerate(names)

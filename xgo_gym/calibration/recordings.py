@@ -14,6 +14,7 @@ from xgo_gym.errors import ProfileError, RecordingError, XgoError
 from xgo_gym.hardware import load_recording
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
+from xgo_gym.sim import firmware_of
 
 #: The fewest packets a recording needs (2 s) to be worth fitting.
 MIN_STEPS = 100
@@ -33,6 +34,12 @@ class ExcitationRecording:
     battery: float
     """State of charge at the start, 0..1."""
     metadata: dict[str, Any]
+
+    @property
+    def firmware(self) -> str:
+        """The firmware the robot runs (:data:`~xgo_gym.sim.FIRMWARES`), as its preflight read it
+        (:func:`~xgo_gym.sim.firmware_of`): the replay runs the same."""
+        return firmware_of(self.metadata.get("preflight", {}).get("firmware"))
 
     @property
     def label(self) -> str:
@@ -124,6 +131,11 @@ def check_same_robot(recordings: list[ExcitationRecording]) -> tuple[str, ...]:
         if other.profile.to_dict() != first.profile.to_dict():
             raise RecordingError(
                 f"{other.path} was recorded with another robot profile than {first.path}: fit one robot at a time"
+            )
+        if other.firmware != first.firmware:
+            raise RecordingError(
+                f"{other.path} was recorded on the {other.firmware} firmware, {first.path} on the "
+                f"{first.firmware}: fit one robot at a time"
             )
         if other.observed != first.observed or other.feedback_source != first.feedback_source:
             raise RecordingError(

@@ -103,12 +103,13 @@ class Replayer:
     Args:
         profile: the robot profile the recording's robot speaks (the replayed board speaks it too).
         feedback_source: ``"stream"`` or ``"polled"``, as in the recording.
+        firmware: the firmware the recording's robot runs (the replayed board runs it too).
     """
 
-    def __init__(self, profile: RobotProfile, feedback_source: str = "stream") -> None:
+    def __init__(self, profile: RobotProfile, feedback_source: str = "stream", firmware: str = "lqr") -> None:
         self.profile = profile
         self.feedback_source = feedback_source
-        self.board = VirtualRider("flat", seed=0, profile=profile, sensor_noise=None)
+        self.board = VirtualRider("flat", seed=0, profile=profile, sensor_noise=None, firmware=firmware)
 
     def run(
         self,
@@ -123,7 +124,9 @@ class Replayer:
         ``noise_seed`` is given (then the nominal noise, from that seed)."""
         board = self.board
         noise = {"sensor_noise_scale": 0.0} if noise_seed is None else {"sensor_noise_scale": 1.0}
-        apply_parameters(board, {**parameters, **noise}, noise_seed=noise_seed)
+        # Seeded even without noise: the stock firmware's tick lengths come from the same seed,
+        # and a replay must be the same robot every time.
+        apply_parameters(board, {**parameters, **noise}, noise_seed=0 if noise_seed is None else noise_seed)
         board.reset(velocity=initial[0], pitch_rate=initial[1], battery=battery)
         rider = Rider(SimLink(board), profile=self.profile)
         rider.start_feedback(self.feedback_source)

@@ -27,6 +27,17 @@ SCENES = ("flat", "slope", "rough")
 #: The firmwares a virtual Rider emulates: the emulation's own LQR at a 4 ms tick, or the stock
 #: firmware R-1.1.6's cascade at its own jittered tick (:class:`.virtual_rider.VirtualRider`).
 FIRMWARES = ("lqr", "stock")
+#: What a board on each firmware answers a read of 0x07 with: the emulation's own string, and the
+#: stock firmware's version (a real stock robot's).
+FIRMWARE_VERSIONS = {"lqr": "R-SIM-1.0", "stock": "R-1.1.6"}
+
+
+def firmware_of(version: str | None) -> str:
+    """The firmware a robot that reports ``version`` (register 0x07) runs, as the emulation
+    models it: ``"lqr"`` for the emulation's own string, ``"stock"`` for anything else (a real
+    Rider's, or one that does not say)."""
+    return "lqr" if version is not None and version.strip() == FIRMWARE_VERSIONS["lqr"] else "stock"
+
 
 #: What the virtual Rider imports beyond the base install: the ``sim`` extra.
 SIMULATION_PACKAGES = ("mujoco", "numba")

@@ -70,7 +70,7 @@ from xgo_gym.protocol.registers import (
     Access,
     RiderMode,
 )
-from xgo_gym.sim import FIRMWARES
+from xgo_gym.sim import FIRMWARE_VERSIONS, FIRMWARES
 from xgo_gym.sim.actuators import MOTOR_NO_LOAD_SPEED, battery_percent
 from xgo_gym.sim.controller import ControllerGains, lqr_gains, saturate_setpoints, wrap_angle
 from xgo_gym.sim.firmware import (
@@ -106,8 +106,9 @@ __all__ = [
     "VirtualRider",
 ]
 
-#: Firmware string of the emulation (10 bytes on the wire, 'R' for Rider).
-FIRMWARE_VERSION = "R-SIM-1.0"
+#: Firmware string of the emulation's LQR firmware (10 bytes on the wire, 'R' for Rider); a board on
+#: the stock firmware answers the stock robot's ``FIRMWARE_VERSIONS["stock"]``.
+FIRMWARE_VERSION = FIRMWARE_VERSIONS["lqr"]
 STAND_UP_TIMEOUT = 3.0
 #: Time given to a freshly placed robot to settle onto its wheels, s.
 SETTLE_TIME = 0.1
@@ -208,9 +209,8 @@ class VirtualRider:
         self._bind_arrays()
         self.firmware_kind = firmware
         self._row["stock"] = firmware == "stock"
-        self.tick_period = tick_period
-        self._tick_rng = np.random.default_rng(None if seed is None else seed + 7919)
         self._substeps: list[int] = []
+        self.tick_period = tick_period
         self._actuators = np.array(
             [*self.physics.wheel_actuators, *self.physics.leg_actuators], dtype=np.int64
         )
@@ -431,7 +431,7 @@ class VirtualRider:
         self.wire.reset()
         row = self._row
         row["latency"] = self.wire.latency
-        self.firmware = FIRMWARE_VERSION
+        self.firmware = FIRMWARE_VERSIONS[self.firmware_kind]
         self.bluetooth_name = "XGORider"
         self.calibrating = False
         self.firmware_update_requested = False
@@ -721,8 +721,11 @@ class VirtualRider:
         return int(battery_percent(self.charge))
 
     def seed_noise(self, seed: int | None, noise: SensorNoise | None = DEFAULT_SENSOR_NOISE) -> None:
-        """Restart the sensor noise from ``seed``, at the given level (``None``: no noise)."""
+        """Restart the sensor noise from ``seed``, at the given level (``None``: no noise), and the
+        stock firmware's tick lengths from the same seed."""
         self.noise = NoiseStream(seed, noise)
+        self._tick_rng = np.random.default_rng(None if seed is None else seed + 7919)
+        self._substeps = []
         row = self._row
         row["noisy"] = noise is not None
         row["noise"] = 0.0
