@@ -328,13 +328,16 @@ class VirtualRider:
         if not 2 * step <= seconds <= 4 * step:
             raise XgoError(f"the tick period must be within [{2 * step:g}, {4 * step:g}] s, got {seconds!r}")
         self._tick_period = float(seconds) if self.firmware_kind == "stock" else self.tick_time
-        # Each tick: 2 steps plus a binomial(2, q) draw of one more, so the mean is the period.
+        # Each tick: 2 steps plus up to 2 more, each with a probability that makes the mean the period.
         self._extra_step_probability = (self._tick_period / step - 2.0) / 2.0
         self._substeps = []
 
     def _next_substeps(self) -> int:
         if not self._substeps:
-            draws = self._tick_rng.binomial(2, self._extra_step_probability, 512) + 2
+            # Two uniforms a tick, each adding a step below the probability: the same seed gives
+            # the same ticks wherever they can be, so that a slightly longer period changes few
+            # of them (the calibration differentiates the replay by it).
+            draws = 2 + (self._tick_rng.random((512, 2)) < self._extra_step_probability).sum(axis=1)
             self._substeps = draws.tolist()[::-1]
         return self._substeps.pop()
 
