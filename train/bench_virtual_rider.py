@@ -5,7 +5,7 @@ replays the very same trajectory with raw ``mj_step`` calls (same model, same in
 controls the emulation applied), so that both figures come from one run on one machine and share
 every contact. Trials alternate between the two to spread the machine's noise evenly.
 
-    python train/bench_virtual_rider.py [--seconds 2] [--trials 7] [--scene flat]
+    python train/bench_virtual_rider.py [--seconds 2] [--trials 7] [--scene flat] [--firmware stock]
 
 Prints the real-time factor, the cost of one simulated 20 ms period with and without the
 emulation, and the emulation's overhead on top of physics (the aim is at most 30 %).
@@ -39,29 +39,34 @@ def run_emulation(rider: VirtualRider, ticks: int) -> float:
     return time.perf_counter() - started
 
 
-def record_controls(rider: VirtualRider, ticks: int) -> np.ndarray:
-    """The controls the board applies over ``ticks`` (an untimed run)."""
+def record_controls(rider: VirtualRider, ticks: int) -> tuple[np.ndarray, list[int]]:
+    """The controls the board applies over ``ticks`` (an untimed run), and each tick's physics
+    steps (the stock firmware's ticks vary)."""
     controls = np.empty((ticks, rider.physics.model.nu))
+    steps = []
+    step = rider.tick_time / SUBSTEPS
     for i in range(ticks):
+        start = rider.time
         rider.tick()
         controls[i] = rider.physics.data.ctrl
-    return controls
+        steps.append(round((rider.time - start) / step))
+    return controls, steps
 
 
-def run_physics(model: mujoco.MjModel, data: mujoco.MjData, controls: np.ndarray) -> float:
+def run_physics(model: mujoco.MjModel, data: mujoco.MjData, controls: np.ndarray, steps: list[int]) -> float:
     """The same ticks, physics only: ``mj_step`` with the recorded controls."""
     ctrl = data.ctrl
     rows = [row for row in controls]
     started = time.perf_counter()
-    for row in rows:
+    for row, n in zip(rows, steps):
         ctrl[:] = row
-        mujoco.mj_step(model, data, SUBSTEPS)
+        mujoco.mj_step(model, data, n)
     return time.perf_counter() - started
 
 
-def run_through_client(seconds: float, scene: str) -> float:
+def run_through_client(seconds: float, scene: str, firmware: str = "lqr") -> float:
     """The whole host path: client, encoder, parser, SimLink and board; seconds per 20 ms step."""
-    board = VirtualRider(scene)
+    board = VirtualRider(scene, firmware=firmware)
     rider = Rider(SimLink(board))
     rider.set_feedback(True)
     steps = round(seconds / PERIOD)
@@ -80,14 +85,15 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per trial")
     parser.add_argument("--trials", type=int, default=7, help="alternating trials of each")
     parser.add_argument("--scene", default="flat", choices=("flat", "slope", "rough"))
+    parser.add_argument("--firmware", default="lqr", choices=("lqr", "stock"), help="the board's firmware")
     add_report_argument(parser)
     args = parser.parse_args()
     with recorded_output(args.report, "Emulation overhead (virtual Rider)"):
-        board = VirtualRider(args.scene)
+        board = VirtualRider(args.scene, firmware=args.firmware)
         board.feedback_enabled = True
         model = board.physics.model
         replay = mujoco.MjData(model)
-        ticks = round(args.seconds / board.tick_time)
+        ticks = round(args.seconds / board.tick_period)
         emulated, physics = [], []
         for _ in range(args.trials):
             board.reset()
@@ -96,13 +102,17 @@ def main() -> None:
             emulated.append(run_emulation(board, ticks))
             # The replay follows a run from the same start: same model, same kind of trajectory.
             board.reset()
-            physics.append(run_physics(model, replay, record_controls(board, ticks)))
-        periods = args.seconds / PERIOD
+            controls, steps = record_controls(board, ticks)
+            physics.append(run_physics(model, replay, controls, steps))
+        # Simulated time (the stock firmware's ticks vary: its last recorded run's length).
+        periods = sum(steps) * (board.tick_time / SUBSTEPS) / PERIOD
         emulation_cost = statistics.median(emulated) / periods
         physics_cost = statistics.median(physics) / periods
-        client_cost = run_through_client(args.seconds, args.scene)
+        client_cost = run_through_client(args.seconds, args.scene, args.firmware)
 
-        print(f"scene {args.scene}, {args.trials} trials of {args.seconds:g} s simulated, medians:")
+        print(
+            f"scene {args.scene}, {args.firmware} firmware, {args.trials} trials of {args.seconds:g} s simulated, medians:"
+        )
         steps = TICKS_PER_FEEDBACK * SUBSTEPS
         print(f"  physics only ({steps} x mj_step)      {physics_cost * 1e6:8.1f} us per 20 ms")
         print(f"  emulated board + physics        {emulation_cost * 1e6:8.1f} us per 20 ms")

@@ -66,6 +66,13 @@ def main(argv: list[str] | None = None) -> list[str]:
         default="lqr",
         help="the hidden robots' firmware (the fit replays it)",
     )
+    parser.add_argument(
+        "--fit",
+        nargs="+",
+        default=list(DEFAULT_FIT),
+        metavar="NAME",
+        help="the parameters to fit (and to draw)",
+    )
     add_report_argument(parser)
     args = parser.parse_args(argv)
     try:
@@ -76,8 +83,8 @@ def main(argv: list[str] | None = None) -> list[str]:
     if args.random < 0:
         raise SystemExit("calibration_check: --random takes a number of robots, 0 or more")
     started = time.perf_counter()
-    robots = dict(HIDDEN_ROBOTS) if not args.random else random_robots(args.random, args.seed)
-    header = ["hidden robot", *DEFAULT_FIT, "held-out normalized RMSE, nominal → fit", "fit time"]
+    robots = dict(HIDDEN_ROBOTS) if not args.random else random_robots(args.random, args.seed, args.fit)
+    header = ["hidden robot", *args.fit, "held-out normalized RMSE, nominal → fit", "fit time"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     fits = []
     with tempfile.TemporaryDirectory() as scratch:
@@ -85,7 +92,7 @@ def main(argv: list[str] | None = None) -> list[str]:
         for name, assignments in robots.items():
             try:
                 result = fit_hidden(
-                    root / name, assignments, segments, profile=profile, firmware=args.firmware
+                    root / name, assignments, segments, args.fit, profile=profile, firmware=args.firmware
                 )
             except XgoError as exc:
                 raise SystemExit(f"calibration_check: {name}: {exc}") from None
@@ -113,10 +120,10 @@ def main(argv: list[str] | None = None) -> list[str]:
 RANDOM_SEED = 7100
 
 
-def random_robots(count: int, seed: int) -> dict[str, list[str]]:
-    """``count`` robots, each parameter of the fit drawn over the balance task's range."""
+def random_robots(count: int, seed: int, names=DEFAULT_FIT) -> dict[str, list[str]]:
+    """``count`` robots, each parameter of the fit (``names``) drawn over the balance task's range."""
     try:
-        ranges = fit_ranges(load_task("rider_balance_v1").randomization.as_dict(), DEFAULT_FIT)
+        ranges = fit_ranges(load_task("rider_balance_v1").randomization.as_dict(), names)
     except XgoError as exc:
         raise SystemExit(f"calibration_check: {exc}") from None
     return {f"random_{seed}_{i}": a for i, a in enumerate(draw_robots(ranges, count, seed))}

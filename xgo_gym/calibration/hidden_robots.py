@@ -88,20 +88,22 @@ def record_hidden(
     return paths
 
 
-def fit_hidden(folder: Path, assignments: list[str], segments=None, **board_options) -> FitResult:
+def fit_hidden(
+    folder: Path, assignments: list[str], segments=None, names: Sequence[str] = DEFAULT_FIT, **board_options
+) -> FitResult:
     """Record four runs of a hidden robot (of a designed plan's ``segments``; ``board_options``:
-    the board's, a ``profile`` say); fit three, hold one out."""
+    the board's, a ``profile`` say); fit ``names`` to three, hold one out."""
     recordings = [
         load_excitation(p) for p in record_hidden(folder, assignments, segments=segments, **board_options)
     ]
-    return fit(recordings[:3], holdout=recordings[3:])
+    return fit(recordings[:3], holdout=recordings[3:], names=names)
 
 
 def table_row(name: str, assignments: list[str], result: FitResult) -> str:
     """A markdown row: each parameter true -> fitted [interval], the held-out replay's error, the time."""
     truth = {**NOMINAL, **parse_assignments(assignments)}
     cells = [f"`{name}`"]
-    for n in DEFAULT_FIT:
+    for n in result.names:
         lo, hi = result.intervals[n]
         fitted = f"{result.values[n]:.3g}" if result.identified(n) else "not identified"
         cells.append(f"{truth[n]:.3g} → {fitted} [{lo:.3g}, {hi:.3g}]")
@@ -115,13 +117,18 @@ def table_row(name: str, assignments: list[str], result: FitResult) -> str:
 #: Servo delay's range for drawn robots (the task files do not randomize it): the 40-100 ms
 #: measured on XGO servos, s.
 SERVO_DELAY_RANGE = (0.04, 0.10)
+#: The stock firmware's mean tick for drawn robots (the task files do not randomize it): about the
+#: 5.9 ms measured, s.
+TICK_PERIOD_RANGE = (0.005, 0.007)
+#: Ranges of drawn robots' parameters that the task files do not randomize.
+DRAW_RANGES = {"servo_delay": SERVO_DELAY_RANGE, "tick_period": TICK_PERIOD_RANGE}
 
 
 def fit_ranges(randomization: Mapping[str, Any], names: Sequence[str]) -> dict[str, tuple[float, float]]:
     """Where drawn robots lie: each of ``names`` over a task's ``randomization`` range (its
-    ``as_dict()``), servo delay over :data:`SERVO_DELAY_RANGE`; a parameter the task does not
-    randomize is a :class:`~xgo_gym.errors.CalibrationError`."""
-    ranges = {n: randomization.get(n, SERVO_DELAY_RANGE if n == "servo_delay" else None) for n in names}
+    ``as_dict()``), servo delay and tick period over :data:`DRAW_RANGES`; a parameter the task
+    does not randomize is a :class:`~xgo_gym.errors.CalibrationError`."""
+    ranges = {n: randomization.get(n, DRAW_RANGES.get(n)) for n in names}
     missing = [n for n, span in ranges.items() if span is None]
     if missing:
         raise CalibrationError(
