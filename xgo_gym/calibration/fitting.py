@@ -10,7 +10,10 @@ Why low-passed: the IMU's white noise fills the stream's band up to its 25 Hz Ny
 and no replay can reproduce it. Compared raw, it sets a floor under the replay error that the
 true parameters themselves do not get below (a normalized RMSE of 0.070 on a robot whose nominal
 replay is at 0.31, `laden_late` of ``train/calibration_check.py``); at 5 Hz, above the sequence's
-chirp (3 Hz) and the balance loop's response to it, that floor is 0.032.
+chirp (3 Hz) and the balance loop's response to it, that floor is 0.032. A robot on the stock
+firmware is compared at 1 Hz instead: its cascade turns the IMU's noise into an oscillation whose
+phase no replay reproduces (two runs of one nominal robot differ by a pitch RMS of 0.069 rad at 5
+Hz, against 0.134 rad for 100 g of payload; at 1 Hz, 0.015 against 0.025).
 
 Why least squares and not CMA-ES: the residual is a long vector of a few smooth parameters, which
 is what Gauss-Newton is for -- it converges in a handful of Jacobians (each one replay per
@@ -110,8 +113,8 @@ PROFILE_EVALUATIONS = 8
 NOT_FITTABLE = ("sensor_noise_scale",)
 #: The normalized residual of a sample the replay could not produce (the simulated robot diverged).
 MISSING_RESIDUAL = 10.0
-#: The compared signals are low-passed at this frequency, Hz (see the module's docstring).
-SMOOTHING_HZ = 5.0
+#: The compared signals are low-passed at this frequency, Hz, per firmware (see the module's docstring).
+SMOOTHING_HZ = {"lqr": 5.0, "stock": 1.0}
 #: The least a signal's residual weight can be, as a share of its recorded spread: a signal the
 #: model follows almost exactly (the legs' positions) does not outweigh all the others.
 WEIGHT_FLOOR = 0.01
@@ -281,12 +284,13 @@ class _Replays:
 # ---------------------------------------------------------------------- the fit
 
 
-def smooth(series: np.ndarray) -> np.ndarray:
-    """Each column of a 50 Hz series low-passed at :data:`SMOOTHING_HZ` (a second-order
-    Butterworth run forwards and backwards: no lag). NaN stays NaN; the filter bridges the gaps."""
+def smooth(series: np.ndarray, firmware: str = "lqr") -> np.ndarray:
+    """Each column of a 50 Hz series low-passed at :data:`SMOOTHING_HZ` of the robot's firmware (a
+    second-order Butterworth run forwards and backwards: no lag). NaN stays NaN; the filter
+    bridges the gaps."""
     from scipy.signal import butter, filtfilt
 
-    b, a = butter(2, SMOOTHING_HZ * 2.0 * FEEDBACK_PERIOD)
+    b, a = butter(2, SMOOTHING_HZ[firmware] * 2.0 * FEEDBACK_PERIOD)
     smoothed = np.full(series.shape, np.nan)
     samples = np.arange(len(series))
     for j, column in enumerate(series.T):
@@ -301,7 +305,7 @@ def smooth(series: np.ndarray) -> np.ndarray:
 
 def _signal_matrix(recording: ExcitationRecording, observed: tuple[str, ...]) -> np.ndarray:
     s = recording.signals
-    return smooth(np.stack([s[name] for name in observed], axis=1))
+    return smooth(np.stack([s[name] for name in observed], axis=1), recording.firmware)
 
 
 def fit(
@@ -347,6 +351,7 @@ def fit(
     evaluations = 0
     started = time.perf_counter()
     replays = _Replays(everything, workers)
+    firmware = everything[0].firmware
 
     def differences_of(parameter_sets: list[dict[str, float]]) -> list[tuple[np.ndarray, np.ndarray]]:
         """Simulated minus recorded (0 where nothing was recorded), and where the replay failed."""
@@ -355,7 +360,7 @@ def fit(
         missing = {k: p for p, k in zip(parameter_sets, keys) if k not in cache}
         if missing:
             for k, sims in zip(missing, replays(list(missing.values()), fit_range)):
-                sim = np.concatenate([smooth(sim[:, columns]) for sim in sims])
+                sim = np.concatenate([smooth(sim[:, columns], firmware) for sim in sims])
                 cache[k] = (np.nan_to_num(sim - stacked), np.isfinite(stacked) & ~np.isfinite(sim))
             evaluations += len(missing)
         return [cache[k] for k in keys]
@@ -466,8 +471,8 @@ def fit(
             "after": dict(zip(SIGNALS, after[i].T)),
         }
         result.rmse[recording.label] = {
-            "before": _rmse(smooth(before[i][:, columns]), recorded[i], observed, scales),
-            "after": _rmse(smooth(after[i][:, columns]), recorded[i], observed, scales),
+            "before": _rmse(smooth(before[i][:, columns], firmware), recorded[i], observed, scales),
+            "after": _rmse(smooth(after[i][:, columns], firmware), recorded[i], observed, scales),
         }
     return result
 
