@@ -284,14 +284,14 @@ def test_envs_the_batch_cannot_step_are_stepped_one_by_one(kwargs, reason):
 # ---------------------------------------------------------------------- the batch's pieces
 
 
-def _boards():
+def _boards(firmwares=("lqr", "lqr", "lqr")):
     """Boards in every state the batch steps: latencies (one longer than two steps), a fractional
     servo delay, no noise, heading hold off, roll balance on with a roll set-point."""
     boards = []
     for k, (latency, servo_delay, noise) in enumerate(
         [(0.0, 0.06, 1.0), (0.03, 0.05, 0.0), (0.05, 0.07, 2.0)]
     ):
-        board = VirtualRider(seed=k, profile=RICH_PROFILE)
+        board = VirtualRider(seed=k, profile=RICH_PROFILE, firmware=firmwares[k])
         apply_parameters(
             board, {"latency": latency, "servo_delay": servo_delay, "sensor_noise_scale": noise}, k
         )
@@ -308,8 +308,10 @@ def _boards():
     return boards
 
 
-def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back():
-    boards = _boards()
+@pytest.mark.parametrize("firmwares", [("lqr", "lqr", "lqr"), ("stock", "lqr", "stock")])
+def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back(firmwares):
+    # Stock boards' ticks differ in length: the batch then steps one physics step at a time.
+    boards = _boards(firmwares)
     twins = copy.deepcopy(boards)
     batch = BoardBatch(boards)
     rng = np.random.default_rng(0)
@@ -325,8 +327,7 @@ def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back():
         for i, twin in enumerate(twins):
             for k in range(3):
                 twin.receive(frames[i, k].tobytes())
-            for _ in range(5):
-                twin.tick()
+            twin.run(0.02)
             assert twin.take_output() == out[i].tobytes(), (period, i)
     assert not batch.balancing[1] and twins[1].mode is Mode.FALLEN
     for i, (board, twin) in enumerate(zip(boards, twins)):

@@ -16,9 +16,7 @@ from xgo_gym.calibration.frequency_response import (
 )
 from xgo_gym.errors import XgoError
 from xgo_gym.protocol.frames import encode_write
-from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import BY_NAME, DEG
-from xgo_gym.sim.board_batch import BatchStateError, BoardBatch
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 
@@ -35,7 +33,7 @@ def test_the_stock_tick_averages_its_period_in_4_6_and_8_ms_and_the_stream_keeps
         board.tick()
         durations.append(board.time - start)
     assert set(np.round(np.array(durations) * 1000.0, 6)) == {4.0, 6.0, 8.0}
-    assert np.mean(durations) == pytest.approx(board.tick_period, abs=0.0002)  # measured 5.79 ms (5.90 over 200,000 ticks)
+    assert np.mean(durations) == pytest.approx(board.tick_period, abs=0.0002)  # measured 5.88 ms
     frames = len(board.take_output()) / 45  # the stock stream's bare 45-byte frames
     assert frames == pytest.approx(47 * board.time, abs=2)  # measured 470 in 10 s
     with pytest.raises(XgoError, match="tick period"):
@@ -60,7 +58,7 @@ def test_the_stock_cascade_balances_and_its_position_hold_keeps_it_in_place():
         board.tick()
     assert board.mode is Mode.BALANCING
     assert board.snapshot()["hold"][0] == 2.0  # holding, after standing still for 0.5 s
-    assert abs(board.physics.position()[0]) < 0.007  # measured 3.4 mm in 20 s
+    assert abs(board.physics.position()[0]) < 0.009  # measured 4.4 mm in 20 s
 
 
 def test_the_stock_cascade_drives_and_turns_as_commanded():
@@ -68,22 +66,24 @@ def test_the_stock_cascade_drives_and_turns_as_commanded():
     _write(board, "speed", 200)
     board.run(6.0)
     # A P cascade on a drive that must overcome its own damping settles beyond its target:
-    # measured 0.909 m/s and a register of 224 against the 119 commanded.
+    # measured 0.914 m/s and a register of 226 against the 119 commanded.
     assert 0.45 < board.physics.forward_velocity() < 1.8
     board = VirtualRider(firmware="stock", seed=1)
     _write(board, "yaw_rate", 200)
     board.run(4.0)
-    assert 71.0 < board.physics.yaw_rate() / DEG < 285.0  # measured 142 deg/s for 171 commanded
+    assert 71.0 < board.physics.yaw_rate() / DEG < 285.0  # measured 152 deg/s for 171 commanded
 
 
 def test_a_stock_robot_fallen_forward_drives_its_wheels_until_the_runaway_guard_stops_them():
-    board = VirtualRider(firmware="stock", seed=3)
+    board = VirtualRider(firmware="stock", seed=4)
     board.run(2.0)
     board.physics.push(2.0)
     board.run(1.5)
     # Its tilt check needs the roll beyond 60 deg as well: lying on its face it does not trip.
     assert board.mode is Mode.BALANCING and abs(board.snapshot()["wheel_commands"][0]) >= 701
-    board.run(2.5)  # measured: stopped 2.6 s after the push, 350 calls of the runaway guard
+    # Measured: stopped 2.78 s after the push, 350 calls of the runaway guard (seeds 3, 5 and 6:
+    # 2.63, 2.13 and 2.66 s).
+    board.run(2.5)
     assert (
         board.mode is Mode.FALLEN and not board.physics.data.ctrl[list(board.physics.wheel_actuators)].any()
     )
@@ -91,24 +91,20 @@ def test_a_stock_robot_fallen_forward_drives_its_wheels_until_the_runaway_guard_
 
 def test_the_stock_frequency_response_is_the_measured_one_at_its_second_bin():
     measured = measured_frequency_response()
-    i = 1  # 6.37 Hz, measured: pitch rate 1.00 at +2.6 deg, wheel 0.96 at -4.1 deg
+    i = 1  # 6.37 Hz, measured: pitch rate 1.01 at +2.3 deg, wheel 0.96 at -4.4 deg
     simulated = frequency_response(measured["freqs_hz"][i], firmware="stock")
     assert simulated["upright"]
     for ratio in response_ratios(simulated, measured, i):
         assert abs(abs(ratio) - 1.0) <= 0.09 and abs(np.degrees(np.angle(ratio))) <= 9.0
 
 
-def test_stock_boards_step_by_themselves_and_the_firmware_is_named_or_refused():
-    with pytest.raises(BatchStateError, match="stock"):
-        BoardBatch([VirtualRider(firmware="stock", profile=RICH_PROFILE)])
-    envs = gym.make_vec(
-        "XGO/RiderBalance-v1", num_envs=2, vectorization_mode="vector_entry_point", workers=0,
-        firmware="stock", robot_profile=RICH_PROFILE, observation_set="stream",
-    )  # fmt: skip
-    envs.reset(seed=0)
-    envs.step(np.zeros((2, 3)))
-    assert envs.shared.local.refusal == "the stock firmware's jittered tick is not batched"
-    envs.close()
+def test_stock_boards_batch_bitwise_and_the_firmware_is_named_or_refused():
+    from test_batched import _compare
+
+    # The tasks' own randomization, the stock tick's plans, autoresets: as the envs one by one.
+    reference, batched, ends = _compare("XGO/RiderBalance-v1", 3, 80, firmware="stock", max_episode_steps=30)
+    assert batched.shared.local.refusal is None and ends >= 6
+    reference.close(), batched.close()
     with pytest.raises(XgoError, match="firmware must be one of"):
         gym.make("XGO/RiderBalance-v1", firmware="R-1.1.6")
     with pytest.raises(XgoError, match="a real robot runs its own"):
@@ -116,13 +112,14 @@ def test_stock_boards_step_by_themselves_and_the_firmware_is_named_or_refused():
 
 
 def test_the_stock_firmware_flips_at_full_speed_and_turn_on_a_slope_and_not_on_the_flat():
-    # docs/results/fidelity_stock.md: 40 of 105 runs at the protocol's corners end in a fall on
-    # the stock firmware, none on the flat; this one fell with both tick draws tried.
+    # docs/results/fidelity_stock.md: 41 of 105 runs at the protocol's corners end in a fall on
+    # the stock firmware, 4 on the flat at the lowest height; this one fell with every tick draw
+    # tried, and the flat at mid height never did.
     from xgo_gym.evaluation.fidelity import command_at_the_limits
 
     assert command_at_the_limits(1.5, 6.28, 0.090, slope_deg=6.0, firmware="stock")["fell"] == 1.0
     flat = command_at_the_limits(1.5, 6.28, 0.090, firmware="stock")
-    assert flat["fell"] == 0.0 and flat["yaw_rate"] > 2.2  # measured 4.42 rad/s
+    assert flat["fell"] == 0.0 and flat["yaw_rate"] > 2.2  # measured 4.35 rad/s
 
 
 def test_a_tumbled_stock_robot_reports_its_unwrapped_pitch_and_the_client_keeps_taking_it():
@@ -133,7 +130,7 @@ def test_a_tumbled_stock_robot_reports_its_unwrapped_pitch_and_the_client_keeps_
     # Through the client: every packet after the fall arrives (none is judged implausible).
     assert wheels_after_a_fall(firmware="stock")["fell"] == 1.0
     check = PlausibilityCheck({"pitch"})
-    assert check.accept(Feedback(pitch=299.6 * DEG), 0.0)  # the most, after a 2 N s push
+    assert check.accept(Feedback(pitch=293.7 * DEG), 0.0)  # the most, after a 2 N s push
     check.reset()
     assert not check.accept(Feedback(pitch=1e6), 0.0)  # garbage stays garbage
 

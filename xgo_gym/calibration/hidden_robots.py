@@ -118,8 +118,8 @@ def table_row(name: str, assignments: list[str], result: FitResult) -> str:
 #: measured on XGO servos, s.
 SERVO_DELAY_RANGE = (0.04, 0.10)
 #: The stock firmware's mean tick for drawn robots (the task files do not randomize it): about the
-#: 5.9 ms measured, s.
-TICK_PERIOD_RANGE = (0.005, 0.007)
+#: 5.9 ms measured, up to the 6.6 ms a period of 3 ticks allows, s.
+TICK_PERIOD_RANGE = (0.005, 0.0066)
 #: Ranges of drawn robots' parameters that the task files do not randomize.
 DRAW_RANGES = {"servo_delay": SERVO_DELAY_RANGE, "tick_period": TICK_PERIOD_RANGE}
 

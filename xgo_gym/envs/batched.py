@@ -87,8 +87,6 @@ def batch_refusal(envs: Sequence[gym.Env]) -> str | None:
             return "a real robot is stepped by itself"
         if backend.faults is not None or backend.wire_time:
             return "link faults and the wire-time model are byte by byte"
-        if backend.firmware != "lqr":
-            return "the stock firmware's jittered tick is not batched"
         if rider_env.render_mode == "human":
             return "a viewer follows one env"
         if rider_env.feedback != "stream" or rider_env.feedback_timeout < FEEDBACK_PERIOD:

@@ -39,12 +39,15 @@ from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.sim.firmware import (
     MODES,
     PENDING_SLOTS,
+    PERIOD_STEPS,
     TICKS_PER_FEEDBACK,
     Mode,
+    firmware_step,
     firmware_tick,
     new_boards,
     receive_setpoints,
     refill_noise,
+    refill_plans,
 )
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.virtual_rider import VirtualRider, divergence
@@ -78,10 +81,6 @@ class BoardBatch:
             raise XgoError("a batch needs at least one board")
         first = self.boards[0]
         for board in self.boards:
-            if board.firmware_kind != "lqr":
-                raise BatchStateError(
-                    "a batch steps the LQR firmware's 4 ms tick; a stock firmware's board steps by itself"
-                )
             if board.layout is None or board.ticks_per_frame != TICKS_PER_FEEDBACK:
                 raise BatchStateError(
                     "a batch steps boards that stream one frame per feedback period (50 Hz); "
@@ -113,6 +112,10 @@ class BoardBatch:
         self.state = new_boards(n)
         """The boards' firmware states, a row each (:data:`~xgo_gym.sim.firmware.BOARD_STATE`)."""
         self._tick_start = np.zeros_like(self._state)
+        self._stock = np.array([board.firmware_kind == "stock" for board in self.boards])
+        """Which boards run the stock firmware (their ticks vary: the batch then steps one physics
+        step at a time)."""
+        self._starting_last = np.zeros(n, dtype=bool)
         self._stepped = np.zeros(n, dtype=bool)
         """Which boards the batch has ticked since their load (their MjData is then behind)."""
         self._models_changed = True
@@ -190,7 +193,7 @@ class BoardBatch:
             # The last tick again, from its start: the MjData then holds what mj_step leaves, derived
             # fields one substep behind (what a renderer draws) included, as the board's own would.
             mujoco.mj_setState(model, data, np.ascontiguousarray(self._tick_start[i]), _INTEGRATION)
-            mujoco.mj_step(model, data, SUBSTEPS)
+            mujoco.mj_step(model, data, int(self.state["tick_steps"][i]) if self._stock[i] else SUBSTEPS)
             self._stepped[i] = False
         row = self.state[i]
         memory = board.wire.memory
@@ -247,6 +250,8 @@ class BoardBatch:
             self._physics.set_models(self._models)
             self._models_changed = False
         self._refill_noise()
+        if self._stock.any():
+            return self._run_steps()
         state, times, ticks = self.state, self.state["time"], self.state["ticks"]
         for tick in range(TICKS_PER_FEEDBACK):
             last = tick == TICKS_PER_FEEDBACK - 1
@@ -272,6 +277,33 @@ class BoardBatch:
             self._sensors[:] = self._sensordata
         self._stepped[:] = True
         state["next_frame_tick"] += TICKS_PER_FEEDBACK
+        sent = state["feedback_enabled"].copy()
+        state["feedback_sent"] += sent
+        return self.layout.frames(state["values"]), sent
+
+    def _run_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`run_feedback_period` one physics step at a time, each board's tick starting when
+        its last one's steps are done (:func:`~xgo_gym.sim.firmware.firmware_step`)."""
+        state, times = self.state, self.state["time"]
+        for i in np.flatnonzero(self._stock & (state["plan_index"] >= state["plan_end"])).tolist():
+            refill_plans(state[i], self.boards[i].next_plans())
+        starting_last = self._starting_last
+        for _ in range(PERIOD_STEPS):
+            firmware_step(
+                state, self._sensors, self._ctrl, self._actuators, self._tables, self.tick_time, starting_last
+            )
+            if starting_last.any():  # for store(): the last tick's starting state
+                self._tick_start[starting_last] = self._state[starting_last]
+            self._physics.step(nstep=1)
+            stalled = np.flatnonzero(self._time <= times)
+            if len(stalled):  # MuJoCo reset a simulation whose accelerations blew up
+                i = int(stalled[0])
+                raise divergence(f"of board {i}", float(times[i]))
+            times[:] = self._time
+            self._sensors[:] = self._sensordata
+        self._stepped[:] = True
+        state["next_frame_tick"][~self._stock] += TICKS_PER_FEEDBACK
+        state["next_frame_time"][self._stock] += self.boards[0].frame_interval
         sent = state["feedback_enabled"].copy()
         state["feedback_sent"] += sent
         return self.layout.frames(state["values"]), sent

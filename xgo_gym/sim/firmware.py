@@ -34,6 +34,7 @@ boards it stands for, and a board is bitwise what it was before this module exis
 
 from __future__ import annotations
 
+import itertools
 import math
 from enum import Enum
 
@@ -61,7 +62,7 @@ from xgo_gym.sim.actuators import (
     hub_command,
 )
 from xgo_gym.sim.controller import saturate_setpoints, wrap_angle
-from xgo_gym.sim.physics import SENSOR_ORDER, quat_to_euler
+from xgo_gym.sim.physics import SENSOR_ORDER, SUBSTEPS, quat_to_euler
 
 #: Ticks per feedback period: 250 Hz control, a 50 Hz slow loop (and stream).
 TICKS_PER_FEEDBACK = 5
@@ -95,6 +96,16 @@ LEG_QUEUE_SLOTS = 64
 PENDING_SLOTS = 64
 #: IMU noise rows a board keeps: two blocks of the noise stream.
 NOISE_ROWS = 1024
+#: Physics steps in a feedback period (20 ms of 2 ms steps), and the most ticks in one.
+PERIOD_STEPS = TICKS_PER_FEEDBACK * SUBSTEPS
+PLAN_TICKS = TICKS_PER_FEEDBACK
+#: Periods' tick plans a board keeps (drawn :data:`PLAN_ROWS` at a time, :func:`draw_plans`).
+PLAN_ROWS = 64
+#: Each number of stock ticks in a period and the ways its ticks of 2-4 physics steps (4, 6 or 8
+#: ms) fill the period's 10: every period ends on a tick, on every board.
+PLAN_COMPOSITIONS = {
+    n: [c for c in itertools.product((2, 3, 4), repeat=n) if sum(c) == PERIOD_STEPS] for n in (3, 4, 5)
+}
 SENSOR_SIZE = sum(size for _, size in SENSOR_ORDER)
 
 #: One board's whole firmware state.
@@ -200,7 +211,15 @@ BOARD_STATE = np.dtype(
         ("wheel_commands", "f8", (2,)),  # wheels 11 and 21, units
         ("leg_targets", "f8", (2,)),  # left and right extension the firmware commands, m of travel
         ("next_frame_time", "f8"),
-        ("next_slow_time", "f8"),
+        # The stock ticks of each 20 ms period (physics steps each, 0-padded): rows still to come,
+        # the period's own, where the board is in it (a batch also: steps left of the tick).
+        ("plans", "u1", (PLAN_ROWS, PLAN_TICKS)),
+        ("plan_index", "i8"),
+        ("plan_end", "i8"),
+        ("plan", "u1", (PLAN_TICKS,)),
+        ("period_tick", "i8"),
+        ("tick_steps", "i8"),
+        ("steps_left", "i8"),
         # What the board's counters gain when a batch gives the board back.
         ("frames_received", "i8"),
         ("writes_applied", "i8"),
@@ -242,6 +261,29 @@ def reset_controller(board: np.void, position: float, heading: float) -> None:
     board["heading_ref"] = heading
     board["yaw_rate_ref"] = 0.0
     board["yaw_integral"] = 0.0
+
+
+def draw_plans(rng: np.random.Generator, tick_period: float, step: float) -> np.ndarray:
+    """:data:`PLAN_ROWS` periods' stock ticks (physics steps of ``step`` s each, 0-padded): 3, 4 or
+    5 ticks a period, so many that a tick lasts ``tick_period`` on average (4 to 6.67 ms), each
+    period's ticks one of its compositions (:data:`PLAN_COMPOSITIONS`), uniformly. From two
+    uniforms a period: the same seed gives nearly the same plans at a nearby period."""
+    ticks = PERIOD_STEPS * step / tick_period
+    fewer = min(4, int(math.floor(ticks)))
+    uniforms = rng.random((PLAN_ROWS, 2))
+    plans = np.zeros((PLAN_ROWS, PLAN_TICKS), dtype=np.uint8)
+    for row, (u_count, u_which) in zip(plans, uniforms):
+        compositions = PLAN_COMPOSITIONS[fewer + int(u_count < ticks - fewer)]
+        chosen = compositions[min(len(compositions) - 1, int(u_which * len(compositions)))]
+        row[: len(chosen)] = chosen
+    return plans
+
+
+def refill_plans(board: np.void, plans: np.ndarray) -> None:
+    """Give ``board`` (a row) new tick plans, once it has used its own."""
+    board["plans"] = plans
+    board["plan_index"] = 0
+    board["plan_end"] = len(plans)
 
 
 def refill_noise(board: np.void, block: np.ndarray) -> None:
@@ -840,6 +882,50 @@ def _reported_attitude(r):
     return _attitude(r)
 
 
+@njit(cache=True, inline="always")
+def _board_tick(r, sample, c, actuators, tables, dt, slow, feedback):
+    """One tick of board ``r``'s firmware (see :func:`firmware_tick`): a stock board takes the
+    tick's length and whether it starts the period from its plan; the others from the caller."""
+    left_motor, right_motor, left_leg, right_leg = actuators[0], actuators[1], actuators[2], actuators[3]
+    period = dt * TICKS_PER_FEEDBACK
+    if r.pending_count:
+        _apply_due_writes(r, tables)
+    r.sample[:] = sample
+    if r.noisy:
+        r.noise[:] = r.noise_rows[r.noise_index]
+        r.noise_index += 1
+    if r.stock:
+        slow = r.period_tick == 0
+        if slow:
+            r.plan[:] = r.plans[r.plan_index]
+            r.plan_index += 1
+        r.tick_steps = r.plan[r.period_tick]
+        r.tick_dt = r.tick_steps * (dt / SUBSTEPS)
+        r.period_tick += 1
+        last = r.period_tick == PLAN_TICKS or r.plan[r.period_tick] == 0
+        if last:
+            r.period_tick = 0
+        feedback = feedback and last
+        if slow:
+            _stock_slow_loop(r, period, c, left_leg, right_leg)
+        _stock_tick(r, c, left_motor, right_motor)
+        roll, pitch, yaw = r.imu[1] * DEG, r.imu[0] * DEG, r.imu[2] * DEG
+        tick = r.tick_dt
+    else:
+        roll, pitch, yaw = _attitude(r)
+        if slow:
+            _slow_loop(r, pitch, roll, period, c, left_leg, right_leg)
+        if r.mode == _BALANCING or r.mode == _WAITING_UPRIGHT:
+            _balance(r, pitch, yaw, dt, c, left_motor, right_motor)
+        tick = dt
+    if r.mode == _FALLEN:  # motors off (the hubs' own drag brakes the wheels)
+        c[left_motor] = 0.0
+        c[right_motor] = 0.0
+    _update_odometry(r, yaw, tick)
+    if feedback:
+        _feedback_values(r, roll, pitch, yaw)
+
+
 @njit(cache=True)
 def firmware_tick(boards, sensordata, ctrl, actuators, tables, dt, slow, feedback):
     """One tick of every board's firmware, up to the physics of the tick.
@@ -850,40 +936,37 @@ def firmware_tick(boards, sensordata, ctrl, actuators, tables, dt, slow, feedbac
         ctrl: each board's actuator controls, ``(n, nu)``, written.
         actuators: the indices of the left and right hub motors and legs in ``ctrl``.
         tables: the set-point tables of the pending writes (``(3, 256)``: speed, yaw rate, height).
-        dt: the tick's period, s.
-        slow: the feedback period's first tick (the slow loop runs).
-        feedback: compute the tick's feedback values (into ``boards["values"]``).
+        dt: the LQR's tick, s (a stock board's tick is its plan's: ``tick_steps`` physics steps).
+        slow: the feedback period's first tick (the slow loop runs; a stock board knows its own).
+        feedback: compute the tick's feedback values (into ``boards["values"]``; a stock board at
+            the last tick of its period only).
     """
-    left_motor, right_motor, left_leg, right_leg = actuators[0], actuators[1], actuators[2], actuators[3]
-    period = dt * TICKS_PER_FEEDBACK
+    for i in range(boards.shape[0]):
+        _board_tick(boards[i], sensordata[i], ctrl[i], actuators, tables, dt, slow, feedback)
+
+
+@njit(cache=True)
+def firmware_step(boards, sensordata, ctrl, actuators, tables, dt, starting_last):
+    """The firmware of every board whose tick starts at this physics step (a batch of boards
+    whose ticks differ in length steps one physics step at a time): each board's tick runs when
+    its last one's steps are done, the slow loop on its period's first tick, the feedback values
+    on its last (``starting_last[i]``: the tick that starts now is board ``i``'s period's last)."""
     for i in range(boards.shape[0]):
         r = boards[i]
-        c = ctrl[i]
-        if r.pending_count:
-            _apply_due_writes(r, tables)
-        r.sample[:] = sensordata[i]
-        if r.noisy:
-            r.noise[:] = r.noise_rows[r.noise_index]
-            r.noise_index += 1
-        if r.stock:
-            if slow:
-                _stock_slow_loop(r, period, c, left_leg, right_leg)
-            _stock_tick(r, c, left_motor, right_motor)
-            roll, pitch, yaw = r.imu[1] * DEG, r.imu[0] * DEG, r.imu[2] * DEG
-            tick = r.tick_dt
-        else:
-            roll, pitch, yaw = _attitude(r)
-            if slow:
-                _slow_loop(r, pitch, roll, period, c, left_leg, right_leg)
-            if r.mode == _BALANCING or r.mode == _WAITING_UPRIGHT:
-                _balance(r, pitch, yaw, dt, c, left_motor, right_motor)
-            tick = dt
-        if r.mode == _FALLEN:  # motors off (the hubs' own drag brakes the wheels)
-            c[left_motor] = 0.0
-            c[right_motor] = 0.0
-        _update_odometry(r, yaw, tick)
-        if feedback:
-            _feedback_values(r, roll, pitch, yaw)
+        starting_last[i] = False
+        if r.steps_left == 0:
+            if r.stock:
+                _board_tick(r, sensordata[i], ctrl[i], actuators, tables, dt, False, True)
+                starting_last[i] = r.period_tick == 0
+            else:
+                slow = r.period_tick == 0
+                last = r.period_tick == TICKS_PER_FEEDBACK - 1
+                _board_tick(r, sensordata[i], ctrl[i], actuators, tables, dt, slow, last)
+                r.period_tick = 0 if last else r.period_tick + 1
+                starting_last[i] = last
+            r.steps_left = r.tick_steps if r.stock else SUBSTEPS
+            r.ticks += 1
+        r.steps_left -= 1
 
 
 @njit(cache=True)

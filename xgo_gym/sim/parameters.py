@@ -63,7 +63,7 @@ PARAMETERS: dict[str, Parameter] = {
         Parameter(
             "tick_period",
             0.004,
-            0.008,
+            0.0066,
             0.0059,
             "s",
             "the stock firmware's mean control tick (the LQR's is 4 ms)",

@@ -76,12 +76,15 @@ from xgo_gym.sim.controller import ControllerGains, lqr_gains, saturate_setpoint
 from xgo_gym.sim.firmware import (
     FALL_ANGLE,
     MODES,
+    PERIOD_STEPS,
     TICKS_PER_FEEDBACK,
     Mode,
+    draw_plans,
     feedback_values,
     firmware_tick,
     new_boards,
     refill_noise,
+    refill_plans,
     reset_controller,
     reset_legs,
 )
@@ -159,7 +162,7 @@ class VirtualRider:
         firmware: ``"lqr"``, the emulation's own balance controller at a 4 ms tick, or ``"stock"``,
             the stock firmware R-1.1.6's cascade, command filters and IMU fusion at its own
             jittered tick (``tick_period`` on average).
-        tick_period: the stock firmware's mean tick, s (4-8 ms); ignored by ``"lqr"``.
+        tick_period: the stock firmware's mean tick, s (4-6.6 ms); ignored by ``"lqr"``.
     """
 
     def __init__(
@@ -209,7 +212,7 @@ class VirtualRider:
         self._bind_arrays()
         self.firmware_kind = firmware
         self._row["stock"] = firmware == "stock"
-        self._substeps: list[int] = []
+        self._step = self.tick_time / SUBSTEPS
         self.tick_period = tick_period
         self._actuators = np.array(
             [*self.physics.wheel_actuators, *self.physics.leg_actuators], dtype=np.int64
@@ -251,7 +254,6 @@ class VirtualRider:
         self.time = float(self._row["time"])
         self._ticks = int(self._row["ticks"])
         self._next_frame_tick = float(self._row["next_frame_tick"])
-        self._next_slow_time = float(self._row["next_slow_time"])
         self._next_frame_time = float(self._row["next_frame_time"])
 
     @property
@@ -261,10 +263,23 @@ class VirtualRider:
 
     def at_feedback_period_start(self) -> bool:
         """Whether the board is at the start of a feedback period, a stream frame just due."""
+        if self.firmware_kind == "stock":
+            due = abs(self._next_frame_time - self.time - self._frame_interval) < 1e-9
+            return self._row["period_tick"] == 0 and due
         return (
             self._ticks % TICKS_PER_FEEDBACK == 0
             and self._next_frame_tick == self._ticks + TICKS_PER_FEEDBACK
         )
+
+    @property
+    def frame_interval(self) -> float:
+        """The stream's time from one frame to the next, s."""
+        return self._frame_interval
+
+    def next_plans(self) -> np.ndarray:
+        """The stock firmware's next periods' tick plans, from this board's generator (what a
+        batch gives the board's row when its plans run out)."""
+        return draw_plans(self._tick_rng, self._tick_period, self._step)
 
     def _field(name: str, doc: str, kind: type = float):  # noqa: N805 - a property factory
         def get(self):
@@ -319,27 +334,17 @@ class VirtualRider:
     @property
     def tick_period(self) -> float:
         """The firmware's mean tick, s: 4 ms for ``"lqr"``; the stock firmware's ticks take 2, 3 or
-        4 physics steps (4, 6 or 8 ms), drawn each tick to average this."""
+        4 physics steps (4, 6 or 8 ms), 3 to 5 of them filling each 20 ms period, drawn to average
+        this (:func:`~xgo_gym.sim.firmware.draw_plans`): 4 to 6.67 ms."""
         return self._tick_period
 
     @tick_period.setter
     def tick_period(self, seconds: float) -> None:
-        step = self.tick_time / SUBSTEPS
-        if not 2 * step <= seconds <= 4 * step:
-            raise XgoError(f"the tick period must be within [{2 * step:g}, {4 * step:g}] s, got {seconds!r}")
+        low, high = PERIOD_STEPS * self._step / 5, PERIOD_STEPS * self._step / 3
+        if not low - 1e-12 <= seconds <= high + 1e-12:
+            raise XgoError(f"the tick period must be within [{low:g}, {high:.4g}] s, got {seconds!r}")
         self._tick_period = float(seconds) if self.firmware_kind == "stock" else self.tick_time
-        # Each tick: 2 steps plus up to 2 more, each with a probability that makes the mean the period.
-        self._extra_step_probability = (self._tick_period / step - 2.0) / 2.0
-        self._substeps = []
-
-    def _next_substeps(self) -> int:
-        if not self._substeps:
-            # Two uniforms a tick, each adding a step below the probability: the same seed gives
-            # the same ticks wherever they can be, so that a slightly longer period changes few
-            # of them (the calibration differentiates the replay by it).
-            draws = 2 + (self._tick_rng.random((512, 2)) < self._extra_step_probability).sum(axis=1)
-            self._substeps = draws.tolist()[::-1]
-        return self._substeps.pop()
+        self._row["plan_index"] = self._row["plan_end"] = 0  # plans of the new period from the next one
 
     @property
     def latency(self) -> float:
@@ -523,10 +528,18 @@ class VirtualRider:
         row["tick_dt"] = self._tick_period
 
     def _restart_timers(self) -> None:
-        self._next_slow_time = self.time
         self._next_frame_time = self.time + self._frame_interval
-        self._row["next_slow_time"] = self._next_slow_time
         self._row["next_frame_time"] = self._next_frame_time
+        self._row["period_tick"] = self._row["steps_left"] = 0
+
+    def _before_period(self) -> None:
+        """What a feedback period's ticks draw on, in place before its first: a noise row for each
+        tick, and the stock firmware's plan of them (the board's generators hand them out)."""
+        row = self._row
+        if row["noisy"] and row["noise_end"] - row["noise_index"] < TICKS_PER_FEEDBACK:
+            refill_noise(row, self.noise.draw_block())
+        if row["stock"] and row["plan_index"] >= row["plan_end"]:
+            refill_plans(row, self.next_plans())
 
     def _set_time(self, time: float) -> None:
         self.time = time
@@ -728,8 +741,8 @@ class VirtualRider:
         stock firmware's tick lengths from the same seed."""
         self.noise = NoiseStream(seed, noise)
         self._tick_rng = np.random.default_rng(None if seed is None else seed + 7919)
-        self._substeps = []
         row = self._row
+        row["plan_index"] = row["plan_end"] = 0
         row["noisy"] = noise is not None
         row["noise"] = 0.0
         row["noise_index"] = row["noise_end"] = 0
@@ -784,7 +797,6 @@ class VirtualRider:
         """
         if self.wire.writes_pending:
             self.wire.apply_due_writes(self.time)
-        row = self._row
         if self.firmware_kind == "stock":
             self._stock_tick()
             return
@@ -797,8 +809,7 @@ class VirtualRider:
                 or self.periodic_height_level
             ):
                 self._override_targets()
-            if row["noisy"] and row["noise_end"] - row["noise_index"] < TICKS_PER_FEEDBACK:
-                refill_noise(row, self.noise.draw_block())  # a row for each tick of the period
+            self._before_period()
         firmware_tick(
             self.state, self._sensordata, self._ctrl, self._actuators, _NO_TABLES, self.tick_time, slow, False
         )
@@ -825,23 +836,18 @@ class VirtualRider:
         row["ticks"] = self._ticks
 
     def _stock_tick(self) -> None:
-        """One tick of the stock firmware: 2, 3 or 4 physics steps (see :attr:`tick_period`), the
-        servo bus and battery every 20 ms, a stream frame once more than 20 ms have passed."""
+        """One tick of the stock firmware: 2, 3 or 4 physics steps, as its period's plan says (see
+        :attr:`tick_period`), the servo bus and battery on the period's first, a stream frame at
+        the end of the tick when the stream's clock says so."""
         row = self._row
-        substeps = self._next_substeps()
-        row["tick_dt"] = substeps * (self.tick_time / SUBSTEPS)
-        slow = self.time >= self._next_slow_time - 1e-9
-        if slow:
-            self._next_slow_time += self.tick_time * TICKS_PER_FEEDBACK
-            row["next_slow_time"] = self._next_slow_time
+        if row["period_tick"] == 0:
             if self._overriding or self.motion is not None:
                 self._override_targets()
-            if row["noisy"] and row["noise_end"] - row["noise_index"] < 16:
-                refill_noise(row, self.noise.draw_block())  # a row for each tick till the next
+            self._before_period()
         firmware_tick(
-            self.state, self._sensordata, self._ctrl, self._actuators, _NO_TABLES, self.tick_time, slow, False
+            self.state, self._sensordata, self._ctrl, self._actuators, _NO_TABLES, self.tick_time, True, False
         )
-        self._step_physics(substeps)
+        self._step_physics(int(row["tick_steps"]))
         if self.time >= self._next_frame_time - 1e-9:
             # The stream's own clock, as a board's timer keeps it, at the profile's rate (the
             # stock firmware's: a frame once more than 20 ms have passed, checked every pass of
@@ -948,6 +954,12 @@ class VirtualRider:
     # ------------------------------------------------------------------ for tests and tasks
 
     def run(self, seconds: float) -> None:
-        """Advance the emulation by ``seconds`` of simulated time."""
+        """Advance the emulation by ``seconds`` of simulated time (a stock board: until its time is
+        there, its ticks differing in length)."""
+        if self.firmware_kind == "stock":
+            end = self.time + seconds - 1e-9
+            while self.time < end:
+                self.tick()
+            return
         for _ in range(max(0, round(seconds / self.tick_time))):
             self.tick()
