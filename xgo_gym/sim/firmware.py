@@ -106,6 +106,12 @@ PLAN_ROWS = 64
 PLAN_COMPOSITIONS = {
     n: [c for c in itertools.product((2, 3, 4), repeat=n) if sum(c) == PERIOD_STEPS] for n in (3, 4, 5)
 }
+# The same as arrays: [n - 3, k] is the k-th composition of n ticks, 0-padded.
+_PLAN_COUNTS = np.array([len(PLAN_COMPOSITIONS[n]) for n in (3, 4, 5)])
+_PLAN_TABLE = np.zeros((3, _PLAN_COUNTS.max(), PLAN_TICKS), dtype=np.uint8)
+for _n in (3, 4, 5):
+    for _k, _composition in enumerate(PLAN_COMPOSITIONS[_n]):
+        _PLAN_TABLE[_n - 3, _k, :_n] = _composition
 SENSOR_SIZE = sum(size for _, size in SENSOR_ORDER)
 
 #: One board's whole firmware state.
@@ -271,12 +277,9 @@ def draw_plans(rng: np.random.Generator, tick_period: float, step: float) -> np.
     ticks = PERIOD_STEPS * step / tick_period
     fewer = min(4, int(math.floor(ticks)))
     uniforms = rng.random((PLAN_ROWS, 2))
-    plans = np.zeros((PLAN_ROWS, PLAN_TICKS), dtype=np.uint8)
-    for row, (u_count, u_which) in zip(plans, uniforms):
-        compositions = PLAN_COMPOSITIONS[fewer + int(u_count < ticks - fewer)]
-        chosen = compositions[min(len(compositions) - 1, int(u_which * len(compositions)))]
-        row[: len(chosen)] = chosen
-    return plans
+    kind = fewer - 3 + (uniforms[:, 0] < ticks - fewer)
+    counts = _PLAN_COUNTS[kind]
+    return _PLAN_TABLE[kind, np.minimum(counts - 1, (uniforms[:, 1] * counts).astype(np.int64))]
 
 
 def refill_plans(board: np.void, plans: np.ndarray) -> None:
