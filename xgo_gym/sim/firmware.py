@@ -18,10 +18,15 @@ array of one row; :class:`~xgo_gym.sim.board_batch.BoardBatch` one of N rows. Bo
 * every tick, the balance loop (the LQR of :mod:`.controller`, with heading hold or a yaw-rate PI),
   or the fallen motors' zero command; or, for a board on the stock firmware (``stock``), the stock
   loop instead (:func:`_stock_tick`: its IMU fusion, command filters, cascade, position hold,
-  heading term and guards, at its own jittered tick, ``tick_dt``);
+  heading term and guards), at its own tick of 2, 3 or 4 physics steps, as the period's plan says
+  (:func:`draw_plans`: a period's ticks fill it exactly);
 * every tick, the stock odometry (0x0B);
 * on request, the feedback values of the tick (in :data:`~xgo_gym.protocol.feedback.FEEDBACK_FIELDS`
   order).
+
+A batch whose boards' ticks all take two physics steps (the LQR's) calls :func:`firmware_tick`
+once a tick; one with stock boards in it calls :func:`firmware_step` at every physics step, which
+ticks each board whose last tick's steps are done: the same per-board tick (:func:`_board_tick`).
 
 What runs around it stays with the single board, in Python: the register handlers, motion
 sequences and periodic posture (they reach the tick as the slow loop's target overrides,
