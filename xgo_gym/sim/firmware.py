@@ -917,7 +917,7 @@ def _board_tick(r, sample, c, actuators, tables, dt, slow, feedback):
         if slow:
             _stock_slow_loop(r, period, c, left_leg, right_leg)
         _stock_tick(r, c, left_motor, right_motor)
-        roll, pitch, yaw = r.imu[1] * DEG, r.imu[0] * DEG, r.imu[2] * DEG
+        roll, pitch, yaw = _reported_attitude(r)
         tick = r.tick_dt
     else:
         roll, pitch, yaw = _attitude(r)
