@@ -14,6 +14,7 @@ from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
+from xgo_gym.sim import FIRMWARE_VERSIONS
 from xgo_gym.sim.motions import ACTION_MOTIONS
 from xgo_gym.sim.virtual_rider import FIRMWARE_VERSION, VirtualRider
 
@@ -33,7 +34,8 @@ def replies(board: VirtualRider):
 
 
 def test_power_on_registers(rider):
-    assert rider.read_firmware() == FIRMWARE_VERSION
+    assert rider.read_firmware() == FIRMWARE_VERSION == FIRMWARE_VERSIONS["lqr"]  # the default firmware's
+    assert Rider(SimLink(VirtualRider(firmware="stock"))).read_firmware() == FIRMWARE_VERSIONS["stock"]
     assert rider.read_firmware().startswith("R")
     assert rider.read_status() == 1
     assert 0 < rider.read_battery() <= 100
@@ -138,7 +140,10 @@ def twist(board: VirtualRider, angle: float) -> None:
     qpos[3:7] = result
 
 
-def test_heading_hold_returns_after_a_twist(board, rider):
+def test_heading_hold_returns_after_a_twist():
+    # The emulation's LQR firmware: it can be told to let go of its heading.
+    board = VirtualRider("flat", seed=1, profile=RICH_PROFILE, firmware="lqr")
+    rider = Rider(SimLink(board), profile=RICH_PROFILE)
     rider.set_feedback(True)
     twist(board, 0.5)
     for _ in range(150):
@@ -241,7 +246,7 @@ def test_wire_time_model_delays_replies_by_their_line_time():
 
 
 def test_command_latency_delays_a_write_to_the_tick_and_not_a_read():
-    board = VirtualRider("flat", seed=1, profile=RICH_PROFILE)
+    board = VirtualRider("flat", seed=1, profile=RICH_PROFILE, firmware="lqr")  # its regular 4 ms tick
     board.latency = 0.104  # not a whole number of 20 ms slow-loop periods
     rider = Rider(SimLink(board), profile=RICH_PROFILE)
     rider.set_speed(0.5)

@@ -21,8 +21,15 @@ from xgo_gym.calibration import excitation
 from xgo_gym.calibration.excitation import SEGMENTS, run_excitation, sequence
 from xgo_gym.calibration.fit_file import load_calibration
 from xgo_gym.calibration.fitting import TOLERANCES, FitResult, _uncertainty, fit, smooth
-from xgo_gym.calibration.hidden_robots import HIDDEN_ROBOTS, draw_robots, fit_hidden, record_hidden, summary
+from xgo_gym.calibration.hidden_robots import (
+    HIDDEN_ROBOTS,
+    draw_robots,
+    fit_hidden,
+    record_hidden,
+    summary,
+)
 from xgo_gym.calibration.recordings import load_excitation
+from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE
@@ -227,8 +234,8 @@ def test_a_stock_robot_is_compared_on_stand_ins_for_what_its_stream_lacks():
     from xgo_gym.sim.parameters import NOMINAL
 
     setpoints = np.array([(0.0, 0.0, 0.09)] * 25 + [(0.2, 1.0, 0.066)] * 75)
-    stock = signals(Replayer(DEFAULT_PROFILE).run(setpoints, NOMINAL))
-    rich = signals(Replayer(RICH_PROFILE).run(setpoints, NOMINAL))
+    stock = signals(Replayer(DEFAULT_PROFILE, firmware=CALIBRATION_FIRMWARE).run(setpoints, NOMINAL))
+    rich = signals(Replayer(RICH_PROFILE, firmware=CALIBRATION_FIRMWARE).run(setpoints, NOMINAL))
     compared = lambda s: {n for n, v in s.items() if np.isfinite(v).any()}  # noqa: E731
     assert compared(stock) == {"pitch", *STAND_INS} and not compared(rich) & set(STAND_INS)
     assert compared(rich) == {"pitch", "pitch_rate", "wheel_speed", "odometer", "yaw_rate"}
@@ -252,7 +259,9 @@ def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_p
     other = record_hidden(tmp_path / "other", [], seeds=[1], profile=reversed_profile)[0]
     with pytest.raises(RecordingError, match="another robot profile"):
         fit([load_excitation(good), load_excitation(other)], workers=1)
-    board = VirtualRider("flat", seed=2, profile=RICH_PROFILE)
+    board = VirtualRider(
+        "flat", seed=2, profile=RICH_PROFILE, firmware=CALIBRATION_FIRMWARE
+    )  # good's firmware
     polled = run_excitation(
         Rider(SimLink(board), profile=RICH_PROFILE), tmp_path / "polled", feedback="polled", watchdog=None
     )

@@ -59,8 +59,9 @@ class MisbaudedLink(DeadLink):
         return bytes(self.rng.integers(0, 256, 12, dtype=np.uint8).tobytes().replace(b"\x55", b"\x54"))
 
 
-def rider_for(board_profile, client_profile=None, **link_options):
-    board = VirtualRider(seed=0, profile=RobotProfile.from_dict(board_profile) if board_profile else None)
+def rider_for(board_profile, client_profile=None, firmware="stock", **link_options):
+    profile = RobotProfile.from_dict(board_profile) if board_profile else None
+    board = VirtualRider(seed=0, profile=profile, firmware=firmware)
     client = RobotProfile.from_dict(client_profile) if client_profile else board.profile
     return board, Rider(SimLink(board, **link_options), profile=client)
 
@@ -129,7 +130,8 @@ def test_a_partial_stream_is_completed_by_polling_the_registers_that_hold_the_re
 
 
 def test_polled_feedback_arrives_every_20_ms_in_two_spanning_reads():
-    board, rider = rider_for(NO_STREAM, wire_time=True)
+    # The LQR firmware's regular 4 ms tick: the quantization the bound allows (a stock tick is 4-8 ms).
+    board, rider = rider_for(NO_STREAM, firmware="lqr", wire_time=True)
     assert rider.start_feedback("polled").source == "polled"
     times, reads = [], rider.counters.reads
     for _ in range(50):
@@ -153,7 +155,8 @@ def _streaming_at(rate_hz: float) -> dict:
 
 @pytest.mark.parametrize("rate_hz", [100.0, 200.0, 60.0])
 def test_a_faster_stream_is_paced_to_a_packet_every_20_ms(rate_hz):
-    board, rider = rider_for(_streaming_at(rate_hz), wire_time=True)
+    # The LQR firmware: a frame at every 4 ms tick if the rate asks for it (a stock tick takes 4-8 ms).
+    board, rider = rider_for(_streaming_at(rate_hz), firmware="lqr", wire_time=True)
     frames = []
     rider.frame_listener = lambda frame, t: frames.append(t)
     assert rider.start_feedback("stream").source == "stream"

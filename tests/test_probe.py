@@ -24,6 +24,7 @@ from xgo_gym.probe.readonly import find_bare_frames
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import REGISTERS, Access
 from xgo_gym.rider import Rider
+from xgo_gym.sim import FIRMWARE_VERSIONS
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,8 +71,14 @@ def assert_recovered(probed: RobotProfile, true: RobotProfile) -> None:
         assert got[name][2] == pytest.approx(scale, rel=1e-9), name
 
 
+def firmware_for(profile: RobotProfile) -> str:
+    """The stock firmware for the stock robot's wire; the test robots' invented wires stand for
+    other firmwares, run by the emulation's LQR (smooth, regular: the probe's own test bench)."""
+    return "stock" if profile.stream == DEFAULT_PROFILE.stream else "lqr"
+
+
 def probe_in_process(profile: RobotProfile, seed: int = 0) -> tuple[dict, VirtualRider]:
-    board = VirtualRider(seed=seed, profile=profile)
+    board = VirtualRider(seed=seed, profile=profile, firmware=firmware_for(profile))
     rider = Rider(SimLink(board, wire_time=True))  # the client starts from the default profile
     return probing.probe(rider, move=True), board
 
@@ -96,11 +103,18 @@ def test_probe_recovers_every_robot_profile(name):
             continue
         assert evidence[key]["confidence"] == "high", (key, evidence[key])
     if true.stream is not None:
-        assert evidence["stream"]["unexplained_bytes"] == [] and evidence["stream"]["confidence"] == "high"
+        fields = evidence["stream"]["fields"]
+        completed = {n for n, f in fields.items() if f["evidence"].startswith("not told apart")}
+        # The stock firmware's forward acceleration chatters with its wheel commands at each tick:
+        # the stream and the polls disagree on it, and the shipped layout places it.
+        assert completed == ({"accel_x"} if name == "stock" else set())
+        assert evidence["stream"]["unexplained_bytes"] == []
+        assert evidence["stream"]["confidence"] == ("low" if completed else "high")
         # Each IMU field stands out from every candidate elsewhere in the frame (the same bytes read
         # as another type do not count as a rival).
-        fields = evidence["stream"]["fields"]
-        for axis in {"accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"} & set(fields):
+        for axis in (
+            {"accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"} & set(fields)
+        ) - completed:
             text = fields[axis]["evidence"]
             margin = float(re.search(r"leaves ([0-9.]+|inf)x", text).group(1))
             # The stock robot's accel y leaves its rival 2.0x the error (seed 0), its x 2.7x.
@@ -118,7 +132,7 @@ def test_the_read_only_probe_moves_nothing_and_reports_the_stream():
     ro = report["read_only"]
     assert "profile" not in report
     assert board.memory[0x30] == b"\x80" and abs(board.physics.data.qvel[0]) < 0.05
-    assert ro["firmware"] == "R-SIM-1.0" and ro["span_reads"] is True
+    assert ro["firmware"] == FIRMWARE_VERSIONS["lqr"] and ro["span_reads"] is True
     (stream,) = ro["stream"]["groups"]
     assert (stream["type"], stream["addr"], stream["len"]) == ("0x15", "0x80", 66)
     assert stream["frames_per_s"] == pytest.approx(50, abs=1) and not stream["matches_profile"]
@@ -184,7 +198,8 @@ class _EchoingLink(SimLink):
 
 @pytest.mark.slow
 def test_a_line_that_echoes_the_hosts_frames_is_probed_and_streams_all_the_same():
-    board = VirtualRider(seed=0, profile=RobotProfile.from_dict(ROBOTS["invented"]))  # a framed stream
+    invented = RobotProfile.from_dict(ROBOTS["invented"])  # a framed stream
+    board = VirtualRider(seed=0, profile=invented, firmware=firmware_for(invented))
     rider = Rider(_EchoingLink(board, wire_time=True))
     report = probing.probe(rider, move=True)
     assert_recovered(report["profile"], board.profile)
@@ -218,7 +233,7 @@ def test_probe_interrupted_mid_motion_sends_neutral_and_keeps_a_partial_report()
     board = VirtualRider(seed=0)
     report = probing.probe(Rider(_InterruptingLink(board, after=0.5)), move=True)
     assert "Ctrl-C" in report["interrupted"] and "profile" not in report
-    assert report["read_only"]["firmware"] == "R-SIM-1.0"
+    assert report["read_only"]["firmware"] == FIRMWARE_VERSIONS["lqr"]
     assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
     assert board.yaw_rate_setpoint == 0.0
 

@@ -111,7 +111,9 @@ def test_the_limits_scale_the_forward_and_turn_set_points(board):
     assert board.yaw_rate_setpoint == 0.0
 
 
-def test_the_board_waits_upright_in_mode_253_then_balances(board):
+@pytest.mark.parametrize("firmware", ["lqr", "stock"])
+def test_the_board_waits_upright_in_mode_253_then_balances(firmware):
+    board = VirtualRider("flat", seed=3, profile=PROFILE, firmware=firmware)
     rider = Rider(SimLink(board), profile=PROFILE)
     board.wait_upright(0.5)
     assert rider.read_status() == RiderMode.WAITING_UPRIGHT

@@ -19,6 +19,8 @@ from xgo_gym.protocol.frames import encode_write
 from xgo_gym.protocol.registers import BY_NAME, DEG
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
+STOCK = "stock"
+
 
 def _write(board: VirtualRider, name: str, byte: int) -> None:
     board.receive(encode_write(BY_NAME[name].address, bytes((byte,))))
@@ -50,6 +52,59 @@ def test_the_stock_forward_command_is_low_passed_and_slewed_at_most_5_units_a_ca
     steps = np.diff(filtered)
     assert steps.max() == pytest.approx(5.0) and steps.min() >= 0.0
     assert filtered[-1] == pytest.approx(210.0, abs=1e-3)  # 0xA0's default range, reached
+
+
+def test_the_stock_firmware_meets_its_measured_fidelity_figures():
+    """``python train/fidelity.py --only scenarios --firmware stock``
+    (docs/results/fidelity_stock.md, noise seed 3): standing pitch RMS 0.128 deg, drift 14.1 mm; 0.5 m/s reached to 90 % in
+    1.52 s, 0.123 m/s off; 90 deg/s within 27.1 % (gyro) and 12.8 % (true); 48.6 mm of height
+    span; a 0.2 N s push peaks at 10.8 deg, settles to 0.25 deg. Held to about twice those."""
+    from xgo_gym.evaluation import fidelity
+
+    standing = fidelity.standing(firmware=STOCK)
+    assert standing["pitch_rms_deg"] < 0.26 and standing["drift_m"] < 0.03
+    step = fidelity.speed_step(0.5, firmware=STOCK)
+    assert 0.76 <= step["rise_90_s"] <= 3.0 and step["steady_error_m_s"] < 0.25
+    yaw = fidelity.yaw_tracking(90 * DEG, firmware=STOCK)
+    assert yaw["gyro_relative_error"] < 0.55 and yaw["true_relative_error"] < 0.26
+    height = fidelity.height_span(firmware=STOCK)
+    assert not height["fell"] and 0.024 < height["span_m"] < 0.097 and height["return_error_m"] < 0.0035
+    push = fidelity.push(0.2, firmware=STOCK)
+    assert not push["fell"] and 5.4 < push["peak_pitch_deg"] < 21.7 and push["final_pitch_deg"] < 0.5
+
+
+@pytest.mark.parametrize("impulse", [2.0, -2.0])  # onto its back, onto its front
+def test_a_knocked_over_stock_robot_stops_its_wheels_and_its_attitude_is_its_own_estimate(impulse):
+    from xgo_gym.evaluation import fidelity
+
+    figures = fidelity.wheels_after_a_fall(impulse, firmware=STOCK)
+    # Measured: at rest 0.22 s after its fall (the runaway guard's), odometer creep 57 and 48 mm.
+    assert figures["fell"] and figures["rest_after_s"] < 0.44 and figures["odometer_creep_m"] < 0.12
+    # The stock fusion's accelerometer angles are atan(a / a_z), not atan2: a robot on its back
+    # or face reports an attitude its gravity disagrees with (measured 15.9 and 14.1 m/s^2 off).
+    assert figures["gravity_error_m_s2"] > 7.0
+
+
+@pytest.mark.parametrize("scene, reached", [("flat", 1.13), ("slope", 0.53), ("rough", 0.94)])
+def test_every_scene_loads_and_the_stock_firmware_balances_and_drives_on_it(scene, reached):
+    from xgo_gym.link.sim_link import SimLink
+    from xgo_gym.protocol.profile import RICH_PROFILE
+    from xgo_gym.rider import Rider
+
+    def run():
+        board = VirtualRider(scene, seed=5, profile=RICH_PROFILE, firmware=STOCK)
+        rider = Rider(SimLink(board), profile=RICH_PROFILE)
+        rider.set_feedback(True)
+        rider.set_speed(0.3)
+        statuses = [rider.next_feedback().status for _ in range(200)]
+        return statuses, board.physics.data.qpos[0]
+
+    statuses, x = run()
+    assert set(statuses) == {1.0}
+    # Measured (m in 4 s): 1.13 flat, 0.94 rough; up the 5 deg ramp the speed loop's lean is not
+    # enough to keep 0.3 m/s, 0.53 m. The same seed drives the same run.
+    assert reached / 2 < x < reached * 1.5
+    assert run() == (statuses, x)
 
 
 def test_the_stock_cascade_balances_and_its_position_hold_keeps_it_in_place():

@@ -1,4 +1,5 @@
-"""The virtual Rider's fidelity targets, in simulated time, through the real client path.
+"""The virtual Rider's fidelity targets on the emulation's LQR firmware, in simulated time,
+through the real client path (the stock firmware's are in test_stock_firmware.py).
 
 Each test drives the emulated board with the project's own Rider client over a SimLink: every
 command is encoded, parsed and decoded exactly as it would be for a real robot.
@@ -23,10 +24,13 @@ from xgo_gym.sim.model import load_model
 from xgo_gym.sim.parameters import NOMINAL
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
+#: The firmware whose design targets these are (explicit: the default is to become the stock one).
+LQR = "lqr"
+
 
 @pytest.fixture
 def board():
-    return VirtualRider("flat", seed=3, profile=RICH_PROFILE)
+    return VirtualRider("flat", seed=3, profile=RICH_PROFILE, firmware=LQR)
 
 
 @pytest.fixture
@@ -55,7 +59,7 @@ def run(rider: Rider, seconds: float, sample=None) -> list:
 
 
 def test_standing_still_for_ten_seconds():
-    figures = fidelity.standing()
+    figures = fidelity.standing(firmware=LQR)
     assert figures["pitch_rms_deg"] < 0.22
     assert figures["drift_m"] < 0.00014
 
@@ -93,19 +97,19 @@ def test_the_model_is_the_measured_robot_and_the_constants_it_is_built_to():
 
 
 def test_speed_step_to_half_a_metre_per_second():
-    figures = fidelity.speed_step(0.5)
+    figures = fidelity.speed_step(0.5, firmware=LQR)
     assert 0.37 <= figures["rise_90_s"] <= 1.48
     assert figures["steady_error_m_s"] < 0.03  # measured 0.0154 (python train/fidelity.py)
 
 
 def test_yaw_rate_of_ninety_degrees_per_second():
-    figures = fidelity.yaw_tracking(90 * DEG)
+    figures = fidelity.yaw_tracking(90 * DEG, firmware=LQR)
     assert figures["gyro_relative_error"] < 0.014
     assert figures["true_relative_error"] < 0.016
 
 
 def test_height_from_lowest_to_highest_and_back():
-    figures = fidelity.height_span()
+    figures = fidelity.height_span(firmware=LQR)
     assert not figures["fell"]
     # The slide legs' 36 mm, less the legs' give under the body (kp 1200 N/m): measured 35.3 mm.
     assert figures["span_m"] == pytest.approx(LEG_TRAVEL, abs=0.0014)
@@ -113,7 +117,7 @@ def test_height_from_lowest_to_highest_and_back():
 
 
 def test_small_push_is_recovered():
-    figures = fidelity.push(0.2)
+    figures = fidelity.push(0.2, firmware=LQR)
     assert not figures["fell"]
     assert 3.2 < figures["peak_pitch_deg"] < 13.0
     assert figures["final_pitch_deg"] < 0.1
@@ -124,7 +128,7 @@ def test_small_push_is_recovered():
 def test_every_corner_of_the_set_point_range_is_driven_without_a_fall(speed, yaw_rate, height):
     """The firmware tracks the set-points scaled down to what the wheels can do with torque to
     spare (measured: the speed it reaches is within 0.04 m/s of that on the flat, 0.07 on slopes)."""
-    figures = fidelity.command_at_the_limits(speed, yaw_rate, height)
+    figures = fidelity.command_at_the_limits(speed, yaw_rate, height, firmware=LQR)
     assert not figures["fell"]
     assert figures["speed"] == pytest.approx(figures["tracked_speed"], abs=0.08)
     assert figures["yaw_rate"] == pytest.approx(figures["tracked_yaw_rate"], abs=0.1)
@@ -138,7 +142,7 @@ def test_every_corner_of_the_set_point_range_is_driven_without_a_fall(speed, yaw
 @pytest.mark.parametrize("speed, yaw_rate", fidelity.LIMIT_COMMANDS)
 def test_the_corners_on_a_six_degree_slope_with_payload(speed, yaw_rate, slope, payload, height):
     """The task's slope and payload ranges at their extremes (measured: within 0.07 m/s)."""
-    figures = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload)
+    figures = fidelity.command_at_the_limits(speed, yaw_rate, height, slope, payload, firmware=LQR)
     assert not figures["fell"]
     assert figures["speed"] == pytest.approx(figures["tracked_speed"], abs=0.14)
 
@@ -147,7 +151,7 @@ def test_the_corners_on_a_six_degree_slope_with_payload(speed, yaw_rate, slope, 
 def test_a_fallen_robots_wheels_stop_and_its_imu_reads_gravity(impulse):
     # Measured: at rest 0.86-0.88 s after the fall, odometer creep under 0.032 mm, gravity within
     # 0.07 m/s^2 (on its back) and 0.093 (on its front).
-    figures = fidelity.wheels_after_a_fall(impulse)
+    figures = fidelity.wheels_after_a_fall(impulse, firmware=LQR)
     assert figures["fell"]
     assert figures["rest_after_s"] < 1.5
     assert figures["odometer_creep_m"] < 6e-5
@@ -173,7 +177,7 @@ def test_big_push_falls_and_action_255_stands_up(board, rider):
 
 @pytest.mark.parametrize("scene", ["flat", "slope", "rough"])
 def test_every_scene_loads_and_balances(scene):
-    board = VirtualRider(scene, seed=5, profile=RICH_PROFILE)
+    board = VirtualRider(scene, seed=5, profile=RICH_PROFILE, firmware=LQR)
     rider = Rider(SimLink(board), profile=RICH_PROFILE)
     rider.set_feedback(True)
     rider.set_speed(0.3)
@@ -184,7 +188,7 @@ def test_every_scene_loads_and_balances(scene):
 
 def test_same_seed_same_run():
     def trajectory():
-        board = VirtualRider("rough", seed=9, profile=RICH_PROFILE)
+        board = VirtualRider("rough", seed=9, profile=RICH_PROFILE, firmware=LQR)
         rider = Rider(SimLink(board), profile=RICH_PROFILE)
         rider.set_feedback(True)
         rider.set_speed(0.2)
@@ -197,8 +201,8 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     from xgo_gym.sim import controller
 
     controller._lqr_gains.cache_clear()
-    first = VirtualRider("flat", seed=1, profile=RICH_PROFILE)
-    second = VirtualRider("flat", seed=2, profile=RICH_PROFILE)
+    first = VirtualRider("flat", seed=1, profile=RICH_PROFILE, firmware=LQR)
+    second = VirtualRider("flat", seed=2, profile=RICH_PROFILE, firmware=LQR)
     designed = controller._lqr_gains.cache_info()
     assert (designed.misses, designed.hits) == (2, 2)  # each board: both ends of the leg travel
     assert second.gain_schedule == first.gain_schedule
@@ -212,7 +216,7 @@ def test_boards_of_one_model_share_the_controller_design_and_others_get_their_ow
     # The same design, within the rounding of low + slope * travel.
     assert uncached == pytest.approx(high, rel=1e-12)
 
-    heavier_pitch = VirtualRider("flat", seed=1, profile=RICH_PROFILE)
+    heavier_pitch = VirtualRider("flat", seed=1, profile=RICH_PROFILE, firmware=LQR)
     heavier_pitch.gains.q_pitch *= 2.0
     heavier_pitch.design_controller()
     assert controller._lqr_gains.cache_info().misses == 4
@@ -231,10 +235,13 @@ def test_the_measured_frequency_response_is_the_published_one():
 
 def test_the_probe_measures_the_loop_it_drives_linearly_and_the_table_says_what_misses():
     # The probe is independent of the loop's noise: half the amplitude gives the same response.
-    full, half = fidelity.frequency_response(8.68), fidelity.frequency_response(8.68, amplitude=50.0)
+    full, half = (
+        fidelity.frequency_response(8.68, firmware=LQR),
+        fidelity.frequency_response(8.68, amplitude=50.0, firmware=LQR),
+    )
     assert full["upright"] and half["upright"]
     assert abs(half["rate"] / full["rate"] - 1) < 0.02 and abs(half["wheel"] / full["wheel"] - 1) < 0.02
-    rows = {round(r["hz"], 2): r for r in fidelity.frequency_response_table()}
+    rows = {round(r["hz"], 2): r for r in fidelity.frequency_response_table(firmware=LQR)}
     # Measured (python train/fidelity.py --only frf): the published body and wheel drive give
     # 1.01-1.16 times the real pitch rate and 0.96-1.17 times its wheel speed, phases from -4.7 to
     # +14.6 deg off, and 2 of the 8 frequencies within both targets. The top one leads most: the
@@ -255,7 +262,7 @@ def test_the_drive_fitted_to_the_real_response_meets_the_targets_at_six_frequenc
     root = Path(__file__).resolve().parents[1]
     fit = root / "docs/results/frf_fit.json"
     out = subprocess.run(
-        [sys.executable, str(root / "train/fidelity.py"), "--only", "frf", "--calibration", str(fit)],
+        [sys.executable, str(root / "train/fidelity.py"), "--only", "frf", "--firmware", LQR, "--calibration", str(fit)],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
@@ -271,7 +278,7 @@ def test_a_board_restored_from_a_snapshot_goes_on_as_it_did_from_there():
     from xgo_gym.protocol.frames import encode_write
     from xgo_gym.protocol.registers import BY_NAME
 
-    board = VirtualRider("flat", seed=4, profile=RICH_PROFILE, sensor_noise=None)
+    board = VirtualRider("flat", seed=4, profile=RICH_PROFILE, sensor_noise=None, firmware=LQR)
     board.receive(encode_write(BY_NAME["feedback"].address, b"\x01"))
     board.receive(encode_write(BY_NAME["speed"].address, b"\xc0"))
     board.run(0.4)

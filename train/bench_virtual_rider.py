@@ -23,6 +23,7 @@ import numpy as np
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.rider import Rider
+from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARES
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, VirtualRider
 
@@ -64,7 +65,7 @@ def run_physics(model: mujoco.MjModel, data: mujoco.MjData, controls: np.ndarray
     return time.perf_counter() - started
 
 
-def run_through_client(seconds: float, scene: str, firmware: str = "lqr") -> float:
+def run_through_client(seconds: float, scene: str, firmware: str = DEFAULT_FIRMWARE) -> float:
     """The whole host path: client, encoder, parser, SimLink and board; seconds per 20 ms step."""
     board = VirtualRider(scene, firmware=firmware)
     rider = Rider(SimLink(board))
@@ -85,7 +86,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per trial")
     parser.add_argument("--trials", type=int, default=7, help="alternating trials of each")
     parser.add_argument("--scene", default="flat", choices=("flat", "slope", "rough"))
-    parser.add_argument("--firmware", default="lqr", choices=("lqr", "stock"), help="the board's firmware")
+    parser.add_argument(
+        "--firmware", default=DEFAULT_FIRMWARE, choices=FIRMWARES, help="the board's firmware"
+    )
     add_report_argument(parser)
     args = parser.parse_args()
     with recorded_output(args.report, "Emulation overhead (virtual Rider)"):

@@ -42,10 +42,12 @@ from xgo_gym.calibration.hidden_robots import (
     summary,
     table_row,
 )
+from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
 from xgo_gym.envs.tasks import load_task
 from xgo_gym.errors import XgoError
 from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.protocol.profile import named_profile
+from xgo_gym.sim import FIRMWARES
 
 
 def main(argv: list[str] | None = None) -> list[str]:
@@ -62,8 +64,8 @@ def main(argv: list[str] | None = None) -> list[str]:
     parser.add_argument("--plan", default=None, help="record this designed excitation plan instead")
     parser.add_argument(
         "--firmware",
-        choices=("lqr", "stock"),
-        default="lqr",
+        choices=FIRMWARES,
+        default=CALIBRATION_FIRMWARE,
         help="the hidden robots' firmware (the fit replays it)",
     )
     parser.add_argument(
@@ -104,7 +106,7 @@ def main(argv: list[str] | None = None) -> list[str]:
         title += f", streaming as the {args.robot_profile} robot"
     if args.plan is not None:
         title += f", excited by the plan {args.plan}"
-    if args.firmware != "lqr":
+    if args.firmware != CALIBRATION_FIRMWARE:
         title += f", on the {args.firmware} firmware"
     with recorded_output(args.report, title, markdown=True):
         print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.\n")

@@ -13,7 +13,8 @@ as the real one was measured, the magnitude ratio and the phase difference, agai
 (within 9 % and 9 degrees); ``--bode`` draws both. ``--calibration`` probes the robot a fit
 (``train/calibrate.py``, with ``--frf`` or recordings) describes instead of the nominal one, and
 ``--frf`` compares with another measured response than the real robot's published one, and
-``--firmware stock`` probes a board running the stock firmware R-1.1.6 instead of the LQR.
+``--firmware stock`` probes a board running the stock firmware R-1.1.6 instead of the LQR (a
+calibration's own firmware by default).
 
 Then the real robot's trace (``traces``, ``models/real_robot_trace.csv``): its wheel commands
 replayed open loop through the simulated plant from the logged state, over horizons of 18 ms to
@@ -37,6 +38,7 @@ from xgo_gym.errors import XgoError
 from xgo_gym.evaluation import fidelity
 from xgo_gym.evaluation.reports import plot_frequency_response
 from xgo_gym.measurements import add_report_argument, recorded_output
+from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARES
 from xgo_gym.sim.actuators import HUB_TORQUE_PER_UNIT
 
 
@@ -53,9 +55,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--frf", default=None, help="a measured frequency response to compare with (JSON)")
     parser.add_argument(
         "--firmware",
-        choices=("lqr", "stock"),
-        default="lqr",
-        help="the board's firmware (frequency response)",
+        choices=FIRMWARES,
+        default=None,
+        help=f"the board's firmware (default: the calibration's, else {DEFAULT_FIRMWARE})",
     )
     add_report_argument(parser)
     args = parser.parse_args(argv)
@@ -67,6 +69,8 @@ def main(argv: list[str] | None = None) -> dict:
     with recorded_output(args.report, "Virtual Rider fidelity"):
         started = time.perf_counter()
         parameters = None if calibration is None else calibration.values
+        if args.firmware is None:
+            args.firmware = calibration.firmware if calibration is not None else DEFAULT_FIRMWARE
         figures = scenarios(args.firmware) if args.only in (None, "scenarios") else {}
         if args.only in (None, "frf"):
             figures["frequency_response"] = frequency_response(args.bode, parameters, measured, args.firmware)
@@ -78,7 +82,7 @@ def main(argv: list[str] | None = None) -> dict:
         return figures
 
 
-def scenarios(firmware: str = "lqr") -> dict:
+def scenarios(firmware: str = DEFAULT_FIRMWARE) -> dict:
     """The scenarios' figures on a board of ``firmware``, printed."""
     figures = {
         "standing 10 s": fidelity.standing(firmware=firmware),

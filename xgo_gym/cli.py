@@ -7,6 +7,7 @@ import math
 import sys
 
 from xgo_gym.link.base import DEFAULT_BAUDRATE
+from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARES
 
 
 def rerun_arguments(parser) -> None:
@@ -82,8 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument(
         "--firmware",
         default=None,
-        choices=("lqr", "stock"),
-        help="the emulated firmware: the emulation's LQR at a 4 ms tick, or the stock R-1.1.6 cascade at its own ~6 ms tick",
+        choices=FIRMWARES,
+        help="the emulated firmware: the emulation's LQR at a 4 ms tick, or the stock R-1.1.6 cascade at its own ~6 ms tick "
+        f"(default: the calibration's, else {DEFAULT_FIRMWARE})",
     )
     rerun_arguments(serve)
     probe = commands.add_parser(

@@ -53,7 +53,7 @@ from xgo_gym.calibration.fitting import (
     _correlation_time,
     smooth,
 )
-from xgo_gym.calibration.replay import Replayer, signals
+from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE, Replayer, signals
 from xgo_gym.errors import CalibrationError
 from xgo_gym.files import read_user_json
 from xgo_gym.protocol.profile import RobotProfile
@@ -160,7 +160,7 @@ class _Sensitivity:
     """Normalized sensitivities of a set-point sequence's signals, for one profile."""
 
     def __init__(self, profile: RobotProfile, names: Sequence[str], feedback_source: str = "stream") -> None:
-        self.replayer = Replayer(profile, feedback_source)
+        self.replayer = Replayer(profile, feedback_source, CALIBRATION_FIRMWARE)
         self.names = tuple(names)
 
     def __call__(self, setpoints: np.ndarray, robot: Mapping[str, float]) -> tuple[np.ndarray, float]:

@@ -24,10 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from xgo_gym.calibration.fit_file import fitted_parameters
+from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
 from xgo_gym.data import model_folder
 from xgo_gym.errors import CalibrationError
 from xgo_gym.files import read_user_json
 from xgo_gym.protocol.feedback import STOCK_SPEED_REGISTER_RATIO
+from xgo_gym.sim import DEFAULT_FIRMWARE
 from xgo_gym.sim.parameters import NOMINAL, PARAMETERS, apply_parameters
 from xgo_gym.sim.physics import SENSOR_INDEX
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
@@ -145,7 +147,7 @@ def frequency_response(
     settle: float = 8.0,
     seed: int = SEED,
     parameters: Mapping[str, float] | None = None,
-    firmware: str = "lqr",
+    firmware: str = DEFAULT_FIRMWARE,
 ) -> dict:
     """The virtual Rider's response at ``hz``, as the real robot's was measured.
 
@@ -257,6 +259,7 @@ def fit_frequency_response(
     """The parameters ``names`` (the task files' names; the others nominal) that make
     :func:`frequency_response` answer as ``measured`` (:func:`load_frequency_response`'s) does.
 
+    On the board calibration is built on (:data:`~xgo_gym.calibration.replay.CALIBRATION_FIRMWARE`).
     Residuals, per frequency and output: the log of the magnitude ratio over log(1.09) and the
     phase difference over 9 degrees, so that a residual of 1 is a target's edge. Intervals are
     ``s^2 (J^T J)^-1`` (the bins are independent), clipped to each parameter's bounds.
@@ -280,7 +283,7 @@ def fit_frequency_response(
         values = dict(zip(names, (float(v) for v in x)))
         out = []
         for i, hz in enumerate(measured["freqs_hz"]):
-            simulated = frequency_response(hz, parameters=values)
+            simulated = frequency_response(hz, parameters=values, firmware=CALIBRATION_FIRMWARE)
             for ratio in response_ratios(simulated, measured, i):
                 out.append(math.log(abs(ratio)) / math.log1p(FRF_MAGNITUDE_TOLERANCE))
                 out.append(math.degrees(np.angle(ratio)) / FRF_PHASE_TOLERANCE_DEG)

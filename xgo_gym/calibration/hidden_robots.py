@@ -19,6 +19,7 @@ import numpy as np
 from xgo_gym.calibration.excitation import run_excitation
 from xgo_gym.calibration.fitting import DEFAULT_FIT, TOLERANCES, FitResult, fit
 from xgo_gym.calibration.recordings import load_excitation
+from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
 from xgo_gym.errors import CalibrationError
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE
@@ -77,6 +78,7 @@ def record_hidden(
     # pitch rate, wheel speed, odometer and yaw rate (a stock robot's stand-ins for them are
     # coarser: calibration.replay.signals).
     board_options.setdefault("profile", RICH_PROFILE)
+    board_options.setdefault("firmware", CALIBRATION_FIRMWARE)
     for seed in seeds:
         board = VirtualRider("flat", seed=seed, **board_options)
         apply_parameters(board, parse_assignments(assignments), noise_seed=seed)

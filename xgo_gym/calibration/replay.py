@@ -20,6 +20,7 @@ from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
 from xgo_gym.protocol.profile import RobotProfile
 from xgo_gym.rider import Rider
+from xgo_gym.sim import DEFAULT_FIRMWARE
 from xgo_gym.sim.parameters import apply_parameters
 from xgo_gym.sim.virtual_rider import VirtualRider
 
@@ -96,6 +97,13 @@ def initial_state(rows: np.ndarray) -> tuple[float, float]:
     return WHEEL_RADIUS * (wheel + pitch_rate), pitch_rate
 
 
+#: The firmware calibration is built and checked on (the hidden robots, the excitation design):
+#: the LQR, on which the fit's parameters are identified. Not the default firmware: two runs of
+#: one stock-firmware robot already differ about as much as two robots do
+#: (docs/results/calibration_random_stock_firmware.md).
+CALIBRATION_FIRMWARE = "lqr"
+
+
 class Replayer:
     """Replays set-point sequences on one virtual Rider, re-used from run to run (building one
     designs its controller, which takes longer than a replay).
@@ -106,7 +114,9 @@ class Replayer:
         firmware: the firmware the recording's robot runs (the replayed board runs it too).
     """
 
-    def __init__(self, profile: RobotProfile, feedback_source: str = "stream", firmware: str = "lqr") -> None:
+    def __init__(
+        self, profile: RobotProfile, feedback_source: str = "stream", firmware: str = DEFAULT_FIRMWARE
+    ) -> None:
         self.profile = profile
         self.feedback_source = feedback_source
         self.board = VirtualRider("flat", seed=0, profile=profile, sensor_noise=None, firmware=firmware)

@@ -19,7 +19,7 @@ from xgo_gym.link.faults import FaultProfile
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rider import Rider
-from xgo_gym.sim import FIRMWARES, SCENES, require_simulation
+from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARES, SCENES, require_simulation
 
 
 class Backend(Protocol):
@@ -63,10 +63,10 @@ def make_backend(
     ready_timeout: float = 10.0,
     profile: RobotProfile = DEFAULT_PROFILE,
     parameters: dict[str, float] | None = None,
-    firmware: str = "lqr",
+    firmware: str | None = None,
 ) -> Backend:
     """The backend called ``name`` (``"sim"`` or ``"serial"``); options that do not apply to it are errors."""
-    if firmware not in FIRMWARES:
+    if firmware is not None and firmware not in FIRMWARES:
         raise XgoError(f"firmware must be one of {', '.join(FIRMWARES)}, got {firmware!r}")
     if name == "sim":
         if scene not in SCENES:
@@ -85,10 +85,10 @@ def make_backend(
             faults=fault_profile,
             profile=profile,
             parameters=parameters,
-            firmware=firmware,
+            firmware=firmware or DEFAULT_FIRMWARE,
         )
     if name == "serial":
-        if firmware != "lqr":
+        if firmware is not None:
             raise XgoError(
                 'firmware= chooses the simulated robot\'s firmware (backend="sim"); a real robot runs its own'
             )

@@ -19,6 +19,7 @@ from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.rendering import renderer, viewer
 from xgo_gym.rider import Rider
+from xgo_gym.sim import DEFAULT_FIRMWARE
 from xgo_gym.sim.model import scene_cameras
 from xgo_gym.sim.parameters import NOMINAL, apply_parameters, check_parameters
 from xgo_gym.sim.virtual_rider import VirtualRider
@@ -76,7 +77,7 @@ class SimBackend:
         faults: FaultProfile | None = None,
         profile: RobotProfile = DEFAULT_PROFILE,
         parameters: dict[str, float] | None = None,
-        firmware: str = "lqr",
+        firmware: str = DEFAULT_FIRMWARE,
     ) -> None:
         self.scene = scene
         self.firmware = firmware

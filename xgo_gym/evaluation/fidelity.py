@@ -27,13 +27,16 @@ from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG, MAX_SPEED, MAX_YAW_RATE
 from xgo_gym.rider import FEEDBACK_PERIOD, Rider
+from xgo_gym.sim import DEFAULT_FIRMWARE
 from xgo_gym.sim.virtual_rider import Mode, VirtualRider
 
 #: The seed of every scenario's sensor noise.
 SEED = 3
 
 
-def _board(slope_deg: float = 0.0, payload: float = 0.0, firmware: str = "lqr") -> tuple[VirtualRider, Rider]:
+def _board(
+    slope_deg: float = 0.0, payload: float = 0.0, firmware: str = DEFAULT_FIRMWARE
+) -> tuple[VirtualRider, Rider]:
     """A fresh board on ``firmware`` on the flat scene (tilted by ``slope_deg``, carrying
     ``payload`` kg) and a client without the default safety caps, its stream on."""
     # The rich stream: the figures need the status, wheel speeds and gyroscope on every packet.
@@ -57,7 +60,7 @@ def _packets(rider: Rider, seconds: float) -> list:
     return packets
 
 
-def standing(seconds: float = 10.0, firmware: str = "lqr") -> dict[str, float]:
+def standing(seconds: float = 10.0, firmware: str = DEFAULT_FIRMWARE) -> dict[str, float]:
     """Standing still: pitch RMS (deg) and drift from the start (m)."""
     board, rider = _board(firmware=firmware)
     pitch = np.array([p.pitch for p in _packets(rider, seconds)])
@@ -67,7 +70,7 @@ def standing(seconds: float = 10.0, firmware: str = "lqr") -> dict[str, float]:
     }
 
 
-def speed_step(target: float = 0.5, firmware: str = "lqr") -> dict[str, float]:
+def speed_step(target: float = 0.5, firmware: str = DEFAULT_FIRMWARE) -> dict[str, float]:
     """A speed step from rest: time to 90 % of ``target`` (s), steady error over the last second."""
     board, rider = _board(firmware=firmware)
     _packets(rider, 1.0)
@@ -80,7 +83,7 @@ def speed_step(target: float = 0.5, firmware: str = "lqr") -> dict[str, float]:
     return {"rise_90_s": reached, "steady_error_m_s": abs(float(np.mean(speeds[-50:])) - target)}
 
 
-def yaw_tracking(rate: float = 90 * DEG, firmware: str = "lqr") -> dict[str, float]:
+def yaw_tracking(rate: float = 90 * DEG, firmware: str = DEFAULT_FIRMWARE) -> dict[str, float]:
     """A yaw-rate set-point held 4 s: relative error of the true yaw rate over the last 2 s."""
     board, rider = _board(firmware=firmware)
     rider.set_yaw_rate(rate)
@@ -92,7 +95,7 @@ def yaw_tracking(rate: float = 90 * DEG, firmware: str = "lqr") -> dict[str, flo
     }
 
 
-def height_span(firmware: str = "lqr") -> dict[str, float]:
+def height_span(firmware: str = DEFAULT_FIRMWARE) -> dict[str, float]:
     """Lowest -> highest -> lowest: the body's travel (m), the return error (m), any fall."""
     board, rider = _board(firmware=firmware)
     heights = []
@@ -108,7 +111,7 @@ def height_span(firmware: str = "lqr") -> dict[str, float]:
     }
 
 
-def push(impulse: float = 0.2, firmware: str = "lqr") -> dict[str, float]:
+def push(impulse: float = 0.2, firmware: str = DEFAULT_FIRMWARE) -> dict[str, float]:
     """A horizontal push while standing: peak pitch (deg), pitch 3 s later (deg), any fall."""
     board, rider = _board(firmware=firmware)
     _packets(rider, 0.5)
@@ -127,7 +130,7 @@ def command_at_the_limits(
     height: float = 0.090,
     slope_deg: float = 0.0,
     payload: float = 0.0,
-    firmware: str = "lqr",
+    firmware: str = DEFAULT_FIRMWARE,
 ) -> dict[str, float]:
     """A set-point held 4 s, then neutral 2 s: whether the robot fell, and the speed and yaw rate
     it reached over the last 2 s of the command against the saturated set-points it tracks (the
@@ -166,7 +169,7 @@ def _tilted(board: VirtualRider, firmware: str) -> bool:
 REST_HOLD = 0.2
 
 
-def wheels_after_a_fall(impulse: float = 2.0, firmware: str = "lqr") -> dict[str, float]:
+def wheels_after_a_fall(impulse: float = 2.0, firmware: str = DEFAULT_FIRMWARE) -> dict[str, float]:
     """Knocked over: seconds from the fall until both wheels turn slower than 0.5 rad/s for
     :data:`REST_HOLD` s on end, and how far the odometer moves in the 2 s after that (m)."""
     board, rider = _board(firmware=firmware)
@@ -224,7 +227,7 @@ def frequency_response_table(
     seed: int = SEED,
     parameters: Mapping[str, float] | None = None,
     measured: Mapping | None = None,
-    firmware: str = "lqr",
+    firmware: str = DEFAULT_FIRMWARE,
 ) -> list[dict]:
     """At each measured frequency (``measured``: the real robot's by default), the measured and
     the simulated responses of the robot ``parameters`` describe (nominal by default), the

@@ -40,6 +40,9 @@ STILL = 1.0
 TURN_CHECK = 20.0 * DEG
 #: How often the registers are polled during the motions, s.
 POLL_PERIOD = 0.02
+#: A tilt that ends the probe, rad: a robot this far over has fallen, whatever its status says
+#: (a stock robot lying on its face still reports balancing: its tilt check wants the roll too).
+FALLEN_TILT = 45.0 * DEG
 #: How long the read-only stream check listens, s.
 LISTEN = 1.0
 
@@ -130,7 +133,22 @@ def _record_for(rider: Rider, recording: ProbeRecording, duration: float, names=
             recording.polls.append((link.clock(), values))
             if values.get("status") == bytes((RiderStatus.FALLEN,)):
                 raise ProbeError("the robot fell during the probe (status 0x00): neutral sent; stand it up")
+            tilt = _tilt(values)
+            if tilt > FALLEN_TILT:
+                raise ProbeError(
+                    f"the robot fell during the probe (tilted {np.degrees(tilt):.0f} deg): neutral sent; stand it up"
+                )
         rider.wait(max(0.0, min(end, started + POLL_PERIOD) - link.clock()))
+
+
+def _tilt(values: dict[str, bytes]) -> float:
+    """The larger of |pitch| and |roll| the float attitude registers read (rad; 0 if unread)."""
+    angles = [
+        abs(BY_NAME[name].codec.decode(values[name]))
+        for name in ("pitch_angle", "roll_angle")
+        if len(values.get(name, b"")) == BY_NAME[name].size
+    ]
+    return max((a for a in angles if a == a), default=0.0)
 
 
 def _ramp(

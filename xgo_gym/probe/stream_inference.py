@@ -4,6 +4,7 @@ against the polled registers, the motions and the turn (see the package docstrin
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,7 @@ from xgo_gym.probe.kinematics import KinematicFits
 from xgo_gym.probe.motions import ProbeRecording
 from xgo_gym.probe.readonly import stream_key
 from xgo_gym.protocol.feedback import FeedbackLayout, LayoutField
+from xgo_gym.protocol.profile import NAMED_PROFILES
 from xgo_gym.protocol.registers import (
     DEG,
 )
@@ -81,7 +83,7 @@ class StreamInference(KinematicFits):
         """The layout (or None if nothing fits) and per-field evidence."""
         best: tuple[float, str, list[Assignment]] | None = None
         for byte_order in ("<", ">"):
-            assigned = self._assign(candidate_decodings(self.payloads, byte_order))
+            assigned = self._assign(candidate_decodings(self.payloads, byte_order), byte_order)
             score = sum(1.0 - min(a.residual, 1.0) for a in assigned)
             if best is None or score > best[0]:
                 best = (score, byte_order, assigned)
@@ -147,7 +149,7 @@ class StreamInference(KinematicFits):
     _UNIT_LEADERS = {"roll": "yaw", "pitch": "yaw", "gyro_x": "gyro_z", "gyro_y": "gyro_z",
                      "accel_x": "accel_z", "accel_y": "accel_z"}  # fmt: skip
 
-    def _assign(self, candidates: list[Decoding]) -> list[Assignment]:
+    def _assign(self, candidates: list[Decoding], byte_order: str) -> list[Assignment]:
         taken: set[int] = set()
         assigned: list[Assignment] = []
 
@@ -176,7 +178,60 @@ class StreamInference(KinematicFits):
             odometer = self._odometer([c for c in candidates if free(c)], wheels)
             if odometer is not None:
                 claim(odometer)
-        return [self._widened(a, candidates, taken) for a in assigned]
+        assigned = [self._widened(a, candidates, taken) for a in assigned]
+        return assigned + self._completed_from_a_shipped_layout(assigned, candidates, byte_order)
+
+    def _completed_from_a_shipped_layout(
+        self, assigned: list[Assignment], candidates: list[Decoding], byte_order: str
+    ) -> list[Assignment]:
+        """The fields the motions could not tell apart, where a shipped profile's stream of this
+        frame puts them, if every field the probe did place is where that profile has it (a stock
+        robot's forward acceleration chatters with its wheel commands at each 6 ms tick, so the
+        stream and the polls, a few ms apart, disagree on it)."""
+        if not assigned:
+            return []
+        placed = {a.name: (a.candidate.offset, a.candidate.type) for a in assigned}
+        taken = {
+            i for a in assigned for i in range(a.candidate.offset, a.candidate.offset + a.candidate.size)
+        }
+        for name, profile in NAMED_PROFILES.items():
+            layout = profile.stream
+            if layout is None or (
+                layout.frame_type, layout.addr, layout.payload_size, layout.framing.name, layout.byte_order
+            ) != (self.frame_type, self.addr, self.length, self.framing, byte_order):  # fmt: skip
+                continue
+            offsets, position = {}, 0
+            for field in layout.fields:
+                offsets[field.name] = (position, field.type, field)
+                position += struct.calcsize(field.type)
+            if any(offsets.get(n, (None, None))[:2] != where for n, where in placed.items()):
+                continue
+            added = []
+            for field_name, (offset, kind, field) in offsets.items():
+                size = struct.calcsize(kind)
+                if (
+                    field_name in placed
+                    or field_name.startswith("_")
+                    or taken & set(range(offset, offset + size))
+                ):
+                    continue
+                decoding = next((c for c in candidates if (c.offset, c.type) == (offset, kind)), None)
+                if decoding is None:
+                    continue
+                added.append(
+                    Assignment(
+                        field_name,
+                        decoding,
+                        field.scale,
+                        field.wire_unit or None,
+                        1.0,
+                        "low",
+                        f"not told apart by the motions; where the shipped {name!r} profile puts it, "
+                        f"and every one of the {len(placed)} fields placed is where that profile has it",
+                    )  # fmt: skip
+                )
+            return added
+        return []
 
     def _widened(self, a: Assignment, candidates: list[Decoding], taken: set[int]) -> Assignment:
         """An integer whose neighbouring free bytes are its sign extension in every frame is the

@@ -30,6 +30,10 @@ FIRMWARES = ("lqr", "stock")
 #: What a board on each firmware answers a read of 0x07 with: the emulation's own string, and the
 #: stock firmware's version (a real stock robot's).
 FIRMWARE_VERSIONS = {"lqr": "R-SIM-1.0", "stock": "R-1.1.6"}
+#: The firmware a virtual Rider runs unless told otherwise: the emulation's LQR, until the tasks'
+#: ranges, baselines and tuned gains are derived again on the stock firmware (a Rider ships with
+#: the stock one; the waypoint task's pursuit, tuned on the LQR, does not reach its goal on it).
+DEFAULT_FIRMWARE = "lqr"
 
 
 def firmware_of(version: str | None) -> str:

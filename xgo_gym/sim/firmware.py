@@ -54,6 +54,7 @@ from xgo_gym.geometry import (
     TRACK_WIDTH,
     wheel_travel,
 )
+from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, STOCK_SPEED_REGISTER_RATIO
 from xgo_gym.protocol.registers import DEG, RiderMode
 from xgo_gym.sim.actuators import (
@@ -218,6 +219,8 @@ BOARD_STATE = np.dtype(
         ("calibrated_count", "i8"),
         ("stored_trim", "f8"),
         ("limits", "f8", (3,)),  # max forward, max turn (0xA0, 0xA1), heading-term limit
+        # +1, or -1 where the board's profile reverses the stock robot's forward or turn byte.
+        ("command_signs", "f8", (2,)),
         ("hold_protection", "?"),
         ("wheel_commands", "f8", (2,)),  # wheels 11 and 21, units
         ("leg_targets", "f8", (2,)),  # left and right extension the firmware commands, m of travel
@@ -601,6 +604,12 @@ def _decode(byte, full_range):
 
 
 @njit(cache=True, inline="always")
+def _mirrored(byte, sign):
+    """A set-point byte as the firmware of a robot with that sign reads it (-1: about neutral)."""
+    return byte if sign > 0.0 else 2 * NEUTRAL_BYTE - byte
+
+
+@njit(cache=True, inline="always")
 def _stock_imu(r, dt):
     """The stock IMU fusion (gyro low-pass, accelerometer angles, complementary filter, yaw
     integrated above 2 deg/s), on the body's gyro and accelerometer with their noise; the tilt
@@ -664,10 +673,13 @@ def _stock_commands(r):
     """The command bytes decoded and filtered (forward: low-pass 0.95 / 0.05 and at most 5 units
     a call; turn 0.95 / 0.05; height 0.97 / 0.03), the roll and height waves."""
     c, o = r.commands, r.override
-    forward_byte = r.setpoint_bytes[0] if o[0] != o[0] else o[0]
-    turn_byte = r.setpoint_bytes[1] if o[1] != o[1] else o[1]
+    # A profile that reverses a sign: that robot's firmware reads the byte mirrored about neutral.
+    forward_byte = _mirrored(r.setpoint_bytes[0], r.command_signs[0]) if o[0] != o[0] else o[0]
+    turn_byte = _mirrored(r.setpoint_bytes[1], r.command_signs[1]) if o[1] != o[1] else o[1]
     height_byte = r.setpoint_bytes[2] if o[2] != o[2] else o[2]
     roll_byte = r.roll_byte if o[3] != o[3] else o[3]
+    if r.mode == _WAITING_UPRIGHT:  # set-points wait for the start too
+        forward_byte = turn_byte = NEUTRAL_BYTE
     c[0] = _decode(forward_byte, r.limits[0])
     c[1] = _decode(turn_byte, r.limits[1])
     phase = r.wave_phase
@@ -983,6 +995,12 @@ def feedback_values(boards, i):
     r = boards[i]
     roll, pitch, yaw = _reported_attitude(r)
     _feedback_values(r, roll, pitch, yaw)
+
+
+@njit(cache=True)
+def reported_attitude(boards, i):
+    """Board ``i``'s roll, pitch and yaw as it reports them, rad (its yaw before the heading's zero)."""
+    return _reported_attitude(boards[i])
 
 
 @njit(cache=True)

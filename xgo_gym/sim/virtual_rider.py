@@ -59,7 +59,7 @@ from xgo_gym.geometry import LEG_TRAVEL, TRACK_WIDTH, WHEEL_RADIUS
 from xgo_gym.protocol.codecs import NEUTRAL_BYTE
 from xgo_gym.protocol.feedback import Feedback
 from xgo_gym.protocol.frames import FrameType
-from xgo_gym.protocol.profile import RobotProfile, resolve_profile
+from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import (
     BY_NAME,
     DEFAULT_POSTURE,
@@ -70,7 +70,7 @@ from xgo_gym.protocol.registers import (
     Access,
     RiderMode,
 )
-from xgo_gym.sim import FIRMWARE_VERSIONS, FIRMWARES
+from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARE_VERSIONS, FIRMWARES
 from xgo_gym.sim.actuators import MOTOR_NO_LOAD_SPEED, battery_percent
 from xgo_gym.sim.controller import ControllerGains, lqr_gains, saturate_setpoints, wrap_angle
 from xgo_gym.sim.firmware import (
@@ -85,6 +85,7 @@ from xgo_gym.sim.firmware import (
     new_boards,
     refill_noise,
     refill_plans,
+    reported_attitude,
     reset_controller,
     reset_legs,
 )
@@ -159,9 +160,10 @@ class VirtualRider:
         motor_strength: scales the hub motors' torque per unit of command.
         battery: initial state of charge, 0..1.
         profile: the robot profile whose wire format the board speaks (default: the shipped one).
-        firmware: ``"lqr"``, the emulation's own balance controller at a 4 ms tick, or ``"stock"``,
-            the stock firmware R-1.1.6's cascade, command filters and IMU fusion at its own
-            jittered tick (``tick_period`` on average).
+        firmware: ``"lqr"`` (:data:`~xgo_gym.sim.DEFAULT_FIRMWARE`), the emulation's own balance
+            controller at a regular 4 ms tick, or ``"stock"``, the stock firmware R-1.1.6's
+            cascade, command filters and IMU fusion at its own jittered tick (``tick_period`` on
+            average).
         tick_period: the stock firmware's mean tick, s (4-6.6 ms); ignored by ``"lqr"``.
     """
 
@@ -176,7 +178,7 @@ class VirtualRider:
         motor_strength: float = 1.0,
         battery: float = 0.95,
         profile: RobotProfile | str | dict | None = None,
-        firmware: str = "lqr",
+        firmware: str = DEFAULT_FIRMWARE,
         tick_period: float = NOMINAL["tick_period"],
     ) -> None:
         if firmware not in FIRMWARES:
@@ -501,6 +503,11 @@ class VirtualRider:
             self.memory[BY_NAME[name].address][0] for name in ("speed", "yaw_rate", "height")
         ]
         row["roll_byte"] = self.memory[BY_NAME["roll"].address][0]
+        # A robot whose profile reverses a set-point's sign runs a firmware that reads the byte so.
+        row["command_signs"] = [
+            math.copysign(1.0, self.registers[name].codec.step * DEFAULT_PROFILE.registers[name].codec.step)
+            for name in ("speed", "yaw_rate")
+        ]
         self._set_stock_limits()
         row["imu"] = (
             now.pitch / DEG,
@@ -763,8 +770,10 @@ class VirtualRider:
         return measure(row["sample"].tolist(), row["noise"].tolist())
 
     def _attitude(self) -> tuple[float, float, float]:
-        now = self._measure()
-        return now.roll, now.pitch, wrap_angle(now.raw_yaw - float(self._row["yaw_offset"]))
+        """Roll, pitch, yaw as the attitude registers report them: the stream's (on the stock
+        firmware its fused estimates), yaw from the heading's zero."""
+        roll, pitch, yaw = reported_attitude(self.state, 0)
+        return roll, pitch, wrap_angle(yaw - float(self._row["yaw_offset"]))
 
     def _motion_overrides(self) -> Overrides | None:
         motion = self.motion
