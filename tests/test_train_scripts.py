@@ -218,6 +218,32 @@ def test_evaluate_the_scripted_controllers_alone_on_the_velocity_task(tmp_path):
 
 
 @pytest.mark.slow
+def test_evaluate_and_tune_on_the_stock_firmware_when_told(tmp_path):
+    def nominal_tilt(*firmware: str) -> str:
+        out = tmp_path / "-".join(firmware or ("default",))
+        common = ("--episodes", "1", "--steps", "60", "--families", "nominal", "--out", str(out))
+        result = script("evaluate.py", "--env-id", "XGO/RiderBalance-v1", *common, *firmware, cwd=tmp_path)
+        return next(
+            line for line in result.stdout.splitlines() if line.startswith("| nominal | tilt_rms_deg |")
+        )
+
+    # Neutral and the reference on the stock cascade are another robot than on the LQR (the default).
+    assert nominal_tilt("--firmware", "stock") != nominal_tilt() == nominal_tilt("--firmware", "lqr")
+    refused = subprocess.run(
+        [sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", "loop://",
+         "--firmware", "stock", "--yes"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert refused.returncode != 0 and "a real robot runs its own" in refused.stderr
+    tuned = tmp_path / "tune.md"
+    script(
+        "tune_pursuit.py", "--episodes", "1", "--workers", "1", "--grid", "cruise=1;lookahead=0.45;slowdown=0;spin=2",
+        "--firmware", "stock", "--report", str(tuned), cwd=tmp_path,
+    )  # fmt: skip
+    assert "episodes of XGO/RiderWaypoints-v1 on the stock firmware" in tuned.read_text()
+
+
+@pytest.mark.slow
 def test_evaluate_the_pursuit_reference_on_the_waypoint_families(tmp_path):
     result = script(
         "evaluate.py",

@@ -58,6 +58,7 @@ from xgo_gym.evaluation.videos import family_videos, link_videos
 from xgo_gym.link.base import DEFAULT_BAUDRATE
 from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.runs import load_run, load_run_policy, read_run_config, run_env_kwargs  # noqa: F401
+from xgo_gym.sim import FIRMWARES
 
 
 def open_telemetry(args):
@@ -105,6 +106,12 @@ def _main(argv: list[str] | None) -> dict:
     add_report_argument(parser)
     parser.add_argument("--policy", default=None, help="an exported policy file (train/export.py)")
     parser.add_argument("--backend", default="sim", choices=("sim", "serial"), help="serial: a real robot")
+    parser.add_argument(
+        "--firmware",
+        default=None,
+        choices=FIRMWARES,
+        help="simulation: the virtual Rider's firmware (default: the policies' own; a policy trained on one tried on the other)",
+    )
     parser.add_argument("--port", default=None, help="serial device or pyserial URL (--backend serial)")
     parser.add_argument(
         "--baud",
@@ -170,6 +177,10 @@ def _main(argv: list[str] | None) -> dict:
             f"the policies observe different observation sets ({observation_sets}): evaluate them apart"
         )
     env_id = env_id or "XGO/RiderBalance-v1"
+    if args.firmware is not None:
+        if args.backend == "serial":
+            raise SystemExit("--firmware chooses the simulated robot's firmware; a real robot runs its own")
+        trained_with = {**trained_with, "firmware": args.firmware}
     families = [f for f in args.families.split(",") if f] if args.families else list(families_of(env_id))
     unknown = set(families) - set(FAMILIES)
     if unknown:

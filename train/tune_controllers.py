@@ -36,6 +36,7 @@ from xgo_gym.evaluation.controllers import TrackingController, neutral_action
 from xgo_gym.evaluation.statistics import paired_difference
 from xgo_gym.evaluation.suite import EPISODE_STEPS, FIRST_SEED, family_env, run_episode
 from xgo_gym.measurements import add_report_argument, recorded_output
+from xgo_gym.sim import FIRMWARES
 
 #: The gains tuned on each task (the others keep their defaults: feed-forward of the command).
 TUNED: dict[str, tuple[str, ...]] = {
@@ -54,21 +55,27 @@ PD_HOLD = TrackingGains(position_kp=1.0, speed_kp=0.3)
 HELD_OUT_SEED = 2000
 
 
-def returns(env_id: str, gains: TrackingGains | None, seeds, env=None) -> list[float]:
+def returns(
+    env_id: str, gains: TrackingGains | None, seeds, env=None, env_kwargs: dict | None = None
+) -> list[float]:
     """Episode returns of the controller with ``gains`` (``None``: neutral set-points) on ``env``
-    (default: the task's training distribution), one per seed."""
-    env = env or gym.make(env_id)
+    (default: the task's training distribution, made with ``env_kwargs``), one per seed."""
+    env = env or gym.make(env_id, **(env_kwargs or {}))
     act = neutral_action if gains is None else TrackingController(env, gains)
     return [run_episode(env, act, seed, "training").episode_return for seed in seeds]
 
 
-def objective(env_id: str, gains: TrackingGains, seeds) -> float:
+def objective(env_id: str, gains: TrackingGains, seeds, env_kwargs: dict | None = None) -> float:
     """The task's :data:`OBJECTIVE` metric of the controller, mean over the episodes ``seeds`` of
     each of its families, plus the fraction of them that fell (lower is better)."""
     metric, families = OBJECTIVE[env_id]
     values = []
     for family in families:
-        env = gym.make(env_id) if family is None else family_env(env_id, family, EPISODE_STEPS)
+        env = (
+            gym.make(env_id, **(env_kwargs or {}))
+            if family is None
+            else family_env(env_id, family, EPISODE_STEPS, env_kwargs)
+        )
         act = TrackingController(env, gains)
         for seed in seeds:
             episode = run_episode(env, act, seed, family or "training")
@@ -77,9 +84,9 @@ def objective(env_id: str, gains: TrackingGains, seeds) -> float:
     return float(np.mean(values))
 
 
-def _trial(job: tuple[str, dict[str, float], range]) -> float:
-    env_id, gains, seeds = job
-    return objective(env_id, TrackingGains(**gains), seeds)
+def _trial(job: tuple[str, dict[str, float], range, dict]) -> float:
+    env_id, gains, seeds, env_kwargs = job
+    return objective(env_id, TrackingGains(**gains), seeds, env_kwargs)
 
 
 #: The suite's family and metric each task's held-out comparison reports besides the return.
@@ -89,10 +96,12 @@ SUITE_CHECK = {
 }
 
 
-def suite_metric(env_id: str, gains: TrackingGains | None, episodes: int) -> list[float]:
+def suite_metric(
+    env_id: str, gains: TrackingGains | None, episodes: int, env_kwargs: dict | None = None
+) -> list[float]:
     """The task's :data:`SUITE_CHECK` metric of the controller on the suite's episodes of that family."""
     family, metric = SUITE_CHECK[env_id]
-    env = family_env(env_id, family, EPISODE_STEPS)
+    env = family_env(env_id, family, EPISODE_STEPS, env_kwargs)
     act = neutral_action if gains is None else TrackingController(env, gains)
     return [run_episode(env, act, FIRST_SEED + i, family).metrics[metric] for i in range(episodes)]
 
@@ -105,6 +114,12 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--held-out", type=int, default=20, help="held-out episodes of the final comparison")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--seed", type=int, default=0, help="the sampler's seed")
+    parser.add_argument(
+        "--firmware",
+        default=None,
+        choices=FIRMWARES,
+        help="the virtual Rider's firmware (default: the env's)",
+    )
     add_report_argument(parser)
     args = parser.parse_args(argv)
     for name in ("trials", "episodes", "held_out", "workers"):
@@ -115,6 +130,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     tuned = TUNED[args.env_id]
+    env_kwargs = {} if args.firmware is None else {"firmware": args.firmware}
     current = gym.make(args.env_id).unwrapped.task.reference
     sampler = optuna.samplers.TPESampler(seed=args.seed, n_startup_trials=min(12, args.trials))
     study = optuna.create_study(direction="minimize", sampler=sampler)
@@ -132,7 +148,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 {name: trial.suggest_float(name, *TRACKING_GAIN_BOUNDS[name]) for name in tuned}
                 for trial in batch
             ]
-            for trial, value in zip(batch, pool.map(_trial, [(args.env_id, p, seeds) for p in points])):
+            jobs = [(args.env_id, p, seeds, env_kwargs) for p in points]
+            for trial, value in zip(batch, pool.map(_trial, jobs)):
                 study.tell(trial, value)
                 bar.update()
     tuning_s = time.perf_counter() - started
@@ -143,12 +160,28 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         rows["PD hold (1 /s, 0.3)"] = PD_HOLD
     with ProcessPoolExecutor(args.workers) as pool:
         held = dict(
-            zip(rows, pool.map(returns, [args.env_id] * len(rows), rows.values(), [held_out] * len(rows)))
+            zip(
+                rows,
+                pool.map(
+                    returns,
+                    [args.env_id] * len(rows),
+                    rows.values(),
+                    [held_out] * len(rows),
+                    [None] * len(rows),
+                    [env_kwargs] * len(rows),
+                ),  # fmt: skip
+            )
         )
         checked = dict(
             zip(
                 rows,
-                pool.map(suite_metric, [args.env_id] * len(rows), rows.values(), [args.held_out] * len(rows)),
+                pool.map(
+                    suite_metric,
+                    [args.env_id] * len(rows),
+                    rows.values(),
+                    [args.held_out] * len(rows),
+                    [env_kwargs] * len(rows),
+                ),  # fmt: skip
             )
         )
     ranked = sorted(study.trials, key=lambda t: t.value)
@@ -156,7 +189,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     with recorded_output(args.report, f"Tuning the reference controller of {args.env_id}", markdown=True):
         print(
             f"{args.trials} Optuna trials (TPE, seed {args.seed}) x {args.episodes} episodes of {args.env_id} "
-            f"(seeds 0..{args.episodes - 1}) in {tuning_s:.0f} s. Objective: the mean {metric} on "
+            + (f"on the {args.firmware} firmware " if args.firmware else "")
+            + f"(seeds 0..{args.episodes - 1}) in {tuning_s:.0f} s. Objective: the mean {metric} on "
             + " and ".join(f or "the training distribution" for f in families)
             + " plus the fraction of falls (lower is better). Tuned: "
             + ", ".join(tuned)

@@ -25,6 +25,7 @@ import numpy as np
 from xgo_gym.evaluation.pursuit import PursuitGains
 from xgo_gym.evaluation.suite import PERIOD, pursuit_policy, run_episode
 from xgo_gym.measurements import add_report_argument, recorded_output
+from xgo_gym.sim import FIRMWARES
 
 #: The gains tried: every combination.
 GRID: dict[str, tuple[float, ...]] = {
@@ -35,9 +36,10 @@ GRID: dict[str, tuple[float, ...]] = {
 }
 
 
-def score(env_id: str, gains: PursuitGains, seeds: range) -> dict[str, float]:
-    """Success rate, falls and time score of ``gains`` over the episodes ``seeds``."""
-    env = gym.make(env_id)
+def score(env_id: str, gains: PursuitGains, seeds: range, env_kwargs: dict | None = None) -> dict[str, float]:
+    """Success rate, falls and time score of ``gains`` over the episodes ``seeds`` (of the env made
+    with ``env_kwargs``)."""
+    env = gym.make(env_id, **(env_kwargs or {}))
     limit = env.spec.max_episode_steps * PERIOD
     act = pursuit_policy(env, gains)
     episodes = [run_episode(env, act, seed, "training") for seed in seeds]
@@ -52,9 +54,9 @@ def score(env_id: str, gains: PursuitGains, seeds: range) -> dict[str, float]:
     }
 
 
-def _score(job: tuple[str, dict[str, float], range]) -> dict[str, float]:
-    env_id, gains, seeds = job
-    return score(env_id, PursuitGains(**gains), seeds)
+def _score(job: tuple[str, dict[str, float], range, dict]) -> dict[str, float]:
+    env_id, gains, seeds, env_kwargs = job
+    return score(env_id, PursuitGains(**gains), seeds, env_kwargs)
 
 
 def main(argv: list[str] | None = None) -> list[tuple[dict[str, float], dict[str, float]]]:
@@ -63,6 +65,12 @@ def main(argv: list[str] | None = None) -> list[tuple[dict[str, float], dict[str
     parser.add_argument("--episodes", type=int, default=20, help="episodes per grid point")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--top", type=int, default=10, help="how many of the best points to print")
+    parser.add_argument(
+        "--firmware",
+        default=None,
+        choices=FIRMWARES,
+        help="the virtual Rider's firmware (default: the env's)",
+    )
     parser.add_argument(
         "--grid",
         default=None,
@@ -86,12 +94,15 @@ def main(argv: list[str] | None = None) -> list[tuple[dict[str, float], dict[str
     from tqdm import tqdm
 
     with ProcessPoolExecutor(args.workers) as pool:
-        jobs = [(args.env_id, p, seeds) for p in points]
+        env_kwargs = {} if args.firmware is None else {"firmware": args.firmware}
+        jobs = [(args.env_id, p, seeds, env_kwargs) for p in points]
         scores = list(tqdm(pool.map(_score, jobs), total=len(jobs), desc="grid points", unit="point"))
     ranked = sorted(zip(points, scores), key=lambda pair: pair[1]["score_s"])
     with recorded_output(args.report, "Tuning the pure-pursuit baseline", markdown=True):
         print(
-            f"{len(points)} grid points x {args.episodes} episodes of {args.env_id} (training distribution, "
+            f"{len(points)} grid points x {args.episodes} episodes of {args.env_id}"
+            + (f" on the {args.firmware} firmware" if args.firmware else "")
+            + " (training distribution, "
             f"seeds 0..{args.episodes - 1}) in {time.perf_counter() - started:.0f} s. Score: mean time to the "
             "last waypoint, a failed episode counting the time limit.\n"
         )
