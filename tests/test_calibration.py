@@ -346,7 +346,9 @@ def test_excite_and_calibrate_over_a_served_pty(tmp_path):
     """The chain a user runs: `xgo-gym serve --set`, `train/excite.py`, `train/calibrate.py`."""
     from test_serve import served
 
-    with served("--set", "latency=0.05") as (device, _):
+    # On the firmware calibration is built on: a served robot is a stock one unless told otherwise,
+    # and a stock-firmware robot's runs differ too much from one another to fit (docs/calibration.md).
+    with served("--set", "latency=0.05", "--firmware", CALIBRATION_FIRMWARE) as (device, _):
         out = subprocess.run(
             [
                 sys.executable,

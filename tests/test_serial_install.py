@@ -108,7 +108,7 @@ def test_a_venv_without_the_sim_extra_probes_runs_the_env_and_evaluates_a_policy
         cwd=tmp_path,
     )
     assert probe.returncode == 0, probe.stderr[-2000:]
-    assert "R-SIM" in probe.stdout
+    assert "firmware 'R-1.1.6'" in probe.stdout  # served as a stock robot
 
     session = run_python(
         python,

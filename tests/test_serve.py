@@ -136,7 +136,7 @@ def test_the_vendors_xgolib_drives_the_simulator():
     with served() as (device, _):
         robot = xgolib.XGO_RIDER(device)  # reads firmware and yaw, sends action 255
         try:
-            assert robot.read_firmware() == "R-SIM-1.0"
+            assert robot.read_firmware() == "R-1.1.6"  # served as a stock robot
             assert robot.rider_read_battery() == 95
             robot.rider_move_x(0.5)  # TYPE 0x01 write, as the vendor library sends it
             # Accelerating, a balancing robot leans forward (degrees, positive forward).

@@ -7,7 +7,7 @@ import math
 import sys
 
 from xgo_gym.link.base import DEFAULT_BAUDRATE
-from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARES
+from xgo_gym.sim import FIRMWARES, SERVED_FIRMWARE
 
 
 def rerun_arguments(parser) -> None:
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         choices=FIRMWARES,
         help="the emulated firmware: the emulation's LQR at a 4 ms tick, or the stock R-1.1.6 cascade at its own ~6 ms tick "
-        f"(default: the calibration's, else {DEFAULT_FIRMWARE})",
+        f"(default: the calibration's, else {SERVED_FIRMWARE}: a served robot stands in for a real one)",
     )
     rerun_arguments(serve)
     probe = commands.add_parser(

@@ -22,7 +22,7 @@ from xgo_gym.errors import XgoError
 from xgo_gym.link.base import BITS_PER_BYTE, DEFAULT_BAUDRATE
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import HEIGHT_RANGE
-from xgo_gym.sim import DEFAULT_FIRMWARE
+from xgo_gym.sim import SERVED_FIRMWARE
 from xgo_gym.sim.virtual_rider import TICKS_PER_FEEDBACK, VirtualRider
 
 
@@ -140,7 +140,7 @@ def serve(
     path) and ``rerun_spawn`` record the board's telemetry (:mod:`xgo_gym.telemetry`).
     ``upright_wait`` (s) powers the board on as the stock firmware does: in mode 253, waiting for
     an upright start, that long before it balances. ``firmware`` is the emulated firmware
-    (:class:`~xgo_gym.sim.virtual_rider.VirtualRider`'s; by default the calibration's, else :data:`~xgo_gym.sim.DEFAULT_FIRMWARE`).
+    (:class:`~xgo_gym.sim.virtual_rider.VirtualRider`'s; by default the calibration's, else :data:`~xgo_gym.sim.SERVED_FIRMWARE`).
     """
     from xgo_gym.calibration.fit_file import load_calibration
     from xgo_gym.sim.parameters import apply_parameters, check_parameters
@@ -149,7 +149,7 @@ def serve(
     if profile is None and fitted is not None:
         profile = fitted.robot_profile
     values = {**(fitted.values if fitted else {}), **check_parameters(parameters or {}, "--set")}
-    firmware = firmware or (fitted.firmware if fitted else DEFAULT_FIRMWARE)
+    firmware = firmware or (fitted.firmware if fitted else SERVED_FIRMWARE)
     board = VirtualRider(scene, seed, profile=resolve_profile(profile), firmware=firmware)
     apply_parameters(board, values, noise_seed=seed)
     board.reset()

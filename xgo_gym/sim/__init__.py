@@ -34,6 +34,10 @@ FIRMWARE_VERSIONS = {"lqr": "R-SIM-1.0", "stock": "R-1.1.6"}
 #: ranges, baselines and tuned gains are derived again on the stock firmware (a Rider ships with
 #: the stock one; the waypoint task's pursuit, tuned on the LQR, does not reach its goal on it).
 DEFAULT_FIRMWARE = "lqr"
+#: The firmware a served robot (``xgo-gym serve``) runs unless told otherwise: the stock one. A
+#: served robot stands in for a real one (for the probe, the hardware evaluation, third-party
+#: clients), so it answers and behaves as a stock Rider does.
+SERVED_FIRMWARE = "stock"
 
 
 def firmware_of(version: str | None) -> str:
