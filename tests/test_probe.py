@@ -255,6 +255,14 @@ def test_a_robot_that_falls_during_the_probe_stops_it_with_a_clear_message():
     assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
 
 
+def test_a_stock_robot_on_its_face_stops_the_probe_by_its_tilt():
+    # Its status still says balancing (the stock tilt check wants the roll beyond 60 deg too).
+    board = VirtualRider(seed=0, firmware="stock")
+    report = probing.probe(Rider(_PushingLink(board)), move=True)
+    assert "fell during the probe (tilted" in report["interrupted"] and "profile" not in report
+    assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
+
+
 @pytest.mark.realtime
 @pytest.mark.slow
 def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):

@@ -1,5 +1,8 @@
 """The calibration fit: the robot's parameters that make the virtual Rider replay its recordings.
 
+Over 500 lines: the fit, its profiling of payload, its intervals and identifiability report, with
+the measurements behind each choice written here where the choice is made.
+
 Each recording's set-points are replayed through the whole virtual Rider (:mod:`.replay`), and
 the residuals -- simulated minus recorded pitch, pitch rate, wheel speed, odometer and yaw rate,
 both low-passed at :data:`SMOOTHING_HZ` (:func:`smooth`), each divided by the recorded signal's

@@ -1,5 +1,8 @@
 """Task files: the declarative catalogue in the top-level ``envs/`` folder.
 
+Over 500 lines: the task file's schema, documented key by key below, and the check of each key
+(a task file is user input: every bad value gets its own error).
+
 One TOML file per environment id. Adding a task mostly means adding a file; reward terms are the
 named functions of :mod:`xgo_gym.envs.rewards`. The keys, all required unless a default is given:
 

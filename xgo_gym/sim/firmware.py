@@ -1,6 +1,11 @@
 """The emulated firmware, written once: a board's whole state as one record, and the compiled tick
 that runs it over N >= 1 boards.
 
+Over 500 lines: both firmwares' loops (the emulation's LQR and the stock R-1.1.6, each cited to
+its source in ``models/README.md``) with the one record they read and write; the tick's numba
+functions inline each other, and keeping them beside the record's fields is what keeps them one
+implementation.
+
 A board's state is one row of a structured array of :data:`BOARD_STATE` (set-points, the balance
 controller's references and gains, the leg servo bus, the battery, the odometry, the IMU noise
 still to come, the set-point writes waiting out the latency, the last feedback values): a board is

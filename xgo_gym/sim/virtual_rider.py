@@ -1,5 +1,8 @@
 """The virtual Rider: an emulation of the XGO Rider's driver board over a MuJoCo model.
 
+Over 500 lines: this docstring, the board's reference register by register, and one handler per
+writable register; the loops themselves are :mod:`.firmware`'s.
+
 The firmware's loops are :mod:`.firmware`'s, run on this board's state (one record of
 :data:`~xgo_gym.sim.firmware.BOARD_STATE`, :attr:`VirtualRider.state`): what stays here is what a
 board does around them -- its register handlers, reads and the stream, motion sequences, the
@@ -26,8 +29,9 @@ What the emulated firmware does, register by register:
 * 0x04 calibration and 0x05 firmware update are acknowledged as documented (0x05 answers a frame
   whose payload is 0x55) and otherwise change nothing: the emulation has no servos to zero and no
   flash to write.
-* Reads of 0x62-0x68 come from the simulated IMU (0x65's second triple is the attitude, in
-  degrees, for a profile whose ``imu_order`` is ``"accel_attitude"``, as on a stock robot); 0x08 = 1
+* Reads of 0x62-0x68 come from the simulated IMU, the attitude as the stream reports it (on the
+  stock firmware its fused estimate; 0x65's second triple is the attitude, in degrees, for a
+  profile whose ``imu_order`` is ``"accel_attitude"``, as on a stock robot); 0x08 = 1
   streams feedback in the robot profile's stream layout at its ``rate_hz`` (47 frames per second
   of simulated time for the stock robot; a frame goes out at the first tick at or after its time,
   so at most one per 4 ms tick: 20 or 24 ms apart in turn at 47), nothing for a profile without a
