@@ -268,7 +268,8 @@ def test_a_stock_robot_on_its_face_stops_the_probe_by_its_tilt():
 def test_probe_command_over_a_pty_writes_the_robot_profile(tmp_path):
     true = RobotProfile.from_dict(ROBOTS["int16_big_endian"])
     served_profile = true.save(tmp_path / "true.json")
-    with served("--profile", str(served_profile)) as (device, _):
+    # An invented wire stands for another firmware: served on the LQR, as in process (firmware_for).
+    with served("--profile", str(served_profile), "--firmware", firmware_for(true)) as (device, _):
         out = tmp_path / "robot.json"
         result = subprocess.run(
             probe_command(device, "--move", "--yes", "--out", str(out)),
