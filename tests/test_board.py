@@ -14,7 +14,7 @@ from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.protocol.registers import DEG
 from xgo_gym.rider import Rider
-from xgo_gym.sim import FIRMWARE_VERSIONS
+from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARE_VERSIONS
 from xgo_gym.sim.motions import ACTION_MOTIONS
 from xgo_gym.sim.virtual_rider import FIRMWARE_VERSION, VirtualRider
 
@@ -34,8 +34,8 @@ def replies(board: VirtualRider):
 
 
 def test_power_on_registers(rider):
-    assert rider.read_firmware() == FIRMWARE_VERSION == FIRMWARE_VERSIONS["lqr"]  # the default firmware's
-    assert Rider(SimLink(VirtualRider(firmware="stock"))).read_firmware() == FIRMWARE_VERSIONS["stock"]
+    assert rider.read_firmware() == FIRMWARE_VERSIONS[DEFAULT_FIRMWARE] == "R-1.1.6"  # the default firmware's
+    assert Rider(SimLink(VirtualRider(firmware="lqr"))).read_firmware() == FIRMWARE_VERSION
     assert rider.read_firmware().startswith("R")
     assert rider.read_status() == 1
     assert 0 < rider.read_battery() <= 100

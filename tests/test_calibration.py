@@ -465,7 +465,9 @@ def test_a_fit_to_a_frequency_response_recovers_the_drive_it_was_probed_from(tmp
     # A robot nobody chose, probed at three of the real robot's frequencies: the fit finds it.
     truth = {"motor_strength_scale": 0.9, "drive_lag": 0.0095, "imu_delay": 0.004}
     hz = [4.92, 8.68, 13.89]
-    probed = [frequency_response(f, parameters=truth) for f in hz]
+    probed = [
+        frequency_response(f, parameters=truth, firmware=CALIBRATION_FIRMWARE) for f in hz
+    ]  # as the fit
     measured = {"freqs_hz": hz}
     for output in ("rate", "wheel"):
         measured[f"{output}_mag"] = [abs(p[output]) for p in probed]

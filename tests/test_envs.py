@@ -170,19 +170,17 @@ def test_dt_is_the_simulated_time_of_a_step_and_the_render_rate():
     env = gym.make("XGO/RiderWaypoints-v1")
     _, info = env.reset(seed=0)
     times = [info["sim_time"]] + [env.step(env.action_space.sample())[4]["sim_time"] for _ in range(47)]
-    # The stock stream, 47 packets a second: steps of 20 or 24 ms (whole 4 ms ticks) in turn.
-    assert set(np.round(np.diff(times), 6)) == {0.02, 0.024}
+    # The stock stream, 47 packets a second, sent at the end of the stock firmware's ticks (2-4
+    # physics steps of 2 ms): each step whole physics steps, within a tick's 8 ms of 1/47 s.
+    steps = np.diff(times) / 0.002
+    assert np.allclose(steps, np.round(steps)) and np.all(np.abs(np.diff(times) - 1 / 47) <= 0.008)
     assert np.mean(np.diff(times)) == pytest.approx(env.unwrapped.dt, rel=0.02)
-    # On the stock firmware it is sent at the end of its ticks (2-4 physics steps of 2 ms): each
-    # step whole physics steps, within a tick's 8 ms of 1/47 s.
-    stock = gym.make("XGO/RiderWaypoints-v1", firmware="stock")
-    _, info = stock.reset(seed=0)
-    stock_times = [info["sim_time"]] + [
-        stock.step(stock.action_space.sample())[4]["sim_time"] for _ in range(47)
-    ]
-    steps = np.diff(stock_times) / 0.002
-    assert np.allclose(steps, np.round(steps)) and np.all(np.abs(np.diff(stock_times) - 1 / 47) <= 0.008)
-    stock.close()
+    # On the LQR's regular 4 ms tick: steps of 20 or 24 ms (whole ticks) in turn.
+    lqr = gym.make("XGO/RiderWaypoints-v1", firmware="lqr")
+    _, info = lqr.reset(seed=0)
+    lqr_times = [info["sim_time"]] + [lqr.step(lqr.action_space.sample())[4]["sim_time"] for _ in range(47)]
+    assert set(np.round(np.diff(lqr_times), 6)) == {0.02, 0.024}
+    lqr.close()
     assert env.unwrapped.dt == pytest.approx(1 / 47) and env.metadata["render_fps"] == 47
     # The rich simulation stream comes at 50 a second: every step is 20 ms.
     rich = gym.make("XGO/RiderWaypoints-v1", robot_profile=RICH_PROFILE, observation_set="stream")

@@ -111,7 +111,7 @@ def test_hardware_evaluation_records_every_episode(tmp_path):
         # The end of the run left neutral set-points in the board's memory.
         assert board.memory[0x30] == b"\x80" and board.memory[0x32] == b"\x80"
     assert result.returncode == 0, result.stderr
-    assert "preflight: firmware R-SIM-1.0" in result.stdout and "Hz" in result.stdout
+    assert "preflight: firmware R-1.1.6" in result.stdout and "Hz" in result.stdout  # the default firmware
     for episode in range(2):
         data = load_recording(tmp_path / f"episode_{episode:03d}.npz")
         assert data["observation"].shape == (40, 15)

@@ -24,7 +24,7 @@ from xgo_gym.probe.readonly import find_bare_frames
 from xgo_gym.protocol.profile import DEFAULT_PROFILE, RobotProfile
 from xgo_gym.protocol.registers import REGISTERS, Access
 from xgo_gym.rider import Rider
-from xgo_gym.sim import FIRMWARE_VERSIONS
+from xgo_gym.sim import DEFAULT_FIRMWARE, FIRMWARE_VERSIONS
 from xgo_gym.sim.virtual_rider import VirtualRider
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,7 +132,7 @@ def test_the_read_only_probe_moves_nothing_and_reports_the_stream():
     ro = report["read_only"]
     assert "profile" not in report
     assert board.memory[0x30] == b"\x80" and abs(board.physics.data.qvel[0]) < 0.05
-    assert ro["firmware"] == FIRMWARE_VERSIONS["lqr"] and ro["span_reads"] is True
+    assert ro["firmware"] == FIRMWARE_VERSIONS[DEFAULT_FIRMWARE] and ro["span_reads"] is True
     (stream,) = ro["stream"]["groups"]
     assert (stream["type"], stream["addr"], stream["len"]) == ("0x15", "0x80", 66)
     assert stream["frames_per_s"] == pytest.approx(50, abs=1) and not stream["matches_profile"]
@@ -233,7 +233,7 @@ def test_probe_interrupted_mid_motion_sends_neutral_and_keeps_a_partial_report()
     board = VirtualRider(seed=0)
     report = probing.probe(Rider(_InterruptingLink(board, after=0.5)), move=True)
     assert "Ctrl-C" in report["interrupted"] and "profile" not in report
-    assert report["read_only"]["firmware"] == FIRMWARE_VERSIONS["lqr"]
+    assert report["read_only"]["firmware"] == FIRMWARE_VERSIONS[DEFAULT_FIRMWARE]
     assert all(board.memory[a] == b"\x80" for a in (0x30, 0x32, 0x35, 0x36))
     assert board.yaw_rate_setpoint == 0.0
 

@@ -55,10 +55,10 @@ def test_the_stock_forward_command_is_low_passed_and_slewed_at_most_5_units_a_ca
 
 
 def test_the_stock_firmware_meets_its_measured_fidelity_figures():
-    """``python train/fidelity.py --only scenarios --firmware stock``
-    (docs/results/fidelity_stock.md, noise seed 3): standing pitch RMS 0.128 deg, drift 14.1 mm; 0.5 m/s reached to 90 % in
-    1.52 s, 0.123 m/s off; 90 deg/s within 27.1 % (gyro) and 12.8 % (true); 48.6 mm of height
-    span; a 0.2 N s push peaks at 10.8 deg, settles to 0.25 deg. Held to about twice those."""
+    """``python train/fidelity.py --only scenarios`` (docs/results/fidelity.md, noise seed 3):
+    standing pitch RMS 0.128 deg, drift 14.1 mm; 0.5 m/s reached to 90 % in 1.52 s, 0.123 m/s off;
+    90 deg/s within 27.1 % (gyro) and 12.8 % (true); 48.6 mm of height span; a 0.2 N s push peaks
+    at 10.8 deg, settles to 0.25 deg. Held to about twice those."""
     from xgo_gym.evaluation import fidelity
 
     standing = fidelity.standing(firmware=STOCK)
@@ -167,7 +167,7 @@ def test_stock_boards_batch_bitwise_and_the_firmware_is_named_or_refused():
 
 
 def test_the_stock_firmware_flips_at_full_speed_and_turn_on_a_slope_and_not_on_the_flat():
-    # docs/results/fidelity_stock.md: 41 of 105 runs at the protocol's corners end in a fall on
+    # docs/results/fidelity.md: 41 of 105 runs at the protocol's corners end in a fall on
     # the stock firmware, 4 on the flat at the lowest height; this one fell with every tick draw
     # tried, and the flat at mid height never did.
     from xgo_gym.evaluation.fidelity import command_at_the_limits

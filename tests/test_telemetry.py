@@ -81,7 +81,9 @@ def test_the_excitation_and_the_probe_record_what_they_send_and_receive(tmp_path
         telemetry.close()
     series = read_recording(path)
     steps = len(sequence())
-    assert len(series["feedback/pitch"]) == steps
+    # One packet a step but where the stock firmware's jittered stream (47 a second) left a step
+    # without a fresh one: measured 987 of 1001 (the LQR's regular tick: every step).
+    assert 0.97 * steps <= len(series["feedback/pitch"]) <= steps
     assert series["setpoint/speed"] == pytest.approx([float(s[0]) for s in sequence()])
 
     from xgo_gym.probe import probe

@@ -227,8 +227,8 @@ def test_evaluate_and_tune_on_the_stock_firmware_when_told(tmp_path):
             line for line in result.stdout.splitlines() if line.startswith("| nominal | tilt_rms_deg |")
         )
 
-    # Neutral and the reference on the stock cascade are another robot than on the LQR (the default).
-    assert nominal_tilt("--firmware", "stock") != nominal_tilt() == nominal_tilt("--firmware", "lqr")
+    # Neutral and the reference on the LQR are another robot than on the stock cascade (the default).
+    assert nominal_tilt("--firmware", "lqr") != nominal_tilt() == nominal_tilt("--firmware", "stock")
     refused = subprocess.run(
         [sys.executable, str(ROOT / "train" / "evaluate.py"), "--backend", "serial", "--port", "loop://",
          "--firmware", "stock", "--yes"],
@@ -313,10 +313,11 @@ def test_waypoint_headroom_reports_each_course_and_what_a_policy_must_beat(tmp_p
     report = out.read_text()
     rows = [line.split(" | ") for line in report.splitlines() if line.startswith("| 100")]
     # The pursuit's times are the physics' own; the search's depend on CMA-ES's draws. Measured
-    # (2 generations of 4): seed 1000 4.195 s, seed 1001 3.742 s on the stock robot (v1).
-    assert [(r[0], r[1]) for r in rows] == [("| 1000", "4.195"), ("| 1001", "3.742")]
-    assert all(0.98 <= float(r[3]) <= 1.0 for r in rows)
-    assert "% faster on average" in report and "interval is ±0.46 s" in report
+    # (2 generations of 4, the stock firmware): seed 1000 7.379 s, which 8 rollouts bring to
+    # 4.336 s (the LQR: 4.195 s, 2 % found), seed 1001 3.844 s.
+    assert [(r[0], r[1]) for r in rows] == [("| 1000", "7.379"), ("| 1001", "3.844")]
+    assert all(0.5 <= float(r[3]) <= 1.0 for r in rows)
+    assert "% faster on average" in report and "interval is ±3.46 s" in report
     assert "paths:" in result.stdout
     assert plot.stat().st_size > 20_000
     for args, message in (

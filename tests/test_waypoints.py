@@ -78,8 +78,8 @@ def test_the_pursuit_baseline_drives_the_course_to_its_goal():
     assert info["waypoint_index"] == len(course) == 4 and reached == 4.0
     x, y, _ = info["odometry_pose"]
     assert math.hypot(x - course[-1][0], y - course[-1][1]) <= 0.15
-    # Shorter than the course: the lookahead and the reach radius cut its corners (0.87 measured).
-    assert info["path_length"] / info["course_length"] == pytest.approx(0.87, abs=0.05)
+    # Shorter than the course: the lookahead and the reach radius cut its corners (0.93 measured).
+    assert info["path_length"] / info["course_length"] == pytest.approx(0.93, abs=0.05)
     env.close()
 
 
@@ -93,7 +93,8 @@ def test_the_observation_holds_the_next_two_waypoints_in_the_robot_frame():
     for _ in range(50):  # drive off on an arc
         obs, *_, info = env.step(np.array([0.5, 0.3, 0.0], dtype=np.float32))
     x, y, heading = info["odometry_pose"]
-    assert heading > 0.3 and x > 0.2  # it has turned left and moved on
+    # It has turned left and moved on (measured on the stock firmware: 0.68 rad, 0.12 m).
+    assert heading > 0.3 and x > 0.06
     target = env.unwrapped.course[info["waypoint_index"]]
     dx, dy = target[0] - x, target[1] - y
     ahead = math.cos(heading) * dx + math.sin(heading) * dy
@@ -103,7 +104,7 @@ def test_the_observation_holds_the_next_two_waypoints_in_the_robot_frame():
     env.close()
 
 
-def test_dead_reckoning_matches_the_simulator_within_a_percent_of_the_path():
+def test_dead_reckoning_matches_the_simulator_within_a_tenth_of_the_path():
     env = gym.make(ENV_ID)  # randomized: payload, slopes, pushes, latency
     act = reference_policy(env)
     # Seed 0's robot tips over on the v1 body (the pursuit's gains were tuned on v0's): a tumbling
@@ -118,10 +119,11 @@ def test_dead_reckoning_matches_the_simulator_within_a_percent_of_the_path():
         dx, dy = info["x_position"] - x0, info["y_position"] - y0
         true_x, true_y = math.cos(h0) * dx + math.sin(h0) * dy, -math.sin(h0) * dx + math.cos(h0) * dy
         x, y, _ = info["odometry_pose"]
-        # Measured: 0.56-0.62 % of the distance rolled (seeds 1-2, v1), reckoned from the stock
-        # odometry's distance and the yaw.
+        # Measured: 0.63, 1.5 and 4.8 % of the distance rolled (seeds 1-3), reckoned from the stock
+        # odometry's distance and the yaw, which the stock firmware integrates only while it
+        # turns faster than 2 deg/s (on the LQR board: 0.56-0.62 %).
         assert info["end_reason"] == "goal reached"
-        assert math.hypot(true_x - x, true_y - y) <= 0.015 * info["path_length"]
+        assert math.hypot(true_x - x, true_y - y) <= 0.1 * info["path_length"]
     env.close()
 
 
@@ -215,9 +217,10 @@ def test_a_search_for_one_course_finds_a_faster_correction_that_replays_exactly(
 
     env, gains = _nominal_waypoints()
     found = optimize_course(env, gains, 1000, Search(generations=3, population=8, sigma=0.15))
-    # Measured: 4.195 s -> 4.163 s in these 25 rollouts (3 generations of 4 find nothing on v1).
-    assert found.rollouts == 25 and found.correction.shape == (22, 3)
-    assert 0.98 * found.pursuit_s < found.optimized_s < found.pursuit_s
+    # Measured on the stock firmware: 7.379 s -> 4.227 s in these 25 rollouts (on this course
+    # a correction saves 3.2 s of the pursuit's 7.4; on the LQR board 4.195 -> 4.163).
+    assert found.rollouts == 25 and found.correction.shape == (38, 3)
+    assert 0.5 * found.pursuit_s < found.optimized_s < 0.75 * found.pursuit_s
     replayed, reached = corrected_rollout(env, gains, 1000, found.correction, 0.3)
     assert reached and replayed == found.optimized_s
     env.close()

@@ -13,8 +13,8 @@ as the real one was measured, the magnitude ratio and the phase difference, agai
 (within 9 % and 9 degrees); ``--bode`` draws both. ``--calibration`` probes the robot a fit
 (``train/calibrate.py``, with ``--frf`` or recordings) describes instead of the nominal one, and
 ``--frf`` compares with another measured response than the real robot's published one, and
-``--firmware stock`` probes a board running the stock firmware R-1.1.6 instead of the LQR (a
-calibration's own firmware by default).
+``--firmware lqr`` probes a board running the emulation's LQR instead of the stock firmware
+R-1.1.6 (a calibration's own firmware by default).
 
 Then the real robot's trace (``traces``, ``models/real_robot_trace.csv``): its wheel commands
 replayed open loop through the simulated plant from the logged state, over horizons of 18 ms to

@@ -186,7 +186,7 @@ class RiderEnv(gym.Env):
     | `robot_profile` | path, dict or `RobotProfile` | shipped default | the robot's wire format (stream layout, set-point signs, IMU units; `xgo-gym probe` writes one); in simulation the virtual Rider speaks it |
     | `feedback` | `"stream"`, `"polled"`, `"auto"` | `"stream"` (sim), `"auto"` (serial) | where feedback comes from; `auto` takes the stream if it matches the profile, else polls (with a warning) |
     | `observation_set` | `"stream"` or `"documented"` | task's | what the policy observes |
-    | `firmware` | `"lqr"` or `"stock"` | `"lqr"` (a calibration's: its robot's) | simulation only: the virtual Rider's firmware, the emulation's LQR at a regular 4 ms tick or the stock R-1.1.6 cascade (speed PI to a pitch set-point, pitch P, rate damping; its command filters, IMU fusion and ~6 ms jittered tick) |
+    | `firmware` | `"stock"` or `"lqr"` | `"stock"` (a calibration's: its robot's) | simulation only: the virtual Rider's firmware, the stock R-1.1.6 cascade (speed PI to a pitch set-point, pitch P, rate damping; its command filters, IMU fusion and ~6 ms jittered tick) or the emulation's LQR at a regular 4 ms tick |
     | `calibration` | path or dict | None | simulation only: a `fit.json` (`train/calibrate.py`): the robot has the fitted parameters, and those the task randomizes are drawn from the fit's 95 % intervals instead |
 
     ## Version History

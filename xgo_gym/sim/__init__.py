@@ -30,10 +30,8 @@ FIRMWARES = ("lqr", "stock")
 #: What a board on each firmware answers a read of 0x07 with: the emulation's own string, and the
 #: stock firmware's version (a real stock robot's).
 FIRMWARE_VERSIONS = {"lqr": "R-SIM-1.0", "stock": "R-1.1.6"}
-#: The firmware a virtual Rider runs unless told otherwise: the emulation's LQR, until the tasks'
-#: ranges, baselines and tuned gains are derived again on the stock firmware (a Rider ships with
-#: the stock one; the waypoint task's pursuit, tuned on the LQR, does not reach its goal on it).
-DEFAULT_FIRMWARE = "lqr"
+#: The firmware a virtual Rider runs unless told otherwise: the stock one, as a Rider ships.
+DEFAULT_FIRMWARE = "stock"
 #: The firmware a served robot (``xgo-gym serve``) runs unless told otherwise: the stock one. A
 #: served robot stands in for a real one (for the probe, the hardware evaluation, third-party
 #: clients), so it answers and behaves as a stock Rider does.

@@ -164,10 +164,10 @@ class VirtualRider:
         motor_strength: scales the hub motors' torque per unit of command.
         battery: initial state of charge, 0..1.
         profile: the robot profile whose wire format the board speaks (default: the shipped one).
-        firmware: ``"lqr"`` (:data:`~xgo_gym.sim.DEFAULT_FIRMWARE`), the emulation's own balance
-            controller at a regular 4 ms tick, or ``"stock"``, the stock firmware R-1.1.6's
-            cascade, command filters and IMU fusion at its own jittered tick (``tick_period`` on
-            average).
+        firmware: ``"stock"`` (:data:`~xgo_gym.sim.DEFAULT_FIRMWARE`), the stock firmware
+            R-1.1.6's cascade, command filters and IMU fusion at its own jittered tick
+            (``tick_period`` on average), or ``"lqr"``, the emulation's own balance controller at
+            a regular 4 ms tick.
         tick_period: the stock firmware's mean tick, s (4-6.6 ms); ignored by ``"lqr"``.
     """
 
