@@ -105,10 +105,10 @@ def main() -> None:
             emulated.append(run_emulation(board, ticks))
             # The replay follows a run from the same start: same model, same kind of trajectory.
             board.reset()
-            controls, steps = record_controls(board, ticks)
-            physics.append(run_physics(model, replay, controls, steps))
+            controls, tick_steps = record_controls(board, ticks)
+            physics.append(run_physics(model, replay, controls, tick_steps))
         # Simulated time (the stock firmware's ticks vary: its last recorded run's length).
-        periods = sum(steps) * (board.tick_time / SUBSTEPS) / PERIOD
+        periods = sum(tick_steps) * (board.tick_time / SUBSTEPS) / PERIOD
         emulation_cost = statistics.median(emulated) / periods
         physics_cost = statistics.median(physics) / periods
         client_cost = run_through_client(args.seconds, args.scene, args.firmware)

@@ -186,7 +186,7 @@ class _Sensitivity:
 
     def _signals(self, setpoints, parameters, noise_seed=None) -> np.ndarray:
         rows = self.replayer.run(setpoints, parameters, noise_seed=noise_seed)
-        return smooth(np.stack(list(signals(rows).values()), axis=1))
+        return smooth(np.stack(list(signals(rows).values()), axis=1), CALIBRATION_FIRMWARE)
 
 
 def _information(j: np.ndarray, tau: float) -> np.ndarray:

@@ -462,7 +462,7 @@ def fit(
         signals=observed,
         scales={n: float(s) for n, s in zip(observed, scales)},
         holdout=tuple(r.label for r in holdout),
-        firmware=everything[0].firmware,
+        firmware=firmware,
         correlations={
             a: {b: float(correlation[i, k]) for k, b in enumerate(names) if k != i}
             for i, a in enumerate(names)

@@ -200,10 +200,7 @@ class StreamInference(KinematicFits):
                 layout.frame_type, layout.addr, layout.payload_size, layout.framing.name, layout.byte_order
             ) != (self.frame_type, self.addr, self.length, self.framing, byte_order):  # fmt: skip
                 continue
-            offsets, position = {}, 0
-            for field in layout.fields:
-                offsets[field.name] = (position, field.type, field)
-                position += struct.calcsize(field.type)
+            offsets = {f.name: (offset, f.type, f) for offset, f in zip(layout.offsets, layout.fields)}
             if any(offsets.get(n, (None, None))[:2] != where for n, where in placed.items()):
                 continue
             added = []

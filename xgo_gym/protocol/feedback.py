@@ -231,6 +231,12 @@ class FeedbackLayout:
         return self._struct.size
 
     @property
+    def offsets(self) -> tuple[int, ...]:
+        """Each field's byte offset in the payload, in :attr:`fields` order."""
+        sizes = [struct.calcsize(f.type) for f in self.fields]
+        return tuple(sum(sizes[:i]) for i in range(len(sizes)))
+
+    @property
     def frame_size(self) -> int:
         """Bytes of one whole feedback frame on the wire."""
         return self._struct.size + self.framing.overhead

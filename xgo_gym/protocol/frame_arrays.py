@@ -54,16 +54,10 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 def layout_fields(layout: FeedbackLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A stream layout as arrays for the compiled codec: each field's byte offset in the payload,
     type code (:data:`FIELD_CODES`), scale and ``FEEDBACK_FIELDS`` column (-1: a placeholder)."""
-    offsets, codes, scales, columns = [], [], [], []
-    offset = 0
-    for field in layout.fields:
-        code = FIELD_CODES.index(field.type)
-        offsets.append(offset)
-        codes.append(code)
-        scales.append(field.scale)
-        columns.append(FEEDBACK_FIELDS.index(field.name) if field.name in FEEDBACK_FIELDS else -1)
-        offset += int(_SIZES[code])
-    return np.array(offsets), np.array(codes), np.array(scales), np.array(columns)
+    codes = [FIELD_CODES.index(field.type) for field in layout.fields]
+    scales = [field.scale for field in layout.fields]
+    columns = [FEEDBACK_FIELDS.index(f.name) if f.name in FEEDBACK_FIELDS else -1 for f in layout.fields]
+    return np.array(layout.offsets), np.array(codes), np.array(scales), np.array(columns)
 
 
 @njit(cache=True, inline="always")
