@@ -38,6 +38,21 @@ def test_tune_controllers_tunes_and_compares_held_out(tmp_path):
     assert "[reference]\nposition_kp = " in text
 
 
+@pytest.mark.slow
+def test_tuning_the_velocity_reference_counts_its_yaw_rate_too(tmp_path):
+    report = tmp_path / "tune.md"
+    result = run("tune_controllers.py", "--env-id", "XGO/RiderVelocity-v1", "--trials", "2", "--episodes", "1",
+                 "--held-out", "2", "--workers", "1", "--report", str(report), cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    text = report.read_text()
+    # In units of the task's tracking rewards' sigmas (envs/rider_velocity_v1.toml): speed alone
+    # let the tuning drop the yaw feed-forward.
+    assert (
+        "Objective: the mean speed_rmse / 0.15 plus yaw_rate_rmse / 0.4 on the training distribution" in text
+    )
+    assert "yaw_feedforward = " in text
+
+
 def test_the_scripts_refuse_budgets_of_nothing(tmp_path):
     assert "--trials must be at least 1" in run("tune_controllers.py", "--trials", "0", cwd=tmp_path).stderr
     assert "--timesteps must be at least 1" in run("benchmark.py", "--timesteps", "0", cwd=tmp_path).stderr

@@ -62,3 +62,23 @@ def test_no_module_refers_to_a_file_outside_the_repository():
 def test_the_outside_check_finds_a_missing_document_and_a_path_out_of_the_checkout():
     text = "See DESIGN_NOTES.md and ../../elsewhere/facts.md; README.md and ../LICENSE are here."
     assert outside_references(text, ROOT / "docs") == ["DESIGN_NOTES.md", "../../elsewhere/facts.md"]
+
+
+def test_the_tilt_limits_the_docs_quote_are_the_task_files():
+    import gymnasium as gym
+
+    import xgo_gym  # noqa: F401 - registers the ids
+    from xgo_gym.envs.rider_env import RiderEnv
+
+    limits = {
+        name: gym.make(f"XGO/Rider{name}-v1").unwrapped.task.max_tilt
+        for name in ("Balance", "Velocity", "Waypoints")
+    }
+    assert limits["Velocity"] == limits["Waypoints"]
+    quoted = f"{limits['Balance']:g} rad balance, {limits['Velocity']:g}"
+    for text in (
+        ROOT.joinpath("docs/environments.md").read_text(),
+        RiderEnv.__doc__,
+        ROOT.joinpath("README.md").read_text(),
+    ):
+        assert quoted in text

@@ -4,6 +4,8 @@ quirk, and where it is refused. Bounds are about twice the figures measured on 2
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -127,6 +129,43 @@ def test_the_stock_cascade_drives_and_turns_as_commanded():
     _write(board, "yaw_rate", 200)
     board.run(4.0)
     assert 71.0 < board.physics.yaw_rate() / DEG < 285.0  # measured 152 deg/s for 171 commanded
+
+
+@pytest.mark.parametrize(
+    "byte, speed",
+    [(128, 0.0), (153, -0.136), (179, 0.151)],  # neutral, 0.3 and 0.6 m/s uphill: measured m/s
+)
+def test_on_a_slope_the_stock_speed_loop_is_p_only_and_only_its_position_hold_stands_still(byte, speed):
+    # The speed PI's integral is held to +-100 units: at ki 7.33e-4, 0.07 deg of pitch. So on a
+    # 6 deg slope a set-point settles off its target: 0.3 m/s uphill rolls down, 0.6 m/s climbs
+    # (holding still takes about 0.45 m/s, the reason for the balance task's max_speed of 1 m/s);
+    # neutral set-points hold the place the position hold latched after the first slide.
+    board = VirtualRider(firmware=STOCK, seed=1)
+    board.physics.set_slope(6.0 * DEG, heading=0.0)
+    board.reset(yaw=0.0)
+    _write(board, "speed", byte)
+    board.run(3.0)
+    start = board.physics.position()[0]
+    board.run(5.0)
+    velocity = board.physics.forward_velocity()
+    if speed == 0.0:
+        assert board.snapshot()["hold"][0] == 2.0
+        assert abs(board.physics.position()[0] - start) < 0.01  # measured 3 mm in 5 s
+        assert abs(velocity) < 0.01
+    else:  # within a factor of 2 of the measured, in its direction
+        assert 0.5 < velocity / speed < 2.0
+
+
+def test_the_stock_cascade_rights_itself_from_beyond_the_balance_tasks_tilt_limit():
+    from xgo_gym.evaluation.fidelity import push
+
+    limit = gym.make("XGO/RiderBalance-v1").unwrapped.task.max_tilt
+    recovered, fallen = push(1.4, firmware=STOCK), push(1.6, firmware=STOCK)
+    # Measured: a 49 deg peak after 1.4 N s, upright again; 1.6 N s tumbles it. The task ends an
+    # episode short of the tilt the robot still rights itself from.
+    assert not recovered["fell"] and recovered["final_pitch_deg"] < 4.0
+    assert math.degrees(limit) < recovered["peak_pitch_deg"] < 60.0
+    assert fallen["fell"]
 
 
 def test_a_stock_robot_fallen_forward_drives_its_wheels_until_the_runaway_guard_stops_them():

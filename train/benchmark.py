@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> dict:
     ):
         print(
             f"{len(args.algos)} algorithms x {len(args.env_ids)} tasks x {len(seeds)} seeds, {args.timesteps} env "
-            f"steps each (the budget: what fits this 2-core machine in about an hour), {args.episodes} evaluation "
+            f"steps each (`--timesteps`), {args.episodes} evaluation "
             f"episodes of the training distribution (seeds {EVALUATION_SEED}..) per run; {elapsed:.0f} s in all, "
             f"{args.workers} runs at a time.\n"
         )

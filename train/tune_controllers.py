@@ -6,10 +6,11 @@
 
 The controller is :class:`~xgo_gym.evaluation.controllers.TrackingController`, the gains tuned
 are the task's (:data:`TUNED`: a position hold for balance, feed-forward and PI for velocity).
-Objective (:data:`OBJECTIVE`): the metric the task's deployment verdict asks a policy to beat
-the reference on, over ``--episodes`` episodes of each family where it asks it (balance: the
-drift at the end of the suite's pushes and slopes families, m; velocity: the speed error's RMS
-over the training distribution, m/s), mean, plus one for every fall. The episodes' seeds are
+Objective (:data:`OBJECTIVE`): what the task's deployment verdict asks a policy to beat the
+reference on, over ``--episodes`` episodes of each family where it asks it (balance: the drift at
+the end of the suite's pushes and slopes families, m; velocity: the speed error's RMS over the
+training distribution, plus the yaw rate's, each in units of its tracking reward's sigma), mean,
+plus one for every fall. The episodes' seeds are
 0.., apart from the suite's 1000.. and the training evaluation's 10001..: the suite's own
 episodes stay held out. Optuna's TPE sampler
 (seeded) proposes the gains, ``--workers`` trials at a time.
@@ -43,12 +44,17 @@ TUNED: dict[str, tuple[str, ...]] = {
     "XGO/RiderBalance-v1": ("position_kp", "speed_kp", "speed_ki"),
     "XGO/RiderVelocity-v1": ("feedforward", "speed_kp", "speed_ki", "position_kp", "yaw_feedforward"),
 }
-#: What each task's gains minimize: a suite metric, on the families it is measured on (None: the
-#: training distribution), plus one per fall (:func:`objective`).
-OBJECTIVE: dict[str, tuple[str, tuple[str | None, ...]]] = {
-    "XGO/RiderBalance-v1": ("drift_m", ("pushes", "slopes")),
-    "XGO/RiderVelocity-v1": ("speed_rmse", (None,)),
+#: What each task's gains minimize: suite metrics, on the families they are measured on (None:
+#: the training distribution), plus one per fall (:func:`objective`). A metric a tracking reward
+#: scores (:data:`TOLERANCE_OF`) counts in units of that reward's sigma, so that speed and yaw rate
+#: weigh as the task weighs them: counting the speed alone, the velocity task's tuning dropped the
+#: yaw feed-forward (the stock robot streams no gyroscope, so feed-forward is all its yaw has).
+OBJECTIVE: dict[str, tuple[tuple[str, ...], tuple[str | None, ...]]] = {
+    "XGO/RiderBalance-v1": (("drift_m",), ("pushes", "slopes")),
+    "XGO/RiderVelocity-v1": (("speed_rmse", "yaw_rate_rmse"), (None,)),
 }
+#: The reward term whose sigma is a metric's unit in the objective.
+TOLERANCE_OF = {"speed_rmse": "track_speed", "yaw_rate_rmse": "track_yaw_rate"}
 #: The plain PD position hold a newcomer writes in ten lines (kp 1 /s, kd 0.3 on the speed estimate).
 PD_HOLD = TrackingGains(position_kp=1.0, speed_kp=0.3)
 #: The held-out episodes: their seeds, apart from training (0..) and the suite (1000..).
@@ -65,10 +71,22 @@ def returns(
     return [run_episode(env, act, seed, "training").episode_return for seed in seeds]
 
 
+def metric_scales(env_id: str) -> dict[str, float]:
+    """Each :data:`OBJECTIVE` metric's unit: the sigma of the task's reward that scores it, else 1."""
+    rewards = {term.name: term for term in gym.make(env_id).unwrapped.task.rewards}
+    metrics, _ = OBJECTIVE[env_id]
+    return {
+        m: rewards[TOLERANCE_OF[m]].params["sigma"] if TOLERANCE_OF.get(m) in rewards else 1.0
+        for m in metrics
+    }
+
+
 def objective(env_id: str, gains: TrackingGains, seeds, env_kwargs: dict | None = None) -> float:
-    """The task's :data:`OBJECTIVE` metric of the controller, mean over the episodes ``seeds`` of
-    each of its families, plus the fraction of them that fell (lower is better)."""
-    metric, families = OBJECTIVE[env_id]
+    """The task's :data:`OBJECTIVE` metrics of the controller (each in its :func:`metric_scales`
+    unit), summed and averaged over the episodes ``seeds`` of each of its families, plus the
+    fraction of them that fell (lower is better)."""
+    metrics, families = OBJECTIVE[env_id]
+    scales = metric_scales(env_id)
     values = []
     for family in families:
         env = (
@@ -79,7 +97,7 @@ def objective(env_id: str, gains: TrackingGains, seeds, env_kwargs: dict | None 
         act = TrackingController(env, gains)
         for seed in seeds:
             episode = run_episode(env, act, seed, family or "training")
-            values.append(episode.metrics[metric] + episode.metrics["fell"])
+            values.append(sum(episode.metrics[m] / scales[m] for m in metrics) + episode.metrics["fell"])
         env.close()
     return float(np.mean(values))
 
@@ -185,12 +203,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             )
         )
     ranked = sorted(study.trials, key=lambda t: t.value)
-    metric, families = OBJECTIVE[args.env_id]
+    metrics, families = OBJECTIVE[args.env_id]
+    scales = metric_scales(args.env_id)
+    counted = " plus ".join(m if scales[m] == 1.0 else f"{m} / {scales[m]:g}" for m in metrics)
     with recorded_output(args.report, f"Tuning the reference controller of {args.env_id}", markdown=True):
         print(
             f"{args.trials} Optuna trials (TPE, seed {args.seed}) x {args.episodes} episodes of {args.env_id} "
             + (f"on the {args.firmware} firmware " if args.firmware else "")
-            + f"(seeds 0..{args.episodes - 1}) in {tuning_s:.0f} s. Objective: the mean {metric} on "
+            + f"(seeds 0..{args.episodes - 1}) in {tuning_s:.0f} s. Objective: the mean {counted} on "
             + " and ".join(f or "the training distribution" for f in families)
             + " plus the fraction of falls (lower is better). Tuned: "
             + ", ".join(tuned)

@@ -84,7 +84,7 @@ class RiderEnv(gym.Env):
 
     | index | set-point | register | at -1 | at +1 |
     |---|---|---|---|---|
-    | 0 | forward speed | 0x30 | `-action.max_speed` (0.3 m/s balance, 1.0 m/s velocity) | `+max_speed` |
+    | 0 | forward speed | 0x30 | `-action.max_speed` (1.0 m/s) | `+max_speed` |
     | 1 | yaw rate, left positive | 0x32 | `-action.max_yaw_rate` (1.0 / 3.0 rad/s) | `+max_yaw_rate` |
     | 2 | body height | 0x35 | `action.height_range[0]` (0.070 m, nominal scale) | `height_range[1]` (0.110 m) |
 
@@ -155,7 +155,8 @@ class RiderEnv(gym.Env):
     ## Episode End
 
     Terminated when the board reports a fall (status 0x00) or |pitch| or |roll| exceeds
-    `termination.max_tilt` (0.6 rad). Truncated after the task file's `max_episode_steps` (1000 =
+    `termination.max_tilt` (0.8 rad balance, 0.6 velocity and waypoints). Truncated after the task
+    file's `max_episode_steps` (1000 =
     20 s; the env itself enforces it, so a `task=` file with a shorter episode is obeyed, and
     `gym.make(..., max_episode_steps=N)` can shorten an episode but not lengthen it past the task
     file's), or after `max_missing_packets` consecutive steps without feedback (`info["end_reason"]`
