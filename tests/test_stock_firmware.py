@@ -168,6 +168,23 @@ def test_the_stock_cascade_rights_itself_from_beyond_the_balance_tasks_tilt_limi
     assert fallen["fell"]
 
 
+@pytest.mark.parametrize("play, moved", [(0.0, (0.99, 3.95, 0.0)), (0.002, (0.0, 2.0, 2.0))])
+def test_the_leg_linkages_backlash_swallows_a_small_height_change_and_holds_on_the_way_back(play, moved):
+    # Height bytes +7, +28 and back to neutral: about 1 mm, 4 mm and 0 of leg extension. Within
+    # the 2 mm of play the legs do not move; beyond, they lag the target by it, and on the way
+    # back they stay where the linkage left them. Measured (mm): 0.99, 3.95, 0.00 without play;
+    # 0.00, 2.01, 2.01 with it.
+    board = VirtualRider(firmware=STOCK, seed=1)
+    board.leg_backlash = play
+    legs = list(board.physics.leg_actuators)
+    board.run(2.0)
+    start = board.physics.data.ctrl[legs].copy()
+    for byte, extension in zip((135, 156, 128), moved):
+        _write(board, "height", byte)
+        board.run(3.0)
+        assert board.physics.data.ctrl[legs] - start == pytest.approx([extension / 1000] * 2, abs=0.00015)
+
+
 def test_a_stock_robot_fallen_forward_drives_its_wheels_until_the_runaway_guard_stops_them():
     board = VirtualRider(firmware="stock", seed=4)
     board.run(2.0)

@@ -143,6 +143,7 @@ TOLERANCES: dict[str, float] = {
     "imu_delay": 0.002,
     "com_offset_z": 0.005,
     "tick_period": 0.0005,
+    "leg_backlash": 0.0004,
 }
 #: A parameter that is not identified is said to trade against another when their estimates'
 #: correlation is at least this large (in magnitude).

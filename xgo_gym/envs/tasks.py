@@ -49,7 +49,7 @@ reward. ``sigma`` is > 0.
 drawn uniformly at every reset (``body_mass_scale``,
 ``payload_mass``, ``com_offset_x``, ``friction_scale``, ``motor_strength_scale``, ``gain_scale``,
 ``latency``, ``sensor_noise_scale``, ``servo_delay``, ``wheel_friction``, ``drive_dead_time``,
-``drive_lag``, ``dead_zone``, ``imu_delay``, ``com_offset_z``, ``tick_period``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
+``drive_lag``, ``dead_zone``, ``imu_delay``, ``com_offset_z``, ``tick_period``, ``leg_backlash``, ``slope_deg``, ``push_impulse``, ``initial_speed``,
 ``initial_pitch_rate``) and ``push_probability`` (per step). All optional; absent means nominal.
 Each range must lie inside its physical bounds (:data:`RANDOMIZATION_BOUNDS`): a negative payload
 or a mass scale of zero would make the simulation meaningless.
@@ -116,6 +116,7 @@ class Randomization:
     imu_delay: Span | None = None
     com_offset_z: Span | None = None
     tick_period: Span | None = None
+    leg_backlash: Span | None = None
     slope_deg: Span | None = None
     push_impulse: Span | None = None
     initial_speed: Span | None = None

@@ -157,15 +157,19 @@ def plot_courses(results: dict, out: Path, per_family: int = 3, filename: str = 
             ax.plot(course[:, 0], course[:, 1], "k--", lw=0.8, marker="o", ms=4, label="course")
             for name in names:
                 episode = detail[family][name][k]
-                label = f"{name} ({episode.end_reason}, {len(episode.series['x']) * PERIOD:.1f} s)"
-                ax.plot(episode.series["x"], episode.series["y"], lw=1.2, label=label)
+                # Each axis names only the outcome: the policies' names (run folders, often long)
+                # are the figure's one legend, where they fit.
+                outcome = f"{episode.end_reason}, {len(episode.series['x']) * PERIOD:.1f} s"
+                ax.plot(episode.series["x"], episode.series["y"], lw=1.2, label=outcome)
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_title(f"{family}, seed {reference[k].seed}", fontsize=9)
             ax.legend(fontsize=6, loc="best")
+    handles = axes[0][0].get_lines()
+    fig.legend(handles, ["course", *names], loc="lower center", ncol=len(names) + 1, fontsize=8)
     fig.suptitle(
         f"{results['env_id']}: paths by dead reckoning (x forward, y left at the start, m)", fontsize=10
     )
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     path = out / filename
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -178,6 +178,8 @@ BOARD_STATE = np.dtype(
         ("leg_early", "f8", (2,)),
         ("leg_late", "f8", (2,)),
         ("leg_position", "f8", (2,)),
+        ("leg_backlash", "f8"),  # m: the linkage's play, half its band
+        ("leg_linkage", "f8", (2,)),  # where the linkage holds each leg's servo target
         # Battery, odometry and set-origin offsets.
         ("charge", "f8"),
         ("yaw_offset", "f8"),
@@ -270,7 +272,7 @@ def reset_legs(board: np.void, delay_periods: float, extension: float) -> None:
     board["leg_queue"][: whole + 2] = extension
     board["leg_queue_size"] = whole + 2
     board["leg_queue_index"] = 0
-    board["leg_early"] = board["leg_late"] = board["leg_position"] = extension
+    board["leg_early"] = board["leg_late"] = board["leg_position"] = board["leg_linkage"] = extension
 
 
 def reset_controller(board: np.void, position: float, heading: float) -> None:
@@ -337,7 +339,9 @@ def _command_legs(r, left, right, period, ctrl, left_leg, right_leg):
     """Queue a leg command (clipped to the travel): each waits the servo delay's whole bus periods,
     then the servo slews towards it at :data:`LEG_SPEED`. A fractional delay mixes the motions of
     the two whole-period delays around it linearly, so that the delay is a continuous parameter
-    (the calibration fits it); a whole number of periods is exactly that delay."""
+    (the calibration fits it); a whole number of periods is exactly that delay. The linkage's
+    backlash then passes the motion on only once it leaves a band of +-``leg_backlash`` about
+    where the linkage rests (a play operator; with none, the servo's own position)."""
     queue = r.leg_queue
     k = r.leg_queue_index
     n = r.leg_queue_size
@@ -359,8 +363,14 @@ def _command_legs(r, left, right, period, ctrl, left_leg, right_leg):
             position[side] = early[side] + fraction * (late[side] - early[side])
         else:
             position[side] = early[side]
-    ctrl[left_leg] = position[0]
-    ctrl[right_leg] = position[1]
+    play, linkage = r.leg_backlash, r.leg_linkage
+    for side in range(2):
+        if position[side] > linkage[side] + play:
+            linkage[side] = position[side] - play
+        elif position[side] < linkage[side] - play:
+            linkage[side] = position[side] + play
+    ctrl[left_leg] = linkage[0]
+    ctrl[right_leg] = linkage[1]
 
 
 @njit(cache=True, inline="always")

@@ -68,6 +68,14 @@ PARAMETERS: dict[str, Parameter] = {
             "s",
             "the stock firmware's mean control tick (the LQR's is 4 ms)",
         ),
+        Parameter(
+            "leg_backlash",
+            0.0,
+            0.005,
+            0.0,
+            "m",
+            "the leg linkages' play: half the band a leg target moves in unfelt",
+        ),
     )
 }
 #: The nominal robot.
@@ -130,6 +138,7 @@ def apply_parameters(board: VirtualRider, values: Mapping[str, float], noise_see
     physics.set_wheel_friction(v["wheel_friction"])
     physics.set_drive_timing(v["drive_dead_time"], v["drive_lag"])
     board.dead_zone = v["dead_zone"]
+    board.leg_backlash = v["leg_backlash"]
     physics.set_imu_delay(v["imu_delay"])
     scale = v["sensor_noise_scale"]
     nominal = DEFAULT_SENSOR_NOISE

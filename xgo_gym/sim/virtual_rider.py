@@ -308,6 +308,9 @@ class VirtualRider:
     dead_zone = _field(
         "dead_zone", "The hub servos' dead zone, units: a smaller wheel command moves nothing."
     )
+    leg_backlash = _field(
+        "leg_backlash", "The leg linkages' play, m: a leg target moves within +-this before the leg follows."
+    )
     excitation = _field(
         "excitation",
         "A common wheel command (units) added to the firmware's, before the servos: what a "
