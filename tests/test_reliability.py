@@ -76,12 +76,15 @@ def test_faulty_link_disconnects_and_delays():
 
 
 def test_env_keeps_stepping_with_one_percent_of_bytes_corrupted():
-    # The rich framed stream, whose checksum turns corrupted frames into stale steps.
+    # The rich framed stream, whose checksum turns corrupted frames into stale steps; the nominal
+    # robot, which neutral set-points keep upright (a randomized one they need not: seed 0's
+    # tips over after 7 s, corrupted bytes or not).
     env = gym.make(
         "XGO/RiderVelocity-v1",
         faults={"flip": 0.01, "seed": 1},
         robot_profile=RICH_PROFILE,
         observation_set="stream",
+        randomize=False,
     )
     env.reset(seed=0)
     stale = 0

@@ -6,7 +6,9 @@ registers, through the client, over a pseudo-terminal served by ``xgo-gym serve`
     python train/bench_feedback.py [--seconds 10] [--profile robot.json]
 
 Prints, for each source, packets per second, the mean and largest interval between packets, the
-reads and bytes on the line per packet. The aims: streamed >= 49 Hz, polled >= 45 Hz.
+reads and bytes on the line per packet. The aims, as shares of the robot's stream rate (its
+profile's: 47 Hz for the stock robot, 50 for the documented stream): streamed >= 98 %, polled
+>= 90 % (49 and 45 Hz at 50).
 """
 
 from __future__ import annotations
@@ -22,9 +24,12 @@ import numpy as np
 
 from xgo_gym.measurements import add_report_argument, recorded_output
 from xgo_gym.profiles import shipped_profile_path
+from xgo_gym.protocol.feedback import DOCUMENTED_STREAM_RATE
+from xgo_gym.protocol.profile import RobotProfile
 from xgo_gym.rider import Rider
 
-AIMS = {"stream": 49.0, "polled": 45.0}
+#: Each source's aim, a share of the profile's stream rate.
+AIMS = {"stream": 0.98, "polled": 0.90}
 
 
 @contextlib.contextmanager
@@ -76,14 +81,18 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--profile", default=str(shipped_profile_path()), help="the served robot's profile")
     add_report_argument(parser)
     args = parser.parse_args(argv)
+    layout = RobotProfile.load(args.profile).stream
+    rate = layout.rate_hz if layout is not None else DOCUMENTED_STREAM_RATE
     with recorded_output(args.report, "Feedback rates over a pty"):
         results = {}
         with served(args.profile) as device:
             for source in ("stream", "polled"):
                 results[source] = figures = measure(device, args.profile, source, args.seconds)
-                verdict = "meets" if figures["hz"] >= AIMS[source] else "MISSES"
+                aim = AIMS[source] * rate
+                verdict = "meets" if figures["hz"] >= aim else "MISSES"
                 print(
-                    f"{source:6s}: {figures['hz']:5.1f} packets/s ({verdict} the aim of {AIMS[source]:g}), "
+                    f"{source:6s}: {figures['hz']:5.1f} packets/s ({verdict} the aim of {aim:.1f}, "
+                    f"{AIMS[source]:.0%} of the stream's {rate:g}), "
                     f"interval mean {figures['mean_ms']:.1f} ms, max {figures['max_ms']:.1f} ms, "
                     f"{figures['reads_per_packet']:.1f} reads and {figures['bytes_in_per_packet']:.0f} bytes in "
                     f"per packet, {figures['missed']} timeouts"

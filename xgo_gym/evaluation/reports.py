@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from xgo_gym.evaluation.statistics import PROPORTIONS
-from xgo_gym.evaluation.suite import METRICS, PERIOD
+from xgo_gym.evaluation.suite import METRICS
 from xgo_gym.evaluation.verdicts import paired_metric
 
 
@@ -119,7 +119,7 @@ def plot(results: dict, out: Path) -> list[Path]:
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
     for name in names:
         episode = results["episodes_detail"][family][name][0]
-        t = np.arange(len(episode.series["pitch"])) * PERIOD
+        t = np.arange(len(episode.series["pitch"])) * episode.period
         top.plot(t, np.degrees(episode.series["pitch"]), label=name)
         bottom.plot(t, episode.series["odometer"], label=name)
     top.set_ylabel("pitch (deg)")
@@ -159,7 +159,7 @@ def plot_courses(results: dict, out: Path, per_family: int = 3, filename: str = 
                 episode = detail[family][name][k]
                 # Each axis names only the outcome: the policies' names (run folders, often long)
                 # are the figure's one legend, where they fit.
-                outcome = f"{episode.end_reason}, {len(episode.series['x']) * PERIOD:.1f} s"
+                outcome = f"{episode.end_reason}, {len(episode.series['x']) * episode.period:.1f} s"
                 ax.plot(episode.series["x"], episode.series["y"], lw=1.2, label=outcome)
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_title(f"{family}, seed {reference[k].seed}", fontsize=9)

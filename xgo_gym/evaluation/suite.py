@@ -177,6 +177,8 @@ class Episode:
     """The sum of the task's rewards over the episode (what a learner maximizes)."""
     course: list[list[float]] | None = None
     """A waypoint task's course (odometry frame, m); its ``series`` then has ``x`` and ``y``."""
+    period: float = PERIOD
+    """The step period of the env it ran on, s (the stock stream's 1/47 s, the documented 20 ms)."""
 
 
 def run_episode(
@@ -247,6 +249,7 @@ def run_episode(
         info.get("end_reason", "time limit"),
         total,
         None if course is None else np.asarray(course).tolist(),
+        env.unwrapped.dt,
     )
 
 
