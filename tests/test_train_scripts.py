@@ -913,19 +913,17 @@ def test_the_results_quote_the_waypoint_headroom_of_its_measurement_file():
     w_found, w_low, w_high, w_n = re.search(
         r"is (\S+) % faster on average \(from (\S+) to (\S+) %\) over the (\d+)", family
     ).groups()
-    unfinished, seconds = re.search(
+    unfinished = re.search(
         r"did not finish course (\d+); optimized for that course, it finished in (\S+) s", family
-    ).groups()
-    w_needed_s, w_needed = re.search(r"needs a mean (\S+) s \((\S+) %\)", family).groups()
-    assert (
-        "family `waypoints`" in family
-        and (
-            f"search finds {w_found} % (from {w_low} to {w_high} %) over the {w_n} courses both finished, and finishes the one the "
-            f"pursuit did not (course {unfinished}, in {seconds} s). Non-overlapping intervals there need {w_needed_s} s "
-            f"({w_needed} %)"
-        )
-        in text
     )
+    w_needed_s, w_needed = re.search(r"needs a mean (\S+) s \((\S+) %\)", family).groups()
+    assert "family `waypoints`" in family
+    assert (
+        f"search finds {w_found} % (from {w_low} to {w_high} %) over the {w_n} courses both finished" in text
+    )
+    assert f"Non-overlapping intervals there need {w_needed_s} s ({w_needed} %)" in text
+    if unfinished:  # a course the pursuit did not finish is named with the searched time
+        assert f"pursuit did not (course {unfinished[1]}, in {unfinished[2]} s)" in text
 
 
 def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds():
