@@ -25,6 +25,7 @@ the gains to put in the task file's ``[reference]``.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -71,6 +72,7 @@ def returns(
     return [run_episode(env, act, seed, "training").episode_return for seed in seeds]
 
 
+@functools.cache  # every trial asks; reading the task file's sigmas through an env once a process is enough
 def metric_scales(env_id: str) -> dict[str, float]:
     """Each :data:`OBJECTIVE` metric's unit: the sigma of the task's reward that scores it, else 1."""
     rewards = {term.name: term for term in gym.make(env_id).unwrapped.task.rewards}

@@ -156,8 +156,8 @@ class RiderEnv(gym.Env):
 
     Terminated when the board reports a fall (status 0x00) or |pitch| or |roll| exceeds
     `termination.max_tilt` (0.8 rad balance, 0.6 velocity and waypoints). Truncated after the task
-    file's `max_episode_steps` (1000 =
-    21.3 s at the stock stream's 47 a second, 20 s at 50; the env itself enforces it, so a `task=` file with a shorter episode is obeyed, and
+    file's `max_episode_steps` (1000 = 21.3 s at the stock stream's 47 a second, 20 s at 50; the
+    env itself enforces it, so a `task=` file with a shorter episode is obeyed, and
     `gym.make(..., max_episode_steps=N)` can shorten an episode but not lengthen it past the task
     file's), or after `max_missing_packets` consecutive steps without feedback (`info["end_reason"]`
     says which). A termination and a loss of feedback both send neutral

@@ -354,6 +354,7 @@ def _command_legs(r, left, right, period, ctrl, left_leg, right_leg):
     step = LEG_SPEED * period
     fraction = r.leg_fraction
     early, late, position = r.leg_early, r.leg_late, r.leg_position
+    play, linkage = r.leg_backlash, r.leg_linkage
     for side in range(2):
         early_target = early_left if side == 0 else early_right
         late_target = late_left if side == 0 else late_right
@@ -363,8 +364,6 @@ def _command_legs(r, left, right, period, ctrl, left_leg, right_leg):
             position[side] = early[side] + fraction * (late[side] - early[side])
         else:
             position[side] = early[side]
-    play, linkage = r.leg_backlash, r.leg_linkage
-    for side in range(2):
         if position[side] > linkage[side] + play:
             linkage[side] = position[side] - play
         elif position[side] < linkage[side] - play:
