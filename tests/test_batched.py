@@ -14,14 +14,15 @@ from robots import ROBOTS
 from test_vec_env import _same
 
 import xgo_gym
+from xgo_gym.envs import workers
 from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
 from xgo_gym.envs.env_group import EnvGroup
 from xgo_gym.envs.workers import EnvMaker
 from xgo_gym.errors import ActionError
 from xgo_gym.protocol import plausibility
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
-from xgo_gym.protocol.frame_arrays import LayoutArrays, encode_frames
-from xgo_gym.protocol.frames import encode_write
+from xgo_gym.protocol.frame_arrays import LayoutArrays
+from xgo_gym.protocol.frames import encode_read_request, encode_write
 from xgo_gym.protocol.profile import RICH_PROFILE, resolve_profile
 from xgo_gym.protocol.registers import BY_NAME
 from xgo_gym.sim.board_batch import BatchStateError, BoardBatch
@@ -42,13 +43,20 @@ FIRMWARE_FIELDS = [
 SHORT = {"max_episode_steps": 50}
 
 
-#: What a batch steps: the rich simulation stream, one frame per step (the stock robot's 47 a
-#: second do not batch; the batch's refusal of it is tested below).
+#: The rich simulation stream, one frame per step, and every field in it (the default is the stock
+#: robot's bare stream, 47 frames a second, its status and odometry read from registers each step).
 RICH = {"robot_profile": RICH_PROFILE, "observation_set": "stream"}
+PROFILES = {"stock": {}, "rich": RICH}
+
+
+@pytest.fixture(autouse=True)
+def _batches_of_any_size(monkeypatch):
+    """A batch of two is as bitwise as one of 64; vector envs batch below workers.MIN_BATCH here
+    (the threshold is a matter of speed only)."""
+    monkeypatch.setattr(workers, "MIN_BATCH", 2)
 
 
 def _vector(env_id: str, n: int, batched: bool, **kwargs):
-    kwargs = {**RICH, **kwargs}
     return gym.make_vec(
         env_id, num_envs=n, vectorization_mode="vector_entry_point", workers=0, batched=batched, **kwargs
     )
@@ -89,10 +97,11 @@ def _compare(env_id: str, n: int, steps: int, seed: int = 3, actions=None, **kwa
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("profile", sorted(PROFILES))
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id):
+def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id, profile):
     # The tasks' own randomization: payload, friction, gains, latency up to 40 ms, noise, pushes.
-    reference, batched, ends = _compare(env_id, 4, 120, **SHORT)
+    reference, batched, ends = _compare(env_id, 4, 120, **SHORT, **PROFILES[profile])
     group = batched.shared.local
     assert isinstance(group, BatchedEnvGroup) and group.refusal is None and group.batch is not None
     assert ends >= 2 * 4  # every env went through the autoreset twice
@@ -103,7 +112,7 @@ def test_batched_steps_are_bitwise_the_envs_one_by_one(env_id):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_a_batch_of_one_is_bitwise_the_env_alone(env_id):
     # A vector env of one env steps it by itself (faster); a batch of one still is the env.
-    makers = [EnvMaker(env_id, {**SHORT, **RICH})]
+    makers = [EnvMaker(env_id, SHORT)]
     alone, batch = EnvGroup(makers), BatchedEnvGroup(makers)
     assert np.array_equal(alone.reset([9], [None])[0][0], batch.reset([9], [None])[0][0])
     assert batch.batch is not None and not isinstance(
@@ -171,14 +180,10 @@ def test_every_test_robot_batches_or_says_why_not_and_stays_bitwise(robot):
         kwargs["feedback"] = "polled"
     reference, batched, _ = _compare("XGO/RiderBalance-v1", 2, 60, **kwargs)
     group = batched.shared.local
-    refusal = group.refusal
-    rate = profile.stream.rate_hz if profile.stream else None
-    if rate != 50.0 or profile.stream is None:
-        assert refusal is not None
-    elif profile.documented_fields - profile.streamed_fields:
-        assert refusal == "the stream leaves fields to be read from registers every step"
-    else:
-        assert refusal is None and group.batch is not None
+    if profile.stream is None:  # polled feedback: register reads, a frame at a time
+        assert group.refusal == "the batch runs its boards until their stream's next frame"
+    else:  # every stream batches, at any rate, its missing fields read from the registers
+        assert group.refusal is None and group.batch is not None and group.in_batch.all()
     reference.close(), batched.close()
 
 
@@ -200,8 +205,10 @@ def test_a_nan_action_raises_as_the_env_alone_raises_and_the_batch_goes_on():
     bad[1, 0] = math.nan
     with pytest.raises(ActionError, match="neutral set-points were sent"):
         batched.step(bad)
-    board = batched.shared.local.envs[1].unwrapped.backend.board
-    assert board.wire.memory[BY_NAME["speed"].address] == b"\x80"
+    board = batched.call("open_robot") and batched.shared.local.envs[1].unwrapped.backend.board
+    speed = BY_NAME["speed"].address
+    last = [payload for _, address, payload in board.wire.pending_writes() if address == speed]
+    assert (last or [board.wire.memory[speed]])[-1] == b"\x80"  # neutral, through the latency
     batched.reset(seed=1)
     observations, *_ = batched.step(np.zeros((3, 3)))
     assert np.isfinite(observations).all() and batched.shared.local.batch is not None
@@ -248,32 +255,62 @@ def test_a_batched_env_renders_what_the_env_one_by_one_renders():
     reference.close(), batched.close()
 
 
-def test_an_env_made_unbatchable_by_set_attr_steps_by_itself_and_stays_bitwise():
+def test_a_link_that_times_out_before_the_frame_is_run_to_its_deadline_bitwise():
     reference, batched, _ = _compare("XGO/RiderBalance-v1", 2, 5)
     for envs in (reference, batched):
         envs.set_attr("feedback_timeout", [0.05, 0.01])  # env 1 now times out before its frame
-    assert not batched.shared.local._in_batch[1] and batched.shared.local._in_batch[0]
+    assert batched.shared.local.in_batch.all()
     for _ in range(5):
         a, b = reference.step(np.zeros((2, 3))), batched.step(np.zeros((2, 3)))
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
-    assert b[4]["stale"][1]  # env 1's steps are stale, as they would be alone
+        assert _same_infos(a[4], b[4])
+    assert b[4]["stale"][1] and not b[4]["stale"][0]  # env 1's steps are stale, as they would be alone
     reference.close(), batched.close()
+
+
+class _ReadsTheImu(gym.Wrapper):
+    """Reads the IMU's registers before each step: bytes the batch's boards do not take."""
+
+    def step(self, action):
+        self.env.unwrapped.rider.read("imu")
+        return self.env.step(action)
+
+
+def test_bytes_the_batch_does_not_take_run_the_board_by_itself_and_stay_bitwise():
+    makers = [lambda: _ReadsTheImu(gym.make("XGO/RiderBalance-v1", **SHORT)) for _ in range(3)]
+    alone, batch = EnvGroup(makers), BatchedEnvGroup(makers)
+    assert batch.refusal is None  # an action wrapper, a wrapper that talks to the robot: as they are
+    expected, got = alone.reset([4, 5, 6], [None] * 3), batch.reset([4, 5, 6], [None] * 3)
+    assert all(np.array_equal(a, b) for a, b in zip(expected[0], got[0]))
+    rng = np.random.default_rng(4)
+    finished = [False] * 3
+    for step in range(40):
+        action = rng.uniform(-1, 1, (3, 3))
+        expected, got = alone.step_or_reset(action, finished), batch.step_or_reset(action, finished)
+        for k in range(4):
+            assert np.array_equal(expected[k], got[k]), (step, k)
+        assert all(map(_same, expected[4], got[4])), step
+        finished = list(expected[2] | expected[3])
+    # Each read took its board out of the batch for the rest of its step; the next step took it back.
+    assert batch.in_batch.all()
+    assert batch.envs[0].unwrapped.rider.counters.reads >= 40
+    alone.close(), batch.close()
 
 
 @pytest.mark.parametrize(
     ("kwargs", "reason"),
     [
-        ({"faults": {"drop": 0.01}, **RICH}, "faults"),
-        ({"wire_time": True, **RICH}, "wire-time"),
+        ({"faults": {"drop": 0.01}}, "faults"),
+        ({"wire_time": True}, "wire-time"),
         ({"feedback": "polled", "robot_profile": RICH_PROFILE, "observation_set": "documented"}, "stream"),
-        ({"feedback_timeout": 0.01, **RICH}, "stream"),
-        ({}, "another rate than one frame per step"),  # the stock robot's 47 a second
     ],
 )
 def test_envs_the_batch_cannot_step_are_stepped_one_by_one(kwargs, reason):
     envs = [gym.make("XGO/RiderBalance-v1", **kwargs) for _ in range(2)]
     assert reason in batch_refusal(envs)
-    assert "changes the actions" in batch_refusal([gym.wrappers.ClipAction(gym.make("XGO/RiderBalance-v1"))])
+    assert batch_refusal([gym.wrappers.ClipAction(gym.make("XGO/RiderBalance-v1"))]) is None
+    mixed = [gym.make("XGO/RiderBalance-v1"), gym.make("XGO/RiderBalance-v1", **RICH)]
+    assert batch_refusal(mixed) == "the envs differ in scene or robot profile"
     group = BatchedEnvGroup([EnvMaker("XGO/RiderBalance-v1", kwargs)] * 2)
     group.reset([0, 1], [None, None])
     observations, *_ = group.step_or_reset(np.zeros((2, 3)), [False, False])
@@ -309,27 +346,45 @@ def _boards(firmwares=("lqr", "lqr", "lqr")):
 
 
 @pytest.mark.parametrize("firmwares", [("lqr", "lqr", "lqr"), ("stock", "lqr", "stock")])
-def test_a_board_batch_ticks_bitwise_as_its_boards_and_gives_them_back(firmwares):
-    # Stock boards' ticks differ in length: the batch then steps one physics step at a time.
+def test_a_board_batch_runs_bitwise_as_its_boards_and_gives_them_back(firmwares):
+    # Stock boards' ticks differ in length; boards run to their own deadlines and stand apart in time.
     boards = _boards(firmwares)
     twins = copy.deepcopy(boards)
     batch = BoardBatch(boards)
     rng = np.random.default_rng(0)
     addresses = [BY_NAME[name].address for name in ("speed", "yaw_rate", "height")]
+    stood = 0
     for period in range(150):
-        data = rng.integers(1, 256, (3, 3)).astype(np.uint8)
-        frames = np.stack([encode_frames(0, a, data[:, k : k + 1]) for k, a in enumerate(addresses)], axis=1)
-        batch.receive_setpoints(frames)
+        data = rng.integers(1, 256, (3, 3))
+        for i, twin in enumerate(twins):
+            frames = b"".join(encode_write(a, bytes((int(data[i, k]),))) for k, a in enumerate(addresses))
+            assert batch.receive(i, frames) == b""
+            twin.receive(frames)
+        if period % 10 == 5:  # the stock robot's reads of what its stream lacks, answered as the board
+            for register in ("status", "odometry", "pitch_angle"):
+                request = encode_read_request(BY_NAME[register].address, BY_NAME[register].size)
+                for i, twin in enumerate(twins):
+                    twin.receive(request)
+                    assert batch.receive(i, request) == twin.take_output() != b""
         if period == 60:
             batch.push(1, 1.5, 0.0)  # topples it: the fallen board's loop
             twins[1].physics.push(1.5, 0.0)
-        out, sent = batch.run_feedback_period()
+        rows = np.array([0, 2]) if period % 5 == 2 else np.arange(3)  # board 1 stands now and then
+        deadlines = batch.time + 0.025
+        deadlines[2] -= 0.02 if period % 7 == 3 else 0.0  # too short for board 2's next frame
+        sent, out = batch.run_until(rows, deadlines)
+        frames = iter(out)
         for i, twin in enumerate(twins):
-            for k in range(3):
-                twin.receive(frames[i, k].tobytes())
-            twin.run(0.02)
-            assert twin.take_output() == out[i].tobytes(), (period, i)
+            if i in rows:
+                twin.run_until(deadlines[i])
+            expected = twin.take_output()
+            assert (next(frames).tobytes() if sent[i] else b"") == expected, (period, i)
+            assert twin.time == batch.time[i]
+            stood += i in rows and not sent[i]
+    assert stood >= 10  # board 2's short waits ended at their deadlines, frameless
     assert not batch.balancing[1] and twins[1].mode is Mode.FALLEN
+    with pytest.raises(BatchStateError, match="other than set-points and state reads"):
+        batch.receive(0, encode_read_request(BY_NAME["imu"].address, BY_NAME["imu"].size))
     for i, (board, twin) in enumerate(zip(boards, twins)):
         batch.store(i)
         assert board.time == twin.time and np.array_equal(board.physics.data.qpos, twin.physics.data.qpos)
@@ -376,58 +431,20 @@ def test_layout_arrays_are_the_layout_frame_for_frame(robot):
     ]
 
 
-def test_write_frames_are_encoded_as_the_client_and_checked_as_the_board_parses_them():
-    data = np.arange(1, 9, dtype=np.uint8)[:, None]
-    frames = encode_frames(1, 0x30, data)
-    assert [f.tobytes() for f in frames] == [encode_write(0x30, bytes((b,)), 1) for b in range(1, 9)]
+def test_write_frames_are_checked_as_the_board_parses_them():
     boards = [VirtualRider(seed=k, profile=RICH_PROFILE) for k in range(3)]
     batch = BoardBatch(boards)
-    writes = np.stack([encode_frames(0, BY_NAME[n].address, np.full((3, 1), 0xA0, np.uint8)) for n in
-                       ("speed", "yaw_rate", "height")], axis=1)  # fmt: skip
-    writes[1, 0, -3] ^= 0x01  # board 1's speed write: a bad checksum
-    writes[2, 1, 3] = 0x05  # board 2's yaw-rate write: a TYPE that is not a write
-    batch.receive_setpoints(writes)
-    batch.run_feedback_period()
+    writes = [[bytearray(encode_write(BY_NAME[n].address, b"\xa0")) for n in ("speed", "yaw_rate", "height")]
+              for _ in range(3)]  # fmt: skip
+    writes[1][0][-3] ^= 0x01  # board 1's speed write: a bad checksum
+    writes[2][1][3] = 0x05  # board 2's yaw-rate write: a TYPE that is not a write
+    for i in range(3):
+        for frame in writes[i]:
+            batch.receive(i, bytes(frame))
+    batch.run_until(np.arange(3), batch.time + 0.02)
     for i in range(3):
         batch.store(i)
     speeds = [board.wire.memory[BY_NAME["speed"].address] for board in boards]
     yaw_rates = [board.wire.memory[BY_NAME["yaw_rate"].address] for board in boards]
     assert speeds == [b"\xa0", b"\x80", b"\xa0"] and yaw_rates == [b"\xa0", b"\xa0", b"\x80"]
     assert [board.counters.frames_received for board in boards] == [3, 2, 2]
-
-
-def test_the_compiled_reward_terms_are_the_terms_bit_for_bit():
-    """Every term of REWARD_TERMS, compiled in reward_terms, gives the scalar function's float."""
-    from xgo_gym.envs.batch_kernels import TERM_CODES, reward_terms
-    from xgo_gym.envs.rewards import REWARD_TERMS, RewardInputs
-
-    assert set(TERM_CODES) == set(REWARD_TERMS)
-    rng = np.random.default_rng(0)
-    n, names = 200, list(REWARD_TERMS)
-    pitch, roll, speed, yaw_rate, odometer, gate = rng.normal(0.0, 0.3, (6, n))
-    command, applied, previous = (
-        rng.uniform(-1, 1, (n, 2)),
-        rng.uniform(-1, 1, (n, 3)),
-        rng.uniform(-1, 1, (n, 3)),
-    )
-    weights = rng.uniform(0.1, 3.0, len(names))
-    sigmas = np.array([0.25 if REWARD_TERMS[name].params else math.nan for name in names])
-    rows = np.ones(n, dtype=bool)
-    rows[7] = False
-    terms, reward = np.full((n, len(names)), -7.0), np.full(n, -7.0)
-    codes = np.array([TERM_CODES[name] for name in names])
-    reward_terms(rows, codes, weights, sigmas, pitch, roll, speed, yaw_rate, odometer, command, applied,
-                 previous, gate, terms, reward)  # fmt: skip
-    for i in range(n):
-        if i == 7:
-            assert reward[i] == -7.0 and (terms[i] == -7.0).all()  # a row not stepped is left alone
-            continue
-        r = RewardInputs(pitch[i], roll[i], speed[i], yaw_rate[i], odometer[i], command[i, 0], command[i, 1],
-                         tuple(applied[i].tolist()), tuple(previous[i].tolist()), gate[i])  # fmt: skip
-        expected = [w * REWARD_TERMS[name].function(r, *([0.25] if REWARD_TERMS[name].params else []))
-                    for name, w in zip(names, weights)]  # fmt: skip
-        assert terms[i].tolist() == expected
-        total = 0.0
-        for value in expected:
-            total += value
-        assert reward[i] == total

@@ -209,9 +209,12 @@ def test_the_stock_frequency_response_is_the_measured_one_at_its_second_bin():
         assert abs(abs(ratio) - 1.0) <= 0.09 and abs(np.degrees(np.angle(ratio))) <= 9.0
 
 
-def test_stock_boards_batch_bitwise_and_the_firmware_is_named_or_refused():
+def test_stock_boards_batch_bitwise_and_the_firmware_is_named_or_refused(monkeypatch):
     from test_batched import _compare
 
+    from xgo_gym.envs import workers
+
+    monkeypatch.setattr(workers, "MIN_BATCH", 2)  # a batch of three, as bitwise as a larger one
     # The tasks' own randomization, the stock tick's plans, autoresets: as the envs one by one.
     reference, batched, ends = _compare("XGO/RiderBalance-v1", 3, 80, firmware="stock", max_episode_steps=30)
     assert batched.shared.local.refusal is None and ends >= 6

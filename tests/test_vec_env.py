@@ -17,9 +17,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from test_serve import wait_until
 
 from xgo_gym.envs.vector import RiderVectorEnv
-from xgo_gym.envs.workers import EnvMaker, SharedEnvs
+from xgo_gym.envs.workers import MIN_BATCH, EnvMaker, SharedEnvs
 from xgo_gym.errors import ActionError, XgoError
-from xgo_gym.protocol.profile import RICH_PROFILE
 from xgo_gym.vec_env import WorkerError, WorkerVecEnv, default_workers
 
 ENV = "xgo_gym:XGO/RiderBalance-v1"
@@ -311,19 +310,20 @@ def test_a_task_file_given_to_make_vec_is_vectorized_under_its_id(tmp_path):
 
 
 @pytest.mark.slow
-def test_make_vec_defaults_to_one_batch_here_or_else_a_worker_per_spare_core():
-    # The rich simulation stream batches; the stock robot's 47 packets a second do not (below).
-    batch = gym.make_vec(
-        "XGO/RiderVelocity-v1", num_envs=3, robot_profile=RICH_PROFILE, observation_set="stream"
-    )
-    try:  # envs that batch: all in this process, the physics on every core
-        assert isinstance(batch.unwrapped, RiderVectorEnv) and batch.unwrapped.shared.workers == 0
-        assert batch.unwrapped.shared.local.threads == (os.cpu_count() or 1)
+def test_make_vec_defaults_to_a_worker_per_spare_core_each_share_a_batch():
+    # Simulated envs batch at any stream rate; the wire-time model's byte-by-byte envs do not.
+    batch = gym.make_vec("XGO/RiderVelocity-v1", num_envs=2 * MIN_BATCH)
+    try:  # a batch in each process, a physics thread each
+        assert isinstance(batch.unwrapped, RiderVectorEnv)
+        assert batch.unwrapped.shared.workers == default_workers(2 * MIN_BATCH)
+        local = batch.unwrapped.shared.local
+        assert local.refusal is None and local.threads == 1
     finally:
         batch.close()
-    unbatched = gym.make_vec("XGO/RiderVelocity-v1", num_envs=3)
-    try:  # refused by the batch (BatchedEnvGroup.refusal): shared with the spare cores' workers
-        assert unbatched.unwrapped.shared.workers == default_workers(3)
+    unbatched = gym.make_vec("XGO/RiderVelocity-v1", num_envs=2 * MIN_BATCH, wire_time=True)
+    try:  # refused by the batch (BatchedEnvGroup.refusal): stepped one by one, shared the same way
+        assert unbatched.unwrapped.shared.workers == default_workers(2 * MIN_BATCH)
+        assert "wire-time" in unbatched.unwrapped.shared.local.refusal
     finally:
         unbatched.close()
     mixed = SharedEnvs([EnvMaker("XGO/RiderBalance-v1", {}), EnvMaker("XGO/RiderVelocity-v1", {})])

@@ -372,15 +372,16 @@ def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_en
 
 def _memory_growth(env_id: str, n_envs: int, batched: bool, results) -> None:
     """One process of :func:`memory_per_env`: puts the RSS growth (MiB) while its envs are made."""
-    from xgo_gym.envs.workers import EnvMaker, make_group
+    from xgo_gym.envs.workers import MIN_BATCH, EnvMaker, make_group
 
     def rss_mib() -> float:
         with open("/proc/self/statm") as statm:
             return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
-    first = make_group([EnvMaker(env_id, RIDER_OPTIONS)] * 2, batched)  # loads the libraries (and compiles)
-    first.reset([0, 1], [None] * 2)
-    first.step_or_reset(np.zeros((2, 3)), [False] * 2)
+    # Loads the libraries (and compiles the batch's kernels): the smallest group that batches.
+    first = make_group([EnvMaker(env_id, RIDER_OPTIONS) for _ in range(MIN_BATCH)], batched)
+    first.reset(list(range(MIN_BATCH)), [None] * MIN_BATCH)
+    first.step_or_reset(np.zeros((MIN_BATCH, 3)), [False] * MIN_BATCH)
     before = rss_mib()
     group = make_group([EnvMaker(env_id, RIDER_OPTIONS) for _ in range(n_envs)], batched)
     group.reset(list(range(n_envs)), [None] * n_envs)

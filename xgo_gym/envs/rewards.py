@@ -4,10 +4,6 @@ Every term reads only :class:`RewardInputs`, which the environment builds from d
 the command and the actions, so that a reward means the same in simulation and on hardware.
 Tracking terms are multiplied by an uprightness gate, ``exp(-(tilt / upright_gate_sigma)^2)``, so
 that a policy earns nothing for tracking while falling over.
-
-A term is plain arithmetic on floats (``math`` functions, no generators), so that a batch of envs
-computes it compiled (:func:`~xgo_gym.envs.batch_kernels.reward_terms`): each env's term is then
-the very float the env alone computes.
 """
 
 from __future__ import annotations

@@ -291,7 +291,6 @@ class RiderEnv(gym.Env):
             for term in self.task.rewards
         ]
         self.rider = None
-        self._batched_result: tuple | None = None
         self.feedback_source: str | None = None
         """``"stream"`` or ``"polled"``: what ``feedback`` resolved to at the last reset."""
         self._previous_action = (0.0, 0.0, 0.0)
@@ -397,18 +396,13 @@ class RiderEnv(gym.Env):
         return observation, info
 
     def step(self, action):
-        result = self._batched_result
-        if result is not None:  # this step was made by a batch of envs (xgo_gym.envs.batched)
-            self._batched_result = None
-            return result
         if self.rider is None:
             raise XgoError("call reset() before step(): the env was never reset, or it is closed")
         applied, previous = self._applied_action(action)
         return self._complete_step(applied, previous, *self._exchange(applied))
 
     def _complete_step(self, applied, previous, feedback: Feedback, stale: bool, pushed: float):
-        """The step after the exchange with the robot: goal, reward, observation, episode end, info
-        (also what a batch of envs runs for an env whose exchange it made)."""
+        """The step after the exchange with the robot: goal, reward, observation, episode end, info."""
         self._advance_goal(feedback)
         info: dict[str, Any] = {}
         reward_inputs = self._reward_inputs(feedback, applied, previous)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -41,6 +41,17 @@ def check_render_options(scene: str, render_size: Any, camera: Any) -> None:
             )
     if camera not in cameras:
         raise RenderError(f"unknown camera {camera!r}; the {scene} scene has {', '.join(cameras)}")
+
+
+class BatchedBoard(Protocol):
+    """A board's row of a batch of boards (:class:`xgo_gym.envs.batched.BatchedBoard`), as the
+    backend reaches it while the batch runs the board: a board to the link, and these."""
+
+    def push(self, impulse_x: float, impulse_y: float) -> None:
+        """Push the chassis by a horizontal impulse, N s."""
+
+    def store_chassis(self) -> None:
+        """Give the board's physics the batch's positions, velocities and time."""
 
 
 def _uniform(rng: np.random.Generator, span: tuple[float, float] | None, nominal: float) -> float:
@@ -96,6 +107,8 @@ class SimBackend:
         self._push_probability = 0.0
         self._push_impulse: tuple[float, float] | None = None
         self._start = (0.0, 0.0, 0.0)
+        self.batched_board: BatchedBoard | None = None
+        """The board's row of a batch of boards while one runs it (:meth:`join_batch`), else ``None``."""
 
     def __getstate__(self) -> dict:
         # A copy (deepcopy, pickle) takes the simulation's whole state; it opens a renderer or
@@ -136,13 +149,24 @@ class SimBackend:
         data = physics.data
         self._start = (float(data.qpos[0]), float(data.qpos[1]), yaw)
 
+    def join_batch(self, batched_board: BatchedBoard) -> None:
+        """Let a batch of boards run the board (its row of the batch, which holds the board's state
+        now): the link talks to the row, pushes and the truth reach the row."""
+        self.batched_board = batched_board
+        self.link.board = batched_board
+
+    def leave_batch(self) -> None:
+        """The board runs by itself again (the batch has given its state back)."""
+        self.batched_board = None
+        self.link.board = self.board
+
     def disturb(self, rng: np.random.Generator) -> float:
         """Maybe push the robot (as randomized); returns the impulse applied, N s."""
         push = self.draw_push(rng)
         if push is None:
             return 0.0
         impulse, impulse_x, impulse_y = push
-        self.board.physics.push(impulse_x, impulse_y)
+        (self.batched_board or self.board.physics).push(impulse_x, impulse_y)
         return impulse
 
     @property
@@ -165,6 +189,8 @@ class SimBackend:
 
     def truth(self) -> dict[str, float]:
         """Simulator-only state, for ``info``: never part of an observation."""
+        if self.batched_board is not None:
+            self.batched_board.store_chassis()
         physics = self.board.physics
         x, y, z, heading, forward_velocity, yaw_rate = physics.chassis_state()
         x0, y0, heading0 = self._start

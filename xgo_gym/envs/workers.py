@@ -55,9 +55,8 @@ def process_context(start_method: str | None = None):
 
 
 def default_workers(n_envs: int) -> int:
-    """Worker processes for ``n_envs`` envs stepped one by one: one per core besides the calling
-    process's own, and fewer than the envs (the calling process keeps a share). Envs that batch
-    need none (:class:`SharedEnvs`)."""
+    """Worker processes for ``n_envs`` envs: one per core besides the calling
+    process's own, and fewer than the envs (the calling process keeps a share)."""
     return max(0, min(n_envs - 1, (os.cpu_count() or 1) - 1))
 
 
@@ -76,8 +75,9 @@ def _spin_until_readable(connection, seconds: float) -> None:
             return
 
 
-#: The fewest envs a process steps as a batch: one env steps faster by itself (bench_env.md).
-MIN_BATCH = 2
+#: The fewest envs a process steps as a batch: each env's step is its own, in Python, around the
+#: batch's physics, and below 8 the batch's own cost outweighs what it saves (bench_env.md).
+MIN_BATCH = 8
 
 
 def make_group(env_fns: Sequence[Callable[[], gym.Env]], batched: bool = True, threads: int = 1) -> EnvGroup:
@@ -89,24 +89,6 @@ def make_group(env_fns: Sequence[Callable[[], gym.Env]], batched: bool = True, t
     from xgo_gym.envs.batched import BatchedEnvGroup  # numba's import waits until a batch is made
 
     return BatchedEnvGroup(env_fns, threads=threads)
-
-
-def _batch_here(env_fns: Sequence[Callable[[], gym.Env]], threads: int) -> EnvGroup | None:
-    """All the envs as one batch in this process, or ``None`` (nothing made is kept) if they are
-    not envs a batch steps (the first one says so for most: another env, a real robot, ...)."""
-    if len(env_fns) < MIN_BATCH:
-        return None
-    from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
-
-    first = env_fns[0]()
-    if batch_refusal([first]) is not None:
-        first.close()
-        return None
-    group = BatchedEnvGroup([lambda: first, *env_fns[1:]], threads=threads)
-    if group.refusal is not None:
-        group.close()
-        return None
-    return group
 
 
 def _serve(remote, parent_remote, env_fns: CloudpickleWrapper, batched: bool = True) -> None:
@@ -159,10 +141,10 @@ class SharedEnvs:
     Args:
         env_fns: one function per env, each returning a new env (sent to the workers with
             cloudpickle).
-        workers: worker processes besides this one; 0 runs every env here. By default none for
-            envs that batch (one process steps them all, its physics on a thread per core: up to 16
-            envs faster than a batch per process, which pays the messages and each batch's fixed
-            cost), else :func:`default_workers`.
+        workers: worker processes besides this one; 0 runs every env here. By default
+            :func:`default_workers`, batched or not: a batched env's step is the env's own, in
+            Python, around its batch's physics, so a batch per core beats one batch whose physics
+            alone has every core (``docs/results/bench_env.md``).
         start_method: multiprocessing start method (default: ``forkserver`` where there is one,
             as SB3's ``SubprocVecEnv``: safe with torch's threads in the calling process).
         batched: each process steps its share as a batch where the envs allow it
@@ -186,8 +168,7 @@ class SharedEnvs:
             raise XgoError(f"threads must be a positive integer, got {threads!r}")
         self.local: EnvGroup | None = None
         if workers is None:
-            self.local = _batch_here(env_fns, threads or os.cpu_count() or 1) if batched else None
-            workers = 0 if self.local is not None else default_workers(n_envs)
+            workers = default_workers(n_envs)
         if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers < n_envs:
             raise XgoError(
                 f"workers must be an integer in 0..{n_envs - 1} (each worker and this process need "

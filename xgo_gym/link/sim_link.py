@@ -31,6 +31,9 @@ class Board(Protocol):
     def tick(self) -> None:
         """Advance one control period of simulated time."""
 
+    def run_until(self, deadline: float) -> None:
+        """Tick until the board has sent something or its time has reached ``deadline``."""
+
 
 class SimLink(Link):
     """Bytes to and from a virtual board, in virtual time.
@@ -91,13 +94,8 @@ class SimLink(Link):
         self._check_open()
         board = self.board
         if not (self.wire_time or self._to_board or self._from_board):
-            # Nothing in flight and no delays to model: tick until the board says something.
-            deadline = board.time + max(0.0, timeout)
-            output = board.output
-            while not output:
-                if board.time >= deadline:
-                    return b""
-                board.tick()
+            # Nothing in flight and no delays to model: the board runs until it says something.
+            board.run_until(board.time + max(0.0, timeout))
             return board.take_output()
         deadline = board.time + max(0.0, timeout)
         from_board = self._from_board

@@ -1,10 +1,8 @@
 """Frames of one fixed size for many robots at once: numpy arrays of bytes, one frame per row.
 
 A batched simulator (:class:`~xgo_gym.sim.board_batch.BoardBatch`) keeps the wire as the single
-path between host and board: the host's set-point writes and the board's feedback frames are still
-encoded, checksummed and checked byte by byte, as :mod:`.frames` and :mod:`.parser` do for one
-robot, only for N robots in one numpy call. The bytes are the same: row ``i`` of
-:func:`encode_frames` is ``encode_frame(frame_type, addr, payloads[i])``.
+path between host and board: its boards' feedback frames are encoded and checksummed byte by byte,
+as :mod:`.frames` does for one robot, only for N robots in one call.
 
 :class:`LayoutArrays` is a :class:`~xgo_gym.protocol.feedback.FeedbackLayout`'s payload as a numpy
 structured type: values in :data:`~xgo_gym.protocol.feedback.FEEDBACK_FIELDS` order in, payload
@@ -19,28 +17,12 @@ from numba import njit
 
 from xgo_gym.errors import ProtocolError
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, FeedbackLayout
-from xgo_gym.protocol.frames import HEADER, MAX_PAYLOAD_LENGTH, OVERHEAD, TAIL
+from xgo_gym.protocol.frames import HEADER, TAIL
 
-__all__ = ["LayoutArrays", "decode_fields", "encode_frames", "frame_is_valid", "layout_fields", "read_field"]
+__all__ = ["LayoutArrays", "decode_fields", "frame_is_valid", "layout_fields", "read_field"]
 
 _HEADER = np.frombuffer(HEADER, dtype=np.uint8)
 _TAIL = np.frombuffer(TAIL, dtype=np.uint8)
-
-
-def encode_frames(frame_type: int, addr: int, payloads: np.ndarray) -> np.ndarray:
-    """One frame per row of ``payloads`` (``(n, p)`` bytes): ``(n, p + 8)`` bytes."""
-    payloads = np.asarray(payloads, dtype=np.uint8)
-    n, size = payloads.shape
-    if not 1 <= size <= MAX_PAYLOAD_LENGTH:
-        raise ProtocolError(f"payload must hold 1..{MAX_PAYLOAD_LENGTH} bytes, got {size}")
-    length = OVERHEAD + size
-    frames = np.empty((n, length), dtype=np.uint8)
-    frames[:, :2] = _HEADER
-    frames[:, 2:5] = (length, frame_type, addr)
-    frames[:, 5:-3] = payloads
-    frames[:, -3] = 255 - ((length + frame_type + addr + payloads.sum(axis=1, dtype=np.int64)) & 0xFF)
-    frames[:, -2:] = _TAIL
-    return frames
 
 
 #: Field type codes of :func:`layout_fields`, in struct's characters, and their sizes.

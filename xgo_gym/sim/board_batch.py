@@ -1,25 +1,29 @@
-"""N virtual Riders stepped together: the emulated firmware over N boards' states, the physics in
-one ``mujoco.batch`` call per tick.
+"""N virtual Riders run together: the emulated firmware over N boards' states, the physics in one
+``mujoco.batch`` call per physics step.
 
-:class:`BoardBatch` runs what :meth:`VirtualRider.tick <xgo_gym.sim.virtual_rider.VirtualRider.tick>`
-runs -- due writes, the 50 Hz slow loop, the 250 Hz balance loop, the physics, the feedback frame --
-for N boards at once, with no Python per robot in the tick: the boards' states are the rows of one
-array of :data:`~xgo_gym.sim.firmware.BOARD_STATE`, and one compiled call per tick
-(:func:`~xgo_gym.sim.firmware.firmware_tick`, the very function a single board ticks with) runs
-every board's firmware. It takes bytes and gives bytes, as one board does: the host's set-point
-writes arrive as frames, are checked as the board's parser checks them and applied through the
-board's own set-point tables (:meth:`VirtualRider.setpoint_tables`), with its latency; feedback
-leaves as frames of the profile's layout (:class:`~xgo_gym.protocol.frame_arrays.LayoutArrays`).
+:class:`BoardBatch` runs what :meth:`VirtualRider.run_until <xgo_gym.sim.virtual_rider.VirtualRider.run_until>`
+runs -- a board ticked until it sends its next frame or a deadline passes: due writes, the slow
+loop, the balance loop, the physics, the stream's clock -- for any of its N boards at once, with no
+Python per robot in the loop: the boards' states are the rows of one array of
+:data:`~xgo_gym.sim.firmware.BOARD_STATE`, and one compiled call per physics step
+(:func:`~xgo_gym.sim.firmware.firmware_steps`, over the very tick a single board runs) runs every
+running board's firmware. Boards stand at their own times: each runs from where its last run
+left it, its ticks as long as its own firmware makes them. It takes bytes and gives bytes, as one
+board does: the host's set-point writes arrive as frames, are checked as the board's parser checks
+them and applied through the board's own set-point tables (:meth:`VirtualRider.setpoint_tables`),
+with its latency; reads of the registers the firmware's state answers are answered by the board
+itself from the batch's state; feedback leaves as frames of the profile's layout
+(:class:`~xgo_gym.protocol.frame_arrays.LayoutArrays`).
 
 The :class:`VirtualRider` objects stay what every other piece of code talks to. A board is reset,
 randomized, probed and read as before; :meth:`BoardBatch.load` then copies its state (its
 :meth:`~VirtualRider.snapshot`) into the batch's row, and :meth:`BoardBatch.store` gives it back
 (:meth:`~VirtualRider.restore`), so that the board can be read or ticked by itself again (a
-renderer, a tool reading its registers, a step that leaves the batch's common path). The batch
-covers what an environment's episode does with a board: set-points of speed, yaw rate and height,
-balancing or fallen. A board in any other state (standing up, a motion sequence, periodic posture,
-a stream rate other than one frame per five ticks) is refused at ``load`` with a
-:class:`BatchStateError`, for the caller to tick that board by itself.
+renderer, a tool reading its registers, bytes the batch does not take). The batch covers what an
+environment's episode does with a board: set-points of speed, yaw rate and height, state reads,
+balancing or fallen. A board in any other state (standing up, waiting upright, a motion sequence,
+periodic posture) is refused at ``load`` with a :class:`BatchStateError`, for the caller to run
+that board by itself.
 
 The physics is ``mujoco.batch``'s, bit-identical to ``mj_step`` on one ``MjData`` at any thread
 count: a batch is bitwise the boards it stands for (``tests/test_batched.py``).
@@ -35,28 +39,31 @@ from mujoco import batch as mujoco_batch
 
 from xgo_gym.errors import XgoError
 from xgo_gym.protocol.frame_arrays import LayoutArrays
-from xgo_gym.protocol.registers import BY_NAME
+from xgo_gym.protocol.frames import FrameType, encode_write
+from xgo_gym.protocol.parser import FrameParser
+from xgo_gym.protocol.registers import BY_ADDRESS, BY_NAME
 from xgo_gym.sim.firmware import (
     MODES,
     PENDING_SLOTS,
-    PERIOD_STEPS,
     TICKS_PER_FEEDBACK,
     Mode,
-    firmware_step,
-    firmware_tick,
+    end_ticks,
+    firmware_steps,
     new_boards,
     receive_setpoints,
     refill_noise,
     refill_plans,
 )
 from xgo_gym.sim.physics import SUBSTEPS
-from xgo_gym.sim.virtual_rider import VirtualRider, divergence
+from xgo_gym.sim.virtual_rider import STATE_REGISTERS, VirtualRider, divergence
 
 __all__ = ["SETPOINT_REGISTERS", "BatchStateError", "BoardBatch"]
 
 #: The registers a batch takes writes of, in the order the host sends them each step.
 SETPOINT_REGISTERS = ("speed", "yaw_rate", "height")
 _SETPOINT_ADDRESSES = tuple(BY_NAME[name].address for name in SETPOINT_REGISTERS)
+_SETPOINT_FRAME = len(encode_write(0, b"\x00"))
+"""The size of a set-point write frame (one payload byte)."""
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 _BALANCING = MODES.index(Mode.BALANCING)
 
@@ -81,17 +88,16 @@ class BoardBatch:
             raise XgoError("a batch needs at least one board")
         first = self.boards[0]
         for board in self.boards:
-            if board.layout is None or board.ticks_per_frame != TICKS_PER_FEEDBACK:
-                raise BatchStateError(
-                    "a batch steps boards that stream one frame per feedback period (50 Hz); "
-                    f"this board's profile streams {'nothing' if board.layout is None else board.layout.rate_hz}"
-                )
+            if board.layout is None:
+                raise BatchStateError("a batch steps boards whose profile streams its feedback")
             if board.layout != first.layout or board.tick_time != first.tick_time:
                 raise BatchStateError("the boards of a batch share one stream layout and tick")
         n = self.n = len(self.boards)
         self.layout = LayoutArrays(first.layout)
         self.tick_time = first.tick_time
+        self.frame_interval, self.ticks_per_frame = first.frame_interval, first.ticks_per_frame
         self._write_types = np.array(sorted(first.wire.write_types))
+        self._write_type_set = frozenset(first.wire.write_types)
         self._setpoint_addresses = np.array(_SETPOINT_ADDRESSES)
         tables = first.setpoint_tables()
         self._tables = np.array([tables[name] for name in SETPOINT_REGISTERS])
@@ -113,9 +119,12 @@ class BoardBatch:
         """The boards' firmware states, a row each (:data:`~xgo_gym.sim.firmware.BOARD_STATE`)."""
         self._tick_start = np.zeros_like(self._state)
         self._stock = np.array([board.firmware_kind == "stock" for board in self.boards])
-        """Which boards run the stock firmware (their ticks vary: the batch then steps one physics
-        step at a time)."""
-        self._starting_last = np.zeros(n, dtype=bool)
+        """Which boards run the stock firmware (their ticks vary in length)."""
+        self._written: list[tuple[int, bytes]] = []
+        """Set-point triples :meth:`receive` took, for the next :meth:`run_until`."""
+        self._parser = FrameParser()
+        self._running = np.zeros(n, dtype=bool)
+        self._tick_started = np.zeros(n, dtype=bool)
         self._stepped = np.zeros(n, dtype=bool)
         """Which boards the batch has ticked since their load (their MjData is then behind)."""
         self._models_changed = True
@@ -145,9 +154,7 @@ class BoardBatch:
             raise BatchStateError(f"board {i} runs a periodic posture")
         if board.excitation:
             raise BatchStateError(f"board {i} is being probed")
-        if not board.at_feedback_period_start():
-            raise BatchStateError(f"board {i} is between two feedback frames")
-        pending = self._pending_triples(i, board.wire.pending_writes())
+        pending = self._pending_setpoints(i, board.wire.pending_writes())
         physics = board.physics
         mujoco.mj_getState(physics.model, physics.data, self._state[i], _INTEGRATION)
         self._sensors[i] = physics.data.sensordata
@@ -160,32 +167,29 @@ class BoardBatch:
         row["setpoint_bytes"] = [memory[address][0] for address in _SETPOINT_ADDRESSES]
         row["pending_head"] = 0
         row["pending_count"] = len(pending)
-        for k, (due, payload) in enumerate(pending):
-            row["pending_due"][k] = due
-            row["pending_bytes"][k] = payload
-            row["pending_valid"][k] = 1
+        for slot, (due, register, byte) in enumerate(pending):
+            row["pending_due"][slot] = due
+            row["pending_bytes"][slot] = byte
+            row["pending_valid"][slot] = [k == register for k in range(len(SETPOINT_REGISTERS))]
         row["frames_received"] = row["writes_applied"] = row["feedback_sent"] = 0
+        row["steps_left"] = 0  # a board by itself stands between two ticks
 
     @staticmethod
-    def _pending_triples(i: int, entries: list[tuple[float, int, bytes]]) -> list[tuple[float, list[int]]]:
-        """A board's pending writes as the batch keeps them: set-point triples of one byte each."""
-        if len(entries) % 3:
-            raise BatchStateError(f"board {i} has writes pending that are not whole set-point triples")
-        triples = [entries[k : k + 3] for k in range(0, len(entries), 3)]
-        if len(triples) >= PENDING_SLOTS:
-            raise BatchStateError(f"board {i} has more than {PENDING_SLOTS - 1} set-point writes pending")
-        for triple in triples:
-            if (
-                tuple(addr for _, addr, _ in triple) != _SETPOINT_ADDRESSES
-                or len({t for t, _, _ in triple}) != 1
-            ):
-                raise BatchStateError(f"board {i} has writes pending other than set-point triples")
-            if any(len(payload) != 1 for _, _, payload in triple):
-                raise BatchStateError(f"board {i} has a pending write of more than one byte")
-        return [(triple[0][0], [payload[0] for _, _, payload in triple]) for triple in triples]
+    def _pending_setpoints(i: int, entries: list[tuple[float, int, bytes]]) -> list[tuple[float, int, int]]:
+        """A board's pending writes as the batch keeps them, a slot each: (due time, which
+        set-point register, its byte)."""
+        if len(entries) >= PENDING_SLOTS:
+            raise BatchStateError(f"board {i} has more than {PENDING_SLOTS - 1} writes pending")
+        pending = []
+        for due, address, payload in entries:
+            if address not in _SETPOINT_ADDRESSES or len(payload) != 1:
+                raise BatchStateError(f"board {i} has writes pending other than one-byte set-points")
+            pending.append((due, _SETPOINT_ADDRESSES.index(address), payload[0]))
+        return pending
 
     def store(self, i: int) -> None:
         """Give board ``i`` the batch's state of it: it can then be read, or ticked by itself."""
+        self._take_written()
         board = self.boards[i]
         physics = board.physics
         model, data = physics.model, physics.data
@@ -214,8 +218,7 @@ class BoardBatch:
         counters.feedback_sent += int(row["feedback_sent"])
         row["frames_received"] = row["writes_applied"] = row["feedback_sent"] = 0
         row["pending_count"] = 0  # the board's register file holds them now
-        board.restore(row)
-        physics.set_leg_targets(*row["leg_position"].tolist())
+        board.restore(row)  # its controls are the last tick's, replayed above
 
     def store_chassis(self, i: int) -> None:
         """Give board ``i``'s physics the batch's positions, velocities and time (what
@@ -227,13 +230,56 @@ class BoardBatch:
 
     # ------------------------------------------------------------------ bytes in
 
-    def receive_setpoints(self, frames: np.ndarray) -> None:
-        """Each board's three set-point write frames of this step, ``(n, 3, frame size)`` bytes
-        (speed, yaw rate, height: :data:`SETPOINT_REGISTERS`), as they arrive now. Each is checked
-        as the board's parser checks a frame (a write TYPE the board obeys, its register, the
-        checksum); a valid one takes effect after the board's latency, an invalid one is ignored."""
-        if not receive_setpoints(frames, self._write_types, self._setpoint_addresses, self.state):
+    def receive_setpoints(self, frames: np.ndarray, rows: np.ndarray) -> None:
+        """Set-point write frames ``(m, frame size)`` bytes (speed, yaw rate or height:
+        :data:`SETPOINT_REGISTERS`) for the boards ``rows`` ``(m,)``, as they arrive now, at each
+        board's time, in order. Each is checked as the board's parser checks a frame (a write TYPE
+        the board obeys, its register, the checksum); a valid one takes effect after the board's
+        latency, an invalid one is ignored."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if not receive_setpoints(frames, rows, self._write_types, self._setpoint_addresses, self.state):
             raise BatchStateError(f"a board of the batch has {PENDING_SLOTS} set-point writes pending")
+
+    def receive(self, i: int, data: bytes) -> bytes:
+        """Bytes from the host to board ``i``, now, and its replies: set-point writes are taken as
+        :meth:`receive_setpoints` takes them, at the next :meth:`run_until`; read requests of
+        registers its firmware's state answers (:data:`~xgo_gym.sim.virtual_rider.STATE_REGISTERS`)
+        are answered by the board from the batch's state of it. Anything else is a
+        :class:`BatchStateError`, nothing taken: the board must take the bytes by itself (after
+        :meth:`store`)."""
+        size = _SETPOINT_FRAME
+        if len(data) % size == 0 and all(
+            data[k + 2] == size and data[k + 3] in self._write_type_set and data[k + 4] in _SETPOINT_ADDRESSES
+            for k in range(0, len(data), size)
+        ):
+            self._written.append((i, data))
+            return b""
+        parser = self._parser
+        frames = parser.feed(data)
+        whole = not parser.pending
+        parser.reset()
+        for frame in frames:
+            register = BY_ADDRESS.get(frame.addr)
+            if not (
+                whole
+                and frame.type == FrameType.READ
+                and register is not None
+                and register.name in STATE_REGISTERS
+                and len(frame.payload) == 1
+                and frame.payload[0] <= register.size
+            ):
+                raise BatchStateError(f"board {i} is sent bytes other than set-points and state reads")
+        return self.boards[i].answer_reads(data, self.state[i : i + 1])
+
+    def _take_written(self) -> None:
+        """The set-point writes :meth:`receive` took, to the boards' rings of pending writes."""
+        if not self._written:
+            return
+        size = _SETPOINT_FRAME
+        rows = [i for i, data in self._written for _ in range(len(data) // size)]
+        frames = np.frombuffer(b"".join(data for _, data in self._written), dtype=np.uint8)
+        self._written.clear()
+        self.receive_setpoints(frames.reshape(len(rows), size), np.array(rows))
 
     def push(self, i: int, impulse_x: float, impulse_y: float) -> None:
         """Push board ``i``'s chassis by a horizontal impulse (N s), as ``RiderPhysics.push``."""
@@ -243,78 +289,49 @@ class BoardBatch:
 
     # ------------------------------------------------------------------ the firmware loop
 
-    def run_feedback_period(self) -> tuple[np.ndarray, np.ndarray]:
-        """Tick every board through one feedback period (5 ticks, 20 ms): the feedback frames
-        ``(n, frame size)`` the boards sent at its end, and which boards sent one."""
+    def run_until(self, rows: np.ndarray, deadlines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Run each board of ``rows`` until it sends a feedback frame or its time has reached its
+        deadline (``deadlines[i]`` for board ``i``), as a link waiting on one board runs it
+        (:meth:`VirtualRider.run_until <xgo_gym.sim.virtual_rider.VirtualRider.run_until>`); the
+        other boards stand. Returns which boards sent a frame, and those frames ``(sent, frame
+        size)``, in board order."""
         if self._models_changed:
             self._physics.set_models(self._models)
             self._models_changed = False
-        self._refill_noise()
-        if self._stock.any():
-            return self._run_steps()
-        state, times, ticks = self.state, self.state["time"], self.state["ticks"]
-        for tick in range(TICKS_PER_FEEDBACK):
-            last = tick == TICKS_PER_FEEDBACK - 1
-            firmware_tick(
-                state,
-                self._sensors,
-                self._ctrl,
-                self._actuators,
-                self._tables,
-                self.tick_time,
-                tick == 0,
-                last,
-            )
-            if last:
-                np.copyto(self._tick_start, self._state)  # for store(): the last tick's starting state
-            self._physics.step(nstep=SUBSTEPS)
-            stalled = np.flatnonzero(self._time <= times)
-            if len(stalled):  # MuJoCo reset a simulation whose accelerations blew up
-                i = int(stalled[0])
-                raise divergence(f"of board {i}", float(times[i]))
-            times[:] = self._time
-            ticks += 1
-            self._sensors[:] = self._sensordata
-        self._stepped[:] = True
-        state["next_frame_tick"] += TICKS_PER_FEEDBACK
-        sent = state["feedback_enabled"].copy()
-        state["feedback_sent"] += sent
-        return self.layout.frames(state["values"]), sent
-
-    def _run_steps(self) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`run_feedback_period` one physics step at a time, each board's tick starting when
-        its last one's steps are done (:func:`~xgo_gym.sim.firmware.firmware_step`)."""
+        self._take_written()
         state, times = self.state, self.state["time"]
-        for i in np.flatnonzero(self._stock & (state["plan_index"] >= state["plan_end"])).tolist():
-            refill_plans(state[i], self.boards[i].next_plans())
-        starting_last = self._starting_last
-        for _ in range(PERIOD_STEPS):
-            firmware_step(
-                state, self._sensors, self._ctrl, self._actuators, self._tables, self.tick_time, starting_last
-            )
-            if starting_last.any():  # for store(): the last tick's starting state
-                self._tick_start[starting_last] = self._state[starting_last]
-            self._physics.step(nstep=1)
-            stalled = np.flatnonzero(self._time <= times)
+        running, started = self._running, self._tick_started
+        running[:] = False
+        running[rows] = True
+        running &= times < deadlines
+        sent = np.zeros(self.n, dtype=bool)
+        deadlines = np.ascontiguousarray(deadlines, dtype=np.float64)
+        while running.any():
+            while (i := firmware_steps(
+                state, self._sensors, self._ctrl, self._actuators, self._tables, self.tick_time, running, started
+            )) >= 0:  # fmt: skip
+                self._refill(i)
+            # for store(): each board's last tick's starting state
+            np.copyto(self._tick_start, self._state, where=started[:, None])
+            stepping = np.flatnonzero(running)
+            self._physics.step(stepping, nstep=1)
+            self._stepped[stepping] = True
+            stalled = stepping[self._time[stepping] <= times[stepping]]
             if len(stalled):  # MuJoCo reset a simulation whose accelerations blew up
                 i = int(stalled[0])
                 raise divergence(f"of board {i}", float(times[i]))
-            times[:] = self._time
-            self._sensors[:] = self._sensordata
-        self._stepped[:] = True
-        state["next_frame_tick"][~self._stock] += TICKS_PER_FEEDBACK
-        state["next_frame_time"][self._stock] += self.boards[0].frame_interval
-        sent = state["feedback_enabled"].copy()
-        state["feedback_sent"] += sent
-        return self.layout.frames(state["values"]), sent
+            np.copyto(self._sensors, self._sensordata, where=running[:, None])
+            end_ticks(state, running, self._time, deadlines, self.frame_interval, self.ticks_per_frame, sent)
+        return sent, self.layout.frames(state["values"][sent])
 
-    def _refill_noise(self) -> None:
-        """Give every board whose noise runs out within this period its NoiseStream's next block,
-        after the rows it has left (the rows come in the order the stream would give them)."""
-        state = self.state
-        running_out = state["noisy"] & (state["noise_end"] - state["noise_index"] < TICKS_PER_FEEDBACK)
-        for i in np.flatnonzero(running_out).tolist():
-            refill_noise(state[i], self.boards[i].noise.draw_block())
+    def _refill(self, i: int) -> None:
+        """Board ``i``'s next noise rows and tick plans, from its own generators, as the board
+        draws them before a period (``VirtualRider._before_period``)."""
+        row, board = self.state[i], self.boards[i]
+        if row["noisy"] and row["noise_end"] - row["noise_index"] < TICKS_PER_FEEDBACK:
+            refill_noise(row, board.noise.draw_block())
+        if row["stock"] and row["plan_index"] >= row["plan_end"]:
+            refill_plans(row, board.next_plans())
 
     # ------------------------------------------------------------------ feedback and truth
 

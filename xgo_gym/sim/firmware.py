@@ -29,9 +29,10 @@ array of one row; :class:`~xgo_gym.sim.board_batch.BoardBatch` one of N rows. Bo
 * on request, the feedback values of the tick (in :data:`~xgo_gym.protocol.feedback.FEEDBACK_FIELDS`
   order).
 
-A batch whose boards' ticks all take two physics steps (the LQR's) calls :func:`firmware_tick`
-once a tick; one with stock boards in it calls :func:`firmware_step` at every physics step, which
-ticks each board whose last tick's steps are done: the same per-board tick (:func:`_board_tick`).
+A batch calls :func:`firmware_steps` at every physics step, which ticks each of its running boards
+whose last tick's steps are done (their ticks differ in length, and boards stand at different
+times), and :func:`end_ticks` after it, which keeps each board's stream clock at the ends of its
+ticks: the same per-board tick (:func:`_board_tick`) a single board runs.
 
 What runs around it stays with the single board, in Python: the register handlers, motion
 sequences and periodic posture (they reach the tick as the slow loop's target overrides,
@@ -102,9 +103,9 @@ _BALANCING, _FALLEN, _STANDING_UP, _WAITING_UPRIGHT = range(len(MODES))
 
 #: The most leg servo commands in flight (a servo delay of up to 62 bus periods, 1.24 s).
 LEG_QUEUE_SLOTS = 64
-#: The most set-point write triples a batched board holds back for its latency (0.5 s, the
-#: largest the calibration fits, is 25 steps of 20 ms).
-PENDING_SLOTS = 64
+#: The most set-point writes a batched board holds back for its latency (0.5 s, the largest the
+#: calibration fits, is 25 steps of 20 ms, three writes each).
+PENDING_SLOTS = 128
 #: IMU noise rows a board keeps: two blocks of the noise stream.
 NOISE_ROWS = 1024
 #: Physics steps in a feedback period (20 ms of 2 ms steps), and the most ticks in one.
@@ -980,27 +981,70 @@ def firmware_tick(boards, sensordata, ctrl, actuators, tables, dt, slow, feedbac
 
 
 @njit(cache=True)
-def firmware_step(boards, sensordata, ctrl, actuators, tables, dt, starting_last):
-    """The firmware of every board whose tick starts at this physics step (a batch of boards
-    whose ticks differ in length steps one physics step at a time): each board's tick runs when
-    its last one's steps are done, the slow loop on its period's first tick, the feedback values
-    on its last (``starting_last[i]``: the tick that starts now is board ``i``'s period's last)."""
+def firmware_steps(boards, sensordata, ctrl, actuators, tables, dt, running, tick_started):
+    """The firmware of every ``running`` board whose tick starts at this physics step, as
+    :meth:`VirtualRider.tick <xgo_gym.sim.virtual_rider.VirtualRider.tick>` runs it (a batch of
+    boards whose ticks differ in length, or that stand at different times, steps one physics step
+    at a time): ``tick_started[i]``, whether board ``i`` started one. Returns -1, or, changing
+    nothing, the first board that needs what only its own generators give before its tick can
+    start (:func:`refill_plans`, :func:`refill_noise`)."""
     for i in range(boards.shape[0]):
         r = boards[i]
-        starting_last[i] = False
+        # A period's first tick: what its ticks draw on must be there (VirtualRider._before_period).
+        if (
+            running[i]
+            and r.steps_left == 0
+            and (r.period_tick == 0 if r.stock else r.ticks % TICKS_PER_FEEDBACK == 0)
+        ):
+            if r.noisy and r.noise_end - r.noise_index < TICKS_PER_FEEDBACK:
+                return i
+            if r.stock and r.plan_index >= r.plan_end:
+                return i
+    for i in range(boards.shape[0]):
+        tick_started[i] = False
+        if not running[i]:
+            continue
+        r = boards[i]
         if r.steps_left == 0:
-            if r.stock:
-                _board_tick(r, sensordata[i], ctrl[i], actuators, tables, dt, False, True)
-                starting_last[i] = r.period_tick == 0
-            else:
-                slow = r.period_tick == 0
-                last = r.period_tick == TICKS_PER_FEEDBACK - 1
-                _board_tick(r, sensordata[i], ctrl[i], actuators, tables, dt, slow, last)
-                r.period_tick = 0 if last else r.period_tick + 1
-                starting_last[i] = last
+            # A stock board knows its period's first tick; the LQR's is every fifth.
+            slow = r.stock or r.ticks % TICKS_PER_FEEDBACK == 0
+            _board_tick(r, sensordata[i], ctrl[i], actuators, tables, dt, slow, False)
             r.steps_left = r.tick_steps if r.stock else SUBSTEPS
             r.ticks += 1
+            tick_started[i] = True
         r.steps_left -= 1
+    return -1
+
+
+@njit(cache=True)
+def end_ticks(boards, running, times, deadlines, frame_interval, ticks_per_frame, sent):
+    """After a physics step: each ``running`` board's new time, and, for those whose tick it ended,
+    the stream's clock as :meth:`VirtualRider.tick <xgo_gym.sim.virtual_rider.VirtualRider.tick>`
+    keeps it (a stock board's in time, the LQR's in ticks). A board that sends a frame (its values
+    in ``boards["values"]``, ``sent[i]``) or whose time has reached its deadline stops running."""
+    for i in range(boards.shape[0]):
+        if not running[i]:
+            continue
+        r = boards[i]
+        r.time = times[i]
+        if r.steps_left:
+            continue
+        if r.stock:
+            due = r.time >= r.next_frame_time - 1e-9
+            if due:
+                r.next_frame_time += frame_interval
+        else:
+            due = r.ticks >= r.next_frame_tick - 1e-9
+            if due:
+                r.next_frame_tick += ticks_per_frame
+        if due and r.feedback_enabled:
+            roll, pitch, yaw = _reported_attitude(r)
+            _feedback_values(r, roll, pitch, yaw)
+            r.feedback_sent += 1
+            sent[i] = True
+            running[i] = False
+        elif r.time >= deadlines[i]:
+            running[i] = False
 
 
 @njit(cache=True)
@@ -1018,33 +1062,37 @@ def reported_attitude(boards, i):
 
 
 @njit(cache=True)
-def receive_setpoints(frames, write_types, addresses, boards):
-    """Each board's three set-point write frames ``(n, 3, 9)``, checked as the board's parser
-    checks a frame (header, LEN, a write TYPE the board obeys, the register, checksum, tail), queued
-    to take effect after the board's latency (invalid ones are kept as such, and ignored).
-    Returns False, queueing nothing, if a board's ring of pending writes is full."""
-    for i in range(frames.shape[0]):
-        if boards[i].pending_count >= PENDING_SLOTS:
+def receive_setpoints(frames, rows, write_types, addresses, boards):
+    """Set-point write frames ``frames[k]`` (``(9,)``: speed, yaw rate or height) for boards
+    ``rows[k]``, each checked as the board's parser checks a frame (header, LEN, a write TYPE the
+    board obeys, one of the set-point registers, checksum, tail) and queued, a slot of the board's
+    ring each, to take effect after the board's latency (an invalid one is kept as such, and
+    ignored). Returns False, queueing nothing, if a board's ring of pending writes would overflow."""
+    for k in range(rows.shape[0]):
+        needed = 0
+        for m in range(rows.shape[0]):
+            needed += rows[m] == rows[k]
+        if boards[rows[k]].pending_count + needed > PENDING_SLOTS:
             return False
-    for i in range(frames.shape[0]):
-        r = boards[i]
+    size = frames.shape[1]
+    for m in range(rows.shape[0]):
+        r = boards[rows[m]]
+        frame = frames[m]
         slot = (r.pending_head + r.pending_count) % PENDING_SLOTS
         r.pending_due[slot] = r.time + r.latency
+        total = 0
+        for j in range(2, size - 3):
+            total += frame[j]
+        kind_ok = False
+        for write_type in write_types:
+            kind_ok = kind_ok or frame[3] == write_type
+        valid = (
+            kind_ok and frame[0] == 0x55 and frame[1] == 0x00 and frame[2] == size
+            and frame[size - 3] == 255 - (total & 0xFF) and frame[size - 2] == 0x00 and frame[size - 1] == 0xAA
+        )  # fmt: skip
         for k in range(3):
-            frame = frames[i, k]
-            total = 0
-            for j in range(2, frame.shape[0] - 3):
-                total += frame[j]
-            kind_ok = False
-            for write_type in write_types:
-                kind_ok = kind_ok or frame[3] == write_type
-            valid = (
-                kind_ok and frame[0] == 0x55 and frame[1] == 0x00 and frame[2] == frame.shape[0]
-                and frame[4] == addresses[k] and frame[frame.shape[0] - 3] == 255 - (total & 0xFF)
-                and frame[frame.shape[0] - 2] == 0x00 and frame[frame.shape[0] - 1] == 0xAA
-            )  # fmt: skip
             r.pending_bytes[slot, k] = frame[5]
-            r.pending_valid[slot, k] = valid
-            r.frames_received += valid
+            r.pending_valid[slot, k] = valid and frame[4] == addresses[k]
+        r.frames_received += valid
         r.pending_count += 1
     return True

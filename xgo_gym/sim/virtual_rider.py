@@ -110,6 +110,7 @@ __all__ = [
     "FIRMWARE_VERSION",
     "TICKS_PER_FEEDBACK",
     "Mode",
+    "STATE_REGISTERS",
     "SensorNoise",
     "VirtualRider",
 ]
@@ -150,6 +151,14 @@ def _deadband(byte: int) -> int:
     """Set-point offset from neutral in LSB, with ±1 LSB around 0x80 treated as zero."""
     offset = byte - NEUTRAL_BYTE
     return 0 if -1 <= offset <= 1 else offset
+
+
+#: The registers whose reads the firmware's state answers by itself, the physics unread
+#: (:meth:`VirtualRider.answer_reads`).
+STATE_REGISTERS = frozenset(
+    {"status", "odometry", "firmware", "battery"}
+    | {f"{angle}_angle{suffix}" for angle in ("roll", "pitch", "yaw") for suffix in ("", "_int16")}
+)
 
 
 class VirtualRider:
@@ -266,16 +275,6 @@ class VirtualRider:
     def ticks_per_frame(self) -> float:
         """Ticks from one stream frame to the next (5.0 at 50 Hz; fractional for other rates)."""
         return self._ticks_per_frame
-
-    def at_feedback_period_start(self) -> bool:
-        """Whether the board is at the start of a feedback period, a stream frame just due."""
-        if self.firmware_kind == "stock":
-            due = abs(self._next_frame_time - self.time - self._frame_interval) < 1e-9
-            return self._row["period_tick"] == 0 and due
-        return (
-            self._ticks % TICKS_PER_FEEDBACK == 0
-            and self._next_frame_tick == self._ticks + TICKS_PER_FEEDBACK
-        )
 
     @property
     def frame_interval(self) -> float:
@@ -578,6 +577,18 @@ class VirtualRider:
         """The bytes the board has sent since the last call."""
         return self.wire.take_output()
 
+    def answer_reads(self, data: bytes, state: np.ndarray) -> bytes:
+        """The replies to ``data``, read requests of :data:`STATE_REGISTERS` only, as this board
+        answers them when its firmware's state is ``state`` (a one-row view of a batch's states:
+        a batch of boards has its boards answer the reads it does not emulate)."""
+        saved, saved_time = self.state, self.time
+        self.state, self._row, self.time = state, state[0], float(state[0]["time"])
+        try:
+            self.wire.receive(data, self.time)
+        finally:
+            self.state, self._row, self.time = saved, saved[0], saved_time
+        return self.wire.take_output()
+
     def _read_sensor(self, name: str) -> bytes:
         # Encoded with the profile's codec: the board and the client share the table.
         codec = self.registers[name].codec
@@ -835,6 +846,13 @@ class VirtualRider:
             self._set_next_frame_tick(self._next_frame_tick + self._ticks_per_frame)
             if self.feedback_enabled:
                 self._send_feedback()
+
+    def run_until(self, deadline: float) -> None:
+        """Tick until the board has sent something or its time has reached ``deadline``: what a
+        link waiting for the board's next bytes does (a batch of boards runs its rows so too)."""
+        output = self.wire.output
+        while not output and self.time < deadline:
+            self.tick()
 
     def _step_physics(self, steps: int) -> None:
         """The stand-up's wrench if it is standing up, then ``steps`` physics steps: the tick's."""
