@@ -68,12 +68,13 @@ class BatchedBoard:
     def __init__(self, group: BatchedEnvGroup, index: int) -> None:
         self.group, self.index = group, index
         self.tick_time = group.batch.tick_time
+        self._times = group.batch.time  # a live view of the batch's times
         self.output = bytearray()
         """What the board has sent (its frames, its replies), for the link to take."""
 
     @property
     def time(self) -> float:
-        return float(self.group.batch.time[self.index])
+        return float(self._times[self.index])
 
     def receive(self, data: bytes) -> None:
         try:

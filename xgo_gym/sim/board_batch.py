@@ -124,7 +124,6 @@ class BoardBatch:
         """Set-point triples :meth:`receive` took, for the next :meth:`run_until`."""
         self._parser = FrameParser()
         self._running = np.zeros(n, dtype=bool)
-        self._tick_started = np.zeros(n, dtype=bool)
         self._stepped = np.zeros(n, dtype=bool)
         """Which boards the batch has ticked since their load (their MjData is then behind)."""
         self._models_changed = True
@@ -247,11 +246,7 @@ class BoardBatch:
         are answered by the board from the batch's state of it. Anything else is a
         :class:`BatchStateError`, nothing taken: the board must take the bytes by itself (after
         :meth:`store`)."""
-        size = _SETPOINT_FRAME
-        if len(data) % size == 0 and all(
-            data[k + 2] == size and data[k + 3] in self._write_type_set and data[k + 4] in _SETPOINT_ADDRESSES
-            for k in range(0, len(data), size)
-        ):
+        if self._are_setpoint_writes(data):
             self._written.append((i, data))
             return b""
         parser = self._parser
@@ -270,6 +265,16 @@ class BoardBatch:
             ):
                 raise BatchStateError(f"board {i} is sent bytes other than set-points and state reads")
         return self.boards[i].answer_reads(data, self.state[i : i + 1])
+
+    def _are_setpoint_writes(self, data: bytes) -> bool:
+        """Whether ``data`` is whole set-point write frames (the client sends one at a time)."""
+        size, types = _SETPOINT_FRAME, self._write_type_set
+        if len(data) == size:
+            return data[2] == size and data[3] in types and data[4] in _SETPOINT_ADDRESSES
+        return len(data) % size == 0 and all(
+            data[k + 2] == size and data[k + 3] in types and data[k + 4] in _SETPOINT_ADDRESSES
+            for k in range(0, len(data), size)
+        )
 
     def _take_written(self) -> None:
         """The set-point writes :meth:`receive` took, to the boards' rings of pending writes."""
@@ -300,28 +305,28 @@ class BoardBatch:
             self._models_changed = False
         self._take_written()
         state, times = self.state, self.state["time"]
-        running, started = self._running, self._tick_started
+        running = self._running
         running[:] = False
         running[rows] = True
         running &= times < deadlines
+        self._stepped |= running
         sent = np.zeros(self.n, dtype=bool)
         deadlines = np.ascontiguousarray(deadlines, dtype=np.float64)
-        while running.any():
+        left = int(running.sum())
+        while left > 0:
             while (i := firmware_steps(
-                state, self._sensors, self._ctrl, self._actuators, self._tables, self.tick_time, running, started
+                state, self._sensors, self._ctrl, self._actuators, self._tables, self.tick_time, running,
+                self._state, self._tick_start,
             )) >= 0:  # fmt: skip
                 self._refill(i)
-            # for store(): each board's last tick's starting state
-            np.copyto(self._tick_start, self._state, where=started[:, None])
-            stepping = np.flatnonzero(running)
-            self._physics.step(stepping, nstep=1)
-            self._stepped[stepping] = True
-            stalled = stepping[self._time[stepping] <= times[stepping]]
-            if len(stalled):  # MuJoCo reset a simulation whose accelerations blew up
-                i = int(stalled[0])
+            self._physics.step(running, nstep=1)
+            left = end_ticks(
+                state, running, self._time, self._sensors, self._sensordata, deadlines, self.frame_interval,
+                self.ticks_per_frame, sent,
+            )  # fmt: skip
+            if left < 0:
+                i = -1 - left
                 raise divergence(f"of board {i}", float(times[i]))
-            np.copyto(self._sensors, self._sensordata, where=running[:, None])
-            end_ticks(state, running, self._time, deadlines, self.frame_interval, self.ticks_per_frame, sent)
         return sent, self.layout.frames(state["values"][sent])
 
     def _refill(self, i: int) -> None:

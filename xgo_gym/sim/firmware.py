@@ -981,13 +981,13 @@ def firmware_tick(boards, sensordata, ctrl, actuators, tables, dt, slow, feedbac
 
 
 @njit(cache=True)
-def firmware_steps(boards, sensordata, ctrl, actuators, tables, dt, running, tick_started):
+def firmware_steps(boards, sensordata, ctrl, actuators, tables, dt, running, physics_state, tick_start):
     """The firmware of every ``running`` board whose tick starts at this physics step, as
     :meth:`VirtualRider.tick <xgo_gym.sim.virtual_rider.VirtualRider.tick>` runs it (a batch of
     boards whose ticks differ in length, or that stand at different times, steps one physics step
-    at a time): ``tick_started[i]``, whether board ``i`` started one. Returns -1, or, changing
-    nothing, the first board that needs what only its own generators give before its tick can
-    start (:func:`refill_plans`, :func:`refill_noise`)."""
+    at a time); a board that starts one copies its physics state, controls included, to
+    ``tick_start``. Returns -1, or, changing nothing, the first board that needs what only its own
+    generators give before its tick can start (:func:`refill_plans`, :func:`refill_noise`)."""
     for i in range(boards.shape[0]):
         r = boards[i]
         # A period's first tick: what its ticks draw on must be there (VirtualRider._before_period).
@@ -1001,7 +1001,6 @@ def firmware_steps(boards, sensordata, ctrl, actuators, tables, dt, running, tic
             if r.stock and r.plan_index >= r.plan_end:
                 return i
     for i in range(boards.shape[0]):
-        tick_started[i] = False
         if not running[i]:
             continue
         r = boards[i]
@@ -1011,23 +1010,32 @@ def firmware_steps(boards, sensordata, ctrl, actuators, tables, dt, running, tic
             _board_tick(r, sensordata[i], ctrl[i], actuators, tables, dt, slow, False)
             r.steps_left = r.tick_steps if r.stock else SUBSTEPS
             r.ticks += 1
-            tick_started[i] = True
+            tick_start[i, :] = physics_state[i, :]
         r.steps_left -= 1
     return -1
 
 
 @njit(cache=True)
-def end_ticks(boards, running, times, deadlines, frame_interval, ticks_per_frame, sent):
-    """After a physics step: each ``running`` board's new time, and, for those whose tick it ended,
-    the stream's clock as :meth:`VirtualRider.tick <xgo_gym.sim.virtual_rider.VirtualRider.tick>`
-    keeps it (a stock board's in time, the LQR's in ticks). A board that sends a frame (its values
-    in ``boards["values"]``, ``sent[i]``) or whose time has reached its deadline stops running."""
+def end_ticks(boards, running, times, sensors, sensordata, deadlines, frame_interval, ticks_per_frame, sent):
+    """After a physics step: each ``running`` board's new time and sensor readings (the next
+    tick's sample), and, for those whose tick it ended, the stream's clock as
+    :meth:`VirtualRider.tick <xgo_gym.sim.virtual_rider.VirtualRider.tick>` keeps it (a stock
+    board's in time, the LQR's in ticks). A board that sends a frame (its values in
+    ``boards["values"]``, ``sent[i]``) or whose time has reached its deadline stops running.
+    Returns the boards still running, or, changing nothing, -1 - i if board i's physics did not
+    advance (MuJoCo reset a simulation whose accelerations blew up)."""
+    for i in range(boards.shape[0]):
+        if running[i] and times[i] <= boards[i].time:
+            return -1 - i
+    left = 0
     for i in range(boards.shape[0]):
         if not running[i]:
             continue
         r = boards[i]
         r.time = times[i]
+        sensors[i, :] = sensordata[i, :]
         if r.steps_left:
+            left += 1
             continue
         if r.stock:
             due = r.time >= r.next_frame_time - 1e-9
@@ -1045,6 +1053,9 @@ def end_ticks(boards, running, times, deadlines, frame_interval, ticks_per_frame
             running[i] = False
         elif r.time >= deadlines[i]:
             running[i] = False
+        else:
+            left += 1
+    return left
 
 
 @njit(cache=True)
