@@ -6,7 +6,7 @@ model's raw physics for the same simulated time (``substeps x mj_step`` from the
 then Hopper-v5 with a fixed action as a familiar reference, against its own physics in the same
 way. Then the balance task's vector env (``xgo_gym.vec_env.WorkerVecEnv``) with N envs in this
 process, stepped one by one and as a batch (with one physics thread and with a thread per core),
-and batched in this process and one worker;
+and batched in this process and one worker, on the rich simulation stream and as shipped;
 the ways the batch could step the physics of 16 robots (a loop over ``MjData``,
 ``mujoco.rollout`` and ``mujoco.batch``, each with one thread and with every core);
 PPO with the balance task's hyperparameters on the rider and on Hopper-v5, in alternating runs; the
@@ -32,6 +32,7 @@ from xgo_gym.benchmarks import (
     vec_env_table,
     vec_env_throughput,
 )
+from xgo_gym.envs.workers import MIN_BATCH
 from xgo_gym.measurements import add_report_argument, cpu_times, recorded_output, stolen_fraction
 from xgo_gym.sim.physics import SUBSTEPS
 from xgo_gym.training import load_hyperparams
@@ -85,8 +86,17 @@ def main() -> None:
             + vec_env_table(vec_rows)
             + "\n\n'one by one': each env steps by itself (batched=False); 'batched': the envs step as a "
             "batch (xgo_gym.envs.batched), with one physics thread or a thread per core; 'two processes': "
-            "batched in this process and one worker process, a thread each. '× bound': cost / physics "
-            "bound (aim <= 1.15 batched at 16 envs); two processes over one batched process (aim >= 1.8).\n"
+            "batched in this process and one worker process, a thread each (the default layout). A "
+            f"process's share of fewer than {MIN_BATCH} envs steps one by one whatever the layout. "
+            "'× bound': cost / physics bound (aim <= 1.15 batched at 16 envs); two processes over one "
+            "batched process (aim >= 1.8).\n"
+        )
+        shipped = vec_env_throughput(ENV_ID, args.sizes, vec_steps, longer_trials, physics_us, env_kwargs={})
+        print(
+            f"The same, on {ENV_ID} as shipped: the stock robot's bare stream, 47 frames a second, its "
+            "status and odometry read from registers every step (each row's envs marked 'shipped'):\n\n"
+            + vec_env_table(shipped, label=", shipped")
+            + "\n"
         )
         batch_ticks = 5 * args.steps
         batching = physics_batching(ENV_ID, BATCH_SIZE, batch_ticks, longer_trials)

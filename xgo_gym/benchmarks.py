@@ -128,13 +128,21 @@ VEC_LAYOUTS = {
 
 
 def vec_env_throughput(
-    env_id: str, sizes: tuple[int, ...], steps: int, trials: int, physics_us: float
+    env_id: str,
+    sizes: tuple[int, ...],
+    steps: int,
+    trials: int,
+    physics_us: float,
+    env_kwargs: dict | None = None,
 ) -> list[dict]:
     """Per number of envs N: µs per env-step of :class:`~xgo_gym.vec_env.WorkerVecEnv` in each of
     :data:`VEC_LAYOUTS` (the envs stepped one by one in this process; batched in this process with
     one physics thread and with a thread per core; batched in this process and one worker, a
-    thread each), against the physics bound ``physics_us``. The layouts alternate, trial by trial;
-    each figure is a median."""
+    thread each), against the physics bound ``physics_us``, the envs made with ``env_kwargs``
+    (default :data:`RIDER_OPTIONS`). The layouts alternate, trial by trial; each figure is a
+    median. A process's share of fewer than :data:`~xgo_gym.envs.workers.MIN_BATCH` envs steps one
+    by one whatever the layout asks."""
+    env_kwargs = RIDER_OPTIONS if env_kwargs is None else env_kwargs
     from stable_baselines3.common.env_util import make_vec_env
 
     from xgo_gym.vec_env import WorkerVecEnv
@@ -149,7 +157,7 @@ def vec_env_throughput(
                 seed=0,
                 vec_env_cls=WorkerVecEnv,
                 vec_env_kwargs=options,
-                env_kwargs=RIDER_OPTIONS,
+                env_kwargs=env_kwargs,
             )
             for name, options in layouts.items()
         }
@@ -323,9 +331,10 @@ def physics_batching_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def vec_env_table(rows: list[dict]) -> str:
+def vec_env_table(rows: list[dict], label: str = "") -> str:
     """The rows of :func:`vec_env_throughput` as a markdown table: µs per env-step and its ratio
-    to the physics bound for each layout, and two processes' throughput over one (1 thread)."""
+    to the physics bound for each layout, and two processes' throughput over one (1 thread); each
+    row's number of envs followed by ``label``."""
     header = " | ".join(f"{name}: µs (× bound)" for name in VEC_LAYOUTS)
     lines = [
         f"| envs | {header} | two processes / batched, 1 thread |",
@@ -337,7 +346,7 @@ def vec_env_table(rows: list[dict]) -> str:
             for name in VEC_LAYOUTS
         ]
         scaling = "" if np.isnan(row["scaling"]) else f"{row['scaling']:.2f}"
-        lines.append(f"| {row['n_envs']} | {' | '.join(cells)} | {scaling} |")
+        lines.append(f"| {row['n_envs']}{label} | {' | '.join(cells)} | {scaling} |")
     return "\n".join(lines)
 
 

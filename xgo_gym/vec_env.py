@@ -1,7 +1,7 @@
 """A Stable-Baselines3 vector env of the rider: N envs shared between the training process and
 worker processes (:class:`~xgo_gym.envs.workers.SharedEnvs`, whose module says how and why).
 
-``train/train.py`` uses :class:`WorkerVecEnv` by default, each process's envs stepped as one batch
+``train/train.py`` uses :class:`WorkerVecEnv` by default, each process's envs stepped as one batch where they are enough
 (:mod:`xgo_gym.envs.batched`; ``batched=False`` steps them one by one). An SB3 algorithm sees exactly what a
 ``DummyVecEnv`` of the same envs would give it: the same autoreset (``terminal_observation`` and
 ``TimeLimit.truncated`` in ``infos``, the reset's info in ``reset_infos``), float32 rewards, seeds
@@ -29,8 +29,8 @@ class WorkerVecEnv(VecEnv):
 
     Args:
         env_fns: one function per env, each returning a new env (as for SB3's vec envs).
-        workers: worker processes besides the training process (default: none for envs that
-            batch, else one per spare core: :class:`SharedEnvs`).
+        workers: worker processes besides the training process (default: one per spare core:
+            :class:`SharedEnvs`).
         start_method: multiprocessing start method (default: ``forkserver`` where there is one).
         batched: step each process's envs as a batch where they allow it (:mod:`xgo_gym.envs.batched`:
             the same results, faster); ``False`` steps them one by one.

@@ -7,11 +7,11 @@ env per step) than the second core gives (SB3's two vector envs are the same two
 N envs are split into shares (:class:`SharedEnvs`): the calling process steps the first share
 itself while each worker process steps another, and one message per worker carries a step's
 actions out and its results back. The worker's wake-up, ~0.2 ms on this project's virtual
-machines, is hidden behind the calling process's own share. By default envs that batch (below)
-are not shared at all: one process steps them as one batch, its physics on a thread per core,
-which ``bench_env.md`` measures faster than a batch per process up to 16 envs and about as fast
-at 64 (those pay the messages and each batch's fixed cost once per process); envs stepped one by
-one get a worker per spare core.
+machines, is hidden behind the calling process's own share. By default there is a worker per
+spare core, and each process steps its share as a batch (below) when it holds
+:data:`~xgo_gym.envs.workers.MIN_BATCH` envs or more: a batched env's step is still the env's own,
+in Python, so a batch per core beats one batch whose physics alone has every core
+(``docs/results/bench_env.md``).
 
 ``gym.make_vec("XGO/RiderBalance-v1", num_envs=8)`` (the vector entry point is the default mode
 for these ids; ``workers=`` sets the worker processes) gives what Gymnasium's ``SyncVectorEnv``
@@ -22,11 +22,11 @@ Unlike the vector envs they stand in for, the shares' infos are not deep-copied 
 fresh info dicts every step), and an exception in a worker (a NaN action, say) is raised again in
 the calling process as itself, instead of a broken pipe.
 
-Each process steps its share as a batch (:class:`~xgo_gym.envs.batched.BatchedEnvGroup`, the
-batched simulator: N virtual Riders per call): the firmware of its robots compiled over arrays, their
-physics in one ``mujoco.batch`` call per tick (with every core's threads when the process is alone,
-one thread when workers share the cores), the frames still bytes, the results bitwise those of the
-envs stepped one by one (``batched=False``). Why ``mujoco.batch``: ``train/bench_env.py`` measures
+Each process steps its share as a batch (:class:`~xgo_gym.envs.batched.BatchedEnvGroup`): each
+env's step its own, its robot's board a row of a batched simulator (the firmware of its robots
+compiled over arrays, their physics in one ``mujoco.batch`` call per physics step, one thread
+when workers share the cores, every core's when the process is alone), the results bitwise those
+of the envs stepped one by one (``batched=False``). Why ``mujoco.batch``: ``train/bench_env.py`` measures
 the ways to step N physics states between two firmware ticks (``docs/results/bench_env.md``):
 a ``mujoco.rollout`` over them with one thread is about as fast as a loop of ``mj_step``, and with a
 thread per core it is no faster, even with a persistent pool; ``mujoco.batch`` (MuJoCo's many
@@ -62,8 +62,8 @@ class RiderVectorEnv(gym.vector.VectorEnv):
 
     Args:
         env_fns: one function per env, each returning a new env.
-        workers: worker processes besides this one (default: none for envs that batch, else one
-            per spare core: :class:`SharedEnvs`).
+        workers: worker processes besides this one (default: one per spare core:
+            :class:`SharedEnvs`).
         start_method: multiprocessing start method (default: ``forkserver`` where there is one).
         batched: step each process's envs as a batch where they allow it (see :class:`SharedEnvs`).
     """
