@@ -781,6 +781,9 @@ def test_bench_env_writes_a_stamped_measurement_file(tmp_path):
     assert (
         rows[0][4].strip() == "" and rows[0][5].strip() == "" and all(float(row[5]) > 0 for row in rows[1:])
     )
+    shipped = [line.split("|")[1:-1] for line in text.splitlines() if re.match(r"\| \d+, shipped \|", line)]
+    assert [row[0].strip() for row in shipped] == ["1, shipped", "4, shipped"]
+    assert all(cell.match(value) for row in shipped for value in row[1:4])
     ppo = re.search(
         r"rider / Hopper-v5: (\d+\.\d\d), the median of the runs' ratios \(aim >= 1; run by run: (\d+\.\d\d), (\d+\.\d\d)\)",
         text,
@@ -855,23 +858,27 @@ def test_the_env_docs_quote_the_vector_env_figures_of_bench_env_md():
     """docs/environments.md's vector-env figures are those of the committed measurement file."""
     bench = (ROOT / "docs" / "results" / "bench_env.md").read_text()
     text = " ".join((ROOT / "docs" / "environments.md").read_text().split())
-    rows = {
-        int(r[0]): [c.strip() for c in r]
-        for r in (line.split("|")[1:-1] for line in bench.splitlines())
-        if r and r[0].strip().isdigit()
-    }
+    tables = {"": {}, ", shipped": {}}
+    for line in bench.splitlines():
+        match = re.match(r"\| (\d+)(, shipped)? \|", line)
+        if match:
+            tables[match.group(2) or ""][int(match.group(1))] = [c.strip() for c in line.split("|")[1:-1]]
+    rich, shipped = tables[""], tables[", shipped"]
 
-    def cell(n: int, column: int) -> tuple[str, str]:  # "60.8 (0.91)": µs and × bound
+    def cell(rows: dict, n: int, column: int) -> tuple[str, str]:  # "60.8 (0.91)": µs and × bound
         return re.match(r"(\d+\.\d) \((\d+\.\d\d)\)", rows[n][column]).groups()
 
     ceiling = re.search(r"give (\d+\.\d\d)x one such process", bench).group(1)
     ppo = re.search(r"rider / Hopper-v5: (\d+\.\d\d)", bench).group(1)
-    us16, bound16 = cell(16, 3)
+    us16, bound16 = cell(rich, 16, 4)
+    shipped16, shipped_bound16 = cell(shipped, 16, 4)
     assert (
-        f"16 envs batched in one process stepped at {us16} µs per env-step, {bound16}× the physics bound "
-        f"({cell(16, 1)[1]}× one by one), and 64 at {cell(64, 3)[1]}×; two processes stepped 16 envs "
-        f"{rows[16][5]}× and 64 envs {rows[64][5]}× as fast as one batched process with one physics thread, "
-        f"against {ceiling}× for two processes"
+        f"16 envs in two processes, a batch each, stepped at {us16} µs per env-step, {bound16}× the physics "
+        f"bound ({cell(rich, 16, 1)[1]}× one by one in one process, {cell(rich, 16, 3)[1]}× as one batch "
+        f"with a thread per core), and 64 at {cell(rich, 64, 4)[1]}×; as shipped, 16 envs in two processes "
+        f"stepped at {shipped16} µs, {shipped_bound16}× ({cell(shipped, 16, 1)[1]}× one by one in one "
+        f"process); two processes stepped 16 envs {rich[16][5]}× and 64 envs {rich[64][5]}× as fast as one "
+        f"batched process with one physics thread, against {ceiling}× for two processes"
     ) in text
     assert f"trained at {ppo}× its speed on Hopper-v5" in text
     hopper = re.search(r"\| Hopper-v5 \| [\d.]+ \| \d+ \| [\d.]+ \| (\d\.\d\d) \|", bench).group(1)
