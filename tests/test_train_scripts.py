@@ -886,6 +886,10 @@ def test_the_env_docs_quote_the_vector_env_figures_of_bench_env_md():
         f"Hopper-v5 itself, measured against its own physics in the same run, gets {hopper} of its bound"
         in text
     )
+    balance = re.search(
+        r"\| XGO/RiderBalance-v1 \| [\d.]+ \| \d+ \| [\d.]+ \| (\d\.\d\d) \| (\d\.\d\d) \|", bench
+    )
+    assert f"as fast as Hopper: {balance[1]} and {balance[2]} for the balance task" in text
 
 
 def test_the_results_quote_the_waypoint_headroom_of_its_measurement_file():
