@@ -18,7 +18,7 @@ from xgo_gym.envs import workers
 from xgo_gym.envs.batched import BatchedEnvGroup, batch_refusal
 from xgo_gym.envs.env_group import EnvGroup
 from xgo_gym.envs.workers import EnvMaker
-from xgo_gym.errors import ActionError
+from xgo_gym.errors import ActionError, SimulationError
 from xgo_gym.protocol import plausibility
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS
 from xgo_gym.protocol.frame_arrays import LayoutArrays
@@ -295,6 +295,26 @@ def test_bytes_the_batch_does_not_take_run_the_board_by_itself_and_stay_bitwise(
     assert batch.in_batch.all()
     assert batch.envs[0].unwrapped.rider.counters.reads >= 40
     alone.close(), batch.close()
+
+
+def test_a_failure_of_the_batch_ends_every_waiting_step_with_it_and_the_next_step_goes_on(monkeypatch):
+    batched = _vector("XGO/RiderBalance-v1", 3, batched=True)
+    batched.reset(seed=0)
+    batched.step(np.zeros((3, 3)))
+    group = batched.shared.local
+    run_until = group.batch.run_until
+
+    def diverges(rows, deadlines):
+        raise SimulationError("the physics diverged")
+
+    monkeypatch.setattr(group.batch, "run_until", diverges)
+    with pytest.raises(SimulationError, match="diverged"):
+        batched.step(np.zeros((3, 3)))
+    monkeypatch.setattr(group.batch, "run_until", run_until)
+    batched.reset(seed=1)  # no step is left half done: the next goes on
+    observations, *_ = batched.step(np.zeros((3, 3)))
+    assert np.isfinite(observations).all() and group.in_batch.all()
+    batched.close()
 
 
 @pytest.mark.parametrize(

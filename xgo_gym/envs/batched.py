@@ -227,13 +227,14 @@ class BatchedEnvGroup(EnvGroup):
             try:
                 waited = self._run_waiting()
             except Exception as exc:  # the physics failed: every waiting step ends with its error
-                waited, errors = np.flatnonzero(self._deadlines > -np.inf).tolist(), [*errors, exc]
-                self._deadlines[:] = -np.inf
-                for i in waited:
+                errors.append(exc)
+                for i in np.flatnonzero(self._deadlines > -np.inf).tolist():
+                    self._deadlines[i] = -np.inf
+                    self._mid_step[i] = False
                     try:
                         self._steps[i].throw(exc)
                     except Exception:
-                        pass
+                        pass  # the step's own end: the error already stands first
                 break
             for i in waited:
                 try:
@@ -250,7 +251,7 @@ class BatchedEnvGroup(EnvGroup):
         """Start env ``i``'s step (``start``: its action), or go on with it: it runs until its
         link waits (its deadline set) or its step is done (its result in ``results``)."""
         step = self._steps[i]
-        if start is not None and self._mid_step[i]:
+        if start is not None and self._mid_step[i] and not step.dead:
             step.throw()  # a step left waiting by another's error: it ends, unseen
         if step is None or step.dead:
             step = self._steps[i] = greenlet(self._stepping(i))
