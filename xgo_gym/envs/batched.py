@@ -12,14 +12,16 @@ A step of the group runs each env's step as a coroutine (a greenlet): it goes as
 wait for the robot's next frame, which then waits for the batch; once every stepping env waits,
 the batch runs every waiting board until it sends its frame or its link's deadline passes, as the
 link would have run it alone, and each env's step goes on from there. What a step writes reaches
-the row as bytes; set-point writes are what the batch's boards take, anything else takes the
-board out of the batch for the rest of the episode. Between steps (a reset, an attribute read, a
-render: :meth:`BatchedEnvGroup.call`) each env has its board back.
+the row as bytes; set-point writes and reads of what the firmware's state answers (status,
+odometry, attitude) are what the batch's boards take, anything else takes the board out of the
+batch for the rest of that step. Whatever reaches an env other than a step of
+the group (a reset, an attribute read, a render: :meth:`BatchedEnvGroup.call`) finds its board
+given back first.
 
 Envs are batched when all of them are simulated rider envs of one scene and robot profile, with
-stream feedback, no link faults, no wire-time model and no ``human`` render mode
-(:func:`batch_refusal` says why not otherwise); the group then steps them one by one as
-``EnvGroup`` does.
+stream feedback (at any rate, with any fields), no link faults, no wire-time model and no
+``human`` render mode (:func:`batch_refusal` says why not otherwise); the group then steps them
+one by one as ``EnvGroup`` does.
 """
 
 from __future__ import annotations
