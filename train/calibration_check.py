@@ -86,7 +86,13 @@ def main(argv: list[str] | None = None) -> list[str]:
         raise SystemExit("calibration_check: --random takes a number of robots, 0 or more")
     started = time.perf_counter()
     robots = dict(HIDDEN_ROBOTS) if not args.random else random_robots(args.random, args.seed, args.fit)
-    header = ["hidden robot", *args.fit, "held-out normalized RMSE, nominal → fit", "fit time"]
+    header = [
+        "hidden robot",
+        *args.fit,
+        "held-out normalized RMSE, nominal → fit",
+        "at the truth",
+        "fit time",
+    ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     fits = []
     with tempfile.TemporaryDirectory() as scratch:

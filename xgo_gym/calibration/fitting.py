@@ -52,7 +52,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -165,7 +165,8 @@ class FitResult:
     scales: dict[str, float]
     """Each signal's normalization (its recorded standard deviation, low-passed)."""
     rmse: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
-    """recording -> ``"before"``/``"after"`` -> signal (or ``"normalized"``) -> RMSE."""
+    """recording -> ``"before"``/``"after"`` (and ``"reference"``, given one) -> signal (or
+    ``"normalized"``) -> RMSE."""
     holdout: tuple[str, ...] = ()
     """Which recordings of :attr:`rmse` were held out of the fit."""
     simulated: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
@@ -321,6 +322,7 @@ def fit(
     workers: int | None = None,
     max_evaluations: int = 40,
     progress: Callable[[int, float], None] | None = None,
+    reference: Mapping[str, float] | None = None,
 ) -> FitResult:
     """Fit ``names`` to ``recordings`` (all of one robot), from the nominal model (or ``start``).
 
@@ -331,7 +333,9 @@ def fit(
     restarting the last stage from a cheaper point if one is found. ``max_evaluations`` bounds
     each least-squares stage (:data:`PROFILE_EVALUATIONS` each profile point's).
 
-    ``holdout`` recordings are only replayed, before and after. ``progress(evaluations, rms)`` is
+    ``holdout`` recordings are only replayed, before and after (and with ``reference``'s values of
+    ``names``, where they are known: a hidden robot's truth, the floor a fit can reach, reported
+    as ``"reference"``). ``progress(evaluations, rms)`` is
     called after each evaluation of the residuals (``rms``: of the weighted residuals). A fit that stops before
     converging (``max_evaluations`` reached, or no step reduces the residuals) is returned with
     ``converged=False`` and its best values.
@@ -449,7 +453,8 @@ def fit(
         intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
         nominal = {n: NOMINAL[n] for n in names}
-        before, after = replays([nominal, values], range(len(everything)))
+        compared = [nominal, values] + ([{n: float(reference[n]) for n in names}] if reference else [])
+        before, after, *at_reference = replays(compared, range(len(everything)))
     finally:
         replays.close()
     result = FitResult(
@@ -478,6 +483,9 @@ def fit(
             "before": _rmse(smooth(before[i][:, columns], firmware), recorded[i], observed, scales),
             "after": _rmse(smooth(after[i][:, columns], firmware), recorded[i], observed, scales),
         }
+        if at_reference:
+            replayed = smooth(at_reference[0][i][:, columns], firmware)
+            result.rmse[recording.label]["reference"] = _rmse(replayed, recorded[i], observed, scales)
     return result
 
 

@@ -98,11 +98,13 @@ def fit_hidden(
     recordings = [
         load_excitation(p) for p in record_hidden(folder, assignments, segments=segments, **board_options)
     ]
-    return fit(recordings[:3], holdout=recordings[3:], names=names)
+    truth = {**NOMINAL, **parse_assignments(assignments)}
+    return fit(recordings[:3], holdout=recordings[3:], names=names, reference=truth)
 
 
 def table_row(name: str, assignments: list[str], result: FitResult) -> str:
-    """A markdown row: each parameter true -> fitted [interval], the held-out replay's error, the time."""
+    """A markdown row: each parameter true -> fitted [interval], the held-out replay's error (nominal
+    -> fitted, and at the truth), the time."""
     truth = {**NOMINAL, **parse_assignments(assignments)}
     cells = [f"`{name}`"]
     for n in result.names:
@@ -112,6 +114,7 @@ def table_row(name: str, assignments: list[str], result: FitResult) -> str:
     held = result.rmse[result.holdout[0]]
     before, after = held["before"]["normalized"], held["after"]["normalized"]
     cells.append(f"{before:.3f} → {after:.3f} ({before / after:.1f}×)")
+    cells.append(f"{held['reference']['normalized']:.3f}" if "reference" in held else "")
     cells.append(f"{result.seconds:.0f} s")
     return "| " + " | ".join(cells) + " |"
 
@@ -172,5 +175,16 @@ def summary(robots: list[tuple[list[str], FitResult]]) -> list[str]:
         rows.append(
             f"| `{name}` | ±{TOLERANCES.get(name, math.inf):.3g} | {np.median(errors):.3g} | {max(errors):.3g} | "
             f"{covered}/{n} | {identified}/{n} | {share} |"
+        )
+    held = [result.rmse[result.holdout[0]] for _, result in robots if result.holdout]
+    floors = [(h["after"]["normalized"], h["reference"]["normalized"]) for h in held if "reference" in h]
+    if floors:
+        ratios = [after / truth for after, truth in floors]
+        below = sum(after < truth for after, truth in floors)
+        rows.append(
+            f"\nThe fit replays the held-out run more closely than the truth does on {below} of "
+            f"{len(floors)} robots (held-out RMSE, fit / truth: median {np.median(ratios):.2f}, from "
+            f"{min(ratios):.2f} to {max(ratios):.2f}): where it does, the recordings hold what the "
+            "replay does not model (another run's noise and tick lengths), and the fit follows that."
         )
     return rows
