@@ -481,3 +481,18 @@ def test_a_fit_to_a_frequency_response_recovers_the_drive_it_was_probed_from(tmp
     fit_file = tmp_path / "fit.json"
     fit_file.write_text(json.dumps(result.to_dict()))
     assert load_calibration(fit_file).values == result.values
+
+
+def test_the_calibration_docs_quote_the_stock_firmware_fit_against_the_truth_as_measured():
+    """docs/calibration.md's figures of the fit against the truth are the measurement file's."""
+    measured = (ROOT / "docs" / "results" / "calibration_random_stock_firmware.md").read_text()
+    docs = " ".join((ROOT / "docs" / "calibration.md").read_text().split())
+    found = re.search(
+        r"more closely than the truth does on (\d+) of (\d+) robots \(held-out RMSE, fit / truth: "
+        r"median (\d+\.\d\d), from \d+\.\d\d to (\d+\.\d\d)\)",
+        " ".join(measured.split()),
+    )
+    assert found, "the measurement file has no fit-against-truth summary"
+    below, count, median, largest = found.groups()
+    assert f"more closely than the truth did on {below} of the {count} robots" in docs
+    assert f"fit over truth: median {median})" in docs and f"(by up to {largest}×)" in docs

@@ -181,10 +181,15 @@ def summary(robots: list[tuple[list[str], FitResult]]) -> list[str]:
     if floors:
         ratios = [after / truth for after, truth in floors]
         below = sum(after < truth for after, truth in floors)
+        reading = (
+            "where it does, the recordings hold what the replay does not model (another run's noise "
+            "and tick lengths), and the fit follows that"
+            if below
+            else "the fit reaches the floor the truth sets"
+        )
         rows.append(
             f"\nThe fit replays the held-out run more closely than the truth does on {below} of "
             f"{len(floors)} robots (held-out RMSE, fit / truth: median {np.median(ratios):.2f}, from "
-            f"{min(ratios):.2f} to {max(ratios):.2f}): where it does, the recordings hold what the "
-            "replay does not model (another run's noise and tick lengths), and the fit follows that."
+            f"{min(ratios):.2f} to {max(ratios):.2f}): {reading}."
         )
     return rows
