@@ -130,6 +130,8 @@ def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
         assert abs(error[n]) <= TOLERANCES[n] or not result.identified(n), (n, error[n], result.verdict(n))
     held_out = result.rmse[result.holdout[0]]
     assert held_out["before"]["normalized"] >= 5.0 * held_out["after"]["normalized"]  # 8.5-15x measured
+    # As close as the truth replays it: 0.057 and 0.057 measured (calibration_check.md, 2026-12-24).
+    assert held_out["after"]["normalized"] <= 1.1 * held_out["reference"]["normalized"]
 
 
 def test_a_parameter_the_data_cannot_pin_down_is_reported_with_what_it_trades_against():
