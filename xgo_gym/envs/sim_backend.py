@@ -176,7 +176,7 @@ class SimBackend:
 
     def draw_push(self, rng: np.random.Generator) -> tuple[float, float, float] | None:
         """This step's push, as randomized: its impulse and the impulse's x and y (N s), or
-        ``None`` for none. :meth:`disturb` applies it; a batch of boards applies it itself."""
+        ``None`` for none (:meth:`disturb` applies it)."""
         if not self.pushes or rng.random() >= self._push_probability:
             return None
         impulse = _uniform(rng, self._push_impulse, 0.0)
