@@ -96,6 +96,20 @@ def _compare(env_id: str, n: int, steps: int, seed: int = 3, actions=None, **kwa
     return reference, batched, ends
 
 
+def _step_side_by_side(alone: EnvGroup, batch: BatchedEnvGroup, steps: int, seed: int) -> None:
+    """Step two groups of the same envs with the same random actions (Gymnasium's next-step
+    autoreset), each step's results bitwise the same."""
+    rng = np.random.default_rng(seed)
+    finished = [False] * len(alone.envs)
+    for step in range(steps):
+        action = rng.uniform(-1, 1, (len(alone.envs), 3))
+        expected, got = alone.step_or_reset(action, finished), batch.step_or_reset(action, finished)
+        for k in range(4):
+            assert np.array_equal(expected[k], got[k]), (step, k)
+        assert all(map(_same, expected[4], got[4])), step
+        finished = list(expected[2] | expected[3])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("profile", sorted(PROFILES))
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -118,15 +132,7 @@ def test_a_batch_of_one_is_bitwise_the_env_alone(env_id):
     assert batch.batch is not None and not isinstance(
         _vector(env_id, 1, batched=True).shared.local, BatchedEnvGroup
     )
-    rng = np.random.default_rng(9)
-    finished = [False]
-    for step in range(120):
-        action = rng.uniform(-1, 1, (1, 3))
-        expected, got = alone.step_or_reset(action, finished), batch.step_or_reset(action, finished)
-        for k in range(4):
-            assert np.array_equal(expected[k], got[k]), (step, k)
-        assert all(map(_same, expected[4], got[4])), step
-        finished = list(expected[2] | expected[3])
+    _step_side_by_side(alone, batch, 120, seed=9)
     alone.close(), batch.close()
 
 
@@ -282,15 +288,7 @@ def test_bytes_the_batch_does_not_take_run_the_board_by_itself_and_stay_bitwise(
     assert batch.refusal is None  # an action wrapper, a wrapper that talks to the robot: as they are
     expected, got = alone.reset([4, 5, 6], [None] * 3), batch.reset([4, 5, 6], [None] * 3)
     assert all(np.array_equal(a, b) for a, b in zip(expected[0], got[0]))
-    rng = np.random.default_rng(4)
-    finished = [False] * 3
-    for step in range(40):
-        action = rng.uniform(-1, 1, (3, 3))
-        expected, got = alone.step_or_reset(action, finished), batch.step_or_reset(action, finished)
-        for k in range(4):
-            assert np.array_equal(expected[k], got[k]), (step, k)
-        assert all(map(_same, expected[4], got[4])), step
-        finished = list(expected[2] | expected[3])
+    _step_side_by_side(alone, batch, 40, seed=4)
     # Each read took its board out of the batch for the rest of its step; the next step took it back.
     assert batch.in_batch.all()
     assert batch.envs[0].unwrapped.rider.counters.reads >= 40

@@ -67,8 +67,8 @@ class BatchedBoard:
     """Board ``index`` of a :class:`BatchedEnvGroup`'s batch, as a link sees a board
     (:class:`~xgo_gym.link.sim_link.Board`): bytes in, bytes out, the time, a wait for output."""
 
-    def __init__(self, group: BatchedEnvGroup, index: int) -> None:
-        self.group, self.index = group, index
+    def __init__(self, group: BatchedEnvGroup, index: int, backend: SimBackend) -> None:
+        self.group, self.index, self.backend = group, index, backend
         self.tick_time = group.batch.tick_time
         self._times = group.batch.time  # a live view of the batch's times
         self.output = bytearray()
@@ -83,7 +83,7 @@ class BatchedBoard:
             self.output += self.group.batch.receive(self.index, data)
         except BatchStateError:  # bytes the batch does not take: the board takes them by itself
             self.group.leave_batch(self.index)
-            self.group.backend(self.index).board.receive(data)
+            self.backend.board.receive(data)
 
     def take_output(self) -> bytes:
         data = bytes(self.output)
@@ -133,7 +133,7 @@ class BatchedEnvGroup(EnvGroup):
     def reset(self, seeds, options, local=None):
         indices = range(len(self.envs)) if local is None else local
         for i in indices:
-            self._to_scalar(i)
+            self.leave_batch(i)
         observations, infos = super().reset(seeds, options, local)
         if self.refusal is None:
             if self.batch is None and all(backend.board is not None for backend in self._backends):
@@ -149,14 +149,14 @@ class BatchedEnvGroup(EnvGroup):
         return self._step(actions, np.asarray(stepping, dtype=bool))
 
     def _reset_env(self, i: int) -> tuple:
-        self._to_scalar(i)
+        self.leave_batch(i)
         observation, info = self.envs[i].reset()
         self._to_batch(i)
         return observation, info
 
     def call(self, local, function):
         for i in local:
-            self._to_scalar(i)
+            self.leave_batch(i)
         answers = super().call(local, function)
         for i in local:
             self._to_batch(i)
@@ -164,29 +164,21 @@ class BatchedEnvGroup(EnvGroup):
 
     def close(self) -> None:
         for i in range(len(self.envs)):
-            self._to_scalar(i)
+            self.leave_batch(i)
         super().close()
 
     # ------------------------------------------------------------------ boards in and out
 
     def _build_batch(self) -> None:
         self.batch = BoardBatch([backend.board for backend in self._backends], self.threads)
-        self.boards = [BatchedBoard(self, i) for i in range(len(self.envs))]
+        self.boards = [BatchedBoard(self, i, backend) for i, backend in enumerate(self._backends)]
         for i, backend in enumerate(self._backends):
             backend.join_batch(self.boards[i])
         self.in_batch[:] = True
 
-    def backend(self, i: int) -> SimBackend:
-        """Env ``i``'s backend."""
-        return self._backends[i]
-
     def leave_batch(self, i: int) -> None:
         """Env ``i``'s board takes its state back from the batch, and runs by itself from now on
-        (until the group takes it over again, after this step or the next reset)."""
-        self._to_scalar(i)
-
-    def _to_scalar(self, i: int) -> None:
-        """Env ``i``'s board takes its state back from the batch."""
+        (until the group takes it over again: after a step, a reset or an attribute read)."""
         if self.batch is None or not self.in_batch[i]:
             return
         self.batch.store(i)

@@ -269,8 +269,6 @@ class BoardBatch:
     def _are_setpoint_writes(self, data: bytes) -> bool:
         """Whether ``data`` is whole set-point write frames (the client sends one at a time)."""
         size, types = _SETPOINT_FRAME, self._write_type_set
-        if len(data) == size:
-            return data[2] == size and data[3] in types and data[4] in _SETPOINT_ADDRESSES
         return len(data) % size == 0 and all(
             data[k + 2] == size and data[k + 3] in types and data[k + 4] in _SETPOINT_ADDRESSES
             for k in range(0, len(data), size)
