@@ -32,7 +32,7 @@ from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
 from xgo_gym.link.sim_link import SimLink
-from xgo_gym.protocol.profile import RICH_PROFILE
+from xgo_gym.protocol.profile import RICH_PROFILE, named_profile
 from xgo_gym.rider import Rider
 from xgo_gym.sim.parameters import PARAMETERS, apply_parameters, check_parameters, parse_assignments
 from xgo_gym.sim.virtual_rider import VirtualRider
@@ -286,6 +286,30 @@ def test_recordings_that_do_not_belong_together_or_are_damaged_are_refused(tmp_p
         load_excitation(good)
     with pytest.raises(CalibrationError, match="cannot fit 'gravity'"):
         fit([load_excitation(other)], names=["gravity"], workers=1)
+
+
+@pytest.mark.slow
+def test_a_stock_firmware_robot_is_fitted_on_its_motions_statistics_with_intervals_that_hold(tmp_path):
+    # Two runs of one stock-firmware robot differ about as much as two robots do, so it is fitted on
+    # statistics of its motion (xgo_gym/calibration/statistics.py), here three parameters of a robot
+    # of calibration_check.py's random draws (random_7100_1: gain 1.22, tick 5.4 ms).
+    hidden = ["payload_mass=0.0064", "gain_scale=1.224", "tick_period=0.005414"]
+    names = ("payload_mass", "gain_scale", "tick_period")
+    result = fit_hidden(tmp_path, hidden, names=names, profile=named_profile("stock"), firmware="stock")
+    truth = parse_assignments(hidden)
+    for name in names:  # within its tolerance or reported not identified, its interval holding the truth
+        low, high = result.intervals[name]
+        error = abs(result.values[name] - truth[name])
+        assert error <= TOLERANCES[name] or not result.identified(name), (name, error)
+        assert low <= truth[name] <= high, (name, low, high)
+    # Measured: payload 6.7 g [4.4, 9.0], tick 5.47 ms [5.31, 5.62]; gain 1.24 [1.13, 1.35], wider
+    # than its tolerance (+-0.1), so reported not identified.
+    assert result.identified("payload_mass") and result.identified("tick_period")
+    held_out = result.rmse[result.holdout[0]]
+    # On the statistics the fit replays the held-out run as the truth does (0.658 against 0.634)
+    # and better than nominal (1.730).
+    assert held_out["after"]["normalized"] <= 1.2 * held_out["reference"]["normalized"]
+    assert held_out["after"]["normalized"] < 0.6 * held_out["before"]["normalized"]
 
 
 @pytest.mark.slow

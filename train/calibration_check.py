@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 from xgo_gym.calibration.design import load_plan
-from xgo_gym.calibration.fitting import DEFAULT_FIT
+from xgo_gym.calibration.fitting import DEFAULT_FIT, FITTED_ON_STATISTICS
 from xgo_gym.calibration.hidden_robots import (
     HIDDEN_ROBOTS,
     draw_robots,
@@ -43,6 +43,7 @@ from xgo_gym.calibration.hidden_robots import (
     table_row,
 )
 from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
+from xgo_gym.calibration.statistics import ENSEMBLE
 from xgo_gym.envs.tasks import load_task
 from xgo_gym.errors import XgoError
 from xgo_gym.measurements import add_report_argument, recorded_output
@@ -89,7 +90,9 @@ def main(argv: list[str] | None = None) -> list[str]:
     header = [
         "hidden robot",
         *args.fit,
-        "held-out normalized RMSE, nominal → fit",
+        "held-out normalized RMSE"
+        + (" of the motion's statistics" if args.firmware in FITTED_ON_STATISTICS else "")
+        + ", nominal → fit",
         "at the truth",
         "fit time",
     ]
@@ -115,7 +118,13 @@ def main(argv: list[str] | None = None) -> list[str]:
     if args.firmware != CALIBRATION_FIRMWARE:
         title += f", on the {args.firmware} firmware"
     with recorded_output(args.report, title, markdown=True):
-        print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.\n")
+        print("Each cell: true → fitted [95 % interval]; three recordings fitted, one held out per robot.")
+        if args.firmware in FITTED_ON_STATISTICS:
+            print(
+                f"Fitted on statistics of the motion, against the mean of {ENSEMBLE} noisy replays "
+                "(xgo_gym/calibration/statistics.py)."
+            )
+        print()
         print("\n".join(lines))
         if args.random:
             print("\nOver the robots:\n")

@@ -14,9 +14,11 @@ and no replay can reproduce it. Compared raw, it sets a floor under the replay e
 true parameters themselves do not get below (a normalized RMSE of 0.070 on a robot whose nominal
 replay is at 0.31, `laden_late` of ``train/calibration_check.py``); at 5 Hz, above the sequence's
 chirp (3 Hz) and the balance loop's response to it, that floor is 0.032. A robot on the stock
-firmware is compared at 1 Hz instead: its cascade turns the IMU's noise into an oscillation whose
-phase no replay reproduces (two runs of one nominal robot differ by a pitch RMS of 0.069 rad at 5
-Hz, against 0.134 rad for 100 g of payload; at 1 Hz, 0.015 against 0.025).
+firmware is not compared sample by sample at all: its cascade turns the IMU's noise into an
+oscillation whose phase no replay reproduces (two runs of one nominal robot differ by a pitch RMS
+of 0.069 rad at 5 Hz, against 0.134 rad for 100 g of payload; at 1 Hz, 0.015 against 0.025), so
+it is fitted on statistics of its motion instead, against the mean of noisy replays
+(:mod:`.statistics`, :data:`FITTED_ON_STATISTICS`), in one least-squares stage from the start.
 
 Why least squares and not CMA-ES: the residual is a long vector of a few smooth parameters, which
 is what Gauss-Newton is for -- it converges in a handful of Jacobians (each one replay per
@@ -62,6 +64,13 @@ import numpy as np
 from xgo_gym.calibration.fit_file import fitted_parameters
 from xgo_gym.calibration.recordings import ExcitationRecording, check_same_robot
 from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
+from xgo_gym.calibration.statistics import (
+    ENSEMBLE,
+    ENSEMBLE_SEEDS,
+    motion_statistics,
+    realized_covariance,
+    spread_floor,
+)
 from xgo_gym.errors import CalibrationError
 from xgo_gym.rider import FEEDBACK_PERIOD
 from xgo_gym.sim.parameters import NOMINAL, PARAMETERS
@@ -88,6 +97,8 @@ STEPS: dict[str, float] = {
     "gain_scale": 0.01,
     "latency": 0.008,
     "servo_delay": 0.01,
+    # A stock tick plan's lengths scale with it; finer steps than a few draws' spread see noise.
+    "tick_period": 0.0002,
 }
 #: Fitted only in the last stage: weakly observed, it trades against motor strength and payload
 #: and would lead the first steps into a valley beside the truth.
@@ -118,6 +129,9 @@ NOT_FITTABLE = ("sensor_noise_scale",)
 MISSING_RESIDUAL = 10.0
 #: The compared signals are low-passed at this frequency, Hz, per firmware (see the module's docstring).
 SMOOTHING_HZ = {"lqr": 5.0, "stock": 1.0}
+#: The firmwares whose robots are fitted on statistics of their motion (:mod:`.statistics`),
+#: not on its time series.
+FITTED_ON_STATISTICS = ("stock",)
 #: The least a signal's residual weight can be, as a share of its recorded spread: a signal the
 #: model follows almost exactly (the legs' positions) does not outweigh all the others.
 WEIGHT_FLOOR = 0.01
@@ -166,7 +180,8 @@ class FitResult:
     """Each signal's normalization (its recorded standard deviation, low-passed)."""
     rmse: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
     """recording -> ``"before"``/``"after"`` (and ``"reference"``, given one) -> signal (or
-    ``"normalized"``) -> RMSE."""
+    ``"normalized"``) -> RMSE; for a fit on statistics (:data:`FITTED_ON_STATISTICS`), the RMS
+    of the motion statistics' errors, each over its spread over runs."""
     holdout: tuple[str, ...] = ()
     """Which recordings of :attr:`rmse` were held out of the fit."""
     simulated: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
@@ -252,10 +267,10 @@ def _start_worker(profile_dict: dict, feedback_source: str, firmware: str, jobs:
     _WORKER["jobs"] = jobs
 
 
-def _replay(task: tuple[int, dict[str, float]]) -> np.ndarray:
-    index, parameters = task
+def _replay(task: tuple[int, dict[str, float], int | None]) -> np.ndarray:
+    index, parameters, noise_seed = task
     setpoints, initial, battery = _WORKER["jobs"][index]
-    rows = _WORKER["replayer"].run(setpoints, parameters, initial, battery)
+    rows = _WORKER["replayer"].run(setpoints, parameters, initial, battery, noise_seed)
     return np.stack(list(signals(rows).values()), axis=1)
 
 
@@ -275,11 +290,18 @@ class _Replays:
             self._map = lambda tasks: [_replay(t) for t in tasks]
 
     def __call__(self, parameter_sets: list[dict[str, float]], which: range) -> list[list[np.ndarray]]:
-        """For each parameter set, the simulated signals of the recordings ``which`` selects."""
-        tasks = [(i, p) for p in parameter_sets for i in which]
-        results = self._map(tasks)
-        n = len(which)
-        return [results[k * n : (k + 1) * n] for k in range(len(parameter_sets))]
+        """For each parameter set, the simulated signals of the recordings ``which`` selects
+        (noiseless replays)."""
+        return [runs[0] for runs in self.ensembles(parameter_sets, which, (None,))]
+
+    def ensembles(
+        self, parameter_sets: list[dict[str, float]], which: range, seeds: Sequence[int | None]
+    ) -> list[list[list[np.ndarray]]]:
+        """For each parameter set and each noise seed (None: no noise), the simulated signals of
+        the recordings ``which`` selects."""
+        tasks = [(i, p, seed) for p in parameter_sets for seed in seeds for i in which]
+        results = iter(self._map(tasks))
+        return [[[next(results) for _ in which] for _ in seeds] for _ in parameter_sets]
 
     def close(self) -> None:
         if self._pool is not None:
@@ -326,7 +348,9 @@ def fit(
 ) -> FitResult:
     """Fit ``names`` to ``recordings`` (all of one robot), from the nominal model (or ``start``).
 
-    In stages, because the residual has valleys beside the truth: least squares on everything
+    A robot of :data:`FITTED_ON_STATISTICS` is fitted on statistics of its motion (one
+    least-squares stage; intervals from the ensemble's runs: :mod:`.statistics`). Any other
+    in stages, because the residual has valleys beside the truth: least squares on everything
     but the scanned (:data:`SCANS`) and the late (:data:`LATE_PARAMETERS`) parameters; a grid scan
     of each scanned one; least squares on all but the late ones; then on everything, whose
     Jacobian gives the intervals; then the scans again and the profiles (:data:`PROFILES`), each
@@ -374,15 +398,35 @@ def fit(
         return [cache[k] for k in keys]
 
     def residuals_of(parameter_sets: list[dict[str, float]]) -> list[np.ndarray]:
+        if on_statistics:
+            return [(runs.mean(axis=0) - target) / spread for runs in statistics_of(parameter_sets)]
         return [
             np.where(failed, MISSING_RESIDUAL, d / weights).ravel()
             for d, failed in differences_of(parameter_sets)
         ]
 
+    def statistics_of(parameter_sets: list[dict[str, float]]) -> list[np.ndarray]:
+        """Each parameter set's motion statistics over the fitted recordings, one row per run of
+        the ensemble."""
+        nonlocal evaluations
+        keys = [tuple(sorted(p.items())) for p in parameter_sets]
+        missing = {k: p for p, k in zip(parameter_sets, keys) if k not in ensembles}
+        if missing:
+            runs = replays.ensembles(list(missing.values()), fit_range, ENSEMBLE_SEEDS)
+            for k, per_seed in zip(missing, runs):
+                ensembles[k] = np.stack(
+                    [
+                        np.concatenate([motion_statistics(sim[:, columns]) for sim in sims])
+                        for sims in per_seed
+                    ]
+                )
+            evaluations += len(missing)
+        return [ensembles[k] for k in keys]
+
     def solve(subset: tuple[str, ...], base: dict[str, float], limit: int = max_evaluations):
         low = np.array([PARAMETERS[n].low for n in subset])
         high = np.array([PARAMETERS[n].high for n in subset])
-        steps = np.array([STEPS.get(n, 0.02 * (PARAMETERS[n].high - PARAMETERS[n].low)) for n in subset])
+        steps = np.array([_step(n, on_statistics) for n in subset])
 
         def full(x: np.ndarray) -> dict[str, float]:
             return {**base, **{n: float(v) for n, v in zip(subset, x)}}
@@ -411,7 +455,12 @@ def fit(
         return full(solution.x), solution, low, high
 
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
-    try:
+    on_statistics = firmware in FITTED_ON_STATISTICS
+    ensembles: dict[tuple, np.ndarray] = {}
+
+    def series_stages(values: dict[str, float]):
+        """The stages of a fit to the time series (see above); (values, last solve, bounds)."""
+        nonlocal weights
         early = tuple(n for n in names if n not in LATE_PARAMETERS and n not in SCANS)
         scanned = [n for n in names if n in SCANS]
         for name in scanned:
@@ -446,15 +495,38 @@ def fit(
                 candidate = solve(names, profiled[int(np.argmin(costs))])
                 if _cost(residuals_of([candidate[0]])[0]) < current:
                     values, solution, low, high = candidate
+        return values, solution, low, high
+
+    try:
+        if on_statistics:
+            raw = [np.stack([everything[i].signals[n] for n in observed], axis=1) for i in fit_range]
+            recorded_statistics = [motion_statistics(series) for series in raw]
+            target = np.concatenate(recorded_statistics)
+            at_start = statistics_of([values])[0]
+            floor = spread_floor(recorded_statistics, len(observed))
+            # The recorded run's own spread and that of the ensemble's mean it is compared with.
+            spread = np.maximum(at_start.std(axis=0, ddof=1), floor) * math.sqrt(1.0 + 1.0 / ENSEMBLE)
+            values, solution, low, high = solve(names, values)
+        else:
+            values, solution, low, high = series_stages(values)
         converged = bool(solution.success) and solution.status > 0
         x = np.array([values[n] for n in names])
         r = residuals_of([values])[0]
         resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
-        intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
+        if on_statistics:
+            runs = statistics_of([values])[0]
+            covariance = realized_covariance(solution.jac, (runs - runs.mean(axis=0)) / spread)
+            # What the runs do not explain (the model's own misses) widens it further.
+            covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
+            intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution)
+        else:
+            intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
         nominal = {n: NOMINAL[n] for n in names}
         compared = [nominal, values] + ([{n: float(reference[n]) for n in names}] if reference else [])
         before, after, *at_reference = replays(compared, range(len(everything)))
+        if on_statistics:
+            compared_runs = replays.ensembles(compared, range(len(everything)), ENSEMBLE_SEEDS)
     finally:
         replays.close()
     result = FitResult(
@@ -479,6 +551,13 @@ def fit(
             "before": dict(zip(SIGNALS, before[i].T)),
             "after": dict(zip(SIGNALS, after[i].T)),
         }
+        if on_statistics:
+            result.rmse[recording.label] = _statistics_rmse(
+                [[per_seed[i][:, columns] for per_seed in runs] for runs in compared_runs],
+                np.stack([recording.signals[n] for n in observed], axis=1),
+                observed,
+            )
+            continue
         result.rmse[recording.label] = {
             "before": _rmse(smooth(before[i][:, columns], firmware), recorded[i], observed, scales),
             "after": _rmse(smooth(after[i][:, columns], firmware), recorded[i], observed, scales),
@@ -487,6 +566,15 @@ def fit(
             replayed = smooth(at_reference[0][i][:, columns], firmware)
             result.rmse[recording.label]["reference"] = _rmse(replayed, recorded[i], observed, scales)
     return result
+
+
+def _step(name: str, on_statistics: bool) -> float:
+    """The finite-difference step of ``name``: :data:`STEPS`; on statistics, half its tolerance,
+    because the ensemble's mean is smooth only on a coarser scale than a time series is (a run's
+    phase still moves with the parameters, and sixteen runs average it out only so far)."""
+    if on_statistics and name in TOLERANCES:
+        return 0.5 * TOLERANCES[name]
+    return STEPS.get(name, 0.02 * (PARAMETERS[name].high - PARAMETERS[name].low))
 
 
 def _cost(residuals: np.ndarray) -> float:
@@ -520,6 +608,25 @@ def _rmse(
     return out
 
 
+def _statistics_rmse(
+    runs_per_set: list[list[np.ndarray]], recorded: np.ndarray, observed: tuple[str, ...]
+) -> dict[str, dict[str, float]]:
+    """A recording's errors on statistics, nominal (``"before"``), fitted (``"after"``) and at the
+    reference, each the RMS of the statistics' errors over their spread (the nominal runs'), per
+    signal and over all (``"normalized"``). ``runs_per_set``: per parameter set, the ensemble's
+    simulated signals."""
+    target = motion_statistics(recorded)
+    statistics = [np.stack([motion_statistics(run) for run in runs]) for runs in runs_per_set]
+    floor = spread_floor([target], len(observed))
+    spread = np.maximum(statistics[0].std(axis=0, ddof=1), floor) * math.sqrt(1.0 + 1.0 / ENSEMBLE)
+    out = {}
+    for stage, runs in zip(("before", "after", "reference"), statistics):
+        z = ((runs.mean(axis=0) - target) / spread).reshape(2, -1, len(observed))
+        out[stage] = {name: float(np.sqrt(np.mean(z[:, :, j] ** 2))) for j, name in enumerate(observed)}
+        out[stage]["normalized"] = float(np.sqrt(np.mean(z**2)))
+    return out
+
+
 def _uncertainty(
     x: np.ndarray,
     j: np.ndarray,
@@ -534,6 +641,19 @@ def _uncertainty(
     m, n = j.shape
     variance = float(r @ r) / max(1, m - n)
     covariance = variance * _correlation_time(r.reshape(-1, n_signals)) * np.linalg.pinv(j.T @ j)
+    return _intervals(x, covariance, j, low, high, resolution)
+
+
+def _intervals(
+    x: np.ndarray,
+    covariance: np.ndarray,
+    j: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    resolution: np.ndarray,
+) -> tuple[list[tuple[float, float]], np.ndarray]:
+    """The 95 % intervals of estimates ``x`` of that ``covariance`` (widened by the emulation's
+    ``resolution``, clipped to the bounds) and their correlation matrix."""
     sigma = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     half_width = Z95 * sigma + resolution
     # A direction the data do not constrain (a zero column): the interval is the whole range.

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from xgo_gym.calibration.excitation import run_excitation
-from xgo_gym.calibration.fitting import DEFAULT_FIT, TOLERANCES, FitResult, fit
+from xgo_gym.calibration.fitting import DEFAULT_FIT, FITTED_ON_STATISTICS, TOLERANCES, FitResult, fit
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
 from xgo_gym.errors import CalibrationError
@@ -181,12 +181,18 @@ def summary(robots: list[tuple[list[str], FitResult]]) -> list[str]:
     if floors:
         ratios = [after / truth for after, truth in floors]
         below = sum(after < truth for after, truth in floors)
-        reading = (
-            "where it does, the recordings hold what the replay does not model (another run's noise "
-            "and tick lengths), and the fit follows that"
-            if below
-            else "the fit reaches the floor the truth sets"
-        )
+        if robots[0][1].firmware in FITTED_ON_STATISTICS:
+            reading = (
+                "compared on the motion's statistics, as fitted, where another run of the truth "
+                "differs from the mean of its replays by its own noise"
+            )
+        elif below:
+            reading = (
+                "where it does, the recordings hold what the replay does not model (another run's "
+                "noise and tick lengths), and the fit follows that"
+            )
+        else:
+            reading = "the fit reaches the floor the truth sets"
         rows.append(
             f"\nThe fit replays the held-out run more closely than the truth does on {below} of "
             f"{len(floors)} robots (held-out RMSE, fit / truth: median {np.median(ratios):.2f}, from "
