@@ -373,7 +373,8 @@ def test_excite_and_calibrate_over_a_served_pty(tmp_path):
     from test_serve import served
 
     # On the firmware calibration is built on: a served robot is a stock one unless told otherwise,
-    # and a stock-firmware robot's runs differ too much from one another to fit (docs/calibration.md).
+    # and on a stock-firmware robot's motion statistics latency, the parameter fitted here, is not
+    # identified (docs/results/calibration_random_stock_firmware.md).
     with served("--set", "latency=0.05", "--firmware", CALIBRATION_FIRMWARE) as (device, _):
         out = subprocess.run(
             [
@@ -509,16 +510,17 @@ def test_a_fit_to_a_frequency_response_recovers_the_drive_it_was_probed_from(tmp
     assert load_calibration(fit_file).values == result.values
 
 
-def test_the_calibration_docs_quote_the_stock_firmware_fit_against_the_truth_as_measured():
-    """docs/calibration.md's figures of the fit against the truth are the measurement file's."""
+def test_the_calibration_docs_quote_the_stock_firmware_fit_over_robots_drawn_at_random_as_measured():
+    """docs/calibration.md's table of the stock-firmware fit is the measurement file's summary."""
     measured = (ROOT / "docs" / "results" / "calibration_random_stock_firmware.md").read_text()
-    docs = " ".join((ROOT / "docs" / "calibration.md").read_text().split())
-    found = re.search(
-        r"more closely than the truth does on (\d+) of (\d+) robots \(held-out RMSE, fit / truth: "
-        r"median (\d+\.\d\d), from \d+\.\d\d to (\d+\.\d\d)\)",
-        " ".join(measured.split()),
+    docs = (ROOT / "docs" / "calibration.md").read_text()
+    rows = re.findall(
+        r"^\| (`\w+`) \| ±[^|]+ \| [^|]+ \| [^|]+ \| (\d+/\d+) \| (\d+/\d+) \| ([^|]+) \|$", measured, re.M
     )
-    assert found, "the measurement file has no fit-against-truth summary"
-    below, count, median, largest = found.groups()
-    assert f"more closely than the truth did on {below} of the {count} robots" in docs
-    assert f"fit over truth: median {median})" in docs and f"(by up to {largest}×)" in docs
+    assert len(rows) == 8, "the measurement file has no summary of the eight parameters"
+    for name, coverage, identified, within in rows:
+        assert f"| {name} | {identified} | {within.strip()} | {coverage} |" in docs, name
+    ratios = re.findall(r"\| \d+\.\d+ → \d+\.\d+ \((\d+\.\d)×\) \|", measured)
+    assert len(ratios) == 10
+    low, high = min(ratios, key=float), max(ratios, key=float)
+    assert f"fell {low}–{high}× below the nominal model's" in " ".join(docs.split())

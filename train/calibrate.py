@@ -32,7 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from xgo_gym.calibration.fitting import DEFAULT_FIT, STRONG_CORRELATION, TOLERANCES, FitResult, fit
+from xgo_gym.calibration.fitting import (
+    DEFAULT_FIT,
+    FITTED_ON_STATISTICS,
+    STRONG_CORRELATION,
+    TOLERANCES,
+    FitResult,
+    fit,
+)
 from xgo_gym.calibration.frequency_response import FRF_FIT, fit_frequency_response, load_frequency_response
 from xgo_gym.calibration.recordings import ExcitationRecording, load_excitation
 from xgo_gym.calibration.replay import SIGNALS
@@ -74,7 +81,12 @@ def report(result: FitResult, recordings: list[ExcitationRecording], out: Path) 
         if result.names.index(b) > i and abs(r) >= STRONG_CORRELATION
     ]
     lines += [f"- {line}" for line in strong] or ["- none"]
-    lines += ["", "Replay RMSE, nominal model → fitted (held-out recordings marked):", ""]
+    compared = (
+        "the motion's statistics, each error over its spread over runs"
+        if result.firmware in FITTED_ON_STATISTICS
+        else "the low-passed signals"
+    )
+    lines += ["", f"Replay RMSE of {compared}, nominal model → fitted (held-out recordings marked):", ""]
     header = ["recording", *result.signals, "normalized"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, rmse in result.rmse.items():

@@ -97,10 +97,11 @@ def initial_state(rows: np.ndarray) -> tuple[float, float]:
     return WHEEL_RADIUS * (wheel + pitch_rate), pitch_rate
 
 
-#: The firmware calibration is built and checked on (the hidden robots, the excitation design):
-#: the LQR, on which the fit's parameters are identified. Not the default firmware: two runs of
-#: one stock-firmware robot already differ about as much as two robots do
-#: (docs/results/calibration_random_stock_firmware.md).
+#: The firmware calibration is built and checked on (the named hidden robots, the excitation
+#: design, the fit to a frequency response): the LQR, whose runs a replay follows sample by
+#: sample. A stock-firmware robot's runs differ about as much as two robots do; it is fitted on
+#: statistics of its motion instead (fitting.FITTED_ON_STATISTICS), and checked on robots drawn at
+#: random (docs/results/calibration_random_stock_firmware.md).
 CALIBRATION_FIRMWARE = "lqr"
 
 
