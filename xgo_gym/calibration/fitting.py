@@ -97,8 +97,6 @@ STEPS: dict[str, float] = {
     "gain_scale": 0.01,
     "latency": 0.008,
     "servo_delay": 0.01,
-    # A stock tick plan's lengths scale with it; finer steps than a few draws' spread see noise.
-    "tick_period": 0.0002,
 }
 #: Fitted only in the last stage: weakly observed, it trades against motor strength and payload
 #: and would lead the first steps into a valley beside the truth.
