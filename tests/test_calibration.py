@@ -296,6 +296,7 @@ def test_a_stock_firmware_robot_is_fitted_on_its_motions_statistics_with_interva
     hidden = ["payload_mass=0.0064", "gain_scale=1.224", "tick_period=0.005414"]
     names = ("payload_mass", "gain_scale", "tick_period")
     result = fit_hidden(tmp_path, hidden, names=names, profile=named_profile("stock"), firmware="stock")
+    assert result.converged, result.message  # measured: xtol reached
     truth = parse_assignments(hidden)
     for name in names:  # within its tolerance or reported not identified, its interval holding the truth
         low, high = result.intervals[name]
