@@ -65,11 +65,10 @@ from xgo_gym.calibration.fit_file import fitted_parameters
 from xgo_gym.calibration.recordings import ExcitationRecording, check_same_robot
 from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
 from xgo_gym.calibration.statistics import (
-    ENSEMBLE,
     ENSEMBLE_SEEDS,
+    comparison_spread,
     motion_statistics,
     realized_covariance,
-    spread_floor,
 )
 from xgo_gym.errors import CalibrationError
 from xgo_gym.rider import FEEDBACK_PERIOD
@@ -328,9 +327,13 @@ def smooth(series: np.ndarray, firmware: str = "lqr") -> np.ndarray:
     return smoothed
 
 
+def _raw_matrix(recording: ExcitationRecording, observed: tuple[str, ...]) -> np.ndarray:
+    """The recording's ``observed`` signals as recorded (samples x signals)."""
+    return np.stack([recording.signals[name] for name in observed], axis=1)
+
+
 def _signal_matrix(recording: ExcitationRecording, observed: tuple[str, ...]) -> np.ndarray:
-    s = recording.signals
-    return smooth(np.stack([s[name] for name in observed], axis=1), recording.firmware)
+    return smooth(_raw_matrix(recording, observed), recording.firmware)
 
 
 def fit(
@@ -497,13 +500,9 @@ def fit(
 
     try:
         if on_statistics:
-            raw = [np.stack([everything[i].signals[n] for n in observed], axis=1) for i in fit_range]
-            recorded_statistics = [motion_statistics(series) for series in raw]
+            recorded_statistics = [motion_statistics(_raw_matrix(everything[i], observed)) for i in fit_range]
             target = np.concatenate(recorded_statistics)
-            at_start = statistics_of([values])[0]
-            floor = spread_floor(recorded_statistics, len(observed))
-            # The recorded run's own spread and that of the ensemble's mean it is compared with.
-            spread = np.maximum(at_start.std(axis=0, ddof=1), floor) * math.sqrt(1.0 + 1.0 / ENSEMBLE)
+            spread = comparison_spread(statistics_of([values])[0], recorded_statistics, len(observed))
             values, solution, low, high = solve(names, values)
         else:
             values, solution, low, high = series_stages(values)
@@ -552,7 +551,7 @@ def fit(
         if on_statistics:
             result.rmse[recording.label] = _statistics_rmse(
                 [[per_seed[i][:, columns] for per_seed in runs] for runs in compared_runs],
-                np.stack([recording.signals[n] for n in observed], axis=1),
+                _raw_matrix(recording, observed),
                 observed,
             )
             continue
@@ -615,8 +614,7 @@ def _statistics_rmse(
     simulated signals."""
     target = motion_statistics(recorded)
     statistics = [np.stack([motion_statistics(run) for run in runs]) for runs in runs_per_set]
-    floor = spread_floor([target], len(observed))
-    spread = np.maximum(statistics[0].std(axis=0, ddof=1), floor) * math.sqrt(1.0 + 1.0 / ENSEMBLE)
+    spread = comparison_spread(statistics[0], [target], len(observed))
     out = {}
     for stage, runs in zip(("before", "after", "reference"), statistics):
         z = ((runs.mean(axis=0) - target) / spread).reshape(2, -1, len(observed))

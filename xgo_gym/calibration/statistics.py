@@ -63,6 +63,15 @@ def spread_floor(recorded: list[np.ndarray], n_signals: int) -> np.ndarray:
     return np.concatenate([np.broadcast_to(SPREAD_FLOOR * spread, b.shape).ravel() for b in blocks])
 
 
+def comparison_spread(runs: np.ndarray, recorded: list[np.ndarray], n_signals: int) -> np.ndarray:
+    """What each statistic's error is divided by: its spread over the ``runs`` of an ensemble
+    (runs x statistics), at least :func:`spread_floor` of the ``recorded`` statistics, widened for
+    the ensemble's mean being uncertain too (the recorded run's own spread, and that of a mean of
+    :data:`ENSEMBLE` runs)."""
+    floor = spread_floor(recorded, n_signals)
+    return np.maximum(runs.std(axis=0, ddof=1), floor) * np.sqrt(1.0 + 1.0 / ENSEMBLE)
+
+
 def realized_covariance(j: np.ndarray, deviations: np.ndarray) -> np.ndarray:
     """The estimates' covariance over runs of one robot. ``j``: the Jacobian of the weighted
     residuals; ``deviations`` (runs x statistics): each run's weighted statistics minus the
