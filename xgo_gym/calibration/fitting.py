@@ -18,7 +18,8 @@ firmware is not compared sample by sample at all: its cascade turns the IMU's no
 oscillation whose phase no replay reproduces (two runs of one nominal robot differ by a pitch RMS
 of 0.069 rad at 5 Hz, against 0.134 rad for 100 g of payload; at 1 Hz, 0.015 against 0.025), so
 it is fitted on statistics of its motion instead, against the mean of noisy replays
-(:mod:`.statistics`, :data:`FITTED_ON_STATISTICS`), in one least-squares stage from the start.
+(:mod:`.statistics`, :data:`FITTED_ON_STATISTICS`), by least squares from the start, twice
+(:data:`SPREAD_STAGES`).
 
 Why least squares and not CMA-ES: the residual is a long vector of a few smooth parameters, which
 is what Gauss-Newton is for -- it converges in a handful of Jacobians (each one replay per
@@ -67,6 +68,7 @@ from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
 from xgo_gym.calibration.statistics import (
     ENSEMBLE_SEEDS,
     comparison_spread,
+    ensemble_statistics,
     motion_statistics,
     realized_covariance,
 )
@@ -129,6 +131,9 @@ SMOOTHING_HZ = {"lqr": 5.0, "stock": 1.0}
 #: The firmwares whose robots are fitted on statistics of their motion (:mod:`.statistics`),
 #: not on its time series.
 FITTED_ON_STATISTICS = ("stock",)
+#: How many times a fit on statistics measures their spread (at the start, then where the last
+#: stage ended) and solves with it.
+SPREAD_STAGES = 2
 #: The least a signal's residual weight can be, as a share of its recorded spread: a signal the
 #: model follows almost exactly (the legs' positions) does not outweigh all the others.
 WEIGHT_FLOOR = 0.01
@@ -349,9 +354,9 @@ def fit(
 ) -> FitResult:
     """Fit ``names`` to ``recordings`` (all of one robot), from the nominal model (or ``start``).
 
-    A robot of :data:`FITTED_ON_STATISTICS` is fitted on statistics of its motion (one
-    least-squares stage; intervals from the ensemble's runs: :mod:`.statistics`). Any other
-    in stages, because the residual has valleys beside the truth: least squares on everything
+    A robot of :data:`FITTED_ON_STATISTICS` is fitted on statistics of its motion (least
+    squares, then again with their spread measured where it ended, :data:`SPREAD_STAGES`;
+    intervals from the ensemble's runs: :mod:`.statistics`). Any other in stages, because the residual has valleys beside the truth: least squares on everything
     but the scanned (:data:`SCANS`) and the late (:data:`LATE_PARAMETERS`) parameters; a grid scan
     of each scanned one; least squares on all but the late ones; then on everything, whose
     Jacobian gives the intervals; then the scans again and the profiles (:data:`PROFILES`), each
@@ -415,12 +420,7 @@ def fit(
         if missing:
             runs = replays.ensembles(list(missing.values()), fit_range, ENSEMBLE_SEEDS)
             for k, per_seed in zip(missing, runs):
-                ensembles[k] = np.stack(
-                    [
-                        np.concatenate([motion_statistics(sim[:, columns]) for sim in sims])
-                        for sims in per_seed
-                    ]
-                )
+                ensembles[k] = ensemble_statistics([[sim[:, columns] for sim in sims] for sims in per_seed])
             evaluations += len(missing)
         return [ensembles[k] for k in keys]
 
@@ -454,6 +454,21 @@ def fit(
             fun, x0, jac=jac, bounds=(low, high), x_scale=steps, method="trf", max_nfev=limit
         )
         return full(solution.x), solution, low, high
+
+    def coarse_jacobian(values: dict[str, float]) -> np.ndarray:
+        """The Jacobian the intervals of a fit on statistics stand on: central differences of a
+        whole tolerance either side (inside the bounds). The ensemble's mean is rough on a finer
+        scale (sixteen runs average a run's phase out only so far), and a finer difference adds
+        that roughness to every statistic's slope: over some 1,400 statistics it made a payload
+        look known to 0.1 g on a robot whose fits landed 7-10 g from the truth."""
+        sets, spans = [], []
+        for n in names:
+            bounds, h = PARAMETERS[n], TOLERANCES.get(n, _step(n, True))
+            below, above = max(bounds.low, values[n] - h), min(bounds.high, values[n] + h)
+            sets += [{**values, n: below}, {**values, n: above}]
+            spans.append(above - below)
+        r = residuals_of(sets)
+        return np.stack([(r[2 * i + 1] - r[2 * i]) / spans[i] for i in range(len(names))], axis=1)
 
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
     on_statistics = firmware in FITTED_ON_STATISTICS
@@ -502,8 +517,13 @@ def fit(
         if on_statistics:
             recorded_statistics = [motion_statistics(_raw_matrix(everything[i], observed)) for i in fit_range]
             target = np.concatenate(recorded_statistics)
-            spread = comparison_spread(statistics_of([values])[0], recorded_statistics, len(observed))
-            values, solution, low, high = solve(names, values)
+            # The statistics' spread is a robot's, and a robot far from nominal spreads otherwise
+            # (one with 47 g of payload and 1.07 of motor strength: a residual variance of 5.4 at
+            # its truth with the nominal spread, 0.86 with its own): measured at the start, then
+            # again where the first stage ended, and solved once more (iteratively reweighted).
+            for _ in range(SPREAD_STAGES):
+                spread = comparison_spread(statistics_of([values])[0], recorded_statistics, len(observed))
+                values, solution, low, high = solve(names, values)
         else:
             values, solution, low, high = series_stages(values)
         converged = bool(solution.success) and solution.status > 0
@@ -512,10 +532,11 @@ def fit(
         resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
         if on_statistics:
             runs = statistics_of([values])[0]
-            covariance = realized_covariance(solution.jac, (runs - runs.mean(axis=0)) / spread)
+            j = coarse_jacobian(values)
+            covariance = realized_covariance(j, (runs - runs.mean(axis=0)) / spread)
             # What the runs do not explain (the model's own misses) widens it further.
             covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
-            intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution)
+            intervals, correlation = _intervals(x, covariance, j, low, high, resolution)
         else:
             intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
@@ -613,7 +634,7 @@ def _statistics_rmse(
     signal and over all (``"normalized"``). ``runs_per_set``: per parameter set, the ensemble's
     simulated signals."""
     target = motion_statistics(recorded)
-    statistics = [np.stack([motion_statistics(run) for run in runs]) for runs in runs_per_set]
+    statistics = [ensemble_statistics([[run] for run in runs]) for runs in runs_per_set]
     spread = comparison_spread(statistics[0], [target], len(observed))
     out = {}
     for stage, runs in zip(("before", "after", "reference"), statistics):
