@@ -45,10 +45,15 @@ def test_the_design_takes_the_motion_that_tells_the_parameters_apart(monkeypatch
 
 
 def test_a_plan_round_trips_and_a_damaged_or_reckless_one_is_refused(tmp_path):
-    plan = Plan(CANDIDATES[0], ("latency",), "stock", {"latency": 0.004}, {"latency": 0.005})
+    plan = Plan(
+        CANDIDATES[0], ("latency",), "stock", {"latency": 0.004}, {"latency": 0.005}, firmware="stock"
+    )
     path = plan.save(tmp_path / "plan.json")
     assert load_plan(path) == plan and plan.seconds == 3.5 and len(plan.setpoints()) == 176
     data = json.loads(path.read_text())
+    del data["firmware"]  # a plan written before plans said their firmware: designed on the LQR's
+    path.write_text(json.dumps(data))
+    assert load_plan(path).firmware == "lqr"
     data["segments"][1]["speed"] = 0.5
     path.write_text(json.dumps(data))
     with pytest.raises(CalibrationError, match="exceeds the excitation's caps"):
@@ -99,3 +104,24 @@ def test_design_excitation_writes_a_plan_that_excite_reads(tmp_path):
     refused = run("--out", str(tmp_path / "x.json"), "--seconds", "1")
     assert refused.returncode != 0 and "--seconds takes 3 to 100" in refused.stderr
     assert not (tmp_path / "x.json").exists()
+
+
+@pytest.mark.slow
+def test_a_design_for_the_stock_firmware_ranks_motions_by_the_statistics_its_fit_compares(monkeypatch):
+    from xgo_gym.protocol.profile import named_profile
+
+    hold = Segment("hold at middle", 1.0)
+    still = (hold, Segment("still", 1.5), Segment("still again", 1.0))
+    turn = (hold, Segment("turn", 1.5, yaw_rate=1.0), Segment("turn stop", 1.0))
+    monkeypatch.setattr(design_module, "CANDIDATES", (still, turn))
+    names = ("servo_delay", "latency")
+    plan = design(named_profile("stock"), names, [{}], seconds=4.0, base=(), firmware="stock")
+    assert plan.firmware == "stock" and [s.name for s in plan.segments] == [
+        "hold at middle",
+        "turn",
+        "turn stop",
+    ]
+    # The turn narrows latency against the fixed sequence's 20 s (measured: 10.7 ms against 12.9)
+    # and says nothing of the legs (servo delay: 135 ms against 15).
+    assert plan.expected["latency"] < plan.fixed_expected["latency"] < 0.02
+    assert plan.expected["servo_delay"] > 5 * plan.fixed_expected["servo_delay"]

@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.plan is not None:
             plan = load_plan(args.plan)
             print(
-                f"plan {args.plan}: {plan.seconds:g} s, {len(plan.segments)} segments; 95 % half-widths it expects"
+                f"plan {args.plan}: {plan.seconds:g} s, {len(plan.segments)} segments, for a robot on the "
+                f"{plan.firmware} firmware; 95 % half-widths it expects"
             )
             print("from one recording's sensor noise (the fixed sequence's in brackets):")
             for name, width in plan.expected.items():

@@ -22,6 +22,14 @@ being identified:
 same information: those of sensor noise alone, so a lower bound (a fit's residual also holds
 what the model gets wrong). ``train/design_excitation.py`` writes a plan, ``train/excite.py
 --plan`` runs it.
+
+For a robot on a firmware fitted on statistics (the stock one,
+:data:`~xgo_gym.calibration.fitting.FITTED_ON_STATISTICS`) ``J`` is that of the statistics the
+fit compares (:mod:`.statistics`): the mean over an ensemble of noisy replays, differenced over a
+whole tolerance either side as the fit's intervals are, each statistic over its spread across the
+runs. Its information, taken as if the statistics were independent, ranks the candidates; the
+half-widths a plan expects are those of the fit's own intervals, the spread of fits over the
+ensemble's runs (which does not take them as independent, and is wider).
 """
 
 from __future__ import annotations
@@ -45,15 +53,23 @@ from xgo_gym.calibration.excitation import (
     segment_setpoints,
 )
 from xgo_gym.calibration.fitting import (
+    FITTED_ON_STATISTICS,
     RESOLUTION,
-    STEPS,
     TOLERANCES,
     WEIGHT_FLOOR,
     Z95,
     _correlation_time,
+    coarse_difference,
+    difference_step,
     smooth,
 )
 from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE, Replayer, signals
+from xgo_gym.calibration.statistics import (
+    ENSEMBLE_SEEDS,
+    comparison_spread,
+    ensemble_statistics,
+    realized_covariance,
+)
 from xgo_gym.errors import CalibrationError
 from xgo_gym.files import read_user_json
 from xgo_gym.protocol.profile import RobotProfile
@@ -105,6 +121,8 @@ class Plan:
     profile: str
     expected: dict[str, float]
     fixed_expected: dict[str, float]
+    firmware: str = CALIBRATION_FIRMWARE
+    """The firmware whose robots it was designed for (:data:`~xgo_gym.sim.FIRMWARES`)."""
 
     @property
     def seconds(self) -> float:
@@ -134,6 +152,7 @@ def load_plan(path: str | Path) -> Plan:
             profile=str(data["profile"]),
             expected={k: float(v) for k, v in data["expected"].items()},
             fixed_expected={k: float(v) for k, v in data["fixed_expected"].items()},
+            firmware=str(data.get("firmware", CALIBRATION_FIRMWARE)),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise CalibrationError(f"{path} is not a readable excitation plan: {exc}") from None
@@ -157,16 +176,27 @@ def check_caps(segments: Sequence[Segment], where: str) -> None:
 
 
 class _Sensitivity:
-    """Normalized sensitivities of a set-point sequence's signals, for one profile."""
+    """Normalized sensitivities of a set-point sequence's signals, for one profile and firmware."""
 
-    def __init__(self, profile: RobotProfile, names: Sequence[str], feedback_source: str = "stream") -> None:
-        self.replayer = Replayer(profile, feedback_source, CALIBRATION_FIRMWARE)
+    def __init__(
+        self,
+        profile: RobotProfile,
+        names: Sequence[str],
+        feedback_source: str = "stream",
+        firmware: str = CALIBRATION_FIRMWARE,
+    ) -> None:
+        self.replayer = Replayer(profile, feedback_source, firmware)
         self.names = tuple(names)
+        self.firmware = firmware
+        self._reference: np.ndarray | None = None
 
     def __call__(self, setpoints: np.ndarray, robot: Mapping[str, float]) -> tuple[np.ndarray, float]:
-        """(J, correlation time): J's columns are the parameters, its rows the samples of every
-        compared signal, each divided by that signal's noise."""
+        """(J, correlation time): J's columns are the parameters, its rows what the fit compares
+        (the samples of every compared signal, each divided by that signal's noise; or, on a
+        firmware fitted on statistics, the motion's statistics over their spread)."""
         base = {**NOMINAL, **robot}
+        if self.firmware in FITTED_ON_STATISTICS:
+            return self._on_statistics(setpoints, base)[0], 1.0
         clean = self._signals(setpoints, base)
         noisy = self._signals(setpoints, base, noise_seed=11)
         compared = [j for j in range(clean.shape[1]) if np.isfinite(clean[:, j]).any()]
@@ -176,17 +206,60 @@ class _Sensitivity:
         sigma = np.maximum(np.sqrt(np.nanmean(noise**2, axis=0)), np.maximum(WEIGHT_FLOOR * spread, 1e-9))
         tau = _correlation_time(np.nan_to_num(noise / sigma))
         columns = []
-        for name in self.names:
-            bounds = PARAMETERS[name]
-            step = STEPS.get(name, 0.02 * (bounds.high - bounds.low))
-            sign = 1.0 if base[name] + step <= bounds.high else -1.0
+        for name, sign, step in self._steps(base):
             shifted = self._signals(setpoints, {**base, name: base[name] + sign * step})[:, compared]
             columns.append(np.nan_to_num((shifted - clean) / (sign * step) / sigma).ravel())
         return np.stack(columns, axis=1), tau
 
-    def _signals(self, setpoints, parameters, noise_seed=None) -> np.ndarray:
+    def covariance(self, setpoints: np.ndarray, robot: Mapping[str, float]) -> np.ndarray:
+        """The covariance of a fit's estimates from one recording of ``setpoints``: the inverse
+        of the information; on statistics, the spread of fits over the ensemble's runs, as the
+        fit's own intervals (:func:`~xgo_gym.calibration.statistics.realized_covariance`)."""
+        if self.firmware in FITTED_ON_STATISTICS:
+            return realized_covariance(*self._on_statistics(setpoints, {**NOMINAL, **robot}))
+        return np.linalg.pinv(_information(*self(setpoints, robot)))
+
+    def _on_statistics(self, setpoints: np.ndarray, base: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        """(J, deviations) of the statistics a fit on statistics compares (:mod:`.statistics`): J
+        of the ensemble's mean, differenced as the fit's intervals difference it (a whole tolerance
+        either side), and each run's statistics minus that mean, each over its spread across the
+        runs."""
+        runs = self._ensemble(setpoints, base)
+        compared = [j for j in range(runs[0].shape[1]) if np.isfinite(runs[0][:, j]).any()]
+
+        def mean_statistics(parameters):
+            runs = self._ensemble(setpoints, parameters)
+            return ensemble_statistics([[run[:, compared]] for run in runs]).mean(axis=0)
+
+        statistics = ensemble_statistics([[run[:, compared]] for run in runs])
+        # A candidate's few windows barely spread, and a fit sees it within a whole recording:
+        # the floor comes from the fixed sequence's windows, on the nominal robot.
+        if self._reference is None:
+            fixed = self._ensemble(segment_setpoints(SEGMENTS), NOMINAL)
+            self._reference = ensemble_statistics([[run[:, compared]] for run in fixed]).mean(axis=0)
+        spread = comparison_spread(statistics, [statistics.mean(axis=0)], len(compared), [self._reference])
+        columns = []
+        for name in self.names:
+            below, above = coarse_difference(name, base[name])
+            moved = mean_statistics({**base, name: above}) - mean_statistics({**base, name: below})
+            columns.append(moved / (above - below) / spread)
+        return np.stack(columns, axis=1), (statistics - statistics.mean(axis=0)) / spread
+
+    def _steps(self, base: Mapping[str, float]):
+        """(name, sign, step) of each parameter's finite difference, stepping inwards at a bound."""
+        for name in self.names:
+            step = difference_step(name)
+            yield name, (1.0 if base[name] + step <= PARAMETERS[name].high else -1.0), step
+
+    def _ensemble(self, setpoints, parameters) -> list[np.ndarray]:
+        return [self._raw(setpoints, parameters, seed) for seed in ENSEMBLE_SEEDS]
+
+    def _raw(self, setpoints, parameters, noise_seed=None) -> np.ndarray:
         rows = self.replayer.run(setpoints, parameters, noise_seed=noise_seed)
-        return smooth(np.stack(list(signals(rows).values()), axis=1), CALIBRATION_FIRMWARE)
+        return np.stack(list(signals(rows).values()), axis=1)
+
+    def _signals(self, setpoints, parameters, noise_seed=None) -> np.ndarray:
+        return smooth(self._raw(setpoints, parameters, noise_seed), self.firmware)
 
 
 def _information(j: np.ndarray, tau: float) -> np.ndarray:
@@ -202,14 +275,16 @@ def expected_half_widths(
     profile: RobotProfile,
     names: Sequence[str],
     robot: Mapping[str, float] | None = None,
+    firmware: str = CALIBRATION_FIRMWARE,
 ) -> dict[str, float]:
     """The 95 % half-widths a fit of ``setpoints`` recorded once should reach on ``robot``
-    (default nominal) from sensor noise alone (see the module's docstring), by parameter."""
-    return _half_widths(_information(*_Sensitivity(profile, names)(setpoints, robot or {})), names)
+    (default nominal) running ``firmware`` from sensor noise alone (see the module's docstring),
+    by parameter."""
+    sensitivity = _Sensitivity(profile, names, firmware=firmware)
+    return _half_widths(sensitivity.covariance(setpoints, robot or {}), names)
 
 
-def _half_widths(information: np.ndarray, names: Sequence[str]) -> dict[str, float]:
-    covariance = np.linalg.pinv(information)
+def _half_widths(covariance: np.ndarray, names: Sequence[str]) -> dict[str, float]:
     return {
         n: float(Z95 * math.sqrt(max(covariance[i, i], 0.0)) + RESOLUTION.get(n, 0.0))
         for i, n in enumerate(names)
@@ -224,6 +299,7 @@ def design(
     progress: Callable[[int, int], None] | None = None,
     profile_label: str = "",
     base: Sequence[Segment] | None = None,
+    firmware: str = CALIBRATION_FIRMWARE,
 ) -> Plan:
     """A plan: the ``base`` segments (default: the fixed sequence's) followed by about
     ``seconds`` of :data:`CANDIDATES` chosen for ``robots`` (each a parameter assignment; the
@@ -234,7 +310,7 @@ def design(
     to do worse than its base."""
     base = tuple(SEGMENTS if base is None else base)
     robots = list(robots) or [{}]
-    sensitivity = _Sensitivity(profile, names)
+    sensitivity = _Sensitivity(profile, names, firmware=firmware)
     total = (len(CANDIDATES) + (1 if base else 0)) * len(robots)
     done = 0
 
@@ -283,16 +359,11 @@ def design(
     segments = base + tuple(s for c in chosen for s in CANDIDATES[c])
     check_caps(segments, "the designed plan")
     nominal = robots[0]
-    # The fixed sequence's information on the first robot is the base's, when the base is it.
-    fixed = (
-        base_information[0]
-        if base == SEGMENTS
-        else _information(*sensitivity(segment_setpoints(SEGMENTS), nominal))
-    )
     return Plan(
         segments=segments,
         names=tuple(names),
         profile=profile_label,
-        expected=_half_widths(_information(*sensitivity(segment_setpoints(segments), nominal)), names),
-        fixed_expected=_half_widths(fixed, names),
+        expected=_half_widths(sensitivity.covariance(segment_setpoints(segments), nominal), names),
+        fixed_expected=_half_widths(sensitivity.covariance(segment_setpoints(SEGMENTS), nominal), names),
+        firmware=firmware,
     )

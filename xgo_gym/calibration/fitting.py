@@ -427,7 +427,7 @@ def fit(
     def solve(subset: tuple[str, ...], base: dict[str, float], limit: int = max_evaluations):
         low = np.array([PARAMETERS[n].low for n in subset])
         high = np.array([PARAMETERS[n].high for n in subset])
-        steps = np.array([_step(n, on_statistics) for n in subset])
+        steps = np.array([difference_step(n, on_statistics) for n in subset])
 
         def full(x: np.ndarray) -> dict[str, float]:
             return {**base, **{n: float(v) for n, v in zip(subset, x)}}
@@ -463,8 +463,7 @@ def fit(
         look known to 0.1 g on a robot whose fits landed 7-10 g from the truth."""
         sets, spans = [], []
         for n in names:
-            bounds, h = PARAMETERS[n], TOLERANCES.get(n, _step(n, True))
-            below, above = max(bounds.low, values[n] - h), min(bounds.high, values[n] + h)
+            below, above = coarse_difference(n, values[n])
             sets += [{**values, n: below}, {**values, n: above}]
             spans.append(above - below)
         r = residuals_of(sets)
@@ -586,13 +585,20 @@ def fit(
     return result
 
 
-def _step(name: str, on_statistics: bool) -> float:
+def difference_step(name: str, on_statistics: bool = False) -> float:
     """The finite-difference step of ``name``: :data:`STEPS`; on statistics, half its tolerance,
     because the ensemble's mean is smooth only on a coarser scale than a time series is (a run's
     phase still moves with the parameters, and sixteen runs average it out only so far)."""
     if on_statistics and name in TOLERANCES:
         return 0.5 * TOLERANCES[name]
     return STEPS.get(name, 0.02 * (PARAMETERS[name].high - PARAMETERS[name].low))
+
+
+def coarse_difference(name: str, value: float) -> tuple[float, float]:
+    """Where the intervals of a fit on statistics difference ``name`` at ``value``: a whole
+    tolerance either side, inside the bounds."""
+    bounds, h = PARAMETERS[name], TOLERANCES.get(name, difference_step(name, True))
+    return max(bounds.low, value - h), min(bounds.high, value + h)
 
 
 def _cost(residuals: np.ndarray) -> float:

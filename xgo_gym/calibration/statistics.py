@@ -47,6 +47,9 @@ OUTLIER = 5.0
 #: The least a statistic's spread can be, as a share of its recorded spread over the windows: a
 #: statistic the runs hardly differ in (the legs' mean) does not outweigh all the others.
 SPREAD_FLOOR = 0.05
+#: ... and at least this (in the signals' units): a statistic that no run and no window
+#: moves (the legs held still) is not divided by zero.
+SPREAD_MINIMUM = 1e-9
 
 
 def motion_statistics(series: np.ndarray) -> np.ndarray:
@@ -79,20 +82,27 @@ def ensemble_statistics(runs: list[list[np.ndarray]]) -> np.ndarray:
     return np.where(outlying, mean_of_kept, stacked)
 
 
-def spread_floor(recorded: list[np.ndarray], n_signals: int) -> np.ndarray:
+def spread_floor(
+    recorded: list[np.ndarray], n_signals: int, reference: list[np.ndarray] | None = None
+) -> np.ndarray:
     """:data:`SPREAD_FLOOR` of each statistic's spread over the windows (of every recording: the
-    same kind and signal), for the concatenated statistics of ``recorded``."""
-    blocks = [r.reshape(2, -1, n_signals) for r in recorded]
-    spread = np.std(np.concatenate(blocks, axis=1), axis=1, keepdims=True)
-    return np.concatenate([np.broadcast_to(SPREAD_FLOOR * spread, b.shape).ravel() for b in blocks])
+    same kind and signal), for the concatenated statistics of ``recorded``; the spread is that of
+    the ``reference`` statistics' windows if given (a motion too short or too still to spread)."""
+    source = np.concatenate([r.reshape(2, -1, n_signals) for r in (reference or recorded)], axis=1)
+    spread = SPREAD_FLOOR * np.std(source, axis=1, keepdims=True)
+    return np.concatenate(
+        [np.broadcast_to(spread, (2, r.size // (2 * n_signals), n_signals)).ravel() for r in recorded]
+    )
 
 
-def comparison_spread(runs: np.ndarray, recorded: list[np.ndarray], n_signals: int) -> np.ndarray:
+def comparison_spread(
+    runs: np.ndarray, recorded: list[np.ndarray], n_signals: int, reference: list[np.ndarray] | None = None
+) -> np.ndarray:
     """What each statistic's error is divided by: its spread over the ``runs`` of an ensemble
-    (runs x statistics), at least :func:`spread_floor` of the ``recorded`` statistics, widened for
-    the ensemble's mean being uncertain too (the recorded run's own spread, and that of a mean of
-    :data:`ENSEMBLE` runs)."""
-    floor = spread_floor(recorded, n_signals)
+    (runs x statistics), at least :func:`spread_floor` of the ``recorded`` statistics (or of the
+    ``reference``) and :data:`SPREAD_MINIMUM`, widened for the ensemble's mean being uncertain
+    too (the recorded run's own spread, and that of a mean of :data:`ENSEMBLE` runs)."""
+    floor = np.maximum(spread_floor(recorded, n_signals, reference), SPREAD_MINIMUM)
     return np.maximum(runs.std(axis=0, ddof=1), floor) * np.sqrt(1.0 + 1.0 / ENSEMBLE)
 
 
