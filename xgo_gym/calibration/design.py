@@ -311,7 +311,8 @@ def design(
     base = tuple(SEGMENTS if base is None else base)
     robots = list(robots) or [{}]
     sensitivity = _Sensitivity(profile, names, firmware=firmware)
-    total = (len(CANDIDATES) + (1 if base else 0)) * len(robots)
+    # Each candidate (and the base) on each robot, then the plan's and the fixed sequence's widths.
+    total = (len(CANDIDATES) + (1 if base else 0)) * len(robots) + 2
     done = 0
 
     def information_of(segments) -> list[np.ndarray]:
@@ -359,11 +360,17 @@ def design(
     segments = base + tuple(s for c in chosen for s in CANDIDATES[c])
     check_caps(segments, "the designed plan")
     nominal = robots[0]
+    widths = []
+    for sequence in (segments, SEGMENTS):
+        widths.append(_half_widths(sensitivity.covariance(segment_setpoints(sequence), nominal), names))
+        done += 1
+        if progress is not None:
+            progress(done, total)
     return Plan(
         segments=segments,
         names=tuple(names),
         profile=profile_label,
-        expected=_half_widths(sensitivity.covariance(segment_setpoints(segments), nominal), names),
-        fixed_expected=_half_widths(sensitivity.covariance(segment_setpoints(SEGMENTS), nominal), names),
+        expected=widths[0],
+        fixed_expected=widths[1],
         firmware=firmware,
     )
