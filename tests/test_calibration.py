@@ -525,3 +525,16 @@ def test_the_calibration_docs_quote_the_stock_firmware_fit_over_robots_drawn_at_
     assert len(ratios) == 10
     low, high = min(ratios, key=float), max(ratios, key=float)
     assert f"fell {low}–{high}× below the nominal model's" in " ".join(docs.split())
+
+
+def test_the_calibration_docs_quote_the_stock_firmware_excitation_plan_as_designed():
+    """docs/calibration.md's table of the stock-firmware plan is the plan file's."""
+    from xgo_gym.calibration.design import load_plan
+
+    plan = load_plan(ROOT / "docs" / "results" / "excitation_plan_stock_firmware.json")
+    docs = (ROOT / "docs" / "calibration.md").read_text()
+    assert plan.firmware == "stock"
+    for name in plan.names:
+        assert f"| `{name}` | ±{plan.fixed_expected[name]:.3g} | ±{plan.expected[name]:.3g} |" in docs, name
+    added = plan.seconds - sum(s.seconds for s in SEGMENTS)
+    assert f"it adds {added:g} s at the" in " ".join(docs.split())
