@@ -303,13 +303,13 @@ def test_a_stock_firmware_robot_is_fitted_on_its_motions_statistics_with_interva
         error = abs(result.values[name] - truth[name])
         assert error <= TOLERANCES[name] or not result.identified(name), (name, error)
         assert low <= truth[name] <= high, (name, low, high)
-    # Measured: payload 7.5 g [5.1, 9.9], gain 1.227 [1.153, 1.301], tick 5.51 ms [5.38, 5.63] (with
-    # the spread measured once, at the start: gain 1.24 [1.13, 1.35], not identified).
+    # Measured: payload 6.7 g [4.4, 9.0], tick 5.47 ms [5.31, 5.62]; gain 1.24 [1.13, 1.35], wider
+    # than its tolerance (+-0.1), so reported not identified.
     assert result.identified("payload_mass") and result.identified("tick_period")
     held_out = result.rmse[result.holdout[0]]
-    # On the statistics the fit replays the held-out run about as the truth does (0.748 against
-    # 0.643) and better than nominal (1.748).
-    assert held_out["after"]["normalized"] <= 1.4 * held_out["reference"]["normalized"]
+    # On the statistics the fit replays the held-out run as the truth does (0.658 against 0.634)
+    # and better than nominal (1.730).
+    assert held_out["after"]["normalized"] <= 1.2 * held_out["reference"]["normalized"]
     assert held_out["after"]["normalized"] < 0.6 * held_out["before"]["normalized"]
 
 

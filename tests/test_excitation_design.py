@@ -121,7 +121,7 @@ def test_a_design_for_the_stock_firmware_ranks_motions_by_the_statistics_its_fit
         "turn",
         "turn stop",
     ]
-    # The turn narrows latency against the fixed sequence's 20 s (measured: 10.7 ms against 12.9)
-    # and says nothing of the legs (servo delay: 135 ms against 15).
+    # The turn narrows latency against the fixed sequence's 20 s (measured: 9.1 ms against 10.6)
+    # and says little of the legs (servo delay: 71 ms against 12).
     assert plan.expected["latency"] < plan.fixed_expected["latency"] < 0.02
-    assert plan.expected["servo_delay"] > 5 * plan.fixed_expected["servo_delay"]
+    assert plan.expected["servo_delay"] > 3 * plan.fixed_expected["servo_delay"]

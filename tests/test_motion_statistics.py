@@ -2,13 +2,7 @@
 
 import numpy as np
 
-from xgo_gym.calibration.statistics import (
-    WINDOW,
-    ensemble_statistics,
-    motion_statistics,
-    realized_covariance,
-    spread_floor,
-)
+from xgo_gym.calibration.statistics import WINDOW, motion_statistics, realized_covariance, spread_floor
 
 
 def test_the_statistics_are_each_windows_mean_and_the_size_of_its_oscillation():
@@ -51,29 +45,3 @@ def test_the_spread_of_fits_over_runs_is_what_least_squares_gives_for_that_noise
     estimated = realized_covariance(j, deviations)
     assert np.allclose(estimated, expected, rtol=0.08, atol=0.08 * np.abs(expected).max())
     assert not np.allclose(np.linalg.pinv(j.T @ j), expected, rtol=0.3)
-
-
-def test_a_run_that_falls_over_is_left_out_of_the_ensembles_mean_where_it_lies_apart():
-    rng = np.random.default_rng(2)
-    t = np.arange(4 * WINDOW)
-    runs = [
-        [np.stack([0.05 + 0.01 * rng.standard_normal(t.size), -0.1 + 0.01 * rng.standard_normal(t.size)], 1)]
-        for _ in range(16)
-    ]
-    upright = ensemble_statistics(runs)
-    raw = np.stack([motion_statistics(r[0]) for r in runs])
-    assert np.mean(upright != raw) < 0.03  # of runs that differ by noise alone, hardly any clipped
-    fallen = [list(r) for r in runs]
-    fallen[5] = [runs[5][0].copy()]
-    fallen[5][0][2 * WINDOW :, 1] = 9.3  # its forward acceleration reads gravity from the third second
-    stats = ensemble_statistics(fallen)
-    spread = upright.std(axis=0, ddof=1)
-    shift = np.abs(stats.mean(axis=0) - upright.mean(axis=0)) / spread
-    unclipped = (
-        np.abs(np.stack([motion_statistics(r[0]) for r in fallen]).mean(axis=0) - upright.mean(axis=0))
-        / spread
-    )
-    assert unclipped.max() > 100  # a sixteenth of a fall
-    assert shift.max() < 0.5  # the mean of the other fifteen
-    others = np.delete(np.arange(16), 5)
-    assert np.mean(stats[others] != raw[others]) < 0.03  # the others as they were

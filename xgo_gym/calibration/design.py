@@ -25,11 +25,11 @@ what the model gets wrong). ``train/design_excitation.py`` writes a plan, ``trai
 
 For a robot on a firmware fitted on statistics (the stock one,
 :data:`~xgo_gym.calibration.fitting.FITTED_ON_STATISTICS`) ``J`` is that of the statistics the
-fit compares (:mod:`.statistics`): the mean over an ensemble of noisy replays, differenced over a
-whole tolerance either side as the fit's intervals are, each statistic over its spread across the
-runs. Its information, taken as if the statistics were independent, ranks the candidates; the
-half-widths a plan expects are those of the fit's own intervals, the spread of fits over the
-ensemble's runs (which does not take them as independent, and is wider).
+fit compares (:mod:`.statistics`): the mean over an ensemble of noisy replays, differenced as the
+fit differences it (half a tolerance), each statistic over its spread across the runs. Its
+information, taken as if the statistics were independent, ranks the candidates; the half-widths
+a plan expects are those the fit's intervals start from, the spread of fits over the ensemble's
+runs (which does not take the statistics as independent, and is wider).
 """
 
 from __future__ import annotations
@@ -59,7 +59,6 @@ from xgo_gym.calibration.fitting import (
     WEIGHT_FLOOR,
     Z95,
     _correlation_time,
-    coarse_difference,
     difference_step,
     smooth,
 )
@@ -221,34 +220,31 @@ class _Sensitivity:
 
     def _on_statistics(self, setpoints: np.ndarray, base: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
         """(J, deviations) of the statistics a fit on statistics compares (:mod:`.statistics`): J
-        of the ensemble's mean, differenced as the fit's intervals difference it (a whole tolerance
-        either side), and each run's statistics minus that mean, each over its spread across the
-        runs."""
+        of the ensemble's mean, differenced as the fit differences it, and each run's statistics
+        minus that mean, each over its spread across the runs."""
         runs = self._ensemble(setpoints, base)
         compared = [j for j in range(runs[0].shape[1]) if np.isfinite(runs[0][:, j]).any()]
-
-        def mean_statistics(parameters):
-            runs = self._ensemble(setpoints, parameters)
-            return ensemble_statistics([[run[:, compared]] for run in runs]).mean(axis=0)
-
         statistics = ensemble_statistics([[run[:, compared]] for run in runs])
         # A candidate's few windows barely spread, and a fit sees it within a whole recording:
         # the floor comes from the fixed sequence's windows, on the nominal robot.
         if self._reference is None:
             fixed = self._ensemble(segment_setpoints(SEGMENTS), NOMINAL)
             self._reference = ensemble_statistics([[run[:, compared]] for run in fixed]).mean(axis=0)
-        spread = comparison_spread(statistics, [statistics.mean(axis=0)], len(compared), [self._reference])
+        mean = statistics.mean(axis=0)
+        spread = comparison_spread(statistics, [mean], len(compared), [self._reference])
         columns = []
-        for name in self.names:
-            below, above = coarse_difference(name, base[name])
-            moved = mean_statistics({**base, name: above}) - mean_statistics({**base, name: below})
-            columns.append(moved / (above - below) / spread)
-        return np.stack(columns, axis=1), (statistics - statistics.mean(axis=0)) / spread
+        for name, sign, step in self._steps(base):
+            shifted = self._ensemble(setpoints, {**base, name: base[name] + sign * step})
+            moved = ensemble_statistics([[run[:, compared]] for run in shifted]).mean(axis=0)
+            columns.append((moved - mean) / (sign * step) / spread)
+        return np.stack(columns, axis=1), (statistics - mean) / spread
 
     def _steps(self, base: Mapping[str, float]):
-        """(name, sign, step) of each parameter's finite difference, stepping inwards at a bound."""
+        """(name, sign, step) of each parameter's finite difference, as the fit takes it (stepping
+        inwards at a bound)."""
+        on_statistics = self.firmware in FITTED_ON_STATISTICS
         for name in self.names:
-            step = difference_step(name)
+            step = difference_step(name, on_statistics)
             yield name, (1.0 if base[name] + step <= PARAMETERS[name].high else -1.0), step
 
     def _ensemble(self, setpoints, parameters) -> list[np.ndarray]:

@@ -18,8 +18,7 @@ firmware is not compared sample by sample at all: its cascade turns the IMU's no
 oscillation whose phase no replay reproduces (two runs of one nominal robot differ by a pitch RMS
 of 0.069 rad at 5 Hz, against 0.134 rad for 100 g of payload; at 1 Hz, 0.015 against 0.025), so
 it is fitted on statistics of its motion instead, against the mean of noisy replays
-(:mod:`.statistics`, :data:`FITTED_ON_STATISTICS`), by least squares from the start, twice
-(:data:`SPREAD_STAGES`).
+(:mod:`.statistics`, :data:`FITTED_ON_STATISTICS`), in one least-squares stage from the start.
 
 Why least squares and not CMA-ES: the residual is a long vector of a few smooth parameters, which
 is what Gauss-Newton is for -- it converges in a handful of Jacobians (each one replay per
@@ -131,9 +130,6 @@ SMOOTHING_HZ = {"lqr": 5.0, "stock": 1.0}
 #: The firmwares whose robots are fitted on statistics of their motion (:mod:`.statistics`),
 #: not on its time series.
 FITTED_ON_STATISTICS = ("stock",)
-#: How many times a fit on statistics measures their spread (at the start, then where the last
-#: stage ended) and solves with it.
-SPREAD_STAGES = 2
 #: The least a signal's residual weight can be, as a share of its recorded spread: a signal the
 #: model follows almost exactly (the legs' positions) does not outweigh all the others.
 WEIGHT_FLOOR = 0.01
@@ -354,9 +350,9 @@ def fit(
 ) -> FitResult:
     """Fit ``names`` to ``recordings`` (all of one robot), from the nominal model (or ``start``).
 
-    A robot of :data:`FITTED_ON_STATISTICS` is fitted on statistics of its motion (least
-    squares, then again with their spread measured where it ended, :data:`SPREAD_STAGES`;
-    intervals from the ensemble's runs: :mod:`.statistics`). Any other in stages, because the residual has valleys beside the truth: least squares on everything
+    A robot of :data:`FITTED_ON_STATISTICS` is fitted on statistics of its motion (one
+    least-squares stage; intervals from the ensemble's runs: :mod:`.statistics`). Any other
+    in stages, because the residual has valleys beside the truth: least squares on everything
     but the scanned (:data:`SCANS`) and the late (:data:`LATE_PARAMETERS`) parameters; a grid scan
     of each scanned one; least squares on all but the late ones; then on everything, whose
     Jacobian gives the intervals; then the scans again and the profiles (:data:`PROFILES`), each
@@ -455,20 +451,6 @@ def fit(
         )
         return full(solution.x), solution, low, high
 
-    def coarse_jacobian(values: dict[str, float]) -> np.ndarray:
-        """The Jacobian the intervals of a fit on statistics stand on: central differences of a
-        whole tolerance either side (inside the bounds). The ensemble's mean is rough on a finer
-        scale (sixteen runs average a run's phase out only so far), and a finer difference adds
-        that roughness to every statistic's slope: over some 1,400 statistics it made a payload
-        look known to 0.1 g on a robot whose fits landed 7-10 g from the truth."""
-        sets, spans = [], []
-        for n in names:
-            below, above = coarse_difference(n, values[n])
-            sets += [{**values, n: below}, {**values, n: above}]
-            spans.append(above - below)
-        r = residuals_of(sets)
-        return np.stack([(r[2 * i + 1] - r[2 * i]) / spans[i] for i in range(len(names))], axis=1)
-
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
     on_statistics = firmware in FITTED_ON_STATISTICS
     ensembles: dict[tuple, np.ndarray] = {}
@@ -516,13 +498,8 @@ def fit(
         if on_statistics:
             recorded_statistics = [motion_statistics(_raw_matrix(everything[i], observed)) for i in fit_range]
             target = np.concatenate(recorded_statistics)
-            # The statistics' spread is a robot's, and a robot far from nominal spreads otherwise
-            # (one with 47 g of payload and 1.07 of motor strength: a residual variance of 5.4 at
-            # its truth with the nominal spread, 0.86 with its own): measured at the start, then
-            # again where the first stage ended, and solved once more (iteratively reweighted).
-            for _ in range(SPREAD_STAGES):
-                spread = comparison_spread(statistics_of([values])[0], recorded_statistics, len(observed))
-                values, solution, low, high = solve(names, values)
+            spread = comparison_spread(statistics_of([values])[0], recorded_statistics, len(observed))
+            values, solution, low, high = solve(names, values)
         else:
             values, solution, low, high = series_stages(values)
         converged = bool(solution.success) and solution.status > 0
@@ -531,11 +508,10 @@ def fit(
         resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
         if on_statistics:
             runs = statistics_of([values])[0]
-            j = coarse_jacobian(values)
-            covariance = realized_covariance(j, (runs - runs.mean(axis=0)) / spread)
+            covariance = realized_covariance(solution.jac, (runs - runs.mean(axis=0)) / spread)
             # What the runs do not explain (the model's own misses) widens it further.
             covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
-            intervals, correlation = _intervals(x, covariance, j, low, high, resolution)
+            intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution)
         else:
             intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
@@ -592,13 +568,6 @@ def difference_step(name: str, on_statistics: bool = False) -> float:
     if on_statistics and name in TOLERANCES:
         return 0.5 * TOLERANCES[name]
     return STEPS.get(name, 0.02 * (PARAMETERS[name].high - PARAMETERS[name].low))
-
-
-def coarse_difference(name: str, value: float) -> tuple[float, float]:
-    """Where the intervals of a fit on statistics difference ``name`` at ``value``: a whole
-    tolerance either side, inside the bounds."""
-    bounds, h = PARAMETERS[name], TOLERANCES.get(name, difference_step(name, True))
-    return max(bounds.low, value - h), min(bounds.high, value + h)
 
 
 def _cost(residuals: np.ndarray) -> float:

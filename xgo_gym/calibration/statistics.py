@@ -10,13 +10,11 @@ low-passed mean (the lean, the legs, the heading: payload, centre of mass, servo
 RMS of what lies above that band (the oscillation's size: gains, latency, tick period) -- and the
 fit compares them with the mean over :data:`ENSEMBLE` noisy replays of the same set-points (the
 same seeds for every parameter set, so that two candidates differ by their parameters, not by
-their noise; a run that falls over is left out there, :data:`OUTLIER`), each statistic
-divided by its spread over those runs (as in Wood's synthetic
+their noise), each statistic divided by its spread over those runs (as in Wood's synthetic
 likelihood, *Nature* 466, 2010).
 
 The intervals come from the runs too (:func:`realized_covariance`): each run's statistics minus
-the ensemble's mean move a least-squares fit by a step the Jacobian gives (differenced over a
-whole tolerance either side, the scale on which the ensemble's mean is smooth), and the spread of those
+the ensemble's mean move a least-squares fit by a step the Jacobian gives, and the spread of those
 steps is the spread of fits over runs of that robot. This holds the statistics' correlations
 (neighbouring windows, one signal's mean and its RMS) without estimating them one by one.
 """
@@ -35,20 +33,11 @@ ENSEMBLE_SEEDS = tuple(range(101, 101 + ENSEMBLE))
 WINDOW = round(1.0 / FEEDBACK_PERIOD)
 #: Where a signal's mean ends and its oscillation begins, Hz (the stock firmware's low-pass).
 SPLIT_HZ = 1.0
-#: How far a run's statistic may lie from the runs' median, in their robust spread (1.4826 times
-#: the median absolute deviation), before the ensemble leaves it out (:func:`ensemble_statistics`):
-#: a run that fell over. Its forward acceleration then reads gravity (9.3 m/s^2 against -0.1),
-#: and kept in, it would move the ensemble's mean by a sixteenth of a fall, a cliff in the
-#: parameters. Measured on one fitted robot: at 61.5 g of payload for its fitted 54 g, 2 of 16
-#: replays fell in the chirp and the residual's sum of squares went from 178 to 65,267. Clipped
-#: at 3 spreads instead of left out, the falls still steepened the Jacobian: an interval of motor
-#: strength came out 0.001 wide.
-OUTLIER = 5.0
 #: The least a statistic's spread can be, as a share of its recorded spread over the windows: a
 #: statistic the runs hardly differ in (the legs' mean) does not outweigh all the others.
 SPREAD_FLOOR = 0.05
-#: ... and at least this (in the signals' units): a statistic that no run and no window
-#: moves (the legs held still) is not divided by zero.
+#: ... and at least this (in the signals' units): a statistic that no run and no window moves (the
+#: legs held still) is not divided by zero.
 SPREAD_MINIMUM = 1e-9
 
 
@@ -71,15 +60,8 @@ def motion_statistics(series: np.ndarray) -> np.ndarray:
 
 def ensemble_statistics(runs: list[list[np.ndarray]]) -> np.ndarray:
     """The statistics of an ensemble's ``runs`` (each a list of recordings' series), one row per
-    run (its recordings' :func:`motion_statistics` concatenated). A statistic more than
-    :data:`OUTLIER` robust spreads from the runs' median is left out: it is given the mean of the
-    other runs', so that the ensemble's mean is theirs and the run adds no spread."""
-    stacked = np.stack([np.concatenate([motion_statistics(series) for series in run]) for run in runs])
-    median = np.median(stacked, axis=0)
-    outlying = np.abs(stacked - median) > OUTLIER * 1.4826 * np.median(np.abs(stacked - median), axis=0)
-    kept = np.where(outlying, 0.0, stacked)
-    mean_of_kept = kept.sum(axis=0) / np.maximum(1, (~outlying).sum(axis=0))
-    return np.where(outlying, mean_of_kept, stacked)
+    run: its recordings' :func:`motion_statistics`, concatenated."""
+    return np.stack([np.concatenate([motion_statistics(series) for series in run]) for run in runs])
 
 
 def spread_floor(
