@@ -537,4 +537,4 @@ def test_the_calibration_docs_quote_the_stock_firmware_excitation_plan_as_design
     for name in plan.names:
         assert f"| `{name}` | ±{plan.fixed_expected[name]:.3g} | ±{plan.expected[name]:.3g} |" in docs, name
     added = plan.seconds - sum(s.seconds for s in SEGMENTS)
-    assert f"it adds {added:g} s at the" in " ".join(docs.split())
+    assert f"it adds {added:g} s (" in " ".join(docs.split())
