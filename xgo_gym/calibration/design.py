@@ -188,6 +188,7 @@ class _Sensitivity:
         self.names = tuple(names)
         self.firmware = firmware
         self._reference: np.ndarray | None = None
+        self._statistics_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def __call__(self, setpoints: np.ndarray, robot: Mapping[str, float]) -> tuple[np.ndarray, float]:
         """(J, correlation time): J's columns are the parameters, its rows what the fit compares
@@ -221,21 +222,35 @@ class _Sensitivity:
     def _on_statistics(self, setpoints: np.ndarray, base: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
         """(J, deviations) of the statistics a fit on statistics compares (:mod:`.statistics`): J
         of the ensemble's mean, differenced as the fit differences it, and each run's statistics
-        minus that mean, each over its spread across the runs."""
+        minus that mean, each over its spread across the runs. Kept per sequence and robot: the
+        design asks for the fixed sequence's twice (its information, then its widths), and each
+        is a few hundred replays."""
+        key = (setpoints.tobytes(), tuple(sorted(base.items())))
+        if key not in self._statistics_cache:
+            self._statistics_cache[key] = self._measure_statistics(setpoints, base)
+        return self._statistics_cache[key]
+
+    def _measure_statistics(
+        self, setpoints: np.ndarray, base: dict[str, float]
+    ) -> tuple[np.ndarray, np.ndarray]:
         runs = self._ensemble(setpoints, base)
         compared = [j for j in range(runs[0].shape[1]) if np.isfinite(runs[0][:, j]).any()]
-        statistics = ensemble_statistics([[run[:, compared]] for run in runs])
+
+        def statistics_of(runs: list[np.ndarray]) -> np.ndarray:
+            return ensemble_statistics([[run[:, compared]] for run in runs])
+
+        statistics = statistics_of(runs)
         # A candidate's few windows barely spread, and a fit sees it within a whole recording:
         # the floor comes from the fixed sequence's windows, on the nominal robot.
         if self._reference is None:
-            fixed = self._ensemble(segment_setpoints(SEGMENTS), NOMINAL)
-            self._reference = ensemble_statistics([[run[:, compared]] for run in fixed]).mean(axis=0)
+            self._reference = statistics_of(self._ensemble(segment_setpoints(SEGMENTS), NOMINAL)).mean(axis=0)
         mean = statistics.mean(axis=0)
         spread = comparison_spread(statistics, [mean], len(compared), [self._reference])
         columns = []
         for name, sign, step in self._steps(base):
-            shifted = self._ensemble(setpoints, {**base, name: base[name] + sign * step})
-            moved = ensemble_statistics([[run[:, compared]] for run in shifted]).mean(axis=0)
+            moved = statistics_of(self._ensemble(setpoints, {**base, name: base[name] + sign * step})).mean(
+                axis=0
+            )
             columns.append((moved - mean) / (sign * step) / spread)
         return np.stack(columns, axis=1), (statistics - mean) / spread
 
