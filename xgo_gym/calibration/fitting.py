@@ -70,6 +70,8 @@ from xgo_gym.calibration.statistics import (
     ensemble_statistics,
     motion_statistics,
     realized_covariance,
+    spread_floor,
+    winsorized,
 )
 from xgo_gym.errors import CalibrationError
 from xgo_gym.rider import FEEDBACK_PERIOD
@@ -416,7 +418,8 @@ def fit(
         if missing:
             runs = replays.ensembles(list(missing.values()), fit_range, ENSEMBLE_SEEDS)
             for k, per_seed in zip(missing, runs):
-                ensembles[k] = ensemble_statistics([[sim[:, columns] for sim in sims] for sims in per_seed])
+                statistics = ensemble_statistics([[sim[:, columns] for sim in sims] for sims in per_seed])
+                ensembles[k] = winsorized(statistics, floor)
             evaluations += len(missing)
         return [ensembles[k] for k in keys]
 
@@ -498,6 +501,7 @@ def fit(
         if on_statistics:
             recorded_statistics = [motion_statistics(_raw_matrix(everything[i], observed)) for i in fit_range]
             target = np.concatenate(recorded_statistics)
+            floor = spread_floor(recorded_statistics, len(observed))
             spread = comparison_spread(statistics_of([values])[0], recorded_statistics, len(observed))
             values, solution, low, high = solve(names, values)
         else:
@@ -609,7 +613,8 @@ def _statistics_rmse(
     signal and over all (``"normalized"``). ``runs_per_set``: per parameter set, the ensemble's
     simulated signals."""
     target = motion_statistics(recorded)
-    statistics = [ensemble_statistics([[run] for run in runs]) for runs in runs_per_set]
+    floor = spread_floor([target], len(observed))
+    statistics = [winsorized(ensemble_statistics([[run] for run in runs]), floor) for runs in runs_per_set]
     spread = comparison_spread(statistics[0], [target], len(observed))
     out = {}
     for stage, runs in zip(("before", "after", "reference"), statistics):

@@ -13,6 +13,13 @@ same seeds for every parameter set, so that two candidates differ by their param
 their noise), each statistic divided by its spread over those runs (as in Wood's synthetic
 likelihood, *Nature* 466, 2010).
 
+A replay can fall over where the recorded robot did not (a robot near the edge of what its
+balance holds: at one drawn robot's truth, 2 of 16 replays fell in the chirp when its payload rose
+by 7.5 g, its forward acceleration then reading gravity, 90 spreads off), and the mean of the runs
+jumps. So the runs are :func:`winsorized` first: each statistic clipped to a few robust spreads
+about the runs' median. Clipping, unlike leaving a run out, is continuous in the runs' values, so
+the fit's residual stays continuous in the parameters.
+
 The intervals come from the runs too (:func:`realized_covariance`): each run's statistics minus
 the ensemble's mean move a least-squares fit by a step the Jacobian gives, and the spread of those
 steps is the spread of fits over runs of that robot. This holds the statistics' correlations
@@ -39,6 +46,9 @@ SPREAD_FLOOR = 0.05
 #: ... and at least this (in the signals' units): a statistic that no run and no window moves (the
 #: legs held still) is not divided by zero.
 SPREAD_MINIMUM = 1e-9
+#: How far from the runs' median :func:`winsorized` lets a run's statistic lie, in robust spreads
+#: (1.4826 median absolute deviations): a normal run's reach, not a fallen one's.
+OUTLIER_SPREADS = 3.0
 
 
 def motion_statistics(series: np.ndarray) -> np.ndarray:
@@ -62,6 +72,15 @@ def ensemble_statistics(runs: list[list[np.ndarray]]) -> np.ndarray:
     """The statistics of an ensemble's ``runs`` (each a list of recordings' series), one row per
     run: its recordings' :func:`motion_statistics`, concatenated."""
     return np.stack([np.concatenate([motion_statistics(series) for series in run]) for run in runs])
+
+
+def winsorized(runs: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """The ensemble's ``runs`` (runs x statistics), each statistic clipped to its median
+    +- :data:`OUTLIER_SPREADS` robust spreads (at least ``floor``, as :func:`spread_floor`)."""
+    median = np.median(runs, axis=0)
+    robust = 1.4826 * np.median(np.abs(runs - median), axis=0)
+    reach = OUTLIER_SPREADS * np.maximum(np.maximum(robust, floor), SPREAD_MINIMUM)
+    return np.clip(runs, median - reach, median + reach)
 
 
 def spread_floor(
