@@ -2,7 +2,14 @@
 
 import numpy as np
 
-from xgo_gym.calibration.statistics import WINDOW, motion_statistics, realized_covariance, spread_floor
+from xgo_gym.calibration.statistics import (
+    WINDOW,
+    motion_statistics,
+    noisy_jacobian_covariance,
+    realized_covariance,
+    spread_floor,
+    winsorized,
+)
 
 
 def test_the_statistics_are_each_windows_mean_and_the_size_of_its_oscillation():
@@ -45,3 +52,52 @@ def test_the_spread_of_fits_over_runs_is_what_least_squares_gives_for_that_noise
     estimated = realized_covariance(j, deviations)
     assert np.allclose(estimated, expected, rtol=0.08, atol=0.08 * np.abs(expected).max())
     assert not np.allclose(np.linalg.pinv(j.T @ j), expected, rtol=0.3)
+
+
+def test_a_replay_that_falls_moves_the_ensembles_mean_no_more_than_a_run_at_the_edge_of_the_rest():
+    rng = np.random.default_rng(2)
+    runs = rng.standard_normal((16, 200))
+    floor = np.full(200, 0.05)
+    fallen = runs.copy()
+    fallen[3, :50] = 90.0  # one run's statistics read gravity: 90 spreads off
+    plain_shift = np.abs(fallen.mean(axis=0) - runs.mean(axis=0))[:50]
+    tamed_shift = np.abs(winsorized(fallen, floor).mean(axis=0) - winsorized(runs, floor).mean(axis=0))[:50]
+    assert plain_shift.min() > 5.0  # 90 / 16, at least
+    # Clipped at the median's reach (a few robust spreads of a unit spread): 0.41 measured.
+    assert tamed_shift.max() < 0.8
+    # Normal runs are hardly touched: 0.13 of a spread at most over 200 statistics (measured), the
+    # robust spread of 16 runs being uncertain itself.
+    assert np.abs(winsorized(runs, floor).mean(axis=0) - runs.mean(axis=0)).max() < 0.25
+    # ... and the clipped mean moves continuously with a run's value (no jump where clipping starts).
+    edges = [
+        winsorized(np.vstack([runs[:15], runs[15:] + d]), floor).mean(axis=0)[0]
+        for d in np.linspace(0, 20, 401)
+    ]
+    assert np.abs(np.diff(edges)).max() <= 0.05 / 16 + 1e-12
+    # A statistic no run moves (the legs held still) stays itself.
+    still = np.zeros((16, 3))
+    assert np.array_equal(winsorized(still, np.zeros(3)), still)
+
+
+def test_a_jacobian_taken_from_a_rough_mean_is_corrected_for_its_noise_where_two_parameters_trade():
+    # Two parameters that nearly trade (columns 0.98 correlated), their Jacobian estimated with
+    # noise in every entry, as finite differences of a sixteen-run mean are: the plain realized
+    # covariance takes the noise for information along the valley; the corrected one does not.
+    rng = np.random.default_rng(3)
+    n = 400
+    base = rng.standard_normal(n)
+    j_true = np.stack([base, base + 0.2 * rng.standard_normal(n)], axis=1) * 0.5
+    deviations = rng.standard_normal((3000, n))
+    a = np.linalg.pinv(j_true.T @ j_true) @ j_true.T
+    truth = a @ a.T  # white unit deviations
+    entry_noise = 0.1
+    j_noisy = j_true + entry_noise * rng.standard_normal(j_true.shape)
+    plain = realized_covariance(j_noisy, deviations)
+    corrected = noisy_jacobian_covariance(j_noisy, deviations, np.full(j_noisy.shape, entry_noise**2))
+    valley = np.array([1.0, -1.0]) / np.sqrt(2)  # the direction along which the two trade
+    along = lambda c: valley @ c @ valley  # noqa: E731
+    assert along(plain) < 0.6 * along(truth)  # the noise passes for information
+    assert 0.7 * along(truth) < along(corrected) < 1.5 * along(truth)
+    # Noise as large as the information itself: the valley is unknown, not known.
+    swamped = noisy_jacobian_covariance(j_noisy, deviations, j_noisy**2 * 0.999)
+    assert along(swamped) > 1e3 * along(truth)

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> list[str]:
         + (" of the motion's statistics" if args.firmware in FITTED_ON_STATISTICS else "")
         + ", nominal → fit",
         "at the truth",
-        "fit time",
+        "fit time, evaluations",
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     fits = []

@@ -69,7 +69,7 @@ from xgo_gym.calibration.statistics import (
     comparison_spread,
     ensemble_statistics,
     motion_statistics,
-    realized_covariance,
+    noisy_jacobian_covariance,
     spread_floor,
     winsorized,
 )
@@ -137,6 +137,9 @@ FITTED_ON_STATISTICS = ("stock",)
 WEIGHT_FLOOR = 0.01
 #: z of a two-sided 95 % interval.
 Z95 = 1.959964
+#: The median of a chi-square variable of one degree of freedom: a median of squared normal
+#: deviates over this estimates their variance.
+CHI2_MEDIAN = 0.454936
 #: How closely a fit must pin each parameter down to count as identified: the largest half-width
 #: of its 95 % interval, in its units. A wider interval means the recordings cannot tell the
 #: parameter's value within what matters for a robot like this one (a payload within 15 g, a
@@ -454,6 +457,37 @@ def fit(
         )
         return full(solution.x), solution, low, high
 
+    def central_differences(values: dict[str, float], spread: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Jacobian of the ensemble's mean (over ``spread``) by central differences of
+        :func:`difference_step` (inwards at a bound), and each entry's noise variance. The mean
+        of sixteen runs is rough: a payload 1 mg heavier moved it by 0.15 of a spread (RMS over
+        the statistics) at a drawn robot's truth, against 0.85 for half its tolerance. Each
+        evaluation's roughness comes from the second differences (a median over the
+        parameters: one whose effect curves does not count for all), which hold six times its
+        variance."""
+        sets, spans, symmetric = [], [], []
+        for i, n in enumerate(names):
+            bounds, h = PARAMETERS[n], difference_step(n, True)
+            below, above = max(bounds.low, values[n] - h), min(bounds.high, values[n] + h)
+            sets += [{**values, n: below}, {**values, n: above}]
+            spans.append(above - below)
+            if below == values[n] - h and above == values[n] + h:
+                symmetric.append(i)
+        centre = statistics_of([values])[0].mean(axis=0)
+        means = [runs.mean(axis=0) for runs in statistics_of(sets)]
+        j = np.stack(
+            [(means[2 * i + 1] - means[2 * i]) / spans[i] / spread for i in range(len(names))], axis=1
+        )
+        curvature = np.array([(means[2 * i + 1] - 2.0 * centre + means[2 * i]) / spread for i in symmetric])
+        if len(symmetric) >= 3:
+            roughness = np.median(curvature**2, axis=0) / CHI2_MEDIAN / 6.0
+        elif symmetric:
+            roughness = np.mean(curvature**2, axis=0) / 6.0
+        else:
+            roughness = np.zeros(len(centre))
+        # A central difference holds two evaluations' roughness over its span squared.
+        return j, 2.0 * roughness[:, None] / np.square(spans)[None, :]
+
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
     on_statistics = firmware in FITTED_ON_STATISTICS
     ensembles: dict[tuple, np.ndarray] = {}
@@ -511,11 +545,17 @@ def fit(
         r = residuals_of([values])[0]
         resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
         if on_statistics:
+            # The intervals stand on this robot's own spread (one far from nominal spreads
+            # otherwise: a residual variance of 5.4 at a drawn robot's truth with the nominal
+            # spread, 0.86 with its own) and on a Jacobian corrected for the mean's roughness.
             runs = statistics_of([values])[0]
-            covariance = realized_covariance(solution.jac, (runs - runs.mean(axis=0)) / spread)
+            spread = comparison_spread(runs, recorded_statistics, len(observed))
+            j, entry_variance = central_differences(values, spread)
+            covariance = noisy_jacobian_covariance(j, (runs - runs.mean(axis=0)) / spread, entry_variance)
+            r = residuals_of([values])[0]
             # What the runs do not explain (the model's own misses) widens it further.
             covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
-            intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution)
+            intervals, correlation = _intervals(x, covariance, j, low, high, resolution)
         else:
             intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.

@@ -104,7 +104,8 @@ def fit_hidden(
 
 def table_row(name: str, assignments: list[str], result: FitResult) -> str:
     """A markdown row: each parameter true -> fitted [interval], the held-out replay's error (nominal
-    -> fitted, and at the truth), the time."""
+    -> fitted, and at the truth), the time and the replays' evaluations (and whether the fit
+    stopped before it converged)."""
     truth = {**NOMINAL, **parse_assignments(assignments)}
     cells = [f"`{name}`"]
     for n in result.names:
@@ -115,7 +116,8 @@ def table_row(name: str, assignments: list[str], result: FitResult) -> str:
     before, after = held["before"]["normalized"], held["after"]["normalized"]
     cells.append(f"{before:.3f} → {after:.3f} ({before / after:.1f}×)")
     cells.append(f"{held['reference']['normalized']:.3f}" if "reference" in held else "")
-    cells.append(f"{result.seconds:.0f} s")
+    stopped = "" if result.converged else ", not converged"
+    cells.append(f"{result.seconds:.0f} s, {result.evaluations} evaluations{stopped}")
     return "| " + " | ".join(cells) + " |"
 
 
@@ -175,6 +177,12 @@ def summary(robots: list[tuple[list[str], FitResult]]) -> list[str]:
         rows.append(
             f"| `{name}` | ±{TOLERANCES.get(name, math.inf):.3g} | {np.median(errors):.3g} | {max(errors):.3g} | "
             f"{covered}/{n} | {identified}/{n} | {share} |"
+        )
+    converged = sum(result.converged for _, result in robots)
+    if converged < len(robots):
+        rows.append(
+            f"\n{len(robots) - converged} of {len(robots)} fits stopped before they converged (at their "
+            "evaluations' limit, or where no step made the residuals smaller), with their best values."
         )
     held = [result.rmse[result.holdout[0]] for _, result in robots if result.holdout]
     floors = [(h["after"]["normalized"], h["reference"]["normalized"]) for h in held if "reference" in h]

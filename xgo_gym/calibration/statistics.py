@@ -118,6 +118,31 @@ def realized_covariance(j: np.ndarray, deviations: np.ndarray) -> np.ndarray:
     return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
 
 
+def noisy_jacobian_covariance(
+    j: np.ndarray, deviations: np.ndarray, entry_variance: np.ndarray
+) -> np.ndarray:
+    """:func:`realized_covariance` for a Jacobian ``j`` taken by finite differences of a rough
+    mean, each entry noisy by ``entry_variance`` (its shape; columns independent, as central
+    differences are). That noise adds to the diagonals of ``J^T J`` and of ``J^T C J`` (``C``: the
+    runs' covariance) and makes the estimates look better separated than they are, most where two
+    parameters nearly trade (a noise floor under the smallest eigenvalue): it is taken off both
+    (errors in variables). A direction the correction leaves without information gets a
+    variance beyond any range."""
+    runs = deviations.shape[0]
+    scale = (1.0 + 1.0 / runs) / (runs - 1)
+    gram = j.T @ j - np.diag(entry_variance.sum(axis=0))
+    projected = deviations @ j
+    variances = (deviations**2).sum(axis=0) * scale
+    middle = projected.T @ projected * scale - np.diag(variances @ entry_variance)
+    eigenvalues, vectors = np.linalg.eigh(gram)
+    # No information: a variance of 1e12 times the best-known direction's (any range is narrower).
+    floor = max(float(eigenvalues.max()), 1e-300) * 1e-12
+    inverse = vectors @ np.diag(1.0 / np.maximum(eigenvalues, floor)) @ vectors.T
+    m_values, m_vectors = np.linalg.eigh(middle)
+    middle = m_vectors @ np.diag(np.maximum(m_values, 0.0)) @ m_vectors.T
+    return inverse @ middle @ inverse
+
+
 def _bridged(series: np.ndarray) -> np.ndarray:
     out = np.zeros(series.shape)
     samples = np.arange(len(series))
