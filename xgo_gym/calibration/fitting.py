@@ -66,6 +66,7 @@ from xgo_gym.calibration.recordings import ExcitationRecording, check_same_robot
 from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
 from xgo_gym.calibration.statistics import (
     ENSEMBLE_SEEDS,
+    central_jacobian,
     comparison_spread,
     ensemble_statistics,
     motion_statistics,
@@ -137,9 +138,6 @@ FITTED_ON_STATISTICS = ("stock",)
 WEIGHT_FLOOR = 0.01
 #: z of a two-sided 95 % interval.
 Z95 = 1.959964
-#: The median of a chi-square variable of one degree of freedom: a median of squared normal
-#: deviates over this estimates their variance.
-CHI2_MEDIAN = 0.454936
 #: How closely a fit must pin each parameter down to count as identified: the largest half-width
 #: of its 95 % interval, in its units. A wider interval means the recordings cannot tell the
 #: parameter's value within what matters for a robot like this one (a payload within 15 g, a
@@ -458,35 +456,18 @@ def fit(
         return full(solution.x), solution, low, high
 
     def central_differences(values: dict[str, float], spread: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The Jacobian of the ensemble's mean (over ``spread``) by central differences of
-        :func:`difference_step` (inwards at a bound), and each entry's noise variance. The mean
-        of sixteen runs is rough: a payload 1 mg heavier moved it by 0.15 of a spread (RMS over
-        the statistics) at a drawn robot's truth, against 0.85 for half its tolerance. Each
-        evaluation's roughness comes from the second differences (a median over the
-        parameters: one whose effect curves does not count for all), which hold six times its
-        variance."""
+        """The Jacobian of the ensemble's mean by central differences of :func:`difference_step`
+        (inwards at a bound), and its entries' noise (:func:`.statistics.central_jacobian`)."""
         sets, spans, symmetric = [], [], []
-        for i, n in enumerate(names):
+        for n in names:
             bounds, h = PARAMETERS[n], difference_step(n, True)
             below, above = max(bounds.low, values[n] - h), min(bounds.high, values[n] + h)
             sets += [{**values, n: below}, {**values, n: above}]
             spans.append(above - below)
-            if below == values[n] - h and above == values[n] + h:
-                symmetric.append(i)
+            symmetric.append(below == values[n] - h and above == values[n] + h)
         centre = statistics_of([values])[0].mean(axis=0)
         means = [runs.mean(axis=0) for runs in statistics_of(sets)]
-        j = np.stack(
-            [(means[2 * i + 1] - means[2 * i]) / spans[i] / spread for i in range(len(names))], axis=1
-        )
-        curvature = np.array([(means[2 * i + 1] - 2.0 * centre + means[2 * i]) / spread for i in symmetric])
-        if len(symmetric) >= 3:
-            roughness = np.median(curvature**2, axis=0) / CHI2_MEDIAN / 6.0
-        elif symmetric:
-            roughness = np.mean(curvature**2, axis=0) / 6.0
-        else:
-            roughness = np.zeros(len(centre))
-        # A central difference holds two evaluations' roughness over its span squared.
-        return j, 2.0 * roughness[:, None] / np.square(spans)[None, :]
+        return central_jacobian(centre, means[0::2], means[1::2], spans, symmetric, spread)
 
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
     on_statistics = firmware in FITTED_ON_STATISTICS

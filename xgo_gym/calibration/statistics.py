@@ -46,6 +46,9 @@ SPREAD_FLOOR = 0.05
 #: ... and at least this (in the signals' units): a statistic that no run and no window moves (the
 #: legs held still) is not divided by zero.
 SPREAD_MINIMUM = 1e-9
+#: The median of a chi-square variable of one degree of freedom: a median of squared normal
+#: deviates over this estimates their variance.
+CHI2_MEDIAN = 0.454936
 #: How far from the runs' median :func:`winsorized` lets a run's statistic lie, in robust spreads
 #: (1.4826 median absolute deviations): a normal run's reach, not a fallen one's.
 OUTLIER_SPREADS = 3.0
@@ -116,6 +119,39 @@ def realized_covariance(j: np.ndarray, deviations: np.ndarray) -> np.ndarray:
     runs = deviations.shape[0]
     steps = np.linalg.pinv(j.T @ j) @ j.T @ deviations.T
     return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
+
+
+def central_jacobian(
+    centre: np.ndarray,
+    below: list[np.ndarray],
+    above: list[np.ndarray],
+    spans: list[float],
+    symmetric: list[bool],
+    spread: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Jacobian of an ensemble's mean by central differences, and each entry's noise
+    variance (for :func:`noisy_jacobian_covariance`). ``centre``: the mean at the estimate;
+    ``below``/``above``: the means with each parameter moved down and up, its ``span`` apart
+    (``symmetric`` about the estimate unless at a bound); each statistic over ``spread``.
+
+    The mean of sixteen runs is rough: a payload 1 mg heavier moved it by 0.15 of a spread (RMS
+    over the statistics) at a drawn robot's truth, against 0.85 for half its tolerance. Each
+    evaluation's roughness comes from the symmetric parameters' second differences, which hold
+    six times its variance (a median over the parameters, so that one whose effect curves does
+    not count for all); a central difference holds two evaluations' roughness over its span
+    squared."""
+    spans = np.asarray(spans, dtype=float)
+    j = np.stack([(up - down) / span / spread for down, up, span in zip(below, above, spans)], axis=1)
+    curvature = np.array(
+        [(up - 2.0 * centre + down) / spread for down, up, even in zip(below, above, symmetric) if even]
+    )
+    if len(curvature) >= 3:
+        roughness = np.median(curvature**2, axis=0) / CHI2_MEDIAN / 6.0
+    elif len(curvature):
+        roughness = np.mean(curvature**2, axis=0) / 6.0
+    else:
+        roughness = np.zeros(len(centre))
+    return j, 2.0 * roughness[:, None] / np.square(spans)[None, :]
 
 
 def noisy_jacobian_covariance(
