@@ -4,8 +4,8 @@ import numpy as np
 
 from xgo_gym.calibration.statistics import (
     WINDOW,
+    limited_jacobian,
     motion_statistics,
-    noisy_jacobian_covariance,
     realized_covariance,
     spread_floor,
     winsorized,
@@ -79,25 +79,16 @@ def test_a_replay_that_falls_moves_the_ensembles_mean_no_more_than_a_run_at_the_
     assert np.array_equal(winsorized(still, np.zeros(3)), still)
 
 
-def test_a_jacobian_taken_from_a_rough_mean_is_corrected_for_its_noise_where_two_parameters_trade():
-    # Two parameters that nearly trade (columns 0.98 correlated), their Jacobian estimated with
-    # noise in every entry, as finite differences of a sixteen-run mean are: the plain realized
-    # covariance takes the noise for information along the valley; the corrected one does not.
-    rng = np.random.default_rng(3)
-    n = 400
-    base = rng.standard_normal(n)
-    j_true = np.stack([base, base + 0.2 * rng.standard_normal(n)], axis=1) * 0.5
-    deviations = rng.standard_normal((3000, n))
-    a = np.linalg.pinv(j_true.T @ j_true) @ j_true.T
-    truth = a @ a.T  # white unit deviations
-    entry_noise = 0.1
-    j_noisy = j_true + entry_noise * rng.standard_normal(j_true.shape)
-    plain = realized_covariance(j_noisy, deviations)
-    corrected = noisy_jacobian_covariance(j_noisy, deviations, np.full(j_noisy.shape, entry_noise**2))
-    valley = np.array([1.0, -1.0]) / np.sqrt(2)  # the direction along which the two trade
-    along = lambda c: valley @ c @ valley  # noqa: E731
-    assert along(plain) < 0.6 * along(truth)  # the noise passes for information
-    assert 0.7 * along(truth) < along(corrected) < 1.5 * along(truth)
-    # Noise as large as the information itself: the valley is unknown, not known.
-    swamped = noisy_jacobian_covariance(j_noisy, deviations, j_noisy**2 * 0.999)
-    assert along(swamped) > 1e3 * along(truth)
+def test_the_intervals_jacobian_claims_no_more_slope_than_both_sides_show():
+    centre = np.zeros(4)
+    spread = np.full(4, 2.0)
+    # Statistic 0 moves linearly, 1 past a threshold on one side only, 2 by noise alone (the two
+    # sides disagree), 3 not at all.
+    below = [np.array([-1.0, -0.1, 0.3, 0.0])]
+    above = [np.array([1.0, 3.0, 0.2, 0.0])]
+    j = limited_jacobian(centre, below, above, [0.5], [0.5], spread)
+    assert j.shape == (4, 1)
+    assert np.allclose(j[:, 0], [1.0, 0.1, 0.0, 0.0])  # slopes over the step, over the spread
+    # At a bound the one side there is stands alone.
+    at_bound = limited_jacobian(centre, below, above, [0.0], [0.5], spread)
+    assert np.allclose(at_bound[:, 0], [1.0, 3.0, 0.2, 0.0])

@@ -66,11 +66,11 @@ from xgo_gym.calibration.recordings import ExcitationRecording, check_same_robot
 from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
 from xgo_gym.calibration.statistics import (
     ENSEMBLE_SEEDS,
-    central_jacobian,
     comparison_spread,
     ensemble_statistics,
+    limited_jacobian,
     motion_statistics,
-    noisy_jacobian_covariance,
+    realized_covariance,
     spread_floor,
     winsorized,
 )
@@ -455,19 +455,19 @@ def fit(
         )
         return full(solution.x), solution, low, high
 
-    def central_differences(values: dict[str, float], spread: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The Jacobian of the ensemble's mean by central differences of :func:`difference_step`
-        (inwards at a bound), and its entries' noise (:func:`.statistics.central_jacobian`)."""
-        sets, spans, symmetric = [], [], []
+    def limited_differences(values: dict[str, float], spread: np.ndarray) -> np.ndarray:
+        """The Jacobian the intervals stand on: differences of :func:`interval_step` either side
+        (inside the bounds), limited (:func:`.statistics.limited_jacobian`)."""
+        sets, below, above = [], [], []
         for n in names:
-            bounds, h = PARAMETERS[n], difference_step(n, True)
-            below, above = max(bounds.low, values[n] - h), min(bounds.high, values[n] + h)
-            sets += [{**values, n: below}, {**values, n: above}]
-            spans.append(above - below)
-            symmetric.append(below == values[n] - h and above == values[n] + h)
+            bounds, h = PARAMETERS[n], interval_step(n)
+            down, up = max(bounds.low, values[n] - h), min(bounds.high, values[n] + h)
+            sets += [{**values, n: down}, {**values, n: up}]
+            below.append(values[n] - down)
+            above.append(up - values[n])
         centre = statistics_of([values])[0].mean(axis=0)
         means = [runs.mean(axis=0) for runs in statistics_of(sets)]
-        return central_jacobian(centre, means[0::2], means[1::2], spans, symmetric, spread)
+        return limited_jacobian(centre, means[0::2], means[1::2], below, above, spread)
 
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
     on_statistics = firmware in FITTED_ON_STATISTICS
@@ -528,11 +528,12 @@ def fit(
         if on_statistics:
             # The intervals stand on this robot's own spread (one far from nominal spreads
             # otherwise: a residual variance of 5.4 at a drawn robot's truth with the nominal
-            # spread, 0.86 with its own) and on a Jacobian corrected for the mean's roughness.
+            # spread, 0.86 with its own) and on a Jacobian that does not take the mean's
+            # roughness for information.
             runs = statistics_of([values])[0]
             spread = comparison_spread(runs, recorded_statistics, len(observed))
-            j, entry_variance = central_differences(values, spread)
-            covariance = noisy_jacobian_covariance(j, (runs - runs.mean(axis=0)) / spread, entry_variance)
+            j = limited_differences(values, spread)
+            covariance = realized_covariance(j, (runs - runs.mean(axis=0)) / spread)
             r = residuals_of([values])[0]
             # What the runs do not explain (the model's own misses) widens it further.
             covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
@@ -593,6 +594,13 @@ def difference_step(name: str, on_statistics: bool = False) -> float:
     if on_statistics and name in TOLERANCES:
         return 0.5 * TOLERANCES[name]
     return STEPS.get(name, 0.02 * (PARAMETERS[name].high - PARAMETERS[name].low))
+
+
+def interval_step(name: str) -> float:
+    """How far either side of a fit on statistics its intervals' differences reach: a whole
+    tolerance (else :func:`difference_step`). The mean's roughness adds the same noise to a
+    difference of any span, and the question an interval answers is that of the tolerance."""
+    return TOLERANCES.get(name, difference_step(name, True))
 
 
 def _cost(residuals: np.ndarray) -> float:

@@ -46,9 +46,6 @@ SPREAD_FLOOR = 0.05
 #: ... and at least this (in the signals' units): a statistic that no run and no window moves (the
 #: legs held still) is not divided by zero.
 SPREAD_MINIMUM = 1e-9
-#: The median of a chi-square variable of one degree of freedom: a median of squared normal
-#: deviates over this estimates their variance.
-CHI2_MEDIAN = 0.454936
 #: How far from the runs' median :func:`winsorized` lets a run's statistic lie, in robust spreads
 #: (1.4826 median absolute deviations): a normal run's reach, not a fallen one's.
 OUTLIER_SPREADS = 3.0
@@ -121,62 +118,38 @@ def realized_covariance(j: np.ndarray, deviations: np.ndarray) -> np.ndarray:
     return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
 
 
-def central_jacobian(
+def limited_jacobian(
     centre: np.ndarray,
     below: list[np.ndarray],
     above: list[np.ndarray],
-    spans: list[float],
-    symmetric: list[bool],
+    steps_below: list[float],
+    steps_above: list[float],
     spread: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The Jacobian of an ensemble's mean by central differences, and each entry's noise
-    variance (for :func:`noisy_jacobian_covariance`). ``centre``: the mean at the estimate;
-    ``below``/``above``: the means with each parameter moved down and up, its ``span`` apart
-    (``symmetric`` about the estimate unless at a bound); each statistic over ``spread``.
-
-    The mean of sixteen runs is rough: a payload 1 mg heavier moved it by 0.15 of a spread (RMS
-    over the statistics) at a drawn robot's truth, against 0.85 for half its tolerance. Each
-    evaluation's roughness comes from the symmetric parameters' second differences, which hold
-    six times its variance (a median over the parameters, so that one whose effect curves does
-    not count for all); a central difference holds two evaluations' roughness over its span
-    squared."""
-    spans = np.asarray(spans, dtype=float)
-    j = np.stack([(up - down) / span / spread for down, up, span in zip(below, above, spans)], axis=1)
-    curvature = np.array(
-        [(up - 2.0 * centre + down) / spread for down, up, even in zip(below, above, symmetric) if even]
-    )
-    if len(curvature) >= 3:
-        roughness = np.median(curvature**2, axis=0) / CHI2_MEDIAN / 6.0
-    elif len(curvature):
-        roughness = np.mean(curvature**2, axis=0) / 6.0
-    else:
-        roughness = np.zeros(len(centre))
-    return j, 2.0 * roughness[:, None] / np.square(spans)[None, :]
-
-
-def noisy_jacobian_covariance(
-    j: np.ndarray, deviations: np.ndarray, entry_variance: np.ndarray
 ) -> np.ndarray:
-    """:func:`realized_covariance` for a Jacobian ``j`` taken by finite differences of a rough
-    mean, each entry noisy by ``entry_variance`` (its shape; columns independent, as central
-    differences are). That noise adds to the diagonals of ``J^T J`` and of ``J^T C J`` (``C``: the
-    runs' covariance) and makes the estimates look better separated than they are, most where two
-    parameters nearly trade (a noise floor under the smallest eigenvalue): it is taken off both
-    (errors in variables). A direction the correction leaves without information gets a
-    variance beyond any range."""
-    runs = deviations.shape[0]
-    scale = (1.0 + 1.0 / runs) / (runs - 1)
-    gram = j.T @ j - np.diag(entry_variance.sum(axis=0))
-    projected = deviations @ j
-    variances = (deviations**2).sum(axis=0) * scale
-    middle = projected.T @ projected * scale - np.diag(variances @ entry_variance)
-    eigenvalues, vectors = np.linalg.eigh(gram)
-    # No information: a variance of 1e12 times the best-known direction's (any range is narrower).
-    floor = max(float(eigenvalues.max()), 1e-300) * 1e-12
-    inverse = vectors @ np.diag(1.0 / np.maximum(eigenvalues, floor)) @ vectors.T
-    m_values, m_vectors = np.linalg.eigh(middle)
-    middle = m_vectors @ np.diag(np.maximum(m_values, 0.0)) @ m_vectors.T
-    return inverse @ middle @ inverse
+    """The Jacobian of an ensemble's mean from differences either side of the estimate: for
+    each parameter and statistic the smaller of the two slopes where they agree in sign, 0 where
+    they do not (the minmod limiter of shock-capturing schemes), one side alone at a bound (a
+    step of 0 on the other). ``centre``: the mean at the estimate; ``below``/``above``: the means
+    with each parameter moved down and up by its step; each statistic over ``spread``.
+
+    Why limited: the mean of sixteen runs is rough (a payload 1 mg heavier moved it by 0.15 of a
+    spread, RMS over the statistics, at a drawn robot's truth, against 0.85 for 7.5 g), and some
+    effects have thresholds (friction's second difference over its tolerance was as large as its
+    first). A one-sided or central difference takes both for information, and an interval that
+    stands on it is too narrow (friction to +-0.017 at that truth, where fits landed 0.5-1.7 off);
+    the smaller slope claims no more than both sides show (+-0.53 there)."""
+    columns = []
+    for down, up, step_down, step_up in zip(below, above, steps_below, steps_above):
+        slope_down = (centre - down) / step_down / spread if step_down > 0 else None
+        slope_up = (up - centre) / step_up / spread if step_up > 0 else None
+        if slope_down is None or slope_up is None:
+            columns.append(slope_up if slope_down is None else slope_down)
+            continue
+        agree = np.sign(slope_down) == np.sign(slope_up)
+        columns.append(
+            np.where(agree, np.sign(slope_up) * np.minimum(np.abs(slope_down), np.abs(slope_up)), 0.0)
+        )
+    return np.stack(columns, axis=1)
 
 
 def _bridged(series: np.ndarray) -> np.ndarray:
