@@ -2,14 +2,7 @@
 
 import numpy as np
 
-from xgo_gym.calibration.statistics import (
-    WINDOW,
-    limited_jacobian,
-    motion_statistics,
-    realized_covariance,
-    spread_floor,
-    winsorized,
-)
+from xgo_gym.calibration.statistics import WINDOW, motion_statistics, realized_covariance, spread_floor
 
 
 def test_the_statistics_are_each_windows_mean_and_the_size_of_its_oscillation():
@@ -52,43 +45,3 @@ def test_the_spread_of_fits_over_runs_is_what_least_squares_gives_for_that_noise
     estimated = realized_covariance(j, deviations)
     assert np.allclose(estimated, expected, rtol=0.08, atol=0.08 * np.abs(expected).max())
     assert not np.allclose(np.linalg.pinv(j.T @ j), expected, rtol=0.3)
-
-
-def test_a_replay_that_falls_moves_the_ensembles_mean_no_more_than_a_run_at_the_edge_of_the_rest():
-    rng = np.random.default_rng(2)
-    runs = rng.standard_normal((16, 200))
-    floor = np.full(200, 0.05)
-    fallen = runs.copy()
-    fallen[3, :50] = 90.0  # one run's statistics read gravity: 90 spreads off
-    plain_shift = np.abs(fallen.mean(axis=0) - runs.mean(axis=0))[:50]
-    tamed_shift = np.abs(winsorized(fallen, floor).mean(axis=0) - winsorized(runs, floor).mean(axis=0))[:50]
-    assert plain_shift.min() > 5.0  # 90 / 16, at least
-    # Clipped at the median's reach (a few robust spreads of a unit spread): 0.41 measured.
-    assert tamed_shift.max() < 0.8
-    # Normal runs are hardly touched: 0.13 of a spread at most over 200 statistics (measured), the
-    # robust spread of 16 runs being uncertain itself.
-    assert np.abs(winsorized(runs, floor).mean(axis=0) - runs.mean(axis=0)).max() < 0.25
-    # ... and the clipped mean moves continuously with a run's value (no jump where clipping starts).
-    edges = [
-        winsorized(np.vstack([runs[:15], runs[15:] + d]), floor).mean(axis=0)[0]
-        for d in np.linspace(0, 20, 401)
-    ]
-    assert np.abs(np.diff(edges)).max() <= 0.05 / 16 + 1e-12
-    # A statistic no run moves (the legs held still) stays itself.
-    still = np.zeros((16, 3))
-    assert np.array_equal(winsorized(still, np.zeros(3)), still)
-
-
-def test_the_intervals_jacobian_claims_no_more_slope_than_both_sides_show():
-    centre = np.zeros(4)
-    spread = np.full(4, 2.0)
-    # Statistic 0 moves linearly, 1 past a threshold on one side only, 2 by noise alone (the two
-    # sides disagree), 3 not at all.
-    below = [np.array([-1.0, -0.1, 0.3, 0.0])]
-    above = [np.array([1.0, 3.0, 0.2, 0.0])]
-    j = limited_jacobian(centre, below, above, [0.5], [0.5], spread)
-    assert j.shape == (4, 1)
-    assert np.allclose(j[:, 0], [1.0, 0.1, 0.0, 0.0])  # slopes over the step, over the spread
-    # At a bound the one side there is stands alone.
-    at_bound = limited_jacobian(centre, below, above, [0.0], [0.5], spread)
-    assert np.allclose(at_bound[:, 0], [1.0, 3.0, 0.2, 0.0])

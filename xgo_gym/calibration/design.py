@@ -25,9 +25,8 @@ what the model gets wrong). ``train/design_excitation.py`` writes a plan, ``trai
 
 For a robot on a firmware fitted on statistics (the stock one,
 :data:`~xgo_gym.calibration.fitting.FITTED_ON_STATISTICS`) ``J`` is that of the statistics the
-fit compares (:mod:`.statistics`): the mean over an ensemble of noisy replays (winsorized),
-differenced as the fit's intervals difference it (a tolerance either side, the smaller slope),
-each statistic over its spread across the runs. Its
+fit compares (:mod:`.statistics`): the mean over an ensemble of noisy replays, differenced as the
+fit differences it (half a tolerance), each statistic over its spread across the runs. Its
 information, taken as if the statistics were independent, ranks the candidates; the half-widths
 a plan expects are those the fit's intervals start from, the spread of fits over the ensemble's
 runs (which does not take the statistics as independent, and is wider).
@@ -61,7 +60,6 @@ from xgo_gym.calibration.fitting import (
     Z95,
     _correlation_time,
     difference_step,
-    interval_step,
     smooth,
 )
 from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE, Replayer, signals
@@ -69,10 +67,7 @@ from xgo_gym.calibration.statistics import (
     ENSEMBLE_SEEDS,
     comparison_spread,
     ensemble_statistics,
-    limited_jacobian,
     realized_covariance,
-    spread_floor,
-    winsorized,
 )
 from xgo_gym.errors import CalibrationError
 from xgo_gym.files import read_user_json
@@ -244,32 +239,27 @@ class _Sensitivity:
         def statistics_of(runs: list[np.ndarray]) -> np.ndarray:
             return ensemble_statistics([[run[:, compared]] for run in runs])
 
+        statistics = statistics_of(runs)
         # A candidate's few windows barely spread, and a fit sees it within a whole recording:
         # the floor comes from the fixed sequence's windows, on the nominal robot.
         if self._reference is None:
             self._reference = statistics_of(self._ensemble(segment_setpoints(SEGMENTS), NOMINAL)).mean(axis=0)
-        raw = statistics_of(runs)
-        floor = spread_floor([raw.mean(axis=0)], len(compared), [self._reference])
-        statistics = winsorized(raw, floor)
         mean = statistics.mean(axis=0)
         spread = comparison_spread(statistics, [mean], len(compared), [self._reference])
-        below, above, steps_below, steps_above = [], [], [], []
-        for name in self.names:
-            bounds, h = PARAMETERS[name], interval_step(name)
-            down, up = max(bounds.low, base[name] - h), min(bounds.high, base[name] + h)
-            for value, means in ((down, below), (up, above)):
-                moved = statistics_of(self._ensemble(setpoints, {**base, name: value}))
-                means.append(winsorized(moved, floor).mean(axis=0))
-            steps_below.append(base[name] - down)
-            steps_above.append(up - base[name])
-        j = limited_jacobian(mean, below, above, steps_below, steps_above, spread)
-        return j, (statistics - mean) / spread
+        columns = []
+        for name, sign, step in self._steps(base):
+            moved = statistics_of(self._ensemble(setpoints, {**base, name: base[name] + sign * step})).mean(
+                axis=0
+            )
+            columns.append((moved - mean) / (sign * step) / spread)
+        return np.stack(columns, axis=1), (statistics - mean) / spread
 
     def _steps(self, base: Mapping[str, float]):
-        """(name, sign, step) of each parameter's finite difference on the time series, as the
-        fit takes it (stepping inwards at a bound)."""
+        """(name, sign, step) of each parameter's finite difference, as the fit takes it (stepping
+        inwards at a bound)."""
+        on_statistics = self.firmware in FITTED_ON_STATISTICS
         for name in self.names:
-            step = difference_step(name)
+            step = difference_step(name, on_statistics)
             yield name, (1.0 if base[name] + step <= PARAMETERS[name].high else -1.0), step
 
     def _ensemble(self, setpoints, parameters) -> list[np.ndarray]:

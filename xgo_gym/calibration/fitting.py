@@ -68,11 +68,8 @@ from xgo_gym.calibration.statistics import (
     ENSEMBLE_SEEDS,
     comparison_spread,
     ensemble_statistics,
-    limited_jacobian,
     motion_statistics,
     realized_covariance,
-    spread_floor,
-    winsorized,
 )
 from xgo_gym.errors import CalibrationError
 from xgo_gym.rider import FEEDBACK_PERIOD
@@ -419,8 +416,7 @@ def fit(
         if missing:
             runs = replays.ensembles(list(missing.values()), fit_range, ENSEMBLE_SEEDS)
             for k, per_seed in zip(missing, runs):
-                statistics = ensemble_statistics([[sim[:, columns] for sim in sims] for sims in per_seed])
-                ensembles[k] = winsorized(statistics, floor)
+                ensembles[k] = ensemble_statistics([[sim[:, columns] for sim in sims] for sims in per_seed])
             evaluations += len(missing)
         return [ensembles[k] for k in keys]
 
@@ -454,20 +450,6 @@ def fit(
             fun, x0, jac=jac, bounds=(low, high), x_scale=steps, method="trf", max_nfev=limit
         )
         return full(solution.x), solution, low, high
-
-    def limited_differences(values: dict[str, float], spread: np.ndarray) -> np.ndarray:
-        """The Jacobian the intervals stand on: differences of :func:`interval_step` either side
-        (inside the bounds), limited (:func:`.statistics.limited_jacobian`)."""
-        sets, below, above = [], [], []
-        for n in names:
-            bounds, h = PARAMETERS[n], interval_step(n)
-            down, up = max(bounds.low, values[n] - h), min(bounds.high, values[n] + h)
-            sets += [{**values, n: down}, {**values, n: up}]
-            below.append(values[n] - down)
-            above.append(up - values[n])
-        centre = statistics_of([values])[0].mean(axis=0)
-        means = [runs.mean(axis=0) for runs in statistics_of(sets)]
-        return limited_jacobian(centre, means[0::2], means[1::2], below, above, spread)
 
     values = {n: {**NOMINAL, **(start or {})}[n] for n in names}
     on_statistics = firmware in FITTED_ON_STATISTICS
@@ -516,7 +498,6 @@ def fit(
         if on_statistics:
             recorded_statistics = [motion_statistics(_raw_matrix(everything[i], observed)) for i in fit_range]
             target = np.concatenate(recorded_statistics)
-            floor = spread_floor(recorded_statistics, len(observed))
             spread = comparison_spread(statistics_of([values])[0], recorded_statistics, len(observed))
             values, solution, low, high = solve(names, values)
         else:
@@ -526,18 +507,11 @@ def fit(
         r = residuals_of([values])[0]
         resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
         if on_statistics:
-            # The intervals stand on this robot's own spread (one far from nominal spreads
-            # otherwise: a residual variance of 5.4 at a drawn robot's truth with the nominal
-            # spread, 0.86 with its own) and on a Jacobian that does not take the mean's
-            # roughness for information.
             runs = statistics_of([values])[0]
-            spread = comparison_spread(runs, recorded_statistics, len(observed))
-            j = limited_differences(values, spread)
-            covariance = realized_covariance(j, (runs - runs.mean(axis=0)) / spread)
-            r = residuals_of([values])[0]
+            covariance = realized_covariance(solution.jac, (runs - runs.mean(axis=0)) / spread)
             # What the runs do not explain (the model's own misses) widens it further.
             covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
-            intervals, correlation = _intervals(x, covariance, j, low, high, resolution)
+            intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution)
         else:
             intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
@@ -596,13 +570,6 @@ def difference_step(name: str, on_statistics: bool = False) -> float:
     return STEPS.get(name, 0.02 * (PARAMETERS[name].high - PARAMETERS[name].low))
 
 
-def interval_step(name: str) -> float:
-    """How far either side of a fit on statistics its intervals' differences reach: a whole
-    tolerance (else :func:`difference_step`). The mean's roughness adds the same noise to a
-    difference of any span, and the question an interval answers is that of the tolerance."""
-    return TOLERANCES.get(name, difference_step(name, True))
-
-
 def _cost(residuals: np.ndarray) -> float:
     return float(residuals @ residuals)
 
@@ -642,8 +609,7 @@ def _statistics_rmse(
     signal and over all (``"normalized"``). ``runs_per_set``: per parameter set, the ensemble's
     simulated signals."""
     target = motion_statistics(recorded)
-    floor = spread_floor([target], len(observed))
-    statistics = [winsorized(ensemble_statistics([[run] for run in runs]), floor) for runs in runs_per_set]
+    statistics = [ensemble_statistics([[run] for run in runs]) for runs in runs_per_set]
     spread = comparison_spread(statistics[0], [target], len(observed))
     out = {}
     for stage, runs in zip(("before", "after", "reference"), statistics):

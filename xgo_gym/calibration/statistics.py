@@ -13,13 +13,6 @@ same seeds for every parameter set, so that two candidates differ by their param
 their noise), each statistic divided by its spread over those runs (as in Wood's synthetic
 likelihood, *Nature* 466, 2010).
 
-A replay can fall over where the recorded robot did not (a robot near the edge of what its
-balance holds: at one drawn robot's truth, 2 of 16 replays fell in the chirp when its payload rose
-by 7.5 g, its forward acceleration then reading gravity, 90 spreads off), and the mean of the runs
-jumps. So the runs are :func:`winsorized` first: each statistic clipped to a few robust spreads
-about the runs' median. Clipping, unlike leaving a run out, is continuous in the runs' values, so
-the fit's residual stays continuous in the parameters.
-
 The intervals come from the runs too (:func:`realized_covariance`): each run's statistics minus
 the ensemble's mean move a least-squares fit by a step the Jacobian gives, and the spread of those
 steps is the spread of fits over runs of that robot. This holds the statistics' correlations
@@ -46,9 +39,6 @@ SPREAD_FLOOR = 0.05
 #: ... and at least this (in the signals' units): a statistic that no run and no window moves (the
 #: legs held still) is not divided by zero.
 SPREAD_MINIMUM = 1e-9
-#: How far from the runs' median :func:`winsorized` lets a run's statistic lie, in robust spreads
-#: (1.4826 median absolute deviations): a normal run's reach, not a fallen one's.
-OUTLIER_SPREADS = 3.0
 
 
 def motion_statistics(series: np.ndarray) -> np.ndarray:
@@ -72,15 +62,6 @@ def ensemble_statistics(runs: list[list[np.ndarray]]) -> np.ndarray:
     """The statistics of an ensemble's ``runs`` (each a list of recordings' series), one row per
     run: its recordings' :func:`motion_statistics`, concatenated."""
     return np.stack([np.concatenate([motion_statistics(series) for series in run]) for run in runs])
-
-
-def winsorized(runs: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """The ensemble's ``runs`` (runs x statistics), each statistic clipped to its median
-    +- :data:`OUTLIER_SPREADS` robust spreads (at least ``floor``, as :func:`spread_floor`)."""
-    median = np.median(runs, axis=0)
-    robust = 1.4826 * np.median(np.abs(runs - median), axis=0)
-    reach = OUTLIER_SPREADS * np.maximum(np.maximum(robust, floor), SPREAD_MINIMUM)
-    return np.clip(runs, median - reach, median + reach)
 
 
 def spread_floor(
@@ -116,40 +97,6 @@ def realized_covariance(j: np.ndarray, deviations: np.ndarray) -> np.ndarray:
     runs = deviations.shape[0]
     steps = np.linalg.pinv(j.T @ j) @ j.T @ deviations.T
     return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
-
-
-def limited_jacobian(
-    centre: np.ndarray,
-    below: list[np.ndarray],
-    above: list[np.ndarray],
-    steps_below: list[float],
-    steps_above: list[float],
-    spread: np.ndarray,
-) -> np.ndarray:
-    """The Jacobian of an ensemble's mean from differences either side of the estimate: for
-    each parameter and statistic the smaller of the two slopes where they agree in sign, 0 where
-    they do not (the minmod limiter of shock-capturing schemes), one side alone at a bound (a
-    step of 0 on the other). ``centre``: the mean at the estimate; ``below``/``above``: the means
-    with each parameter moved down and up by its step; each statistic over ``spread``.
-
-    Why limited: the mean of sixteen runs is rough (a payload 1 mg heavier moved it by 0.15 of a
-    spread, RMS over the statistics, at a drawn robot's truth, against 0.85 for 7.5 g), and some
-    effects have thresholds (friction's second difference over its tolerance was as large as its
-    first). A one-sided or central difference takes both for information, and an interval that
-    stands on it is too narrow (friction to +-0.017 at that truth, where fits landed 0.5-1.7 off);
-    the smaller slope claims no more than both sides show (+-0.53 there)."""
-    columns = []
-    for down, up, step_down, step_up in zip(below, above, steps_below, steps_above):
-        slope_down = (centre - down) / step_down / spread if step_down > 0 else None
-        slope_up = (up - centre) / step_up / spread if step_up > 0 else None
-        if slope_down is None or slope_up is None:
-            columns.append(slope_up if slope_down is None else slope_down)
-            continue
-        agree = np.sign(slope_down) == np.sign(slope_up)
-        columns.append(
-            np.where(agree, np.sign(slope_up) * np.minimum(np.abs(slope_down), np.abs(slope_up)), 0.0)
-        )
-    return np.stack(columns, axis=1)
 
 
 def _bridged(series: np.ndarray) -> np.ndarray:
