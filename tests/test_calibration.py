@@ -27,6 +27,7 @@ from xgo_gym.calibration.hidden_robots import (
     fit_hidden,
     record_hidden,
     summary,
+    table_row,
 )
 from xgo_gym.calibration.recordings import load_excitation
 from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
@@ -203,6 +204,17 @@ def test_robots_drawn_at_random_and_the_summary_over_their_fits():
     fits = []
     for payload, interval in ((0.005, 0.01), (0.02, 0.01), (0.03, 0.05)):  # in; out of its interval; wide
         fits.append((robots[len(fits)], result(payload, interval)))
+    # The last stopped at its evaluations' limit: its row and the summary say so.
+    stopped = fits[-1][1]
+    stopped.converged, stopped.evaluations, stopped.seconds = False, 40, 12.0
+    stopped.holdout, stopped.rmse = (
+        ("held",),
+        {"held": {"before": {"normalized": 2.0}, "after": {"normalized": 1.0}}},
+    )
+    assert table_row("random_7_2", fits[-1][0], stopped).endswith(
+        " | 2.000 → 1.000 (2.0×) |  | 12 s, 40 evaluations, not converged |"
+    )
+    assert any("1 of 3 fits stopped before they converged" in row for row in summary(fits))
     rows = {row.split(" | ")[0]: row.split(" | ") for row in summary(fits)[2:]}
     payload = rows["| `payload_mass`"]
     assert payload[2:] == [
