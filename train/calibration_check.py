@@ -10,13 +10,15 @@ served in-process on simulated time -- the same parameter checks and board set-u
 --set`` -- with its own sensor noise; ``train/excite.py``'s run is recorded four times (different
 noise seeds), three recordings are fitted and one is held out. Prints a markdown table: each
 parameter true -> fitted [95 % interval] ("not identified" where the interval is wider than the
-parameter's tolerance), the held-out replay's normalized RMSE before and after, and the fit's time.
+parameter's tolerance), the held-out replay's normalized RMSE before and after (and at the truth),
+and the fit's time and evaluations (and "not converged" for a fit that stopped before it did).
 
 ``--random N`` fits N robots drawn at random instead, each parameter of the fit uniform over the
 balance task's randomization range (servo delay, which the task does not randomize, over the
 40-100 ms measured on XGO servos), from ``--seed`` (no test uses the default), and adds a summary:
 per parameter, the fits' errors against the truth, the intervals' coverage, how often the
-parameter was identified and, when it was, how often within its tolerance.
+parameter was identified and, when it was, how often within its tolerance; and how many fits
+stopped before they converged, if any did.
 
 The hidden robots stream the rich simulation layout unless ``--robot-profile stock`` (or a
 profile file) says otherwise: a stock robot's stream has no gyroscope, wheel speeds or odometer,
