@@ -88,15 +88,43 @@ def comparison_spread(
     return np.maximum(runs.std(axis=0, ddof=1), floor) * np.sqrt(1.0 + 1.0 / ENSEMBLE)
 
 
-def realized_covariance(j: np.ndarray, deviations: np.ndarray) -> np.ndarray:
+def realized_covariance(
+    j: np.ndarray,
+    deviations: np.ndarray,
+    noise_gram: np.ndarray | None = None,
+    prior: np.ndarray | None = None,
+) -> np.ndarray:
     """The estimates' covariance over runs of one robot. ``j``: the Jacobian of the weighted
     residuals; ``deviations`` (runs x statistics): each run's weighted statistics minus the
     ensemble's mean. A run's deviation ``e`` moves a least-squares fit by ``A e``,
     ``A = (J^T J)^-1 J^T``; the recorded run is one more, and the ensemble's mean it is compared
-    with is uncertain by the spread over ``1/runs`` of them."""
+    with is uncertain by the spread over ``1/runs`` of them.
+
+    A Jacobian of finite differences of a rough mean holds that roughness too, and ``J^T J``
+    counts it as information: ``noise_gram`` (:func:`difference_noise_gram`) is taken off it, what
+    is left below zero counts as none, and the ``prior``'s information (parameters x parameters)
+    is added, so that a parameter the mean does not move gets an interval of its prior's width."""
     runs = deviations.shape[0]
-    steps = np.linalg.pinv(j.T @ j) @ j.T @ deviations.T
+    gram = j.T @ j
+    if noise_gram is None:
+        steps = np.linalg.pinv(gram) @ j.T @ deviations.T
+    else:
+        eigenvalues, vectors = np.linalg.eigh(gram - noise_gram)
+        information = (vectors * np.clip(eigenvalues, 0.0, None)) @ vectors.T + prior
+        steps = np.linalg.solve(information, j.T @ deviations.T)
     return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
+
+
+def difference_noise_gram(roughness: float, steps: np.ndarray, size: int) -> np.ndarray:
+    """The expected ``N^T N`` of the noise ``N`` in a forward-difference Jacobian of ``size``
+    statistics and (signed) ``steps``, from the ``roughness``: the mean square, over the
+    statistics, of the change in the ensemble's weighted mean between two nearby parameter sets.
+    The mean is rough at every scale (a step of a thousandth of a tolerance moves it about as much
+    as a tolerance's), so each column is off by that change over its step, and every column shares
+    the base point's half of it."""
+    shared = np.full((len(steps), len(steps)), 0.5)
+    np.fill_diagonal(shared, 1.0)
+    return size * roughness * shared / np.outer(steps, steps)
 
 
 def _bridged(series: np.ndarray) -> np.ndarray:
