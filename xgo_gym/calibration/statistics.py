@@ -101,18 +101,33 @@ def realized_covariance(
     with is uncertain by the spread over ``1/runs`` of them.
 
     A Jacobian of finite differences of a rough mean holds that roughness too, and ``J^T J``
-    counts it as information: ``noise_gram`` (:func:`difference_noise_gram`) is taken off it, what
-    is left below zero counts as none, and the ``prior``'s information (parameters x parameters)
-    is added, so that a parameter the mean does not move gets an interval of its prior's width."""
-    runs = deviations.shape[0]
-    gram = j.T @ j
+    counts it as information. Given its ``noise_gram`` ``N`` (:func:`difference_noise_gram`), the
+    information is ``G = J^T J - N`` (what is left below zero counts as none); the runs then give
+    only how much more than white noise of their mean square ``s`` each parameter's step spreads
+    (``R``, diagonal: ``J^T C J`` over ``s J^T J``, which a few runs estimate far better than a
+    matrix of it), and the ``prior``'s information ``P`` (parameters x parameters) is one more
+    measurement: the covariance is ``H^-1 (s R^1/2 G R^1/2 + s^2 P) H^-1``, ``H = G + s P``, so
+    that a parameter the mean does not move gets its prior's interval."""
+    runs, size = deviations.shape
     if noise_gram is None:
-        steps = np.linalg.pinv(gram) @ j.T @ deviations.T
-    else:
-        eigenvalues, vectors = np.linalg.eigh(gram - noise_gram)
-        information = (vectors * np.clip(eigenvalues, 0.0, None)) @ vectors.T + prior
-        steps = np.linalg.solve(information, j.T @ deviations.T)
-    return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
+        steps = np.linalg.pinv(j.T @ j) @ j.T @ deviations.T
+        return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
+    moved = deviations @ j  # each run's J^T e
+    level = float(np.sum(deviations**2)) / (runs - 1) / size
+    gram = j.T @ j
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.sum(moved**2, axis=0) / (runs - 1) / (level * np.diag(gram))
+    root = np.sqrt(np.where(np.isfinite(ratio), ratio, 1.0))
+    information = _nonnegative(gram - noise_gram)
+    measured = level * root[:, None] * information * root[None, :] * (1.0 + 1.0 / runs)
+    inverse = np.linalg.inv(information + level * prior)
+    return inverse @ (measured + level**2 * prior) @ inverse
+
+
+def _nonnegative(matrix: np.ndarray) -> np.ndarray:
+    """A symmetric ``matrix`` with its negative eigenvalues set to zero."""
+    eigenvalues, vectors = np.linalg.eigh(matrix)
+    return (vectors * np.clip(eigenvalues, 0.0, None)) @ vectors.T
 
 
 def difference_noise_gram(roughness: float, steps: np.ndarray, size: int) -> np.ndarray:
