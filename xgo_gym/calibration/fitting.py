@@ -67,7 +67,6 @@ from xgo_gym.calibration.replay import SIGNALS, Replayer, signals
 from xgo_gym.calibration.statistics import (
     ENSEMBLE_SEEDS,
     comparison_spread,
-    difference_noise_gram,
     ensemble_statistics,
     motion_statistics,
     realized_covariance,
@@ -421,19 +420,10 @@ def fit(
             evaluations += len(missing)
         return [ensembles[k] for k in keys]
 
-    def roughness(values: dict[str, float], at_values: np.ndarray) -> float:
-        """The mean square change of the weighted residuals over a thousandth of the first
-        parameter's difference step: how rough the ensemble's mean is at ``values``."""
-        first = names[0]
-        bounds = PARAMETERS[first]
-        tiny = 1e-3 * difference_step(first, on_statistics)
-        nudged = values[first] + (tiny if values[first] + tiny <= bounds.high else -tiny)
-        return float(np.mean((residuals_of([{**values, first: nudged}])[0] - at_values) ** 2))
-
     def solve(subset: tuple[str, ...], base: dict[str, float], limit: int = max_evaluations):
         low = np.array([PARAMETERS[n].low for n in subset])
         high = np.array([PARAMETERS[n].high for n in subset])
-        steps = np.array([difference_step(n, on_statistics) for n in subset])  # x's scale
+        steps = np.array([difference_step(n, on_statistics) for n in subset])
 
         def full(x: np.ndarray) -> dict[str, float]:
             return {**base, **{n: float(v) for n, v in zip(subset, x)}}
@@ -445,14 +435,15 @@ def fit(
             return r
 
         def jac(x: np.ndarray) -> np.ndarray:
-            signed = _signed_steps(subset, x, high, on_statistics)
+            # Forward differences, stepping inwards at a bound.
+            signs = np.where(x + steps <= high, 1.0, -1.0)
             shifted = []
             for i in range(len(x)):
                 xi = x.copy()
-                xi[i] += signed[i]
+                xi[i] += signs[i] * steps[i]
                 shifted.append(full(xi))
             base_r, *others = residuals_of([full(x), *shifted])
-            return np.stack([(o - base_r) / signed[i] for i, o in enumerate(others)], axis=1)
+            return np.stack([(o - base_r) / (signs[i] * steps[i]) for i, o in enumerate(others)], axis=1)
 
         x0 = np.clip([base[n] for n in subset], low, high)
         solution = least_squares(
@@ -517,11 +508,7 @@ def fit(
         resolution = np.array([RESOLUTION.get(n, 0.0) for n in names])
         if on_statistics:
             runs = statistics_of([values])[0]
-            steps = _signed_steps(names, x, high, on_statistics)
-            noise = difference_noise_gram(roughness(values, r), steps, len(r))
-            covariance = realized_covariance(
-                solution.jac, (runs - runs.mean(axis=0)) / spread, noise, _prior_information(names)
-            )
+            covariance = realized_covariance(solution.jac, (runs - runs.mean(axis=0)) / spread)
             # What the runs do not explain (the model's own misses) widens it further.
             covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
             intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution)
@@ -581,18 +568,6 @@ def difference_step(name: str, on_statistics: bool = False) -> float:
     if on_statistics and name in TOLERANCES:
         return 0.5 * TOLERANCES[name]
     return STEPS.get(name, 0.02 * (PARAMETERS[name].high - PARAMETERS[name].low))
-
-
-def _signed_steps(names: Sequence[str], x: np.ndarray, high: np.ndarray, on_statistics: bool) -> np.ndarray:
-    """The Jacobian's forward-difference steps at ``x``, each stepping inwards at its upper bound."""
-    steps = np.array([difference_step(n, on_statistics) for n in names])
-    return np.where(x + steps <= high, steps, -steps)
-
-
-def _prior_information(names: Sequence[str]) -> np.ndarray:
-    """What is known of each parameter before any recording: its range, as a standard deviation of
-    a quarter of it (a 95 % interval of about the whole range)."""
-    return np.diag([1.0 / (0.25 * (PARAMETERS[n].high - PARAMETERS[n].low)) ** 2 for n in names])
 
 
 def _cost(residuals: np.ndarray) -> float:

@@ -88,58 +88,15 @@ def comparison_spread(
     return np.maximum(runs.std(axis=0, ddof=1), floor) * np.sqrt(1.0 + 1.0 / ENSEMBLE)
 
 
-def realized_covariance(
-    j: np.ndarray,
-    deviations: np.ndarray,
-    noise_gram: np.ndarray | None = None,
-    prior: np.ndarray | None = None,
-) -> np.ndarray:
+def realized_covariance(j: np.ndarray, deviations: np.ndarray) -> np.ndarray:
     """The estimates' covariance over runs of one robot. ``j``: the Jacobian of the weighted
     residuals; ``deviations`` (runs x statistics): each run's weighted statistics minus the
     ensemble's mean. A run's deviation ``e`` moves a least-squares fit by ``A e``,
     ``A = (J^T J)^-1 J^T``; the recorded run is one more, and the ensemble's mean it is compared
-    with is uncertain by the spread over ``1/runs`` of them.
-
-    A Jacobian of finite differences of a rough mean holds that roughness too, and ``J^T J``
-    counts it as information. Given its ``noise_gram`` ``N`` (:func:`difference_noise_gram`), the
-    information is ``G = J^T J - N`` (what is left below zero counts as none); the runs then give
-    only how much more than white noise of their mean square ``s`` each parameter's step spreads
-    (``R``, diagonal: ``J^T C J`` over ``s J^T J``, which a few runs estimate far better than a
-    matrix of it), and the ``prior``'s information ``P`` (parameters x parameters) is one more
-    measurement: the covariance is ``H^-1 (s R^1/2 G R^1/2 + s^2 P) H^-1``, ``H = G + s P``, so
-    that a parameter the mean does not move gets its prior's interval."""
-    runs, size = deviations.shape
-    if noise_gram is None:
-        steps = np.linalg.pinv(j.T @ j) @ j.T @ deviations.T
-        return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
-    moved = deviations @ j  # each run's J^T e
-    level = float(np.sum(deviations**2)) / (runs - 1) / size
-    gram = j.T @ j
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.sum(moved**2, axis=0) / (runs - 1) / (level * np.diag(gram))
-    root = np.sqrt(np.where(np.isfinite(ratio), ratio, 1.0))
-    information = _nonnegative(gram - noise_gram)
-    measured = level * root[:, None] * information * root[None, :] * (1.0 + 1.0 / runs)
-    inverse = np.linalg.inv(information + level * prior)
-    return inverse @ (measured + level**2 * prior) @ inverse
-
-
-def _nonnegative(matrix: np.ndarray) -> np.ndarray:
-    """A symmetric ``matrix`` with its negative eigenvalues set to zero."""
-    eigenvalues, vectors = np.linalg.eigh(matrix)
-    return (vectors * np.clip(eigenvalues, 0.0, None)) @ vectors.T
-
-
-def difference_noise_gram(roughness: float, steps: np.ndarray, size: int) -> np.ndarray:
-    """The expected ``N^T N`` of the noise ``N`` in a forward-difference Jacobian of ``size``
-    statistics and (signed) ``steps``, from the ``roughness``: the mean square, over the
-    statistics, of the change in the ensemble's weighted mean between two nearby parameter sets.
-    The mean is rough at every scale (a step of a thousandth of a tolerance moves it about as much
-    as a tolerance's), so each column is off by that change over its step, and every column shares
-    the base point's half of it."""
-    shared = np.full((len(steps), len(steps)), 0.5)
-    np.fill_diagonal(shared, 1.0)
-    return size * roughness * shared / np.outer(steps, steps)
+    with is uncertain by the spread over ``1/runs`` of them."""
+    runs = deviations.shape[0]
+    steps = np.linalg.pinv(j.T @ j) @ j.T @ deviations.T
+    return steps @ steps.T / (runs - 1) * (1.0 + 1.0 / runs)
 
 
 def _bridged(series: np.ndarray) -> np.ndarray:
