@@ -101,6 +101,9 @@ STEPS: dict[str, float] = {
 #: Fitted only in the last stage: weakly observed, it trades against motor strength and payload
 #: and would lead the first steps into a valley beside the truth.
 LATE_PARAMETERS = ("friction_scale",)
+#: On statistics, a Jacobian column whose energy the ensemble's roughness makes up this share of
+#: or more is taken for no information (:func:`rough_columns`).
+ROUGH_SHARE_LIMIT = 0.5
 #: The board's tick, s: a latency takes effect in whole ticks.
 TICK = 0.004
 #: How finely the emulation resolves a parameter (its units): an interval is at least this wide
@@ -420,6 +423,14 @@ def fit(
             evaluations += len(missing)
         return [ensembles[k] for k in keys]
 
+    def roughness(values: dict[str, float], at_values: np.ndarray) -> float:
+        """The mean square change of the weighted residuals over a thousandth of the first
+        parameter's difference step: how rough the ensemble's mean is at ``values``."""
+        first = names[0]
+        tiny = 1e-3 * difference_step(first, on_statistics)
+        nudged = values[first] + (tiny if values[first] + tiny <= PARAMETERS[first].high else -tiny)
+        return float(np.mean((residuals_of([{**values, first: nudged}])[0] - at_values) ** 2))
+
     def solve(subset: tuple[str, ...], base: dict[str, float], limit: int = max_evaluations):
         low = np.array([PARAMETERS[n].low for n in subset])
         high = np.array([PARAMETERS[n].high for n in subset])
@@ -511,7 +522,9 @@ def fit(
             covariance = realized_covariance(solution.jac, (runs - runs.mean(axis=0)) / spread)
             # What the runs do not explain (the model's own misses) widens it further.
             covariance = covariance * max(1.0, float(r @ r) / max(1, len(r) - len(names)))
-            intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution)
+            steps = np.array([difference_step(n, on_statistics) for n in names])
+            rough = rough_columns(solution.jac, steps, roughness(values, r))
+            intervals, correlation = _intervals(x, covariance, solution.jac, low, high, resolution, rough)
         else:
             intervals, correlation = _uncertainty(x, solution.jac, r, low, high, len(observed), resolution)
         # Report: every recording (held-out ones too), nominal and fitted.
@@ -636,6 +649,17 @@ def _uncertainty(
     return _intervals(x, covariance, j, low, high, resolution)
 
 
+def rough_columns(j: np.ndarray, steps: np.ndarray, roughness: float) -> np.ndarray:
+    """Which columns of a forward-difference Jacobian ``j`` (of steps ``steps``) of the ensemble's
+    mean are mostly its roughness: the mean square change ``roughness`` per statistic between two
+    nearby parameter sets, over the step, accounts for at least half of the column's energy. (The
+    mean is rough at every scale: a thousandth of a tolerance moves it about as much as half a
+    tolerance of a weak parameter does.) Such a parameter's local slope says nothing of where it
+    lies: a sliding friction above what the motions ever demand leaves the mean as it is."""
+    noise = j.shape[0] * roughness / steps**2
+    return np.sum(j**2, axis=0) <= ROUGH_SHARE_LIMIT**-1 * noise
+
+
 def _intervals(
     x: np.ndarray,
     covariance: np.ndarray,
@@ -643,13 +667,17 @@ def _intervals(
     low: np.ndarray,
     high: np.ndarray,
     resolution: np.ndarray,
+    rough: np.ndarray | None = None,
 ) -> tuple[list[tuple[float, float]], np.ndarray]:
     """The 95 % intervals of estimates ``x`` of that ``covariance`` (widened by the emulation's
-    ``resolution``, clipped to the bounds) and their correlation matrix."""
+    ``resolution``, clipped to the bounds; the whole range where ``rough``: :func:`rough_columns`)
+    and their correlation matrix."""
     sigma = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     half_width = Z95 * sigma + resolution
-    # A direction the data do not constrain (a zero column): the interval is the whole range.
+    # A direction the data do not constrain (a zero column, or one of roughness): the whole range.
     unconstrained = ~np.isfinite(sigma) | (np.abs(j).sum(axis=0) == 0)
+    if rough is not None:
+        unconstrained |= rough
     lo = np.where(unconstrained, low, np.maximum(low, x - half_width))
     hi = np.where(unconstrained, high, np.minimum(high, x + half_width))
     with np.errstate(divide="ignore", invalid="ignore"):
