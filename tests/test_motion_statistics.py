@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from xgo_gym.calibration.fitting import _intervals, rough_columns
 from xgo_gym.calibration.statistics import WINDOW, motion_statistics, realized_covariance, spread_floor
 
 
@@ -45,3 +46,27 @@ def test_the_spread_of_fits_over_runs_is_what_least_squares_gives_for_that_noise
     estimated = realized_covariance(j, deviations)
     assert np.allclose(estimated, expected, rtol=0.08, atol=0.08 * np.abs(expected).max())
     assert not np.allclose(np.linalg.pinv(j.T @ j), expected, rtol=0.3)
+
+
+def test_a_jacobian_column_the_means_roughness_makes_up_gives_its_parameter_the_whole_range():
+    # A linear mean that is rough: each parameter set's mean is off by noise of its own (as the
+    # stock firmware's ensemble mean is at every scale), whose change between two nearby sets has
+    # a mean square of `roughness` per statistic.
+    rng = np.random.default_rng(4)
+    size, steps, roughness = 480, np.array([0.05, 0.05, 0.15]), 0.15**2
+    slopes = np.zeros((size, 3))
+    slopes[:, 0] = rng.standard_normal(size) * 4.0  # moves the mean 0.2 a step: a third is noise
+    slopes[:, 1] = rng.standard_normal(size) * 1.0  # 0.05 a step against 0.15 of roughness
+    points = rng.standard_normal((4, size)) * np.sqrt(roughness / 2)  # base, then each shifted one
+    j = slopes + (points[1:] - points[0]).T / steps  # the third moves nothing: roughness alone
+    measured = float(np.mean((points[1] - points[0]) ** 2))  # what the fit measures at its point
+    assert rough_columns(j, steps, measured).tolist() == [False, True, True]
+    x, low, high = np.array([1.0, 1.0, 1.0]), np.zeros(3), np.full(3, 5.0)
+    covariance = np.linalg.pinv(j.T @ j)
+    plain, _ = _intervals(x, covariance, j, low, high, np.zeros(3))
+    intervals, correlation = _intervals(
+        x, covariance, j, low, high, np.zeros(3), rough_columns(j, steps, measured)
+    )
+    assert intervals[0] == plain[0] and intervals[1] == intervals[2] == (0.0, 5.0)
+    assert (correlation == np.eye(3)).all()  # so a verdict says the recordings barely move them
+    assert plain[2][1] - plain[2][0] < 0.3  # 0.20 of 5: roughness alone looked like a narrow interval

@@ -683,6 +683,8 @@ def _intervals(
     with np.errstate(divide="ignore", invalid="ignore"):
         correlation = covariance / np.outer(sigma, sigma)
     correlation = np.where(np.isfinite(correlation), np.clip(correlation, -1.0, 1.0), 0.0)
+    if rough is not None:  # a column of roughness correlates with nothing but by chance
+        correlation[rough, :] = correlation[:, rough] = 0.0
     np.fill_diagonal(correlation, 1.0)
     return list(zip(lo, hi)), correlation
 

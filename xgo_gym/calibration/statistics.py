@@ -17,6 +17,14 @@ The intervals come from the runs too (:func:`realized_covariance`): each run's s
 the ensemble's mean move a least-squares fit by a step the Jacobian gives, and the spread of those
 steps is the spread of fits over runs of that robot. This holds the statistics' correlations
 (neighbouring windows, one signal's mean and its RMS) without estimating them one by one.
+
+The ensemble's mean is still rough at every scale: a change of a thousandth of a tolerance moves
+it about as much as half a tolerance of a weak parameter does. A parameter whose finite difference
+is mostly that roughness (measured at the fit:
+:func:`~xgo_gym.calibration.fitting.rough_columns`) gets the whole range as its interval, since
+its local slope says nothing of where it lies (a sliding friction above what the motions demand
+leaves the mean as it is: fits of it landed at 2.0-2.4 for robots of 0.77-1.36, intervals far from
+the truth).
 """
 
 from __future__ import annotations
