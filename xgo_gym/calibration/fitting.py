@@ -651,13 +651,11 @@ def _uncertainty(
 
 def rough_columns(j: np.ndarray, steps: np.ndarray, roughness: float) -> np.ndarray:
     """Which columns of a forward-difference Jacobian ``j`` (of steps ``steps``) of the ensemble's
-    mean are mostly its roughness: the mean square change ``roughness`` per statistic between two
-    nearby parameter sets, over the step, accounts for at least half of the column's energy. (The
-    mean is rough at every scale: a thousandth of a tolerance moves it about as much as half a
-    tolerance of a weak parameter does.) Such a parameter's local slope says nothing of where it
-    lies: a sliding friction above what the motions ever demand leaves the mean as it is."""
+    mean are mostly its roughness (:mod:`.statistics` says why it has any): the mean square change
+    ``roughness`` per statistic between two nearby parameter sets, over the step, makes up at
+    least :data:`ROUGH_SHARE_LIMIT` of the column's energy."""
     noise = j.shape[0] * roughness / steps**2
-    return np.sum(j**2, axis=0) <= ROUGH_SHARE_LIMIT**-1 * noise
+    return np.sum(j**2, axis=0) <= noise / ROUGH_SHARE_LIMIT
 
 
 def _intervals(
