@@ -100,8 +100,8 @@ class BatchedBoard:
     def push(self, impulse_x: float, impulse_y: float) -> None:
         self.group.batch.push(self.index, impulse_x, impulse_y)
 
-    def store_chassis(self) -> None:
-        self.group.batch.store_chassis(self.index)
+    def chassis_state(self) -> tuple[float, float, float, float, float, float]:
+        return self.group.batch.chassis_state(self.index)
 
 
 class BatchedEnvGroup(EnvGroup):

@@ -287,7 +287,7 @@ class RiderEnv(gym.Env):
         self.height_half = 0.5 * (action.height_range[1] - action.height_range[0])
         """How far action[2] = ±1 moves the height set-point from :attr:`height_mid`, m."""
         self._reward_terms = [
-            (term.name, term.weight, REWARD_TERMS[term.name].function, term.params)
+            ("reward_" + term.name, term.weight, REWARD_TERMS[term.name].function, term.params)
             for term in self.task.rewards
         ]
         self.rider = None
@@ -458,14 +458,19 @@ class RiderEnv(gym.Env):
             raise ActionError(
                 f"action must have shape (3,), got {values.shape}: neutral set-points were sent"
             )
-        values = values.tolist()
-        total = values[0] + values[1] + values[2]
+        speed, yaw_rate, height = values = values.tolist()
+        total = speed + yaw_rate + height
         if not math.isfinite(total) or total != total:
             self._stop()
             raise ActionError(f"action must be finite, got {values}: neutral set-points were sent")
         limit = self.task.action.max_change
         previous = self._previous_action
-        return tuple(limit_action(a, p, limit) for a, p in zip(values, previous)), previous
+        applied = (
+            limit_action(speed, previous[0], limit),
+            limit_action(yaw_rate, previous[1], limit),
+            limit_action(height, previous[2], limit),
+        )
+        return applied, previous
 
     def _exchange(self, applied) -> tuple[Feedback, bool, float]:
         """Send the set-points, maybe push, wait for feedback: (feedback, stale, push impulse)."""
@@ -504,9 +509,9 @@ class RiderEnv(gym.Env):
 
     def _reward(self, inputs: RewardInputs, info: dict[str, Any]) -> float:
         reward = 0.0
-        for name, weight, function, params in self._reward_terms:
+        for key, weight, function, params in self._reward_terms:
             value = weight * function(inputs, **params)
-            info["reward_" + name] = value
+            info[key] = value
             reward += value
         return reward
 
@@ -657,7 +662,9 @@ class RiderEnv(gym.Env):
         total = sum(values)
         if total != total:  # a NaN somewhere: a field the source did not deliver this step
             np.nan_to_num(obs, copy=False, nan=0.0)
-        np.clip(obs, self._obs_low, self._obs_high, out=obs)
+        # np.clip's own order (the upper bound last), without its Python-level dispatch.
+        np.maximum(obs, self._obs_low, out=obs)
+        np.minimum(obs, self._obs_high, out=obs)
         return obs
 
 

@@ -50,8 +50,12 @@ class BatchedBoard(Protocol):
     def push(self, impulse_x: float, impulse_y: float) -> None:
         """Push the chassis by a horizontal impulse, N s."""
 
-    def store_chassis(self) -> None:
-        """Give the board's physics the batch's positions, velocities and time."""
+    @property
+    def time(self) -> float:
+        """The board's simulated time, s."""
+
+    def chassis_state(self) -> tuple[float, float, float, float, float, float]:
+        """The board's ``RiderPhysics.chassis_state``, from the batch's state of it."""
 
 
 def _uniform(rng: np.random.Generator, span: tuple[float, float] | None, nominal: float) -> float:
@@ -189,10 +193,14 @@ class SimBackend:
 
     def truth(self) -> dict[str, float]:
         """Simulator-only state, for ``info``: never part of an observation."""
-        if self.batched_board is not None:
-            self.batched_board.store_chassis()
-        physics = self.board.physics
-        x, y, z, heading, forward_velocity, yaw_rate = physics.chassis_state()
+        batched = self.batched_board
+        if batched is None:
+            physics = self.board.physics
+            x, y, z, heading, forward_velocity, yaw_rate = physics.chassis_state()
+            sim_time = float(physics.data.time)
+        else:
+            x, y, z, heading, forward_velocity, yaw_rate = batched.chassis_state()
+            sim_time = batched.time
         x0, y0, heading0 = self._start
         return {
             "x_position": x,
@@ -202,7 +210,7 @@ class SimBackend:
             "forward_displacement": (x - x0) * math.cos(heading0) + (y - y0) * math.sin(heading0),
             "heading": heading,
             "yaw_rate": yaw_rate,
-            "sim_time": float(physics.data.time),
+            "sim_time": sim_time,
         }
 
     def render(self, mode: str):

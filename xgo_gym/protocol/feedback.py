@@ -40,6 +40,7 @@ from xgo_gym.protocol.frames import (
 )
 
 NAN = float("nan")
+_NAN_AFTER = (NAN,)  # what a field a layout lacks decodes from (see FeedbackLayout.decode)
 #: Frames per second of the 0x08 stream, as the vendor document gives it ("at a frequency of 50Hz").
 DOCUMENTED_STREAM_RATE = 50.0
 #: The stream rates a layout may declare, frames per second.
@@ -188,9 +189,13 @@ class FeedbackLayout:
         if not 1 <= self._struct.size <= MAX_PAYLOAD_LENGTH:
             raise ProtocolError(f"a layout's payload must be 1..{MAX_PAYLOAD_LENGTH} bytes")
         self._scales = tuple(f.scale for f in self.fields)
-        # Positions of each layout field among Feedback's fields, for building the value fast.
+        # For each of Feedback's fields, its value's position among the unpacked values and its
+        # scale; a field the layout lacks reads the NaN appended after them (NaN x 1 is NaN).
         index = {name: i for i, name in enumerate(names)}
-        self._order = tuple(index.get(name, -1) for name in FEEDBACK_FIELDS)
+        missing = (len(self.fields), 1.0)
+        self._placed = tuple(
+            (index[name], self._scales[index[name]]) if name in index else missing for name in FEEDBACK_FIELDS
+        )
         # Placeholders ("_..."): bytes of unknown meaning, decoded into nothing, encoded as zero.
         positions = [
             FEEDBACK_FIELDS.index(f.name) if f.name in FEEDBACK_FIELDS else None for f in self.fields
@@ -254,9 +259,8 @@ class FeedbackLayout:
         """The :class:`Feedback` held by one frame's payload."""
         if len(payload) != self._struct.size:
             raise ProtocolError(f"feedback payload must be {self._struct.size} bytes, got {len(payload)}")
-        raw = self._struct.unpack(payload)
-        values = [v * s for v, s in zip(raw, self._scales)]
-        return Feedback(*[values[i] if i >= 0 else NAN for i in self._order])
+        raw = self._struct.unpack(payload) + _NAN_AFTER
+        return Feedback(*[raw[i] * scale for i, scale in self._placed])
 
     def encode(self, feedback: Feedback) -> bytes:
         """The payload for ``feedback`` (used by the virtual board)."""

@@ -4,7 +4,9 @@ and moving no faster than a Rider can (a corrupted frame that passed the framing
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
+from operator import attrgetter
 
 from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback
 
@@ -89,8 +91,12 @@ class PlausibilityCheck:
     """
 
     def __init__(self, fields: frozenset[str] | set[str] | tuple[str, ...]) -> None:
-        self._ranges = tuple((name, *PLAUSIBLE_RANGES[name]) for name in FEEDBACK_FIELDS if name in fields)
-        self._rates = tuple((name, PLAUSIBLE_RATES[name]) for name in PLAUSIBLE_RATES if name in fields)
+        ranged = [name for name in FEEDBACK_FIELDS if name in fields]
+        self._ranged_values = _values_of(ranged)
+        self._ranges = tuple(PLAUSIBLE_RANGES[name] for name in ranged)
+        rated = [name for name in PLAUSIBLE_RATES if name in fields]
+        self._rated_values = _values_of(rated)
+        self._rates = tuple((PLAUSIBLE_RATES[name], name in CIRCULAR_FIELDS) for name in rated)
         self._steps = tuple((name, PLAUSIBLE_STEPS[name]) for name in PLAUSIBLE_STEPS if name in fields)
         self._tumbles = all(name in PLAUSIBLE_RATES and name in fields for name in ATTITUDE_FIELDS)
         self.reset()
@@ -105,8 +111,7 @@ class PlausibilityCheck:
 
     def accept(self, feedback: Feedback, time: float) -> bool:
         """Whether ``feedback``, received at ``time`` (s), is plausible; updates the baseline."""
-        for name, low, high in self._ranges:
-            value = getattr(feedback, name)
+        for value, (low, high) in zip(self._ranged_values(feedback), self._ranges):
             if not low <= value <= high:  # NaN fails too
                 self._gap = True
                 return False
@@ -137,9 +142,10 @@ class PlausibilityCheck:
 
     def _within(self, before: Feedback, feedback: Feedback, elapsed: float) -> bool:
         elapsed = max(elapsed, 0.02)
-        for name, rate in self._rates:
-            change = getattr(feedback, name) - getattr(before, name)
-            if name in CIRCULAR_FIELDS:  # +pi and -pi are the same attitude
+        values = self._rated_values
+        for value, previous, (rate, circular) in zip(values(feedback), values(before), self._rates):
+            change = value - previous
+            if circular:  # +pi and -pi are the same attitude
                 change = (change + math.pi) % (2 * math.pi) - math.pi
             if abs(change) > rate * elapsed:
                 return False
@@ -147,3 +153,10 @@ class PlausibilityCheck:
             if abs(getattr(feedback, name) - getattr(before, name)) > step:
                 return False
         return True
+
+
+def _values_of(names: list[str]) -> Callable[[Feedback], tuple[float, ...]]:
+    """A function giving a packet's values of ``names``, as a tuple (one C call: the hot path)."""
+    if len(names) > 1:
+        return attrgetter(*names)
+    return lambda feedback: tuple(getattr(feedback, name) for name in names)

@@ -54,7 +54,7 @@ from xgo_gym.sim.firmware import (
     refill_noise,
     refill_plans,
 )
-from xgo_gym.sim.physics import SUBSTEPS
+from xgo_gym.sim.physics import SUBSTEPS, chassis_state
 from xgo_gym.sim.virtual_rider import STATE_REGISTERS, VirtualRider, divergence
 
 __all__ = ["SETPOINT_REGISTERS", "BatchStateError", "BoardBatch"]
@@ -99,6 +99,13 @@ class BoardBatch:
         self._write_types = np.array(sorted(first.wire.write_types))
         self._write_type_set = frozenset(first.wire.write_types)
         self._setpoint_addresses = np.array(_SETPOINT_ADDRESSES)
+        self._setpoint_frames = frozenset(
+            encode_write(address, bytes((byte,)), write_type)
+            for address in _SETPOINT_ADDRESSES
+            for byte in range(256)
+            for write_type in self._write_type_set
+        )
+        """Every valid frame of one set-point write: what a client sends, one at a time."""
         tables = first.setpoint_tables()
         self._tables = np.array([tables[name] for name in SETPOINT_REGISTERS])
         physics = first.physics
@@ -219,13 +226,10 @@ class BoardBatch:
         row["pending_count"] = 0  # the board's register file holds them now
         board.restore(row)  # its controls are the last tick's, replayed above
 
-    def store_chassis(self, i: int) -> None:
-        """Give board ``i``'s physics the batch's positions, velocities and time (what
-        ``RiderPhysics.chassis_state`` and an env's truth read), and nothing else."""
-        data = self.boards[i].physics.data
-        data.qpos[:] = self._qpos[i]
-        data.qvel[:] = self._qvel[i]
-        data.time = self.state["time"][i]
+    def chassis_state(self, i: int) -> tuple[float, float, float, float, float, float]:
+        """Board ``i``'s ``RiderPhysics.chassis_state``, from the batch's state of it (what an env's
+        truth reads every step)."""
+        return chassis_state(self._qpos[i], self._qvel[i])
 
     # ------------------------------------------------------------------ bytes in
 
@@ -246,7 +250,7 @@ class BoardBatch:
         are answered by the board from the batch's state of it. Anything else is a
         :class:`BatchStateError`, nothing taken: the board must take the bytes by itself (after
         :meth:`store`)."""
-        if self._are_setpoint_writes(data):
+        if data in self._setpoint_frames or self._are_setpoint_writes(data):
             self._written.append((i, data))
             return b""
         parser = self._parser

@@ -36,6 +36,14 @@ SENSOR_ORDER = (
 SENSOR_INDEX = {name: sum(size for _, size in SENSOR_ORDER[:i]) for i, (name, _) in enumerate(SENSOR_ORDER)}
 
 
+def chassis_state(qpos: np.ndarray, qvel: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """:meth:`RiderPhysics.chassis_state` of a state's positions and velocities (``nq``, ``nv``)."""
+    x, y, z, w, qx, qy, qz = qpos[0:7].tolist()
+    vx, vy, _, _, _, yaw_rate = qvel[0:6].tolist()
+    heading = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return x, y, z, heading, vx * math.cos(heading) + vy * math.sin(heading), yaw_rate
+
+
 def quat_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
     """Roll, pitch, yaw (intrinsic z-y-x) of a unit quaternion."""
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
@@ -223,10 +231,7 @@ class RiderPhysics:
     def chassis_state(self) -> tuple[float, float, float, float, float, float]:
         """:meth:`position` (x, y, z), :meth:`heading`, :meth:`forward_velocity` and
         :meth:`yaw_rate` from one read of the state: what an env's ``info`` reports every step."""
-        x, y, z, w, qx, qy, qz = self.data.qpos[0:7].tolist()
-        vx, vy, _, _, _, yaw_rate = self.data.qvel[0:6].tolist()
-        heading = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        return x, y, z, heading, vx * math.cos(heading) + vy * math.sin(heading), yaw_rate
+        return chassis_state(self.data.qpos, self.data.qvel)
 
     def forward_velocity(self) -> float:
         """The chassis' velocity along its heading, m/s."""
