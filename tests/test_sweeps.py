@@ -82,7 +82,9 @@ def test_a_sweep_on_the_embedded_runtime_resumes_where_it_stopped_and_writes_its
         assert process.poll() is None, "the sweep ended before its first trial was half-way"
         return bool(list(out.glob("tune/*/checkpoint_000002")))
 
-    wait_until(half_way, 120, "a checkpoint half-way through the first trial")
+    # In CI the first trial shares the cores with the other worker's tests: 151 s for this whole
+    # test on two workers; on three it missed a deadline of 120 s.
+    wait_until(half_way, 300, "a checkpoint half-way through the first trial")
     process.send_signal(signal.SIGINT)
     stdout, _ = process.communicate(timeout=120)
     assert "interrupted: finish it with" in stdout and "--resume" in stdout
