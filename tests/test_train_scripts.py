@@ -74,7 +74,7 @@ def test_train_writes_a_complete_run_folder(ppo_run):
 def test_the_evaluation_callback_meets_every_checkpoint_with_the_same_episodes(tmp_path):
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import EvalCallback
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import VecNormalize
 
     from xgo_gym.training import SeededEvalCallback, make_env
@@ -85,7 +85,7 @@ def test_the_evaluation_callback_meets_every_checkpoint_with_the_same_episodes(t
         eval_env = make_env("XGO/RiderBalance-v1", 1, 7, "dummy", max_episode_steps=100)
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
         model = PPO("MlpPolicy", env, n_steps=64, seed=0, device="cpu")
-        model.set_logger(configure(None, []))
+        model.set_logger(Logger(None, []))  # configure() would leave an empty folder in /tmp
         callback = callback_class(
             eval_env, *args, n_eval_episodes=2, eval_freq=1, log_path=str(tmp_path), verbose=0
         )
@@ -941,6 +941,7 @@ def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds
     import io
 
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     from xgo_gym.training import ProgressLines
 
@@ -953,6 +954,7 @@ def test_training_off_a_terminal_prints_a_flushed_progress_line_every_30_seconds
 
     out = io.StringIO()
     model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(Logger(None, []))  # SB3's default leaves an empty folder in /tmp
     model.learn(192, callback=ProgressLines(192, every=30.0, stream=out, clock=Clock()))
     lines = out.getvalue().splitlines()
     # 192 steps of 10 s: a line every third step.

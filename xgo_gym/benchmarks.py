@@ -356,6 +356,7 @@ def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_en
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import VecNormalize
 
     from xgo_gym.training import RUN_KEYS, VEC_ENVS
@@ -372,6 +373,8 @@ def ppo_frames_per_second(env_id: str, timesteps: int, hyperparams: dict, vec_en
     )
     envs = VecNormalize(envs) if hyperparams.get("normalize", True) else envs
     model = PPO(hyperparams["policy"], envs, seed=0, device="cpu", verbose=0, **kwargs)
+    # A logger that writes nothing: SB3's default would leave an empty folder in /tmp per run.
+    model.set_logger(Logger(None, []))
     started = time.perf_counter()
     model.learn(timesteps)
     fps = model.num_timesteps / (time.perf_counter() - started)
