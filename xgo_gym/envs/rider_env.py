@@ -298,6 +298,7 @@ class RiderEnv(gym.Env):
         self._command_steps_left = 0
         self._missing = 0
         self._elapsed_steps = 0
+        self._step_truth: dict[str, float] | None = None
         self._odometer_origin = 0.0
 
     def _check_observable(self, source: str) -> None:
@@ -403,6 +404,7 @@ class RiderEnv(gym.Env):
 
     def _complete_step(self, applied, previous, feedback: Feedback, stale: bool, pushed: float):
         """The step after the exchange with the robot: goal, reward, observation, episode end, info."""
+        self._step_truth = None
         self._advance_goal(feedback)
         info: dict[str, Any] = {}
         reward_inputs = self._reward_inputs(feedback, applied, previous)
@@ -545,7 +547,7 @@ class RiderEnv(gym.Env):
         return terminated, truncated
 
     def _fill_info(self, info, feedback, inputs, applied, stale, truncated, pushed) -> None:
-        info.update(self.backend.truth())
+        info.update(self._truth())
         info["stale"] = stale
         info["command"] = self._command
         info["applied_action"] = applied
@@ -614,6 +616,13 @@ class RiderEnv(gym.Env):
         seconds = float(rng.uniform(*spec.resample_seconds))
         self._command_steps_left = max(1, round(seconds / FEEDBACK_PERIOD))
 
+    def _truth(self) -> dict[str, float]:
+        """The backend's truth after this step's exchange, read once (rewards and info both use it;
+        nothing between them moves the robot)."""
+        if self._step_truth is None:
+            self._step_truth = self.backend.truth()
+        return self._step_truth
+
     def _reward_inputs(self, fb: Feedback, action, previous) -> RewardInputs:
         tilt = max(abs(fb.pitch), abs(fb.roll))
         sigma = self.task.upright_gate_sigma
@@ -621,13 +630,13 @@ class RiderEnv(gym.Env):
         odometer = fb.odometer - self._odometer_origin
         yaw_rate = fb.gyro_z
         if yaw_rate != yaw_rate:  # no gyroscope: the simulator's truth, or what the host computes
-            yaw_rate = self.backend.truth().get("yaw_rate", math.nan)
+            yaw_rate = self._truth().get("yaw_rate", math.nan)
             if yaw_rate != yaw_rate and self._estimator is not None:
                 yaw_rate = self._estimator.yaw_rate
         if speed != speed or odometer != odometer:
             # A source without wheels or odometer (polled feedback): the simulator's truth stands
             # in for rewards; a real robot has none, and those terms are then NaN.
-            truth = self.backend.truth()
+            truth = self._truth()
             if speed != speed:
                 speed = truth.get("forward_velocity", math.nan)
             if odometer != odometer:

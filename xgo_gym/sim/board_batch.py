@@ -39,7 +39,7 @@ from mujoco import batch as mujoco_batch
 
 from xgo_gym.errors import XgoError
 from xgo_gym.protocol.frame_arrays import LayoutArrays
-from xgo_gym.protocol.frames import FrameType, encode_write
+from xgo_gym.protocol.frames import FrameType, encode_frame, encode_write
 from xgo_gym.protocol.parser import FrameParser
 from xgo_gym.protocol.registers import BY_ADDRESS, BY_NAME
 from xgo_gym.sim.firmware import (
@@ -106,6 +106,13 @@ class BoardBatch:
             for write_type in self._write_type_set
         )
         """Every valid frame of one set-point write: what a client sends, one at a time."""
+        self._state_reads = frozenset(
+            encode_frame(FrameType.READ, register.address, bytes((count,)))
+            for register in BY_ADDRESS.values()
+            if register.name in STATE_REGISTERS
+            for count in range(register.size + 1)
+        )
+        """Every valid frame of one read request the batch's state answers (see :meth:`receive`)."""
         tables = first.setpoint_tables()
         self._tables = np.array([tables[name] for name in SETPOINT_REGISTERS])
         physics = first.physics
@@ -250,6 +257,9 @@ class BoardBatch:
         are answered by the board from the batch's state of it. Anything else is a
         :class:`BatchStateError`, nothing taken: the board must take the bytes by itself (after
         :meth:`store`)."""
+        # What a client sends, one frame at a time, is known at a glance; anything else is parsed.
+        if data in self._state_reads:
+            return self.boards[i].answer_reads(data, self.state[i : i + 1])
         if data in self._setpoint_frames or self._are_setpoint_writes(data):
             self._written.append((i, data))
             return b""
