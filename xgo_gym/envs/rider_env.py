@@ -7,7 +7,6 @@ Gymnasium's MuJoCo style; the rest is one env's step, built from named helpers.
 from __future__ import annotations
 
 import math
-from operator import attrgetter
 from typing import Any
 
 import gymnasium as gym
@@ -30,7 +29,7 @@ from xgo_gym.envs.tasks import Randomization, TaskSpec, load_task
 from xgo_gym.errors import ActionError, FeedbackError, LinkDisconnectedError, LinkError, XgoError
 from xgo_gym.geometry import TRACK_WIDTH, WHEEL_RADIUS, wheel_travel
 from xgo_gym.link.base import DEFAULT_BAUDRATE
-from xgo_gym.protocol.feedback import Feedback
+from xgo_gym.protocol.feedback import Feedback, values_of
 from xgo_gym.protocol.profile import RobotProfile, resolve_profile
 from xgo_gym.protocol.registers import RiderMode
 from xgo_gym.rider import FEEDBACK_PERIOD, FEEDBACK_SOURCES
@@ -325,8 +324,7 @@ class RiderEnv(gym.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         fields = observed_fields(self.observation_set)
-        getter = attrgetter(*fields)
-        self._feedback_values = getter if len(fields) > 1 else (lambda fb: (getter(fb),))
+        self._feedback_values = values_of(fields)
         self._odometer_index = fields.index("odometer") if "odometer" in fields else None
         self._host_estimates = host_estimates(self.observation_set)
         # The host's estimates: for the observation, or for the distance a task reckons with on a

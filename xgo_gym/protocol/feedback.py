@@ -19,8 +19,9 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -107,6 +108,15 @@ ODOMETRY_FIELDS: tuple[str, ...] = ("odom_x", "odom_y", "heading", "distance")
 #: What the stock wheel-speed register reads per unit of true speed: 0.275, a bench measurement
 #: (wheels rolled by hand: the encoders said 0.878 m, the register's integral 0.242 m).
 STOCK_SPEED_REGISTER_RATIO = 0.275
+
+
+def values_of(names: tuple[str, ...] | list[str]) -> Callable[[Feedback], tuple[float, ...]]:
+    """A function giving a packet's values of ``names``, always as a tuple (one C call for two
+    names or more: the env and the plausibility check use it every step)."""
+    if len(names) > 1:
+        return attrgetter(*names)
+    return lambda feedback: tuple(getattr(feedback, name) for name in names)
+
 
 #: struct format characters a layout may use.
 _FIELD_TYPES = frozenset("bBhHiIf")

@@ -4,11 +4,9 @@ and moving no faster than a Rider can (a corrupted frame that passed the framing
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import replace
-from operator import attrgetter
 
-from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback
+from xgo_gym.protocol.feedback import FEEDBACK_FIELDS, Feedback, values_of
 
 __all__ = [
     "ATTITUDE_FIELDS",
@@ -92,10 +90,10 @@ class PlausibilityCheck:
 
     def __init__(self, fields: frozenset[str] | set[str] | tuple[str, ...]) -> None:
         ranged = [name for name in FEEDBACK_FIELDS if name in fields]
-        self._ranged_values = _values_of(ranged)
+        self._ranged_values = values_of(ranged)
         self._ranges = tuple(PLAUSIBLE_RANGES[name] for name in ranged)
         rated = [name for name in PLAUSIBLE_RATES if name in fields]
-        self._rated_values = _values_of(rated)
+        self._rated_values = values_of(rated)
         self._rates = tuple((PLAUSIBLE_RATES[name], name in CIRCULAR_FIELDS) for name in rated)
         self._steps = tuple((name, PLAUSIBLE_STEPS[name]) for name in PLAUSIBLE_STEPS if name in fields)
         self._tumbles = all(name in PLAUSIBLE_RATES and name in fields for name in ATTITUDE_FIELDS)
@@ -153,10 +151,3 @@ class PlausibilityCheck:
             if abs(getattr(feedback, name) - getattr(before, name)) > step:
                 return False
         return True
-
-
-def _values_of(names: list[str]) -> Callable[[Feedback], tuple[float, ...]]:
-    """A function giving a packet's values of ``names``, as a tuple (one C call: the hot path)."""
-    if len(names) > 1:
-        return attrgetter(*names)
-    return lambda feedback: tuple(getattr(feedback, name) for name in names)
