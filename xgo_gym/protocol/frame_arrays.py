@@ -42,7 +42,7 @@ def layout_fields(layout: FeedbackLayout) -> tuple[np.ndarray, np.ndarray, np.nd
     return np.array(layout.offsets), np.array(codes), np.array(scales), np.array(columns)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def read_field(frame, offset, code, big_endian, scratch):
     """The number a field of type ``code`` holds at ``offset`` of ``frame``, as struct unpacks it."""
     size = _SIZES[code]
@@ -57,7 +57,7 @@ def read_field(frame, offset, code, big_endian, scratch):
     return np.float64(bits)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _write_field(frame, offset, code, big_endian, wire, scratch) -> bool:
     """Store ``wire`` as struct packs it (integers rounded half to even, non-finite as 0); whether
     it fits the type."""
@@ -76,7 +76,7 @@ def _write_field(frame, offset, code, big_endian, wire, scratch) -> bool:
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def frame_is_valid(frame, framed, frame_type, addr) -> bool:
     """Whether ``frame`` is a whole frame of the layout: header and tail, and when framed LEN,
     TYPE, ADDR and checksum, as the parser checks them."""
@@ -118,7 +118,7 @@ def _encode(values, frames, framed, frame_type, addr, offsets, codes, big_endian
     return -1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def decode_fields(frame, header, offsets, codes, big_endian, scales, columns, row, scratch):
     """``row`` (``FEEDBACK_FIELDS`` order) set to the values ``frame`` holds, as
     :meth:`FeedbackLayout.decode` gives them: each field times its scale, NaN for those it lacks."""

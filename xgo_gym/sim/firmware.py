@@ -2,9 +2,10 @@
 that runs it over N >= 1 boards.
 
 Over 500 lines: both firmwares' loops (the emulation's LQR and the stock R-1.1.6, each cited to
-its source in ``models/README.md``) with the one record they read and write; the tick's numba
-functions inline each other, and keeping them beside the record's fields is what keeps them one
-implementation.
+its source in ``models/README.md``) with the one record they read and write; keeping the tick's
+numba functions beside the record's fields is what keeps them one implementation. They are compiled
+function by function and left to LLVM to inline: numba's own inlining (``inline="always"``) gave the
+same code, bitwise and as fast, after two minutes of compiling on a new machine.
 
 A board's state is one row of a structured array of :data:`BOARD_STATE` (set-points, the balance
 controller's references and gains, the leg servo bus, the battery, the odometry, the IMU noise
@@ -319,12 +320,12 @@ def refill_noise(board: np.void, block: np.ndarray) -> None:
 
 
 # The scalar helpers, compiled as they are: one definition each.
-_wrap = njit(cache=True, inline="always")(wrap_angle)
-_saturate_setpoints = njit(cache=True, inline="always")(saturate_setpoints)
-_hub_command = njit(cache=True, inline="always")(hub_command)
-_battery_percent = njit(cache=True, inline="always")(battery_percent)
-_quat_to_euler = njit(cache=True, inline="always")(quat_to_euler)
-_wheel_travel = njit(cache=True, inline="always")(wheel_travel)
+_wrap = njit(cache=True)(wrap_angle)
+_saturate_setpoints = njit(cache=True)(saturate_setpoints)
+_hub_command = njit(cache=True)(hub_command)
+_battery_percent = njit(cache=True)(battery_percent)
+_quat_to_euler = njit(cache=True)(quat_to_euler)
+_wheel_travel = njit(cache=True)(wheel_travel)
 _HALF_TRACK = 0.5 * TRACK_WIDTH
 _STATUS = (
     float(RiderMode.BALANCING),
@@ -335,7 +336,7 @@ _STATUS = (
 _STATUS_BALANCING, _STATUS_FALLEN, _STATUS_WAITING = _STATUS[0], _STATUS[1], _STATUS[3]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _command_legs(r, left, right, period, ctrl, left_leg, right_leg):
     """Queue a leg command (clipped to the travel): each waits the servo delay's whole bus periods,
     then the servo slews towards it at :data:`LEG_SPEED`. A fractional delay mixes the motions of
@@ -373,7 +374,7 @@ def _command_legs(r, left, right, period, ctrl, left_leg, right_leg):
     ctrl[right_leg] = linkage[1]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _track(r):
     """The speed and yaw rate the balance loop tracks for the set-points (or a motion's)."""
     speed = r.speed_setpoint if r.override[0] != r.override[0] else r.override[0]
@@ -381,7 +382,7 @@ def _track(r):
     r.speed_command, r.yaw_rate_command = _saturate_setpoints(speed, yaw_rate, r.max_rim_speed, _HALF_TRACK)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _apply_due_writes(r, tables):
     """The set-point triples whose latency has passed, through the board's set-point tables
     (``tables[k, byte]``: NaN where the register refuses the byte)."""
@@ -410,7 +411,7 @@ def _apply_due_writes(r, tables):
         r.pending_count -= 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _waiting_upright(r, period):
     """The slow loop's start on either firmware: the battery drains by the period; a board waiting
     for its upright start (mode 253) balances once its time comes. Whether it still waits."""
@@ -424,7 +425,7 @@ def _waiting_upright(r, period):
     return False
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _slow_loop(r, pitch, roll, period, ctrl, left_leg, right_leg):
     if _waiting_upright(r, period):
         return
@@ -458,7 +459,7 @@ def _slow_loop(r, pitch, roll, period, ctrl, left_leg, right_leg):
     _command_legs(r, target + half, target - half, period, ctrl, left_leg, right_leg)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _balance(r, pitch, yaw, dt, ctrl, left_motor, right_motor):
     """The LQR on ``[x - x_ref, pitch - trim, v - v_ref, pitch rate]`` and the yaw loop
     (:mod:`.controller` says how they are designed)."""
@@ -508,7 +509,7 @@ def _balance(r, pitch, yaw, dt, ctrl, left_motor, right_motor):
     ctrl[right_motor] = _hub_command(common + half, r.dead_zone)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _update_odometry(r, yaw, dt):
     # The stock arithmetic, quirks kept (protocol.feedback.ODOMETRY_FIELDS): wheel 11 is the left
     # wheel, wheel 21 the right one, mounted mirrored, so that its raw encoder counts down as the
@@ -529,7 +530,7 @@ def _update_odometry(r, yaw, dt):
     odometry[3] += increment / 1000.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _feedback_values(r, roll, pitch, yaw):
     """What the board reports, in FEEDBACK_FIELDS order, into ``r.values``."""
     s, n, values = r.sample, r.noise, r.values
@@ -557,7 +558,7 @@ def _feedback_values(r, roll, pitch, yaw):
         values[16 + j] = r.odometry[j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _attitude(r):
     s = r.sample
     roll, pitch, yaw = _quat_to_euler(s[6], s[7], s[8], s[9])
@@ -581,12 +582,12 @@ _HEADING_PID = (3.0, 0.0, 0.5, 1023.0, 3000.0, 2.0)
 _ROLL_PID = (0.02, 0.0, 0.006, 1.0, 3000.0, 0.1, 0.8, 0.8, 0.4)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _clamp(value, limit):
     return -limit if value <= -limit else limit if value >= limit else value
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _pid(state, error, kp, ki, kd, output_limit, integral_limit, deadband, p_limit, i_limit, d_limit):
     """The stock PID update on ``state`` (previous error, integral): per call, no dt; the integral
     is zeroed on a sign change of the error, and decays x0.95 inside the deadband."""
@@ -605,26 +606,26 @@ def _pid(state, error, kp, ki, kd, output_limit, integral_limit, deadband, p_lim
     return _clamp(i_term + p_term + d_term, output_limit)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _trunc(value):
     """The firmware's float to int16 truncation (towards zero)."""
     return float(int(value))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _decode(byte, full_range):
     """A command byte mapped linearly onto +-range, values within 5 % of the range zeroed."""
     value = -full_range + byte * (2.0 * full_range) / 255.0
     return 0.0 if -0.05 * full_range < value < 0.05 * full_range else value
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mirrored(byte, sign):
     """A set-point byte as the firmware of a robot with that sign reads it (-1: about neutral)."""
     return byte if sign > 0.0 else 2 * NEUTRAL_BYTE - byte
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_imu(r, dt):
     """The stock IMU fusion (gyro low-pass, accelerometer angles, complementary filter, yaw
     integrated above 2 deg/s), on the body's gyro and accelerometer with their noise; the tilt
@@ -654,7 +655,7 @@ def _stock_imu(r, dt):
         r.mode = _FALLEN
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_wheel_speeds(r):
     """The wheel-speed registers (mm/s in the firmware's 55 mm units, reading STOCK_SPEED_REGISTER_RATIO
     of the true speed), low-passed 0.75 / 0.25; wheel 21's sign flipped, so both read forward."""
@@ -665,7 +666,7 @@ def _stock_wheel_speeds(r):
     speeds[1] = smoothing * speeds[1] + (1.0 - smoothing) * r.sample[13] * scale
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_bias(r, pitch, roll, height):
     """The pitch the balance loop adds to the measured one: 2 (1 - h / 36) - |roll| / 14 + the
     stored trim, plus the transients after a start (+-8 deg, 28 calls) and after the IMU's
@@ -683,7 +684,7 @@ def _stock_bias(r, pitch, roll, height):
     return 2.0 * h - abs(roll) / 14.0 + transient + r.stored_trim
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_commands(r):
     """The command bytes decoded and filtered (forward: low-pass 0.95 / 0.05 and at most 5 units
     a call; turn 0.95 / 0.05; height 0.97 / 0.03), the roll and height waves."""
@@ -716,7 +717,7 @@ def _stock_commands(r):
     c[4] = c[4] * 0.97 + height * 0.03
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_position_hold(r, position, pitch):
     """Position hold: after 500 ms standing still (no forward command, the turn byte within 15 of
     neutral), the speed target gets 1350 x the drift (m); it ends beyond 0.2 m or 20 deg."""
@@ -744,7 +745,7 @@ def _stock_position_hold(r, position, pitch):
         hold[0] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_heading(r, yaw, w):
     """The heading term added to both wheels (no gyro-rate loop): a PID on the heading target,
     which advances 0.005 x the filtered turn a call, minus half the turn request, within what
@@ -789,7 +790,7 @@ def _stock_heading(r, yaw, w):
             w[1] += extra
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_reset(r, yaw):
     """What the stock loop forgets whenever it is not balancing (MotionController::reset)."""
     r.pids[:, :] = 0.0
@@ -805,12 +806,12 @@ def _stock_reset(r, yaw):
     r.wheel_commands[:] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _extension_ticks(extension_mm):
     return (1.1408376963350786 - math.acos(extension_mm * 0.5 / 48.0)) / (2.0 * math.pi) * 1024.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_tick(r, ctrl, left_motor, right_motor):
     """One call of the stock loop: IMU, wheel speeds, the balance cascade (speed PI to a pitch
     set-point, pitch P, pitch-rate damping that grows with height), the wheel-speed correction,
@@ -895,7 +896,7 @@ def _stock_tick(r, ctrl, left_motor, right_motor):
     r.torque = (ctrl[left_motor] + ctrl[right_motor]) * HUB_TORQUE_PER_UNIT
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stock_slow_loop(r, period, ctrl, left_leg, right_leg):
     """The emulation's 20 ms servo bus and battery for the stock loop: legs to its targets."""
     if _waiting_upright(r, period):
@@ -908,7 +909,7 @@ def _stock_slow_loop(r, period, ctrl, left_leg, right_leg):
         _command_legs(r, r.leg_targets[0], r.leg_targets[1], period, ctrl, left_leg, right_leg)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _reported_attitude(r):
     """Roll, pitch, yaw (rad) as the board reports them: the stock firmware's fused estimates,
     or the emulation's IMU attitude."""
@@ -917,7 +918,7 @@ def _reported_attitude(r):
     return _attitude(r)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _board_tick(r, sample, c, actuators, tables, dt, slow, feedback):
     """One tick of board ``r``'s firmware (see :func:`firmware_tick`): a stock board takes the
     tick's length and whether it starts the period from its plan; the others from the caller."""
