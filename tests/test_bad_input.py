@@ -112,6 +112,16 @@ def test_set_points_must_be_real_numbers(value):
     assert board.speed_setpoint == 0.0 and board.memory[0x30] == b"\x80"
 
 
+@pytest.mark.parametrize("addr, count", [([0x07], 2), (7.0, 2), (0x07, [2]), (0x100, 2)])
+def test_a_raw_read_of_a_wrong_address_or_count_is_refused_before_it_is_sent(addr, count):
+    board = VirtualRider(seed=0)
+    with Rider(SimLink(board)) as rider:
+        sent = rider.counters.reads
+        with within_a_second(), pytest.raises(ProtocolError, match="ADDR|read count"):
+            rider.read_raw(addr, count)
+        assert rider.counters.reads == sent
+
+
 @pytest.mark.parametrize(
     "action, message",
     [

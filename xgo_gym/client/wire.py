@@ -4,7 +4,6 @@ in whatever arrives (stream feedback kept). :class:`~xgo_gym.rider.Rider` is bui
 from __future__ import annotations
 
 from contextlib import contextmanager
-from functools import lru_cache
 from typing import Any
 
 from xgo_gym.errors import (
@@ -24,10 +23,6 @@ from xgo_gym.protocol.registers import (
     Access,
     Register,
 )
-
-#: A read request's frame, built once per address and count: a stock robot's status and odometry
-#: are read every step. (Typed: a count of another type than int is refused as it always was.)
-_read_request = lru_cache(maxsize=1024, typed=True)(encode_read_request)
 
 
 class RegisterWire:
@@ -104,7 +99,7 @@ class RegisterWire:
         ``also_accept`` is a second reply length taken as an answer (a board that answers a
         spanning read with the first register only); ``retries`` overrides :attr:`read_retries`.
         """
-        request = _read_request(addr, count)
+        request = encode_read_request(addr, count)
         timeout = self.link.reply_timeout(len(request), count + OVERHEAD)
         self.counters.reads += 1
         attempts = 1 + (self.read_retries if retries is None else retries)

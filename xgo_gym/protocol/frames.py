@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import lru_cache
 
 from xgo_gym.errors import ProtocolError
 
@@ -190,6 +191,14 @@ def encode_read_request(addr: int, count: int) -> bytes:
     """A read request for ``count`` bytes from ``addr``."""
     if not isinstance(count, int) or not 1 <= count <= MAX_PAYLOAD_LENGTH:
         raise ProtocolError(f"read count must be in 1..{MAX_PAYLOAD_LENGTH}, got {count!r}")
+    _check_byte("ADDR", addr)
+    return _read_request_frame(addr, count)
+
+
+@lru_cache(maxsize=1024, typed=True)
+def _read_request_frame(addr: int, count: int) -> bytes:
+    # Built once per address and count (checked first: only hashable ints reach the cache): a
+    # stock robot's status and odometry are read every step.
     return encode_frame(FrameType.READ, addr, bytes((count,)))
 
 
