@@ -5,7 +5,8 @@ Over 500 lines: both firmwares' loops (the emulation's LQR and the stock R-1.1.6
 its source in ``models/README.md``) with the one record they read and write; keeping the tick's
 numba functions beside the record's fields is what keeps them one implementation. They are compiled
 function by function and left to LLVM to inline: numba's own inlining (``inline="always"``) gave the
-same code, bitwise and as fast, after two minutes of compiling on a new machine.
+same results bitwise after two minutes of compiling on a new machine, and a tick about 12 % faster
+(0.1 % of an env step; 2026-12-25).
 
 A board's state is one row of a structured array of :data:`BOARD_STATE` (set-points, the balance
 controller's references and gains, the leg servo bus, the battery, the odometry, the IMU noise
