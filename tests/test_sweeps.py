@@ -60,6 +60,14 @@ def tiny_sweep(folder: Path, **changes) -> Path:
     return path
 
 
+@pytest.fixture(autouse=True)
+def trials_at_the_priority_of_the_tests_beside_them(monkeypatch):
+    # Ray starts its workers at nice 15 (its worker_niceness) so that its own daemons keep
+    # priority. Beside the other pytest worker's calibration fits, at nice 0, a trial then got a
+    # few percent of a core: the two-node test took 263 s instead of 27 s, the resume test 207 s.
+    monkeypatch.setenv("RAY_worker_niceness", "0")
+
+
 def sweep_command(*args: str) -> list[str]:
     return [sys.executable, str(ROOT / "train" / "sweep.py"), *args]
 
