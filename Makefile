@@ -10,13 +10,13 @@ STAMP := $(VENV)/.installed
 TORCH := torch==2.13.0
 
 # uv installs the rest in parallel (26 s against pip's 68 s on 2 cores, 2026-12-25), compiled to
-# bytecode as pip does; pip if uv cannot be had.
+# bytecode as pip does, holding torch to the build pip installed; pip if uv cannot be had.
 $(STAMP): pyproject.toml
 	@ldconfig -p | grep -q 'libEGL.so.1' || { apt-get update -qq && apt-get install -y -qq libegl1 libegl-mesa0; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet '$(TORCH)'
-	$(BIN)/pip install --quiet uv && $(BIN)/uv pip install --python $(BIN)/python --quiet --compile-bytecode -e '.[test]' \
+	$(BIN)/pip install --quiet uv && $(BIN)/uv pip install --python $(BIN)/python --quiet --compile-bytecode '$(TORCH)' -e '.[test]' \
 		|| $(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
