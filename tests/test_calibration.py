@@ -131,7 +131,7 @@ def test_a_fit_recovers_the_hidden_robot_well_enough_to_replay_it(fitted):
         assert abs(error[n]) <= TOLERANCES[n] or not result.identified(n), (n, error[n], result.verdict(n))
     held_out = result.rmse[result.holdout[0]]
     assert held_out["before"]["normalized"] >= 5.0 * held_out["after"]["normalized"]  # 8.5-15x measured
-    # As close as the truth replays it: 0.057 and 0.057 measured (calibration_check.md, 2026-12-24).
+    # As close as the truth replays it: 0.057 and 0.057 measured (calibration_check.md, 2026-12-25).
     assert held_out["after"]["normalized"] <= 1.1 * held_out["reference"]["normalized"]
 
 
@@ -315,11 +315,11 @@ def test_a_stock_firmware_robot_is_fitted_on_its_motions_statistics_with_interva
         error = abs(result.values[name] - truth[name])
         assert error <= TOLERANCES[name] or not result.identified(name), (name, error)
         assert low <= truth[name] <= high, (name, low, high)
-    # Measured: payload 6.7 g [4.4, 9.0], tick 5.47 ms [5.31, 5.62]; gain 1.24 [1.13, 1.35], wider
-    # than its tolerance (+-0.1), so reported not identified.
+    # Measured: payload 6.7 g [4.1, 9.2], tick 5.47 ms [5.33, 5.60], gain 1.24 [1.15, 1.34] (its
+    # half-width 0.096, within its tolerance of 0.1 by little: either verdict is right).
     assert result.identified("payload_mass") and result.identified("tick_period")
     held_out = result.rmse[result.holdout[0]]
-    # On the statistics the fit replays the held-out run as the truth does (0.658 against 0.634)
+    # On the statistics the fit replays the held-out run as the truth does (0.668 against 0.634)
     # and better than nominal (1.730).
     assert held_out["after"]["normalized"] <= 1.2 * held_out["reference"]["normalized"]
     assert held_out["after"]["normalized"] < 0.6 * held_out["before"]["normalized"]

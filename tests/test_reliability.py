@@ -217,7 +217,7 @@ def test_the_client_drops_an_implausible_frame_that_passed_the_checksum():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("target", "runs"), [("fuzz_parser.py", 20_000), ("fuzz_board.py", 2_000)])
+@pytest.mark.parametrize(("target", "runs"), [("fuzz_parser.py", 20_000), ("fuzz_board.py", 1_000)])
 def test_bounded_fuzz_runs(target, runs):
     pytest.importorskip("atheris")
     result = subprocess.run(

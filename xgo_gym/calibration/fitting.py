@@ -37,6 +37,12 @@ stage walked the valley too, but slower and not as far (99 g, three minutes more
 Each signal's residual is divided by its own residual RMS after the first stage (iteratively
 reweighted: each signal counts by how well the model follows it, not by its size).
 
+A trial step smaller than :data:`RESOLVED_STEP` of every difference step is not replayed: at that
+scale the residual moves by the replay's roughness (latency's whole ticks, the stock firmware's
+ensemble), not by the step. Least squares ends each stage by shrinking its trust region until the
+step is negligible; those last trials had been a third of a stock-firmware fit's replays, and a
+trial that won by chance cost a Jacobian more.
+
 Intervals: ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance, widened by the residuals'
 integrated autocorrelation time (neighbouring samples of a closed loop's time series are far from
 independent), widened by the emulation's resolution (a latency: one 4 ms tick), then clipped to
@@ -124,6 +130,12 @@ PROFILES: dict[str, Callable[[float], list[float]]] = {
 }
 #: How many evaluations each profile point's solve may take.
 PROFILE_EVALUATIONS = 8
+#: The smallest trial step least squares replays, as a share of each parameter's difference step
+#: (the largest over the parameters): below it the residual moves by the replay's roughness, not
+#: by the step (``heavy_slow``: the cost went 5290, 5292, 5287 over steps of 1e-4-1e-5 of one; a
+#: stock-firmware fit's 279, 297, 284 over 3e-5-2e-6), so such a step is taken as no better, the
+#: trust region shrinks to its end unreplayed, and no Jacobian is taken where a step won by chance.
+RESOLVED_STEP = 0.01
 #: Parameters a fit cannot take: the replay runs without sensor noise.
 NOT_FITTABLE = ("sensor_noise_scale",)
 #: The normalized residual of a sample the replay could not produce (the simulated robot diverged).
@@ -439,7 +451,12 @@ def fit(
         def full(x: np.ndarray) -> dict[str, float]:
             return {**base, **{n: float(v) for n, v in zip(subset, x)}}
 
+        # Least squares' current point (where it last took the Jacobian) and its residuals.
+        current: list[np.ndarray] = []
+
         def fun(x: np.ndarray) -> np.ndarray:
+            if current and np.max(np.abs(x - current[0]) / steps) < RESOLVED_STEP:
+                return current[1]  # too small a step to replay (RESOLVED_STEP): no better
             r = residuals_of([full(x)])[0]
             if progress is not None:
                 progress(evaluations, float(np.sqrt(np.mean(r**2))))
@@ -454,6 +471,7 @@ def fit(
                 xi[i] += signs[i] * steps[i]
                 shifted.append(full(xi))
             base_r, *others = residuals_of([full(x), *shifted])
+            current[:] = [x.copy(), base_r]
             return np.stack([(o - base_r) / (signs[i] * steps[i]) for i, o in enumerate(others)], axis=1)
 
         x0 = np.clip([base[n] for n in subset], low, high)
