@@ -435,6 +435,36 @@ def fit(
             evaluations += len(missing)
         return [ensembles[k] for k in keys]
 
+    def report_statistics(parameter_sets: list[dict[str, float]]) -> list[list[np.ndarray]]:
+        """For each parameter set, each recording's statistics (a row per run of the ensemble): of
+        the fitted recordings, the fit's own where it replayed the set (the same runs, bit for
+        bit); replayed for the rest."""
+        bounds = np.cumsum([0] + [len(s) for s in recorded_statistics])
+        known = [tuple(sorted(p.items())) in ensembles for p in parameter_sets]
+        everywhere = iter(
+            replays.ensembles(
+                [p for p, k in zip(parameter_sets, known) if not k], range(len(everything)), ENSEMBLE_SEEDS
+            )
+        )
+        held_out = range(len(recordings), len(everything))
+        only_held_out = iter(
+            replays.ensembles([p for p, k in zip(parameter_sets, known) if k], held_out, ENSEMBLE_SEEDS)
+        )
+        out = []
+        for parameters, fitted in zip(parameter_sets, known):
+            if fitted:
+                rows = statistics_of([parameters])[0]
+                kept = [rows[:, start:end] for start, end in zip(bounds[:-1], bounds[1:])]
+                per_seed = next(only_held_out)
+            else:
+                kept, per_seed = [], next(everywhere)
+            replayed = [
+                ensemble_statistics([[sims[i][:, columns]] for sims in per_seed])
+                for i in range(len(per_seed[0]))
+            ]
+            out.append(kept + replayed)
+        return out
+
     def roughness(values: dict[str, float], at_values: np.ndarray) -> float:
         """The mean square change of the weighted residuals over a thousandth of the first
         parameter's difference step: how rough the ensemble's mean is at ``values``."""
@@ -550,7 +580,7 @@ def fit(
         compared = [nominal, values] + ([{n: float(reference[n]) for n in names}] if reference else [])
         before, after, *at_reference = replays(compared, range(len(everything)))
         if on_statistics:
-            compared_runs = replays.ensembles(compared, range(len(everything)), ENSEMBLE_SEEDS)
+            compared_statistics = report_statistics(compared)
     finally:
         replays.close()
     result = FitResult(
@@ -577,7 +607,7 @@ def fit(
         }
         if on_statistics:
             result.rmse[recording.label] = _statistics_rmse(
-                [[per_seed[i][:, columns] for per_seed in runs] for runs in compared_runs],
+                [per_recording[i] for per_recording in compared_statistics],
                 _raw_matrix(recording, observed),
                 observed,
             )
@@ -633,14 +663,13 @@ def _rmse(
 
 
 def _statistics_rmse(
-    runs_per_set: list[list[np.ndarray]], recorded: np.ndarray, observed: tuple[str, ...]
+    statistics: list[np.ndarray], recorded: np.ndarray, observed: tuple[str, ...]
 ) -> dict[str, dict[str, float]]:
     """A recording's errors on statistics, nominal (``"before"``), fitted (``"after"``) and at the
     reference, each the RMS of the statistics' errors over their spread (the nominal runs'), per
-    signal and over all (``"normalized"``). ``runs_per_set``: per parameter set, the ensemble's
-    simulated signals."""
+    signal and over all (``"normalized"``). ``statistics``: per parameter set, the ensemble's
+    statistics of the recording's replays (a row per run)."""
     target = motion_statistics(recorded)
-    statistics = [ensemble_statistics([[run] for run in runs]) for runs in runs_per_set]
     spread = comparison_spread(statistics[0], [target], len(observed))
     out = {}
     for stage, runs in zip(("before", "after", "reference"), statistics):
