@@ -251,8 +251,12 @@ def test_the_shipped_sweep_file_is_valid():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo, steps", [("ppo", 4096), ("sac", 6000)])
+# PPO: two rollouts of the file's 8 x 256 steps; SAC: 200 steps past the file's learning_starts of
+# 5000, 25 of its training rounds (its collection of random steps before them is most of the time).
+@pytest.mark.parametrize("algo, steps", [("ppo", 4096), ("sac", 5200)])
 def test_rl_zoo3_trains_with_each_hyperparameter_file_unchanged(tmp_path, algo, steps):
+    entry = load_hyperparams(HYPERPARAMS / f"{algo}.yml", "XGO/RiderBalance-v1")
+    assert steps >= 2 * entry.get("n_steps", 0) * entry["n_envs"] and steps > entry.get("learning_starts", 0)
     result = subprocess.run(
         [
             sys.executable,
@@ -285,7 +289,7 @@ def test_rl_zoo3_trains_with_each_hyperparameter_file_unchanged(tmp_path, algo, 
     # rl-zoo3 took the file's entry as it is (its saved config lists the same keys and values).
     text = (run / "XGO-RiderBalance-v1" / "config.yml").read_text()
     (pairs,) = yaml.safe_load(text.replace("!!python/object/apply:collections.OrderedDict", ""))
-    saved, entry = dict(pairs), load_hyperparams(HYPERPARAMS / f"{algo}.yml", "XGO/RiderBalance-v1")
+    saved = dict(pairs)
     # rl-zoo3 adds its own defaults to policy_kwargs (use_sde for SAC); everything else is the file's.
     assert saved.pop("policy_kwargs").items() >= entry.pop("policy_kwargs").items()
     assert saved == entry

@@ -4,6 +4,7 @@ in whatever arrives (stream feedback kept). :class:`~xgo_gym.rider.Rider` is bui
 from __future__ import annotations
 
 from contextlib import contextmanager
+from functools import cache
 from typing import Any
 
 from xgo_gym.errors import (
@@ -23,6 +24,16 @@ from xgo_gym.protocol.registers import (
     Access,
     Register,
 )
+
+
+@cache
+def _setpoint_frames(write_type: int) -> dict[str, tuple[bytes, ...]]:
+    """Every frame a one-byte set-point write can be, by register, built once per write type:
+    writes are the hot path, and a client is built per replay of a calibration fit."""
+    return {
+        name: tuple(encode_write(BY_NAME[name].address, bytes((b,)), write_type) for b in range(256))
+        for name in ("speed", "yaw_rate", "height", "roll")
+    }
 
 
 class RegisterWire:
@@ -65,11 +76,7 @@ class RegisterWire:
     def use_write_type(self, write_type: int) -> None:
         """Send every write from now on with TYPE ``write_type`` (0x00 or 0x01)."""
         self.write_type = int(write_type)
-        # Every frame a one-byte set-point write can be, built once: writes are the hot path.
-        self._setpoint_frames = {
-            name: tuple(encode_write(BY_NAME[name].address, bytes((b,)), self.write_type) for b in range(256))
-            for name in ("speed", "yaw_rate", "height", "roll")
-        }
+        self._setpoint_frames = _setpoint_frames(self.write_type)
 
     def _write(self, reg: Register, value: Any) -> None:
         self.write_raw(reg.address, reg.encode(value))
