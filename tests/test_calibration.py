@@ -17,10 +17,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from xgo_gym.calibration import excitation
+from xgo_gym.calibration import excitation, fitting
 from xgo_gym.calibration.excitation import SEGMENTS, run_excitation, sequence
 from xgo_gym.calibration.fit_file import load_calibration
-from xgo_gym.calibration.fitting import TOLERANCES, FitResult, _uncertainty, fit, smooth
+from xgo_gym.calibration.fitting import STEPS, TOLERANCES, FitResult, _uncertainty, fit, smooth
 from xgo_gym.calibration.hidden_robots import (
     HIDDEN_ROBOTS,
     draw_robots,
@@ -30,7 +30,7 @@ from xgo_gym.calibration.hidden_robots import (
     table_row,
 )
 from xgo_gym.calibration.recordings import load_excitation
-from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE
+from xgo_gym.calibration.replay import CALIBRATION_FIRMWARE, SIGNALS
 from xgo_gym.errors import CalibrationError, ParameterError, RecordingError, XgoError
 from xgo_gym.link.sim_link import SimLink
 from xgo_gym.protocol.profile import RICH_PROFILE, named_profile
@@ -323,6 +323,57 @@ def test_a_stock_firmware_robot_is_fitted_on_its_motions_statistics_with_interva
     # and better than nominal (1.730).
     assert held_out["after"]["normalized"] <= 1.2 * held_out["reference"]["normalized"]
     assert held_out["after"]["normalized"] < 0.6 * held_out["before"]["normalized"]
+
+
+def test_a_fit_replays_no_trial_step_within_a_hundredth_of_a_difference_step(tmp_path, monkeypatch):
+    # Replays that are the recording plus each parameter's own pattern times its distance from the
+    # truth, plus a roughness at fine scales (as latency's ticks and the stock firmware's ensemble
+    # make the replay's): least squares ends each stage by shrinking its trust region over it.
+    recording = load_excitation(record_hidden(tmp_path, [], seeds=[0])[0])
+    recorded = np.stack([recording.signals[name] for name in SIGNALS], axis=1)
+    names, truth = ("payload_mass", "gain_scale"), np.array([0.08, 1.15])
+    steps, resolved = np.array([STEPS[n] for n in names]), fitting.RESOLVED_STEP
+    patterns = np.cumsum(np.random.default_rng(0).standard_normal((2, *recorded.shape)), axis=1) / 3000.0
+    calls = []
+
+    class Replays:
+        def __init__(self, recordings, workers):
+            pass
+
+        def __call__(self, parameter_sets, which):
+            points = [np.array([p[n] for n in names]) for p in parameter_sets]
+            calls.append(points)
+            rough = [1e-3 * np.sin(1e5 * (x @ [7.3, 3.1])) for x in points]
+            shifts = [np.tensordot((x - truth) / steps, patterns, axes=1) for x in points]
+            return [[recorded + shift + r for _ in which] for shift, r in zip(shifts, rough)]
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(fitting, "_Replays", Replays)
+
+    def fitted(resolved_step):
+        """The fit, its trials within ``resolved`` steps of the point of its last Jacobian, and its replays."""
+        monkeypatch.setattr(fitting, "RESOLVED_STEP", resolved_step)
+        calls.clear()
+        result = fit([recording], names=names, workers=1)
+        unresolved, jacobian_point = 0, None
+        for points in calls[:-1]:  # the last: the report's replays of the nominal and fitted robots
+            if len(points) == 1 and jacobian_point is not None:
+                unresolved += np.max(np.abs(points[0] - jacobian_point) / steps) < resolved
+            elif len(points) > 1:  # the shifted points (the base point replayed before them)
+                shifted = points[-len(names) :]
+                jacobian_point = np.array([shifted[(i + 1) % len(names)][i] for i in range(len(names))])
+        return result, unresolved, sum(len(points) for points in calls)
+
+    result, unresolved, replays = fitted(resolved)
+    every_trial, every_unresolved, every_replays = fitted(0.0)
+    # Measured: 17 of 78 replays were such trials, and with the rule 0 of 59, for the same fit (its
+    # values 5e-5 of a gain step apart, the truth 8e-4 of one away).
+    assert every_unresolved > 0 and unresolved == 0 and replays < every_replays
+    for name, value in zip(names, truth):
+        assert abs(result.values[name] - value) < 0.1 * STEPS[name]
+        assert abs(result.values[name] - every_trial.values[name]) < 0.01 * STEPS[name]
 
 
 @pytest.mark.slow
