@@ -100,8 +100,8 @@ def test_a_served_robot_has_the_physics_it_was_set_to():
     assert 0.005 < raised - nominal < 0.0065
 
 
-# One hidden robot in the suite, the one furthest from nominal: a fit took 180-480 s on a 2-core
-# machine (2026-12-19), three took a third of CI's time. `python train/calibration_check.py` measures all three.
+# One hidden robot in the suite, the one furthest from nominal: its fit took 82 s alone on a 2-core
+# machine (calibration_check.md, 2026-12-25). `python train/calibration_check.py` measures all three.
 @pytest.fixture(scope="module", params=["heavy_slow"])
 def fitted(request, tmp_path_factory):
     """Three recordings fitted, one held out, of a hidden robot (train/calibration_check.py)."""

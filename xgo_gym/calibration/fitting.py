@@ -1,6 +1,6 @@
 """The calibration fit: the robot's parameters that make the virtual Rider replay its recordings.
 
-Over 500 lines: the fit, its profiling of payload, its intervals and identifiability report, with
+Over 500 lines: the fit, its stages, its intervals and identifiability report, with
 the measurements behind each choice written here where the choice is made.
 
 Each recording's set-points are replayed through the whole virtual Rider (:mod:`.replay`), and
@@ -29,10 +29,13 @@ in steps (latency: a 4 ms tick; servo delay: mixed between 20 ms bus periods) ge
 difference steps no smaller than those, so the Jacobian sees them. Its limit, measured: along the
 valley where payload, motor strength and gain scale trade against each other the residual is not
 smooth at that scale, and least squares can stop beside the truth at a higher residual than the
-truth's (``heavy_slow`` of ``train/calibration_check.py``: 74 g for 120 g). So payload is then
-*profiled* (:data:`PROFILES`): held at a few values either side while the others are solved for,
-and the fit restarts from the cheapest point if it beats the fit (``heavy_slow``: 114 g). A CMA-ES
-stage walked the valley too, but slower and not as far (99 g, three minutes more per fit).
+truth's (``heavy_slow`` of ``train/calibration_check.py``: 74 g for 120 g, 2026-12-13). Payload
+was then profiled after the last stage (held at ±40 and ±80 g while the others were solved for,
+the fit restarting from the cheapest point: 114 g); a CMA-ES stage walked the valley too, slower
+and not as far (99 g). On the fit as it is now (its stages, weights, steps and scans) the
+profiles found no cheaper point on any of 15 fits -- ``calibration_check.py``'s three robots, ten
+of its random draws, two fits without scanned parameters -- for 31-67 % of each fit's evaluations
+(2026-12-25), and were taken out.
 
 Each signal's residual is divided by its own residual RMS after the first stage (iteratively
 reweighted: each signal counts by how well the model follows it, not by its size).
@@ -122,14 +125,6 @@ SCANS: dict[str, Callable[[float], list[float]]] = {
     "latency": lambda value: [max(0.0, (round(value / TICK) + k - 0.5) * TICK) for k in range(-8, 9)],
     "servo_delay": lambda value: [0.01 * k for k in range(0, 17)],
 }
-#: Parameters profiled after the last stage: held at each grid value (their units, around the
-#: fitted value) while the others are solved for, because least squares stops in a valley beside
-#: the truth where they trade against others (payload against motor strength and gain scale).
-PROFILES: dict[str, Callable[[float], list[float]]] = {
-    "payload_mass": lambda value: [value + 0.04 * k for k in (-2, -1, 1, 2)],
-}
-#: How many evaluations each profile point's solve may take.
-PROFILE_EVALUATIONS = 8
 #: The smallest trial step least squares replays, as a share of each parameter's difference step
 #: (the largest over the parameters): below it the residual moves by the replay's roughness, not
 #: by the step (``heavy_slow``: the cost went 5290, 5292, 5287 over steps of 1e-4-1e-5 of one; a
@@ -370,9 +365,8 @@ def fit(
     in stages, because the residual has valleys beside the truth: least squares on everything
     but the scanned (:data:`SCANS`) and the late (:data:`LATE_PARAMETERS`) parameters; a grid scan
     of each scanned one; least squares on all but the late ones; then on everything, whose
-    Jacobian gives the intervals; then the scans again and the profiles (:data:`PROFILES`), each
-    restarting the last stage from a cheaper point if one is found. ``max_evaluations`` bounds
-    each least-squares stage (:data:`PROFILE_EVALUATIONS` each profile point's).
+    Jacobian gives the intervals; then the scans again, each restarting the last stage from a
+    cheaper point if one is found. ``max_evaluations`` bounds each least-squares stage.
 
     ``holdout`` recordings are only replayed, before and after (and with ``reference``'s values of
     ``names``, where they are known: a hidden robot's truth, the floor a fit can reach, reported
@@ -539,17 +533,6 @@ def fit(
             if rescanned != values:
                 candidate = solve(names, rescanned)
                 if _cost(residuals_of([candidate[0]])[0]) < _cost(residuals_of([values])[0]):
-                    values, solution, low, high = candidate
-        for name in (n for n in names if n in PROFILES):
-            others = tuple(n for n in names if n != name)
-            bounds = PARAMETERS[name]
-            points = sorted({min(bounds.high, max(bounds.low, v)) for v in PROFILES[name](values[name])})
-            profiled = [solve(others, {**values, name: v}, PROFILE_EVALUATIONS)[0] for v in points]
-            costs = [_cost(r) for r in residuals_of(profiled)]
-            current = _cost(residuals_of([values])[0])
-            if min(costs) < current:
-                candidate = solve(names, profiled[int(np.argmin(costs))])
-                if _cost(residuals_of([candidate[0]])[0]) < current:
                     values, solution, low, high = candidate
         return values, solution, low, high
 
